@@ -1,0 +1,1 @@
+//! Pure continuification numerics: grids, FFT plans, kernels, densities, control laws, metrics.

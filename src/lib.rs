@@ -1,0 +1,2 @@
+//! swarmlab: a mixed-reality swarm robotics station steered by continuification control.
+pub mod continuum;
