@@ -1,1 +1,23 @@
 //! Pure continuification numerics: grids, FFT plans, kernels, densities, control laws, metrics.
+//!
+//! Nothing here knows about actors, clocks or I/O: every function takes time and state as
+//! inputs, so the controller can be stepped in a test exactly as the station steps it.
+
+pub mod density;
+pub mod desired;
+pub mod fft;
+pub mod grid;
+pub mod kernel;
+pub mod law;
+pub mod metrics;
+pub mod swarm;
+
+pub use desired::{Desired, DesiredSpec, Mode, Segment};
+pub use grid::Grid;
+pub use kernel::{Kernel, KernelKind, KernelParams};
+pub use law::{ControlParams, Controller, Law};
+pub use metrics::{ErrorTracker, Metrics};
+pub use swarm::{Interaction, InteractionMethod};
+
+#[cfg(test)]
+mod checks;

@@ -1,0 +1,309 @@
+//! Density estimation: periodic Gaussian kernel density estimates of agent positions
+//! (TSC deposit, deconvolution and Gaussian smoothing in Fourier space), and grid sampling.
+
+use rustfft::num_complex::Complex64;
+
+use super::fft::Spectral;
+use super::grid::{Grid, PERIOD};
+
+/// Quadratic B-spline (TSC) weights of a coordinate in node units: (first node, weights).
+#[inline]
+pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
+    let n = u.round();
+    let d = u - n;
+    let w = [0.5 * (0.5 - d) * (0.5 - d), 0.75 - d * d, 0.5 * (0.5 + d) * (0.5 + d)];
+    let mi = m as i64;
+    let c = n as i64;
+    let idx = [
+        (c - 1).rem_euclid(mi) as usize,
+        c.rem_euclid(mi) as usize,
+        (c + 1).rem_euclid(mi) as usize,
+    ];
+    (idx, w)
+}
+
+/// Position in node units along one axis (node j sits at -pi + j h).
+#[inline]
+pub(crate) fn node_units(x: f64, m: usize) -> f64 {
+    (x + std::f64::consts::PI) * m as f64 / PERIOD
+}
+
+/// Adds each agent's unit mass to the grid with TSC weights (`out` is cleared first).
+pub fn deposit(grid: &Grid, positions: &[f64], out: &mut [f64]) {
+    let d = grid.dim();
+    let m = grid.mesh();
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for p in positions.chunks_exact(d) {
+        let mut ix = [[0usize; 3]; 3];
+        let mut wx = [[1.0f64; 3]; 3];
+        for a in 0..d {
+            let (i, w) = tsc(node_units(p[a], m), m);
+            ix[a] = i;
+            wx[a] = w;
+        }
+        match d {
+            1 => (0..3).for_each(|a| out[ix[0][a]] += wx[0][a]),
+            2 => {
+                for a in 0..3 {
+                    let row = ix[0][a] * m;
+                    for b in 0..3 {
+                        out[row + ix[1][b]] += wx[0][a] * wx[1][b];
+                    }
+                }
+            }
+            _ => {
+                for a in 0..3 {
+                    for b in 0..3 {
+                        let row = (ix[0][a] * m + ix[1][b]) * m;
+                        let wab = wx[0][a] * wx[1][b];
+                        for c in 0..3 {
+                            out[row + ix[2][c]] += wab * wx[2][c];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Gathers a grid field at a point with the same TSC weights as [`deposit`].
+#[inline]
+pub fn gather_tsc(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
+    let d = grid.dim();
+    let m = grid.mesh();
+    let mut ix = [[0usize; 3]; 3];
+    let mut wx = [[1.0f64; 3]; 3];
+    for a in 0..d {
+        let (i, w) = tsc(node_units(p[a], m), m);
+        ix[a] = i;
+        wx[a] = w;
+    }
+    let mut acc = 0.0;
+    match d {
+        1 => (0..3).for_each(|a| acc += field[ix[0][a]] * wx[0][a]),
+        2 => {
+            for a in 0..3 {
+                let row = ix[0][a] * m;
+                for b in 0..3 {
+                    acc += field[row + ix[1][b]] * wx[0][a] * wx[1][b];
+                }
+            }
+        }
+        _ => {
+            for a in 0..3 {
+                for b in 0..3 {
+                    let row = (ix[0][a] * m + ix[1][b]) * m;
+                    for c in 0..3 {
+                        acc += field[row + ix[2][c]] * wx[0][a] * wx[1][b] * wx[2][c];
+                    }
+                }
+            }
+        }
+    }
+    acc
+}
+
+/// Multilinear interpolation of a periodic grid field at a point.
+#[inline]
+pub fn interpolate(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
+    let d = grid.dim();
+    let m = grid.mesh();
+    let mut i0 = [0usize; 3];
+    let mut i1 = [0usize; 3];
+    let mut t = [0.0; 3];
+    for a in 0..d {
+        let u = node_units(p[a], m);
+        let f = u.floor();
+        t[a] = u - f;
+        let base = (f as i64).rem_euclid(m as i64) as usize;
+        i0[a] = base;
+        i1[a] = (base + 1) % m;
+    }
+    match d {
+        1 => field[i0[0]] * (1.0 - t[0]) + field[i1[0]] * t[0],
+        2 => {
+            let r0 = i0[0] * m;
+            let r1 = i1[0] * m;
+            let a = field[r0 + i0[1]] * (1.0 - t[1]) + field[r0 + i1[1]] * t[1];
+            let b = field[r1 + i0[1]] * (1.0 - t[1]) + field[r1 + i1[1]] * t[1];
+            a * (1.0 - t[0]) + b * t[0]
+        }
+        _ => {
+            let mut acc = 0.0;
+            for (c0, w0) in [(i0[0], 1.0 - t[0]), (i1[0], t[0])] {
+                for (c1, w1) in [(i0[1], 1.0 - t[1]), (i1[1], t[1])] {
+                    for (c2, w2) in [(i0[2], 1.0 - t[2]), (i1[2], t[2])] {
+                        acc += field[(c0 * m + c1) * m + c2] * w0 * w1 * w2;
+                    }
+                }
+            }
+            acc
+        }
+    }
+}
+
+/// sinc(u) = sin(u) / u.
+#[inline]
+fn sinc(u: f64) -> f64 {
+    if u.abs() < 1e-12 {
+        1.0
+    } else {
+        u.sin() / u
+    }
+}
+
+/// TSC assignment transfer function per spectral index, prod_a sinc(k_a h / 2)^3.
+pub(crate) fn tsc_transfer(spectral: &Spectral) -> Vec<f64> {
+    let grid = spectral.grid();
+    let h = grid.spacing();
+    let d = grid.dim();
+    (0..spectral.spectral_len())
+        .map(|flat| {
+            let idx = spectral.unflatten(flat);
+            (0..d)
+                .map(|a| sinc(spectral.wavenumber(a, idx[a]) * h / 2.0).powi(3))
+                .product()
+        })
+        .collect()
+}
+
+/// Periodic Gaussian KDE on the grid: rho(x) = sum_i G_sigma(x - x_i), integrating to N.
+#[derive(Debug)]
+pub struct DensityEstimator {
+    grid: Grid,
+    multiplier: Vec<f64>,
+    counts: Vec<f64>,
+    work: Vec<Complex64>,
+}
+
+impl DensityEstimator {
+    /// Plans the estimator for bandwidth `sigma`.
+    pub fn new(spectral: &Spectral, sigma: f64) -> Self {
+        let grid = spectral.grid();
+        let d = grid.dim();
+        let s = tsc_transfer(spectral);
+        let scale = 1.0 / grid.cell_volume();
+        let multiplier = (0..spectral.spectral_len())
+            .map(|flat| {
+                let idx = spectral.unflatten(flat);
+                let k2: f64 = (0..d).map(|a| spectral.wavenumber(a, idx[a]).powi(2)).sum();
+                (-0.5 * sigma * sigma * k2).exp() / s[flat] * scale
+            })
+            .collect();
+        Self {
+            grid,
+            multiplier,
+            counts: vec![0.0; grid.len()],
+            work: spectral.make_spectrum(),
+        }
+    }
+
+    /// Estimates the density of `positions`, writing its spectrum and its grid values.
+    pub fn estimate(
+        &mut self,
+        spectral: &mut Spectral,
+        positions: &[f64],
+        rho_hat: &mut [Complex64],
+        rho: &mut [f64],
+    ) {
+        deposit(&self.grid, positions, &mut self.counts);
+        spectral.forward(&self.counts, rho_hat);
+        rho_hat
+            .iter_mut()
+            .zip(&self.multiplier)
+            .for_each(|(c, m)| *c *= *m);
+        self.work.copy_from_slice(rho_hat);
+        spectral.inverse(&mut self.work, rho);
+    }
+}
+
+/// The exact periodic Gaussian KDE on the grid nodes, by direct separable sums over images
+/// (the reference the FFT estimate is tested against; O(N M^d)).
+pub fn exact_kde(grid: &Grid, sigma: f64, positions: &[f64], images: i64) -> Vec<f64> {
+    let d = grid.dim();
+    let m = grid.mesh();
+    let norm = 1.0 / (sigma * (2.0 * std::f64::consts::PI).sqrt());
+    let mut out = vec![0.0; grid.len()];
+    let mut g = vec![vec![0.0; m]; d];
+    for p in positions.chunks_exact(d) {
+        for a in 0..d {
+            for (j, gj) in g[a].iter_mut().enumerate() {
+                let x = grid.node(j) - p[a];
+                *gj = (-images..=images)
+                    .map(|n| {
+                        let y = x + n as f64 * PERIOD;
+                        norm * (-0.5 * y * y / (sigma * sigma)).exp()
+                    })
+                    .sum();
+            }
+        }
+        for (flat, o) in out.iter_mut().enumerate() {
+            let idx = grid.unflatten(flat);
+            *o += (0..d).map(|a| g[a][idx[a]]).product::<f64>();
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random_positions(n: usize, d: usize, seed: u64) -> Vec<f64> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n * d)
+            .map(|_| rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI))
+            .collect()
+    }
+
+    fn check_kde(dim: usize, mesh: usize, sigma: f64, n: usize) {
+        let grid = Grid::new(dim, mesh);
+        let mut sp = Spectral::new(grid);
+        let mut est = DensityEstimator::new(&sp, sigma);
+        let pos = random_positions(n, dim, 7 + dim as u64);
+        let mut rho_hat = sp.make_spectrum();
+        let mut rho = vec![0.0; grid.len()];
+        est.estimate(&mut sp, &pos, &mut rho_hat, &mut rho);
+        let mass = grid.integrate(&rho);
+        assert!((mass - n as f64).abs() < 1e-9 * n as f64, "mass {mass}");
+        let exact = exact_kde(&grid, sigma, &pos, 3);
+        let diff: f64 = rho.iter().zip(&exact).map(|(a, b)| (a - b).powi(2)).sum();
+        let base: f64 = exact.iter().map(|b| b * b).sum();
+        let rel = (diff / base).sqrt();
+        assert!(rel < 1e-3, "dim {dim} mesh {mesh} sigma {sigma}: relative L2 {rel:e}");
+    }
+
+    #[test]
+    fn kde_integrates_to_n_and_matches_the_exact_sum() {
+        check_kde(1, 64, 0.3, 50);
+        check_kde(2, 64, 0.3, 100);
+        check_kde(2, 200, 0.3, 100);
+        check_kde(3, 32, 0.5, 40);
+    }
+
+    #[test]
+    fn deposit_conserves_mass() {
+        let grid = Grid::new(3, 8);
+        let pos = random_positions(17, 3, 3);
+        let mut out = vec![0.0; grid.len()];
+        deposit(&grid, &pos, &mut out);
+        assert!((out.iter().sum::<f64>() - 17.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn interpolation_is_exact_at_nodes_and_linear_between() {
+        let grid = Grid::new(2, 16);
+        let f: Vec<f64> = (0..grid.len()).map(|i| i as f64).collect();
+        let [a, b, _] = grid.unflatten(37);
+        let p = [grid.node(a), grid.node(b)];
+        assert!((interpolate(&grid, &f, &p) - 37.0).abs() < 1e-9);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        // a field linear along axis 1 inside a row is reproduced
+        let g: Vec<f64> = (0..grid.len()).map(|i| (i % 16) as f64).collect();
+        let x = grid.node(3);
+        let y = grid.node(4) + rng.gen_range(0.0..grid.spacing());
+        let expect = 4.0 + (y - grid.node(4)) / grid.spacing();
+        assert!((interpolate(&grid, &g, &[x, y]) - expect).abs() < 1e-9);
+    }
+}

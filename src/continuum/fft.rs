@@ -1,0 +1,274 @@
+//! FFT plans and scratch for d-dimensional real fields: real-to-complex along the last axis,
+//! complex along the others, planned once, allocation-free per transform.
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use rustfft::{num_complex::Complex64, Fft, FftPlanner};
+
+use super::grid::Grid;
+
+/// Real fields below this many nodes are transformed on one thread.
+const PARALLEL_MIN_NODES: usize = 1 << 15;
+
+/// Planned forward and inverse transforms of real M^d fields.
+///
+/// The spectrum has shape `[M; d-1] x (M/2 + 1)` in row-major order. Forward transforms are
+/// unnormalised; inverse transforms divide by M^d, so `inverse(forward(f)) == f`.
+pub struct Spectral {
+    grid: Grid,
+    half: usize,
+    r2c: Arc<dyn RealToComplex<f64>>,
+    c2r: Arc<dyn ComplexToReal<f64>>,
+    fwd: Arc<dyn Fft<f64>>,
+    inv: Arc<dyn Fft<f64>>,
+    real_work: Vec<f64>,
+    lines: Vec<Complex64>,
+    scratch: Vec<Vec<Complex64>>,
+}
+
+impl std::fmt::Debug for Spectral {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Spectral").field("grid", &self.grid).finish()
+    }
+}
+
+impl Spectral {
+    pub fn new(grid: Grid) -> Self {
+        let m = grid.mesh();
+        let mut rp = RealFftPlanner::<f64>::new();
+        let r2c = rp.plan_fft_forward(m);
+        let c2r = rp.plan_fft_inverse(m);
+        let mut cp = FftPlanner::<f64>::new();
+        let fwd = cp.plan_fft_forward(m);
+        let inv = cp.plan_fft_inverse(m);
+        let half = m / 2 + 1;
+        let spectral_len = grid.len() / m * half;
+        let threads = rayon::current_num_threads().max(1);
+        let per = r2c
+            .get_scratch_len()
+            .max(c2r.get_scratch_len())
+            .max(fwd.get_inplace_scratch_len())
+            .max(inv.get_inplace_scratch_len());
+        Self {
+            grid,
+            half,
+            r2c,
+            c2r,
+            fwd,
+            inv,
+            real_work: vec![0.0; grid.len()],
+            lines: vec![Complex64::default(); if grid.dim() > 1 { spectral_len } else { 0 }],
+            scratch: vec![vec![Complex64::default(); per]; threads],
+        }
+    }
+
+    pub fn grid(&self) -> Grid {
+        self.grid
+    }
+
+    /// Length of the last spectral axis, M/2 + 1.
+    pub fn half(&self) -> usize {
+        self.half
+    }
+
+    /// Number of spectral coefficients.
+    pub fn spectral_len(&self) -> usize {
+        self.grid.len() / self.grid.mesh() * self.half
+    }
+
+    pub fn make_spectrum(&self) -> Vec<Complex64> {
+        vec![Complex64::default(); self.spectral_len()]
+    }
+
+    /// Integer wavenumber of index `i` along axis `axis` of the spectrum.
+    #[inline]
+    pub fn wavenumber(&self, axis: usize, i: usize) -> f64 {
+        let m = self.grid.mesh();
+        if axis + 1 == self.grid.dim() || 2 * i <= m {
+            i as f64
+        } else {
+            i as f64 - m as f64
+        }
+    }
+
+    /// Whether index `i` is the Nyquist frequency along an axis (even M only); first
+    /// derivatives are zeroed there so that real fields stay real.
+    #[inline]
+    pub fn is_nyquist(&self, i: usize) -> bool {
+        let m = self.grid.mesh();
+        m % 2 == 0 && i == m / 2
+    }
+
+    /// Per-axis indices of a flat spectral index.
+    #[inline]
+    pub fn unflatten(&self, mut flat: usize) -> [usize; 3] {
+        let d = self.grid.dim();
+        let mut idx = [0usize; 3];
+        idx[d - 1] = flat % self.half;
+        flat /= self.half;
+        for a in (0..d - 1).rev() {
+            idx[a] = flat % self.grid.mesh();
+            flat /= self.grid.mesh();
+        }
+        idx
+    }
+
+    /// Forward transform of a real field into `out`.
+    pub fn forward(&mut self, input: &[f64], out: &mut [Complex64]) {
+        let m = self.grid.mesh();
+        let half = self.half;
+        self.real_work.copy_from_slice(input);
+        let r2c = &self.r2c;
+        let groups = self.groups();
+        let rows_per = (self.grid.len() / m).div_ceil(groups);
+        let run = |rows: &mut [f64], specs: &mut [Complex64], scratch: &mut [Complex64]| {
+            for (row, spec) in rows.chunks_mut(m).zip(specs.chunks_mut(half)) {
+                // Lengths are fixed by construction, so this cannot fail.
+                let _ = r2c.process_with_scratch(row, spec, scratch);
+            }
+        };
+        if groups == 1 {
+            run(&mut self.real_work, out, &mut self.scratch[0]);
+        } else {
+            self.real_work
+                .par_chunks_mut(rows_per * m)
+                .zip(out.par_chunks_mut(rows_per * half))
+                .zip(self.scratch.par_iter_mut())
+                .with_max_len(1)
+                .for_each(|((rows, specs), scratch)| run(rows, specs, scratch));
+        }
+        for axis in (0..self.grid.dim() - 1).rev() {
+            self.complex_axis(out, axis, true);
+        }
+    }
+
+    /// Inverse transform of a spectrum into a real field; `spec` is used as scratch.
+    pub fn inverse(&mut self, spec: &mut [Complex64], out: &mut [f64]) {
+        let m = self.grid.mesh();
+        let half = self.half;
+        for axis in 0..self.grid.dim() - 1 {
+            self.complex_axis(spec, axis, false);
+        }
+        let nyq = m % 2 == 0;
+        let c2r = &self.c2r;
+        let norm = 1.0 / self.grid.len() as f64;
+        let groups = self.groups();
+        let rows_per = (self.grid.len() / m).div_ceil(groups);
+        let run = |specs: &mut [Complex64], rows: &mut [f64], scratch: &mut [Complex64]| {
+            for (s, row) in specs.chunks_mut(half).zip(rows.chunks_mut(m)) {
+                s[0].im = 0.0;
+                if nyq {
+                    s[half - 1].im = 0.0;
+                }
+                let _ = c2r.process_with_scratch(s, row, scratch);
+                row.iter_mut().for_each(|v| *v *= norm);
+            }
+        };
+        if groups == 1 {
+            run(spec, out, &mut self.scratch[0]);
+        } else {
+            spec.par_chunks_mut(rows_per * half)
+                .zip(out.par_chunks_mut(rows_per * m))
+                .zip(self.scratch.par_iter_mut())
+                .with_max_len(1)
+                .for_each(|((specs, rows), scratch)| run(specs, rows, scratch));
+        }
+    }
+
+    /// How many threads a transform of this grid uses.
+    fn groups(&self) -> usize {
+        if self.grid.len() >= PARALLEL_MIN_NODES {
+            self.scratch.len()
+        } else {
+            1
+        }
+    }
+
+    /// Complex transform along a non-last axis: gather lines into contiguous scratch, batch, scatter.
+    fn complex_axis(&mut self, data: &mut [Complex64], axis: usize, forward: bool) {
+        let m = self.grid.mesh();
+        let inner = self.spectral_len() / m.pow(axis as u32 + 1);
+        let outer = self.spectral_len() / (m * inner);
+        let groups = self.groups();
+        let lines = &mut self.lines;
+        // gather: line (o, i) holds data[o*m*inner + j*inner + i] for j in 0..m
+        for o in 0..outer {
+            let base = o * m * inner;
+            for j in 0..m {
+                let src = &data[base + j * inner..base + (j + 1) * inner];
+                for (i, v) in src.iter().enumerate() {
+                    lines[(o * inner + i) * m + j] = *v;
+                }
+            }
+        }
+        let fft = if forward { &self.fwd } else { &self.inv };
+        let n_lines = outer * inner;
+        if groups > 1 {
+            let per = n_lines.div_ceil(self.scratch.len());
+            lines
+                .par_chunks_mut(per * m)
+                .zip(self.scratch.par_iter_mut())
+                .for_each(|(chunk, s)| fft.process_with_scratch(chunk, s));
+        } else {
+            fft.process_with_scratch(lines, &mut self.scratch[0]);
+        }
+        for o in 0..outer {
+            let base = o * m * inner;
+            for j in 0..m {
+                let dst = &mut data[base + j * inner..base + (j + 1) * inner];
+                for (i, v) in dst.iter_mut().enumerate() {
+                    *v = lines[(o * inner + i) * m + j];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn roundtrip(dim: usize, mesh: usize) {
+        let g = Grid::new(dim, mesh);
+        let mut sp = Spectral::new(g);
+        let f: Vec<f64> = (0..g.len()).map(|i| ((i * 7919) % 113) as f64 / 113.0 - 0.3).collect();
+        let mut s = sp.make_spectrum();
+        sp.forward(&f, &mut s);
+        let mut back = vec![0.0; g.len()];
+        sp.inverse(&mut s, &mut back);
+        let err = f.iter().zip(&back).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(err < 1e-12, "dim {dim} mesh {mesh}: {err}");
+    }
+
+    #[test]
+    fn inverse_undoes_forward_in_every_dimension() {
+        roundtrip(1, 16);
+        roundtrip(2, 12);
+        roundtrip(2, 9);
+        roundtrip(3, 8);
+        roundtrip(2, 256);
+    }
+
+    #[test]
+    fn a_single_mode_lands_on_its_wavenumber() {
+        let g = Grid::new(2, 16);
+        let mut sp = Spectral::new(g);
+        // f = cos(3 x0 - 2 x1): coefficients at k = (3, -2) and (-3, 2)
+        let f: Vec<f64> = (0..g.len())
+            .map(|i| {
+                let [a, b, _] = g.unflatten(i);
+                (3.0 * g.node(a) - 2.0 * g.node(b)).cos()
+            })
+            .collect();
+        let mut s = sp.make_spectrum();
+        sp.forward(&f, &mut s);
+        for (flat, c) in s.iter().enumerate() {
+            let [i0, i1, _] = sp.unflatten(flat);
+            let k = (sp.wavenumber(0, i0), sp.wavenumber(1, i1));
+            let expect = if k == (-3.0, 2.0) { g.len() as f64 / 2.0 } else { 0.0 };
+            assert!((c.norm() - expect).abs() < 1e-9, "k {k:?}: {c}");
+        }
+    }
+}

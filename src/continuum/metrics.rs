@@ -1,0 +1,94 @@
+//! Trial metrics: the squared L2 error, the paper's percentage error E(t) and the KL divergence.
+
+use serde::Serialize;
+
+use super::grid::Grid;
+
+/// Metrics of one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct Metrics {
+    /// ||rho_d - rho||^2 over Omega.
+    pub l2_error_sq: f64,
+    /// E(t) = 100 ||e||^2 / max so far of ||e||^2 (the paper's normalised error).
+    pub ebar_pct: f64,
+    /// D_KL(rho_d / N || rho / N).
+    pub kl: f64,
+}
+
+/// ||e||^2 by grid quadrature.
+pub fn l2_error_sq(grid: &Grid, rho_d: &[f64], rho: &[f64]) -> f64 {
+    rho_d
+        .iter()
+        .zip(rho)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        * grid.cell_volume()
+}
+
+/// D_KL(rho_d/N || rho/N) = (1/N) int rho_d ln(rho_d / rho), with rho floored at `floor`.
+pub fn kl_divergence(grid: &Grid, rho_d: &[f64], rho: &[f64], total: f64, floor: f64) -> f64 {
+    let s: f64 = rho_d
+        .iter()
+        .zip(rho)
+        .filter(|(p, _)| **p > 0.0)
+        .map(|(p, q)| p * (p.max(floor) / q.max(floor)).ln())
+        .sum();
+    s * grid.cell_volume() / total
+}
+
+/// Tracks the running maximum of ||e||^2 for E(t).
+///
+/// The paper normalises by the maximum over the whole trial; a live station only knows the
+/// maximum so far. The two agree from the tick of the maximum on, which in the reference
+/// scenarios (uniform start, error largest at t = 0) is every tick.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ErrorTracker {
+    max: f64,
+}
+
+impl ErrorTracker {
+    pub fn update(&mut self, l2: f64) -> f64 {
+        if l2 > self.max {
+            self.max = l2;
+        }
+        if self.max > 0.0 {
+            100.0 * l2 / self.max
+        } else {
+            0.0
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kl_is_zero_for_equal_densities_and_positive_otherwise() {
+        let g = Grid::new(1, 16);
+        let a: Vec<f64> = (0..16).map(|i| 1.0 + (i as f64 * 0.4).sin() * 0.5).collect();
+        let total = g.integrate(&a);
+        assert!(kl_divergence(&g, &a, &a, total, 1e-12).abs() < 1e-15);
+        let b = vec![total / g.volume(); 16];
+        assert!(kl_divergence(&g, &a, &b, total, 1e-12) > 0.0);
+    }
+
+    #[test]
+    fn ebar_is_relative_to_the_running_max() {
+        let mut t = ErrorTracker::default();
+        assert_eq!(t.update(4.0), 100.0);
+        assert_eq!(t.update(1.0), 25.0);
+        assert_eq!(t.update(8.0), 100.0);
+    }
+
+    #[test]
+    fn l2_of_a_sine_is_pi_per_axis_volume() {
+        let g = Grid::new(2, 32);
+        let a: Vec<f64> = (0..g.len())
+            .map(|i| g.node(g.unflatten(i)[0]).sin())
+            .collect();
+        let z = vec![0.0; g.len()];
+        // int sin^2 over [-pi,pi)^2 = pi * 2 pi
+        assert!((l2_error_sq(&g, &a, &z) - 2.0 * std::f64::consts::PI.powi(2)).abs() < 1e-9);
+    }
+}

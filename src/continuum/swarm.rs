@@ -1,0 +1,225 @@
+//! Agent dynamics on Omega: x_i' = sum_k f({x_i, x_k}) + u_i, forward Euler, with the
+//! interaction sum computed directly (pairwise) or by particle-mesh (deposit, FFT, gather).
+
+use rustfft::num_complex::Complex64;
+use serde::{Deserialize, Serialize};
+
+use super::density::{deposit, gather_tsc, tsc_transfer};
+use super::fft::Spectral;
+use super::grid::{wrap, Grid};
+use super::kernel::Kernel;
+
+/// Swarms at or above this size use particle-mesh interaction under `auto`.
+pub const AUTO_MESH_MIN_AGENTS: usize = 2000;
+
+/// How the interaction sum is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum InteractionMethod {
+    /// Pairwise below [`AUTO_MESH_MIN_AGENTS`] agents, particle-mesh above.
+    #[default]
+    Auto,
+    /// Direct sum over all pairs and periodic images, O(N^2).
+    Pairwise,
+    /// Deposit, FFT convolution with the sampled kernel, gather; O(N + M^d log M).
+    Mesh,
+    /// No interaction (agents move with u only).
+    None,
+}
+
+impl InteractionMethod {
+    /// The concrete method for a swarm of `n` agents.
+    pub fn resolve(self, n: usize) -> Self {
+        match self {
+            Self::Auto if n >= AUTO_MESH_MIN_AGENTS => Self::Mesh,
+            Self::Auto => Self::Pairwise,
+            other => other,
+        }
+    }
+}
+
+/// Computes sum_k f({x_i, x_k}) for every agent.
+#[derive(Debug)]
+pub struct Interaction {
+    kernel: Kernel,
+    method: InteractionMethod,
+    mesh: Option<MeshInteraction>,
+}
+
+#[derive(Debug)]
+struct MeshInteraction {
+    grid: Grid,
+    spectral: Spectral,
+    /// f_hat_a / S(k)^2 (TSC deposit and gather each smooth by S).
+    influence: Vec<Vec<Complex64>>,
+    counts: Vec<f64>,
+    counts_hat: Vec<Complex64>,
+    work: Vec<Complex64>,
+    field: Vec<Vec<f64>>,
+}
+
+impl Interaction {
+    /// `grid` is the mesh used by the particle-mesh method (ignored for pairwise).
+    pub fn new(kernel: Kernel, method: InteractionMethod, agents: usize, grid: Grid) -> Self {
+        let method = method.resolve(agents);
+        let mesh = (method == InteractionMethod::Mesh).then(|| {
+            let mut spectral = Spectral::new(grid);
+            let s = tsc_transfer(&spectral);
+            let influence = kernel
+                .sample_at_lags(&grid)
+                .into_iter()
+                .map(|f| {
+                    let mut hat = spectral.make_spectrum();
+                    spectral.forward(&f, &mut hat);
+                    hat.iter_mut().zip(&s).for_each(|(c, s)| *c /= s * s);
+                    hat
+                })
+                .collect();
+            MeshInteraction {
+                grid,
+                counts: vec![0.0; grid.len()],
+                counts_hat: spectral.make_spectrum(),
+                work: spectral.make_spectrum(),
+                field: vec![vec![0.0; grid.len()]; grid.dim()],
+                influence,
+                spectral,
+            }
+        });
+        Self {
+            kernel,
+            method,
+            mesh,
+        }
+    }
+
+    pub fn method(&self) -> InteractionMethod {
+        self.method
+    }
+
+    pub fn kernel(&self) -> &Kernel {
+        &self.kernel
+    }
+
+    /// Writes the interaction velocity of every agent into `out` (flat, stride d).
+    pub fn compute(&mut self, positions: &[f64], out: &mut [f64]) {
+        match (self.method, self.mesh.as_mut()) {
+            (InteractionMethod::Mesh, Some(pm)) => pm.compute(positions, out),
+            (InteractionMethod::None, _) => out.iter_mut().for_each(|v| *v = 0.0),
+            _ => self.kernel.pairwise(positions, out),
+        }
+    }
+}
+
+impl MeshInteraction {
+    fn compute(&mut self, positions: &[f64], out: &mut [f64]) {
+        use rayon::prelude::*;
+        let d = self.grid.dim();
+        deposit(&self.grid, positions, &mut self.counts);
+        self.spectral.forward(&self.counts, &mut self.counts_hat);
+        for (inf, f) in self.influence.iter().zip(self.field.iter_mut()) {
+            self.work
+                .iter_mut()
+                .zip(inf)
+                .zip(&self.counts_hat)
+                .for_each(|((w, i), c)| *w = i * c);
+            self.spectral.inverse(&mut self.work, f);
+        }
+        let grid = self.grid;
+        let field = &self.field;
+        let gather = |(p, o): (&[f64], &mut [f64])| {
+            for a in 0..d {
+                o[a] = gather_tsc(&grid, &field[a], p);
+            }
+        };
+        if positions.len() / d >= 4096 {
+            positions
+                .par_chunks_exact(d)
+                .zip(out.par_chunks_exact_mut(d))
+                .for_each(gather);
+        } else {
+            positions
+                .chunks_exact(d)
+                .zip(out.chunks_exact_mut(d))
+                .for_each(gather);
+        }
+    }
+}
+
+/// Forward Euler step x <- wrap(x + dt (v + u)).
+pub fn euler_step(positions: &mut [f64], interaction: &[f64], control: &[f64], dt: f64) {
+    for ((x, v), u) in positions.iter_mut().zip(interaction).zip(control) {
+        *x = wrap(*x + dt * (v + u));
+    }
+}
+
+/// Agents on a regular lattice filling Omega (uniform initial density): the smallest
+/// n^d lattice holding `count` agents, filled in row-major order, cell-centred.
+pub fn lattice(count: usize, dim: usize) -> Vec<f64> {
+    let per = (count as f64).powf(1.0 / dim as f64).ceil().max(1.0) as usize;
+    let per = if per.pow(dim as u32) < count { per + 1 } else { per };
+    let h = super::grid::PERIOD / per as f64;
+    let mut out = Vec::with_capacity(count * dim);
+    for i in 0..count {
+        let mut rest = i;
+        let mut coords = [0usize; 3];
+        for a in (0..dim).rev() {
+            coords[a] = rest % per;
+            rest /= per;
+        }
+        for c in coords.iter().take(dim) {
+            out.push(-std::f64::consts::PI + (*c as f64 + 0.5) * h);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::continuum::kernel::KernelParams;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    fn clustered(n: usize, d: usize, seed: u64) -> Vec<f64> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let g = Normal::new(0.0, 0.8).unwrap();
+        (0..n * d).map(|i| wrap(g.sample(&mut rng) + if i % d == 0 { 0.5 } else { -0.3 })).collect()
+    }
+
+    fn compare(dim: usize, mesh: usize, n: usize, tol: f64) {
+        let grid = Grid::new(dim, mesh);
+        let kernel = Kernel::new(KernelParams::default(), dim);
+        let pos = clustered(n, dim, 11);
+        let mut direct = vec![0.0; n * dim];
+        let mut pm = vec![0.0; n * dim];
+        Interaction::new(kernel.clone(), InteractionMethod::Pairwise, n, grid).compute(&pos, &mut direct);
+        Interaction::new(kernel, InteractionMethod::Mesh, n, grid).compute(&pos, &mut pm);
+        let num: f64 = direct.iter().zip(&pm).map(|(a, b)| (a - b).powi(2)).sum();
+        let den: f64 = direct.iter().map(|a| a * a).sum();
+        let rel = (num / den).sqrt();
+        assert!(rel < tol, "dim {dim}: relative L2 difference {rel}");
+    }
+
+    #[test]
+    fn pairwise_and_particle_mesh_agree() {
+        compare(1, 512, 300, 0.02);
+        compare(2, 128, 1000, 0.03);
+        compare(3, 32, 500, 0.08);
+    }
+
+    #[test]
+    fn lattice_is_uniform_and_inside_omega() {
+        let p = lattice(100, 2);
+        assert_eq!(p.len(), 200);
+        assert!(p.iter().all(|x| (-std::f64::consts::PI..std::f64::consts::PI).contains(x)));
+        let mean: f64 = p.iter().sum::<f64>() / 200.0;
+        assert!(mean.abs() < 1e-12);
+        assert_eq!(lattice(27, 3).len(), 81);
+    }
+
+    #[test]
+    fn auto_switches_to_mesh_for_large_swarms() {
+        assert_eq!(InteractionMethod::Auto.resolve(100), InteractionMethod::Pairwise);
+        assert_eq!(InteractionMethod::Auto.resolve(100_000), InteractionMethod::Mesh);
+    }
+}
