@@ -1,1 +1,135 @@
-//! placeholder
+//! Wire protocol shared by the swarmlab station and its robots (real ESP32 firmware and
+//! `swarmlab robot-sim`).
+//!
+//! `#![no_std]` unless the `std` feature is on; no allocator needed. One set of message types
+//! serves both sides: strings are [`heapless::String`], so serde-json-core (robot) and
+//! serde_json (station, feature `std`) read and write the same lines.
+//!
+//! # Transport
+//!
+//! TCP, robot is the client. Newline-delimited JSON: one message per line, UTF-8, terminated by
+//! `\n` (`\r\n` accepted, empty lines ignored). A line longer than [`MAX_LINE`] (1024 bytes,
+//! without the newline) is rejected and the receiver resynchronises at the next newline. Every
+//! message is a JSON object whose **first key is `"type"`**, the snake_case variant name; the
+//! payload fields follow in the same object, e.g.
+//!
+//! ```text
+//! {"type":"drive","seq":42,"v_m_s":0.1,"omega_rad_s":0.5,"wheel_rad_s":[3.07,4.07]}
+//! ```
+//!
+//! Unknown fields are ignored (forward compatibility); unknown types, missing fields, wrong
+//! types and non-finite numbers (serialised as `null`) are errors. Receivers answer a bad line
+//! with an error (`error` from the robot) and count it; they never crash or drop the link for a
+//! single bad line.
+//!
+//! # Handshake
+//!
+//! ```text
+//! robot                                   station
+//!   | --- TCP connect ----------------------> |
+//!   | --- hello {robot_id, firmware, protocol,|
+//!   |     wheel_radius_m, axle_length_m,      |
+//!   |     max_wheel_speed_rad_s} -----------> |  unknown id / wrong protocol -> reject, close
+//!   | <-- challenge {nonce} ----------------- |  (only if robot authentication is configured)
+//!   | --- auth {mac} -----------------------> |  wrong mac -> reject {auth_failed}, close
+//!   | <-- welcome {protocol, tick_hz} ------- |
+//!   | <-- drive {seq,...} (every tick) ------ |
+//!   | --- telemetry {ack_seq,...} ----------> |  after every accepted drive, and >= 5 Hz
+//!   | <-- ping {nonce} ---------------------- |
+//!   | --- pong {nonce} ---------------------> |
+//! ```
+//!
+//! `mac = HMAC-SHA256(secret, nonce_bytes || robot_id as u16 big-endian)` in lower-case hex,
+//! with a per-robot or fleet secret; see [`auth`]. The station draws a fresh
+//! [`NONCE_BYTES`]-byte nonce per connection.
+//!
+//! # Messages
+//!
+//! Station to robot ([`StationToRobot`]):
+//!
+//! | type | fields | meaning |
+//! |---|---|---|
+//! | `welcome` | `protocol: u16, tick_hz: u16` | handshake accepted |
+//! | `challenge` | `nonce: hex(16 bytes)` | answer with `auth` |
+//! | `drive` | `seq: u32, v_m_s: f32, omega_rad_s: f32, wheel_rad_s: [f32; 2]` | command, one per tick; `seq` strictly increasing per connection |
+//! | `stop` | — | wheels to zero now |
+//! | `ping` | `nonce: u32` | answer `pong` |
+//! | `calibrate` | `wheel: "left"/"right", pulse_us: u16, duration_ms: u32` | raw calibration spin |
+//! | `store_calibration` | `left, right: {trim_us: f32, gain: f32}` | persist calibration |
+//! | `reject` | `reason, detail` | refused; the station closes the socket |
+//!
+//! Robot to station ([`RobotToStation`]):
+//!
+//! | type | fields | meaning |
+//! |---|---|---|
+//! | `hello` | `robot_id: u16, firmware: str(32), protocol: u16, wheel_radius_m, axle_length_m, max_wheel_speed_rad_s: f32` | introduction |
+//! | `auth` | `mac: hex(32 bytes)` | challenge answer |
+//! | `telemetry` | `ack_seq: u32, t_ms: u32, wheel_speed_rad_s: [f32; 2], battery_v: f32, link_quality: u8 (%), state, rx_errors: u32` | state report |
+//! | `pong` | `nonce: u32` | ping answer |
+//! | `calibration_report` | `wheel, pulse_us: u16, duration_ms: u32, aborted: bool` | end of a spin |
+//! | `calibration_stored` | `ok: bool, left, right: {trim_us, gain}` | calibration in effect |
+//! | `error` | `code, detail: str(64)` | the robot could not process a line |
+//!
+//! Wheel arrays are `[left, right]`, positive values drive the robot forward.
+//!
+//! # Timing rules
+//!
+//! - The station sends `drive` at `tick_hz` (20 Hz by default) to every running robot.
+//! - **Robot watchdog**: the robot stops its wheels when no valid `drive` arrived for
+//!   [`ROBOT_WATCHDOG_MS`] (250 ms), and from boot / reconnect until the first one.
+//! - **Station timeout**: the station drops a robot that sent nothing for
+//!   [`STATION_SILENCE_MS`] (1 s); the robot likewise treats a silent station as lost after 1 s
+//!   and reconnects with exponential backoff (capped).
+//! - A handshake must complete within [`HANDSHAKE_TIMEOUT_MS`].
+//! - A calibration spin lasts at most [`MAX_CALIBRATION_MS`]; the station suspends `drive` for
+//!   that robot meanwhile (a `drive` or `stop` aborts the spin).
+//!
+//! # Use
+//!
+//! ```
+//! use swarmlab_protocol::{codec, Drive, LineFramer, StationToRobot};
+//!
+//! let msg = StationToRobot::Drive(Drive { seq: 1, v_m_s: 0.1, omega_rad_s: 0.0, wheel_rad_s: [3.5, 3.5] });
+//! let line = codec::encode_line(&msg).unwrap();
+//! let mut framer: LineFramer = LineFramer::new();
+//! let (_, event) = framer.push(&line);
+//! let text = event.unwrap().unwrap();
+//! let back: StationToRobot = codec::decode(text.as_bytes()).unwrap();
+//! assert_eq!(back, msg);
+//! ```
+#![cfg_attr(not(feature = "std"), no_std)]
+
+pub mod auth;
+pub mod codec;
+mod common;
+mod robot_to_station;
+mod station_to_robot;
+mod tagged;
+
+pub use auth::{MAC_BYTES, NONCE_BYTES};
+pub use codec::{decode, encode, encode_line, CodecError, FrameError, LineFramer, MAX_LINE};
+pub use common::{
+    bounded, Detail, ErrorCode, FirmwareString, MacHex, NonceHex, RejectReason, RobotState, Wheel,
+    WheelTrim, DETAIL_LEN, FIRMWARE_LEN, MAC_HEX_LEN, NONCE_HEX_LEN,
+};
+pub use robot_to_station::{
+    Auth, CalibrationReport, CalibrationStored, ErrorReport, Hello, Pong, RobotToStation, Telemetry,
+};
+pub use station_to_robot::{
+    Calibrate, Challenge, Drive, Ping, Reject, StationToRobot, StoreCalibration, Welcome,
+};
+
+/// Protocol version carried in `hello` and `welcome`.
+pub const PROTOCOL_VERSION: u16 = 1;
+/// Default station tick rate, Hz.
+pub const DEFAULT_TICK_HZ: u16 = 20;
+/// Robot command watchdog: wheels stop when no valid `drive` arrived for this long, ms.
+pub const ROBOT_WATCHDOG_MS: u32 = 250;
+/// The station drops a robot silent for this long (and the robot a silent station), ms.
+pub const STATION_SILENCE_MS: u32 = 1000;
+/// Time allowed from TCP connect to `welcome`, ms.
+pub const HANDSHAKE_TIMEOUT_MS: u32 = 2000;
+/// Longest calibration spin a robot accepts, ms.
+pub const MAX_CALIBRATION_MS: u32 = 10_000;
+/// Servo pulse range accepted in `calibrate`, microseconds.
+pub const PULSE_RANGE_US: core::ops::RangeInclusive<u16> = 1000..=2000;
