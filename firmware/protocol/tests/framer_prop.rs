@@ -18,12 +18,10 @@ proptest! {
     #[test]
     fn arbitrary_chunks_never_panic(chunks in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..600), 0..12)) {
         let mut framer: LineFramer = LineFramer::new();
-        for e in collect(&mut framer, &chunks) {
-            if let Ok(line) = e {
-                prop_assert!(line.len() <= MAX_LINE);
-                prop_assert!(!line.contains('\n'));
-                let _ = decode::<StationToRobot>(line.as_bytes());
-            }
+        for line in collect(&mut framer, &chunks).into_iter().flatten() {
+            prop_assert!(line.len() <= MAX_LINE);
+            prop_assert!(!line.contains('\n'));
+            let _ = decode::<StationToRobot>(line.as_bytes());
         }
         prop_assert!(framer.pending() <= MAX_LINE);
     }
