@@ -1,0 +1,426 @@
+//! `Robot::poll` driven through mocks: handshake, drive, watchdog, saturation, auth,
+//! calibration, bad input, loss and reconnect.
+
+use swarmlab_robot_core::link::LinkState;
+use swarmlab_robot_core::mock::{MockBattery, MockLed, MockPwm, MockStore, MockStream};
+use swarmlab_robot_core::protocol::*;
+use swarmlab_robot_core::{Hardware, Robot, RobotConfig, Secret};
+
+type TestRobot = Robot<MockStream, MockPwm, MockPwm, MockBattery, MockLed, MockStore>;
+
+fn robot(secret: Option<&[u8]>) -> TestRobot {
+    let mut cfg = RobotConfig::new(3);
+    cfg.secret = secret.and_then(Secret::new);
+    Robot::new(
+        cfg,
+        Hardware {
+            stream: MockStream::new(),
+            left: MockPwm::new(20_000),
+            right: MockPwm::new(20_000),
+            battery: MockBattery::new(4.9),
+            led: MockLed::default(),
+            store: MockStore::default(),
+        },
+    )
+}
+
+fn push(r: &mut TestRobot, m: StationToRobot) {
+    r.hardware_mut().stream.push_msg(&m);
+}
+
+fn out(r: &mut TestRobot) -> Vec<RobotToStation> {
+    r.hardware_mut().stream.take_msgs()
+}
+
+fn drive(seq: u32, wheels: [f32; 2]) -> StationToRobot {
+    StationToRobot::Drive(Drive {
+        seq,
+        v_m_s: 0.0,
+        omega_rad_s: 0.0,
+        wheel_rad_s: wheels,
+    })
+}
+
+fn duties(r: &TestRobot) -> [u16; 2] {
+    [r.hardware().left.duty, r.hardware().right.duty]
+}
+
+/// Connects and completes the handshake at t = 0.
+fn running() -> TestRobot {
+    let mut r = robot(None);
+    r.poll(0);
+    push(
+        &mut r,
+        StationToRobot::Welcome(Welcome {
+            protocol: PROTOCOL_VERSION,
+            tick_hz: 20,
+        }),
+    );
+    r.poll(1);
+    assert_eq!(r.link_state(), LinkState::Running);
+    out(&mut r);
+    r
+}
+
+fn telemetry(msgs: &[RobotToStation]) -> Vec<Telemetry> {
+    msgs.iter()
+        .filter_map(|m| match m {
+            RobotToStation::Telemetry(t) => Some(*t),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn boot_stopped_hello_then_welcome() {
+    let mut r = robot(None);
+    // PWM at stop before anything happens
+    assert_eq!(duties(&r), [1500, 1500]);
+    let o = r.poll(0);
+    assert_eq!(o.wheel_rad_s, [0.0, 0.0]);
+    assert_eq!(o.pulse_us, [1500, 1500]);
+    assert_eq!(r.link_state(), LinkState::HelloSent);
+    let msgs = out(&mut r);
+    match &msgs[..] {
+        [RobotToStation::Hello(h)] => {
+            assert_eq!(h.robot_id, 3);
+            assert_eq!(h.protocol, PROTOCOL_VERSION);
+            assert_eq!(h.max_wheel_speed_rad_s, 14.0);
+            assert!(h.firmware.starts_with("swarmlab-robot-core"));
+        }
+        other => panic!("{other:?}"),
+    }
+    // drive before welcome is refused and does not move the wheels
+    push(&mut r, drive(1, [5.0, 5.0]));
+    assert_eq!(r.poll(10).wheel_rad_s, [0.0, 0.0]);
+    assert!(
+        matches!(&out(&mut r)[..], [RobotToStation::Error(e)] if e.code == ErrorCode::Unexpected)
+    );
+    push(
+        &mut r,
+        StationToRobot::Welcome(Welcome {
+            protocol: PROTOCOL_VERSION,
+            tick_hz: 20,
+        }),
+    );
+    r.poll(20);
+    assert_eq!(r.link_state(), LinkState::Running);
+    let t = telemetry(&out(&mut r));
+    assert_eq!(t.len(), 1);
+    assert_eq!(t[0].state, RobotState::Idle);
+    assert_eq!(t[0].ack_seq, 0);
+    assert_eq!(
+        duties(&r),
+        [1500, 1500],
+        "still stopped until the first drive"
+    );
+}
+
+#[test]
+fn drive_sets_pwm_and_acknowledges() {
+    let mut r = running();
+    push(&mut r, drive(1, [7.0, 7.0]));
+    let o = r.poll(50);
+    // left normal, right servo mirrored
+    assert_eq!(o.pulse_us, [1750, 1250]);
+    assert_eq!(duties(&r), [1750, 1250]);
+    assert!((o.wheel_rad_s[0] - 7.0).abs() < 0.03 && (o.wheel_rad_s[1] - 7.0).abs() < 0.03);
+    let t = telemetry(&out(&mut r));
+    assert_eq!(t.len(), 1);
+    assert_eq!(t[0].ack_seq, 1);
+    assert_eq!(t[0].state, RobotState::Running);
+    assert_eq!(t[0].wheel_speed_rad_s, o.wheel_rad_s);
+    assert!((t[0].battery_v - 4.9).abs() < 1e-6);
+    assert!(r.hardware().led.on, "solid LED while driving");
+
+    // stale and repeated sequence numbers are ignored
+    push(&mut r, drive(1, [-7.0, -7.0]));
+    push(&mut r, drive(0, [-7.0, -7.0]));
+    assert_eq!(r.poll(60).pulse_us, [1750, 1250]);
+    assert_eq!(r.stats().stale_drives, 2);
+
+    // saturation keeps the curvature: [28, 14] -> [14, 7]
+    push(&mut r, drive(2, [28.0, 14.0]));
+    let o = r.poll(70);
+    assert_eq!(o.pulse_us, [2000, 1250]);
+    assert!((o.wheel_rad_s[0] - 14.0).abs() < 0.03 && (o.wheel_rad_s[1] - 7.0).abs() < 0.03);
+}
+
+#[test]
+fn watchdog_stops_wheels_after_250ms_silence() {
+    let mut r = running();
+    push(&mut r, drive(1, [3.5, -3.5]));
+    r.poll(100);
+    assert_eq!(r.pulses_us(), [1625, 1625]);
+    assert_ne!(r.poll(349).wheel_rad_s, [0.0, 0.0]);
+    let o = r.poll(350);
+    assert_eq!(o.wheel_rad_s, [0.0, 0.0]);
+    assert_eq!(o.pulse_us, [1500, 1500]);
+    assert_eq!(duties(&r), [1500, 1500]);
+    assert_eq!(r.watchdog().trips(), 1);
+    out(&mut r);
+    // periodic telemetry reports the watchdog stop
+    r.poll(600);
+    let t = telemetry(&out(&mut r));
+    assert_eq!(t.last().map(|t| t.state), Some(RobotState::WatchdogStop));
+    // the next drive resumes
+    push(&mut r, drive(2, [3.5, -3.5]));
+    assert_eq!(r.poll(700).pulse_us, [1625, 1625]);
+}
+
+#[test]
+fn stop_command_stops_until_next_drive() {
+    let mut r = running();
+    push(&mut r, drive(1, [5.0, 5.0]));
+    r.poll(10);
+    push(&mut r, StationToRobot::Stop);
+    assert_eq!(r.poll(20).wheel_rad_s, [0.0, 0.0]);
+    assert_eq!(
+        telemetry(&out(&mut r)).last().map(|t| t.state),
+        Some(RobotState::Stopped)
+    );
+    push(&mut r, drive(2, [5.0, 5.0]));
+    assert_ne!(r.poll(30).wheel_rad_s, [0.0, 0.0]);
+}
+
+#[test]
+fn challenge_is_answered_with_hmac() {
+    let secret = b"fleet secret";
+    let mut r = robot(Some(secret));
+    r.poll(0);
+    out(&mut r);
+    let nonce = [0x42; NONCE_BYTES];
+    push(&mut r, StationToRobot::Challenge(auth::challenge(&nonce)));
+    r.poll(5);
+    assert_eq!(r.link_state(), LinkState::Authenticating);
+    match &out(&mut r)[..] {
+        [RobotToStation::Auth(a)] => {
+            assert!(auth::verify_auth(secret, &nonce, 3, a));
+            assert!(!auth::verify_auth(secret, &nonce, 4, a));
+        }
+        other => panic!("{other:?}"),
+    }
+    push(
+        &mut r,
+        StationToRobot::Welcome(Welcome {
+            protocol: PROTOCOL_VERSION,
+            tick_hz: 20,
+        }),
+    );
+    r.poll(10);
+    assert_eq!(r.link_state(), LinkState::Running);
+}
+
+#[test]
+fn challenge_without_secret_reports_error() {
+    let mut r = robot(None);
+    r.poll(0);
+    out(&mut r);
+    push(
+        &mut r,
+        StationToRobot::Challenge(auth::challenge(&[1; NONCE_BYTES])),
+    );
+    r.poll(5);
+    assert!(
+        matches!(&out(&mut r)[..], [RobotToStation::Error(e)] if e.code == ErrorCode::AuthUnavailable)
+    );
+    // the station rejects: the robot backs off the maximum delay
+    push(
+        &mut r,
+        StationToRobot::Reject(Reject {
+            reason: RejectReason::AuthFailed,
+            detail: bounded(""),
+        }),
+    );
+    r.poll(6);
+    assert_eq!(r.link_state(), LinkState::Lost);
+    assert_eq!(r.link().retry_at_ms(), 6 + 8000);
+}
+
+#[test]
+fn bad_input_is_reported_and_survived() {
+    let mut r = running();
+    r.hardware_mut().stream.max_read = 7; // lines arrive in small pieces
+    r.hardware_mut()
+        .stream
+        .push_bytes(b"{not json}\n\xff\xfe\n");
+    let mut long = vec![b'x'; MAX_LINE + 10];
+    long.push(b'\n');
+    r.hardware_mut().stream.push_bytes(&long);
+    r.hardware_mut()
+        .stream
+        .push_bytes(b"{\"type\":\"ping\",\"nonce\":77}\n");
+    for t in 0..400 {
+        r.poll(10 + t);
+    }
+    let msgs = out(&mut r);
+    let codes: Vec<ErrorCode> = msgs
+        .iter()
+        .filter_map(|m| match m {
+            RobotToStation::Error(e) => Some(e.code),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        codes,
+        vec![
+            ErrorCode::Malformed,
+            ErrorCode::InvalidUtf8,
+            ErrorCode::LineTooLong
+        ]
+    );
+    assert!(msgs.contains(&RobotToStation::Pong(Pong { nonce: 77 })));
+    assert_eq!(r.link_state(), LinkState::Running);
+    assert_eq!(r.stats().rx_errors, 3);
+    assert_eq!(r.poll(500).wheel_rad_s, [0.0, 0.0]);
+}
+
+#[test]
+fn calibration_spin_report_and_store() {
+    let mut r = running();
+    push(
+        &mut r,
+        StationToRobot::Calibrate(Calibrate {
+            wheel: Wheel::Left,
+            pulse_us: 1600,
+            duration_ms: 2000,
+        }),
+    );
+    r.poll(100);
+    assert_eq!(r.pulses_us(), [1600, 1500]);
+    // no watchdog stop during the spin; the station keeps the link alive with pings
+    push(&mut r, StationToRobot::Ping(Ping { nonce: 1 }));
+    r.poll(800);
+    push(&mut r, StationToRobot::Ping(Ping { nonce: 2 }));
+    assert_eq!(r.poll(1500).pulse_us, [1600, 1500]);
+    assert!(telemetry(&out(&mut r))
+        .iter()
+        .all(|t| t.state == RobotState::Calibrating));
+    r.poll(2100);
+    assert_eq!(r.pulses_us(), [1500, 1500]);
+    let msgs = out(&mut r);
+    assert!(
+        msgs.contains(&RobotToStation::CalibrationReport(CalibrationReport {
+            wheel: Wheel::Left,
+            pulse_us: 1600,
+            duration_ms: 2000,
+            aborted: false
+        }))
+    );
+
+    // out-of-range request refused
+    push(
+        &mut r,
+        StationToRobot::Calibrate(Calibrate {
+            wheel: Wheel::Left,
+            pulse_us: 2500,
+            duration_ms: 2000,
+        }),
+    );
+    r.poll(2200);
+    assert_eq!(r.pulses_us(), [1500, 1500]);
+    assert!(out(&mut r)
+        .iter()
+        .any(|m| matches!(m, RobotToStation::Error(e) if e.code == ErrorCode::InvalidValue)));
+
+    let trim = StoreCalibration {
+        left: WheelTrim {
+            trim_us: 12.0,
+            gain: 1.1,
+        },
+        right: WheelTrim {
+            trim_us: -8.0,
+            gain: 0.9,
+        },
+    };
+    push(&mut r, StationToRobot::StoreCalibration(trim));
+    r.poll(2300);
+    let stored = out(&mut r);
+    assert!(
+        stored.contains(&RobotToStation::CalibrationStored(CalibrationStored {
+            ok: true,
+            left: trim.left,
+            right: trim.right
+        }))
+    );
+    assert_eq!(r.hardware().store.writes, 1);
+    assert_eq!(r.pulses_us(), [1512, 1492], "stop pulses now trimmed");
+
+    // invalid trim is refused and nothing changes
+    push(
+        &mut r,
+        StationToRobot::StoreCalibration(StoreCalibration {
+            left: WheelTrim {
+                trim_us: 900.0,
+                gain: 1.0,
+            },
+            right: trim.right,
+        }),
+    );
+    r.poll(2400);
+    assert!(out(&mut r)
+        .iter()
+        .any(|m| matches!(m, RobotToStation::CalibrationStored(s) if !s.ok)));
+    assert_eq!(r.hardware().store.writes, 1);
+}
+
+#[test]
+fn silence_loses_link_and_reconnects_with_backoff() {
+    let mut r = running();
+    push(&mut r, drive(1, [5.0, 5.0]));
+    r.poll(10);
+    out(&mut r);
+    r.poll(1009);
+    assert_eq!(r.link_state(), LinkState::Running);
+    let o = r.poll(1010);
+    assert_eq!(r.link_state(), LinkState::Lost);
+    assert_eq!(o.wheel_rad_s, [0.0, 0.0]);
+    assert_eq!(r.link().retry_at_ms(), 1010 + 250);
+    r.poll(1259);
+    assert_eq!(r.hardware().stream.connect_calls, 1);
+    r.poll(1260);
+    assert_eq!(r.hardware().stream.connect_calls, 2);
+    assert_eq!(r.link_state(), LinkState::HelloSent);
+    assert!(matches!(out(&mut r).last(), Some(RobotToStation::Hello(_))));
+    // a new connection starts sequence numbers afresh and is stopped until the first drive
+    push(
+        &mut r,
+        StationToRobot::Welcome(Welcome {
+            protocol: PROTOCOL_VERSION,
+            tick_hz: 20,
+        }),
+    );
+    assert_eq!(r.poll(1270).wheel_rad_s, [0.0, 0.0]);
+    push(&mut r, drive(1, [5.0, 5.0]));
+    assert_ne!(r.poll(1280).wheel_rad_s, [0.0, 0.0]);
+}
+
+#[test]
+fn peer_close_and_wrong_protocol() {
+    let mut r = running();
+    r.hardware_mut().stream.peer_close();
+    r.poll(100);
+    assert_eq!(r.link_state(), LinkState::Lost);
+    r.poll(350);
+    assert_eq!(r.link_state(), LinkState::HelloSent);
+    push(
+        &mut r,
+        StationToRobot::Welcome(Welcome {
+            protocol: PROTOCOL_VERSION + 1,
+            tick_hz: 20,
+        }),
+    );
+    r.poll(360);
+    assert_eq!(r.link_state(), LinkState::Lost);
+    assert_eq!(r.link().retry_at_ms(), 360 + 8000);
+}
+
+#[test]
+fn pwm_errors_are_counted_not_fatal() {
+    let mut r = running();
+    r.hardware_mut().left.fail = true;
+    push(&mut r, drive(1, [5.0, 5.0]));
+    r.poll(10);
+    assert!(r.stats().pwm_errors >= 1);
+    assert_eq!(r.link_state(), LinkState::Running);
+}
