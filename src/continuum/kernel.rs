@@ -9,57 +9,50 @@ use super::grid::{wrap, Grid, PERIOD};
 /// Agents above this count split the pairwise sum across threads.
 const PAIRWISE_PARALLEL_MIN: usize = 512;
 
-/// The kernel's radial profile: f(x) = strength * g(|x|) x / |x|, f(0) = 0.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+/// Which radial profile the kernel has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
 pub enum KernelKind {
     /// The paper's soft-core repulsion, g(r) = exp(-r / L).
-    Repulsive {
-        #[serde(default = "default_length")]
-        length: f64,
-    },
+    #[default]
+    Repulsive,
     /// Morse: F(r) = Cr exp(-r/lr) - Ca exp(-r/la), so g(r) = Cr/lr exp(-r/lr) - Ca/la exp(-r/la)
     /// (short-range repulsion, long-range attraction when Cr > Ca and lr < la).
-    Morse {
-        repulsion: f64,
-        repulsion_length: f64,
-        attraction: f64,
-        attraction_length: f64,
-    },
+    Morse,
 }
 
-fn default_length() -> f64 {
-    1.0
-}
-
-/// A periodised interaction kernel on Omega.
+/// A periodised interaction kernel on Omega: f(x) = strength g(|x|) x / |x|, f(0) = 0.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct KernelParams {
-    #[serde(flatten)]
     pub kind: KernelKind,
+    /// L of the repulsive kernel.
+    pub length: f64,
     /// Multiplies f.
-    #[serde(default = "default_strength")]
     pub strength: f64,
     /// Periodic images per axis on each side: 2 sums offsets -2..=2 in every axis.
-    #[serde(default = "default_images")]
     pub images: usize,
-}
-
-fn default_strength() -> f64 {
-    1.0
-}
-
-fn default_images() -> usize {
-    2
+    /// Morse Cr.
+    pub repulsion: f64,
+    /// Morse lr.
+    pub repulsion_length: f64,
+    /// Morse Ca.
+    pub attraction: f64,
+    /// Morse la.
+    pub attraction_length: f64,
 }
 
 impl Default for KernelParams {
     fn default() -> Self {
         Self {
-            kind: KernelKind::Repulsive { length: 1.0 },
+            kind: KernelKind::Repulsive,
+            length: 1.0,
             strength: 1.0,
             images: 2,
+            repulsion: 1.0,
+            repulsion_length: 0.5,
+            attraction: 0.5,
+            attraction_length: 2.0,
         }
     }
 }
@@ -93,16 +86,12 @@ impl Kernel {
 
     #[inline]
     fn radial(&self, r: f64) -> f64 {
-        let g = match self.params.kind {
-            KernelKind::Repulsive { length } => (-r / length).exp(),
-            KernelKind::Morse {
-                repulsion,
-                repulsion_length,
-                attraction,
-                attraction_length,
-            } => {
-                repulsion / repulsion_length * (-r / repulsion_length).exp()
-                    - attraction / attraction_length * (-r / attraction_length).exp()
+        let p = &self.params;
+        let g = match p.kind {
+            KernelKind::Repulsive => (-r / p.length).exp(),
+            KernelKind::Morse => {
+                p.repulsion / p.repulsion_length * (-r / p.repulsion_length).exp()
+                    - p.attraction / p.attraction_length * (-r / p.attraction_length).exp()
             }
         };
         self.params.strength * g
@@ -224,12 +213,9 @@ mod tests {
     #[test]
     fn morse_attracts_at_long_range() {
         let p = KernelParams {
-            kind: KernelKind::Morse {
-                repulsion: 1.0,
-                repulsion_length: 0.2,
-                attraction: 0.5,
-                attraction_length: 1.0,
-            },
+            kind: KernelKind::Morse,
+            repulsion_length: 0.2,
+            attraction_length: 1.0,
             ..KernelParams::default()
         };
         let k = Kernel::new(p, 1);

@@ -3,6 +3,7 @@
 //! Nothing here knows about actors, clocks or I/O: every function takes time and state as
 //! inputs, so the controller can be stepped in a test exactly as the station steps it.
 
+pub mod closed_loop;
 pub mod density;
 pub mod desired;
 pub mod fft;
@@ -12,6 +13,7 @@ pub mod law;
 pub mod metrics;
 pub mod swarm;
 
+pub use closed_loop::{ClosedLoop, LoopSetup, TickReport};
 pub use desired::{Desired, DesiredSpec, Mode, Segment};
 pub use grid::Grid;
 pub use kernel::{Kernel, KernelKind, KernelParams};

@@ -1,0 +1,139 @@
+//! `swarmlab bench`: time closed-loop control ticks for a swarm size, with a per-stage breakdown.
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+
+use crate::config::{validate_grid, ConfigError};
+use crate::continuum::{ClosedLoop, ControlParams, DesiredSpec, InteractionMethod, KernelParams, LoopSetup, Mode};
+use crate::trial::headless::Percentiles;
+
+/// What to time.
+#[derive(Debug, Clone)]
+pub struct BenchArgs {
+    pub dim: usize,
+    pub mesh: usize,
+    pub agents: usize,
+    pub ticks: usize,
+    pub interaction: InteractionMethod,
+    pub threads: usize,
+    pub bandwidth: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct StagePercentiles {
+    pub desired: Percentiles,
+    pub density: Percentiles,
+    pub field: Percentiles,
+    pub sample: Percentiles,
+    pub interaction: Percentiles,
+}
+
+/// The JSON report.
+#[derive(Debug, Serialize)]
+pub struct BenchReport {
+    pub dim: usize,
+    pub mesh: usize,
+    pub agents: usize,
+    pub threads: usize,
+    pub ticks: usize,
+    pub interaction: String,
+    /// Whole tick: desired density, estimate, field, sampling, interaction, Euler step.
+    pub tick_us: Percentiles,
+    /// The controller alone (desired + estimate + field + sampling), without the interaction sum.
+    pub control_us: Percentiles,
+    pub stages_us: StagePercentiles,
+    /// Real FFTs of M^d fields per control tick (tracking law).
+    pub transforms_per_tick: usize,
+    pub target_cpu: &'static str,
+}
+
+/// Validates the arguments.
+pub fn validate(a: &BenchArgs) -> Result<(), ConfigError> {
+    validate_grid("bench", a.dim, a.mesh).map_err(|e| match e {
+        ConfigError::Invalid { key, reason } => ConfigError::Invalid { key: key.replace("bench.", "--"), reason },
+        o => o,
+    })?;
+    if a.agents == 0 || a.agents > 10_000_000 {
+        return Err(ConfigError::invalid("--agents", format!("must be in 1..=10000000, got {}", a.agents)));
+    }
+    if a.ticks == 0 || a.ticks > 1_000_000 {
+        return Err(ConfigError::invalid("--ticks", format!("must be in 1..=1000000, got {}", a.ticks)));
+    }
+    if a.threads == 0 || a.threads > 256 {
+        return Err(ConfigError::invalid("--threads", format!("must be in 1..=256, got {}", a.threads)));
+    }
+    Ok(())
+}
+
+/// Runs the benchmark on a pool of `threads` threads.
+pub fn run(a: &BenchArgs) -> Result<BenchReport, ConfigError> {
+    validate(a)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads)
+        .build()
+        .map_err(|e| ConfigError::invalid("--threads", e.to_string()))?;
+    Ok(pool.install(|| run_in_pool(a)))
+}
+
+fn run_in_pool(a: &BenchArgs) -> BenchReport {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(42);
+    let pi = std::f64::consts::PI;
+    let positions: Vec<f64> = (0..a.agents * a.dim).map(|_| rng.gen_range(-pi..pi)).collect();
+    let setup = LoopSetup {
+        dim: a.dim,
+        mesh: a.mesh,
+        bandwidth: a.bandwidth,
+        kernel: KernelParams::default(),
+        control: ControlParams::default(),
+        dt: 0.01,
+        interaction: a.interaction,
+        desired: DesiredSpec {
+            modes: vec![Mode { mean: vec![0.0; a.dim], kappa: vec![1.5; a.dim], weight: 1.0, trajectory: vec![] }],
+        },
+        positions,
+    };
+    let Ok(mut lp) = ClosedLoop::new(setup) else {
+        unreachable!("the fixed desired density is valid")
+    };
+    for _ in 0..a.ticks.min(20) {
+        lp.step();
+    }
+    let mut tick = Vec::with_capacity(a.ticks);
+    let mut control = Vec::with_capacity(a.ticks);
+    let mut st: [Vec<f64>; 5] = Default::default();
+    for _ in 0..a.ticks {
+        let t0 = Instant::now();
+        let r = lp.step();
+        tick.push(t0.elapsed().as_secs_f64() * 1e6);
+        let s = r.stages;
+        control.push(s.desired_us + s.density_us + s.field_us + s.sample_us);
+        for (v, x) in st.iter_mut().zip([s.desired_us, s.density_us, s.field_us, s.sample_us, r.interaction_us]) {
+            v.push(x);
+        }
+    }
+    let [mut d, mut e, mut f, mut s, mut i] = st;
+    let mesh_pm = lp.interaction_method() == InteractionMethod::Mesh;
+    BenchReport {
+        dim: a.dim,
+        mesh: a.mesh,
+        agents: a.agents,
+        threads: a.threads,
+        ticks: a.ticks,
+        interaction: format!("{:?}", lp.interaction_method()).to_lowercase(),
+        tick_us: Percentiles::of(&mut tick),
+        control_us: Percentiles::of(&mut control),
+        stages_us: StagePercentiles {
+            desired: Percentiles::of(&mut d),
+            density: Percentiles::of(&mut e),
+            field: Percentiles::of(&mut f),
+            sample: Percentiles::of(&mut s),
+            interaction: Percentiles::of(&mut i),
+        },
+        // estimate: 1 forward + 1 inverse; field: d inverse (V), 1 forward (q), d inverse (w);
+        // particle-mesh interaction: 1 forward + d inverse on its own grid.
+        transforms_per_tick: 3 + 2 * a.dim + if mesh_pm { 1 + a.dim } else { 0 },
+        target_cpu: if cfg!(target_feature = "avx2") { "avx2" } else { "baseline" },
+    }
+}

@@ -1,0 +1,95 @@
+//! The command line: subcommands, their arguments, and exit codes (2 for bad input).
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+#[derive(Debug, Parser)]
+#[command(name = "swarmlab", version, about = "Mixed-reality swarm station with continuification control")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Trials: run a scenario headless.
+    Trial {
+        #[command(subcommand)]
+        action: TrialAction,
+    },
+    /// Evaluate the controller once on a JSON snapshot and print JSON.
+    Control {
+        /// The snapshot file.
+        #[arg(long)]
+        snapshot: PathBuf,
+    },
+    /// Time control ticks for a swarm size.
+    Bench {
+        #[arg(long, default_value_t = 2)]
+        dim: usize,
+        #[arg(long, default_value_t = 200)]
+        mesh: usize,
+        #[arg(long, default_value_t = 100)]
+        agents: usize,
+        #[arg(long, default_value_t = 200)]
+        ticks: usize,
+        #[arg(long, value_enum, default_value_t = InteractionArg::Auto)]
+        interaction: InteractionArg,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        #[arg(long, default_value_t = 0.3)]
+        bandwidth: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Configuration files.
+    Config {
+        #[command(subcommand)]
+        action: ConfigAction,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TrialAction {
+    /// Run a scenario as fast as the machine allows and write its recording.
+    Run {
+        /// Scenario TOML, layered over config/default.toml.
+        scenario: PathBuf,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Override a key: --set control.kp=10 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Hide the progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ConfigAction {
+    /// Validate a configuration file and print every problem with its key.
+    Check { file: PathBuf },
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum InteractionArg {
+    Auto,
+    Pairwise,
+    Mesh,
+    None,
+}
+
+impl From<InteractionArg> for crate::continuum::InteractionMethod {
+    fn from(a: InteractionArg) -> Self {
+        match a {
+            InteractionArg::Auto => Self::Auto,
+            InteractionArg::Pairwise => Self::Pairwise,
+            InteractionArg::Mesh => Self::Mesh,
+            InteractionArg::None => Self::None,
+        }
+    }
+}

@@ -1,0 +1,331 @@
+//! The one validated configuration tree: embedded defaults, a scenario file and dotted
+//! `--set key=value` overrides are merged, deserialised strictly and checked for ranges.
+
+mod overrides;
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::continuum::grid::MESH_RANGE;
+use crate::continuum::{ControlParams, Desired, DesiredSpec, InteractionMethod, KernelParams};
+
+pub use overrides::apply_override;
+
+/// The defaults every configuration is layered on.
+pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+
+/// Largest grid, in nodes, the controller will plan.
+pub const MAX_NODES: usize = 1 << 24;
+
+/// A configuration problem, always naming the key at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read {path}: {reason}")]
+    Io { path: String, reason: String },
+    #[error("{path}: invalid TOML: {reason}")]
+    Syntax { path: String, reason: String },
+    #[error("{key}: {reason}")]
+    Invalid { key: String, reason: String },
+    #[error("--set {arg}: {reason}")]
+    Override { arg: String, reason: String },
+}
+
+impl ConfigError {
+    pub(crate) fn invalid(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self::Invalid {
+            key: key.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridConfig {
+    /// Dimension d of Omega, 1..=3.
+    pub dim: usize,
+    /// Nodes per axis M.
+    pub mesh: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DensityConfig {
+    /// Gaussian KDE bandwidth sigma.
+    pub bandwidth: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    pub dt: f64,
+    pub duration: f64,
+    pub interaction: InteractionMethod,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AgentInit {
+    /// A regular lattice filling Omega (uniform initial density), as in the paper.
+    Lattice,
+    /// Uniform random positions from the seed.
+    Random,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentsConfig {
+    pub count: usize,
+    pub init: AgentInit,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// Write agent positions every k-th tick.
+    pub positions_every: usize,
+    /// Draw PNG plots at the end of a trial.
+    pub plots: bool,
+}
+
+/// The whole configuration of a trial.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub name: String,
+    pub seed: u64,
+    pub grid: GridConfig,
+    pub density: DensityConfig,
+    pub kernel: KernelParams,
+    pub control: ControlParams,
+    pub sim: SimConfig,
+    pub agents: AgentsConfig,
+    pub output: OutputConfig,
+    pub desired: DesiredSpec,
+}
+
+fn positive(key: &str, x: f64) -> Result<(), ConfigError> {
+    if x.is_finite() && x > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be a finite number > 0, got {x}")))
+    }
+}
+
+fn in_range(key: &str, x: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if x.is_finite() && x > lo && x <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be in ({lo}, {hi}], got {x}")))
+    }
+}
+
+/// Checks the grid: d in 1..=3, M in 8..=1024 and M^d at most [`MAX_NODES`].
+pub fn validate_grid(key: &str, dim: usize, mesh: usize) -> Result<(), ConfigError> {
+    if !(1..=3).contains(&dim) {
+        return Err(ConfigError::invalid(format!("{key}.dim"), format!("must be 1, 2 or 3, got {dim}")));
+    }
+    let max_mesh = (MESH_RANGE.0..=MESH_RANGE.1)
+        .take_while(|m| m.pow(dim as u32) <= MAX_NODES)
+        .last()
+        .unwrap_or(MESH_RANGE.0);
+    if mesh < MESH_RANGE.0 || mesh > max_mesh {
+        return Err(ConfigError::invalid(
+            format!("{key}.mesh"),
+            format!("must be in {}..={max_mesh} for dim {dim}, got {mesh}", MESH_RANGE.0),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks the kernel parameters.
+pub fn validate_kernel(key: &str, k: &KernelParams) -> Result<(), ConfigError> {
+    positive(&format!("{key}.length"), k.length)?;
+    if !k.strength.is_finite() {
+        return Err(ConfigError::invalid(format!("{key}.strength"), "must be finite"));
+    }
+    if k.images > 8 {
+        return Err(ConfigError::invalid(format!("{key}.images"), format!("must be in 0..=8, got {}", k.images)));
+    }
+    for (name, v) in [
+        ("repulsion", k.repulsion),
+        ("attraction", k.attraction),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(ConfigError::invalid(format!("{key}.{name}"), format!("must be finite and >= 0, got {v}")));
+        }
+    }
+    positive(&format!("{key}.repulsion_length"), k.repulsion_length)?;
+    positive(&format!("{key}.attraction_length"), k.attraction_length)
+}
+
+/// Checks live control parameters (also used for live changes from the API).
+pub fn validate_control(key: &str, c: &ControlParams) -> Result<(), ConfigError> {
+    positive(&format!("{key}.kp"), c.kp)?;
+    in_range(&format!("{key}.rho_floor"), c.rho_floor, 0.0, 1.0)?;
+    if let Some(s) = c.speed_limit {
+        positive(&format!("{key}.speed_limit"), s)?;
+    }
+    Ok(())
+}
+
+/// Checks the KDE bandwidth.
+pub fn validate_bandwidth(key: &str, sigma: f64) -> Result<(), ConfigError> {
+    in_range(key, sigma, 0.0, std::f64::consts::PI)
+}
+
+impl Config {
+    /// The embedded defaults alone.
+    pub fn defaults() -> Result<Self, ConfigError> {
+        Self::from_layers(None, &[])
+    }
+
+    /// Loads a scenario file over the defaults and applies `--set` overrides.
+    pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        let layer = match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
+                    path: p.display().to_string(),
+                    reason: e.to_string(),
+                })?;
+                Some((p.display().to_string(), text))
+            }
+            None => None,
+        };
+        Self::from_layers(layer.as_ref().map(|(p, t)| (p.as_str(), t.as_str())), overrides)
+    }
+
+    /// Merges the defaults, an optional (name, TOML text) layer and overrides.
+    pub fn from_layers(layer: Option<(&str, &str)>, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut tree = parse("config/default.toml", DEFAULT_TOML)?;
+        if let Some((name, text)) = layer {
+            let top = parse(name, text)?;
+            merge(&mut tree, top);
+        }
+        for o in overrides {
+            apply_override(&mut tree, o)?;
+        }
+        Self::from_tree(tree)
+    }
+
+    /// Deserialises a merged tree strictly and validates it.
+    pub fn from_tree(tree: toml::Value) -> Result<Self, ConfigError> {
+        let cfg: Config = serde_path_to_error::deserialize(tree).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner().to_string();
+            let inner = inner.lines().next().unwrap_or_default().to_string();
+            ConfigError::invalid(if path == "." { "config".into() } else { path }, inner)
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Range checks that types alone cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        validate_grid("grid", self.grid.dim, self.grid.mesh)?;
+        validate_bandwidth("density.bandwidth", self.density.bandwidth)?;
+        validate_kernel("kernel", &self.kernel)?;
+        validate_control("control", &self.control)?;
+        in_range("sim.dt", self.sim.dt, 0.0, 1.0)?;
+        positive("sim.duration", self.sim.duration)?;
+        if self.sim.duration / self.sim.dt > 1e8 {
+            return Err(ConfigError::invalid("sim.duration", "more than 1e8 ticks"));
+        }
+        if self.agents.count == 0 || self.agents.count > 10_000_000 {
+            return Err(ConfigError::invalid(
+                "agents.count",
+                format!("must be in 1..=10000000, got {}", self.agents.count),
+            ));
+        }
+        if self.output.positions_every == 0 {
+            return Err(ConfigError::invalid("output.positions_every", "must be >= 1"));
+        }
+        Desired::new(&self.desired, self.grid.dim, self.agents.count as f64)
+            .map_err(|e| ConfigError::invalid(e.field, e.message))?;
+        Ok(())
+    }
+
+    /// Number of ticks of the trial.
+    pub fn ticks(&self) -> usize {
+        (self.sim.duration / self.sim.dt).round() as usize
+    }
+
+    /// The resolved configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+fn parse(name: &str, text: &str) -> Result<toml::Value, ConfigError> {
+    text.parse::<toml::Table>()
+        .map(toml::Value::Table)
+        .map_err(|e| ConfigError::Syntax {
+            path: name.to_string(),
+            reason: e.message().to_string(),
+        })
+}
+
+/// Deep-merges `top` into `base`: tables merge key by key, everything else replaces.
+pub fn merge(base: &mut toml::Value, top: toml::Value) {
+    match (base, top) {
+        (toml::Value::Table(b), toml::Value::Table(t)) => {
+            for (k, v) in t {
+                match b.get_mut(&k) {
+                    Some(existing) if existing.is_table() && v.is_table() => merge(existing, v),
+                    _ => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, t) => *b = t,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(layer: &str, sets: &[&str]) -> String {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Config::from_layers(Some(("test.toml", layer)), &sets).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        let c = Config::defaults().unwrap();
+        assert_eq!(c.grid.dim, 2);
+        assert_eq!(c.ticks(), 1000);
+    }
+
+    #[test]
+    fn every_scenario_file_loads() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios");
+        let mut n = 0;
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            Config::load(Some(&p), &[]).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            n += 1;
+        }
+        assert!(n >= 4);
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        assert!(err("[control]\nkpp = 1", &[]).starts_with("control.kpp: unknown field `kpp`"));
+        assert!(err("", &["control.kp=-1"]).starts_with("control.kp: must be a finite number > 0"));
+        assert!(err("", &["control.kp=nan"]).starts_with("control.kp:"));
+        assert!(err("", &["density.bandwidth=0"]).starts_with("density.bandwidth:"));
+        assert!(err("", &["grid.mesh=4"]).starts_with("grid.mesh: must be in 8..=1024"));
+        assert!(err("", &["grid.dim=4"]).starts_with("grid.dim:"));
+        assert!(err("", &["grid.dim=3", "grid.mesh=300"]).contains("8..=256"));
+        assert!(err("", &["agents.count=0"]).starts_with("agents.count:"));
+        assert!(err("", &["sim.dt=0"]).starts_with("sim.dt:"));
+        assert!(err("", &["sim.dt=inf"]).starts_with("sim.dt:"));
+        assert!(err("", &["grid.dim=3"]).starts_with("desired.modes[0].mean"));
+        assert!(err("[control]\nlaw = \"pid\"", &[]).starts_with("control.law: unknown variant `pid`"));
+        assert!(err("[grid\n", &[]).starts_with("test.toml: invalid TOML"));
+        assert!(err("", &["nosuch.key=1"]).contains("unknown field `nosuch`"));
+    }
+}

@@ -1,0 +1,174 @@
+//! One closed-loop tick of a fully virtual swarm: desired density, estimate, control field,
+//! sampled inputs, interaction and a forward Euler step, with the tick's metrics.
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use super::desired::{Desired, DesiredError, DesiredSpec};
+use super::grid::Grid;
+use super::kernel::{Kernel, KernelParams};
+use super::law::{ControlParams, Controller, StageTimes};
+use super::metrics::{ErrorTracker, Metrics};
+use super::swarm::{euler_step, Interaction, InteractionMethod};
+
+/// Everything a closed loop needs, independent of where it came from.
+#[derive(Debug, Clone)]
+pub struct LoopSetup {
+    pub dim: usize,
+    pub mesh: usize,
+    pub bandwidth: f64,
+    pub kernel: KernelParams,
+    pub control: ControlParams,
+    pub dt: f64,
+    pub interaction: InteractionMethod,
+    pub desired: DesiredSpec,
+    /// Initial positions, flat with stride `dim`.
+    pub positions: Vec<f64>,
+}
+
+/// What one tick produced.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct TickReport {
+    pub tick: u64,
+    /// Time at which the tick's fields were computed (before the Euler step).
+    pub t: f64,
+    pub metrics: Metrics,
+    pub stages: StageTimes,
+    pub interaction_us: f64,
+}
+
+/// A steppable closed loop; it reads no clock for its dynamics (wall time is only measured).
+#[derive(Debug)]
+pub struct ClosedLoop {
+    grid: Grid,
+    dt: f64,
+    controller: Controller,
+    desired: Desired,
+    interaction: Interaction,
+    positions: Vec<f64>,
+    control: Vec<f64>,
+    drift: Vec<f64>,
+    tracker: ErrorTracker,
+    tick: u64,
+}
+
+impl ClosedLoop {
+    /// Plans the loop; the setup is assumed validated except for the desired density.
+    pub fn new(setup: LoopSetup) -> Result<Self, DesiredError> {
+        let grid = Grid::new(setup.dim, setup.mesh);
+        let n = setup.positions.len() / setup.dim;
+        let kernel = Kernel::new(setup.kernel, setup.dim);
+        let desired = Desired::new(&setup.desired, setup.dim, n as f64)?;
+        let controller = Controller::new(grid, &kernel, setup.bandwidth, setup.control, n as f64);
+        let interaction = Interaction::new(kernel, setup.interaction, n, grid);
+        Ok(Self {
+            grid,
+            dt: setup.dt,
+            controller,
+            desired,
+            interaction,
+            control: vec![0.0; setup.positions.len()],
+            drift: vec![0.0; setup.positions.len()],
+            positions: setup.positions,
+            tracker: ErrorTracker::default(),
+            tick: 0,
+        })
+    }
+
+    pub fn grid(&self) -> Grid {
+        self.grid
+    }
+
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    pub fn time(&self) -> f64 {
+        self.tick as f64 * self.dt
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    pub fn positions(&self) -> &[f64] {
+        &self.positions
+    }
+
+    /// Control inputs u_i of the last tick.
+    pub fn control(&self) -> &[f64] {
+        &self.control
+    }
+
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    pub fn interaction_method(&self) -> InteractionMethod {
+        self.interaction.method()
+    }
+
+    /// Replaces the live control parameters from the next tick on.
+    pub fn set_params(&mut self, params: ControlParams) {
+        self.controller.set_params(params);
+    }
+
+    /// Replaces the density bandwidth from the next tick on.
+    pub fn set_bandwidth(&mut self, sigma: f64) {
+        self.controller.set_bandwidth(sigma);
+    }
+
+    /// Replaces the desired density from the next tick on (trajectories restart at `now`).
+    pub fn set_desired(&mut self, spec: &DesiredSpec) -> Result<(), DesiredError> {
+        let n = self.positions.len() / self.grid.dim();
+        self.desired = Desired::new(spec, self.grid.dim(), n as f64)?;
+        Ok(())
+    }
+
+    /// Means of the desired modes at the current time.
+    pub fn desired_means(&self) -> Vec<([f64; 3], [f64; 3])> {
+        self.desired.means(self.time())
+    }
+
+    /// Runs one tick and advances time by dt.
+    pub fn step(&mut self) -> TickReport {
+        let t = self.time();
+        let mut stages = StageTimes::default();
+        let t0 = Instant::now();
+        {
+            let (rd, rdt) = self.controller.desired_buffers();
+            self.desired.evaluate(&self.grid, t, rd, rdt);
+        }
+        let t1 = Instant::now();
+        self.controller.estimate(&self.positions);
+        let t2 = Instant::now();
+        self.controller.compute();
+        let t3 = Instant::now();
+        self.controller.sample(&self.positions, &mut self.control);
+        let t4 = Instant::now();
+        self.interaction.compute(&self.positions, &mut self.drift);
+        let t5 = Instant::now();
+        let l2 = self.controller.l2_error_sq();
+        let metrics = Metrics {
+            l2_error_sq: l2,
+            ebar_pct: self.tracker.update(l2),
+            kl: self.controller.kl(),
+        };
+        euler_step(&mut self.positions, &self.drift, &self.control, self.dt);
+        let us = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e6;
+        stages.desired_us = us(t0, t1);
+        stages.density_us = us(t1, t2);
+        stages.field_us = us(t2, t3);
+        stages.sample_us = us(t3, t4);
+        let report = TickReport {
+            tick: self.tick,
+            t,
+            metrics,
+            stages,
+            interaction_us: us(t4, t5),
+        };
+        self.tick += 1;
+        report
+    }
+}
