@@ -187,7 +187,14 @@ impl DensityEstimator {
             .map(|flat| {
                 let idx = spectral.unflatten(flat);
                 let k2: f64 = (0..d).map(|a| spectral.wavenumber(a, idx[a]).powi(2)).sum();
-                (-0.5 * sigma * sigma * k2).exp() / s[flat] * scale
+                // Modes damped below 1e-20 are dropped outright: keeping them would fill
+                // every downstream spectrum with subnormal numbers, which are slow.
+                let g = (-0.5 * sigma * sigma * k2).exp();
+                if g < 1e-20 {
+                    0.0
+                } else {
+                    g / s[flat] * scale
+                }
             })
             .collect();
         Self {

@@ -331,13 +331,27 @@ impl Controller {
         for a in 0..d {
             // w_hat_a = -i k_a phi_hat
             let ka = &self.k[a];
-            let (m, half) = (self.grid.mesh(), self.spectral.half());
-            let inner = if a + 1 == d { 1 } else { (self.spectral.spectral_len() / m.pow(a as u32 + 1)).max(1) };
-            let n_axis = if a + 1 == d { half } else { m };
-            for (flat, (w, p)) in self.spec.iter_mut().zip(&self.spec2).enumerate() {
-                let i = (flat / inner) % n_axis;
-                let k = ka[i];
-                *w = Complex64::new(k * p.im, -k * p.re);
+            let half = self.spectral.half();
+            let w_of = |w: &mut Complex64, p: &Complex64, k: f64| *w = Complex64::new(k * p.im, -k * p.re);
+            if a + 1 == d {
+                for (wr, pr) in self.spec.chunks_exact_mut(half).zip(self.spec2.chunks_exact(half)) {
+                    for ((w, p), k) in wr.iter_mut().zip(pr).zip(ka) {
+                        w_of(w, p, *k);
+                    }
+                }
+            } else {
+                // blocks of `inner` contiguous coefficients share one wavenumber along axis a
+                let inner = self.spectral.spectral_len() / self.grid.mesh().pow(a as u32 + 1);
+                let n = ka.len();
+                for (b, (wb, pb)) in self
+                    .spec
+                    .chunks_exact_mut(inner)
+                    .zip(self.spec2.chunks_exact(inner))
+                    .enumerate()
+                {
+                    let k = ka[b % n];
+                    wb.iter_mut().zip(pb).for_each(|(w, p)| w_of(w, p, k));
+                }
             }
             self.spectral.inverse(&mut self.spec, &mut self.w[a]);
         }
@@ -385,15 +399,26 @@ pub fn divergence(grid: &Grid, field: &[Vec<f64>], out: &mut [f64]) {
     out.iter_mut().for_each(|v| *v = 0.0);
     for (a, f) in field.iter().enumerate() {
         let inner = grid.stride(a);
+        if inner == 1 {
+            // last axis: neighbours are adjacent within each row
+            for (row_out, row) in out.chunks_exact_mut(m).zip(f.chunks_exact(m)) {
+                row_out[0] += (row[1] - row[m - 1]) * inv2h;
+                for j in 1..m - 1 {
+                    row_out[j] += (row[j + 1] - row[j - 1]) * inv2h;
+                }
+                row_out[m - 1] += (row[0] - row[m - 2]) * inv2h;
+            }
+            continue;
+        }
         let outer = grid.len() / (m * inner);
         for o in 0..outer {
+            let base = o * m * inner;
             for i in 0..m {
-                let plus = (i + 1) % m;
-                let minus = (i + m - 1) % m;
-                let base = o * m * inner;
-                let (dst, p, q) = (base + i * inner, base + plus * inner, base + minus * inner);
-                for j in 0..inner {
-                    out[dst + j] += (f[p + j] - f[q + j]) * inv2h;
+                let plus = base + ((i + 1) % m) * inner;
+                let minus = base + ((i + m - 1) % m) * inner;
+                let dst = &mut out[base + i * inner..base + (i + 1) * inner];
+                for ((d, p), q) in dst.iter_mut().zip(&f[plus..plus + inner]).zip(&f[minus..minus + inner]) {
+                    *d += (p - q) * inv2h;
                 }
             }
         }
