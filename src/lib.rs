@@ -1,2 +1,3 @@
 //! swarmlab: a mixed-reality swarm robotics station steered by continuification control.
 pub mod continuum;
+pub mod robotics;
