@@ -276,14 +276,16 @@ mod tests {
 
     #[test]
     fn config_validation() {
-        let mut c = TrackingConfig::default();
-        c.b = 0.0;
+        let d = TrackingConfig::default();
+        let c = TrackingConfig { b: 0.0, ..d };
         assert!(c.validate().is_err());
-        let mut c = TrackingConfig::default();
+        let mut c = d;
         c.gains.k2 = f64::NAN;
         assert!(c.validate().is_err());
-        let mut c = TrackingConfig::default();
-        c.leash_distance = f64::INFINITY;
+        let c = TrackingConfig {
+            leash_distance: f64::INFINITY,
+            ..d
+        };
         assert!(c.validate().is_ok());
     }
 
