@@ -202,6 +202,7 @@ mod tests {
         let min_d = cfg.safety.min_center_distance;
         let inner = cfg.safety.arena.shrunk(cfg.safety.arena_margin);
         let tol = 5e-3;
+        let mut min_seen = f64::INFINITY;
         for step in 0..(seconds / DT) as usize {
             for r in refs.iter_mut() {
                 let v = 0.5 * (target - r.position);
@@ -225,12 +226,14 @@ mod tests {
                 let c = poses[i].position();
                 let h = inner.barriers(c);
                 assert!(h.iter().all(|&v| v >= -tol), "robot {i} out at {step}: {c}");
-                for j in i + 1..4 {
-                    let d = (c - poses[j].position()).norm();
+                for (j, other) in poses.iter().enumerate().skip(i + 1) {
+                    let d = (c - other.position()).norm();
+                    min_seen = min_seen.min(d);
                     assert!(d >= min_d - tol, "robots {i},{j} at {d} m, step {step}");
                 }
             }
         }
+        println!("closest axle centres over the run: {min_seen:.4} m (limit {min_d} m)");
         (ctl, poses)
     }
 
