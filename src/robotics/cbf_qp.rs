@@ -51,11 +51,10 @@ impl QpFailure {
     }
 }
 
-/// Cost of one tick's solves.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// Cost of one tick's solves. (Clarabel's own `solve_time` is not reported: it includes the
+/// one-off setup time. Time the call from the caller if needed.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct QpStats {
-    /// Solver time as reported by clarabel (s).
-    pub solve_time: f64,
     /// Interior-point iterations.
     pub iterations: u32,
 }
@@ -310,7 +309,6 @@ impl CbfQp {
             .map_err(|_| QpFailure::Other)?;
         solver.solve();
         let sol = &solver.solution;
-        stats.solve_time += sol.solve_time;
         stats.iterations += sol.iterations;
         match QpFailure::from_status(sol.status) {
             None => Ok(()),

@@ -75,8 +75,6 @@ pub struct TickReport<'a> {
     pub commands: &'a [RobotCommand],
     /// How the safety QP went.
     pub outcome: FilterOutcome,
-    /// Clarabel solve time of this tick (s).
-    pub qp_solve_time: f64,
     /// Interior-point iterations of this tick.
     pub qp_iterations: u32,
 }
@@ -168,7 +166,6 @@ impl RobotController {
         Ok(TickReport {
             commands: &self.commands,
             outcome: res.outcome,
-            qp_solve_time: res.solve_time,
             qp_iterations: res.iterations,
         })
     }

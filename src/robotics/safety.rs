@@ -165,8 +165,6 @@ pub struct SafetyResult<'a> {
     pub stops: &'a [Option<StopReason>],
     /// Overall outcome.
     pub outcome: FilterOutcome,
-    /// Solver time summed over this tick's solves, as reported by clarabel (s).
-    pub solve_time: f64,
     /// Interior-point iterations summed over this tick's solves.
     pub iterations: u32,
 }
@@ -274,7 +272,6 @@ impl SafetyFilter {
             u: self.qp.solution(),
             stops: &self.stops,
             outcome,
-            solve_time: stats.solve_time,
             iterations: stats.iterations,
         })
     }
@@ -498,20 +495,31 @@ mod tests {
 
     #[test]
     fn qp_solve_time_for_four_robots() {
+        // Wall time of the whole filter call (fill + solve) on a clustered, constrained state.
+        // Print only; run with `cargo test --release --lib qp_solve_time -- --nocapture`.
         let mut f = filter(4);
-        let p = start();
-        let nom = [Vector2::new(0.2, 0.2); 4];
-        let n = 200;
+        let p = [
+            Vector2::new(0.9, 0.9),
+            Vector2::new(1.18, 0.9),
+            Vector2::new(1.18, 1.18),
+            Vector2::new(0.9, 1.18),
+        ];
+        let nom: Vec<Vector2<f64>> = p.iter().map(|q| Vector2::new(1.04, 1.04) - q).collect();
+        let n = 500;
+        let mut iters = 0;
+        let mut worst = 0.0f64;
         let t0 = std::time::Instant::now();
-        let mut solver_time = 0.0;
         for _ in 0..n {
-            solver_time += f.filter(&p, &nom, &[true; 4]).unwrap().solve_time;
+            let t = std::time::Instant::now();
+            iters += f.filter(&p, &nom, &[true; 4]).unwrap().iterations;
+            worst = worst.max(t.elapsed().as_secs_f64());
         }
-        let wall = t0.elapsed().as_secs_f64() / n as f64;
+        let mean = t0.elapsed().as_secs_f64() / n as f64;
         println!(
-            "CBF QP, 4 robots: {:.1} us per tick wall (filter call), {:.1} us clarabel solve",
-            wall * 1e6,
-            solver_time / n as f64 * 1e6
+            "CBF QP, 4 robots (6 pair rows active): mean {:.1} us, max {:.1} us per tick, {:.1} iterations",
+            mean * 1e6,
+            worst * 1e6,
+            iters as f64 / n as f64
         );
     }
 
