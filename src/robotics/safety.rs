@@ -507,18 +507,17 @@ mod tests {
         let nom: Vec<Vector2<f64>> = p.iter().map(|q| Vector2::new(1.04, 1.04) - q).collect();
         let n = 500;
         let mut iters = 0;
-        let mut worst = 0.0f64;
-        let t0 = std::time::Instant::now();
+        let mut times = Vec::with_capacity(n);
         for _ in 0..n {
             let t = std::time::Instant::now();
             iters += f.filter(&p, &nom, &[true; 4]).unwrap().iterations;
-            worst = worst.max(t.elapsed().as_secs_f64());
+            times.push(t.elapsed().as_secs_f64() * 1e6);
         }
-        let mean = t0.elapsed().as_secs_f64() / n as f64;
+        times.sort_by(f64::total_cmp);
         println!(
-            "CBF QP, 4 robots (6 pair rows active): mean {:.1} us, max {:.1} us per tick, {:.1} iterations",
-            mean * 1e6,
-            worst * 1e6,
+            "CBF QP, 4 robots (6 pair rows active): median {:.1} us, p99 {:.1} us per tick, {:.1} iterations",
+            times[n / 2],
+            times[n * 99 / 100],
             iters as f64 / n as f64
         );
     }
