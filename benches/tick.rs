@@ -1,1 +1,51 @@
-fn main() {}
+//! Criterion benchmarks of the control tick and its transforms.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use swarmlab::continuum::fft::Spectral;
+use swarmlab::continuum::{
+    ClosedLoop, ControlParams, DesiredSpec, Grid, InteractionMethod, KernelParams, LoopSetup, Mode,
+};
+
+fn setup(dim: usize, mesh: usize, agents: usize, interaction: InteractionMethod) -> ClosedLoop {
+    let positions = swarmlab::continuum::swarm::lattice(agents, dim);
+    let setup = LoopSetup {
+        dim,
+        mesh,
+        bandwidth: 0.3,
+        kernel: KernelParams::default(),
+        control: ControlParams::default(),
+        dt: 0.01,
+        interaction,
+        desired: DesiredSpec {
+            modes: vec![Mode {
+                mean: vec![0.0; dim],
+                kappa: vec![1.5; dim],
+                weight: 1.0,
+                trajectory: vec![],
+            }],
+        },
+        positions,
+    };
+    ClosedLoop::new(setup).expect("valid setup")
+}
+
+fn bench(c: &mut Criterion) {
+    let g = Grid::new(2, 200);
+    let mut sp = Spectral::new(g);
+    let f: Vec<f64> = (0..g.len()).map(|i| (i as f64 * 0.37).sin()).collect();
+    let mut s = sp.make_spectrum();
+    c.bench_function("fft2d_r2c_200", |b| b.iter(|| sp.forward(&f, &mut s)));
+
+    let mut lp = setup(2, 200, 100, InteractionMethod::Auto);
+    c.bench_function("tick_d2_m200_n100", |b| b.iter(|| lp.step()));
+    let mut lp = setup(2, 200, 100, InteractionMethod::None);
+    c.bench_function("control_only_d2_m200_n100", |b| b.iter(|| lp.step()));
+    let mut group = c.benchmark_group("large");
+    group.sample_size(10);
+    let mut lp = setup(3, 64, 10_000, InteractionMethod::Mesh);
+    group.bench_function("tick_d3_m64_n10000_mesh", |b| b.iter(|| lp.step()));
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -53,10 +53,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print_summary(&s, &out);
         }
         Some(Command::Trial {
-            action: TrialAction::Run { scenario, out, set, quiet },
+            action:
+                TrialAction::Run {
+                    scenario,
+                    out,
+                    set,
+                    quiet,
+                },
         }) => {
             let cfg = Config::load(Some(&scenario), &set)?;
-            let s = run_headless(&cfg, &out, HeadlessOptions { progress: progress && !quiet })?;
+            let s = run_headless(
+                &cfg,
+                &out,
+                HeadlessOptions {
+                    progress: progress && !quiet,
+                },
+            )?;
             print_summary(&s, &out);
         }
         Some(Command::Control { snapshot }) => {
@@ -68,7 +80,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let out = swarmlab::snapshot::evaluate(&input);
             println!("{}", serde_json::to_string(&out)?);
         }
-        Some(Command::Bench { dim, mesh, agents, ticks, interaction, threads, bandwidth, json }) => {
+        Some(Command::Bench {
+            dim,
+            mesh,
+            agents,
+            ticks,
+            interaction,
+            threads,
+            bandwidth,
+            json,
+        }) => {
             let args = swarmlab::bench::BenchArgs {
                 dim,
                 mesh,
@@ -88,7 +109,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
-        Some(Command::Config { action: ConfigAction::Check { file } }) => {
+        Some(Command::Config {
+            action: ConfigAction::Check { file },
+        }) => {
             Config::load(Some(&file), &[])?;
             println!("{}: ok", file.display());
         }

@@ -98,7 +98,7 @@ pub struct Controller {
     spec2: Vec<Complex64>,
     v: Vec<Vec<f64>>,
     v2: Vec<Vec<f64>>,
-    flux: Vec<Vec<f64>>,
+    rho_v: Vec<Vec<f64>>,
     pub(crate) w: Vec<Vec<f64>>,
     pub(crate) u: Vec<Vec<f64>>,
 }
@@ -126,7 +126,13 @@ impl Controller {
             .map(|a| {
                 let n = if a + 1 == d { spectral.half() } else { m };
                 (0..n)
-                    .map(|i| if spectral.is_nyquist(i) { 0.0 } else { spectral.wavenumber(a, i) })
+                    .map(|i| {
+                        if spectral.is_nyquist(i) {
+                            0.0
+                        } else {
+                            spectral.wavenumber(a, i)
+                        }
+                    })
                     .collect()
             })
             .collect();
@@ -161,7 +167,7 @@ impl Controller {
             spec2: spectral.make_spectrum(),
             v: fields(),
             v2: fields(),
-            flux: fields(),
+            rho_v: fields(),
             w: fields(),
             u: fields(),
             spectral,
@@ -213,8 +219,12 @@ impl Controller {
 
     /// Kernel density estimate of `positions` (flat, stride d).
     pub fn estimate(&mut self, positions: &[f64]) {
-        self.estimator
-            .estimate(&mut self.spectral, positions, &mut self.rho_hat, &mut self.rho);
+        self.estimator.estimate(
+            &mut self.spectral,
+            positions,
+            &mut self.rho_hat,
+            &mut self.rho,
+        );
     }
 
     /// Uses a given density field instead of an estimate (continuum tests, replays).
@@ -259,11 +269,11 @@ impl Controller {
                     &mut self.v,
                 );
                 for a in 0..d {
-                    for ((f, r), v) in self.flux[a].iter_mut().zip(&self.rho).zip(&self.v[a]) {
+                    for ((f, r), v) in self.rho_v[a].iter_mut().zip(&self.rho).zip(&self.v[a]) {
                         *f = r * v;
                     }
                 }
-                divergence(&self.grid, &self.flux, &mut self.source);
+                divergence(&self.grid, &self.rho_v, &mut self.source);
                 for ((s, (rd, rdt)), r) in self
                     .source
                     .iter_mut()
@@ -295,7 +305,7 @@ impl Controller {
                     &mut self.v,
                 );
                 for a in 0..d {
-                    for (((f, r), rd), (vd, ve)) in self.flux[a]
+                    for (((f, r), rd), (vd, ve)) in self.rho_v[a]
                         .iter_mut()
                         .zip(&self.rho)
                         .zip(&self.rho_d)
@@ -304,7 +314,7 @@ impl Controller {
                         *f = (rd - r) * vd + r * ve;
                     }
                 }
-                divergence(&self.grid, &self.flux, &mut self.source);
+                divergence(&self.grid, &self.rho_v, &mut self.source);
                 for ((s, rd), r) in self.source.iter_mut().zip(&self.rho_d).zip(&self.rho) {
                     *s = kp * (rd - r) - *s;
                 }
@@ -332,9 +342,14 @@ impl Controller {
             // w_hat_a = -i k_a phi_hat
             let ka = &self.k[a];
             let half = self.spectral.half();
-            let w_of = |w: &mut Complex64, p: &Complex64, k: f64| *w = Complex64::new(k * p.im, -k * p.re);
+            let w_of =
+                |w: &mut Complex64, p: &Complex64, k: f64| *w = Complex64::new(k * p.im, -k * p.re);
             if a + 1 == d {
-                for (wr, pr) in self.spec.chunks_exact_mut(half).zip(self.spec2.chunks_exact(half)) {
+                for (wr, pr) in self
+                    .spec
+                    .chunks_exact_mut(half)
+                    .zip(self.spec2.chunks_exact(half))
+                {
                     for ((w, p), k) in wr.iter_mut().zip(pr).zip(ka) {
                         w_of(w, p, *k);
                     }
@@ -417,7 +432,11 @@ pub fn divergence(grid: &Grid, field: &[Vec<f64>], out: &mut [f64]) {
                 let plus = base + ((i + 1) % m) * inner;
                 let minus = base + ((i + m - 1) % m) * inner;
                 let dst = &mut out[base + i * inner..base + (i + 1) * inner];
-                for ((d, p), q) in dst.iter_mut().zip(&f[plus..plus + inner]).zip(&f[minus..minus + inner]) {
+                for ((d, p), q) in dst
+                    .iter_mut()
+                    .zip(&f[plus..plus + inner])
+                    .zip(&f[minus..minus + inner])
+                {
                     *d += (p - q) * inv2h;
                 }
             }

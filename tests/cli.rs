@@ -1,0 +1,224 @@
+//! The binary end to end: short scenario runs, their recordings, snapshots, bench and errors.
+
+mod common;
+
+use common::*;
+
+fn short_run(name: &str, extra: &[&str]) -> (tempfile::TempDir, serde_json::Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let sc = scenario(name);
+    let mut args = vec![
+        "trial",
+        "run",
+        sc.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ];
+    args.extend_from_slice(&["--set", "grid.mesh=64", "--set", "sim.duration=1.5"]);
+    args.extend_from_slice(extra);
+    let o = run(&args);
+    assert!(o.status.success(), "{name}: {}", stderr(&o));
+    let summary = read_json(&out.join("summary.json"));
+    (dir, summary)
+}
+
+#[test]
+fn short_scenarios_reduce_the_error_and_write_every_file() {
+    for name in [
+        "monomodal-regulation",
+        "multimodal-regulation",
+        "monomodal-tracking",
+        "multimodal-tracking",
+    ] {
+        let (dir, s) = short_run(name, &[]);
+        let out = dir.path().join("run");
+        for f in [
+            "metrics.csv",
+            "positions.csv",
+            "config.toml",
+            "summary.json",
+            "ebar.png",
+            "kl.png",
+            "positions.png",
+        ] {
+            assert!(out.join(f).is_file(), "{name}: missing {f}");
+        }
+        assert_eq!(s["ticks"], 150);
+        let final_e = s["final_ebar_pct"].as_f64().unwrap();
+        assert!(
+            final_e < 40.0,
+            "{name}: E after 1.5 time units is {final_e}"
+        );
+        for key in [
+            "min_ebar_pct",
+            "final_kl",
+            "max_kl",
+            "sim_time",
+            "wall_time_s",
+        ] {
+            assert!(s[key].is_number(), "{name}: {key}");
+        }
+        assert!(s["tick_compute_us"]["p50"].is_number() && s["tick_compute_us"]["p99"].is_number());
+        let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+        assert!(metrics.starts_with("tick,t,l2_error_sq,ebar_pct,kl"));
+        assert_eq!(metrics.lines().count(), 151);
+        let resolved = std::fs::read_to_string(out.join("config.toml")).unwrap();
+        assert!(
+            resolved.contains("mesh = 64"),
+            "the resolved config records the override"
+        );
+    }
+}
+
+#[test]
+fn runs_are_deterministic() {
+    let (a, _) = short_run("monomodal-tracking", &["--set", "agents.init=random"]);
+    let (b, _) = short_run("monomodal-tracking", &["--set", "agents.init=random"]);
+    let read = |d: &tempfile::TempDir| {
+        std::fs::read_to_string(d.path().join("run/positions.csv")).unwrap()
+    };
+    assert_eq!(read(&a), read(&b));
+}
+
+#[test]
+fn one_and_three_dimensional_trials_run() {
+    let dir = tempfile::tempdir().unwrap();
+    for (dim, mesh, mean) in [(1, 64, "[0.5]"), (3, 16, "[0.0, 0.0, 0.0]")] {
+        let out = dir.path().join(format!("d{dim}"));
+        let toml = format!(
+            "name = \"d{dim}\"\n[grid]\ndim = {dim}\nmesh = {mesh}\n[agents]\ncount = 64\ninit = \"lattice\"\n[[desired.modes]]\nmean = {mean}\nkappa = {mean}\n"
+        )
+        .replace("kappa = [0.5]", "kappa = [2.0]")
+        .replace("kappa = [0.0, 0.0, 0.0]", "kappa = [1.0, 1.0, 1.0]");
+        let file = dir.path().join(format!("d{dim}.toml"));
+        std::fs::write(&file, toml).unwrap();
+        let o = run(&[
+            "trial",
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+            "--set",
+            "sim.duration=1",
+        ]);
+        assert!(o.status.success(), "dim {dim}: {}", stderr(&o));
+        let s = read_json(&out.join("summary.json"));
+        assert!(
+            s["final_ebar_pct"].as_f64().unwrap() < 60.0,
+            "dim {dim}: {s}"
+        );
+    }
+}
+
+#[test]
+fn bad_input_is_a_one_line_error_with_status_2_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("never");
+    let sc = scenario("monomodal-regulation");
+    let cases: &[(&[&str], &str)] = &[
+        (&["--set", "control.kp=0"], "control.kp"),
+        (&["--set", "control.kp=-3"], "control.kp"),
+        (&["--set", "density.bandwidth=-1"], "density.bandwidth"),
+        (&["--set", "grid.mesh=2000"], "grid.mesh"),
+        (&["--set", "grid.dim=5"], "grid.dim"),
+        (&["--set", "agents.count=0"], "agents.count"),
+        (&["--set", "sim.dt=-0.1"], "sim.dt"),
+        (&["--set", "control.kp=nan"], "control.kp"),
+        (&["--set", "control.kpp=1"], "control.kpp"),
+        (&["--set", "novalue"], "novalue"),
+    ];
+    for (extra, key) in cases {
+        let mut args = vec![
+            "trial",
+            "run",
+            sc.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {}", stderr(&o));
+        let err = stderr(&o);
+        assert_eq!(err.trim().lines().count(), 1, "{extra:?}: {err}");
+        assert!(err.contains(key), "{extra:?}: {err}");
+        assert!(!out.exists(), "{extra:?} wrote output");
+    }
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[grid]\nmesh = 64\nbogus = 1\n").unwrap();
+    let o = run(&[
+        "trial",
+        "run",
+        bad.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("grid.bogus"), "{}", stderr(&o));
+    let o = run(&["config", "check", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn snapshot_evaluates_and_rejects_bad_documents() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = r#"{"dim": 2, "mesh": 64, "kp": 10.0, "law": "tracking", "bandwidth": 0.3,
+        "kernel": {"kind": "repulsive", "length": 1.0, "strength": 1.0, "images": 2},
+        "desired": {"modes": [{"mean": [0.0, 0.0], "kappa": [1.5, 1.5], "weight": 1.0}]},
+        "positions": [[1.0, 1.0], [-1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]]}"#;
+    let f = dir.path().join("snap.json");
+    std::fs::write(&f, good).unwrap();
+    let o = run(&["control", "--snapshot", f.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let u = v["velocities"].as_array().unwrap();
+    assert_eq!(u.len(), 4);
+    // symmetric agents around a mode at the origin are pulled inwards, repelled outwards
+    let ux = u[0][0].as_f64().unwrap();
+    let vx = v["interaction"][0][0].as_f64().unwrap();
+    assert!(ux < 0.0, "control pulls agent 0 towards the mode: {ux}");
+    assert!(
+        vx > 0.0,
+        "repulsion pushes agent 0 away from the others: {vx}"
+    );
+    assert!((u[0][0].as_f64().unwrap() + u[3][0].as_f64().unwrap()).abs() < 1e-9);
+    assert!(v["l2_error_sq"].as_f64().unwrap() > 0.0 && v["kl"].as_f64().unwrap() > 0.0);
+
+    for (bad, key) in [
+        (good.replace("\"kp\": 10.0", "\"kp\": 0.0"), "kp"),
+        (
+            good.replace("[1.0, 1.0], [-1.0", "[1.0], [-1.0"),
+            "positions[0]",
+        ),
+        (good.replace("\"dim\": 2", "\"dim\": 0"), "dim"),
+        (
+            good.replace("\"bandwidth\": 0.3", "\"bandwidth\": -0.3"),
+            "bandwidth",
+        ),
+    ] {
+        std::fs::write(&f, bad).unwrap();
+        let o = run(&["control", "--snapshot", f.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{key}");
+        assert!(stderr(&o).contains(key), "{key}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn bench_prints_json_with_stages() {
+    let o = run(&[
+        "bench", "--dim", "2", "--mesh", "32", "--agents", "50", "--ticks", "5", "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for k in ["dim", "mesh", "agents", "threads"] {
+        assert!(v[k].is_number(), "{k}");
+    }
+    assert!(v["tick_us"]["p50"].as_f64().unwrap() > 0.0);
+    assert!(v["stages_us"]["field"]["p50"].is_number());
+    let o = run(&["bench", "--mesh", "4"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--mesh"));
+}
