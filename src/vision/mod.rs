@@ -1,0 +1,1 @@
+//! Overhead camera vision: capture, ArUco detection, calibration, pose estimation, synthetic camera.
