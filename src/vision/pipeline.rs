@@ -1,0 +1,329 @@
+//! Per-frame pipeline: frame -> marker detections -> robot poses, with timings, and the
+//! annotated view (markers, ids, poses, arena outline) as JPEG bytes at a reduced rate.
+
+use crate::vision::calibrate::{ArenaCalibration, CalibrationError, Intrinsics};
+use crate::vision::config::VisionConfig;
+use crate::vision::detect::{DetectError, Detector, MarkerDetection};
+use crate::vision::pose::{PoseEstimator, RobotPose};
+use opencv::core::{Mat, Point, Point2f, Scalar, Size, Vector};
+use opencv::prelude::*;
+use opencv::{aruco, imgcodecs, imgproc};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+use thiserror::Error;
+
+/// Pipeline errors.
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    /// OpenCV failed.
+    #[error("OpenCV error: {0}")]
+    OpenCv(#[from] opencv::Error),
+    /// Detection failed.
+    #[error(transparent)]
+    Detect(#[from] DetectError),
+    /// Calibration failed or was rejected.
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
+    /// Frame size differs from the intrinsics' image size.
+    #[error("frame is {got:?} but the intrinsics are for {expected:?}")]
+    FrameSize {
+        /// Frame (w, h).
+        got: (i32, i32),
+        /// Intrinsics (w, h).
+        expected: (u32, u32),
+    },
+}
+
+/// Per-frame timings, microseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FrameTimings {
+    /// ArUco detection.
+    pub detect_us: u64,
+    /// Undistortion + homography + parallax + offsets.
+    pub pose_us: u64,
+    /// Drawing + JPEG encoding (0 when not annotated).
+    pub annotate_us: u64,
+    /// Whole call.
+    pub total_us: u64,
+}
+
+/// Output of one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameOutput {
+    /// Index of the frame in this pipeline, from 0.
+    pub frame_index: u64,
+    /// Known markers, raw pixel corners.
+    pub detections: Vec<MarkerDetection>,
+    /// Poses of the robots seen, arena metres / radians.
+    pub poses: Vec<RobotPose>,
+    /// Configured robots not seen in this frame.
+    pub missing_robots: Vec<u32>,
+    /// Unknown marker ids seen (ignored).
+    pub unknown_ids: usize,
+    /// Timings.
+    pub timings: FrameTimings,
+    /// Annotated view as JPEG (every `annotate_every` frames).
+    #[serde(skip)]
+    pub annotated_jpeg: Option<Vec<u8>>,
+}
+
+/// Frame -> poses, holding the detector, intrinsics and arena calibration.
+#[derive(Debug)]
+pub struct Pipeline {
+    cfg: VisionConfig,
+    intrinsics: Intrinsics,
+    detector: Detector,
+    estimator: PoseEstimator,
+    frames: u64,
+}
+
+impl Pipeline {
+    /// Pipeline from a known arena calibration.
+    pub fn new(cfg: &VisionConfig, intrinsics: Intrinsics, arena: ArenaCalibration) -> Result<Self, PipelineError> {
+        Ok(Self {
+            cfg: cfg.clone(),
+            intrinsics,
+            detector: Detector::from_config(cfg)?,
+            estimator: PoseEstimator::new(cfg, arena),
+            frames: 0,
+        })
+    }
+
+    /// Pipeline calibrated on `frame` (the four corner markers must be visible).
+    pub fn calibrate(cfg: &VisionConfig, intrinsics: Intrinsics, frame: &Mat) -> Result<Self, PipelineError> {
+        let mut detector = Detector::from_config(cfg)?;
+        let arena = estimate_arena(cfg, &intrinsics, &mut detector, frame)?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            intrinsics,
+            detector,
+            estimator: PoseEstimator::new(cfg, arena),
+            frames: 0,
+        })
+    }
+
+    /// Re-estimates the arena homography on `frame` (on demand, e.g. after the camera moved).
+    pub fn recalibrate(&mut self, frame: &Mat) -> Result<&ArenaCalibration, PipelineError> {
+        let arena = estimate_arena(&self.cfg, &self.intrinsics, &mut self.detector, frame)?;
+        self.estimator.set_arena(arena);
+        Ok(self.estimator.arena())
+    }
+
+    /// The quality gate: intrinsics RMS and arena reprojection errors. A trial must not start
+    /// when this fails.
+    pub fn check_quality(&self) -> Result<(), CalibrationError> {
+        let gate = &self.cfg.quality_gate;
+        if self.intrinsics.rms_px > gate.max_intrinsics_rms_px {
+            return Err(CalibrationError::QualityGate(format!(
+                "intrinsics RMS {:.3} px > {:.3} px",
+                self.intrinsics.rms_px, gate.max_intrinsics_rms_px
+            )));
+        }
+        self.estimator.arena().check(gate)
+    }
+
+    /// The arena calibration in use.
+    pub fn arena(&self) -> &ArenaCalibration {
+        self.estimator.arena()
+    }
+
+    /// The detector (counters).
+    pub fn detector(&self) -> &Detector {
+        &self.detector
+    }
+
+    /// Mutable detector (parameter tuning).
+    pub fn detector_mut(&mut self) -> &mut Detector {
+        &mut self.detector
+    }
+
+    /// Processes one frame (8-bit gray or BGR, the intrinsics' size).
+    pub fn process(&mut self, frame: &Mat) -> Result<FrameOutput, PipelineError> {
+        let t0 = Instant::now();
+        let [w, h] = self.intrinsics.image_size;
+        if (frame.cols(), frame.rows()) != (w as i32, h as i32) {
+            return Err(PipelineError::FrameSize {
+                got: (frame.cols(), frame.rows()),
+                expected: (w, h),
+            });
+        }
+        let (detections, unknown_ids) = self.detector.detect(frame)?;
+        let t1 = Instant::now();
+        let robots: Vec<MarkerDetection> = detections
+            .iter()
+            .filter(|d| self.cfg.robot_for_marker(d.id).is_some())
+            .copied()
+            .collect();
+        let und = self.intrinsics.undistort_detections(&robots)?;
+        let poses = self.estimator.estimate(&und);
+        let missing_robots = self
+            .cfg
+            .robots
+            .iter()
+            .filter(|r| !poses.iter().any(|p| p.robot_id == r.robot_id))
+            .map(|r| r.robot_id)
+            .collect();
+        let t2 = Instant::now();
+        let index = self.frames;
+        self.frames += 1;
+        let mut out = FrameOutput {
+            frame_index: index,
+            detections,
+            poses,
+            missing_robots,
+            unknown_ids,
+            timings: FrameTimings {
+                detect_us: (t1 - t0).as_micros() as u64,
+                pose_us: (t2 - t1).as_micros() as u64,
+                ..Default::default()
+            },
+            annotated_jpeg: None,
+        };
+        let every = self.cfg.annotate_every as u64;
+        if every > 0 && index % every == 0 {
+            out.annotated_jpeg = Some(self.annotate(frame, &out)?);
+            out.timings.annotate_us = t2.elapsed().as_micros() as u64;
+        }
+        out.timings.total_us = t0.elapsed().as_micros() as u64;
+        Ok(out)
+    }
+
+    /// Raw pixel where an arena point at height `h` appears.
+    pub fn arena_to_pixel(&self, p: [f64; 2], h: f64) -> [f64; 2] {
+        let a = self.estimator.arena();
+        let k = a.camera_height_m / (a.camera_height_m - h);
+        let c = a.nadir_m;
+        let floor = [c[0] + (p[0] - c[0]) * k, c[1] + (p[1] - c[1]) * k];
+        self.intrinsics.distort(a.floor_to_image(floor))
+    }
+
+    /// Draws markers, ids, poses and the arena outline on a colour copy of `frame`, halves it
+    /// and encodes it as JPEG.
+    pub fn annotate(&self, frame: &Mat, out: &FrameOutput) -> Result<Vec<u8>, PipelineError> {
+        let mut img = Mat::default();
+        if frame.channels() == 1 {
+            imgproc::cvt_color_def(frame, &mut img, imgproc::COLOR_GRAY2BGR)?;
+        } else {
+            img = frame.try_clone()?;
+        }
+        let pt = |p: [f64; 2]| Point::new(p[0].round() as i32, p[1].round() as i32);
+        // Arena outline (curved by the lens): 2 m square sampled along each edge.
+        let (w, hgt) = arena_extent(&self.cfg);
+        let mut outline = Vector::<Point>::new();
+        for i in 0..4 * 20 {
+            let (e, s) = (i / 20, (i % 20) as f64 / 20.0);
+            let p = match e {
+                0 => [s * w, 0.0],
+                1 => [w, s * hgt],
+                2 => [w * (1.0 - s), hgt],
+                _ => [0.0, hgt * (1.0 - s)],
+            };
+            outline.push(pt(self.arena_to_pixel(p, 0.0)));
+        }
+        let mut polys = Vector::<Vector<Point>>::new();
+        polys.push(outline);
+        imgproc::polylines(&mut img, &polys, true, Scalar::new(255.0, 200.0, 0.0, 0.0), 2, imgproc::LINE_AA, 0)?;
+        // Detected markers with ids.
+        let corners: Vector<Vector<Point2f>> = out
+            .detections
+            .iter()
+            .map(|d| d.corners.iter().map(|c| Point2f::new(c[0] as f32, c[1] as f32)).collect())
+            .collect();
+        let ids: Vector<i32> = out.detections.iter().map(|d| d.id).collect();
+        if !ids.is_empty() {
+            aruco::draw_detected_markers(&mut img, &corners, &ids, Scalar::new(0.0, 255.0, 0.0, 0.0))?;
+        }
+        // Poses: centre dot, heading arrow, label.
+        for p in &out.poses {
+            let h = self.cfg.robot_for_marker(p.marker_id).map_or(0.0, |r| r.height_m);
+            let c = self.arena_to_pixel([p.x_m, p.y_m], h);
+            let tip = self.arena_to_pixel([p.x_m + 0.06 * p.heading_rad.cos(), p.y_m + 0.06 * p.heading_rad.sin()], h);
+            imgproc::circle(&mut img, pt(c), 5, Scalar::new(0.0, 0.0, 255.0, 0.0), -1, imgproc::LINE_AA, 0)?;
+            imgproc::arrowed_line(&mut img, pt(c), pt(tip), Scalar::new(0.0, 0.0, 255.0, 0.0), 2, imgproc::LINE_AA, 0, 0.3)?;
+            let label = format!("R{} ({:.3}, {:.3}) {:.1}deg", p.robot_id, p.x_m, p.y_m, p.heading_rad.to_degrees());
+            imgproc::put_text(
+                &mut img,
+                &label,
+                pt([c[0] + 12.0, c[1] - 12.0]),
+                imgproc::FONT_HERSHEY_SIMPLEX,
+                0.7,
+                Scalar::new(0.0, 0.0, 255.0, 0.0),
+                2,
+                imgproc::LINE_AA,
+                false,
+            )?;
+        }
+        let mut small = Mat::default();
+        imgproc::resize(&img, &mut small, Size::new(0, 0), 0.5, 0.5, imgproc::INTER_AREA)?;
+        let mut buf = Vector::<u8>::new();
+        let params: Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality].into_iter().collect();
+        imgcodecs::imencode(".jpg", &small, &mut buf, &params)?;
+        Ok(buf.to_vec())
+    }
+}
+
+/// Arena size spanned by the corner markers' outer edges (normally 2 m x 2 m).
+fn arena_extent(cfg: &VisionConfig) -> (f64, f64) {
+    let h = cfg.corner_marker_size_m / 2.0;
+    let xs = cfg.corners.iter().map(|c| c.position_m[0]);
+    let ys = cfg.corners.iter().map(|c| c.position_m[1]);
+    let (x0, x1) = xs.fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
+    let (y0, y1) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
+    (x1 - x0 + 2.0 * h, y1 - y0 + 2.0 * h)
+}
+
+fn estimate_arena(
+    cfg: &VisionConfig,
+    intrinsics: &Intrinsics,
+    detector: &mut Detector,
+    frame: &Mat,
+) -> Result<ArenaCalibration, PipelineError> {
+    let (dets, _) = detector.detect(frame)?;
+    let corners: Vec<MarkerDetection> = dets
+        .into_iter()
+        .filter(|d| cfg.corner_for_marker(d.id).is_some())
+        .collect();
+    let und = intrinsics.undistort_detections(&corners)?;
+    Ok(ArenaCalibration::estimate(cfg, intrinsics, &und)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::synthetic::{RenderOptions, Renderer, RobotTruth, SyntheticCamera};
+    use opencv::core;
+
+    #[test]
+    fn end_to_end_on_a_small_frame_with_annotation() {
+        let cam = SyntheticCamera {
+            width: 800,
+            height: 600,
+            focal_px: 310.0,
+            ..Default::default()
+        };
+        let mut cfg = VisionConfig::default();
+        cfg.marker_size_m = 0.08;
+        cfg.annotate_every = 2;
+        let mut r = Renderer::new(cam.clone(), &cfg.dictionary, 1).unwrap();
+        let truth = [RobotTruth {
+            robot_id: 2,
+            x_m: 1.3,
+            y_m: 0.6,
+            heading_rad: 1.0,
+        }];
+        let frame = r.render_arena(&cfg, &truth, &RenderOptions::default()).unwrap();
+        let mut p = Pipeline::calibrate(&cfg, cam.intrinsics(), &frame).unwrap();
+        p.check_quality().unwrap();
+        let out = p.process(&frame).unwrap();
+        assert_eq!(out.poses.len(), 1);
+        let pose = out.poses[0];
+        assert_eq!(pose.robot_id, 2);
+        assert!((pose.x_m - 1.3).hypot(pose.y_m - 0.6) < 0.01, "{pose:?}");
+        assert_eq!(out.missing_robots, vec![0, 1, 3]);
+        let jpeg = out.annotated_jpeg.expect("frame 0 is annotated");
+        assert_eq!(&jpeg[..2], &[0xFF, 0xD8]);
+        assert!(p.process(&frame).unwrap().annotated_jpeg.is_none());
+        let small = Mat::new_rows_cols_with_default(10, 10, core::CV_8UC1, Scalar::all(0.0)).unwrap();
+        assert!(matches!(p.process(&small), Err(PipelineError::FrameSize { .. })));
+    }
+}
