@@ -80,7 +80,9 @@ impl Detector {
         let dictionary = aruco::get_predefined_dictionary_i32(id)?;
         let mut params = aruco::DetectorParameters::create()?;
         params.set_corner_refinement_method(aruco::CORNER_REFINE_SUBPIX);
-        params.set_corner_refinement_win_size(4);
+        // The refinement window must stay inside the black border and the quiet zone: a larger
+        // window reaches the inner bits of ~30 px markers and biases corners by pixels.
+        params.set_corner_refinement_win_size(3);
         params.set_corner_refinement_max_iterations(50);
         params.set_corner_refinement_min_accuracy(0.01);
         Ok(Self {
