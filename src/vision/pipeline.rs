@@ -302,7 +302,12 @@ mod tests {
             ..Default::default()
         };
         let mut cfg = VisionConfig::default();
-        cfg.marker_size_m = 0.08;
+        // Half resolution: markers twice as large to keep the same pixel size.
+        cfg.marker_size_m = 0.1;
+        cfg.corner_marker_size_m = 0.14;
+        for c in &mut cfg.corners {
+            c.position_m = c.position_m.map(|v| if v < 1.0 { 0.07 } else { 1.93 });
+        }
         cfg.annotate_every = 2;
         let mut r = Renderer::new(cam.clone(), &cfg.dictionary, 1).unwrap();
         let truth = [RobotTruth {
@@ -321,6 +326,9 @@ mod tests {
         assert!((pose.x_m - 1.3).hypot(pose.y_m - 0.6) < 0.01, "{pose:?}");
         assert_eq!(out.missing_robots, vec![0, 1, 3]);
         let jpeg = out.annotated_jpeg.expect("frame 0 is annotated");
+        if let Ok(path) = std::env::var("SWARMLAB_VISION_DUMP") {
+            std::fs::write(path, &jpeg).unwrap();
+        }
         assert_eq!(&jpeg[..2], &[0xFF, 0xD8]);
         assert!(p.process(&frame).unwrap().annotated_jpeg.is_none());
         let small = Mat::new_rows_cols_with_default(10, 10, core::CV_8UC1, Scalar::all(0.0)).unwrap();
