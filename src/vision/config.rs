@@ -138,6 +138,39 @@ impl Default for QualityGate {
     }
 }
 
+/// ArUco detector tuning (OpenCV `DetectorParameters`). The defaults suit markers of 20-160 px
+/// side in a 1600 x 1200 frame: a single adaptive-threshold scale and a perimeter window keep
+/// detection fast; the corner refinement window stays inside a ~5 px marker cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorTuning {
+    /// Smallest adaptive-threshold window, pixels (odd).
+    pub adaptive_thresh_win_min: i32,
+    /// Largest adaptive-threshold window, pixels (odd).
+    pub adaptive_thresh_win_max: i32,
+    /// Step between windows, pixels.
+    pub adaptive_thresh_win_step: i32,
+    /// Minimum marker perimeter relative to the larger image side.
+    pub min_perimeter_rate: f64,
+    /// Maximum marker perimeter relative to the larger image side.
+    pub max_perimeter_rate: f64,
+    /// Half-size of the subpixel corner refinement window, pixels.
+    pub refine_win_px: i32,
+}
+
+impl Default for DetectorTuning {
+    fn default() -> Self {
+        Self {
+            adaptive_thresh_win_min: 11,
+            adaptive_thresh_win_max: 11,
+            adaptive_thresh_win_step: 10,
+            min_perimeter_rate: 0.05,
+            max_perimeter_rate: 0.4,
+            refine_win_px: 3,
+        }
+    }
+}
+
 /// Complete vision configuration (`[vision]` table of the station config).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -151,6 +184,9 @@ pub struct VisionConfig {
     /// Side of the corner markers' black square, metres.
     #[serde(default = "default_corner_marker_size")]
     pub corner_marker_size_m: f64,
+    /// ArUco detector tuning.
+    #[serde(default)]
+    pub detector: DetectorTuning,
     /// Robots: marker id -> robot id, offsets, height.
     #[serde(default)]
     pub robots: Vec<RobotMarker>,
@@ -236,6 +272,7 @@ impl Default for VisionConfig {
             dictionary: default_dictionary(),
             marker_size_m: default_marker_size(),
             corner_marker_size_m: default_corner_marker_size(),
+            detector: DetectorTuning::default(),
             robots: (0..4)
                 .map(|i| RobotMarker {
                     marker_id: i,

@@ -4,7 +4,7 @@
 //! known (robots and corner markers), with corners in raw image pixels; other ids are ignored and
 //! counted in [`DetectStats::unknown_ids`].
 
-use crate::vision::config::{dictionary_id, ConfigError, VisionConfig};
+use crate::vision::config::{dictionary_id, ConfigError, DetectorTuning, VisionConfig};
 use opencv::core::{self, Mat, Point2f, Ptr, Vector};
 use opencv::prelude::*;
 use opencv::{aruco, imgproc};
@@ -74,15 +74,30 @@ impl std::fmt::Debug for Detector {
 }
 
 impl Detector {
-    /// Detector for dictionary `name` (e.g. "4x4_50") accepting only `known_ids`.
+    /// Detector for dictionary `name` (e.g. "4x4_50") accepting only `known_ids`, with the
+    /// default tuning.
     pub fn new(name: &str, known_ids: impl IntoIterator<Item = i32>) -> Result<Self, DetectError> {
+        Self::with_tuning(name, known_ids, &DetectorTuning::default())
+    }
+
+    /// Detector with explicit tuning.
+    pub fn with_tuning(
+        name: &str,
+        known_ids: impl IntoIterator<Item = i32>,
+        tuning: &DetectorTuning,
+    ) -> Result<Self, DetectError> {
         let (id, _) = dictionary_id(name)?;
         let dictionary = aruco::get_predefined_dictionary_i32(id)?;
         let mut params = aruco::DetectorParameters::create()?;
+        params.set_adaptive_thresh_win_size_min(tuning.adaptive_thresh_win_min);
+        params.set_adaptive_thresh_win_size_max(tuning.adaptive_thresh_win_max);
+        params.set_adaptive_thresh_win_size_step(tuning.adaptive_thresh_win_step);
+        params.set_min_marker_perimeter_rate(tuning.min_perimeter_rate);
+        params.set_max_marker_perimeter_rate(tuning.max_perimeter_rate);
         params.set_corner_refinement_method(aruco::CORNER_REFINE_SUBPIX);
         // The refinement window must stay inside the black border and the quiet zone: a larger
         // window reaches the inner bits of ~30 px markers and biases corners by pixels.
-        params.set_corner_refinement_win_size(3);
+        params.set_corner_refinement_win_size(tuning.refine_win_px);
         params.set_corner_refinement_max_iterations(50);
         params.set_corner_refinement_min_accuracy(0.01);
         Ok(Self {
@@ -101,7 +116,7 @@ impl Detector {
             .iter()
             .map(|r| r.marker_id)
             .chain(cfg.corners.iter().map(|c| c.marker_id));
-        Self::new(&cfg.dictionary, ids)
+        Self::with_tuning(&cfg.dictionary, ids, &cfg.detector)
     }
 
     /// Mutable access to OpenCV's detector parameters for tuning.
@@ -184,7 +199,14 @@ mod tests {
 
     #[test]
     fn detects_known_and_counts_unknown() {
-        let mut det = Detector::new("4x4_50", [3, 7]).unwrap();
+        // Large markers in a small image: widen the perimeter window and threshold scales.
+        let tuning = DetectorTuning {
+            adaptive_thresh_win_min: 3,
+            adaptive_thresh_win_max: 23,
+            max_perimeter_rate: 4.0,
+            ..Default::default()
+        };
+        let mut det = Detector::with_tuning("4x4_50", [3, 7], &tuning).unwrap();
         let mut img = Mat::new_rows_cols_with_default(400, 600, CV_8UC1, Scalar::all(255.0)).unwrap();
         for (i, id) in [3, 7, 9].into_iter().enumerate() {
             let m = marker_image(&det, id, 120);
