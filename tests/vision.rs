@@ -6,8 +6,8 @@ use opencv::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
-use swarmlab::vision::calibrate::{calibrate_chessboard, CalibrationError};
 use std::time::{Duration, Instant};
+use swarmlab::vision::calibrate::{calibrate_chessboard, CalibrationError};
 use swarmlab::vision::capture::{CaptureError, FrameSource, SkipReason};
 use swarmlab::vision::pose::wrap_angle;
 use swarmlab::vision::synthetic::{chessboard_image, scene_markers};
@@ -63,11 +63,14 @@ fn run_accuracy(frames: usize, opts: impl Fn(u64) -> RenderOptions, seed: u64) -
     let cfg = config();
     let cam = camera();
     let mut r = Renderer::new(cam.clone(), &cfg.dictionary, seed).unwrap();
-    let cal_frame = r.render_arena(&cfg, &[], &RenderOptions::default()).unwrap();
+    let cal_frame = r
+        .render_arena(&cfg, &[], &RenderOptions::default())
+        .unwrap();
     let mut p = Pipeline::calibrate(&cfg, cam.intrinsics(), &cal_frame).unwrap();
     p.check_quality().unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (mut found, mut total, mut se_pos, mut se_head, mut max_pos) = (0usize, 0usize, 0.0, 0.0, 0.0f64);
+    let (mut found, mut total, mut se_pos, mut se_head, mut max_pos) =
+        (0usize, 0usize, 0.0, 0.0, 0.0f64);
     for i in 0..frames {
         let truth = random_robots(&mut rng);
         let frame = r.render_arena(&cfg, &truth, &opts(i as u64)).unwrap();
@@ -81,7 +84,9 @@ fn run_accuracy(frames: usize, opts: impl Fn(u64) -> RenderOptions, seed: u64) -
             let e = (pose.x_m - t.x_m).hypot(pose.y_m - t.y_m) * 1000.0;
             max_pos = max_pos.max(e);
             se_pos += e * e;
-            se_head += wrap_angle(pose.heading_rad - t.heading_rad).to_degrees().powi(2);
+            se_head += wrap_angle(pose.heading_rad - t.heading_rad)
+                .to_degrees()
+                .powi(2);
         }
     }
     let n = found.max(1) as f64;
@@ -106,7 +111,11 @@ fn accuracy_on_clean_frames() {
     let acc = run_accuracy(20, |_| RenderOptions::default(), 11);
     assert!(acc.rate >= 0.99, "detection rate {}", acc.rate);
     assert!(acc.pos_rms_mm < 5.0, "position RMS {} mm", acc.pos_rms_mm);
-    assert!(acc.heading_rms_deg < 1.0, "heading RMS {} deg", acc.heading_rms_deg);
+    assert!(
+        acc.heading_rms_deg < 1.0,
+        "heading RMS {} deg",
+        acc.heading_rms_deg
+    );
 }
 
 #[test]
@@ -121,7 +130,11 @@ fn accuracy_with_noise_blur_and_lighting() {
     let acc = run_accuracy(20, opts, 12);
     assert!(acc.rate >= 0.95, "detection rate {}", acc.rate);
     assert!(acc.pos_rms_mm < 5.0, "position RMS {} mm", acc.pos_rms_mm);
-    assert!(acc.heading_rms_deg < 1.0, "heading RMS {} deg", acc.heading_rms_deg);
+    assert!(
+        acc.heading_rms_deg < 1.0,
+        "heading RMS {} deg",
+        acc.heading_rms_deg
+    );
 }
 
 #[test]
@@ -129,14 +142,27 @@ fn homography_calibration_round_trip_and_reestimation() {
     let cfg = config();
     let cam = camera();
     let mut r = Renderer::new(cam.clone(), &cfg.dictionary, 3).unwrap();
-    let frame = r.render_arena(&cfg, &[], &RenderOptions::default()).unwrap();
+    let frame = r
+        .render_arena(&cfg, &[], &RenderOptions::default())
+        .unwrap();
     let mut p = Pipeline::calibrate(&cfg, cam.intrinsics(), &frame).unwrap();
     let a = p.arena().clone();
-    eprintln!("report {:?}, nadir {:?}, height {:.4}", a.report, a.nadir_m, a.estimated_camera_height_m);
-    assert!(a.report.rms_px < 0.75 && a.report.rms_mm < 1.2, "{:?}", a.report);
+    eprintln!(
+        "report {:?}, nadir {:?}, height {:.4}",
+        a.report, a.nadir_m, a.estimated_camera_height_m
+    );
+    assert!(
+        a.report.rms_px < 0.75 && a.report.rms_mm < 1.2,
+        "{:?}",
+        a.report
+    );
     assert_eq!(a.report.per_marker.len(), 4);
     // Nadir of the tilted camera, and its height.
-    assert!((a.nadir_m[0] - 1.02).hypot(a.nadir_m[1] - 0.985) < 0.02, "nadir {:?}", a.nadir_m);
+    assert!(
+        (a.nadir_m[0] - 1.02).hypot(a.nadir_m[1] - 0.985) < 0.02,
+        "nadir {:?}",
+        a.nadir_m
+    );
     assert!((a.estimated_camera_height_m - 1.0).abs() < 0.02);
     // Floor points: true ideal pixel -> arena and back.
     let mut worst: f64 = 0.0;
@@ -157,12 +183,22 @@ fn homography_calibration_round_trip_and_reestimation() {
         ..camera()
     };
     let mut r2 = Renderer::new(moved.clone(), &cfg.dictionary, 3).unwrap();
-    let f2 = r2.render_arena(&cfg, &[], &RenderOptions::default()).unwrap();
+    let f2 = r2
+        .render_arena(&cfg, &[], &RenderOptions::default())
+        .unwrap();
     let probe = [1.5, 0.5];
-    let before = p.arena().image_to_floor(moved.project_ideal([probe[0], probe[1], 0.0]));
+    let before = p
+        .arena()
+        .image_to_floor(moved.project_ideal([probe[0], probe[1], 0.0]));
     assert!((before[0] - probe[0]).hypot(before[1] - probe[1]) > 0.01);
-    let after = p.recalibrate(&f2).unwrap().image_to_floor(moved.project_ideal([probe[0], probe[1], 0.0]));
-    assert!((after[0] - probe[0]).hypot(after[1] - probe[1]) < 0.002, "{after:?}");
+    let after = p
+        .recalibrate(&f2)
+        .unwrap()
+        .image_to_floor(moved.project_ideal([probe[0], probe[1], 0.0]));
+    assert!(
+        (after[0] - probe[0]).hypot(after[1] - probe[1]) < 0.002,
+        "{after:?}"
+    );
 }
 
 #[test]
@@ -170,7 +206,9 @@ fn quality_gate_refuses_wrong_intrinsics() {
     let cfg = config();
     let cam = camera();
     let mut r = Renderer::new(cam.clone(), &cfg.dictionary, 4).unwrap();
-    let frame = r.render_arena(&cfg, &[], &RenderOptions::default()).unwrap();
+    let frame = r
+        .render_arena(&cfg, &[], &RenderOptions::default())
+        .unwrap();
     let mut wrong = cam.intrinsics();
     wrong.dist_coeffs = vec![0.0; 5];
     wrong.camera_matrix[0][2] += 40.0;
@@ -194,7 +232,10 @@ fn chessboard_intrinsics_recover_focal_length() {
     let board = chessboard_image(inner, sq_px).unwrap();
     let square_m = 0.04;
     let m_per_px = square_m / sq_px as f64;
-    let (bw, bh) = (board.cols() as f64 * m_per_px, board.rows() as f64 * m_per_px);
+    let (bw, bh) = (
+        board.cols() as f64 * m_per_px,
+        board.rows() as f64 * m_per_px,
+    );
     let mut images = Vec::new();
     let poses = [
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.55),
@@ -232,7 +273,11 @@ fn chessboard_intrinsics_recover_focal_length() {
     assert!((fx / cam.focal_px - 1.0).abs() < 0.03, "fx {fx}");
     assert!((fy / cam.focal_px - 1.0).abs() < 0.03, "fy {fy}");
     assert!(intr.rms_px < 0.5, "rms {}", intr.rms_px);
-    assert!((intr.dist_coeffs[0] - cam.k1).abs() < 0.03, "k1 {}", intr.dist_coeffs[0]);
+    assert!(
+        (intr.dist_coeffs[0] - cam.k1).abs() < 0.03,
+        "k1 {}",
+        intr.dist_coeffs[0]
+    );
     // JSON round trip.
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("intrinsics.json");
@@ -265,7 +310,10 @@ fn unknown_marker_ids_are_ignored_and_counted() {
     assert_eq!(out.unknown_ids, 1);
     assert!(out.detections.iter().all(|d| d.id != 17));
     assert_eq!(out.poses.len(), 1);
-    assert!(p.detector().stats().unknown_ids >= 2, "calibration frame + processed frame");
+    assert!(
+        p.detector().stats().unknown_ids >= 2,
+        "calibration frame + processed frame"
+    );
 }
 
 #[test]
@@ -305,7 +353,15 @@ fn capture_skips_and_counts_wrong_size_and_corrupt_frames_then_reports_stall() {
     let good = Mat::new_rows_cols_with_default(120, 160, CV_8UC3, Scalar::all(90.0)).unwrap();
     let wrong = Mat::new_rows_cols_with_default(60, 80, CV_8UC3, Scalar::all(90.0)).unwrap();
     let corrupt = Mat::new_rows_cols_with_default(120, 160, CV_32FC1, Scalar::all(0.5)).unwrap();
-    let frames = [good.clone(), wrong.clone(), corrupt, good.clone(), wrong, Mat::default(), good];
+    let frames = [
+        good.clone(),
+        wrong.clone(),
+        corrupt,
+        good.clone(),
+        wrong,
+        Mat::default(),
+        good,
+    ];
     let src = Replay(frames.into_iter().collect());
     let stall = Duration::from_millis(250);
     let mut cap = Capture::with_source(src, "replay".into(), (160, 120), stall, stall).unwrap();
@@ -320,13 +376,29 @@ fn capture_skips_and_counts_wrong_size_and_corrupt_frames_then_reports_stall() {
         }
     };
     assert_eq!(got.len(), 3);
-    assert!(got.windows(2).all(|w| w[0].captured_at <= w[1].captured_at && w[0].seq + 1 == w[1].seq));
-    let wrong_size = SkipReason::WrongSize { width: 80, height: 60 };
-    assert_eq!(skipped, vec![wrong_size, SkipReason::Corrupt, wrong_size, SkipReason::Corrupt]);
+    assert!(got
+        .windows(2)
+        .all(|w| w[0].captured_at <= w[1].captured_at && w[0].seq + 1 == w[1].seq));
+    let wrong_size = SkipReason::WrongSize {
+        width: 80,
+        height: 60,
+    };
+    assert_eq!(
+        skipped,
+        vec![
+            wrong_size,
+            SkipReason::Corrupt,
+            wrong_size,
+            SkipReason::Corrupt
+        ]
+    );
     let s = cap.stats();
     assert_eq!((s.frames, s.wrong_size, s.corrupt, s.stalls), (3, 2, 2, 1));
     // Detected within the 250 ms budget (plus scheduling slack).
-    assert!(stalled_after >= stall && stalled_after < Duration::from_millis(400), "{stalled_after:?}");
+    assert!(
+        stalled_after >= stall && stalled_after < Duration::from_millis(400),
+        "{stalled_after:?}"
+    );
     assert!(start.elapsed() < Duration::from_secs(1));
 }
 
@@ -341,7 +413,9 @@ fn capture_reads_an_image_sequence_file_source() {
     };
     let cfg0 = VisionConfig::default();
     let mut r = Renderer::new(cam, &cfg0.dictionary, 7).unwrap();
-    let good = r.render_arena(&cfg0, &[], &RenderOptions::default()).unwrap();
+    let good = r
+        .render_arena(&cfg0, &[], &RenderOptions::default())
+        .unwrap();
     for i in 0..3 {
         let path = dir.path().join(format!("frame_{i:03}.png"));
         opencv::imgcodecs::imwrite(path.to_str().unwrap(), &good, &Vector::new()).unwrap();
@@ -358,7 +432,10 @@ fn capture_reads_an_image_sequence_file_source() {
         n += 1;
     }
     assert_eq!(n, 3);
-    assert!(matches!(cap.next_event().unwrap(), CaptureEvent::EndOfStream));
+    assert!(matches!(
+        cap.next_event().unwrap(),
+        CaptureEvent::EndOfStream
+    ));
     // The same files at another configured resolution: every frame skipped and counted.
     cfg.resolution = [1600, 1200];
     let mut cap = Capture::from_config(&cfg).unwrap();

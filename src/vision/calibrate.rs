@@ -116,7 +116,15 @@ impl Intrinsics {
         let mut dst = Vector::<Point2f>::new();
         let k = self.camera_mat()?;
         let crit = TermCriteria::new(core::TermCriteria_COUNT + core::TermCriteria_EPS, 30, 1e-9)?;
-        calib3d::undistort_points_iter(&src, &mut dst, &k, &self.dist_mat()?, &core::no_array(), &k, crit)?;
+        calib3d::undistort_points_iter(
+            &src,
+            &mut dst,
+            &k,
+            &self.dist_mat()?,
+            &core::no_array(),
+            &k,
+            crit,
+        )?;
         Ok(dst.iter().map(|p| [p.x as f64, p.y as f64]).collect())
     }
 
@@ -177,7 +185,9 @@ impl Intrinsics {
             }
         }
         let d = d.reshape(1, 1)?;
-        let dist_coeffs = (0..d.cols()).map(|i| d.at_2d::<f64>(0, i).copied()).collect::<Result<_, _>>()?;
+        let dist_coeffs = (0..d.cols())
+            .map(|i| d.at_2d::<f64>(0, i).copied())
+            .collect::<Result<_, _>>()?;
         Ok(Self {
             image_size: [size.width as u32, size.height as u32],
             camera_matrix,
@@ -219,12 +229,22 @@ fn check_sizes(images: &[Mat]) -> Result<Size> {
 /// Intrinsics from chessboard images. `inner_corners` = (columns, rows) of inner corners,
 /// `square_m` = square side in metres. Needs the board in at least 3 images. Estimates fx, fy,
 /// cx, cy, k1, k2, p1, p2 (k3 fixed at 0).
-pub fn calibrate_chessboard(images: &[Mat], inner_corners: (i32, i32), square_m: f64) -> Result<Intrinsics> {
+pub fn calibrate_chessboard(
+    images: &[Mat],
+    inner_corners: (i32, i32),
+    square_m: f64,
+) -> Result<Intrinsics> {
     let size = check_sizes(images)?;
     let pattern = Size::new(inner_corners.0, inner_corners.1);
     let board: Vector<Point3f> = (0..inner_corners.1)
         .flat_map(|r| (0..inner_corners.0).map(move |c| (r, c)))
-        .map(|(r, c)| Point3f::new((c as f64 * square_m) as f32, (r as f64 * square_m) as f32, 0.0))
+        .map(|(r, c)| {
+            Point3f::new(
+                (c as f64 * square_m) as f32,
+                (r as f64 * square_m) as f32,
+                0.0,
+            )
+        })
         .collect();
     let mut obj = Vector::<Vector<Point3f>>::new();
     let mut img = Vector::<Vector<Point2f>>::new();
@@ -234,7 +254,13 @@ pub fn calibrate_chessboard(images: &[Mat], inner_corners: (i32, i32), square_m:
         let mut corners = Vector::<Point2f>::new();
         let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE;
         if calib3d::find_chessboard_corners(&gray, pattern, &mut corners, flags)? {
-            imgproc::corner_sub_pix(&gray, &mut corners, Size::new(5, 5), Size::new(-1, -1), crit)?;
+            imgproc::corner_sub_pix(
+                &gray,
+                &mut corners,
+                Size::new(5, 5),
+                Size::new(-1, -1),
+                crit,
+            )?;
             obj.push(board.clone());
             img.push(corners);
         }
@@ -259,7 +285,11 @@ fn run_calibration(
     let mut d = Mat::default();
     let mut rvecs = Vector::<Mat>::new();
     let mut tvecs = Vector::<Mat>::new();
-    let crit = TermCriteria::new(core::TermCriteria_COUNT + core::TermCriteria_EPS, 100, 1e-10)?;
+    let crit = TermCriteria::new(
+        core::TermCriteria_COUNT + core::TermCriteria_EPS,
+        100,
+        1e-10,
+    )?;
     let rms = calib3d::calibrate_camera(
         obj,
         img,
@@ -285,7 +315,13 @@ pub fn calibrate_charuco(
 ) -> Result<Intrinsics> {
     let size = check_sizes(images)?;
     let dict = aruco::get_predefined_dictionary_i32(dictionary)?;
-    let board = aruco::CharucoBoard::create(squares.0, squares.1, square_m as f32, marker_m as f32, &dict)?;
+    let board = aruco::CharucoBoard::create(
+        squares.0,
+        squares.1,
+        square_m as f32,
+        marker_m as f32,
+        &dict,
+    )?;
     let params = aruco::DetectorParameters::create()?;
     let chess = board.chessboard_corners();
     let mut obj = Vector::<Vector<Point3f>>::new();
@@ -315,7 +351,10 @@ pub fn calibrate_charuco(
         if n < 6 {
             continue;
         }
-        let o: Vector<Point3f> = ch_ids.iter().map(|i| chess.get(i as usize)).collect::<Result<_, _>>()?;
+        let o: Vector<Point3f> = ch_ids
+            .iter()
+            .map(|i| chess.get(i as usize))
+            .collect::<Result<_, _>>()?;
         obj.push(o);
         img.push(ch_corners);
     }
@@ -413,11 +452,15 @@ pub fn apply_homography(h: &[[f64; 3]; 3], p: [f64; 2]) -> [f64; 2] {
 pub fn marker_corners_arena(c: [f64; 2], s: f64, theta: f64) -> [[f64; 2]; 4] {
     let (sn, cs) = theta.sin_cos();
     let h = s / 2.0;
-    [[-h, h], [h, h], [h, -h], [-h, -h]].map(|[x, y]| [c[0] + cs * x - sn * y, c[1] + sn * x + cs * y])
+    [[-h, h], [h, h], [h, -h], [-h, -h]]
+        .map(|[x, y]| [c[0] + cs * x - sn * y, c[1] + sn * x + cs * y])
 }
 
 /// Camera centre (x, y, height) in arena metres from the floor homography and the camera matrix.
-pub fn camera_centre_from_homography(k: &Matrix3<f64>, arena_to_image: &Matrix3<f64>) -> Option<[f64; 3]> {
+pub fn camera_centre_from_homography(
+    k: &Matrix3<f64>,
+    arena_to_image: &Matrix3<f64>,
+) -> Option<[f64; 3]> {
     let m = k.try_inverse()? * arena_to_image;
     let (m1, m2, m3) = (m.column(0), m.column(1), m.column(2));
     let mut lambda = 2.0 / (m1.norm() + m2.norm());
@@ -439,7 +482,11 @@ pub fn camera_centre_from_homography(k: &Matrix3<f64>, arena_to_image: &Matrix3<
 impl ArenaCalibration {
     /// Estimates the arena map from detections of the corner markers (undistorted pixels).
     /// Unknown ids are ignored; all configured corner markers must be present.
-    pub fn estimate(cfg: &VisionConfig, intrinsics: &Intrinsics, undistorted: &[MarkerDetection]) -> Result<Self> {
+    pub fn estimate(
+        cfg: &VisionConfig,
+        intrinsics: &Intrinsics,
+        undistorted: &[MarkerDetection],
+    ) -> Result<Self> {
         let mut img_pts = Vec::new();
         let mut arena_pts = Vec::new();
         let mut missing = Vec::new();
@@ -447,7 +494,11 @@ impl ArenaCalibration {
             match undistorted.iter().find(|d| d.id == cm.marker_id) {
                 Some(d) => {
                     img_pts.extend(d.corners);
-                    arena_pts.extend(marker_corners_arena(cm.position_m, cfg.corner_marker_size_m, 0.0));
+                    arena_pts.extend(marker_corners_arena(
+                        cm.position_m,
+                        cfg.corner_marker_size_m,
+                        0.0,
+                    ));
                 }
                 None => missing.push(cm.marker_id),
             }
@@ -455,8 +506,14 @@ impl ArenaCalibration {
         if !missing.is_empty() || img_pts.len() < 4 {
             return Err(CalibrationError::MissingCornerMarkers(missing));
         }
-        let src: Vector<Point2f> = img_pts.iter().map(|p| Point2f::new(p[0] as f32, p[1] as f32)).collect();
-        let dst: Vector<Point2f> = arena_pts.iter().map(|p| Point2f::new(p[0] as f32, p[1] as f32)).collect();
+        let src: Vector<Point2f> = img_pts
+            .iter()
+            .map(|p| Point2f::new(p[0] as f32, p[1] as f32))
+            .collect();
+        let dst: Vector<Point2f> = arena_pts
+            .iter()
+            .map(|p| Point2f::new(p[0] as f32, p[1] as f32))
+            .collect();
         let h = calib3d::find_homography(&src, &dst, &mut core::no_array(), 0, 3.0)?;
         if h.empty() {
             return Err(CalibrationError::Homography);
@@ -469,7 +526,8 @@ impl ArenaCalibration {
         }
         let h_na = to_na(&hm);
         let inv = h_na.try_inverse().ok_or(CalibrationError::Homography)?;
-        let centre = camera_centre_from_homography(&intrinsics.k(), &inv).ok_or(CalibrationError::Homography)?;
+        let centre = camera_centre_from_homography(&intrinsics.k(), &inv)
+            .ok_or(CalibrationError::Homography)?;
         let nadir_m = cfg.camera_nadir_m.unwrap_or([centre[0], centre[1]]);
         let arena_to_image = from_na(&inv);
         let report = reprojection_report(cfg, &hm, &arena_to_image, undistorted);
@@ -519,7 +577,8 @@ fn reprojection_report(
     dets: &[MarkerDetection],
 ) -> ReprojectionReport {
     let mut per_marker = Vec::new();
-    let (mut sum_px, mut sum_mm, mut max_px, mut max_mm, mut n) = (0.0, 0.0, 0.0f64, 0.0f64, 0usize);
+    let (mut sum_px, mut sum_mm, mut max_px, mut max_mm, mut n) =
+        (0.0, 0.0, 0.0f64, 0.0f64, 0usize);
     for cm in &cfg.corners {
         let Some(d) = dets.iter().find(|d| d.id == cm.marker_id) else {
             continue;
@@ -571,7 +630,10 @@ mod tests {
     /// Straight-down camera at (1.1, 0.9, 1.0): arena (x, y) -> pixel.
     fn project(p: [f64; 3]) -> [f64; 2] {
         let z = 1.0 - p[2];
-        [800.0 + 620.0 * (p[0] - 1.1) / z, 600.0 - 620.0 * (p[1] - 0.9) / z]
+        [
+            800.0 + 620.0 * (p[0] - 1.1) / z,
+            600.0 - 620.0 * (p[1] - 0.9) / z,
+        ]
     }
 
     fn corner_detections(cfg: &VisionConfig) -> Vec<MarkerDetection> {
@@ -588,10 +650,15 @@ mod tests {
     #[test]
     fn homography_round_trip_nadir_and_parallax() {
         let cfg = VisionConfig::default();
-        let cal = ArenaCalibration::estimate(&cfg, &ideal_intrinsics(), &corner_detections(&cfg)).unwrap();
+        let cal = ArenaCalibration::estimate(&cfg, &ideal_intrinsics(), &corner_detections(&cfg))
+            .unwrap();
         assert!(cal.report.rms_px < 1e-3, "{:?}", cal.report);
         assert!(cal.report.rms_mm < 1e-3);
-        assert!((cal.nadir_m[0] - 1.1).abs() < 1e-4 && (cal.nadir_m[1] - 0.9).abs() < 1e-4, "{:?}", cal.nadir_m);
+        assert!(
+            (cal.nadir_m[0] - 1.1).abs() < 1e-4 && (cal.nadir_m[1] - 0.9).abs() < 1e-4,
+            "{:?}",
+            cal.nadir_m
+        );
         assert!((cal.estimated_camera_height_m - 1.0).abs() < 1e-4);
         for p in [[0.3, 0.4], [1.7, 1.2], [1.0, 1.9]] {
             let q = cal.image_to_floor(cal.floor_to_image(p));
@@ -609,11 +676,17 @@ mod tests {
         let mut dets = corner_detections(&cfg);
         dets.pop();
         let err = ArenaCalibration::estimate(&cfg, &ideal_intrinsics(), &dets).unwrap_err();
-        assert!(matches!(err, CalibrationError::MissingCornerMarkers(ref v) if v == &vec![43]), "{err}");
+        assert!(
+            matches!(err, CalibrationError::MissingCornerMarkers(ref v) if v == &vec![43]),
+            "{err}"
+        );
         let mut dets = corner_detections(&cfg);
         dets[0].corners[0][0] += 6.0;
         let cal = ArenaCalibration::estimate(&cfg, &ideal_intrinsics(), &dets).unwrap();
-        assert!(matches!(cal.check(&cfg.quality_gate), Err(CalibrationError::QualityGate(_))));
+        assert!(matches!(
+            cal.check(&cfg.quality_gate),
+            Err(CalibrationError::QualityGate(_))
+        ));
     }
 
     #[test]
@@ -623,6 +696,9 @@ mod tests {
         let i = ideal_intrinsics();
         i.save_json(&path).unwrap();
         assert_eq!(Intrinsics::load_json(&path).unwrap(), i);
-        assert!(matches!(Intrinsics::load_json(&dir.path().join("none.json")), Err(CalibrationError::File { .. })));
+        assert!(matches!(
+            Intrinsics::load_json(&dir.path().join("none.json")),
+            Err(CalibrationError::File { .. })
+        ));
     }
 }

@@ -30,7 +30,9 @@ pub enum CaptureError {
     #[error("cannot open video source {0} (unsupported format or unreachable stream)")]
     OpenFailed(String),
     /// The source opened but delivered no usable frame.
-    #[error("video source {source_name} opened but delivered no usable frame within {timeout_ms} ms")]
+    #[error(
+        "video source {source_name} opened but delivered no usable frame within {timeout_ms} ms"
+    )]
     NoFrames {
         /// Source description.
         source_name: String,
@@ -151,7 +153,9 @@ pub struct VideoSource {
 
 impl std::fmt::Debug for VideoSource {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("VideoSource").field("finite", &self.finite).finish_non_exhaustive()
+        f.debug_struct("VideoSource")
+            .field("finite", &self.finite)
+            .finish_non_exhaustive()
     }
 }
 
@@ -175,7 +179,11 @@ pub fn describe(source: &CaptureSource) -> String {
 
 impl VideoSource {
     /// Opens a device, file or URL and requests the resolution and frame rate.
-    pub fn open(source: &CaptureSource, resolution: [u32; 2], fps: f64) -> Result<Self, CaptureError> {
+    pub fn open(
+        source: &CaptureSource,
+        resolution: [u32; 2],
+        fps: f64,
+    ) -> Result<Self, CaptureError> {
         let (cap, finite) = match source {
             CaptureSource::Device(i) => {
                 let cap = videoio::VideoCapture::new(*i, videoio::CAP_ANY)?;
@@ -207,8 +215,10 @@ impl VideoSource {
         let mut src = Self { cap, finite };
         if !finite {
             // Requests; a camera may pick the nearest mode it supports.
-            src.cap.set(videoio::CAP_PROP_FRAME_WIDTH, resolution[0] as f64)?;
-            src.cap.set(videoio::CAP_PROP_FRAME_HEIGHT, resolution[1] as f64)?;
+            src.cap
+                .set(videoio::CAP_PROP_FRAME_WIDTH, resolution[0] as f64)?;
+            src.cap
+                .set(videoio::CAP_PROP_FRAME_HEIGHT, resolution[1] as f64)?;
             src.cap.set(videoio::CAP_PROP_FPS, fps)?;
         }
         Ok(src)
@@ -250,7 +260,13 @@ impl Capture<VideoSource> {
         let src = VideoSource::open(&cfg.source, cfg.resolution, cfg.fps)?;
         let timeout = Duration::from_millis(cfg.stall_timeout_ms);
         let res = (cfg.resolution[0] as i32, cfg.resolution[1] as i32);
-        Self::with_source(src, describe(&cfg.source), res, timeout, timeout.max(Duration::from_secs(2)))
+        Self::with_source(
+            src,
+            describe(&cfg.source),
+            res,
+            timeout,
+            timeout.max(Duration::from_secs(2)),
+        )
     }
 }
 
@@ -398,7 +414,13 @@ mod tests {
 
     #[test]
     fn skips_wrong_size_and_corrupt_then_detects_stall() {
-        let frames = [img(64, 48, CV_8UC3), img(32, 24, CV_8UC3), img(64, 48, CV_16UC1), Mat::default(), img(64, 48, CV_8UC3)];
+        let frames = [
+            img(64, 48, CV_8UC3),
+            img(32, 24, CV_8UC3),
+            img(64, 48, CV_16UC1),
+            Mat::default(),
+            img(64, 48, CV_8UC3),
+        ];
         let src = Fake(frames.into_iter().collect());
         let t = Duration::from_millis(60);
         let mut cap = Capture::with_source(src, "fake".into(), (64, 48), t, t).unwrap();
@@ -435,7 +457,12 @@ mod tests {
 
     #[test]
     fn missing_sources_are_clear_errors() {
-        let e = VideoSource::open(&CaptureSource::File("/nonexistent/arena.mp4".into()), [1600, 1200], 20.0).unwrap_err();
+        let e = VideoSource::open(
+            &CaptureSource::File("/nonexistent/arena.mp4".into()),
+            [1600, 1200],
+            20.0,
+        )
+        .unwrap_err();
         assert!(matches!(e, CaptureError::FileNotFound(_)), "{e}");
         assert!(e.to_string().contains("/nonexistent/arena.mp4"));
         let e = VideoSource::open(&CaptureSource::Device(97), [1600, 1200], 20.0).unwrap_err();

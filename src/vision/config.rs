@@ -260,10 +260,18 @@ fn default_jpeg_quality() -> i32 {
     80
 }
 fn default_corners() -> Vec<CornerMarker> {
-    [(40, [0.05, 0.05]), (41, [1.95, 0.05]), (42, [1.95, 1.95]), (43, [0.05, 1.95])]
-        .into_iter()
-        .map(|(marker_id, position_m)| CornerMarker { marker_id, position_m })
-        .collect()
+    [
+        (40, [0.05, 0.05]),
+        (41, [1.95, 0.05]),
+        (42, [1.95, 1.95]),
+        (43, [0.05, 1.95]),
+    ]
+    .into_iter()
+    .map(|(marker_id, position_m)| CornerMarker {
+        marker_id,
+        position_m,
+    })
+    .collect()
 }
 
 impl Default for VisionConfig {
@@ -391,16 +399,25 @@ mod tests {
 
     #[test]
     fn validation_errors() {
-        assert!(matches!(dictionary_id("9x9_7"), Err(ConfigError::UnknownDictionary(_))));
+        assert!(matches!(
+            dictionary_id("9x9_7"),
+            Err(ConfigError::UnknownDictionary(_))
+        ));
         assert_eq!(dictionary_id("DICT_6X6_250"), Ok((10, 250)));
         let mut c = VisionConfig::default();
         c.robots[1].marker_id = 40;
         assert_eq!(c.validate(), Err(ConfigError::DuplicateMarker(40)));
         let mut c = VisionConfig::default();
         c.robots[0].marker_id = 50;
-        assert!(matches!(c.validate(), Err(ConfigError::MarkerOutOfRange { .. })));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::MarkerOutOfRange { .. })
+        ));
         let mut c = VisionConfig::default();
         c.robots[0].height_m = 1.5;
-        assert!(matches!(c.validate(), Err(ConfigError::MarkerAboveCamera { .. })));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::MarkerAboveCamera { .. })
+        ));
     }
 }

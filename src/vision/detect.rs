@@ -39,7 +39,10 @@ pub struct MarkerDetection {
 impl MarkerDetection {
     /// Mean of the four corners, pixels.
     pub fn centre(&self) -> [f64; 2] {
-        let s = self.corners.iter().fold([0.0, 0.0], |a, c| [a[0] + c[0], a[1] + c[1]]);
+        let s = self
+            .corners
+            .iter()
+            .fold([0.0, 0.0], |a, c| [a[0] + c[0], a[1] + c[1]]);
         [s[0] / 4.0, s[1] / 4.0]
     }
 }
@@ -207,10 +210,12 @@ mod tests {
             ..Default::default()
         };
         let mut det = Detector::with_tuning("4x4_50", [3, 7], &tuning).unwrap();
-        let mut img = Mat::new_rows_cols_with_default(400, 600, CV_8UC1, Scalar::all(255.0)).unwrap();
+        let mut img =
+            Mat::new_rows_cols_with_default(400, 600, CV_8UC1, Scalar::all(255.0)).unwrap();
         for (i, id) in [3, 7, 9].into_iter().enumerate() {
             let m = marker_image(&det, id, 120);
-            let mut roi = Mat::roi_mut(&mut img, Rect::new(40 + 180 * i as i32, 140, 120, 120)).unwrap();
+            let mut roi =
+                Mat::roi_mut(&mut img, Rect::new(40 + 180 * i as i32, 140, 120, 120)).unwrap();
             m.copy_to(&mut roi).unwrap();
         }
         let (found, unknown) = det.detect(&img).unwrap();
@@ -219,15 +224,27 @@ mod tests {
         assert_eq!(det.stats().unknown_ids, 1);
         // Top-left corner of marker 3 at pixel edge (40, 140), i.e. centre coords (39.5, 139.5).
         let c = found[0].corners[0];
-        assert!((c[0] - 39.5).abs() < 0.6 && (c[1] - 139.5).abs() < 0.6, "{c:?}");
+        assert!(
+            (c[0] - 39.5).abs() < 0.6 && (c[1] - 139.5).abs() < 0.6,
+            "{c:?}"
+        );
         let centre = found[0].centre();
-        assert!((centre[0] - 99.5).abs() < 0.3 && (centre[1] - 199.5).abs() < 0.3, "{centre:?}");
+        assert!(
+            (centre[0] - 99.5).abs() < 0.3 && (centre[1] - 199.5).abs() < 0.3,
+            "{centre:?}"
+        );
     }
 
     #[test]
     fn bad_frames_and_dictionaries() {
-        assert!(matches!(Detector::new("3x3_9", [0]), Err(DetectError::Config(_))));
+        assert!(matches!(
+            Detector::new("3x3_9", [0]),
+            Err(DetectError::Config(_))
+        ));
         let mut det = Detector::new("4x4_50", [0]).unwrap();
-        assert!(matches!(det.detect(&Mat::default()), Err(DetectError::BadFrame(_))));
+        assert!(matches!(
+            det.detect(&Mat::default()),
+            Err(DetectError::BadFrame(_))
+        ));
     }
 }

@@ -19,6 +19,6 @@ pub use calibrate::{ArenaCalibration, CalibrationError, Intrinsics, Reprojection
 pub use capture::{Capture, CaptureError, CaptureEvent, CaptureStats, Frame, StallMonitor};
 pub use config::{CaptureSource, CornerMarker, QualityGate, RobotMarker, VisionConfig};
 pub use detect::{DetectError, Detector, MarkerDetection};
+pub use pipeline::{FrameOutput, FrameTimings, Pipeline, PipelineError};
 pub use pose::{PoseEstimator, RobotPose};
 pub use synthetic::{RenderOptions, Renderer, RobotTruth, SceneMarker, SyntheticCamera};
-pub use pipeline::{FrameOutput, FrameTimings, Pipeline, PipelineError};

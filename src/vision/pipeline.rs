@@ -79,7 +79,11 @@ pub struct Pipeline {
 
 impl Pipeline {
     /// Pipeline from a known arena calibration.
-    pub fn new(cfg: &VisionConfig, intrinsics: Intrinsics, arena: ArenaCalibration) -> Result<Self, PipelineError> {
+    pub fn new(
+        cfg: &VisionConfig,
+        intrinsics: Intrinsics,
+        arena: ArenaCalibration,
+    ) -> Result<Self, PipelineError> {
         Ok(Self {
             cfg: cfg.clone(),
             intrinsics,
@@ -90,7 +94,11 @@ impl Pipeline {
     }
 
     /// Pipeline calibrated on `frame` (the four corner markers must be visible).
-    pub fn calibrate(cfg: &VisionConfig, intrinsics: Intrinsics, frame: &Mat) -> Result<Self, PipelineError> {
+    pub fn calibrate(
+        cfg: &VisionConfig,
+        intrinsics: Intrinsics,
+        frame: &Mat,
+    ) -> Result<Self, PipelineError> {
         let mut detector = Detector::from_config(cfg)?;
         let arena = estimate_arena(cfg, &intrinsics, &mut detector, frame)?;
         Ok(Self {
@@ -222,25 +230,75 @@ impl Pipeline {
         }
         let mut polys = Vector::<Vector<Point>>::new();
         polys.push(outline);
-        imgproc::polylines(&mut img, &polys, true, Scalar::new(255.0, 200.0, 0.0, 0.0), 2, imgproc::LINE_AA, 0)?;
+        imgproc::polylines(
+            &mut img,
+            &polys,
+            true,
+            Scalar::new(255.0, 200.0, 0.0, 0.0),
+            2,
+            imgproc::LINE_AA,
+            0,
+        )?;
         // Detected markers with ids.
         let corners: Vector<Vector<Point2f>> = out
             .detections
             .iter()
-            .map(|d| d.corners.iter().map(|c| Point2f::new(c[0] as f32, c[1] as f32)).collect())
+            .map(|d| {
+                d.corners
+                    .iter()
+                    .map(|c| Point2f::new(c[0] as f32, c[1] as f32))
+                    .collect()
+            })
             .collect();
         let ids: Vector<i32> = out.detections.iter().map(|d| d.id).collect();
         if !ids.is_empty() {
-            aruco::draw_detected_markers(&mut img, &corners, &ids, Scalar::new(0.0, 255.0, 0.0, 0.0))?;
+            aruco::draw_detected_markers(
+                &mut img,
+                &corners,
+                &ids,
+                Scalar::new(0.0, 255.0, 0.0, 0.0),
+            )?;
         }
         // Poses: centre dot, heading arrow, label.
         for p in &out.poses {
-            let h = self.cfg.robot_for_marker(p.marker_id).map_or(0.0, |r| r.height_m);
+            let h = self
+                .cfg
+                .robot_for_marker(p.marker_id)
+                .map_or(0.0, |r| r.height_m);
             let c = self.arena_to_pixel([p.x_m, p.y_m], h);
-            let tip = self.arena_to_pixel([p.x_m + 0.06 * p.heading_rad.cos(), p.y_m + 0.06 * p.heading_rad.sin()], h);
-            imgproc::circle(&mut img, pt(c), 5, Scalar::new(0.0, 0.0, 255.0, 0.0), -1, imgproc::LINE_AA, 0)?;
-            imgproc::arrowed_line(&mut img, pt(c), pt(tip), Scalar::new(0.0, 0.0, 255.0, 0.0), 2, imgproc::LINE_AA, 0, 0.3)?;
-            let label = format!("R{} ({:.3}, {:.3}) {:.1}deg", p.robot_id, p.x_m, p.y_m, p.heading_rad.to_degrees());
+            let tip = self.arena_to_pixel(
+                [
+                    p.x_m + 0.06 * p.heading_rad.cos(),
+                    p.y_m + 0.06 * p.heading_rad.sin(),
+                ],
+                h,
+            );
+            imgproc::circle(
+                &mut img,
+                pt(c),
+                5,
+                Scalar::new(0.0, 0.0, 255.0, 0.0),
+                -1,
+                imgproc::LINE_AA,
+                0,
+            )?;
+            imgproc::arrowed_line(
+                &mut img,
+                pt(c),
+                pt(tip),
+                Scalar::new(0.0, 0.0, 255.0, 0.0),
+                2,
+                imgproc::LINE_AA,
+                0,
+                0.3,
+            )?;
+            let label = format!(
+                "R{} ({:.3}, {:.3}) {:.1}deg",
+                p.robot_id,
+                p.x_m,
+                p.y_m,
+                p.heading_rad.to_degrees()
+            );
             imgproc::put_text(
                 &mut img,
                 &label,
@@ -254,9 +312,18 @@ impl Pipeline {
             )?;
         }
         let mut small = Mat::default();
-        imgproc::resize(&img, &mut small, Size::new(0, 0), 0.5, 0.5, imgproc::INTER_AREA)?;
+        imgproc::resize(
+            &img,
+            &mut small,
+            Size::new(0, 0),
+            0.5,
+            0.5,
+            imgproc::INTER_AREA,
+        )?;
         let mut buf = Vector::<u8>::new();
-        let params: Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality].into_iter().collect();
+        let params: Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality]
+            .into_iter()
+            .collect();
         imgcodecs::imencode(".jpg", &small, &mut buf, &params)?;
         Ok(buf.to_vec())
     }
@@ -301,14 +368,16 @@ mod tests {
             focal_px: 310.0,
             ..Default::default()
         };
-        let mut cfg = VisionConfig::default();
         // Half resolution: markers twice as large to keep the same pixel size.
-        cfg.marker_size_m = 0.1;
-        cfg.corner_marker_size_m = 0.14;
+        let mut cfg = VisionConfig {
+            marker_size_m: 0.1,
+            corner_marker_size_m: 0.14,
+            annotate_every: 2,
+            ..Default::default()
+        };
         for c in &mut cfg.corners {
             c.position_m = c.position_m.map(|v| if v < 1.0 { 0.07 } else { 1.93 });
         }
-        cfg.annotate_every = 2;
         let mut r = Renderer::new(cam.clone(), &cfg.dictionary, 1).unwrap();
         let truth = [RobotTruth {
             robot_id: 2,
@@ -316,7 +385,9 @@ mod tests {
             y_m: 0.6,
             heading_rad: 1.0,
         }];
-        let frame = r.render_arena(&cfg, &truth, &RenderOptions::default()).unwrap();
+        let frame = r
+            .render_arena(&cfg, &truth, &RenderOptions::default())
+            .unwrap();
         let mut p = Pipeline::calibrate(&cfg, cam.intrinsics(), &frame).unwrap();
         p.check_quality().unwrap();
         let out = p.process(&frame).unwrap();
@@ -331,7 +402,11 @@ mod tests {
         }
         assert_eq!(&jpeg[..2], &[0xFF, 0xD8]);
         assert!(p.process(&frame).unwrap().annotated_jpeg.is_none());
-        let small = Mat::new_rows_cols_with_default(10, 10, core::CV_8UC1, Scalar::all(0.0)).unwrap();
-        assert!(matches!(p.process(&small), Err(PipelineError::FrameSize { .. })));
+        let small =
+            Mat::new_rows_cols_with_default(10, 10, core::CV_8UC1, Scalar::all(0.0)).unwrap();
+        assert!(matches!(
+            p.process(&small),
+            Err(PipelineError::FrameSize { .. })
+        ));
     }
 }

@@ -76,8 +76,14 @@ impl PoseEstimator {
         ];
         // Marker +x from the two horizontal edges, marker +y (rotated by -90 deg) from the two
         // vertical edges.
-        let xe = [c[1][0] - c[0][0] + c[2][0] - c[3][0], c[1][1] - c[0][1] + c[2][1] - c[3][1]];
-        let ye = [c[0][0] - c[3][0] + c[1][0] - c[2][0], c[0][1] - c[3][1] + c[1][1] - c[2][1]];
+        let xe = [
+            c[1][0] - c[0][0] + c[2][0] - c[3][0],
+            c[1][1] - c[0][1] + c[2][1] - c[3][1],
+        ];
+        let ye = [
+            c[0][0] - c[3][0] + c[1][0] - c[2][0],
+            c[0][1] - c[3][1] + c[1][1] - c[2][1],
+        ];
         let dir = [xe[0] + ye[1], xe[1] - ye[0]];
         let marker_heading = dir[1].atan2(dir[0]);
         let side = (xe[0].hypot(xe[1]) + ye[0].hypot(ye[1])) / 4.0;
@@ -114,13 +120,20 @@ mod tests {
 
     /// Straight-down camera over (1, 1) at 1 m, f = 500 px: arena (x, y, z) -> pixel.
     fn project(p: [f64; 2], z: f64) -> [f64; 2] {
-        [800.0 + 500.0 * (p[0] - 1.0) / (1.0 - z), 600.0 - 500.0 * (p[1] - 1.0) / (1.0 - z)]
+        [
+            800.0 + 500.0 * (p[0] - 1.0) / (1.0 - z),
+            600.0 - 500.0 * (p[1] - 1.0) / (1.0 - z),
+        ]
     }
 
     fn arena() -> ArenaCalibration {
         let f = 500.0;
         ArenaCalibration {
-            image_to_arena: [[1.0 / f, 0.0, 1.0 - 800.0 / f], [0.0, -1.0 / f, 1.0 + 600.0 / f], [0.0, 0.0, 1.0]],
+            image_to_arena: [
+                [1.0 / f, 0.0, 1.0 - 800.0 / f],
+                [0.0, -1.0 / f, 1.0 + 600.0 / f],
+                [0.0, 0.0, 1.0],
+            ],
             arena_to_image: [[f, 0.0, 800.0 - f], [0.0, -f, 600.0 + f], [0.0, 0.0, 1.0]],
             camera_height_m: 1.0,
             nadir_m: [1.0, 1.0],
@@ -141,17 +154,26 @@ mod tests {
         cfg.robots[2].offset_m = [0.02, -0.01];
         cfg.robots[2].heading_offset_deg = 90.0;
         let est = PoseEstimator::new(&cfg, arena());
-        for (i, &(x, y, th)) in [(0.4, 1.5, 0.3), (1.6, 0.3, -2.8), (1.2, 1.1, 3.1)].iter().enumerate() {
+        for (i, &(x, y, th)) in [(0.4, 1.5, 0.3), (1.6, 0.3, -2.8), (1.2, 1.1, 3.1)]
+            .iter()
+            .enumerate()
+        {
             let r = &cfg.robots[i];
             let corners = marker_corners_arena([x, y], 0.05, th).map(|p| project(p, r.height_m));
-            let d = MarkerDetection { id: r.marker_id, corners };
+            let d = MarkerDetection {
+                id: r.marker_id,
+                corners,
+            };
             let p = est.estimate(&[d, MarkerDetection { id: 40, corners }]);
             assert_eq!(p.len(), 1);
             let p = p[0];
             let (s, c) = th.sin_cos();
             let (ox, oy) = (r.offset_m[0], r.offset_m[1]);
             let want = [x + c * ox - s * oy, y + s * ox + c * oy];
-            assert!((p.x_m - want[0]).abs() < 1e-9 && (p.y_m - want[1]).abs() < 1e-9, "{p:?}");
+            assert!(
+                (p.x_m - want[0]).abs() < 1e-9 && (p.y_m - want[1]).abs() < 1e-9,
+                "{p:?}"
+            );
             let dh = wrap_angle(p.heading_rad - th - r.heading_offset_deg.to_radians());
             assert!(dh.abs() < 1e-9, "{p:?}");
             assert!((p.marker_side_m - 0.05).abs() < 1e-9);

@@ -10,7 +10,9 @@
 use crate::vision::calibrate::Intrinsics;
 use crate::vision::config::{dictionary_id, ConfigError, VisionConfig};
 use nalgebra::{Matrix3, Rotation3, Vector3};
-use opencv::core::{self, Mat, Ptr, Rect, Scalar, Size, TermCriteria, Vec2f, CV_32F, CV_32FC2, CV_8UC1};
+use opencv::core::{
+    self, Mat, Ptr, Rect, Scalar, Size, TermCriteria, Vec2f, CV_32F, CV_32FC2, CV_8UC1,
+};
 use opencv::prelude::*;
 use opencv::{aruco, calib3d, imgproc};
 use serde::{Deserialize, Serialize};
@@ -74,7 +76,10 @@ impl Default for SyntheticCamera {
 impl SyntheticCamera {
     /// Principal point, pixels (image centre).
     pub fn principal(&self) -> [f64; 2] {
-        [(self.width as f64 - 1.0) / 2.0, (self.height as f64 - 1.0) / 2.0]
+        [
+            (self.width as f64 - 1.0) / 2.0,
+            (self.height as f64 - 1.0) / 2.0,
+        ]
     }
 
     /// The camera's true intrinsics.
@@ -127,7 +132,10 @@ impl SyntheticCamera {
     pub fn project_ideal(&self, p: [f64; 3]) -> [f64; 2] {
         let pc = self.to_camera(p);
         let [cx, cy] = self.principal();
-        [cx + self.focal_px * pc[0] / pc[2], cy + self.focal_px * pc[1] / pc[2]]
+        [
+            cx + self.focal_px * pc[0] / pc[2],
+            cy + self.focal_px * pc[1] / pc[2],
+        ]
     }
 }
 
@@ -271,9 +279,18 @@ impl Renderer {
             maxy = maxy.max(p[1]);
         }
         let offset = [4.0 - minx.floor() as f64, 4.0 - miny.floor() as f64];
-        let canvas = Size::new((maxx - minx).ceil() as i32 + 9, (maxy - miny).ceil() as i32 + 9);
+        let canvas = Size::new(
+            (maxx - minx).ceil() as i32 + 9,
+            (maxy - miny).ceil() as i32 + 9,
+        );
         let mut map = Mat::default();
-        core::add(&und, &Scalar::new(offset[0], offset[1], 0.0, 0.0), &mut map, &core::no_array(), -1)?;
+        core::add(
+            &und,
+            &Scalar::new(offset[0], offset[1], 0.0, 0.0),
+            &mut map,
+            &core::no_array(),
+            -1,
+        )?;
         let map = map.reshape(2, h)?.try_clone()?;
 
         let (dict_id, _) = dictionary_id(dictionary)?;
@@ -302,18 +319,37 @@ impl Renderer {
     fn kc(&self) -> Matrix3<f64> {
         let [cx, cy] = self.camera.principal();
         let f = self.camera.focal_px;
-        Matrix3::new(f, 0.0, cx + self.offset[0], 0.0, f, cy + self.offset[1], 0.0, 0.0, 1.0)
+        Matrix3::new(
+            f,
+            0.0,
+            cx + self.offset[0],
+            0.0,
+            f,
+            cy + self.offset[1],
+            0.0,
+            0.0,
+            1.0,
+        )
     }
 
     /// Homography from bitmap pixels to canvas pixels for a plane given in camera coordinates
     /// by the position of bitmap pixel (0, 0) and the steps per pixel along u and v.
-    fn plane_h_camera(&self, origin: Vector3<f64>, du: Vector3<f64>, dv: Vector3<f64>) -> Matrix3<f64> {
+    fn plane_h_camera(
+        &self,
+        origin: Vector3<f64>,
+        du: Vector3<f64>,
+        dv: Vector3<f64>,
+    ) -> Matrix3<f64> {
         self.kc() * Matrix3::from_columns(&[du, dv, origin])
     }
 
     fn plane_h_world(&self, origin: [f64; 3], du: [f64; 3], dv: [f64; 3]) -> Matrix3<f64> {
         let r = self.camera.rotation();
-        self.plane_h_camera(self.camera.to_camera(origin), r * Vector3::from(du), r * Vector3::from(dv))
+        self.plane_h_camera(
+            self.camera.to_camera(origin),
+            r * Vector3::from(du),
+            r * Vector3::from(dv),
+        )
     }
 
     fn render_floor(&self, seed: u64) -> Result<Mat> {
@@ -321,11 +357,30 @@ impl Renderer {
         let mut rng = core::RNG::new(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)?;
         // Blotchy concrete-like texture: coarse noise upsampled, plus fine grain.
         let mut coarse = Mat::new_rows_cols_with_default(n / 25, n / 25, CV_32F, Scalar::all(0.0))?;
-        rng.fill(&mut coarse, core::RNG_UNIFORM, &Scalar::all(110.0), &Scalar::all(170.0), false)?;
+        rng.fill(
+            &mut coarse,
+            core::RNG_UNIFORM,
+            &Scalar::all(110.0),
+            &Scalar::all(170.0),
+            false,
+        )?;
         let mut tex = Mat::default();
-        imgproc::resize(&coarse, &mut tex, Size::new(n, n), 0.0, 0.0, imgproc::INTER_CUBIC)?;
+        imgproc::resize(
+            &coarse,
+            &mut tex,
+            Size::new(n, n),
+            0.0,
+            0.0,
+            imgproc::INTER_CUBIC,
+        )?;
         let mut grain = Mat::new_rows_cols_with_default(n, n, CV_32F, Scalar::all(0.0))?;
-        rng.fill(&mut grain, core::RNG_NORMAL, &Scalar::all(0.0), &Scalar::all(6.0), false)?;
+        rng.fill(
+            &mut grain,
+            core::RNG_NORMAL,
+            &Scalar::all(0.0),
+            &Scalar::all(6.0),
+            false,
+        )?;
         let mut sum = Mat::default();
         core::add(&tex, &grain, &mut sum, &core::no_array(), -1)?;
         let mut floor = Mat::default();
@@ -344,7 +399,11 @@ impl Renderer {
         )?;
         let m = FLOOR_M_PER_PX;
         let h = self.plane_h_world(
-            [FLOOR_EXTENT_M[0] + 0.5 * m, FLOOR_EXTENT_M[1] - 0.5 * m, 0.0],
+            [
+                FLOOR_EXTENT_M[0] + 0.5 * m,
+                FLOOR_EXTENT_M[1] - 0.5 * m,
+                0.0,
+            ],
             [m, 0.0, 0.0],
             [0.0, -m, 0.0],
         );
@@ -366,7 +425,16 @@ impl Renderer {
             let mut m = Mat::default();
             aruco::draw_marker(&self.dictionary, id, (self.cells) * CELL_PX, &mut m, 1)?;
             let mut b = Mat::default();
-            core::copy_make_border(&m, &mut b, CELL_PX, CELL_PX, CELL_PX, CELL_PX, core::BORDER_CONSTANT, Scalar::all(255.0))?;
+            core::copy_make_border(
+                &m,
+                &mut b,
+                CELL_PX,
+                CELL_PX,
+                CELL_PX,
+                CELL_PX,
+                core::BORDER_CONSTANT,
+                Scalar::all(255.0),
+            )?;
             self.bitmaps.insert(id, b);
         }
         Ok(&self.bitmaps[&id])
@@ -377,7 +445,12 @@ impl Renderer {
     fn composite(&self, canvas: &mut Mat, bitmap: &Mat, h: &Matrix3<f64>) -> Result<()> {
         let (bw, bh) = (bitmap.cols() as f64, bitmap.rows() as f64);
         let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for (u, v) in [(-0.5, -0.5), (bw - 0.5, -0.5), (bw - 0.5, bh - 0.5), (-0.5, bh - 0.5)] {
+        for (u, v) in [
+            (-0.5, -0.5),
+            (bw - 0.5, -0.5),
+            (bw - 0.5, bh - 0.5),
+            (-0.5, bh - 0.5),
+        ] {
             let p = h * Vector3::new(u, v, 1.0);
             if p[2] <= 0.0 {
                 return Ok(());
@@ -434,7 +507,12 @@ impl Renderer {
     }
 
     /// Renders the configured corner markers and the robots' markers.
-    pub fn render_arena(&mut self, cfg: &VisionConfig, robots: &[RobotTruth], opts: &RenderOptions) -> Result<Mat> {
+    pub fn render_arena(
+        &mut self,
+        cfg: &VisionConfig,
+        robots: &[RobotTruth],
+        opts: &RenderOptions,
+    ) -> Result<Mat> {
         let markers = scene_markers(cfg, robots)?;
         self.render(&markers, opts)
     }
@@ -472,7 +550,10 @@ impl Renderer {
             core::BORDER_CONSTANT,
             Scalar::all(0.0),
         )?;
-        let clean = opts.blur_sigma <= 0.0 && opts.noise_sigma <= 0.0 && opts.gain == 1.0 && opts.offset == 0.0;
+        let clean = opts.blur_sigma <= 0.0
+            && opts.noise_sigma <= 0.0
+            && opts.gain == 1.0
+            && opts.offset == 0.0;
         if clean {
             return Ok(img);
         }
@@ -480,13 +561,26 @@ impl Renderer {
         img.convert_to(&mut f, CV_32F, opts.gain, opts.offset)?;
         if opts.blur_sigma > 0.0 {
             let mut b = Mat::default();
-            imgproc::gaussian_blur(&f, &mut b, Size::new(0, 0), opts.blur_sigma, 0.0, core::BORDER_REPLICATE)?;
+            imgproc::gaussian_blur(
+                &f,
+                &mut b,
+                Size::new(0, 0),
+                opts.blur_sigma,
+                0.0,
+                core::BORDER_REPLICATE,
+            )?;
             f = b;
         }
         if opts.noise_sigma > 0.0 {
             let mut rng = core::RNG::new(opts.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) | 1)?;
             let mut noise = Mat::new_size_with_default(f.size()?, CV_32F, Scalar::all(0.0))?;
-            rng.fill(&mut noise, core::RNG_NORMAL, &Scalar::all(0.0), &Scalar::all(opts.noise_sigma), false)?;
+            rng.fill(
+                &mut noise,
+                core::RNG_NORMAL,
+                &Scalar::all(0.0),
+                &Scalar::all(opts.noise_sigma),
+                false,
+            )?;
             let mut s = Mat::default();
             core::add(&f, &noise, &mut s, &core::no_array(), -1)?;
             f = s;
@@ -515,11 +609,21 @@ fn na_to_mat(m: &Matrix3<f64>) -> Result<Mat> {
 /// (2 * square_px, 2 * square_px).
 pub fn chessboard_image(inner: (i32, i32), square_px: i32) -> Result<Mat> {
     let (sx, sy) = (inner.0 + 1, inner.1 + 1);
-    let mut m = Mat::new_rows_cols_with_default((sy + 2) * square_px, (sx + 2) * square_px, CV_8UC1, Scalar::all(255.0))?;
+    let mut m = Mat::new_rows_cols_with_default(
+        (sy + 2) * square_px,
+        (sx + 2) * square_px,
+        CV_8UC1,
+        Scalar::all(255.0),
+    )?;
     for r in 0..sy {
         for c in 0..sx {
             if (r + c) % 2 == 0 {
-                let rect = Rect::new((c + 1) * square_px, (r + 1) * square_px, square_px, square_px);
+                let rect = Rect::new(
+                    (c + 1) * square_px,
+                    (r + 1) * square_px,
+                    square_px,
+                    square_px,
+                );
                 imgproc::rectangle(&mut m, rect, Scalar::all(0.0), -1, imgproc::LINE_8, 0)?;
             }
         }
@@ -540,15 +644,26 @@ mod tests {
             ..Default::default()
         };
         let intr = cam.intrinsics();
-        let pts = [[0.05, 0.05, 0.0], [1.95, 1.95, 0.0], [1.3, 0.2, 0.1], [1.0, 1.0, 0.1]];
+        let pts = [
+            [0.05, 0.05, 0.0],
+            [1.95, 1.95, 0.0],
+            [1.3, 0.2, 0.1],
+            [1.0, 1.0, 0.1],
+        ];
         let raw: Vec<[f64; 2]> = pts.iter().map(|&p| cam.project(p)).collect();
         let und = intr.undistort(&raw).unwrap();
         for (p, u) in pts.iter().zip(und) {
             let ideal = cam.project_ideal(*p);
-            assert!((ideal[0] - u[0]).hypot(ideal[1] - u[1]) < 2e-3, "{ideal:?} vs {u:?}");
+            assert!(
+                (ideal[0] - u[0]).hypot(ideal[1] - u[1]) < 2e-3,
+                "{ideal:?} vs {u:?}"
+            );
         }
         for r in &raw {
-            assert!(r[0] > 0.0 && r[0] < 1599.0 && r[1] > 0.0 && r[1] < 1199.0, "{r:?}");
+            assert!(
+                r[0] > 0.0 && r[0] < 1599.0 && r[1] > 0.0 && r[1] < 1199.0,
+                "{r:?}"
+            );
         }
     }
 
