@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::time::{Duration, Instant};
-use swarmlab::vision::calibrate::{calibrate_chessboard, CalibrationError};
+use swarmlab::vision::calibrate::{calibrate_charuco, calibrate_chessboard, CalibrationError};
 use swarmlab::vision::capture::{CaptureError, FrameSource, SkipReason};
 use swarmlab::vision::pose::wrap_angle;
 use swarmlab::vision::synthetic::{chessboard_image, scene_markers};
@@ -223,20 +223,12 @@ fn quality_gate_refuses_wrong_intrinsics() {
     assert!(err.to_string().contains("44"), "{err}");
 }
 
-#[test]
-fn chessboard_intrinsics_recover_focal_length() {
-    let cam = camera();
-    let r = Renderer::new(cam.clone(), "4x4_50", 5).unwrap();
-    let inner = (9, 6);
-    let sq_px = 40;
-    let board = chessboard_image(inner, sq_px).unwrap();
-    let square_m = 0.04;
-    let m_per_px = square_m / sq_px as f64;
+/// Ten views of a planar board bitmap: tilted up to 45 degrees, spread over the image.
+fn board_views(r: &Renderer, board: &Mat, m_per_px: f64) -> Vec<Mat> {
     let (bw, bh) = (
         board.cols() as f64 * m_per_px,
         board.rows() as f64 * m_per_px,
     );
-    let mut images = Vec::new();
     let poses = [
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.55),
         (25.0, 0.0, 10.0, -0.25, -0.15, 0.6),
@@ -249,25 +241,31 @@ fn chessboard_intrinsics_recover_focal_length() {
         (-15.0, 15.0, -45.0, 0.0, -0.35, 0.6),
         (30.0, 0.0, 0.0, 0.45, 0.0, 0.65),
     ];
-    for (i, &(ax, ay, az, ox, oy, z)) in poses.iter().enumerate() {
-        let rot = nalgebra::Rotation3::from_euler_angles(
-            f64::to_radians(ax),
-            f64::to_radians(ay),
-            f64::to_radians(az),
-        );
-        let rm = *rot.matrix();
-        // Put the board centre at (ox, oy, z) in camera coordinates.
-        let centre = rm * nalgebra::Vector3::new(bw / 2.0, bh / 2.0, 0.0);
-        let t = [ox * z - centre[0], oy * z - centre[1], z - centre[2]];
-        let opts = RenderOptions {
-            seed: i as u64,
-            noise_sigma: 2.0,
-            blur_sigma: 0.6,
-            ..Default::default()
-        };
-        images.push(r.render_board(&board, m_per_px, &rm, t, &opts).unwrap());
-    }
-    let intr = calibrate_chessboard(&images, inner, square_m).unwrap();
+    poses
+        .iter()
+        .enumerate()
+        .map(|(i, &(ax, ay, az, ox, oy, z))| {
+            let rot = nalgebra::Rotation3::from_euler_angles(
+                f64::to_radians(ax),
+                f64::to_radians(ay),
+                f64::to_radians(az),
+            );
+            let rm = *rot.matrix();
+            // Board centre at (ox, oy, 1) * z in camera coordinates.
+            let centre = rm * nalgebra::Vector3::new(bw / 2.0, bh / 2.0, 0.0);
+            let t = [ox * z - centre[0], oy * z - centre[1], z - centre[2]];
+            let opts = RenderOptions {
+                seed: i as u64,
+                noise_sigma: 2.0,
+                blur_sigma: 0.6,
+                ..Default::default()
+            };
+            r.render_board(board, m_per_px, &rm, t, &opts).unwrap()
+        })
+        .collect()
+}
+
+fn check_intrinsics(intr: &Intrinsics, cam: &SyntheticCamera) {
     let (fx, fy) = intr.focal();
     eprintln!("intrinsics {intr:?}");
     assert!((fx / cam.focal_px - 1.0).abs() < 0.03, "fx {fx}");
@@ -278,11 +276,50 @@ fn chessboard_intrinsics_recover_focal_length() {
         "k1 {}",
         intr.dist_coeffs[0]
     );
+}
+
+#[test]
+fn chessboard_intrinsics_recover_focal_length() {
+    let cam = camera();
+    let r = Renderer::new(cam.clone(), "4x4_50", 5).unwrap();
+    let inner = (9, 6);
+    let sq_px = 40;
+    let board = chessboard_image(inner, sq_px).unwrap();
+    let square_m = 0.04;
+    let images = board_views(&r, &board, square_m / sq_px as f64);
+    let intr = calibrate_chessboard(&images, inner, square_m).unwrap();
+    check_intrinsics(&intr, &cam);
     // JSON round trip.
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("intrinsics.json");
     intr.save_json(&path).unwrap();
     assert_eq!(Intrinsics::load_json(&path).unwrap(), intr);
+}
+
+#[test]
+fn charuco_intrinsics_recover_focal_length() {
+    let cam = camera();
+    let r = Renderer::new(cam.clone(), "4x4_50", 5).unwrap();
+    let (squares, square_m, marker_m, sq_px) = ((7, 5), 0.06, 0.045, 60);
+    let dict = opencv::aruco::get_predefined_dictionary_i32(0).unwrap();
+    let mut board = opencv::aruco::CharucoBoard::create(
+        squares.0,
+        squares.1,
+        square_m as f32,
+        marker_m as f32,
+        &dict,
+    )
+    .unwrap();
+    let mut img = Mat::default();
+    let margin = sq_px / 2;
+    let size = opencv::core::Size::new(
+        squares.0 * sq_px + 2 * margin,
+        squares.1 * sq_px + 2 * margin,
+    );
+    board.draw(size, &mut img, margin, 1).unwrap();
+    let images = board_views(&r, &img, square_m / sq_px as f64);
+    let intr = calibrate_charuco(&images, squares, square_m, marker_m, 0).unwrap();
+    check_intrinsics(&intr, &cam);
 }
 
 #[test]
