@@ -122,8 +122,8 @@ fn accuracy_on_clean_frames() {
 fn accuracy_with_noise_blur_and_lighting() {
     let opts = |i: u64| RenderOptions {
         seed: 100 + i,
-        noise_sigma: 4.0,
-        blur_sigma: 1.0,
+        noise_sigma: 8.0,
+        blur_sigma: 1.5,
         gain: if i % 2 == 0 { 0.75 } else { 1.15 },
         offset: if i % 2 == 0 { 20.0 } else { -15.0 },
     };

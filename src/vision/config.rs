@@ -139,8 +139,9 @@ impl Default for QualityGate {
 }
 
 /// ArUco detector tuning (OpenCV `DetectorParameters`). The defaults suit markers of 20-160 px
-/// side in a 1600 x 1200 frame: a single adaptive-threshold scale and a perimeter window keep
-/// detection fast; the corner refinement window stays inside a ~5 px marker cell.
+/// side in a 1600 x 1200 frame: a single adaptive-threshold scale (13 px) and a perimeter
+/// window keep detection fast; 8 px per cell bit sampling and a 0.8 error-correction rate keep
+/// noisy, blurred markers decodable; the corner refinement window stays inside a ~5 px cell.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DetectorTuning {
@@ -156,17 +157,23 @@ pub struct DetectorTuning {
     pub max_perimeter_rate: f64,
     /// Half-size of the subpixel corner refinement window, pixels.
     pub refine_win_px: i32,
+    /// Pixels per marker cell when sampling the bits (OpenCV default 4).
+    pub bits_px_per_cell: i32,
+    /// Fraction of the dictionary's correctable bits that may be corrected (OpenCV default 0.6).
+    pub error_correction_rate: f64,
 }
 
 impl Default for DetectorTuning {
     fn default() -> Self {
         Self {
-            adaptive_thresh_win_min: 11,
-            adaptive_thresh_win_max: 11,
+            adaptive_thresh_win_min: 13,
+            adaptive_thresh_win_max: 13,
             adaptive_thresh_win_step: 10,
             min_perimeter_rate: 0.05,
             max_perimeter_rate: 0.4,
             refine_win_px: 3,
+            bits_px_per_cell: 8,
+            error_correction_rate: 0.8,
         }
     }
 }

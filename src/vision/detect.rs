@@ -97,6 +97,8 @@ impl Detector {
         params.set_adaptive_thresh_win_size_step(tuning.adaptive_thresh_win_step);
         params.set_min_marker_perimeter_rate(tuning.min_perimeter_rate);
         params.set_max_marker_perimeter_rate(tuning.max_perimeter_rate);
+        params.set_perspective_remove_pixel_per_cell(tuning.bits_px_per_cell);
+        params.set_error_correction_rate(tuning.error_correction_rate);
         params.set_corner_refinement_method(aruco::CORNER_REFINE_SUBPIX);
         // The refinement window must stay inside the black border and the quiet zone: a larger
         // window reaches the inner bits of ~30 px markers and biases corners by pixels.
