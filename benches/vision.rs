@@ -36,22 +36,46 @@ fn bench(c: &mut Criterion) {
     let frame = renderer.render_arena(&cfg, &robots, &opts).expect("render");
     let mut pipeline = Pipeline::calibrate(&cfg, cam.intrinsics(), &frame).expect("calibrate");
     assert_eq!(pipeline.process(&frame).expect("process").poses.len(), 4);
-    if std::env::var("VISION_BENCH_VARIANTS").is_ok() {
-        for threads in [-1, 1, 2] {
-            opencv::core::set_num_threads(threads).expect("threads");
-            let mut ts: Vec<f64> = (0..40)
-                .map(|_| {
-                    let t = std::time::Instant::now();
-                    black_box(pipeline.process(&frame).expect("process"));
-                    t.elapsed().as_secs_f64() * 1e3
-                })
-                .collect();
-            ts.sort_by(|a, b| a.total_cmp(b));
-            eprintln!(
-                "threads {threads}: median {:.2} ms, min {:.2} ms",
-                ts[20], ts[0]
-            );
+    // On a shared machine wall time includes waiting for a core; with OpenCV on one thread the
+    // thread's on-CPU time (Linux schedstat) is what the frame costs on an idle core.
+    if std::env::var("VISION_BENCH_CPU").is_ok() {
+        opencv::core::set_num_threads(1).expect("threads");
+        // Reference: OpenCV's default detector parameters (3 threshold scales etc.).
+        let opencv_defaults = VisionConfig {
+            detector: swarmlab::vision::config::DetectorTuning {
+                adaptive_thresh_win_min: 3,
+                adaptive_thresh_win_max: 23,
+                adaptive_thresh_win_step: 10,
+                min_perimeter_rate: 0.03,
+                max_perimeter_rate: 4.0,
+                refine_win_px: 3,
+                bits_px_per_cell: 4,
+                error_correction_rate: 0.6,
+            },
+            ..cfg.clone()
+        };
+        let mut reference =
+            Pipeline::calibrate(&opencv_defaults, cam.intrinsics(), &frame).expect("calibrate");
+        let mut wall = Vec::new();
+        let mut cpu = Vec::new();
+        let mut cpu_ref = Vec::new();
+        for _ in 0..60 {
+            let c0 = thread_cpu_ns();
+            black_box(reference.process(&frame).expect("process"));
+            cpu_ref.push((thread_cpu_ns() - c0) as f64 / 1e6);
+            let (c0, t0) = (thread_cpu_ns(), std::time::Instant::now());
+            black_box(pipeline.process(&frame).expect("process"));
+            wall.push(t0.elapsed().as_secs_f64() * 1e3);
+            cpu.push((thread_cpu_ns() - c0) as f64 / 1e6);
         }
+        wall.sort_by(|a, b| a.total_cmp(b));
+        cpu.sort_by(|a, b| a.total_cmp(b));
+        cpu_ref.sort_by(|a, b| a.total_cmp(b));
+        eprintln!(
+            "one OpenCV thread: on-CPU median {:.2} ms (min {:.2}), wall median {:.2} ms; \
+             with OpenCV default detector parameters: on-CPU median {:.2} ms",
+            cpu[30], cpu[0], wall[30], cpu_ref[30]
+        );
         opencv::core::set_num_threads(-1).expect("threads");
     }
     let mut g = c.benchmark_group("vision");
@@ -66,6 +90,14 @@ fn bench(c: &mut Criterion) {
         b.iter(|| black_box(p2.process(black_box(&frame)).expect("process")))
     });
     g.finish();
+}
+
+/// On-CPU time of the calling thread, nanoseconds (0 where /proc is unavailable).
+fn thread_cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
 }
 
 criterion_group!(benches, bench);
