@@ -2,10 +2,17 @@
 //!
 //! Pure functions and structs over frames and configuration (no actors, no async), so the
 //! Camera and Estimator actors can wrap them. Enabled by the `vision` cargo feature, which needs
-//! the system OpenCV 4.x with the contrib aruco module (see `scripts/install-vision-deps.sh`).
+//! the system OpenCV 4.x with the contrib aruco module and clang for the binding generator:
+//! `scripts/install-vision-deps.sh` (Debian: `libopencv-dev libopencv-contrib-dev clang
+//! libclang-dev`). A real USB/CSI camera additionally needs V4L2 access (`/dev/videoN`, user in
+//! the `video` group); `v4l-utils` helps to list modes.
 //!
-//! Per frame: [`pipeline::Pipeline::process`] takes a frame and returns detections, robot poses
-//! in arena metres / radians, per-stage timings and (every n-th frame) the annotated JPEG view.
+//! Flow: [`calibrate::calibrate_chessboard`] / [`calibrate::calibrate_charuco`] give
+//! [`Intrinsics`] (saved as JSON); [`Pipeline::calibrate`] estimates the arena homography from
+//! the four corner markers in one frame ([`Pipeline::check_quality`] is the quality gate);
+//! [`Capture`] delivers timestamped frames; [`Pipeline::process`] turns each frame into
+//! detections, robot poses in arena metres / radians, per-stage timings and, every n-th frame,
+//! the annotated JPEG view. [`Renderer`] renders synthetic frames for simulation and tests.
 
 pub mod calibrate;
 pub mod capture;
@@ -17,7 +24,9 @@ pub mod synthetic;
 
 pub use calibrate::{ArenaCalibration, CalibrationError, Intrinsics, ReprojectionReport};
 pub use capture::{Capture, CaptureError, CaptureEvent, CaptureStats, Frame, StallMonitor};
-pub use config::{CaptureSource, CornerMarker, QualityGate, RobotMarker, VisionConfig};
+pub use config::{
+    CaptureSource, CornerMarker, DetectorTuning, QualityGate, RobotMarker, VisionConfig,
+};
 pub use detect::{DetectError, Detector, MarkerDetection};
 pub use pipeline::{FrameOutput, FrameTimings, Pipeline, PipelineError};
 pub use pose::{PoseEstimator, RobotPose};
