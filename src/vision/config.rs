@@ -197,6 +197,9 @@ pub struct VisionConfig {
     /// Robots: marker id -> robot id, offsets, height.
     #[serde(default)]
     pub robots: Vec<RobotMarker>,
+    /// Largest relative error of a robot marker's measured side before its pose is rejected.
+    #[serde(default = "default_max_size_error")]
+    pub max_marker_size_error: f64,
     /// The four fixed corner markers.
     #[serde(default = "default_corners")]
     pub corners: Vec<CornerMarker>,
@@ -244,6 +247,9 @@ fn default_corner_marker_size() -> f64 {
 }
 fn default_marker_height() -> f64 {
     0.10
+}
+fn default_max_size_error() -> f64 {
+    0.25
 }
 fn default_camera_height() -> f64 {
     1.0
@@ -297,6 +303,7 @@ impl Default for VisionConfig {
                     height_m: default_marker_height(),
                 })
                 .collect(),
+            max_marker_size_error: default_max_size_error(),
             corners: default_corners(),
             camera_height_m: default_camera_height(),
             camera_nadir_m: None,

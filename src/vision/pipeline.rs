@@ -2,6 +2,7 @@
 //! annotated view (markers, ids, poses, arena outline) as JPEG bytes at a reduced rate.
 
 use crate::vision::calibrate::{ArenaCalibration, CalibrationError, Intrinsics};
+use crate::vision::capture::Frame;
 use crate::vision::config::VisionConfig;
 use crate::vision::detect::{DetectError, Detector, MarkerDetection};
 use crate::vision::pose::{PoseEstimator, RobotPose};
@@ -60,6 +61,12 @@ pub struct FrameOutput {
     pub missing_robots: Vec<u32>,
     /// Unknown marker ids seen (ignored).
     pub unknown_ids: usize,
+    /// Robot markers rejected by the size plausibility check.
+    pub implausible: usize,
+    /// Capture sequence number when processed via [`Pipeline::process_frame`].
+    pub capture_seq: Option<u64>,
+    /// Capture-to-poses latency, microseconds, when processed via [`Pipeline::process_frame`].
+    pub latency_us: Option<u64>,
     /// Timings.
     pub timings: FrameTimings,
     /// Annotated view as JPEG (every `annotate_every` frames).
@@ -163,7 +170,7 @@ impl Pipeline {
             .copied()
             .collect();
         let und = self.intrinsics.undistort_detections(&robots)?;
-        let poses = self.estimator.estimate(&und);
+        let (poses, implausible) = self.estimator.estimate(&und);
         let missing_robots = self
             .cfg
             .robots
@@ -180,6 +187,9 @@ impl Pipeline {
             poses,
             missing_robots,
             unknown_ids,
+            implausible,
+            capture_seq: None,
+            latency_us: None,
             timings: FrameTimings {
                 detect_us: (t1 - t0).as_micros() as u64,
                 pose_us: (t2 - t1).as_micros() as u64,
@@ -193,6 +203,14 @@ impl Pipeline {
             out.timings.annotate_us = t2.elapsed().as_micros() as u64;
         }
         out.timings.total_us = t0.elapsed().as_micros() as u64;
+        Ok(out)
+    }
+
+    /// Processes a captured frame, adding its sequence number and the capture-to-poses latency.
+    pub fn process_frame(&mut self, frame: &Frame) -> Result<FrameOutput, PipelineError> {
+        let mut out = self.process(&frame.image)?;
+        out.capture_seq = Some(frame.seq);
+        out.latency_us = Some(frame.captured_at.elapsed().as_micros() as u64);
         Ok(out)
     }
 

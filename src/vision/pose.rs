@@ -46,6 +46,8 @@ pub fn wrap_angle(a: f64) -> f64 {
 pub struct PoseEstimator {
     robots: Vec<RobotMarker>,
     arena: ArenaCalibration,
+    marker_size_m: f64,
+    max_size_error: f64,
 }
 
 impl PoseEstimator {
@@ -54,6 +56,8 @@ impl PoseEstimator {
         Self {
             robots: cfg.robots.clone(),
             arena,
+            marker_size_m: cfg.marker_size_m,
+            max_size_error: cfg.max_marker_size_error,
         }
     }
 
@@ -100,16 +104,27 @@ impl PoseEstimator {
         }
     }
 
+    /// Whether the marker's measured side matches the configured size (a wrong height, a
+    /// misdetection or a marker on the floor shows up as a size error).
+    pub fn is_plausible(&self, pose: &RobotPose) -> bool {
+        ((pose.marker_side_m - self.marker_size_m) / self.marker_size_m).abs()
+            <= self.max_size_error
+    }
+
     /// Poses of all configured robots among `undistorted` detections (others are skipped),
-    /// in detection order.
-    pub fn estimate(&self, undistorted: &[MarkerDetection]) -> Vec<RobotPose> {
-        undistorted
+    /// in detection order, and the number rejected as implausible (size check).
+    pub fn estimate(&self, undistorted: &[MarkerDetection]) -> (Vec<RobotPose>, usize) {
+        let all: Vec<RobotPose> = undistorted
             .iter()
             .filter_map(|d| {
                 let r = self.robots.iter().find(|r| r.marker_id == d.id)?;
                 Some(self.pose_from_corners(r, &d.corners))
             })
-            .collect()
+            .collect();
+        let n = all.len();
+        let good: Vec<RobotPose> = all.into_iter().filter(|p| self.is_plausible(p)).collect();
+        let rejected = n - good.len();
+        (good, rejected)
     }
 }
 
@@ -164,8 +179,8 @@ mod tests {
                 id: r.marker_id,
                 corners,
             };
-            let p = est.estimate(&[d, MarkerDetection { id: 40, corners }]);
-            assert_eq!(p.len(), 1);
+            let (p, rejected) = est.estimate(&[d, MarkerDetection { id: 40, corners }]);
+            assert_eq!((p.len(), rejected), (1, 0));
             let p = p[0];
             let (s, c) = th.sin_cos();
             let (ox, oy) = (r.offset_m[0], r.offset_m[1]);
@@ -179,6 +194,27 @@ mod tests {
             assert!((p.marker_side_m - 0.05).abs() < 1e-9);
             assert_eq!(p.robot_id, r.robot_id);
         }
+    }
+
+    #[test]
+    fn implausible_marker_size_is_rejected() {
+        let cfg = VisionConfig::default();
+        let est = PoseEstimator::new(&cfg, arena());
+        // A 5 cm marker seen as if it were 10 cm tall... on the floor: 10 % smaller, accepted;
+        // a 7 cm square is not a 5 cm marker.
+        let r = &cfg.robots[0];
+        let floor = marker_corners_arena([0.5, 0.5], 0.05, 0.0).map(|p| project(p, 0.0));
+        let (p, rejected) = est.estimate(&[MarkerDetection {
+            id: r.marker_id,
+            corners: floor,
+        }]);
+        assert_eq!((p.len(), rejected), (1, 0));
+        let big = marker_corners_arena([0.5, 0.5], 0.07, 0.0).map(|p| project(p, r.height_m));
+        let (p, rejected) = est.estimate(&[MarkerDetection {
+            id: r.marker_id,
+            corners: big,
+        }]);
+        assert_eq!((p.len(), rejected), (0, 1));
     }
 
     #[test]

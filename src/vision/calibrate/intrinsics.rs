@@ -112,6 +112,29 @@ impl Intrinsics {
         std::fs::write(path, text).map_err(|e| err(e.to_string()))
     }
 
+    /// Reads the configured intrinsics file and checks it matches the configured resolution.
+    pub fn for_config(cfg: &crate::vision::config::VisionConfig) -> Result<Self> {
+        let path = cfg
+            .intrinsics_file
+            .as_deref()
+            .ok_or_else(|| CalibrationError::File {
+                path: "<none>".into(),
+                message: "no intrinsics_file configured: run `swarmlab calibrate intrinsics` first"
+                    .into(),
+            })?;
+        let i = Self::load_json(path)?;
+        if i.image_size != cfg.resolution {
+            return Err(CalibrationError::File {
+                path: path.display().to_string(),
+                message: format!(
+                    "intrinsics are for {:?} but the camera is configured for {:?}",
+                    i.image_size, cfg.resolution
+                ),
+            });
+        }
+        Ok(i)
+    }
+
     /// Reads intrinsics from JSON.
     pub fn load_json(path: &Path) -> Result<Self> {
         let err = |m: String| CalibrationError::File {
@@ -330,5 +353,12 @@ mod tests {
             Intrinsics::load_json(&dir.path().join("none.json")),
             Err(CalibrationError::File { .. })
         ));
+        let mut cfg = crate::vision::config::VisionConfig::default();
+        assert!(Intrinsics::for_config(&cfg).is_err());
+        cfg.intrinsics_file = Some(path.clone());
+        assert_eq!(Intrinsics::for_config(&cfg).unwrap(), i);
+        cfg.resolution = [800, 600];
+        let err = Intrinsics::for_config(&cfg).unwrap_err().to_string();
+        assert!(err.contains("800"), "{err}");
     }
 }
