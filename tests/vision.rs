@@ -216,6 +216,16 @@ fn quality_gate_refuses_wrong_intrinsics() {
     let err = p.check_quality().unwrap_err();
     assert!(matches!(err, CalibrationError::QualityGate(_)), "{err}");
     eprintln!("{err}");
+    // Right intrinsics but a poor intrinsics calibration RMS: refused as well.
+    let mut poor = cam.intrinsics();
+    poor.rms_px = 2.5;
+    let p = Pipeline::calibrate(&cfg, poor, &frame).unwrap();
+    let err = p.check_quality().unwrap_err().to_string();
+    assert!(err.contains("intrinsics RMS"), "{err}");
+    Pipeline::calibrate(&cfg, cam.intrinsics(), &frame)
+        .unwrap()
+        .check_quality()
+        .unwrap();
     // Missing corner marker: a clear error.
     let mut cfg2 = cfg.clone();
     cfg2.corners[2].marker_id = 44;

@@ -337,4 +337,17 @@ mod tests {
             Err(CalibrationError::QualityGate(_))
         ));
     }
+
+    #[test]
+    fn configured_nadir_overrides_the_estimate() {
+        let cfg = VisionConfig {
+            camera_nadir_m: Some([1.0, 1.0]),
+            ..Default::default()
+        };
+        let cal = ArenaCalibration::estimate(&cfg, &ideal_intrinsics(), &corner_detections(&cfg))
+            .unwrap();
+        assert_eq!(cal.nadir_m, [1.0, 1.0]);
+        // The estimate is still reported through the camera height.
+        assert!((cal.estimated_camera_height_m - 1.0).abs() < 1e-4);
+    }
 }
