@@ -317,7 +317,9 @@ impl<S: FrameSource> Capture<S> {
         self.stats
     }
 
-    /// Next event. Blocks for at most one read of the underlying source.
+    /// Next event. Blocks until a frame arrives, a file ends, or (for a live source whose read
+    /// returns empty-handed) the stall timeout passes; a read that itself blocks longer is
+    /// the caller's to watch with a [`StallMonitor`] from another thread.
     pub fn next_event(&mut self) -> Result<CaptureEvent, CaptureError> {
         let (img, at, ts) = match self.pending.take() {
             Some(p) => p,
