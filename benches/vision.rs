@@ -7,8 +7,10 @@ use swarmlab::vision::{
 };
 
 fn bench(c: &mut Criterion) {
+    // Full-frame detection on every frame (no tracking regions).
     let cfg = VisionConfig {
         annotate_every: 0,
+        tracking_roi_px: 0,
         ..Default::default()
     };
     let cam = SyntheticCamera::default();
@@ -82,6 +84,20 @@ fn bench(c: &mut Criterion) {
     g.sample_size(50);
     g.bench_function("detect_and_pose_1600x1200", |b| {
         b.iter(|| black_box(pipeline.process(black_box(&frame)).expect("process")))
+    });
+    let tracking = VisionConfig {
+        tracking_roi_px: 160,
+        full_detect_every: 1_000_000,
+        ..cfg.clone()
+    };
+    let mut p3 = Pipeline::calibrate(&tracking, cam.intrinsics(), &frame).expect("calibrate");
+    assert!(p3.process(&frame).expect("process").full_frame);
+    g.bench_function("tracked_regions_and_pose_1600x1200", |b| {
+        b.iter(|| {
+            let out = p3.process(black_box(&frame)).expect("process");
+            assert!(!out.full_frame && out.poses.len() == 4);
+            black_box(out)
+        })
     });
     let mut annotated = cfg.clone();
     annotated.annotate_every = 1;

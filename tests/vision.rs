@@ -138,6 +138,57 @@ fn accuracy_with_noise_blur_and_lighting() {
 }
 
 #[test]
+fn tracking_regions_match_full_frame_detection_on_moving_robots() {
+    let cam = camera();
+    let full_cfg = VisionConfig {
+        tracking_roi_px: 0,
+        ..config()
+    };
+    let track_cfg = VisionConfig {
+        tracking_roi_px: 160,
+        full_detect_every: 10,
+        ..config()
+    };
+    let mut r = Renderer::new(cam.clone(), &full_cfg.dictionary, 21).unwrap();
+    let cal = r
+        .render_arena(&full_cfg, &[], &RenderOptions::default())
+        .unwrap();
+    let mut full = Pipeline::calibrate(&full_cfg, cam.intrinsics(), &cal).unwrap();
+    let mut tracked = Pipeline::calibrate(&track_cfg, cam.intrinsics(), &cal).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut robots = random_robots(&mut rng);
+    let mut n_tracked = 0;
+    for i in 0..12 {
+        // 0.3 m/s and 90 deg/s at 20 fps.
+        for rb in &mut robots {
+            rb.x_m += 0.015 * rb.heading_rad.cos();
+            rb.y_m += 0.015 * rb.heading_rad.sin();
+            rb.heading_rad = wrap_angle(rb.heading_rad + 0.08);
+        }
+        let opts = RenderOptions {
+            seed: i,
+            noise_sigma: 3.0,
+            blur_sigma: 0.7,
+            ..Default::default()
+        };
+        let frame = r.render_arena(&full_cfg, &robots, &opts).unwrap();
+        let a = full.process(&frame).unwrap();
+        let b = tracked.process(&frame).unwrap();
+        assert!(a.full_frame);
+        n_tracked += usize::from(!b.full_frame);
+        assert_eq!(a.poses.len(), 4);
+        assert_eq!(b.poses.len(), 4, "frame {i}");
+        for (p, q) in a.poses.iter().zip(&b.poses) {
+            assert_eq!(p.robot_id, q.robot_id);
+            let d = (p.x_m - q.x_m).hypot(p.y_m - q.y_m);
+            assert!(d < 5e-4, "frame {i}: {p:?} vs {q:?}");
+        }
+    }
+    // Frame 0 and frame 10 are full detections.
+    assert_eq!(n_tracked, 10);
+}
+
+#[test]
 fn homography_calibration_round_trip_and_reestimation() {
     let cfg = config();
     let cam = camera();

@@ -228,6 +228,13 @@ pub struct VisionConfig {
     /// No frame for this long means the camera stalled, milliseconds.
     #[serde(default = "default_stall_ms")]
     pub stall_timeout_ms: u64,
+    /// Tracking: side of the search region around each robot's last marker centre, pixels
+    /// (0 = full-frame detection on every frame).
+    #[serde(default = "default_tracking_roi")]
+    pub tracking_roi_px: u32,
+    /// Tracking: full-frame detection at least every n frames.
+    #[serde(default = "default_full_detect_every")]
+    pub full_detect_every: u32,
     /// Annotated JPEG view every n-th frame (0 = never).
     #[serde(default = "default_annotate_every")]
     pub annotate_every: u32,
@@ -265,6 +272,12 @@ fn default_fps() -> f64 {
 }
 fn default_stall_ms() -> u64 {
     250
+}
+fn default_tracking_roi() -> u32 {
+    160
+}
+fn default_full_detect_every() -> u32 {
+    20
 }
 fn default_annotate_every() -> u32 {
     4
@@ -313,6 +326,8 @@ impl Default for VisionConfig {
             resolution: default_resolution(),
             fps: default_fps(),
             stall_timeout_ms: default_stall_ms(),
+            tracking_roi_px: default_tracking_roi(),
+            full_detect_every: default_full_detect_every(),
             annotate_every: default_annotate_every(),
             jpeg_quality: default_jpeg_quality(),
         }

@@ -5,7 +5,7 @@
 //! counted in [`DetectStats::unknown_ids`].
 
 use crate::vision::config::{dictionary_id, ConfigError, DetectorTuning, VisionConfig};
-use opencv::core::{self, Mat, Point2f, Ptr, Vector};
+use opencv::core::{self, Mat, Point2f, Ptr, Rect, ToInputArray, Vector};
 use opencv::prelude::*;
 use opencv::{aruco, imgproc};
 use serde::{Deserialize, Serialize};
@@ -62,6 +62,8 @@ pub struct DetectStats {
 pub struct Detector {
     dictionary: Ptr<aruco::Dictionary>,
     params: Ptr<aruco::DetectorParameters>,
+    region_params: Ptr<aruco::DetectorParameters>,
+    tuning: DetectorTuning,
     known: HashSet<i32>,
     stats: DetectStats,
     gray: Mat,
@@ -91,23 +93,13 @@ impl Detector {
     ) -> Result<Self, DetectError> {
         let (id, _) = dictionary_id(name)?;
         let dictionary = aruco::get_predefined_dictionary_i32(id)?;
-        let mut params = aruco::DetectorParameters::create()?;
-        params.set_adaptive_thresh_win_size_min(tuning.adaptive_thresh_win_min);
-        params.set_adaptive_thresh_win_size_max(tuning.adaptive_thresh_win_max);
-        params.set_adaptive_thresh_win_size_step(tuning.adaptive_thresh_win_step);
-        params.set_min_marker_perimeter_rate(tuning.min_perimeter_rate);
-        params.set_max_marker_perimeter_rate(tuning.max_perimeter_rate);
-        params.set_perspective_remove_pixel_per_cell(tuning.bits_px_per_cell);
-        params.set_error_correction_rate(tuning.error_correction_rate);
-        params.set_corner_refinement_method(aruco::CORNER_REFINE_SUBPIX);
-        // The refinement window must stay inside the black border and the quiet zone: a larger
-        // window reaches the inner bits of ~30 px markers and biases corners by pixels.
-        params.set_corner_refinement_win_size(tuning.refine_win_px);
-        params.set_corner_refinement_max_iterations(50);
-        params.set_corner_refinement_min_accuracy(0.01);
+        let params = make_params(tuning)?;
+        let region_params = make_params(tuning)?;
         Ok(Self {
             dictionary,
             params,
+            region_params,
+            tuning: tuning.clone(),
             known: known_ids.into_iter().collect(),
             stats: DetectStats::default(),
             gray: Mat::default(),
@@ -139,56 +131,153 @@ impl Detector {
         &self.dictionary
     }
 
-    /// Detects known markers in an 8-bit gray or BGR frame. Returns them sorted by id, and
-    /// the number of unknown ids seen in this frame.
-    pub fn detect(&mut self, frame: &Mat) -> Result<(Vec<MarkerDetection>, usize), DetectError> {
-        if frame.empty() || frame.depth() != core::CV_8U || !matches!(frame.channels(), 1 | 3 | 4) {
-            return Err(DetectError::BadFrame(frame.typ()));
-        }
-        let input: &Mat = match frame.channels() {
-            1 => frame,
-            3 => {
-                imgproc::cvt_color_def(frame, &mut self.gray, imgproc::COLOR_BGR2GRAY)?;
-                &self.gray
-            }
-            _ => {
-                imgproc::cvt_color_def(frame, &mut self.gray, imgproc::COLOR_BGRA2GRAY)?;
-                &self.gray
-            }
-        };
+    /// Runs OpenCV on `input`, shifting corners by `offset`; appends known markers to `out`.
+    fn run(
+        dictionary: &Ptr<aruco::Dictionary>,
+        params: &Ptr<aruco::DetectorParameters>,
+        known: &HashSet<i32>,
+        input: &impl ToInputArray,
+        offset: (f64, f64),
+        out: &mut Vec<MarkerDetection>,
+    ) -> Result<usize, DetectError> {
         let mut corners = Vector::<Vector<Point2f>>::new();
         let mut ids = Vector::<i32>::new();
         let mut rejected = Vector::<Vector<Point2f>>::new();
         aruco::detect_markers(
             input,
-            &self.dictionary,
+            dictionary,
             &mut corners,
             &mut ids,
-            &self.params,
+            params,
             &mut rejected,
         )?;
-        let mut out = Vec::with_capacity(ids.len());
         let mut unknown = 0;
         for (id, c) in ids.iter().zip(corners.iter()) {
-            if !self.known.contains(&id) || c.len() != 4 {
+            if !known.contains(&id) || c.len() != 4 {
                 unknown += 1;
                 continue;
             }
+            if out.iter().any(|d| d.id == id) {
+                continue; // Seen in an overlapping region already.
+            }
             let p = |i: usize| -> Result<[f64; 2], DetectError> {
                 let q = c.get(i)?;
-                Ok([q.x as f64, q.y as f64])
+                Ok([q.x as f64 + offset.0, q.y as f64 + offset.1])
             };
             out.push(MarkerDetection {
                 id,
                 corners: [p(0)?, p(1)?, p(2)?, p(3)?],
             });
         }
+        Ok(unknown)
+    }
+
+    fn count(&mut self, out: &mut [MarkerDetection], unknown: usize) {
         out.sort_by_key(|d| d.id);
         self.stats.frames += 1;
         self.stats.markers += out.len() as u64;
         self.stats.unknown_ids += unknown as u64;
+    }
+
+    /// Detects known markers in an 8-bit gray or BGR frame. Returns them sorted by id, and
+    /// the number of unknown ids seen in this frame.
+    pub fn detect(&mut self, frame: &Mat) -> Result<(Vec<MarkerDetection>, usize), DetectError> {
+        let mut out = Vec::new();
+        let input = if to_gray(frame, &mut self.gray)? {
+            &self.gray
+        } else {
+            frame
+        };
+        let unknown = Self::run(
+            &self.dictionary,
+            &self.params,
+            &self.known,
+            input,
+            (0.0, 0.0),
+            &mut out,
+        )?;
+        self.count(&mut out, unknown);
         Ok((out, unknown))
     }
+
+    /// Detects known markers inside `regions` of the frame only (tracking mode): corners are in
+    /// full-frame pixels, the perimeter limits are those of a full-frame detection, and markers
+    /// outside the regions (including unknown ids) are not seen.
+    pub fn detect_regions(
+        &mut self,
+        frame: &Mat,
+        regions: &[Rect],
+    ) -> Result<(Vec<MarkerDetection>, usize), DetectError> {
+        let gray = if to_gray(frame, &mut self.gray)? {
+            &self.gray
+        } else {
+            frame
+        };
+        let frame_side = gray.cols().max(gray.rows()) as f64;
+        let bounds = Rect::new(0, 0, gray.cols(), gray.rows());
+        let mut out = Vec::new();
+        let mut unknown = 0;
+        for r in regions {
+            let r = *r & bounds;
+            if r.width < 8 || r.height < 8 {
+                continue;
+            }
+            let scale = frame_side / r.width.max(r.height) as f64;
+            self.region_params
+                .set_min_marker_perimeter_rate(self.tuning.min_perimeter_rate * scale);
+            self.region_params
+                .set_max_marker_perimeter_rate((self.tuning.max_perimeter_rate * scale).min(4.0));
+            let roi = Mat::roi(gray, r)?;
+            let offset = (r.x as f64, r.y as f64);
+            unknown += Self::run(
+                &self.dictionary,
+                &self.region_params,
+                &self.known,
+                &roi,
+                offset,
+                &mut out,
+            )?;
+        }
+        self.count(&mut out, unknown);
+        Ok((out, unknown))
+    }
+}
+
+/// Checks the frame; converts colour frames into `buf` (returns true) or leaves gray ones.
+fn to_gray(frame: &Mat, buf: &mut Mat) -> Result<bool, DetectError> {
+    if frame.empty() || frame.depth() != core::CV_8U || !matches!(frame.channels(), 1 | 3 | 4) {
+        return Err(DetectError::BadFrame(frame.typ()));
+    }
+    match frame.channels() {
+        1 => Ok(false),
+        3 => {
+            imgproc::cvt_color_def(frame, buf, imgproc::COLOR_BGR2GRAY)?;
+            Ok(true)
+        }
+        _ => {
+            imgproc::cvt_color_def(frame, buf, imgproc::COLOR_BGRA2GRAY)?;
+            Ok(true)
+        }
+    }
+}
+
+/// OpenCV detector parameters for a tuning.
+fn make_params(tuning: &DetectorTuning) -> Result<Ptr<aruco::DetectorParameters>, DetectError> {
+    let mut params = aruco::DetectorParameters::create()?;
+    params.set_adaptive_thresh_win_size_min(tuning.adaptive_thresh_win_min);
+    params.set_adaptive_thresh_win_size_max(tuning.adaptive_thresh_win_max);
+    params.set_adaptive_thresh_win_size_step(tuning.adaptive_thresh_win_step);
+    params.set_min_marker_perimeter_rate(tuning.min_perimeter_rate);
+    params.set_max_marker_perimeter_rate(tuning.max_perimeter_rate);
+    params.set_perspective_remove_pixel_per_cell(tuning.bits_px_per_cell);
+    params.set_error_correction_rate(tuning.error_correction_rate);
+    params.set_corner_refinement_method(aruco::CORNER_REFINE_SUBPIX);
+    // The refinement window must stay inside the black border and the quiet zone: a larger
+    // window reaches the inner bits of ~30 px markers and biases corners by pixels.
+    params.set_corner_refinement_win_size(tuning.refine_win_px);
+    params.set_corner_refinement_max_iterations(50);
+    params.set_corner_refinement_min_accuracy(0.01);
+    Ok(params)
 }
 
 #[cfg(test)]

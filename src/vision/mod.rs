@@ -21,6 +21,7 @@ pub mod detect;
 pub mod pipeline;
 pub mod pose;
 pub mod synthetic;
+pub mod track;
 
 pub use calibrate::{ArenaCalibration, CalibrationError, Intrinsics, ReprojectionReport};
 pub use capture::{Capture, CaptureError, CaptureEvent, CaptureStats, Frame, StallMonitor};

@@ -6,6 +6,7 @@ use crate::vision::capture::Frame;
 use crate::vision::config::VisionConfig;
 use crate::vision::detect::{DetectError, Detector, MarkerDetection};
 use crate::vision::pose::{PoseEstimator, RobotPose};
+use crate::vision::track::RoiTracker;
 use opencv::core::{Mat, Point, Point2f, Scalar, Size, Vector};
 use opencv::prelude::*;
 use opencv::{aruco, imgcodecs, imgproc};
@@ -61,6 +62,9 @@ pub struct FrameOutput {
     pub missing_robots: Vec<u32>,
     /// Unknown marker ids seen (ignored).
     pub unknown_ids: usize,
+    /// Whether the whole frame was searched (false: only the tracking regions; corner markers
+    /// and unknown ids outside them are then not reported).
+    pub full_frame: bool,
     /// Robot markers rejected by the size plausibility check.
     pub implausible: usize,
     /// Capture sequence number when processed via [`Pipeline::process_frame`].
@@ -81,7 +85,13 @@ pub struct Pipeline {
     intrinsics: Intrinsics,
     detector: Detector,
     estimator: PoseEstimator,
+    tracker: RoiTracker,
     frames: u64,
+}
+
+fn tracker_for(cfg: &VisionConfig) -> RoiTracker {
+    let ids = cfg.robots.iter().map(|r| r.marker_id).collect();
+    RoiTracker::new(ids, cfg.tracking_roi_px, cfg.full_detect_every)
 }
 
 impl Pipeline {
@@ -96,6 +106,7 @@ impl Pipeline {
             intrinsics,
             detector: Detector::from_config(cfg)?,
             estimator: PoseEstimator::new(cfg, arena),
+            tracker: tracker_for(cfg),
             frames: 0,
         })
     }
@@ -113,6 +124,7 @@ impl Pipeline {
             intrinsics,
             detector,
             estimator: PoseEstimator::new(cfg, arena),
+            tracker: tracker_for(cfg),
             frames: 0,
         })
     }
@@ -162,7 +174,19 @@ impl Pipeline {
                 expected: (w, h),
             });
         }
-        let (detections, unknown_ids) = self.detector.detect(frame)?;
+        let tracked = match self.tracker.plan() {
+            Some(regions) => {
+                let found = self.detector.detect_regions(frame, &regions)?;
+                self.tracker.complete(&found.0).then_some(found)
+            }
+            None => None,
+        };
+        let full_frame = tracked.is_none();
+        let (detections, unknown_ids) = match tracked {
+            Some(found) => found,
+            None => self.detector.detect(frame)?,
+        };
+        self.tracker.update(&detections, full_frame);
         let t1 = Instant::now();
         let robots: Vec<MarkerDetection> = detections
             .iter()
@@ -187,6 +211,7 @@ impl Pipeline {
             poses,
             missing_robots,
             unknown_ids,
+            full_frame,
             implausible,
             capture_seq: None,
             latency_us: None,
