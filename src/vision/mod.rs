@@ -12,7 +12,10 @@
 //! the four corner markers in one frame ([`Pipeline::check_quality`] is the quality gate);
 //! [`Capture`] delivers timestamped frames; [`Pipeline::process`] turns each frame into
 //! detections, robot poses in arena metres / radians, per-stage timings and, every n-th frame,
-//! the annotated JPEG view. [`Renderer`] renders synthetic frames for simulation and tests.
+//! the annotated JPEG view. Once every robot has been seen, frames are searched only around the
+//! robots' last positions ([`track::RoiTracker`], `tracking_roi_px`), with a full-frame pass
+//! when a robot is not found and every `full_detect_every` frames. [`Renderer`] renders
+//! synthetic frames for simulation and tests.
 
 pub mod calibrate;
 pub mod capture;
