@@ -6,3 +6,5 @@ pub mod continuum;
 pub mod robotics;
 pub mod snapshot;
 pub mod trial;
+#[cfg(feature = "vision")]
+pub mod vision;
