@@ -5,3 +5,5 @@ pub mod trial;
 pub mod snapshot;
 pub mod bench;
 pub mod cli;
+pub mod robot_sim;
+pub mod station;

@@ -2,6 +2,7 @@
 //! `--set key=value` overrides are merged, deserialised strictly and checked for ranges.
 
 mod overrides;
+pub mod station;
 
 use std::path::Path;
 
@@ -11,6 +12,10 @@ use crate::continuum::grid::MESH_RANGE;
 use crate::continuum::{ControlParams, Desired, DesiredSpec, InteractionMethod, KernelParams};
 
 pub use overrides::apply_override;
+pub use station::{
+    ArenaConfig, CameraConfig, ClockMode, RecordingConfig, RobotsConfig, SafetyConfig, StationConfig,
+    TrackingConfig,
+};
 
 /// The defaults every configuration is layered on.
 pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
@@ -103,6 +108,20 @@ pub struct Config {
     pub agents: AgentsConfig,
     pub output: OutputConfig,
     pub desired: DesiredSpec,
+    #[serde(default)]
+    pub station: StationConfig,
+    #[serde(default)]
+    pub arena: ArenaConfig,
+    #[serde(default)]
+    pub robots: RobotsConfig,
+    #[serde(default)]
+    pub camera: CameraConfig,
+    #[serde(default)]
+    pub tracking: TrackingConfig,
+    #[serde(default)]
+    pub safety: SafetyConfig,
+    #[serde(default)]
+    pub recording: RecordingConfig,
 }
 
 fn positive(key: &str, x: f64) -> Result<(), ConfigError> {
@@ -243,6 +262,7 @@ impl Config {
         }
         Desired::new(&self.desired, self.grid.dim, self.agents.count as f64)
             .map_err(|e| ConfigError::invalid(e.field, e.message))?;
+        station::validate(self)?;
         Ok(())
     }
 

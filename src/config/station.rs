@@ -1,0 +1,300 @@
+//! Station sections of the configuration: tick, arena, robots, camera, tracking, safety, recording.
+
+use serde::{Deserialize, Serialize};
+
+use super::ConfigError;
+
+/// How the clock fires ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClockMode {
+    /// Ticks at `station.tick_hz` by the wall clock.
+    Realtime,
+    /// The next tick fires when the pipeline reports the previous one done.
+    Lockstep,
+}
+
+/// `[station]`: the running system.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StationConfig {
+    pub mode: ClockMode,
+    /// Real-time tick rate (one nondimensional time unit is `1 / (sim.dt * tick_hz)` seconds).
+    pub tick_hz: f64,
+    /// TCP address robots connect to (`127.0.0.1:0` picks a free port).
+    pub listen: String,
+    /// Trial recordings go to `<data_root>/<name>-<stamp>`.
+    pub data_root: String,
+    /// Spawn one in-process simulated robot (over loopback TCP) per `robots.ids` entry.
+    pub spawn_sim_robots: bool,
+    /// How long `StartTrial` waits for the configured robots to connect, seconds.
+    pub connect_timeout_s: f64,
+    /// Lockstep: how long a tick waits for every driven robot's telemetry, ms.
+    pub ack_timeout_ms: u64,
+    /// Capacity of each robot link's outgoing queue; commands beyond it are dropped and counted.
+    pub link_queue: usize,
+}
+
+impl Default for StationConfig {
+    fn default() -> Self {
+        Self {
+            mode: ClockMode::Realtime,
+            tick_hz: 20.0,
+            listen: "127.0.0.1:7400".into(),
+            data_root: "data/trials".into(),
+            spawn_sim_robots: true,
+            connect_timeout_s: 5.0,
+            ack_timeout_ms: 500,
+            link_queue: 64,
+        }
+    }
+}
+
+/// `[arena]`: the rectangle the robots drive in, metres, centred at the origin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArenaConfig {
+    pub width_m: f64,
+    pub height_m: f64,
+    /// Width of the band outside the arena over which the desired density is tapered to
+    /// `floor`, as a fraction of the extension (0 < taper <= 1).
+    pub taper: f64,
+    /// Desired density in the extension, relative to the density at the arena's edge.
+    pub floor: f64,
+}
+
+impl Default for ArenaConfig {
+    fn default() -> Self {
+        Self {
+            width_m: 2.0,
+            height_m: 2.0,
+            taper: 0.35,
+            floor: 1e-3,
+        }
+    }
+}
+
+/// `[robots]`: the configured robot list and their geometry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotsConfig {
+    /// Robot ids the station accepts; each one replaces a virtual agent.
+    pub ids: Vec<u16>,
+    pub wheel_radius_m: f64,
+    pub axle_length_m: f64,
+    pub max_wheel_speed_rad_s: f64,
+    /// Initial poses `[x_m, y_m, theta]` of simulated robots; empty spreads them on a circle.
+    pub initial: Vec<[f64; 3]>,
+    /// Simulated robots: standard deviation of multiplicative wheel speed noise.
+    pub sim_wheel_noise: f64,
+    /// Simulated robots: command latency, ms (real-time mode only).
+    pub sim_latency_ms: u64,
+}
+
+impl Default for RobotsConfig {
+    fn default() -> Self {
+        Self {
+            ids: vec![1, 2, 3, 4],
+            wheel_radius_m: 0.028,
+            axle_length_m: 0.085,
+            max_wheel_speed_rad_s: 14.0,
+            initial: Vec::new(),
+            sim_wheel_noise: 0.0,
+            sim_latency_ms: 0,
+        }
+    }
+}
+
+/// `[camera]`: the (simulated) tracker and the estimator behind it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Position noise (standard deviation), metres.
+    pub noise_m: f64,
+    /// Heading noise (standard deviation), rad.
+    pub noise_rad: f64,
+    /// Frames arrive this many ticks late.
+    pub latency_ticks: usize,
+    /// Probability that a robot is missing from a frame.
+    pub drop_prob: f64,
+    /// Estimator: a robot unseen for this long (seconds) is reported lost.
+    pub lost_timeout_s: f64,
+    /// Estimator: weight of a new measurement in the position filter (0 < alpha <= 1).
+    pub alpha: f64,
+    /// Estimator: weight of a new measurement in the velocity filter (0 <= beta <= 1).
+    pub beta: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            noise_m: 0.002,
+            noise_rad: 0.01,
+            latency_ticks: 0,
+            drop_prob: 0.0,
+            lost_timeout_s: 0.5,
+            alpha: 0.7,
+            beta: 0.3,
+        }
+    }
+}
+
+/// `[tracking]`: feedback linearisation of the robots onto their references.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackingConfig {
+    /// Distance of the controlled point ahead of the wheel axle, metres.
+    pub b_m: f64,
+    /// Proportional gain on the position error, 1/s.
+    pub gain: f64,
+    /// A reference further than this from its robot is pulled back towards it, metres.
+    pub leash_m: f64,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            b_m: 0.04,
+            gain: 4.0,
+            leash_m: 0.15,
+        }
+    }
+}
+
+/// `[safety]`: distances the safety layer keeps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Minimum distance between robot centres, metres.
+    pub min_distance_m: f64,
+    /// Robot centres stay this far inside the arena, metres.
+    pub arena_margin_m: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            min_distance_m: 0.15,
+            arena_margin_m: 0.06,
+        }
+    }
+}
+
+/// `[recording]`: what the station writes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingConfig {
+    pub enabled: bool,
+    /// Write positions every k-th tick.
+    pub positions_every: usize,
+}
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            positions_every: 1,
+        }
+    }
+}
+
+fn pos(key: &str, x: f64) -> Result<(), ConfigError> {
+    if x.is_finite() && x > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be a finite number > 0, got {x}")))
+    }
+}
+
+fn unit(key: &str, x: f64, lo_open: bool) -> Result<(), ConfigError> {
+    let ok = x.is_finite() && x <= 1.0 && if lo_open { x > 0.0 } else { x >= 0.0 };
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be in {}0, 1], got {x}", if lo_open { "(" } else { "[" })))
+    }
+}
+
+/// Checks the station sections; `agents` is `agents.count`, `dim` and `mesh` the grid's.
+pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
+    pos("station.tick_hz", c.station.tick_hz)?;
+    if c.station.tick_hz > 1000.0 {
+        return Err(ConfigError::invalid("station.tick_hz", "must be <= 1000"));
+    }
+    if c.station.listen.parse::<std::net::SocketAddr>().is_err() {
+        return Err(ConfigError::invalid("station.listen", format!("not a socket address: {:?}", c.station.listen)));
+    }
+    pos("station.connect_timeout_s", c.station.connect_timeout_s)?;
+    if c.station.link_queue == 0 {
+        return Err(ConfigError::invalid("station.link_queue", "must be >= 1"));
+    }
+    pos("arena.width_m", c.arena.width_m)?;
+    pos("arena.height_m", c.arena.height_m)?;
+    unit("arena.taper", c.arena.taper, true)?;
+    unit("arena.floor", c.arena.floor, true)?;
+    let ids = &c.robots.ids;
+    let mut sorted = ids.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if sorted.len() != ids.len() {
+        return Err(ConfigError::invalid("robots.ids", "duplicate robot id"));
+    }
+    if ids.len() >= c.agents.count {
+        return Err(ConfigError::invalid(
+            "robots.ids",
+            format!("{} robots need agents.count > {} (robots replace virtual agents)", ids.len(), ids.len()),
+        ));
+    }
+    pos("robots.wheel_radius_m", c.robots.wheel_radius_m)?;
+    pos("robots.axle_length_m", c.robots.axle_length_m)?;
+    pos("robots.max_wheel_speed_rad_s", c.robots.max_wheel_speed_rad_s)?;
+    if !c.robots.initial.is_empty() && c.robots.initial.len() != ids.len() {
+        return Err(ConfigError::invalid("robots.initial", "needs one pose per robot id (or none)"));
+    }
+    for (i, p) in c.robots.initial.iter().enumerate() {
+        if p.iter().any(|v| !v.is_finite())
+            || p[0].abs() > c.arena.width_m / 2.0
+            || p[1].abs() > c.arena.height_m / 2.0
+        {
+            return Err(ConfigError::invalid(format!("robots.initial[{i}]"), "must be finite and inside the arena"));
+        }
+    }
+    if !(c.robots.sim_wheel_noise.is_finite() && c.robots.sim_wheel_noise >= 0.0) {
+        return Err(ConfigError::invalid("robots.sim_wheel_noise", "must be finite and >= 0"));
+    }
+    for (k, v) in [("camera.noise_m", c.camera.noise_m), ("camera.noise_rad", c.camera.noise_rad)] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(ConfigError::invalid(k, "must be finite and >= 0"));
+        }
+    }
+    if !(c.camera.drop_prob.is_finite() && (0.0..1.0).contains(&c.camera.drop_prob)) {
+        return Err(ConfigError::invalid("camera.drop_prob", "must be in [0, 1)"));
+    }
+    pos("camera.lost_timeout_s", c.camera.lost_timeout_s)?;
+    unit("camera.alpha", c.camera.alpha, true)?;
+    unit("camera.beta", c.camera.beta, false)?;
+    pos("tracking.b_m", c.tracking.b_m)?;
+    pos("tracking.gain", c.tracking.gain)?;
+    pos("tracking.leash_m", c.tracking.leash_m)?;
+    pos("safety.min_distance_m", c.safety.min_distance_m)?;
+    if !(c.safety.arena_margin_m.is_finite() && c.safety.arena_margin_m >= 0.0)
+        || 2.0 * c.safety.arena_margin_m >= c.arena.width_m.min(c.arena.height_m)
+    {
+        return Err(ConfigError::invalid("safety.arena_margin_m", "must be >= 0 and leave room inside the arena"));
+    }
+    if c.recording.positions_every == 0 {
+        return Err(ConfigError::invalid("recording.positions_every", "must be >= 1"));
+    }
+    Ok(())
+}
+
+/// Checks what only the station needs (2-D grid, mesh divisible by 4).
+pub fn validate_for_station(c: &super::Config) -> Result<(), ConfigError> {
+    if c.grid.dim != 2 {
+        return Err(ConfigError::invalid("grid.dim", "the station needs dim = 2"));
+    }
+    if c.grid.mesh % 4 != 0 {
+        return Err(ConfigError::invalid("grid.mesh", "the station needs a mesh divisible by 4"));
+    }
+    Ok(())
+}

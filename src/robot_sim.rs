@@ -1,0 +1,166 @@
+//! `swarmlab robot-sim`: a simulated differential-drive robot running the firmware core
+//! (`swarmlab_robot_core::Robot`) over a real TCP socket, with unicycle physics, wheel
+//! saturation (in the core), optional wheel noise and command latency.
+//!
+//! Physics modes: `wall` integrates the applied wheel speeds with the wall clock; `per_command`
+//! (lockstep) integrates each accepted drive for exactly one tick, so the motion depends only
+//! on the commands and the seed (deterministic recordings).
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use swarmlab_robot_core::hal::{FixedBattery, NoLed, NoStore};
+use swarmlab_robot_core::mock::MockPwm;
+use swarmlab_robot_core::std_net::TcpByteStream;
+use swarmlab_robot_core::{Geometry, Hardware, Robot, RobotConfig};
+
+use crate::config::{ClockMode, Config};
+use crate::station::camera::{SimWorld, TruePose};
+use crate::station::tracking_glue::Pose;
+
+/// Options of one simulated robot.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    pub id: u16,
+    pub station: SocketAddr,
+    pub initial: Pose,
+    pub per_command: bool,
+    pub tick_hz: f64,
+    pub wheel_noise: f64,
+    pub latency_ms: u64,
+    pub seed: u64,
+    pub geometry: Geometry,
+    pub world: Option<SimWorld>,
+}
+
+impl SimOptions {
+    pub fn from_config(cfg: &Config, id: u16, station: SocketAddr, initial: Pose, world: Option<SimWorld>) -> Self {
+        Self {
+            id,
+            station,
+            initial,
+            per_command: cfg.station.mode == ClockMode::Lockstep,
+            tick_hz: cfg.station.tick_hz,
+            wheel_noise: cfg.robots.sim_wheel_noise,
+            latency_ms: cfg.robots.sim_latency_ms,
+            seed: cfg.seed ^ u64::from(id).wrapping_mul(0x9e37_79b9),
+            geometry: Geometry {
+                wheel_radius_m: cfg.robots.wheel_radius_m as f32,
+                axle_length_m: cfg.robots.axle_length_m as f32,
+                max_wheel_speed_rad_s: cfg.robots.max_wheel_speed_rad_s as f32,
+            },
+            world,
+        }
+    }
+}
+
+/// A simulated robot thread.
+#[derive(Debug)]
+pub struct SimRobotHandle {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Pose>>,
+}
+
+impl SimRobotHandle {
+    /// Stops the robot (closing its socket) and waits for its thread.
+    pub fn kill(mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Runs a simulated robot on its own thread.
+pub fn spawn_sim_robot(opts: SimOptions) -> SimRobotHandle {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    let thread = std::thread::Builder::new()
+        .name(format!("robot-sim-{}", opts.id))
+        .spawn(move || run_sim_robot(opts, &s))
+        .ok();
+    SimRobotHandle { stop, thread }
+}
+
+/// Runs a simulated robot until `stop` is set; returns its final pose.
+pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
+    let mut cfg = RobotConfig::new(opts.id);
+    cfg.geometry = opts.geometry;
+    let geometry = cfg.geometry;
+    let mut robot = Robot::new(
+        cfg,
+        Hardware {
+            stream: TcpByteStream::new(opts.station),
+            left: MockPwm::new(20_000),
+            right: MockPwm::new(20_000),
+            battery: FixedBattery(5.0),
+            led: NoLed,
+            store: NoStore,
+        },
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let noise = Normal::new(0.0, opts.wheel_noise.max(1e-300)).ok().filter(|_| opts.wheel_noise > 0.0);
+    let mut pose = opts.initial;
+    let mut applied = 0u32;
+    let publish = |pose: Pose, applied: u32| {
+        if let Some(w) = &opts.world {
+            w.set(opts.id, TruePose { pose, applied_seq: applied });
+        }
+    };
+    publish(pose, applied);
+    let start = Instant::now();
+    let mut last = start;
+    let mut delayed: VecDeque<(Instant, [f32; 2])> = VecDeque::new();
+    let mut current = [0.0f32; 2];
+    let integrate = |pose: &mut Pose, wheels: [f32; 2], dt: f64, rng: &mut ChaCha8Rng| {
+        let mut w = [f64::from(wheels[0]), f64::from(wheels[1])];
+        if let Some(n) = noise {
+            w.iter_mut().for_each(|x| *x *= 1.0 + n.sample(rng));
+        }
+        let (v, om) = geometry.wheels_to_twist([w[0] as f32, w[1] as f32]);
+        let (v, om) = (f64::from(v), f64::from(om));
+        // exact unicycle step for constant (v, omega)
+        if om.abs() < 1e-9 {
+            pose.x += v * pose.theta.cos() * dt;
+            pose.y += v * pose.theta.sin() * dt;
+        } else {
+            let th2 = pose.theta + om * dt;
+            pose.x += v / om * (th2.sin() - pose.theta.sin());
+            pose.y -= v / om * (th2.cos() - pose.theta.cos());
+            pose.theta = th2;
+        }
+    };
+    while !stop.load(Ordering::SeqCst) {
+        let now = Instant::now();
+        let out = robot.poll(now.duration_since(start).as_millis() as u64);
+        if opts.per_command {
+            if let Some(seq) = robot.last_seq() {
+                if seq != applied {
+                    integrate(&mut pose, out.wheel_rad_s, 1.0 / opts.tick_hz, &mut rng);
+                    applied = seq;
+                    publish(pose, applied);
+                }
+            }
+            std::thread::sleep(Duration::from_micros(300));
+        } else {
+            delayed.push_back((now + Duration::from_millis(opts.latency_ms), out.wheel_rad_s));
+            while delayed.front().is_some_and(|(t, _)| *t <= now) {
+                if let Some((_, w)) = delayed.pop_front() {
+                    current = w;
+                }
+            }
+            let dt = now.duration_since(last).as_secs_f64();
+            last = now;
+            integrate(&mut pose, current, dt, &mut rng);
+            publish(pose, robot.last_seq().unwrap_or(0));
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    pose
+}

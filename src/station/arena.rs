@@ -1,0 +1,178 @@
+//! Arena mapping (issue 3): the arena in metres is the inner half of the extended periodic
+//! domain the controller works on, and the desired density is the scenario's density inside
+//! the arena, tapered smoothly to almost zero outside.
+//!
+//! Length units (issue 3, note a): scenario lengths (kernel length, KDE bandwidth, desired
+//! density) refer to the arena, i.e. the scenario's Omega = [-pi, pi)^2 *is* the arena, and
+//! the extended domain is [-2 pi, 2 pi)^2 in scenario units. The core always works on
+//! [-pi, pi)^2, so core coordinates are scenario coordinates / 2: the arena occupies
+//! [-pi/2, pi/2)^2 of the core grid. Metres map linearly: `core = x_m / (W/2) * pi/2`.
+
+use std::f64::consts::{FRAC_PI_2, PI};
+
+use crate::config::{ArenaConfig, Config};
+use crate::continuum::{Desired, DesiredSpec, Grid, KernelParams};
+
+/// Scenario length to core length.
+pub const SCALE: f64 = 0.5;
+
+/// Metres <-> core coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Arena {
+    pub width_m: f64,
+    pub height_m: f64,
+}
+
+impl Arena {
+    pub fn new(cfg: &ArenaConfig) -> Self {
+        Self {
+            width_m: cfg.width_m,
+            height_m: cfg.height_m,
+        }
+    }
+
+    /// Core coordinates of a point in metres (arena centred at the origin).
+    pub fn to_core(&self, p: [f64; 2]) -> [f64; 2] {
+        [p[0] / (self.width_m / 2.0) * FRAC_PI_2, p[1] / (self.height_m / 2.0) * FRAC_PI_2]
+    }
+
+    /// Metres of a point in core coordinates.
+    pub fn to_m(&self, q: [f64; 2]) -> [f64; 2] {
+        [q[0] / FRAC_PI_2 * (self.width_m / 2.0), q[1] / FRAC_PI_2 * (self.height_m / 2.0)]
+    }
+
+    /// A core velocity (core units per time unit) in m/s, for a time unit of `time_unit_s`.
+    pub fn vel_to_m_s(&self, u: [f64; 2], time_unit_s: f64) -> [f64; 2] {
+        let m = self.to_m(u);
+        [m[0] / time_unit_s, m[1] / time_unit_s]
+    }
+
+    /// True if a point in metres lies inside the arena shrunk by `margin`.
+    pub fn contains(&self, p: [f64; 2], margin: f64) -> bool {
+        p[0].abs() <= self.width_m / 2.0 - margin && p[1].abs() <= self.height_m / 2.0 - margin
+    }
+
+    /// Clamps a point in metres into the arena shrunk by `margin`.
+    pub fn clamp(&self, p: [f64; 2], margin: f64) -> [f64; 2] {
+        let hx = (self.width_m / 2.0 - margin).max(0.0);
+        let hy = (self.height_m / 2.0 - margin).max(0.0);
+        [p[0].clamp(-hx, hx), p[1].clamp(-hy, hy)]
+    }
+}
+
+/// Kernel parameters in core units (lengths scaled by [`SCALE`]).
+pub fn core_kernel(k: &KernelParams) -> KernelParams {
+    KernelParams {
+        length: k.length * SCALE,
+        repulsion_length: k.repulsion_length * SCALE,
+        attraction_length: k.attraction_length * SCALE,
+        ..*k
+    }
+}
+
+/// KDE bandwidth in core units.
+pub fn core_bandwidth(cfg: &Config) -> f64 {
+    cfg.density.bandwidth * SCALE
+}
+
+/// The scenario's desired density on the arena, extended with a smooth taper.
+#[derive(Debug)]
+pub struct ArenaDesired {
+    inner: Desired,
+    inner_grid: Grid,
+    grid: Grid,
+    taper: Vec<f64>,
+    inner_index: Vec<usize>,
+    inner_rho: Vec<f64>,
+    inner_rho_t: Vec<f64>,
+    total: f64,
+}
+
+impl ArenaDesired {
+    /// `grid` is the extended grid (2-D, mesh divisible by 4); `total` the number of agents.
+    pub fn new(spec: &DesiredSpec, grid: Grid, total: f64, arena: &ArenaConfig) -> Result<Self, String> {
+        let m = grid.mesh();
+        let inner = Desired::new(spec, 2, total).map_err(|e| format!("{}: {}", e.field, e.message))?;
+        let inner_grid = Grid::new(2, m / 2);
+        let band = arena.taper * FRAC_PI_2;
+        let q = m / 4;
+        let mut taper = vec![0.0; grid.len()];
+        let mut inner_index = vec![0; grid.len()];
+        for j in 0..grid.len() {
+            let [a, b, _] = grid.unflatten(j);
+            let ia = a.saturating_sub(q).min(m / 2 - 1);
+            let ib = b.saturating_sub(q).min(m / 2 - 1);
+            inner_index[j] = ia * (m / 2) + ib;
+            // distance outside the arena, core units
+            let out = |i: usize| (grid.node(i).abs() - FRAC_PI_2 + 0.5 * grid.spacing()).max(0.0);
+            let d = (out(a).powi(2) + out(b).powi(2)).sqrt();
+            let s = (d / band).min(1.0);
+            let smooth = 0.5 * (1.0 + (PI * s).cos());
+            taper[j] = arena.floor + (1.0 - arena.floor) * smooth;
+        }
+        Ok(Self {
+            inner,
+            inner_grid,
+            grid,
+            taper,
+            inner_index,
+            inner_rho: vec![0.0; inner_grid.len()],
+            inner_rho_t: vec![0.0; inner_grid.len()],
+            total,
+        })
+    }
+
+    /// Fills the extended rho_d and its time derivative at time `t`, normalised to `total`.
+    pub fn evaluate(&mut self, t: f64, rho_d: &mut [f64], rho_d_t: &mut [f64]) {
+        self.inner
+            .evaluate(&self.inner_grid, t, &mut self.inner_rho, &mut self.inner_rho_t);
+        for j in 0..self.grid.len() {
+            let i = self.inner_index[j];
+            rho_d[j] = self.inner_rho[i] * self.taper[j];
+            rho_d_t[j] = self.inner_rho_t[i] * self.taper[j];
+        }
+        let mass = self.grid.integrate(rho_d);
+        if mass > 0.0 {
+            let k = self.total / mass;
+            rho_d.iter_mut().for_each(|v| *v *= k);
+            rho_d_t.iter_mut().for_each(|v| *v *= k);
+        }
+    }
+
+    /// Mask of the grid nodes inside the arena (metrics are measured there).
+    pub fn inner_mask(grid: &Grid) -> Vec<bool> {
+        (0..grid.len())
+            .map(|j| {
+                let [a, b, _] = grid.unflatten(j);
+                grid.node(a).abs() < FRAC_PI_2 && grid.node(b).abs() < FRAC_PI_2
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metres_round_trip_and_arena_is_inner_half() {
+        let a = Arena { width_m: 2.0, height_m: 2.0 };
+        assert!((a.to_core([1.0, -1.0])[0] - FRAC_PI_2).abs() < 1e-12);
+        let p = a.to_m(a.to_core([0.3, -0.7]));
+        assert!((p[0] - 0.3).abs() < 1e-12 && (p[1] + 0.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tapered_density_is_small_outside_and_normalised() {
+        let cfg = Config::defaults().unwrap();
+        let grid = Grid::new(2, 64);
+        let mut d = ArenaDesired::new(&cfg.desired, grid, 100.0, &cfg.arena).unwrap();
+        let mut r = vec![0.0; grid.len()];
+        let mut rt = vec![0.0; grid.len()];
+        d.evaluate(0.0, &mut r, &mut rt);
+        assert!((grid.integrate(&r) - 100.0).abs() < 1e-9);
+        let corner = r[0];
+        let centre = r[32 * 64 + 32];
+        assert!(corner < 1e-2 * centre, "{corner} vs {centre}");
+    }
+}

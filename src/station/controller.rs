@@ -1,0 +1,142 @@
+//! Controller actor: wraps the continuification core on its own arbiter (thread), so the heavy
+//! compute never stalls the I/O actors. Each tick takes the density positions (virtual agents
+//! and the robots' measured positions) and the sample positions (every agent, references
+//! included) and returns the inputs and the tick's metrics measured over the arena.
+
+use std::time::Instant;
+
+use actix::prelude::*;
+
+use super::arena::{core_bandwidth, core_kernel, ArenaDesired};
+use crate::config::Config;
+use crate::continuum::{ControlParams, Controller, DesiredSpec, ErrorTracker, Grid, Kernel};
+
+/// Compute the inputs of one tick.
+#[derive(Debug, Clone, Message)]
+#[rtype(result = "ControlOutput")]
+pub struct Compute {
+    pub seq: u64,
+    pub t: f64,
+    /// Positions the density is estimated from (flat, stride 2, core units).
+    pub density_positions: Vec<f64>,
+    /// Positions the velocity field is sampled at.
+    pub sample_positions: Vec<f64>,
+}
+
+/// Inputs and metrics of one tick.
+#[derive(Debug, Clone, Default)]
+pub struct ControlOutput {
+    pub seq: u64,
+    /// Inputs at the sample positions (core units per time unit).
+    pub control: Vec<f64>,
+    /// ||rho_d - rho||^2 over the arena.
+    pub l2_error_sq: f64,
+    /// E(t) over the arena, percent of the running maximum.
+    pub ebar_pct: f64,
+    /// KL divergence over the whole extended domain.
+    pub kl: f64,
+    pub compute_us: f64,
+}
+
+/// Replace the live control parameters (law, Kp, floor, speed limit) from the next tick on.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "()")]
+pub struct SetControlParams(pub ControlParams);
+
+/// Replace the desired density from the next tick on.
+#[derive(Debug, Clone, Message)]
+#[rtype(result = "Result<(), String>")]
+pub struct SetDesiredSpec(pub DesiredSpec);
+
+/// The controller actor.
+#[derive(Debug)]
+pub struct ControllerActor {
+    grid: Grid,
+    controller: Controller,
+    desired: ArenaDesired,
+    mask: Vec<bool>,
+    tracker: ErrorTracker,
+    total: f64,
+    arena: crate::config::ArenaConfig,
+}
+
+impl ControllerActor {
+    /// Plans the controller for `cfg` (2-D, mesh divisible by 4, validated).
+    pub fn new(cfg: &Config) -> Result<Self, String> {
+        let grid = Grid::new(2, cfg.grid.mesh);
+        let total = cfg.agents.count as f64;
+        let kernel = Kernel::new(core_kernel(&cfg.kernel), 2);
+        let controller = Controller::new(grid, &kernel, core_bandwidth(cfg), cfg.control, total);
+        let desired = ArenaDesired::new(&cfg.desired, grid, total, &cfg.arena)?;
+        Ok(Self {
+            grid,
+            controller,
+            desired,
+            mask: ArenaDesired::inner_mask(&grid),
+            tracker: ErrorTracker::default(),
+            total,
+            arena: cfg.arena.clone(),
+        })
+    }
+}
+
+impl Actor for ControllerActor {
+    type Context = Context<Self>;
+}
+
+impl Handler<Compute> for ControllerActor {
+    type Result = MessageResult<Compute>;
+    fn handle(&mut self, msg: Compute, _: &mut Context<Self>) -> Self::Result {
+        let t0 = Instant::now();
+        {
+            let (rd, rdt) = self.controller.desired_buffers();
+            self.desired.evaluate(msg.t, rd, rdt);
+        }
+        self.controller.estimate(&msg.density_positions);
+        self.controller.compute();
+        let mut control = vec![0.0; msg.sample_positions.len()];
+        self.controller.sample(&msg.sample_positions, &mut control);
+        let l2: f64 = self
+            .controller
+            .rho_d()
+            .iter()
+            .zip(self.controller.rho())
+            .zip(&self.mask)
+            .filter(|(_, m)| **m)
+            .map(|((a, b), _)| (a - b) * (a - b))
+            .sum::<f64>()
+            * self.grid.cell_volume();
+        let ebar = self.tracker.update(l2);
+        MessageResult(ControlOutput {
+            seq: msg.seq,
+            control,
+            l2_error_sq: l2,
+            ebar_pct: ebar,
+            kl: self.controller.kl(),
+            compute_us: t0.elapsed().as_secs_f64() * 1e6,
+        })
+    }
+}
+
+impl Handler<SetControlParams> for ControllerActor {
+    type Result = ();
+    fn handle(&mut self, msg: SetControlParams, _: &mut Context<Self>) {
+        self.controller.set_params(msg.0);
+    }
+}
+
+impl Handler<SetDesiredSpec> for ControllerActor {
+    type Result = Result<(), String>;
+    fn handle(&mut self, msg: SetDesiredSpec, _: &mut Context<Self>) -> Self::Result {
+        self.desired = ArenaDesired::new(&msg.0, self.grid, self.total, &self.arena)?;
+        Ok(())
+    }
+}
+
+/// Starts the controller on a fresh arbiter (its own thread); returns its address and the arbiter.
+pub fn start_controller(cfg: &Config) -> Result<(Addr<ControllerActor>, Arbiter), String> {
+    let actor = ControllerActor::new(cfg)?;
+    let arbiter = Arbiter::new();
+    let addr = ControllerActor::start_in_arbiter(&arbiter.handle(), move |_| actor);
+    Ok((addr, arbiter))
+}

@@ -1,0 +1,200 @@
+//! The mixed-reality station (issue 3): an actix actor tree on a clocked tick steering one
+//! swarm of robots (over TCP) and virtual agents with the continuification controller.
+//!
+//! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::SimCamera`],
+//! [`estimator::Estimator`], [`controller::ControllerActor`] (own arbiter),
+//! [`swarm::VirtualSwarm`], [`robot_link::RobotLink`], [`listener::Listener`],
+//! [`recorder::Recorder`] and the supervisor [`trial::Trial`]. [`StationHandle`] runs the
+//! system on a background thread and gives blocking access to the trial's messages.
+
+pub mod arena;
+pub mod camera;
+pub mod clock;
+pub mod controller;
+pub mod estimator;
+pub mod listener;
+pub mod recorder;
+pub mod robot_link;
+pub mod swarm;
+pub mod tracking_glue;
+pub mod trial;
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use actix::prelude::*;
+
+use crate::config::{Config, ConfigError};
+use crate::robot_sim::{spawn_sim_robot, SimOptions, SimRobotHandle};
+use camera::SimWorld;
+use tracking_glue::Pose;
+use trial::{StartTrial, Trial, TrialStatus, WaitFinished};
+
+/// Station failures at module boundaries.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum StationError {
+    #[error("{0}")]
+    Config(String),
+    #[error("station setup: {0}")]
+    Setup(String),
+    #[error("cannot write {path}: {reason}")]
+    Io { path: PathBuf, reason: String },
+    #[error("invalid request: {0}")]
+    Invalid(String),
+    #[error("not allowed now: {0}")]
+    State(String),
+    #[error("actor unavailable: {0}")]
+    Mailbox(String),
+}
+
+impl From<ConfigError> for StationError {
+    fn from(e: ConfigError) -> Self {
+        StationError::Config(e.to_string())
+    }
+}
+
+/// Virtual agents' initial positions (core units): the lattice over the arena.
+pub fn initial_virtual(cfg: &Config, n: usize) -> Vec<f64> {
+    let mut p = match cfg.agents.init {
+        crate::config::AgentInit::Lattice => crate::continuum::swarm::lattice(n, 2),
+        crate::config::AgentInit::Random => {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
+            let pi = std::f64::consts::PI;
+            (0..2 * n).map(|_| rng.gen_range(-pi..pi)).collect()
+        }
+    };
+    p.iter_mut().for_each(|x| *x *= arena::SCALE);
+    p
+}
+
+/// Initial poses of the configured robots (given, or on a circle of radius W/4).
+pub fn initial_robot_poses(cfg: &Config) -> BTreeMap<u16, Pose> {
+    let mut ids = cfg.robots.ids.clone();
+    ids.sort_unstable();
+    let k = ids.len().max(1) as f64;
+    ids.iter()
+        .enumerate()
+        .map(|(i, id)| {
+            let p = match cfg.robots.initial.get(cfg.robots.ids.iter().position(|x| x == id).unwrap_or(i)) {
+                Some(p) => Pose { x: p[0], y: p[1], theta: p[2] },
+                None => {
+                    let a = 2.0 * std::f64::consts::PI * (i as f64 + 0.5) / k;
+                    let r = cfg.arena.width_m.min(cfg.arena.height_m) / 4.0;
+                    Pose { x: r * a.cos(), y: r * a.sin(), theta: a + std::f64::consts::FRAC_PI_2 }
+                }
+            };
+            (*id, p)
+        })
+        .collect()
+}
+
+/// A running station on a background thread.
+#[derive(Debug)]
+pub struct StationHandle {
+    pub trial: Addr<Trial>,
+    pub listen: SocketAddr,
+    pub world: SimWorld,
+    pub cfg: Config,
+    system: System,
+    thread: Option<std::thread::JoinHandle<()>>,
+    pub robots: BTreeMap<u16, SimRobotHandle>,
+}
+
+impl StationHandle {
+    /// Builds the actor tree and binds the listener; spawns the simulated robots if configured.
+    pub fn start(cfg: Config) -> Result<Self, StationError> {
+        crate::config::station::validate_for_station(&cfg)?;
+        let std_listener = std::net::TcpListener::bind(&cfg.station.listen)
+            .map_err(|e| StationError::Setup(format!("station.listen {}: {e}", cfg.station.listen)))?;
+        let listen = std_listener.local_addr().map_err(|e| StationError::Setup(e.to_string()))?;
+        let world = SimWorld::default();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (cfg2, world2) = (cfg.clone(), world.clone());
+        let thread = std::thread::Builder::new()
+            .name("station".into())
+            .spawn(move || {
+                let sys = System::new();
+                let res = sys.block_on(async move {
+                    let trial = Trial::build(cfg2.clone(), world2)?;
+                    let settings = robot_link::LinkSettings {
+                        allowed: cfg2.robots.ids.clone(),
+                        tick_hz: cfg2.station.tick_hz.round() as u16,
+                        queue: cfg2.station.link_queue,
+                    };
+                    listener::Listener::start_on(std_listener, settings, trial.clone())
+                        .map_err(|e| StationError::Setup(e.to_string()))?;
+                    Ok::<_, StationError>(trial)
+                });
+                let ok = res.is_ok();
+                let _ = tx.send(res.map(|t| (t, System::current())));
+                if ok {
+                    let _ = sys.run();
+                }
+            })
+            .map_err(|e| StationError::Setup(e.to_string()))?;
+        let (trial, system) = rx.recv().map_err(|e| StationError::Setup(e.to_string()))??;
+        let mut h = StationHandle { trial, listen, world, cfg, system, thread: Some(thread), robots: BTreeMap::new() };
+        if h.cfg.station.spawn_sim_robots {
+            let ids = h.cfg.robots.ids.clone();
+            for id in ids {
+                h.spawn_robot(id);
+            }
+        }
+        Ok(h)
+    }
+
+    /// Starts (or restarts) the in-process simulated robot `id`, continuing from its last pose.
+    pub fn spawn_robot(&mut self, id: u16) {
+        if let Some(old) = self.robots.remove(&id) {
+            old.kill();
+        }
+        let poses = initial_robot_poses(&self.cfg);
+        let initial = self.world.get(id).map(|p| p.pose).or_else(|| poses.get(&id).copied()).unwrap_or_default();
+        let opts = SimOptions::from_config(&self.cfg, id, self.listen, initial, Some(self.world.clone()));
+        self.robots.insert(id, spawn_sim_robot(opts));
+    }
+
+    /// Kills the in-process simulated robot `id` (its socket closes).
+    pub fn kill_robot(&mut self, id: u16) {
+        if let Some(r) = self.robots.remove(&id) {
+            r.kill();
+        }
+    }
+
+    /// Sends a message to the trial and waits for the answer.
+    pub fn call<M>(&self, msg: M) -> Result<M::Result, StationError>
+    where
+        M: Message + Send + 'static,
+        M::Result: Send,
+        Trial: Handler<M>,
+    {
+        block_on(self.trial.send(msg)).map_err(|e| StationError::Mailbox(e.to_string()))
+    }
+
+    /// Starts the trial and waits until it finishes.
+    pub fn run_trial(&self, out_dir: Option<PathBuf>) -> Result<TrialStatus, StationError> {
+        self.call(StartTrial { out_dir })??;
+        self.call(WaitFinished)
+    }
+
+    /// Stops the simulated robots and the actor system.
+    pub fn shutdown(mut self) {
+        for (_, r) in std::mem::take(&mut self.robots) {
+            r.kill();
+        }
+        self.system.stop();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Blocks on a future with a small current-thread runtime (outside the actix system).
+pub fn block_on<F: std::future::Future>(f: F) -> F::Output {
+    match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+        Ok(rt) => rt.block_on(f),
+        Err(e) => panic!("cannot build a tokio runtime: {e}"),
+    }
+}
