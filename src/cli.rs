@@ -44,6 +44,38 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run the station (actors, robot links, simulated robots per config) on a trial.
+    Serve {
+        /// Scenario TOML, layered over config/default.toml.
+        scenario: Option<PathBuf>,
+        /// Override a key: --set station.mode=lockstep (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Output directory (default: under station.data_root).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// A simulated robot running the firmware core over TCP.
+    RobotSim {
+        #[arg(long)]
+        id: u16,
+        /// Station address HOST:PORT.
+        #[arg(long)]
+        station: String,
+        #[arg(long, default_value_t = 0.0)]
+        x: f64,
+        #[arg(long, default_value_t = 0.0)]
+        y: f64,
+        #[arg(long, default_value_t = 0.0)]
+        theta: f64,
+        /// Integrate each drive for one tick (lockstep) instead of by the wall clock.
+        #[arg(long)]
+        lockstep: bool,
+        #[arg(long, default_value_t = 0.0)]
+        wheel_noise: f64,
+        #[arg(long, default_value_t = 0)]
+        latency_ms: u64,
+    },
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -66,6 +98,9 @@ pub enum TrialAction {
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Run through the station in lockstep with K simulated robots (loopback TCP).
+        #[arg(long)]
+        robots: Option<usize>,
     },
 }
 

@@ -39,6 +39,25 @@ fn print_summary(s: &Summary, out: &Path) {
     );
 }
 
+fn serve(cfg: Config, out: Option<std::path::PathBuf>) -> anyhow::Result<()> {
+    let station = swarmlab::station::StationHandle::start(cfg)?;
+    eprintln!("station listening on {}", station.listen);
+    let st = station.run_trial(out)?;
+    station.shutdown();
+    println!(
+        "{}: {:?} after {} ticks, final E {:.2} % (arena), mean tracking error {:.3} m, min robot distance {:.3} m, robot-ticks outside arena {}, safety clamps {}, rx errors {}, tick latency p99 {:.0} us",
+        st.name, st.state, st.tick, st.ebar_pct, st.mean_tracking_error_m, st.min_robot_distance_m,
+        st.robot_ticks_outside_arena, st.safety_clamps, st.rx_errors, st.tick_latency_p99_us
+    );
+    if let Some(d) = &st.out_dir {
+        println!("recording: {}", d.display());
+    }
+    if let Some(e) = st.error {
+        anyhow::bail!("trial failed: {e}");
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     let progress = std::io::stderr().is_terminal();
     match cli.command {
@@ -53,7 +72,40 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print_summary(&s, &out);
         }
         Some(Command::Trial {
-            action: TrialAction::Run { scenario, out, set, quiet },
+            action: TrialAction::Run { scenario, out, set, quiet: _, robots: Some(k) },
+        }) => {
+            let mut set = set;
+            set.push("station.mode=\"lockstep\"".into());
+            set.push("station.listen=\"127.0.0.1:0\"".into());
+            set.push(format!("robots.ids=[{}]", (1..=k).map(|i| i.to_string()).collect::<Vec<_>>().join(",")));
+            set.push("robots.initial=[]".into());
+            let cfg = Config::load(Some(&scenario), &set)?;
+            serve(cfg, Some(out))?;
+        }
+        Some(Command::Serve { scenario, set, out }) => {
+            let cfg = Config::load(scenario.as_deref(), &set)?;
+            serve(cfg, out)?;
+        }
+        Some(Command::RobotSim { id, station, x, y, theta, lockstep, wheel_noise, latency_ms }) => {
+            let addr = std::net::ToSocketAddrs::to_socket_addrs(&station)?
+                .next()
+                .ok_or_else(|| anyhow::anyhow!("--station {station}: no address"))?;
+            let cfg = Config::defaults()?;
+            let mut opts = swarmlab::robot_sim::SimOptions::from_config(
+                &cfg,
+                id,
+                addr,
+                swarmlab::station::tracking_glue::Pose { x, y, theta },
+                None,
+            );
+            opts.per_command = lockstep;
+            opts.wheel_noise = wheel_noise;
+            opts.latency_ms = latency_ms;
+            let stop = std::sync::atomic::AtomicBool::new(false);
+            swarmlab::robot_sim::run_sim_robot(opts, &stop);
+        }
+        Some(Command::Trial {
+            action: TrialAction::Run { scenario, out, set, quiet, robots: None },
         }) => {
             let cfg = Config::load(Some(&scenario), &set)?;
             let s = run_headless(&cfg, &out, HeadlessOptions { progress: progress && !quiet })?;
