@@ -62,22 +62,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let progress = std::io::stderr().is_terminal();
     match cli.command {
         None => {
-            let cfg = Config::defaults()?;
-            let stamp = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0);
-            let out = Path::new("data/trials").join(format!("{}-{stamp}", cfg.name));
-            let s = run_headless(&cfg, &out, HeadlessOptions { progress })?;
-            print_summary(&s, &out);
+            // the default path: the station with its simulated robots on the default trial
+            serve(Config::defaults()?, None)?;
         }
         Some(Command::Trial {
-            action: TrialAction::Run { scenario, out, set, quiet: _, robots: Some(k) },
+            action:
+                TrialAction::Run {
+                    scenario,
+                    out,
+                    set,
+                    quiet: _,
+                    robots: Some(k),
+                },
         }) => {
             let mut set = set;
             set.push("station.mode=\"lockstep\"".into());
             set.push("station.listen=\"127.0.0.1:0\"".into());
-            set.push(format!("robots.ids=[{}]", (1..=k).map(|i| i.to_string()).collect::<Vec<_>>().join(",")));
+            set.push(format!(
+                "robots.ids=[{}]",
+                (1..=k).map(|i| i.to_string()).collect::<Vec<_>>().join(",")
+            ));
             set.push("robots.initial=[]".into());
             let cfg = Config::load(Some(&scenario), &set)?;
             serve(cfg, Some(out))?;
@@ -86,7 +90,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let cfg = Config::load(scenario.as_deref(), &set)?;
             serve(cfg, out)?;
         }
-        Some(Command::RobotSim { id, station, x, y, theta, lockstep, wheel_noise, latency_ms }) => {
+        Some(Command::RobotSim {
+            id,
+            station,
+            x,
+            y,
+            theta,
+            lockstep,
+            wheel_noise,
+            latency_ms,
+        }) => {
             let addr = std::net::ToSocketAddrs::to_socket_addrs(&station)?
                 .next()
                 .ok_or_else(|| anyhow::anyhow!("--station {station}: no address"))?;
@@ -105,10 +118,23 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             swarmlab::robot_sim::run_sim_robot(opts, &stop);
         }
         Some(Command::Trial {
-            action: TrialAction::Run { scenario, out, set, quiet, robots: None },
+            action:
+                TrialAction::Run {
+                    scenario,
+                    out,
+                    set,
+                    quiet,
+                    robots: None,
+                },
         }) => {
             let cfg = Config::load(Some(&scenario), &set)?;
-            let s = run_headless(&cfg, &out, HeadlessOptions { progress: progress && !quiet })?;
+            let s = run_headless(
+                &cfg,
+                &out,
+                HeadlessOptions {
+                    progress: progress && !quiet,
+                },
+            )?;
             print_summary(&s, &out);
         }
         Some(Command::Control { snapshot }) => {
@@ -120,7 +146,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let out = swarmlab::snapshot::evaluate(&input);
             println!("{}", serde_json::to_string(&out)?);
         }
-        Some(Command::Bench { dim, mesh, agents, ticks, interaction, threads, bandwidth, json }) => {
+        Some(Command::Bench {
+            dim,
+            mesh,
+            agents,
+            ticks,
+            interaction,
+            threads,
+            bandwidth,
+            json,
+        }) => {
             let args = swarmlab::bench::BenchArgs {
                 dim,
                 mesh,
@@ -140,7 +175,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
-        Some(Command::Config { action: ConfigAction::Check { file } }) => {
+        Some(Command::Config {
+            action: ConfigAction::Check { file },
+        }) => {
             Config::load(Some(&file), &[])?;
             println!("{}: ok", file.display());
         }

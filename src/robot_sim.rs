@@ -40,7 +40,13 @@ pub struct SimOptions {
 }
 
 impl SimOptions {
-    pub fn from_config(cfg: &Config, id: u16, station: SocketAddr, initial: Pose, world: Option<SimWorld>) -> Self {
+    pub fn from_config(
+        cfg: &Config,
+        id: u16,
+        station: SocketAddr,
+        initial: Pose,
+        world: Option<SimWorld>,
+    ) -> Self {
         Self {
             id,
             station,
@@ -105,12 +111,20 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
         },
     );
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let noise = Normal::new(0.0, opts.wheel_noise.max(1e-300)).ok().filter(|_| opts.wheel_noise > 0.0);
+    let noise = Normal::new(0.0, opts.wheel_noise.max(1e-300))
+        .ok()
+        .filter(|_| opts.wheel_noise > 0.0);
     let mut pose = opts.initial;
     let mut applied = 0u32;
     let publish = |pose: Pose, applied: u32| {
         if let Some(w) = &opts.world {
-            w.set(opts.id, TruePose { pose, applied_seq: applied });
+            w.set(
+                opts.id,
+                TruePose {
+                    pose,
+                    applied_seq: applied,
+                },
+            );
         }
     };
     publish(pose, applied);
@@ -149,7 +163,10 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
             }
             std::thread::sleep(Duration::from_micros(300));
         } else {
-            delayed.push_back((now + Duration::from_millis(opts.latency_ms), out.wheel_rad_s));
+            delayed.push_back((
+                now + Duration::from_millis(opts.latency_ms),
+                out.wheel_rad_s,
+            ));
             while delayed.front().is_some_and(|(t, _)| *t <= now) {
                 if let Some((_, w)) = delayed.pop_front() {
                     current = w;

@@ -18,7 +18,12 @@ fn robots_connect_and_drive() {
     assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
     assert_eq!(s.tick, 60);
     for r in &s.robots {
-        assert!(r.telemetry >= 50, "robot {} telemetry {}", r.robot_id, r.telemetry);
+        assert!(
+            r.telemetry >= 50,
+            "robot {} telemetry {}",
+            r.robot_id,
+            r.telemetry
+        );
         assert!(r.last_ack >= 55, "robot {} ack {}", r.robot_id, r.last_ack);
     }
     let cmds = std::fs::read_to_string(dir.path().join("t/commands.csv")).unwrap();
@@ -27,11 +32,20 @@ fn robots_connect_and_drive() {
 
 #[test]
 fn unknown_id_refused_and_bad_lines_counted() {
-    let cfg = common::lockstep(10, &["station.spawn_sim_robots=false", "station.connect_timeout_s=0.1"]);
+    let cfg = common::lockstep(
+        10,
+        &[
+            "station.spawn_sim_robots=false",
+            "station.connect_timeout_s=0.1",
+        ],
+    );
     let st = StationHandle::start(cfg).unwrap();
     let mut r = common::raw(st.listen, common::hello(99).as_bytes());
     let l = common::line(&mut r);
-    assert!(l.contains("\"reject\"") && l.contains("unknown_robot"), "{l}");
+    assert!(
+        l.contains("\"reject\"") && l.contains("unknown_robot"),
+        "{l}"
+    );
     // malformed, oversized and wrong-type lines, then a valid hello still works
     let mut junk = b"not json\n{\"type\":\"nope\"}\n".to_vec();
     junk.extend(std::iter::repeat(b'x').take(3000));
@@ -51,7 +65,11 @@ fn killed_robot_becomes_virtual_and_gets_its_reference_back() {
     let cfg = common::lockstep(100_000, &["station.ack_timeout_ms=50"]);
     let mut st = StationHandle::start(cfg).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    st.call(StartTrial { out_dir: Some(dir.path().join("k")) }).unwrap().unwrap();
+    st.call(StartTrial {
+        out_dir: Some(dir.path().join("k")),
+    })
+    .unwrap()
+    .unwrap();
     let wait = |st: &StationHandle, f: &dyn Fn(&swarmlab::station::trial::TrialStatus) -> bool| {
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(20) {
@@ -69,15 +87,22 @@ fn killed_robot_becomes_virtual_and_gets_its_reference_back() {
     let at_kill = s.tick;
     wait(&st, &|s| s.tick > at_kill + 10);
     st.spawn_robot(2);
-    let s = wait(&st, &|s| s.robots[1].connected && s.robots[1].connects == 2 && s.robots[1].last_ack > 0);
+    let s = wait(&st, &|s| {
+        s.robots[1].connected && s.robots[1].connects == 2 && s.robots[1].last_ack > 0
+    });
     assert_eq!(s.state, TrialState::Running);
-    wait(&st, &|s| s.tick > s.tick.min(u64::MAX) - 1 && s.robots[1].telemetry > 5);
+    wait(&st, &|s| {
+        s.tick > s.tick.min(u64::MAX) - 1 && s.robots[1].telemetry > 5
+    });
     st.call(swarmlab::station::trial::StopTrial).unwrap();
     let s = st.call(WaitFinished).unwrap();
     st.shutdown();
     assert_eq!(s.state, TrialState::Stopped);
     let ev = std::fs::read_to_string(dir.path().join("k/events.jsonl")).unwrap();
-    assert!(ev.contains("\"robot_lost\"") && ev.contains("\"robot_found\""), "{ev}");
+    assert!(
+        ev.contains("\"robot_lost\"") && ev.contains("\"robot_found\""),
+        "{ev}"
+    );
 }
 
 #[test]
@@ -85,12 +110,20 @@ fn lockstep_runs_are_byte_identical() {
     let dir = tempfile::tempdir().unwrap();
     for k in 0..2 {
         let st = StationHandle::start(common::lockstep(40, &["camera.drop_prob=0.1"])).unwrap();
-        let s = st.run_trial(Some(dir.path().join(format!("r{k}")))).unwrap();
+        let s = st
+            .run_trial(Some(dir.path().join(format!("r{k}"))))
+            .unwrap();
         st.shutdown();
         assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
         assert_eq!(s.lockstep_ack_timeouts, 0);
     }
-    for f in ["config.toml", "metrics.csv", "positions.csv", "commands.csv", "events.jsonl"] {
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "positions.csv",
+        "commands.csv",
+        "events.jsonl",
+    ] {
         let a = std::fs::read(dir.path().join("r0").join(f)).unwrap();
         let b = std::fs::read(dir.path().join("r1").join(f)).unwrap();
         assert!(a == b, "{f} differs");

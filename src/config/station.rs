@@ -202,7 +202,10 @@ fn pos(key: &str, x: f64) -> Result<(), ConfigError> {
     if x.is_finite() && x > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be a finite number > 0, got {x}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be a finite number > 0, got {x}"),
+        ))
     }
 }
 
@@ -211,7 +214,13 @@ fn unit(key: &str, x: f64, lo_open: bool) -> Result<(), ConfigError> {
     if ok {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be in {}0, 1], got {x}", if lo_open { "(" } else { "[" })))
+        Err(ConfigError::invalid(
+            key,
+            format!(
+                "must be in {}0, 1], got {x}",
+                if lo_open { "(" } else { "[" }
+            ),
+        ))
     }
 }
 
@@ -222,7 +231,10 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
         return Err(ConfigError::invalid("station.tick_hz", "must be <= 1000"));
     }
     if c.station.listen.parse::<std::net::SocketAddr>().is_err() {
-        return Err(ConfigError::invalid("station.listen", format!("not a socket address: {:?}", c.station.listen)));
+        return Err(ConfigError::invalid(
+            "station.listen",
+            format!("not a socket address: {:?}", c.station.listen),
+        ));
     }
     pos("station.connect_timeout_s", c.station.connect_timeout_s)?;
     if c.station.link_queue == 0 {
@@ -242,33 +254,55 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
     if ids.len() >= c.agents.count {
         return Err(ConfigError::invalid(
             "robots.ids",
-            format!("{} robots need agents.count > {} (robots replace virtual agents)", ids.len(), ids.len()),
+            format!(
+                "{} robots need agents.count > {} (robots replace virtual agents)",
+                ids.len(),
+                ids.len()
+            ),
         ));
     }
     pos("robots.wheel_radius_m", c.robots.wheel_radius_m)?;
     pos("robots.axle_length_m", c.robots.axle_length_m)?;
-    pos("robots.max_wheel_speed_rad_s", c.robots.max_wheel_speed_rad_s)?;
+    pos(
+        "robots.max_wheel_speed_rad_s",
+        c.robots.max_wheel_speed_rad_s,
+    )?;
     if !c.robots.initial.is_empty() && c.robots.initial.len() != ids.len() {
-        return Err(ConfigError::invalid("robots.initial", "needs one pose per robot id (or none)"));
+        return Err(ConfigError::invalid(
+            "robots.initial",
+            "needs one pose per robot id (or none)",
+        ));
     }
     for (i, p) in c.robots.initial.iter().enumerate() {
         if p.iter().any(|v| !v.is_finite())
             || p[0].abs() > c.arena.width_m / 2.0
             || p[1].abs() > c.arena.height_m / 2.0
         {
-            return Err(ConfigError::invalid(format!("robots.initial[{i}]"), "must be finite and inside the arena"));
+            return Err(ConfigError::invalid(
+                format!("robots.initial[{i}]"),
+                "must be finite and inside the arena",
+            ));
         }
     }
     if !(c.robots.sim_wheel_noise.is_finite() && c.robots.sim_wheel_noise >= 0.0) {
-        return Err(ConfigError::invalid("robots.sim_wheel_noise", "must be finite and >= 0"));
+        return Err(ConfigError::invalid(
+            "robots.sim_wheel_noise",
+            "must be finite and >= 0",
+        ));
     }
-    for (k, v) in [("camera.noise_m", c.camera.noise_m), ("camera.noise_rad", c.camera.noise_rad)] {
+    for (k, v) in [
+        ("camera.noise_m", c.camera.noise_m),
+        ("camera.noise_rad", c.camera.noise_rad),
+    ] {
         if !(v.is_finite() && v >= 0.0) {
             return Err(ConfigError::invalid(k, "must be finite and >= 0"));
         }
     }
     if !(c.camera.drop_prob.is_finite() && (0.0..1.0).contains(&c.camera.drop_prob)) {
-        return Err(ConfigError::invalid("camera.drop_prob", "must be in [0, 1)"));
+        return Err(ConfigError::invalid(
+            "camera.drop_prob",
+            "must be in [0, 1)",
+        ));
     }
     pos("camera.lost_timeout_s", c.camera.lost_timeout_s)?;
     unit("camera.alpha", c.camera.alpha, true)?;
@@ -280,10 +314,16 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
     if !(c.safety.arena_margin_m.is_finite() && c.safety.arena_margin_m >= 0.0)
         || 2.0 * c.safety.arena_margin_m >= c.arena.width_m.min(c.arena.height_m)
     {
-        return Err(ConfigError::invalid("safety.arena_margin_m", "must be >= 0 and leave room inside the arena"));
+        return Err(ConfigError::invalid(
+            "safety.arena_margin_m",
+            "must be >= 0 and leave room inside the arena",
+        ));
     }
     if c.recording.positions_every == 0 {
-        return Err(ConfigError::invalid("recording.positions_every", "must be >= 1"));
+        return Err(ConfigError::invalid(
+            "recording.positions_every",
+            "must be >= 1",
+        ));
     }
     Ok(())
 }
@@ -291,10 +331,16 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
 /// Checks what only the station needs (2-D grid, mesh divisible by 4).
 pub fn validate_for_station(c: &super::Config) -> Result<(), ConfigError> {
     if c.grid.dim != 2 {
-        return Err(ConfigError::invalid("grid.dim", "the station needs dim = 2"));
+        return Err(ConfigError::invalid(
+            "grid.dim",
+            "the station needs dim = 2",
+        ));
     }
     if c.grid.mesh % 4 != 0 {
-        return Err(ConfigError::invalid("grid.mesh", "the station needs a mesh divisible by 4"));
+        return Err(ConfigError::invalid(
+            "grid.mesh",
+            "the station needs a mesh divisible by 4",
+        ));
     }
     Ok(())
 }

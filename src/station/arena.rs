@@ -33,12 +33,18 @@ impl Arena {
 
     /// Core coordinates of a point in metres (arena centred at the origin).
     pub fn to_core(&self, p: [f64; 2]) -> [f64; 2] {
-        [p[0] / (self.width_m / 2.0) * FRAC_PI_2, p[1] / (self.height_m / 2.0) * FRAC_PI_2]
+        [
+            p[0] / (self.width_m / 2.0) * FRAC_PI_2,
+            p[1] / (self.height_m / 2.0) * FRAC_PI_2,
+        ]
     }
 
     /// Metres of a point in core coordinates.
     pub fn to_m(&self, q: [f64; 2]) -> [f64; 2] {
-        [q[0] / FRAC_PI_2 * (self.width_m / 2.0), q[1] / FRAC_PI_2 * (self.height_m / 2.0)]
+        [
+            q[0] / FRAC_PI_2 * (self.width_m / 2.0),
+            q[1] / FRAC_PI_2 * (self.height_m / 2.0),
+        ]
     }
 
     /// A core velocity (core units per time unit) in m/s, for a time unit of `time_unit_s`.
@@ -90,9 +96,15 @@ pub struct ArenaDesired {
 
 impl ArenaDesired {
     /// `grid` is the extended grid (2-D, mesh divisible by 4); `total` the number of agents.
-    pub fn new(spec: &DesiredSpec, grid: Grid, total: f64, arena: &ArenaConfig) -> Result<Self, String> {
+    pub fn new(
+        spec: &DesiredSpec,
+        grid: Grid,
+        total: f64,
+        arena: &ArenaConfig,
+    ) -> Result<Self, String> {
         let m = grid.mesh();
-        let inner = Desired::new(spec, 2, total).map_err(|e| format!("{}: {}", e.field, e.message))?;
+        let inner =
+            Desired::new(spec, 2, total).map_err(|e| format!("{}: {}", e.field, e.message))?;
         let inner_grid = Grid::new(2, m / 2);
         let band = arena.taper * FRAC_PI_2;
         let q = m / 4;
@@ -124,8 +136,12 @@ impl ArenaDesired {
 
     /// Fills the extended rho_d and its time derivative at time `t`, normalised to `total`.
     pub fn evaluate(&mut self, t: f64, rho_d: &mut [f64], rho_d_t: &mut [f64]) {
-        self.inner
-            .evaluate(&self.inner_grid, t, &mut self.inner_rho, &mut self.inner_rho_t);
+        self.inner.evaluate(
+            &self.inner_grid,
+            t,
+            &mut self.inner_rho,
+            &mut self.inner_rho_t,
+        );
         for j in 0..self.grid.len() {
             let i = self.inner_index[j];
             rho_d[j] = self.inner_rho[i] * self.taper[j];
@@ -156,7 +172,10 @@ mod tests {
 
     #[test]
     fn metres_round_trip_and_arena_is_inner_half() {
-        let a = Arena { width_m: 2.0, height_m: 2.0 };
+        let a = Arena {
+            width_m: 2.0,
+            height_m: 2.0,
+        };
         assert!((a.to_core([1.0, -1.0])[0] - FRAC_PI_2).abs() < 1e-12);
         let p = a.to_m(a.to_core([0.3, -0.7]));
         assert!((p[0] - 0.3).abs() < 1e-12 && (p[1] + 0.7).abs() < 1e-12);

@@ -76,7 +76,7 @@ impl SimCamera {
         Self {
             world,
             cfg,
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0xca3e_5a),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x00ca_3e5a),
             delayed: VecDeque::new(),
             wait,
         }
@@ -92,7 +92,12 @@ impl Handler<Capture> for SimCamera {
     fn handle(&mut self, msg: Capture, _: &mut Context<Self>) -> Self::Result {
         let deadline = Instant::now() + self.wait;
         let mut truth = self.world.snapshot();
-        while msg.expect.iter().any(|(id, s)| truth.get(id).is_some_and(|p| p.applied_seq < *s)) && Instant::now() < deadline {
+        while msg
+            .expect
+            .iter()
+            .any(|(id, s)| truth.get(id).is_some_and(|p| p.applied_seq < *s))
+            && Instant::now() < deadline
+        {
             std::thread::sleep(Duration::from_micros(100));
             truth = self.world.snapshot();
         }
@@ -109,7 +114,13 @@ impl Handler<Capture> for SimCamera {
                 continue;
             }
             let theta = (p.pose.theta + nt).sin().atan2((p.pose.theta + nt).cos());
-            frame.push(Detection { robot_id: id, x_m: p.pose.x + nx, y_m: p.pose.y + ny, theta, t_capture: msg.t });
+            frame.push(Detection {
+                robot_id: id,
+                x_m: p.pose.x + nx,
+                y_m: p.pose.y + ny,
+                theta,
+                t_capture: msg.t,
+            });
         }
         self.delayed.push_back(frame);
         if self.delayed.len() > self.cfg.latency_ticks {

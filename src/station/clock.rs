@@ -99,7 +99,11 @@ impl Clock {
         self.next_seq += 1;
         self.in_flight = Some(seq);
         self.stats.ticks += 1;
-        self.target.do_send(Tick { seq, t: seq as f64 * self.dt, fired_at: now });
+        self.target.do_send(Tick {
+            seq,
+            t: seq as f64 * self.dt,
+            fired_at: now,
+        });
     }
 
     fn schedule(&mut self, ctx: &mut Context<Self>) {

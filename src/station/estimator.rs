@@ -63,7 +63,11 @@ pub struct Estimator {
 
 impl Estimator {
     pub fn new(cfg: CameraConfig, time_unit_s: f64) -> Self {
-        Self { cfg, time_unit_s, tracks: BTreeMap::new() }
+        Self {
+            cfg,
+            time_unit_s,
+            tracks: BTreeMap::new(),
+        }
     }
 
     /// Pure update (also used by tests).
@@ -72,13 +76,20 @@ impl Estimator {
         for (id, d) in &seen {
             match self.tracks.get_mut(id) {
                 None => {
-                    self.tracks.insert(*id, Track {
-                        pose: Pose { x: d.x_m, y: d.y_m, theta: d.theta },
-                        vel: [0.0; 2],
-                        last_t: d.t_capture,
-                        seen_t: d.t_capture,
-                        lost: false,
-                    });
+                    self.tracks.insert(
+                        *id,
+                        Track {
+                            pose: Pose {
+                                x: d.x_m,
+                                y: d.y_m,
+                                theta: d.theta,
+                            },
+                            vel: [0.0; 2],
+                            last_t: d.t_capture,
+                            seen_t: d.t_capture,
+                            lost: false,
+                        },
+                    );
                 }
                 Some(tr) => {
                     let dt = ((d.t_capture - tr.last_t) * self.time_unit_s).max(1e-9);
@@ -99,7 +110,11 @@ impl Estimator {
                     if tr.lost {
                         tr.lost = false;
                         tr.vel = [0.0; 2];
-                        tr.pose = Pose { x: d.x_m, y: d.y_m, theta: tr.pose.theta };
+                        tr.pose = Pose {
+                            x: d.x_m,
+                            y: d.y_m,
+                            theta: tr.pose.theta,
+                        };
                     }
                 }
             }
@@ -118,7 +133,12 @@ impl Estimator {
                 tr.last_t = t;
                 TrackStatus::Predicted
             };
-            out.push(RobotEstimate { robot_id: *id, pose: tr.pose, vel: tr.vel, status });
+            out.push(RobotEstimate {
+                robot_id: *id,
+                pose: tr.pose,
+                vel: tr.vel,
+                status,
+            });
         }
         out
     }
@@ -141,9 +161,20 @@ mod tests {
 
     #[test]
     fn unwraps_heading_predicts_then_loses() {
-        let cfg = CameraConfig { alpha: 1.0, beta: 0.5, lost_timeout_s: 0.2, ..CameraConfig::default() };
+        let cfg = CameraConfig {
+            alpha: 1.0,
+            beta: 0.5,
+            lost_timeout_s: 0.2,
+            ..CameraConfig::default()
+        };
         let mut e = Estimator::new(cfg, 5.0);
-        let det = |t: f64, x: f64, th: f64| Detection { robot_id: 1, x_m: x, y_m: 0.0, theta: th, t_capture: t };
+        let det = |t: f64, x: f64, th: f64| Detection {
+            robot_id: 1,
+            x_m: x,
+            y_m: 0.0,
+            theta: th,
+            t_capture: t,
+        };
         e.update(0.0, &[det(0.0, 0.0, 3.1)]);
         let r = e.update(0.01, &[det(0.01, 0.005, -3.1)]);
         assert!(r[0].pose.theta > 3.1, "{:?}", r[0].pose);

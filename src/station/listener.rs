@@ -22,7 +22,11 @@ pub struct Listener {
 
 impl Listener {
     /// Binds `addr` (port 0 picks one) and starts accepting; must run inside an actix system.
-    pub fn start_on(std_listener: std::net::TcpListener, settings: LinkSettings, trial: Addr<Trial>) -> std::io::Result<Addr<Listener>> {
+    pub fn start_on(
+        std_listener: std::net::TcpListener,
+        settings: LinkSettings,
+        trial: Addr<Trial>,
+    ) -> std::io::Result<Addr<Listener>> {
         std_listener.set_nonblocking(true)?;
         let addr = std_listener.local_addr()?;
         let listener = TcpListener::from_std(std_listener)?;

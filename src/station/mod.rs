@@ -77,12 +77,24 @@ pub fn initial_robot_poses(cfg: &Config) -> BTreeMap<u16, Pose> {
     ids.iter()
         .enumerate()
         .map(|(i, id)| {
-            let p = match cfg.robots.initial.get(cfg.robots.ids.iter().position(|x| x == id).unwrap_or(i)) {
-                Some(p) => Pose { x: p[0], y: p[1], theta: p[2] },
+            let p = match cfg
+                .robots
+                .initial
+                .get(cfg.robots.ids.iter().position(|x| x == id).unwrap_or(i))
+            {
+                Some(p) => Pose {
+                    x: p[0],
+                    y: p[1],
+                    theta: p[2],
+                },
                 None => {
                     let a = 2.0 * std::f64::consts::PI * (i as f64 + 0.5) / k;
                     let r = cfg.arena.width_m.min(cfg.arena.height_m) / 4.0;
-                    Pose { x: r * a.cos(), y: r * a.sin(), theta: a + std::f64::consts::FRAC_PI_2 }
+                    Pose {
+                        x: r * a.cos(),
+                        y: r * a.sin(),
+                        theta: a + std::f64::consts::FRAC_PI_2,
+                    }
                 }
             };
             (*id, p)
@@ -106,9 +118,12 @@ impl StationHandle {
     /// Builds the actor tree and binds the listener; spawns the simulated robots if configured.
     pub fn start(cfg: Config) -> Result<Self, StationError> {
         crate::config::station::validate_for_station(&cfg)?;
-        let std_listener = std::net::TcpListener::bind(&cfg.station.listen)
-            .map_err(|e| StationError::Setup(format!("station.listen {}: {e}", cfg.station.listen)))?;
-        let listen = std_listener.local_addr().map_err(|e| StationError::Setup(e.to_string()))?;
+        let std_listener = std::net::TcpListener::bind(&cfg.station.listen).map_err(|e| {
+            StationError::Setup(format!("station.listen {}: {e}", cfg.station.listen))
+        })?;
+        let listen = std_listener
+            .local_addr()
+            .map_err(|e| StationError::Setup(e.to_string()))?;
         let world = SimWorld::default();
         let (tx, rx) = std::sync::mpsc::channel();
         let (cfg2, world2) = (cfg.clone(), world.clone());
@@ -134,8 +149,18 @@ impl StationHandle {
                 }
             })
             .map_err(|e| StationError::Setup(e.to_string()))?;
-        let (trial, system) = rx.recv().map_err(|e| StationError::Setup(e.to_string()))??;
-        let mut h = StationHandle { trial, listen, world, cfg, system, thread: Some(thread), robots: BTreeMap::new() };
+        let (trial, system) = rx
+            .recv()
+            .map_err(|e| StationError::Setup(e.to_string()))??;
+        let mut h = StationHandle {
+            trial,
+            listen,
+            world,
+            cfg,
+            system,
+            thread: Some(thread),
+            robots: BTreeMap::new(),
+        };
         if h.cfg.station.spawn_sim_robots {
             let ids = h.cfg.robots.ids.clone();
             for id in ids {
@@ -151,8 +176,19 @@ impl StationHandle {
             old.kill();
         }
         let poses = initial_robot_poses(&self.cfg);
-        let initial = self.world.get(id).map(|p| p.pose).or_else(|| poses.get(&id).copied()).unwrap_or_default();
-        let opts = SimOptions::from_config(&self.cfg, id, self.listen, initial, Some(self.world.clone()));
+        let initial = self
+            .world
+            .get(id)
+            .map(|p| p.pose)
+            .or_else(|| poses.get(&id).copied())
+            .unwrap_or_default();
+        let opts = SimOptions::from_config(
+            &self.cfg,
+            id,
+            self.listen,
+            initial,
+            Some(self.world.clone()),
+        );
         self.robots.insert(id, spawn_sim_robot(opts));
     }
 
@@ -193,7 +229,10 @@ impl StationHandle {
 
 /// Blocks on a future with a small current-thread runtime (outside the actix system).
 pub fn block_on<F: std::future::Future>(f: F) -> F::Output {
-    match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+    match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
         Ok(rt) => rt.block_on(f),
         Err(e) => panic!("cannot build a tokio runtime: {e}"),
     }

@@ -87,7 +87,11 @@ pub struct Recorder {
 
 impl Recorder {
     /// Creates the directory and its files; writes `config.toml`.
-    pub fn create(dir: PathBuf, config_toml: &str, positions_every: usize) -> std::io::Result<Self> {
+    pub fn create(
+        dir: PathBuf,
+        config_toml: &str,
+        positions_every: usize,
+    ) -> std::io::Result<Self> {
         std::fs::create_dir_all(&dir)?;
         std::fs::write(dir.join("config.toml"), config_toml)?;
         let f = |name: &str, header: &str| -> std::io::Result<BufWriter<File>> {
@@ -98,15 +102,29 @@ impl Recorder {
             Ok(w)
         };
         let files = Files {
-            metrics: f("metrics.csv", "tick,t,l2_error_sq,ebar_pct,kl,min_robot_distance_m")?,
+            metrics: f(
+                "metrics.csv",
+                "tick,t,l2_error_sq,ebar_pct,kl,min_robot_distance_m",
+            )?,
             positions: f("positions.csv", "tick,t,kind,index,x_m,y_m")?,
-            commands: f("commands.csv", "tick,robot,v_m_s,omega_rad_s,wheel_l,wheel_r,tracking_error_m,clamped")?,
+            commands: f(
+                "commands.csv",
+                "tick,robot,v_m_s,omega_rad_s,wheel_l,wheel_r,tracking_error_m,clamped",
+            )?,
             events: f("events.jsonl", "")?,
             links: f("links.jsonl", "")?,
             timings: f("timings.csv", "tick,compute_us,latency_us")?,
-            telemetry: f("telemetry.csv", "tick,robot,ack_seq,t_ms,wheel_l,wheel_r,battery_v,link_quality,rx_errors,rtt_us")?,
+            telemetry: f(
+                "telemetry.csv",
+                "tick,robot,ack_seq,t_ms,wheel_l,wheel_r,battery_v,link_quality,rx_errors,rtt_us",
+            )?,
         };
-        Ok(Self { dir, files: Some(files), positions_every: positions_every.max(1) as u64, errors: 0 })
+        Ok(Self {
+            dir,
+            files: Some(files),
+            positions_every: positions_every.max(1) as u64,
+            errors: 0,
+        })
     }
 
     fn fail(&mut self, e: std::io::Error) {
@@ -119,8 +137,14 @@ impl Recorder {
 
     fn write_tick(&mut self, r: &RecordTick) -> std::io::Result<()> {
         let every = self.positions_every;
-        let Some(f) = self.files.as_mut() else { return Ok(()) };
-        writeln!(f.metrics, "{},{:.4},{:.9e},{:.6},{:.9e},{:.6}", r.seq, r.t, r.l2_error_sq, r.ebar_pct, r.kl, r.min_robot_distance_m)?;
+        let Some(f) = self.files.as_mut() else {
+            return Ok(());
+        };
+        writeln!(
+            f.metrics,
+            "{},{:.4},{:.9e},{:.6},{:.9e},{:.6}",
+            r.seq, r.t, r.l2_error_sq, r.ebar_pct, r.kl, r.min_robot_distance_m
+        )?;
         if r.seq % every == 0 {
             for (kind, i, x, y) in &r.positions {
                 writeln!(f.positions, "{},{:.4},{kind},{i},{x:.6},{y:.6}", r.seq, r.t)?;
@@ -130,10 +154,21 @@ impl Recorder {
             writeln!(
                 f.commands,
                 "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{}",
-                r.seq, c.robot_id, c.v, c.omega, c.wheels[0], c.wheels[1], c.tracking_error_m, c.clamped as u8
+                r.seq,
+                c.robot_id,
+                c.v,
+                c.omega,
+                c.wheels[0],
+                c.wheels[1],
+                c.tracking_error_m,
+                c.clamped as u8
             )?;
         }
-        writeln!(f.timings, "{},{:.1},{:.1}", r.seq, r.compute_us, r.latency_us)?;
+        writeln!(
+            f.timings,
+            "{},{:.1},{:.1}",
+            r.seq, r.compute_us, r.latency_us
+        )?;
         f.metrics.flush()?;
         f.positions.flush()?;
         f.commands.flush()?;
@@ -161,7 +196,11 @@ impl Handler<RecordEvent> for Recorder {
     fn handle(&mut self, msg: RecordEvent, _: &mut Context<Self>) {
         let Some(f) = self.files.as_mut() else { return };
         let line = serde_json::json!({"tick": msg.tick, "event": msg.kind, "detail": msg.detail});
-        let w = if msg.deterministic { &mut f.events } else { &mut f.links };
+        let w = if msg.deterministic {
+            &mut f.events
+        } else {
+            &mut f.links
+        };
         let r = writeln!(w, "{line}").and_then(|_| w.flush());
         if let Err(e) = r {
             self.fail(e);
@@ -177,7 +216,15 @@ impl Handler<RecordTelemetry> for Recorder {
         let r = writeln!(
             f.telemetry,
             "{},{},{},{},{:.4},{:.4},{:.3},{},{},{}",
-            m.tick, m.robot_id, t.ack_seq, t.t_ms, t.wheel_speed_rad_s[0], t.wheel_speed_rad_s[1], t.battery_v, t.link_quality, t.rx_errors,
+            m.tick,
+            m.robot_id,
+            t.ack_seq,
+            t.t_ms,
+            t.wheel_speed_rad_s[0],
+            t.wheel_speed_rad_s[1],
+            t.battery_v,
+            t.link_quality,
+            t.rx_errors,
             m.rtt_us.map(|v| format!("{v:.0}")).unwrap_or_default()
         );
         if let Err(e) = r {
@@ -190,7 +237,15 @@ impl Handler<CloseRecording> for Recorder {
     type Result = ();
     fn handle(&mut self, _: CloseRecording, ctx: &mut Context<Self>) {
         if let Some(mut f) = self.files.take() {
-            for w in [&mut f.metrics, &mut f.positions, &mut f.commands, &mut f.events, &mut f.links, &mut f.timings, &mut f.telemetry] {
+            for w in [
+                &mut f.metrics,
+                &mut f.positions,
+                &mut f.commands,
+                &mut f.events,
+                &mut f.links,
+                &mut f.timings,
+                &mut f.telemetry,
+            ] {
                 let _ = w.flush();
             }
         }

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 use swarmlab_protocol::codec::std_json::{from_line, to_line};
 use swarmlab_protocol::{
-    bounded, Drive, FrameError, Hello, LineFramer, Ping, Reject, RejectReason, RobotToStation, StationToRobot,
-    Telemetry, Welcome, PROTOCOL_VERSION, STATION_SILENCE_MS,
+    bounded, Drive, FrameError, Hello, LineFramer, Ping, Reject, RejectReason, RobotToStation,
+    StationToRobot, Telemetry, Welcome, PROTOCOL_VERSION, STATION_SILENCE_MS,
 };
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
@@ -119,7 +119,12 @@ pub struct RobotLink {
 
 impl RobotLink {
     /// Starts a link actor for an accepted socket.
-    pub fn spawn(stream: TcpStream, conn_id: u64, settings: LinkSettings, trial: Addr<Trial>) -> Addr<RobotLink> {
+    pub fn spawn(
+        stream: TcpStream,
+        conn_id: u64,
+        settings: LinkSettings,
+        trial: Addr<Trial>,
+    ) -> Addr<RobotLink> {
         let _ = stream.set_nodelay(true);
         let (mut rd, mut wr) = stream.into_split();
         let (tx, mut rx) = mpsc::channel::<String>(settings.queue);
@@ -182,8 +187,14 @@ impl RobotLink {
     }
 
     fn reject(&mut self, ctx: &mut Context<Self>, reason: RejectReason, detail: &str) {
-        self.send(&StationToRobot::Reject(Reject { reason, detail: bounded(detail) }));
-        self.trial.do_send(LinkRejected { robot_id: self.robot_id, reason });
+        self.send(&StationToRobot::Reject(Reject {
+            reason,
+            detail: bounded(detail),
+        }));
+        self.trial.do_send(LinkRejected {
+            robot_id: self.robot_id,
+            reason,
+        });
         self.close(ctx, &format!("rejected: {detail}"));
     }
 
@@ -193,14 +204,21 @@ impl RobotLink {
         }
         self.closing = true;
         if let Some(id) = self.robot_id {
-            self.trial.do_send(RobotDisconnected { robot_id: id, conn_id: self.conn_id, reason: reason.to_string() });
+            self.trial.do_send(RobotDisconnected {
+                robot_id: id,
+                conn_id: self.conn_id,
+                reason: reason.to_string(),
+            });
         }
         ctx.stop();
     }
 
     fn rx_error(&mut self, ctx: &mut Context<Self>, error: String) {
         self.rx_errors += 1;
-        self.trial.do_send(LinkRxError { robot_id: self.robot_id, error });
+        self.trial.do_send(LinkRxError {
+            robot_id: self.robot_id,
+            error,
+        });
         if self.rx_errors > MAX_RX_ERRORS {
             self.reject(ctx, RejectReason::ProtocolError, "too many bad lines");
         }
@@ -209,22 +227,42 @@ impl RobotLink {
     fn on_hello(&mut self, ctx: &mut Context<Self>, h: Hello) {
         self.robot_id = None;
         if !self.settings.allowed.contains(&h.robot_id) {
-            self.trial.do_send(LinkRejected { robot_id: Some(h.robot_id), reason: RejectReason::UnknownRobot });
-            self.send(&StationToRobot::Reject(Reject { reason: RejectReason::UnknownRobot, detail: bounded("robot id not configured") }));
+            self.trial.do_send(LinkRejected {
+                robot_id: Some(h.robot_id),
+                reason: RejectReason::UnknownRobot,
+            });
+            self.send(&StationToRobot::Reject(Reject {
+                reason: RejectReason::UnknownRobot,
+                detail: bounded("robot id not configured"),
+            }));
             self.closing = true;
             ctx.stop();
             return;
         }
         if h.protocol != PROTOCOL_VERSION {
-            self.send(&StationToRobot::Reject(Reject { reason: RejectReason::ProtocolMismatch, detail: bounded("protocol version") }));
-            self.trial.do_send(LinkRejected { robot_id: Some(h.robot_id), reason: RejectReason::ProtocolMismatch });
+            self.send(&StationToRobot::Reject(Reject {
+                reason: RejectReason::ProtocolMismatch,
+                detail: bounded("protocol version"),
+            }));
+            self.trial.do_send(LinkRejected {
+                robot_id: Some(h.robot_id),
+                reason: RejectReason::ProtocolMismatch,
+            });
             self.closing = true;
             ctx.stop();
             return;
         }
         self.robot_id = Some(h.robot_id);
-        self.send(&StationToRobot::Welcome(Welcome { protocol: PROTOCOL_VERSION, tick_hz: self.settings.tick_hz }));
-        self.trial.do_send(RobotConnected { robot_id: h.robot_id, conn_id: self.conn_id, hello: h, link: ctx.address() });
+        self.send(&StationToRobot::Welcome(Welcome {
+            protocol: PROTOCOL_VERSION,
+            tick_hz: self.settings.tick_hz,
+        }));
+        self.trial.do_send(RobotConnected {
+            robot_id: h.robot_id,
+            conn_id: self.conn_id,
+            hello: h,
+            link: ctx.address(),
+        });
     }
 }
 
@@ -234,11 +272,16 @@ impl Actor for RobotLink {
     fn started(&mut self, ctx: &mut Context<Self>) {
         ctx.run_interval(Duration::from_millis(100), |act, ctx| {
             let now = Instant::now();
-            if act.robot_id.is_none() && now.duration_since(act.opened) > Duration::from_millis(u64::from(swarmlab_protocol::HANDSHAKE_TIMEOUT_MS)) {
+            if act.robot_id.is_none()
+                && now.duration_since(act.opened)
+                    > Duration::from_millis(u64::from(swarmlab_protocol::HANDSHAKE_TIMEOUT_MS))
+            {
                 act.reject(ctx, RejectReason::ProtocolError, "handshake timeout");
                 return;
             }
-            if now.duration_since(act.last_rx) > Duration::from_millis(u64::from(STATION_SILENCE_MS)) {
+            if now.duration_since(act.last_rx)
+                > Duration::from_millis(u64::from(STATION_SILENCE_MS))
+            {
                 act.close(ctx, "silent for 1 s");
             }
         });
@@ -272,10 +315,18 @@ impl Handler<Incoming> for RobotLink {
             (None, RobotToStation::Hello(h)) => self.on_hello(ctx, h),
             (None, other) => {
                 let kind = format!("{other:?}");
-                self.rx_error(ctx, format!("before hello: {}", kind.split('(').next().unwrap_or("")));
+                self.rx_error(
+                    ctx,
+                    format!("before hello: {}", kind.split('(').next().unwrap_or("")),
+                );
             }
             (Some(id), RobotToStation::Telemetry(t)) => {
-                self.trial.do_send(RobotTelemetry { robot_id: id, conn_id: self.conn_id, telemetry: t, rtt_us: self.rtt_us });
+                self.trial.do_send(RobotTelemetry {
+                    robot_id: id,
+                    conn_id: self.conn_id,
+                    telemetry: t,
+                    rtt_us: self.rtt_us,
+                });
             }
             (Some(_), RobotToStation::Pong(p)) => {
                 if let Some((n, at)) = self.ping_sent {
@@ -320,7 +371,10 @@ impl Handler<SendStop> for RobotLink {
 impl Handler<Replaced> for RobotLink {
     type Result = ();
     fn handle(&mut self, _: Replaced, ctx: &mut Context<Self>) {
-        self.send(&StationToRobot::Reject(Reject { reason: RejectReason::Replaced, detail: bounded("replaced by a newer connection") }));
+        self.send(&StationToRobot::Reject(Reject {
+            reason: RejectReason::Replaced,
+            detail: bounded("replaced by a newer connection"),
+        }));
         // the trial already knows: do not report a disconnect of the replaced connection
         self.robot_id = None;
         self.closing = true;

@@ -60,7 +60,14 @@ pub struct VirtualSwarm {
 }
 
 impl VirtualSwarm {
-    pub fn new(positions: Vec<f64>, kernel: KernelParams, method: InteractionMethod, grid: Grid, dt: f64, dynamics: Dynamics) -> Self {
+    pub fn new(
+        positions: Vec<f64>,
+        kernel: KernelParams,
+        method: InteractionMethod,
+        grid: Grid,
+        dt: f64,
+        dynamics: Dynamics,
+    ) -> Self {
         let n = positions.len() / 2;
         Self {
             velocities: vec![0.0; positions.len()],
@@ -94,7 +101,14 @@ impl Handler<Integrate> for VirtualSwarm {
     type Result = MessageResult<Integrate>;
     fn handle(&mut self, msg: Integrate, _: &mut Context<Self>) -> Self::Result {
         self.interaction.compute(&self.positions, &mut self.drift);
-        step(&mut self.positions, &mut self.velocities, &self.drift, &msg.control, self.dt, self.dynamics);
+        step(
+            &mut self.positions,
+            &mut self.velocities,
+            &self.drift,
+            &msg.control,
+            self.dt,
+            self.dynamics,
+        );
         for l in msg.leash {
             let i = 2 * l.index;
             if i + 1 >= self.positions.len() {

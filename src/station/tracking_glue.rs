@@ -65,6 +65,7 @@ pub struct SafetyReport {
 /// whose next position (one tick ahead) would leave the arena shrunk by the margin, or move it
 /// closer than the minimum distance to another robot. It is replaced by the CBF QP of
 /// `robotics` at merge time; keep the signature.
+#[allow(clippy::needless_range_loop)]
 pub fn safety_filter(
     poses: &[Pose],
     cmds: &mut [(f64, f64)],
@@ -76,7 +77,12 @@ pub fn safety_filter(
     let next: Vec<[f64; 2]> = poses
         .iter()
         .zip(cmds.iter())
-        .map(|(p, (v, _))| [p.x + v * p.theta.cos() * dt_s, p.y + v * p.theta.sin() * dt_s])
+        .map(|(p, (v, _))| {
+            [
+                p.x + v * p.theta.cos() * dt_s,
+                p.y + v * p.theta.sin() * dt_s,
+            ]
+        })
         .collect();
     for i in 0..poses.len() {
         let here = [poses[i].x, poses[i].y];
@@ -117,16 +123,27 @@ mod tests {
     #[test]
     fn tracks_a_circle_and_a_line() {
         let cfg = TrackingConfig::default();
-        let g = WheelGeometry { wheel_radius_m: 0.028, axle_length_m: 0.085, max_wheel_speed_rad_s: 14.0 };
+        let g = WheelGeometry {
+            wheel_radius_m: 0.028,
+            axle_length_m: 0.085,
+            max_wheel_speed_rad_s: 14.0,
+        };
         for circle in [true, false] {
-            let mut p = Pose { x: 0.0, y: -0.1, theta: 0.0 };
+            let mut p = Pose {
+                x: 0.0,
+                y: -0.1,
+                theta: 0.0,
+            };
             let dt = 0.005;
             let mut worst: f64 = 0.0;
             for k in 0..4000 {
                 let t = k as f64 * dt;
                 let (r, rv) = if circle {
                     let w = 0.5;
-                    ([0.5 * (w * t).sin(), -0.5 * (w * t).cos() + 0.4], [0.25 * (w * t).cos(), 0.25 * (w * t).sin()])
+                    (
+                        [0.5 * (w * t).sin(), -0.5 * (w * t).cos() + 0.4],
+                        [0.25 * (w * t).cos(), 0.25 * (w * t).sin()],
+                    )
                 } else {
                     ([0.1 * t, 0.05 * t], [0.1, 0.05])
                 };
@@ -147,9 +164,28 @@ mod tests {
 
     #[test]
     fn safety_stops_a_robot_at_the_wall_and_near_another() {
-        let arena = Arena { width_m: 2.0, height_m: 2.0 };
+        let arena = Arena {
+            width_m: 2.0,
+            height_m: 2.0,
+        };
         let cfg = SafetyConfig::default();
-        let poses = [Pose { x: 0.93, y: 0.0, theta: 0.0 }, Pose { x: -0.5, y: 0.0, theta: 0.0 }, Pose { x: -0.36, y: 0.0, theta: 0.0 }];
+        let poses = [
+            Pose {
+                x: 0.93,
+                y: 0.0,
+                theta: 0.0,
+            },
+            Pose {
+                x: -0.5,
+                y: 0.0,
+                theta: 0.0,
+            },
+            Pose {
+                x: -0.36,
+                y: 0.0,
+                theta: 0.0,
+            },
+        ];
         let mut cmds = [(0.4, 0.0), (0.4, 0.0), (-0.1, 0.0)];
         let r = safety_filter(&poses, &mut cmds, &arena, &cfg, 0.05);
         assert_eq!(cmds[0].0, 0.0);

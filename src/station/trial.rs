@@ -14,10 +14,17 @@ use tokio::sync::oneshot;
 use super::arena::Arena;
 use super::camera::{Capture, SimCamera, SimWorld};
 use super::clock::{Clock, StartClock, StopClock, Tick, TickDone};
-use super::controller::{start_controller, Compute, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec};
+use super::controller::{
+    start_controller, Compute, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec,
+};
 use super::estimator::{Detections, Estimator, RobotEstimate, TrackStatus};
-use super::recorder::{CloseRecording, CommandRow, RecordEvent, RecordTelemetry, RecordTick, Recorder};
-use super::robot_link::{LinkRejected, LinkRxError, Replaced, RobotConnected, RobotDisconnected, RobotLink, RobotTelemetry, SendDrive, SendStop};
+use super::recorder::{
+    CloseRecording, CommandRow, RecordEvent, RecordTelemetry, RecordTick, Recorder,
+};
+use super::robot_link::{
+    LinkRejected, LinkRxError, Replaced, RobotConnected, RobotDisconnected, RobotLink,
+    RobotTelemetry, SendDrive, SendStop,
+};
 use super::swarm::{Dynamics, Integrate, Leash, VirtualSwarm};
 use super::tracking_glue::{safety_filter, saturate_wheels, track, Pose, WheelGeometry};
 use super::{initial_robot_poses, StationError};
@@ -202,7 +209,14 @@ impl Trial {
             let p = poses.get(&{ *id }).copied().unwrap_or_default();
             let q = arena.to_core([p.x, p.y]);
             positions.extend_from_slice(&q);
-            slots.push(Slot { id: *id, ref_index: n_virtual + i, estimate: None, tracking_error_m: 0.0, active: false, connects: 0 });
+            slots.push(Slot {
+                id: *id,
+                ref_index: n_virtual + i,
+                estimate: None,
+                tracking_error_m: 0.0,
+                active: false,
+                connects: 0,
+            });
         }
         let swarm = VirtualSwarm::new(
             positions.clone(),
@@ -213,12 +227,22 @@ impl Trial {
             Dynamics::SingleIntegrator,
         )
         .start();
-        let wait = if cfg.station.mode == ClockMode::Lockstep { Duration::from_millis(cfg.station.ack_timeout_ms) } else { Duration::ZERO };
+        let wait = if cfg.station.mode == ClockMode::Lockstep {
+            Duration::from_millis(cfg.station.ack_timeout_ms)
+        } else {
+            Duration::ZERO
+        };
         let camera = SimCamera::new(world, cfg.camera.clone(), cfg.seed, wait).start();
         let estimator = Estimator::new(cfg.camera.clone(), time_unit_s).start();
         let max_ticks = cfg.ticks() as u64;
         Ok(Trial::create(move |ctx| {
-            let clock = Clock::new(cfg.station.mode, cfg.station.tick_hz, cfg.sim.dt, ctx.address().recipient()).start();
+            let clock = Clock::new(
+                cfg.station.mode,
+                cfg.station.tick_hz,
+                cfg.sim.dt,
+                ctx.address().recipient(),
+            )
+            .start();
             Trial {
                 arena,
                 time_unit_s,
@@ -243,7 +267,10 @@ impl Trial {
                 pending_ack: None,
                 expect: BTreeMap::new(),
                 last: ControlOutput::default(),
-                counters: Counters { min_dist: f64::INFINITY, ..Counters::default() },
+                counters: Counters {
+                    min_dist: f64::INFINITY,
+                    ..Counters::default()
+                },
                 waiters: Vec::new(),
                 out_dir: None,
                 error: None,
@@ -255,14 +282,23 @@ impl Trial {
 
     fn event(&self, kind: &str, detail: serde_json::Value, deterministic: bool) {
         if let Some(r) = &self.recorder {
-            r.do_send(RecordEvent { tick: self.tick, kind: kind.into(), detail, deterministic });
+            r.do_send(RecordEvent {
+                tick: self.tick,
+                kind: kind.into(),
+                detail,
+                deterministic,
+            });
         }
     }
 
     fn status(&self) -> TrialStatus {
         let mut lat = self.latencies.clone();
         lat.sort_by(f64::total_cmp);
-        let p99 = if lat.is_empty() { 0.0 } else { lat[((lat.len() - 1) as f64 * 0.99).round() as usize] };
+        let p99 = if lat.is_empty() {
+            0.0
+        } else {
+            lat[((lat.len() - 1) as f64 * 0.99).round() as usize]
+        };
         TrialStatus {
             name: self.cfg.name.clone(),
             state: self.state,
@@ -296,9 +332,17 @@ impl Trial {
             replaced: self.counters.replaced,
             dropped_ticks: self.counters.dropped_ticks,
             safety_clamps: self.counters.safety_clamps,
-            min_robot_distance_m: if self.counters.min_dist.is_finite() { self.counters.min_dist } else { 0.0 },
+            min_robot_distance_m: if self.counters.min_dist.is_finite() {
+                self.counters.min_dist
+            } else {
+                0.0
+            },
             robot_ticks_outside_arena: self.counters.outside,
-            mean_tracking_error_m: if self.counters.track_err_n > 0 { self.counters.track_err_sum / self.counters.track_err_n as f64 } else { 0.0 },
+            mean_tracking_error_m: if self.counters.track_err_n > 0 {
+                self.counters.track_err_sum / self.counters.track_err_n as f64
+            } else {
+                0.0
+            },
             lockstep_ack_timeouts: self.counters.ack_timeouts,
             tick_latency_p99_us: p99,
             out_dir: self.out_dir.clone(),
@@ -316,13 +360,24 @@ impl Trial {
             l.addr.do_send(SendStop);
         }
         let detail = serde_json::json!({"ebar_pct": self.last.ebar_pct, "error": self.error});
-        self.event(if state == TrialState::Failed { "failed" } else { "stop" }, detail, true);
+        self.event(
+            if state == TrialState::Failed {
+                "failed"
+            } else {
+                "stop"
+            },
+            detail,
+            true,
+        );
         if let Some(r) = self.recorder.take() {
             r.do_send(CloseRecording);
         }
         let st = self.status();
         if let Some(dir) = &self.out_dir {
-            let _ = std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&st).unwrap_or_default());
+            let _ = std::fs::write(
+                dir.join("summary.json"),
+                serde_json::to_string_pretty(&st).unwrap_or_default(),
+            );
         }
         for w in self.waiters.drain(..) {
             let _ = w.send(st.clone());
@@ -337,7 +392,8 @@ impl Trial {
 
     /// Stage 2: density and sample positions for the controller.
     fn plan_compute(&mut self, seq: u64, t: f64, estimates: Vec<RobotEstimate>) -> Compute {
-        let by_id: BTreeMap<u16, RobotEstimate> = estimates.into_iter().map(|e| (e.robot_id, e)).collect();
+        let by_id: BTreeMap<u16, RobotEstimate> =
+            estimates.into_iter().map(|e| (e.robot_id, e)).collect();
         let mut density = self.positions[..2 * self.n_virtual].to_vec();
         for i in 0..self.slots.len() {
             let id = self.slots[i].id;
@@ -349,7 +405,11 @@ impl Trial {
             self.slots[i].active = active;
             if was != active && self.state == TrialState::Running && seq > 0 {
                 let kind = if active { "robot_found" } else { "robot_lost" };
-                self.event(kind, serde_json::json!({"robot": id, "connected": connected}), true);
+                self.event(
+                    kind,
+                    serde_json::json!({"robot": id, "connected": connected}),
+                    true,
+                );
             }
             let r = self.slots[i].ref_index;
             match est.filter(|_| active) {
@@ -357,15 +417,26 @@ impl Trial {
                 None => density.extend_from_slice(&self.positions[2 * r..2 * r + 2]),
             }
         }
-        Compute { seq, t, density_positions: density, sample_positions: self.positions.clone() }
+        Compute {
+            seq,
+            t,
+            density_positions: density,
+            sample_positions: self.positions.clone(),
+        }
     }
 
     /// Stage 3: robot commands, then the swarm step's message.
-    fn drive_robots(&mut self, seq: u64, fired_at: Instant, out: &ControlOutput) -> (Integrate, Vec<CommandRow>, f64) {
+    fn drive_robots(
+        &mut self,
+        seq: u64,
+        fired_at: Instant,
+        out: &ControlOutput,
+    ) -> (Integrate, Vec<CommandRow>, f64) {
         let geometry = |h: &Hello| WheelGeometry {
             wheel_radius_m: f64::from(h.wheel_radius_m),
             axle_length_m: f64::from(h.axle_length_m),
-            max_wheel_speed_rad_s: f64::from(h.max_wheel_speed_rad_s).min(self.cfg.robots.max_wheel_speed_rad_s),
+            max_wheel_speed_rad_s: f64::from(h.max_wheel_speed_rad_s)
+                .min(self.cfg.robots.max_wheel_speed_rad_s),
         };
         let core_per_m = std::f64::consts::FRAC_PI_2 / (self.arena.width_m / 2.0);
         let mut poses = Vec::new();
@@ -373,19 +444,33 @@ impl Trial {
         let mut who = Vec::new();
         let mut leash = Vec::new();
         for s in self.slots.iter_mut() {
-            let Some(e) = s.estimate.filter(|_| s.active) else { continue };
+            let Some(e) = s.estimate.filter(|_| s.active) else {
+                continue;
+            };
             let r = s.ref_index;
-            let ref_m = self.arena.to_m([self.positions[2 * r], self.positions[2 * r + 1]]);
-            let u = [out.control.get(2 * r).copied().unwrap_or(0.0), out.control.get(2 * r + 1).copied().unwrap_or(0.0)];
+            let ref_m = self
+                .arena
+                .to_m([self.positions[2 * r], self.positions[2 * r + 1]]);
+            let u = [
+                out.control.get(2 * r).copied().unwrap_or(0.0),
+                out.control.get(2 * r + 1).copied().unwrap_or(0.0),
+            ];
             let ref_vel = self.arena.vel_to_m_s(u, self.time_unit_s);
             let cmd = track(e.pose, ref_m, ref_vel, &self.cfg.tracking);
             let b = self.cfg.tracking.b_m;
-            let bp = [e.pose.x + b * e.pose.theta.cos(), e.pose.y + b * e.pose.theta.sin()];
+            let bp = [
+                e.pose.x + b * e.pose.theta.cos(),
+                e.pose.y + b * e.pose.theta.sin(),
+            ];
             s.tracking_error_m = ((bp[0] - ref_m[0]).powi(2) + (bp[1] - ref_m[1]).powi(2)).sqrt();
             self.counters.track_err_sum += s.tracking_error_m;
             self.counters.track_err_n += 1;
             let c = self.arena.to_core(bp);
-            leash.push(Leash { index: r, centre: c, radius: self.cfg.tracking.leash_m * core_per_m });
+            leash.push(Leash {
+                index: r,
+                centre: c,
+                radius: self.cfg.tracking.leash_m * core_per_m,
+            });
             poses.push(e.pose);
             cmds.push(cmd);
             who.push(s.id);
@@ -396,7 +481,8 @@ impl Trial {
                 self.counters.outside += 1;
             }
             for j in i + 1..poses.len() {
-                let d = ((poses[i].x - poses[j].x).powi(2) + (poses[i].y - poses[j].y).powi(2)).sqrt();
+                let d =
+                    ((poses[i].x - poses[j].x).powi(2) + (poses[i].y - poses[j].y).powi(2)).sqrt();
                 self.counters.min_dist = self.counters.min_dist.min(d);
             }
         }
@@ -407,12 +493,31 @@ impl Trial {
         let mut rows = Vec::new();
         let mut waiting = BTreeSet::new();
         for (k, id) in who.iter().enumerate() {
-            let Some(link) = self.links.get(id) else { continue };
+            let Some(link) = self.links.get(id) else {
+                continue;
+            };
             let (wheels, v, w) = saturate_wheels(cmds[k].0, cmds[k].1, &geometry(&link.hello));
-            link.addr.do_send(SendDrive(Drive { seq: dseq, v_m_s: v as f32, omega_rad_s: w as f32, wheel_rad_s: [wheels[0] as f32, wheels[1] as f32] }));
+            link.addr.do_send(SendDrive(Drive {
+                seq: dseq,
+                v_m_s: v as f32,
+                omega_rad_s: w as f32,
+                wheel_rad_s: [wheels[0] as f32, wheels[1] as f32],
+            }));
             waiting.insert(*id);
-            let err = self.slots.iter().find(|s| s.id == *id).map(|s| s.tracking_error_m).unwrap_or(0.0);
-            rows.push(CommandRow { robot_id: *id, v, omega: w, wheels, tracking_error_m: err, clamped: before[k] != cmds[k] });
+            let err = self
+                .slots
+                .iter()
+                .find(|s| s.id == *id)
+                .map(|s| s.tracking_error_m)
+                .unwrap_or(0.0);
+            rows.push(CommandRow {
+                robot_id: *id,
+                v,
+                omega: w,
+                wheels,
+                tracking_error_m: err,
+                clamped: before[k] != cmds[k],
+            });
         }
         // connected robots without an estimate are told to stop
         for s in &self.slots {
@@ -429,7 +534,15 @@ impl Trial {
             self.ack_wait = Some((waiting, dseq, tx));
             self.pending_ack = Some(rx);
         }
-        (Integrate { seq, control: out.control.clone(), leash }, rows, latency)
+        (
+            Integrate {
+                seq,
+                control: out.control.clone(),
+                leash,
+            },
+            rows,
+            latency,
+        )
     }
 }
 
@@ -454,7 +567,11 @@ impl Handler<Tick> for Trial {
         let (seq, t, fired_at) = (tick.seq, tick.t, tick.fired_at);
         let camera = self.camera.clone();
         let estimator = self.estimator.clone();
-        let expect = if self.cfg.station.mode == ClockMode::Lockstep { self.expect.clone() } else { BTreeMap::new() };
+        let expect = if self.cfg.station.mode == ClockMode::Lockstep {
+            self.expect.clone()
+        } else {
+            BTreeMap::new()
+        };
         let observe = async move {
             let items = camera.send(Capture { seq, t, expect }).await?;
             estimator.send(Detections { seq, t, items }).await
@@ -484,7 +601,10 @@ impl Handler<Tick> for Trial {
                     let (out, integrate, rows, latency) = planned?;
                     let positions = swarm.send(integrate).await.map_err(|e| e.to_string())?;
                     let acked = match ack {
-                        Some(rx) => tokio::time::timeout(ack_timeout, rx).await.map(|r| r.is_ok()).unwrap_or(false),
+                        Some(rx) => tokio::time::timeout(ack_timeout, rx)
+                            .await
+                            .map(|r| r.is_ok())
+                            .unwrap_or(false),
                         None => true,
                     };
                     Ok::<_, String>((out, positions, rows, latency, acked))
@@ -516,17 +636,31 @@ impl Handler<Tick> for Trial {
 }
 
 impl Trial {
-    fn record(&mut self, seq: u64, t: f64, out: &ControlOutput, commands: Vec<CommandRow>, latency_us: f64) {
+    fn record(
+        &mut self,
+        seq: u64,
+        t: f64,
+        out: &ControlOutput,
+        commands: Vec<CommandRow>,
+        latency_us: f64,
+    ) {
         let Some(rec) = &self.recorder else { return };
         let mut positions = Vec::with_capacity(self.positions.len() / 2 + 2 * self.slots.len());
         if seq % self.cfg.recording.positions_every as u64 == 0 {
-            for (i, p) in self.positions.chunks_exact(2).enumerate().take(self.n_virtual) {
+            for (i, p) in self
+                .positions
+                .chunks_exact(2)
+                .enumerate()
+                .take(self.n_virtual)
+            {
                 let m = self.arena.to_m([p[0], p[1]]);
                 positions.push(("agent", i as u32, m[0], m[1]));
             }
             for s in &self.slots {
                 let r = s.ref_index;
-                let m = self.arena.to_m([self.positions[2 * r], self.positions[2 * r + 1]]);
+                let m = self
+                    .arena
+                    .to_m([self.positions[2 * r], self.positions[2 * r + 1]]);
                 positions.push(("ref", u32::from(s.id), m[0], m[1]));
                 if let Some(e) = s.estimate {
                     positions.push(("robot", u32::from(s.id), e.pose.x, e.pose.y));
@@ -556,8 +690,14 @@ impl Trial {
         self.state = TrialState::Running;
         let ids: Vec<u16> = self.links.keys().copied().collect();
         self.event("start", serde_json::json!({"name": self.cfg.name, "robots": self.slots.iter().map(|s| s.id).collect::<Vec<_>>(), "ticks": self.max_ticks}), true);
-        self.event("robots_at_start", serde_json::json!({"connected": ids}), false);
-        self.clock.do_send(StartClock { max_ticks: Some(self.max_ticks) });
+        self.event(
+            "robots_at_start",
+            serde_json::json!({"connected": ids}),
+            false,
+        );
+        self.clock.do_send(StartClock {
+            max_ticks: Some(self.max_ticks),
+        });
     }
 }
 
@@ -568,12 +708,22 @@ impl Handler<StartTrial> for Trial {
             return Err(StationError::State(format!("trial is {:?}", self.state)));
         }
         let dir = msg.out_dir.unwrap_or_else(|| {
-            let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis()).unwrap_or(0);
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_millis())
+                .unwrap_or(0);
             PathBuf::from(&self.cfg.station.data_root).join(format!("{}-{stamp}", self.cfg.name))
         });
         if self.cfg.recording.enabled {
-            let rec = Recorder::create(dir.clone(), &self.cfg.to_toml(), self.cfg.recording.positions_every)
-                .map_err(|e| StationError::Io { path: dir.clone(), reason: e.to_string() })?;
+            let rec = Recorder::create(
+                dir.clone(),
+                &self.cfg.to_toml(),
+                self.cfg.recording.positions_every,
+            )
+            .map_err(|e| StationError::Io {
+                path: dir.clone(),
+                reason: e.to_string(),
+            })?;
             self.recorder = Some(rec.start());
         }
         self.out_dir = Some(dir.clone());
@@ -605,9 +755,18 @@ impl Handler<SetParams> for Trial {
         crate::config::validate_control("control", &msg.0)?;
         self.cfg.control = msg.0;
         self.controller.do_send(SetControlParams(msg.0));
-        let at = if self.in_flight.is_some() { self.tick + 1 } else { self.tick };
+        let at = if self.in_flight.is_some() {
+            self.tick + 1
+        } else {
+            self.tick
+        };
         if let Some(r) = &self.recorder {
-            r.do_send(RecordEvent { tick: at, kind: "set_params".into(), detail: serde_json::to_value(msg.0).unwrap_or_default(), deterministic: true });
+            r.do_send(RecordEvent {
+                tick: at,
+                kind: "set_params".into(),
+                detail: serde_json::to_value(msg.0).unwrap_or_default(),
+                deterministic: true,
+            });
         }
         Ok(())
     }
@@ -628,9 +787,18 @@ impl Handler<SetDesired> for Trial {
                         Err(e) => return Err(StationError::Mailbox(e.to_string())),
                     }
                     act.cfg.desired = msg.0.clone();
-                    let at = if act.in_flight.is_some() { act.tick + 1 } else { act.tick };
+                    let at = if act.in_flight.is_some() {
+                        act.tick + 1
+                    } else {
+                        act.tick
+                    };
                     if let Some(r) = &act.recorder {
-                        r.do_send(RecordEvent { tick: at, kind: "set_desired".into(), detail: serde_json::to_value(&msg.0).unwrap_or_default(), deterministic: true });
+                        r.do_send(RecordEvent {
+                            tick: at,
+                            kind: "set_desired".into(),
+                            detail: serde_json::to_value(&msg.0).unwrap_or_default(),
+                            deterministic: true,
+                        });
                     }
                     Ok(())
                 }),
@@ -664,21 +832,42 @@ impl Handler<RobotConnected> for Trial {
         if let Some(old) = self.links.remove(&m.robot_id) {
             old.addr.do_send(Replaced);
             self.counters.replaced += 1;
-            eprintln!("station: robot {} reconnected, connection {} replaces {}", m.robot_id, m.conn_id, old.conn_id);
-            self.event("robot_replaced", serde_json::json!({"robot": m.robot_id, "old": old.conn_id, "new": m.conn_id}), false);
+            eprintln!(
+                "station: robot {} reconnected, connection {} replaces {}",
+                m.robot_id, m.conn_id, old.conn_id
+            );
+            self.event(
+                "robot_replaced",
+                serde_json::json!({"robot": m.robot_id, "old": old.conn_id, "new": m.conn_id}),
+                false,
+            );
         }
         if let Some(s) = self.slots.iter_mut().find(|s| s.id == m.robot_id) {
             s.connects += 1;
         }
         self.event("robot_connected", serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "firmware": m.hello.firmware.as_str()}), false);
-        self.links.insert(m.robot_id, LinkEntry { conn_id: m.conn_id, addr: m.link, hello: m.hello, rtt_us: None, telemetry: 0, last_ack: 0 });
+        self.links.insert(
+            m.robot_id,
+            LinkEntry {
+                conn_id: m.conn_id,
+                addr: m.link,
+                hello: m.hello,
+                rtt_us: None,
+                telemetry: 0,
+                last_ack: 0,
+            },
+        );
     }
 }
 
 impl Handler<RobotDisconnected> for Trial {
     type Result = ();
     fn handle(&mut self, m: RobotDisconnected, _: &mut Context<Self>) {
-        if self.links.get(&m.robot_id).is_some_and(|l| l.conn_id == m.conn_id) {
+        if self
+            .links
+            .get(&m.robot_id)
+            .is_some_and(|l| l.conn_id == m.conn_id)
+        {
             self.links.remove(&m.robot_id);
             self.expect.remove(&m.robot_id);
             if let Some((set, _, _)) = self.ack_wait.as_mut() {
@@ -689,7 +878,11 @@ impl Handler<RobotDisconnected> for Trial {
                     }
                 }
             }
-            self.event("robot_disconnected", serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "reason": m.reason}), false);
+            self.event(
+                "robot_disconnected",
+                serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "reason": m.reason}),
+                false,
+            );
         }
     }
 }
@@ -697,12 +890,23 @@ impl Handler<RobotDisconnected> for Trial {
 impl Handler<RobotTelemetry> for Trial {
     type Result = ();
     fn handle(&mut self, m: RobotTelemetry, _: &mut Context<Self>) {
-        let Some(l) = self.links.get_mut(&m.robot_id).filter(|l| l.conn_id == m.conn_id) else { return };
+        let Some(l) = self
+            .links
+            .get_mut(&m.robot_id)
+            .filter(|l| l.conn_id == m.conn_id)
+        else {
+            return;
+        };
         l.telemetry += 1;
         l.last_ack = m.telemetry.ack_seq;
         l.rtt_us = m.rtt_us;
         if let Some(r) = &self.recorder {
-            r.do_send(RecordTelemetry { tick: self.tick, robot_id: m.robot_id, telemetry: m.telemetry, rtt_us: m.rtt_us });
+            r.do_send(RecordTelemetry {
+                tick: self.tick,
+                robot_id: m.robot_id,
+                telemetry: m.telemetry,
+                rtt_us: m.rtt_us,
+            });
         }
         let done = match self.ack_wait.as_mut() {
             Some((set, seq, _)) if m.telemetry.ack_seq >= *seq && set.contains(&m.robot_id) => {
@@ -727,7 +931,11 @@ impl Handler<LinkRejected> for Trial {
             RejectReason::UnknownRobot => self.counters.rejected_unknown += 1,
             _ => self.counters.rejected_other += 1,
         }
-        self.event("robot_rejected", serde_json::json!({"robot": m.robot_id, "reason": format!("{:?}", m.reason)}), false);
+        self.event(
+            "robot_rejected",
+            serde_json::json!({"robot": m.robot_id, "reason": format!("{:?}", m.reason)}),
+            false,
+        );
     }
 }
 
@@ -736,7 +944,11 @@ impl Handler<LinkRxError> for Trial {
     fn handle(&mut self, m: LinkRxError, _: &mut Context<Self>) {
         self.counters.rx_errors += 1;
         if self.counters.rx_errors <= 20 {
-            self.event("rx_error", serde_json::json!({"robot": m.robot_id, "error": m.error}), false);
+            self.event(
+                "rx_error",
+                serde_json::json!({"robot": m.robot_id, "error": m.error}),
+                false,
+            );
         }
     }
 }
