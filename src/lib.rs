@@ -3,8 +3,10 @@ pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod continuum;
+pub mod robot_sim;
 pub mod robotics;
 pub mod snapshot;
+pub mod station;
 pub mod trial;
 #[cfg(feature = "vision")]
 pub mod vision;
