@@ -178,7 +178,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Config {
             action: ConfigAction::Check { file },
         }) => {
-            Config::load(Some(&file), &[])?;
+            Config::check_file(&file)?; // ops: report every problem
             println!("{}: ok", file.display());
         }
     }

@@ -37,6 +37,8 @@ pub struct SimOptions {
     pub seed: u64,
     pub geometry: Geometry,
     pub world: Option<SimWorld>,
+    /// ops: the secret answering the station's challenge (`[link]`), if it authenticates.
+    pub secret: Option<String>,
 }
 
 impl SimOptions {
@@ -62,6 +64,7 @@ impl SimOptions {
                 max_wheel_speed_rad_s: cfg.robots.max_wheel_speed_rad_s as f32,
             },
             world,
+            secret: cfg.link.secret_for(id).map(str::to_owned),
         }
     }
 }
@@ -98,6 +101,10 @@ pub fn spawn_sim_robot(opts: SimOptions) -> SimRobotHandle {
 pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
     let mut cfg = RobotConfig::new(opts.id);
     cfg.geometry = opts.geometry;
+    cfg.secret = opts
+        .secret
+        .as_deref()
+        .and_then(|s| swarmlab_robot_core::Secret::new(s.as_bytes()));
     let geometry = cfg.geometry;
     let mut robot = Robot::new(
         cfg,

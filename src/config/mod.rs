@@ -1,6 +1,7 @@
 //! The one validated configuration tree: embedded defaults, a scenario file and dotted
 //! `--set key=value` overrides are merged, deserialised strictly and checked for ranges.
 
+pub mod ops; // ops: [http], [link], env overrides, config check
 mod overrides;
 pub mod station;
 
@@ -11,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::continuum::grid::MESH_RANGE;
 use crate::continuum::{ControlParams, Desired, DesiredSpec, InteractionMethod, KernelParams};
 
+pub use ops::{HttpConfig, LinkConfig};
 pub use overrides::apply_override;
 pub use station::{
     ArenaConfig, CameraConfig, ClockMode, RecordingConfig, RobotsConfig, SafetyConfig,
@@ -19,6 +21,9 @@ pub use station::{
 
 /// The defaults every configuration is layered on.
 pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+
+/// A range check of one section.
+type SectionCheck = fn(&Config) -> Result<(), ConfigError>;
 
 /// Largest grid, in nodes, the controller will plan.
 pub const MAX_NODES: usize = 1 << 24;
@@ -34,6 +39,13 @@ pub enum ConfigError {
     Invalid { key: String, reason: String },
     #[error("--set {arg}: {reason}")]
     Override { arg: String, reason: String },
+    #[error("environment {var}: {reason}")]
+    Env { var: String, reason: String },
+    #[error("{path}: {} problem(s):\n{}", .problems.len(), .problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n"))]
+    Problems {
+        path: String,
+        problems: Vec<ConfigError>,
+    },
 }
 
 impl ConfigError {
@@ -122,6 +134,11 @@ pub struct Config {
     pub safety: SafetyConfig,
     #[serde(default)]
     pub recording: RecordingConfig,
+    // ops: operator API and robot-link security (src/config/ops.rs)
+    #[serde(default)]
+    pub http: HttpConfig,
+    #[serde(default)]
+    pub link: LinkConfig,
 }
 
 fn positive(key: &str, x: f64) -> Result<(), ConfigError> {
@@ -218,8 +235,42 @@ impl Config {
         Self::from_layers(None, &[])
     }
 
-    /// Loads a scenario file over the defaults and applies `--set` overrides.
+    /// Loads a scenario file over the defaults and applies `SWARMLAB__*` environment overrides,
+    /// then `--set` overrides (which win).
     pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        let tree = Self::load_tree(path, &ops::process_env())?;
+        let mut tree = tree;
+        for o in overrides {
+            apply_override(&mut tree, o)?;
+        }
+        Self::from_tree(tree)
+    }
+
+    /// Every problem of a file (with the environment's overrides), each naming its key.
+    pub fn check_file(path: &Path) -> Result<Self, ConfigError> {
+        let tree = Self::load_tree(Some(path), &ops::process_env())?;
+        Self::check_tree(&path.display().to_string(), tree)
+    }
+
+    /// Every problem of a merged tree, as one [`ConfigError::Problems`].
+    pub fn check_tree(name: &str, tree: toml::Value) -> Result<Self, ConfigError> {
+        let defaults = parse("config/default.toml", DEFAULT_TOML)?;
+        let problems = ops::check_tree(tree.clone(), &defaults);
+        if problems.is_empty() {
+            Self::from_tree(tree)
+        } else {
+            Err(ConfigError::Problems {
+                path: name.to_string(),
+                problems,
+            })
+        }
+    }
+
+    /// Defaults, an optional file and environment overrides, merged (not yet checked).
+    pub fn load_tree(
+        path: Option<&Path>,
+        env: &[(String, String)],
+    ) -> Result<toml::Value, ConfigError> {
         let layer = match path {
             Some(p) => {
                 let text = std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
@@ -230,10 +281,12 @@ impl Config {
             }
             None => None,
         };
-        Self::from_layers(
-            layer.as_ref().map(|(p, t)| (p.as_str(), t.as_str())),
-            overrides,
-        )
+        let mut tree = parse("config/default.toml", DEFAULT_TOML)?;
+        if let Some((name, text)) = layer {
+            merge(&mut tree, parse(&name, &text)?);
+        }
+        ops::apply_env(&mut tree, env)?;
+        Ok(tree)
     }
 
     /// Merges the defaults, an optional (name, TOML text) layer and overrides.
@@ -254,22 +307,41 @@ impl Config {
 
     /// Deserialises a merged tree strictly and validates it.
     pub fn from_tree(tree: toml::Value) -> Result<Self, ConfigError> {
-        let cfg: Config = serde_path_to_error::deserialize(tree).map_err(|e| {
-            let path = e.path().to_string();
-            let inner = e.into_inner().to_string();
-            let inner = inner.lines().next().unwrap_or_default().to_string();
-            ConfigError::invalid(if path == "." { "config".into() } else { path }, inner)
-        })?;
+        let cfg: Config = serde_path_to_error::deserialize(tree).map_err(de_error)?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Range checks that types alone cannot express.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        validate_grid("grid", self.grid.dim, self.grid.mesh)?;
-        validate_bandwidth("density.bandwidth", self.density.bandwidth)?;
-        validate_kernel("kernel", &self.kernel)?;
-        validate_control("control", &self.control)?;
+        match self.problems().into_iter().next() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// The range checks section by section: the first problem of each section, and every
+    /// problem of `[http]` and `[link]`.
+    pub fn problems(&self) -> Vec<ConfigError> {
+        let sections: [SectionCheck; 7] = [
+            |c| validate_grid("grid", c.grid.dim, c.grid.mesh),
+            |c| validate_bandwidth("density.bandwidth", c.density.bandwidth),
+            |c| validate_kernel("kernel", &c.kernel),
+            |c| validate_control("control", &c.control),
+            Config::validate_core,
+            |c| {
+                Desired::new(&c.desired, c.grid.dim, c.agents.count as f64)
+                    .map(|_| ())
+                    .map_err(|e| ConfigError::invalid(e.field, e.message))
+            },
+            station::validate,
+        ];
+        let mut out: Vec<ConfigError> = sections.iter().filter_map(|f| f(self).err()).collect();
+        out.extend(ops::validate(self));
+        out
+    }
+
+    fn validate_core(&self) -> Result<(), ConfigError> {
         in_range("sim.dt", self.sim.dt, 0.0, 1.0)?;
         positive("sim.duration", self.sim.duration)?;
         if self.sim.duration / self.sim.dt > 1e8 {
@@ -287,9 +359,6 @@ impl Config {
                 "must be >= 1",
             ));
         }
-        Desired::new(&self.desired, self.grid.dim, self.agents.count as f64)
-            .map_err(|e| ConfigError::invalid(e.field, e.message))?;
-        station::validate(self)?;
         Ok(())
     }
 
@@ -302,6 +371,14 @@ impl Config {
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_default()
     }
+}
+
+/// A deserialisation error as the key at fault and serde's first line.
+pub(crate) fn de_error(e: serde_path_to_error::Error<toml::de::Error>) -> ConfigError {
+    let path = e.path().to_string();
+    let inner = e.into_inner().to_string();
+    let inner = inner.lines().next().unwrap_or_default().to_string();
+    ConfigError::invalid(if path == "." { "config".into() } else { path }, inner)
 }
 
 fn parse(name: &str, text: &str) -> Result<toml::Value, ConfigError> {

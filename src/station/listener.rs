@@ -1,5 +1,5 @@
 //! Listener actor: binds the station's TCP address and starts one [`RobotLink`] per accepted
-//! connection.
+//! connection (ops: admitted by [`super::limits::Admission`]: connection cap, per-IP rate).
 
 use std::net::SocketAddr;
 
@@ -30,13 +30,27 @@ impl Listener {
         std_listener.set_nonblocking(true)?;
         let addr = std_listener.local_addr()?;
         let listener = TcpListener::from_std(std_listener)?;
+        let admission = super::limits::Admission::new(&settings.link); // ops
         actix_rt::spawn(async move {
             let mut conn_id = 0u64;
             loop {
                 match listener.accept().await {
-                    Ok((stream, _peer)) => {
+                    Ok((stream, peer)) => {
                         conn_id += 1;
-                        RobotLink::spawn(stream, conn_id, settings.clone(), trial.clone());
+                        // ops: refuse over the limits by closing at once (before any hello)
+                        let Ok(slot) = admission.admit(peer.ip(), std::time::Instant::now()) else {
+                            drop(stream);
+                            continue;
+                        };
+                        let link =
+                            RobotLink::spawn(stream, conn_id, settings.clone(), trial.clone());
+                        actix_rt::spawn(async move {
+                            // the slot is held until the link actor stops
+                            while link.connected() {
+                                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                            }
+                            drop(slot);
+                        });
                     }
                     Err(_) => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
                 }

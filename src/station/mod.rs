@@ -12,6 +12,7 @@ pub mod camera;
 pub mod clock;
 pub mod controller;
 pub mod estimator;
+pub mod limits; // ops: robot connection admission
 pub mod listener;
 pub mod recorder;
 pub mod robot_link;
@@ -137,6 +138,7 @@ impl StationHandle {
                         allowed: cfg2.robots.ids.clone(),
                         tick_hz: cfg2.station.tick_hz.round() as u16,
                         queue: cfg2.station.link_queue,
+                        link: cfg2.link.clone(), // ops: robot auth and limits
                     };
                     listener::Listener::start_on(std_listener, settings, trial.clone())
                         .map_err(|e| StationError::Setup(e.to_string()))?;

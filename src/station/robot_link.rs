@@ -2,14 +2,16 @@
 //! `swarmlab_protocol`: `hello` -> `welcome` (unknown ids and other protocol versions are
 //! rejected), a `drive` every tick, telemetry forwarded to the trial, ping/pong round-trip
 //! time, dropped after 1 s of silence. Bad or oversized lines are counted, never fatal.
+//! With a fleet or per-robot secret (`[link]`), `hello` is answered by a `challenge` and only a
+//! valid HMAC `auth` gets the `welcome` (`reject{auth_failed}` otherwise).
 
 use std::time::{Duration, Instant};
 
 use actix::prelude::*;
 use swarmlab_protocol::codec::std_json::{from_line, to_line};
 use swarmlab_protocol::{
-    bounded, Drive, FrameError, Hello, LineFramer, Ping, Reject, RejectReason, RobotToStation,
-    StationToRobot, Telemetry, Welcome, PROTOCOL_VERSION, STATION_SILENCE_MS,
+    auth, bounded, Drive, FrameError, Hello, LineFramer, Ping, Reject, RejectReason,
+    RobotToStation, StationToRobot, Telemetry, Welcome, PROTOCOL_VERSION, STATION_SILENCE_MS,
 };
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
@@ -94,6 +96,8 @@ pub struct LinkSettings {
     pub allowed: Vec<u16>,
     pub tick_hz: u16,
     pub queue: usize,
+    /// ops: robot secrets and connection limits (`[link]`).
+    pub link: crate::config::LinkConfig,
 }
 
 /// Lines rejected before a link gives up.
@@ -115,6 +119,8 @@ pub struct RobotLink {
     rx_errors: u32,
     dropped_tx: u64,
     closing: bool,
+    /// ops: a `hello` waiting for its `auth`, with the nonce sent and when.
+    pending_auth: Option<(Hello, [u8; auth::NONCE_BYTES], Instant)>,
 }
 
 impl RobotLink {
@@ -150,6 +156,7 @@ impl RobotLink {
             rx_errors: 0,
             dropped_tx: 0,
             closing: false,
+            pending_auth: None,
         };
         let addr = link.start();
         let me = addr.clone();
@@ -252,6 +259,54 @@ impl RobotLink {
             ctx.stop();
             return;
         }
+        if self.settings.link.secret_for(h.robot_id).is_some() {
+            // ops: challenge-response before the welcome
+            let mut nonce = [0u8; auth::NONCE_BYTES];
+            rand::Rng::fill(&mut rand::thread_rng(), &mut nonce[..]);
+            self.send(&StationToRobot::Challenge(auth::challenge(&nonce)));
+            self.pending_auth = Some((h, nonce, Instant::now()));
+            return;
+        }
+        self.welcome(ctx, h);
+    }
+
+    /// ops: checks the answer to the challenge.
+    fn on_auth(&mut self, ctx: &mut Context<Self>, a: &swarmlab_protocol::Auth) {
+        let Some((h, nonce, _)) = self.pending_auth.take() else {
+            return self.rx_error(ctx, "auth without challenge".into());
+        };
+        let ok = self
+            .settings
+            .link
+            .secret_for(h.robot_id)
+            .is_some_and(|s| auth::verify_auth(s.as_bytes(), &nonce, h.robot_id, a));
+        if ok {
+            self.welcome(ctx, h);
+        } else {
+            self.refuse(
+                ctx,
+                h.robot_id,
+                RejectReason::AuthFailed,
+                "authentication failed",
+            );
+        }
+    }
+
+    /// Rejects a robot that has not been welcomed (no disconnect is reported).
+    fn refuse(&mut self, ctx: &mut Context<Self>, id: u16, reason: RejectReason, detail: &str) {
+        self.send(&StationToRobot::Reject(Reject {
+            reason,
+            detail: bounded(detail),
+        }));
+        self.trial.do_send(LinkRejected {
+            robot_id: Some(id),
+            reason,
+        });
+        self.closing = true;
+        ctx.stop();
+    }
+
+    fn welcome(&mut self, ctx: &mut Context<Self>, h: Hello) {
         self.robot_id = Some(h.robot_id);
         self.send(&StationToRobot::Welcome(Welcome {
             protocol: PROTOCOL_VERSION,
@@ -272,6 +327,20 @@ impl Actor for RobotLink {
     fn started(&mut self, ctx: &mut Context<Self>) {
         ctx.run_interval(Duration::from_millis(100), |act, ctx| {
             let now = Instant::now();
+            if let Some((h, _, at)) = &act.pending_auth {
+                if now.duration_since(*at)
+                    > Duration::from_millis(act.settings.link.auth_timeout_ms)
+                {
+                    let id = h.robot_id;
+                    act.refuse(
+                        ctx,
+                        id,
+                        RejectReason::AuthFailed,
+                        "no answer to the challenge",
+                    );
+                    return;
+                }
+            }
             if act.robot_id.is_none()
                 && now.duration_since(act.opened)
                     > Duration::from_millis(u64::from(swarmlab_protocol::HANDSHAKE_TIMEOUT_MS))
@@ -312,7 +381,14 @@ impl Handler<Incoming> for RobotLink {
             Err(e) => return self.rx_error(ctx, e.to_string()),
         };
         match (self.robot_id, parsed) {
-            (None, RobotToStation::Hello(h)) => self.on_hello(ctx, h),
+            (None, RobotToStation::Hello(h)) if self.pending_auth.is_none() => {
+                self.on_hello(ctx, h)
+            }
+            (None, RobotToStation::Auth(a)) if self.pending_auth.is_some() => self.on_auth(ctx, &a),
+            (None, RobotToStation::Hello(_)) => {
+                let id = self.pending_auth.as_ref().map_or(0, |p| p.0.robot_id);
+                self.refuse(ctx, id, RejectReason::AuthFailed, "expected auth");
+            }
             (None, other) => {
                 let kind = format!("{other:?}");
                 self.rx_error(

@@ -1,0 +1,196 @@
+//! Deployment files: compose.yaml's structure, docker/Dockerfile's COPY sources, docker/build.sh syntax.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use serde_yaml::Value;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn compose() -> Value {
+    let text = std::fs::read_to_string(root().join("compose.yaml")).unwrap();
+    let mut v: Value = serde_yaml::from_str(&text).unwrap();
+    v.apply_merge().unwrap();
+    v
+}
+
+fn strings(v: &Value) -> Vec<String> {
+    v.as_sequence()
+        .map(|s| {
+            s.iter()
+                .map(|x| match x {
+                    Value::String(s) => s.clone(),
+                    other => serde_yaml::to_string(other).unwrap().trim().to_string(),
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn service<'a>(c: &'a Value, name: &str) -> &'a Value {
+    c["services"]
+        .get(name)
+        .unwrap_or_else(|| panic!("compose.yaml: no service {name}"))
+}
+
+fn assert_healthcheck(s: &Value, name: &str) {
+    let test = strings(&s["healthcheck"]["test"]);
+    assert!(
+        test.iter().any(|t| t.contains("/api/v1/health")),
+        "{name}: healthcheck must probe /api/v1/health, got {test:?}"
+    );
+}
+
+#[test]
+fn compose_has_station_and_four_sim_robots() {
+    let c = compose();
+    let services = c["services"].as_mapping().unwrap();
+    let names: BTreeSet<String> = services
+        .keys()
+        .filter_map(|k| k.as_str().map(String::from))
+        .collect();
+    for n in [
+        "station",
+        "robot-1",
+        "robot-2",
+        "robot-3",
+        "robot-4",
+        "station-lab",
+    ] {
+        assert!(names.contains(n), "missing service {n}: {names:?}");
+    }
+
+    let station = service(&c, "station");
+    let cmd = strings(&station["command"]);
+    assert_eq!(cmd.first().map(String::as_str), Some("serve"));
+    assert!(cmd.iter().any(|a| a == "station.spawn_sim_robots=false"));
+    assert!(cmd.iter().any(|a| a.contains("0.0.0.0:7400")));
+    assert!(station.get("profiles").is_none(), "station runs by default");
+    assert_healthcheck(station, "station");
+    let vols = strings(&station["volumes"]);
+    assert!(vols.iter().any(|v| v.starts_with("trials:")), "{vols:?}");
+    assert!(c["volumes"].get("trials").is_some());
+
+    let mut ids = BTreeSet::new();
+    for i in 1..=4 {
+        let name = format!("robot-{i}");
+        let r = service(&c, &name);
+        assert!(r.get("profiles").is_none(), "{name} runs by default");
+        assert!(
+            r["depends_on"].get("station").is_some(),
+            "{name} depends on station"
+        );
+        let cmd = strings(&r["command"]);
+        assert_eq!(cmd.first().map(String::as_str), Some("robot-sim"), "{name}");
+        let arg = |flag: &str| {
+            cmd.iter()
+                .position(|a| a == flag)
+                .and_then(|p| cmd.get(p + 1))
+                .cloned()
+                .unwrap_or_else(|| panic!("{name}: no {flag}"))
+        };
+        assert_eq!(arg("--station"), "station:7400", "{name}");
+        ids.insert(arg("--id").parse::<u16>().unwrap());
+        let nets = strings(&r["networks"]);
+        assert_eq!(nets, strings(&station["networks"]), "{name}: same network");
+    }
+    assert_eq!(ids, (1..=4).collect(), "robot ids 1..=4, once each");
+}
+
+#[test]
+fn compose_lab_profile_passes_camera_and_publishes_robot_port() {
+    let c = compose();
+    let lab = service(&c, "station-lab");
+    assert_eq!(strings(&lab["profiles"]), ["lab"]);
+    let cmd = strings(&lab["command"]);
+    assert_eq!(cmd, ["serve", "/etc/swarmlab/lab.toml"]);
+    assert!(root().join("config/lab.toml").exists());
+    let devices = strings(&lab["devices"]);
+    assert!(
+        devices.iter().any(|d| d.starts_with("/dev/video")),
+        "{devices:?}"
+    );
+    let ports = strings(&lab["ports"]);
+    assert!(ports.iter().any(|p| p.ends_with("7400:7400")), "{ports:?}");
+    assert_healthcheck(lab, "station-lab");
+    let env = lab["environment"].as_mapping().unwrap();
+    for k in ["SWARMLAB__HTTP__TOKEN", "SWARMLAB__LINK__FLEET_SECRET"] {
+        assert!(env.contains_key(k), "station-lab needs {k}");
+    }
+}
+
+/// `COPY [--from=..] SRC... DST` sources of the Dockerfile (only those from the build context).
+fn dockerfile_copies(text: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for line in text.lines().map(str::trim) {
+        let Some(rest) = line.strip_prefix("COPY ") else {
+            continue;
+        };
+        let words: Vec<&str> = rest.split_whitespace().collect();
+        if words.iter().any(|w| w.starts_with("--from")) {
+            continue;
+        }
+        let args: Vec<&str> = words.into_iter().filter(|w| !w.starts_with("--")).collect();
+        if let Some((_dst, srcs)) = args.split_last() {
+            out.extend(srcs.iter().map(|s| s.to_string()));
+        }
+    }
+    out
+}
+
+#[test]
+fn dockerfile_copies_existing_files_and_declares_runtime() {
+    let text = std::fs::read_to_string(root().join("docker/Dockerfile")).unwrap();
+    let copies = dockerfile_copies(&text);
+    assert!(copies.len() >= 5, "{copies:?}");
+    for src in &copies {
+        assert!(
+            Path::new(&root()).join(src).exists(),
+            "Dockerfile copies {src}, which does not exist"
+        );
+    }
+    // every [[bench]] target in Cargo.toml must be in the build context
+    assert!(copies.iter().any(|c| c == "benches"));
+    assert!(text.contains("FROM rust:1-bookworm AS builder"));
+    assert!(text.contains("FROM debian:bookworm-slim"));
+    assert!(text.contains("docker/build.sh build"));
+    assert!(text.contains("HEALTHCHECK") && text.contains("/api/v1/health"));
+    assert!(text.contains("VOLUME"));
+    assert!(text.contains("EXPOSE 8080 7400"));
+    let user = text
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("USER "))
+        .next_back()
+        .expect("a USER line");
+    assert!(
+        !user.starts_with("root") && !user.starts_with('0'),
+        "{user}"
+    );
+}
+
+#[test]
+fn build_script_is_valid_bash_and_overrides_target_cpu() {
+    let script = root().join("docker/build.sh");
+    let ok = std::process::Command::new("bash")
+        .arg("-n")
+        .arg(&script)
+        .status()
+        .unwrap();
+    assert!(ok.success(), "bash -n docker/build.sh");
+    let out = std::process::Command::new("bash")
+        .arg(&script)
+        .args(["--dry-run", "build"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let steps = String::from_utf8_lossy(&out.stdout);
+    assert!(steps.contains("scripts/install-vision-deps.sh"), "{steps}");
+    assert!(
+        steps.contains("cargo build --release --features vision --locked"),
+        "{steps}"
+    );
+    let text = std::fs::read_to_string(&script).unwrap();
+    assert!(text.contains("target-cpu=x86-64-v3"));
+}
