@@ -16,6 +16,7 @@ pub mod limits; // ops: robot connection admission
 pub mod listener;
 pub mod recorder;
 pub mod robot_link;
+pub mod shutdown; // ops: SIGINT/SIGTERM handling for serve
 pub mod swarm;
 pub mod tracking_glue;
 pub mod trial;
