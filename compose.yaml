@@ -12,6 +12,9 @@ x-image: &image
 x-robot: &robot
   <<: *image
   restart: unless-stopped
+  environment:
+    # the robots answer the station's HMAC challenge with the fleet secret
+    SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:-compose-sim-fleet-secret}
   depends_on:
     station:
       condition: service_started
@@ -28,6 +31,8 @@ services:
       - station.spawn_sim_robots=false
     environment:
       SWARMLAB__STATION__CONNECT_TIMEOUT_S: "60"
+      # robots connect over the compose network (not loopback): they must authenticate
+      SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:-compose-sim-fleet-secret}
       SWARMLAB__STATION__DATA_ROOT: /var/lib/swarmlab/data
     volumes:
       - trials:/var/lib/swarmlab/data

@@ -103,7 +103,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let addr = std::net::ToSocketAddrs::to_socket_addrs(&station)?
                 .next()
                 .ok_or_else(|| anyhow::anyhow!("--station {station}: no address"))?;
-            let cfg = Config::defaults()?;
+            let cfg = Config::load(None, &[])?; // ops: SWARMLAB__* env (link secrets) applies
             let mut opts = swarmlab::robot_sim::SimOptions::from_config(
                 &cfg,
                 id,

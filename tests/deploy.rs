@@ -100,6 +100,56 @@ fn compose_has_station_and_four_sim_robots() {
 }
 
 #[test]
+fn compose_station_and_robots_share_the_fleet_secret_and_the_config_loads() {
+    let c = compose();
+    let env = |name: &str| -> Vec<(String, String)> {
+        service(&c, name)["environment"]
+            .as_mapping()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| {
+                (
+                    k.as_str().unwrap().to_string(),
+                    v.as_str().unwrap().to_string(),
+                )
+            })
+            .collect()
+    };
+    let station = env("station");
+    let secret = |e: &[(String, String)]| {
+        e.iter()
+            .find(|(k, _)| k == "SWARMLAB__LINK__FLEET_SECRET")
+            .map(|(_, v)| v.clone())
+    };
+    assert!(secret(&station).is_some());
+    for i in 1..=4 {
+        assert_eq!(secret(&env(&format!("robot-{i}"))), secret(&station));
+    }
+    // the station's command and environment give a valid configuration
+    let resolve = |v: &str| {
+        // ${VAR:-default} -> default
+        match v.split_once(":-") {
+            Some((_, d)) if v.starts_with("${") => d.trim_end_matches('}').to_string(),
+            _ => v.to_string(),
+        }
+    };
+    let vars: Vec<(String, String)> = station
+        .iter()
+        .map(|(k, v)| (k.clone(), resolve(v)))
+        .collect();
+    let env = swarmlab::config::ops::env_overrides(vars);
+    let mut tree = swarmlab::config::Config::load_tree(None, &env).unwrap();
+    let cmd = strings(&service(&c, "station")["command"]);
+    for w in cmd.windows(2).filter(|w| w[0] == "--set") {
+        swarmlab::config::apply_override(&mut tree, &w[1]).unwrap();
+    }
+    let cfg = swarmlab::config::Config::check_tree("compose station", tree)
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(!cfg.station.spawn_sim_robots);
+    assert_eq!(cfg.robots.ids, [1, 2, 3, 4]);
+}
+
+#[test]
 fn compose_lab_profile_passes_camera_and_publishes_robot_port() {
     let c = compose();
     let lab = service(&c, "station-lab");
