@@ -20,7 +20,9 @@ const MAX_PROBLEMS: usize = 64;
 pub struct HttpConfig {
     /// Bind address; anything but loopback needs `token`.
     pub listen: String,
-    /// Bearer token for mutating endpoints (give it as `SWARMLAB__HTTP__TOKEN`).
+    /// Bearer token for mutating endpoints (give it as `SWARMLAB__HTTP__TOKEN`). Never
+    /// serialised: recordings' resolved `config.toml` must not carry secrets.
+    #[serde(skip_serializing)]
     pub token: Option<String>,
 }
 
@@ -38,8 +40,11 @@ impl Default for HttpConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct LinkConfig {
     /// HMAC secret every robot answers the challenge with (unless it has its own in `secrets`).
+    /// Never serialised, like every secret.
+    #[serde(skip_serializing)]
     pub fleet_secret: Option<String>,
     /// Per-robot secrets, keyed by robot id (`[link.secrets]` `"3" = "..."`).
+    #[serde(skip_serializing)]
     pub secrets: BTreeMap<String, String>,
     /// Open robot connections at once; more are refused.
     pub max_connections: usize,
@@ -412,6 +417,20 @@ mod tests {
         assert!(ok.is_empty(), "{ok:#?}");
         let p = problems("[link.secrets]\n9 = \"x\"\n");
         assert!(p[0].starts_with("link.secrets.9:"), "{p:#?}");
+    }
+
+    #[test]
+    fn secrets_are_not_serialised() {
+        let t = tree(
+            "[http]\ntoken = \"token-0123456789abcdef\"\n[link]\nfleet_secret = \"fleet-s3cret\"\n[link.secrets]\n1 = \"robot-s3cret\"\n",
+        );
+        let c = Config::from_tree(t).unwrap();
+        assert_eq!(c.link.secret_for(1), Some("robot-s3cret"));
+        let text = c.to_toml();
+        for s in ["token-0123456789abcdef", "fleet-s3cret", "robot-s3cret"] {
+            assert!(!text.contains(s), "{s} in\n{text}");
+        }
+        assert!(text.contains("[link]") && text.contains("max_connections"));
     }
 
     #[test]
