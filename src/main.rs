@@ -103,7 +103,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let addr = std::net::ToSocketAddrs::to_socket_addrs(&station)?
                 .next()
                 .ok_or_else(|| anyhow::anyhow!("--station {station}: no address"))?;
-            let cfg = Config::defaults()?;
+            let cfg = Config::load(None, &[])?; // ops: SWARMLAB__* env (link secrets) applies
             let mut opts = swarmlab::robot_sim::SimOptions::from_config(
                 &cfg,
                 id,
@@ -178,7 +178,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Config {
             action: ConfigAction::Check { file },
         }) => {
-            Config::load(Some(&file), &[])?;
+            Config::check_file(&file)?; // ops: report every problem
             println!("{}: ok", file.display());
         }
     }
