@@ -108,7 +108,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &cfg,
                 id,
                 addr,
-                swarmlab::station::tracking_glue::Pose { x, y, theta },
+                swarmlab::robotics::Pose { x, y, theta },
                 None,
             );
             opts.per_command = lockstep;

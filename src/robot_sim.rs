@@ -21,8 +21,8 @@ use swarmlab_robot_core::std_net::TcpByteStream;
 use swarmlab_robot_core::{Geometry, Hardware, Robot, RobotConfig};
 
 use crate::config::{ClockMode, Config};
+use crate::robotics::Pose;
 use crate::station::camera::{SimWorld, TruePose};
-use crate::station::tracking_glue::Pose;
 
 /// Options of one simulated robot.
 #[derive(Debug, Clone)]

@@ -129,3 +129,64 @@ fn lockstep_runs_are_byte_identical() {
         assert!(a == b, "{f} differs");
     }
 }
+
+/// Robot poses per tick from a recording's `positions.csv` (`kind == "robot"`), metres.
+fn robot_positions_by_tick(
+    dir: &std::path::Path,
+) -> std::collections::BTreeMap<u64, Vec<[f64; 2]>> {
+    let text = std::fs::read_to_string(dir.join("positions.csv")).unwrap();
+    let mut by_tick = std::collections::BTreeMap::<u64, Vec<[f64; 2]>>::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.get(2) == Some(&"robot") {
+            let p = [f[4].parse().unwrap(), f[5].parse().unwrap()];
+            by_tick.entry(f[0].parse().unwrap()).or_default().push(p);
+        }
+    }
+    by_tick
+}
+
+#[test]
+fn safety_keeps_robots_apart_and_inside_the_arena_at_every_tick() {
+    // Four robots start 0.3 m from the centre facing it, where the desired density's single
+    // mode pulls every reference: only the CBF QP keeps them apart.
+    let initial = "robots.initial=[[0.3, 0.0, 3.14159], [-0.3, 0.0, 0.0], \
+                   [0.0, 0.3, -1.5708], [0.0, -0.3, 1.5708]]";
+    let cfg = common::lockstep(160, &[initial, "camera.noise_m=0.0", "control.kp=20.0"]);
+    let (min_d, (hw, hh)) = (
+        cfg.safety.min_distance_m,
+        (cfg.arena.width_m / 2.0, cfg.arena.height_m / 2.0),
+    );
+    let st = StationHandle::start(cfg).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let s = st.run_trial(Some(dir.path().join("s"))).unwrap();
+    st.shutdown();
+    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    let ticks = robot_positions_by_tick(&dir.path().join("s"));
+    assert!(ticks.len() >= 150, "only {} ticks recorded", ticks.len());
+    let mut closest = f64::INFINITY;
+    for (tick, ps) in &ticks {
+        assert_eq!(ps.len(), 4, "tick {tick}");
+        for (i, p) in ps.iter().enumerate() {
+            assert!(
+                p[0].abs() <= hw && p[1].abs() <= hh,
+                "robot at {p:?} outside the arena at tick {tick}"
+            );
+            for q in &ps[i + 1..] {
+                let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+                closest = closest.min(d);
+                assert!(
+                    d >= min_d,
+                    "robots {d} m apart at tick {tick} (limit {min_d})"
+                );
+            }
+        }
+    }
+    assert!(
+        s.min_robot_distance_m >= min_d,
+        "{}",
+        s.min_robot_distance_m
+    );
+    assert!(s.mean_tracking_error_m.is_finite() && s.mean_tracking_error_m > 0.0);
+    println!("closest robots over the trial: {closest:.4} m (limit {min_d} m)");
+}

@@ -36,7 +36,7 @@ pub fn unwrap_angle(previous: f64, wrapped: f64) -> f64 {
 }
 
 /// Pose of the wheel-axle centre in arena coordinates.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct Pose {
     /// x of the axle centre (m).
     pub x: f64,

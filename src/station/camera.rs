@@ -11,8 +11,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::tracking_glue::Pose;
 use crate::config::CameraConfig;
+use crate::robotics::Pose;
 
 /// Ground truth of one simulated robot.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

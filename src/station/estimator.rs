@@ -8,8 +8,8 @@ use std::f64::consts::PI;
 use actix::prelude::*;
 
 use super::camera::Detection;
-use super::tracking_glue::Pose;
 use crate::config::CameraConfig;
+use crate::robotics::Pose;
 
 /// A frame's detections for tick `seq` at time `t`.
 #[derive(Debug, Clone, Message)]

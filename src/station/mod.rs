@@ -16,8 +16,9 @@ pub mod listener;
 pub mod recorder;
 pub mod robot_link;
 pub mod swarm;
-pub mod tracking_glue;
 pub mod trial;
+mod trial_robots;
+mod trial_tick;
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -27,8 +28,8 @@ use actix::prelude::*;
 
 use crate::config::{Config, ConfigError};
 use crate::robot_sim::{spawn_sim_robot, SimOptions, SimRobotHandle};
+use crate::robotics::Pose;
 use camera::SimWorld;
-use tracking_glue::Pose;
 use trial::{StartTrial, Trial, TrialStatus, WaitFinished};
 
 /// Station failures at module boundaries.

@@ -1,0 +1,217 @@
+//! Robot bookkeeping of the trial: the roster of configured robots (slots), their links, and
+//! the handover of a robot's reference between robot and virtual agent when it is lost or
+//! disconnected and comes back (with the events the trial records).
+
+use std::collections::BTreeMap;
+
+use actix::prelude::*;
+use swarmlab_protocol::{Hello, RejectReason};
+
+use super::estimator::{RobotEstimate, TrackStatus};
+use super::recorder::RecordTelemetry;
+use super::robot_link::{
+    LinkRejected, LinkRxError, Replaced, RobotConnected, RobotDisconnected, RobotLink,
+    RobotTelemetry,
+};
+use super::trial::{Trial, TrialState};
+use crate::robotics::Pose;
+
+/// One live robot connection.
+#[derive(Debug)]
+pub(super) struct LinkEntry {
+    pub(super) conn_id: u64,
+    pub(super) addr: Addr<RobotLink>,
+    pub(super) hello: Hello,
+    pub(super) rtt_us: Option<f64>,
+    pub(super) telemetry: u64,
+    pub(super) last_ack: u32,
+}
+
+/// One configured robot (sorted by id; slot `i` is robot `i` of the robot controller).
+#[derive(Debug, Clone)]
+pub(super) struct Slot {
+    pub(super) id: u16,
+    /// Index of its reference point among the swarm's agents.
+    pub(super) ref_index: usize,
+    pub(super) estimate: Option<RobotEstimate>,
+    pub(super) tracking_error_m: f64,
+    /// Robot is part of the swarm (connected and tracked); false: its reference is virtual
+    /// and the robot is stopped, kept as an obstacle at `last_pose`.
+    pub(super) active: bool,
+    pub(super) connects: u32,
+    /// Last pose the estimator reported (the configured initial pose before that).
+    pub(super) last_pose: Pose,
+}
+
+impl Trial {
+    /// Takes this tick's estimates: marks each robot active (connected and tracked) or not,
+    /// records the handover events (`robot_lost`: its reference continues as a virtual agent;
+    /// `robot_found`: the robot takes its reference back, the leash pulls it to the robot).
+    pub(super) fn update_roster(&mut self, seq: u64, estimates: Vec<RobotEstimate>) {
+        let by_id: BTreeMap<u16, RobotEstimate> =
+            estimates.into_iter().map(|e| (e.robot_id, e)).collect();
+        for i in 0..self.slots.len() {
+            let id = self.slots[i].id;
+            let est = by_id.get(&id).copied();
+            let was = self.slots[i].active;
+            let connected = self.links.contains_key(&id);
+            let active = connected && est.is_some_and(|e| e.status != TrackStatus::Lost);
+            let slot = &mut self.slots[i];
+            slot.estimate = est;
+            slot.active = active;
+            if let Some(e) = est.filter(|e| e.pose.is_finite()) {
+                slot.last_pose = e.pose;
+            }
+            if was != active && self.state == TrialState::Running && seq > 0 {
+                let kind = if active { "robot_found" } else { "robot_lost" };
+                self.event(
+                    kind,
+                    serde_json::json!({"robot": id, "connected": connected}),
+                    true,
+                );
+            }
+        }
+    }
+}
+
+impl Handler<RobotConnected> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: RobotConnected, _: &mut Context<Self>) {
+        if let Some(old) = self.links.remove(&m.robot_id) {
+            old.addr.do_send(Replaced);
+            self.counters.replaced += 1;
+            eprintln!(
+                "station: robot {} reconnected, connection {} replaces {}",
+                m.robot_id, m.conn_id, old.conn_id
+            );
+            self.event(
+                "robot_replaced",
+                serde_json::json!({"robot": m.robot_id, "old": old.conn_id, "new": m.conn_id}),
+                false,
+            );
+        }
+        if let Some(s) = self.slots.iter_mut().find(|s| s.id == m.robot_id) {
+            s.connects += 1;
+        }
+        self.event("robot_connected", serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "firmware": m.hello.firmware.as_str()}), false);
+        let d = self.robot_ctl.config().tracking.drive;
+        let h = &m.hello;
+        let differs = |a: f32, b: f64| (f64::from(a) - b).abs() > 1e-3 * b.abs().max(1e-9);
+        if differs(h.wheel_radius_m, d.wheel_radius)
+            || differs(h.axle_length_m, d.axle_length)
+            || f64::from(h.max_wheel_speed_rad_s) < d.max_wheel_speed
+        {
+            // Commands use the configured geometry ([robots]); a robot reporting another one
+            // (or a lower wheel limit) is driven anyway, and the mismatch is logged.
+            self.event(
+                "robot_geometry_mismatch",
+                serde_json::json!({"robot": m.robot_id, "wheel_radius_m": h.wheel_radius_m, "axle_length_m": h.axle_length_m, "max_wheel_speed_rad_s": h.max_wheel_speed_rad_s}),
+                false,
+            );
+        }
+        self.links.insert(
+            m.robot_id,
+            LinkEntry {
+                conn_id: m.conn_id,
+                addr: m.link,
+                hello: m.hello,
+                rtt_us: None,
+                telemetry: 0,
+                last_ack: 0,
+            },
+        );
+    }
+}
+
+impl Handler<RobotDisconnected> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: RobotDisconnected, _: &mut Context<Self>) {
+        if self
+            .links
+            .get(&m.robot_id)
+            .is_some_and(|l| l.conn_id == m.conn_id)
+        {
+            self.links.remove(&m.robot_id);
+            self.expect.remove(&m.robot_id);
+            if let Some((set, _, _)) = self.ack_wait.as_mut() {
+                set.remove(&m.robot_id);
+                if set.is_empty() {
+                    if let Some((_, _, tx)) = self.ack_wait.take() {
+                        let _ = tx.send(());
+                    }
+                }
+            }
+            self.event(
+                "robot_disconnected",
+                serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "reason": m.reason}),
+                false,
+            );
+        }
+    }
+}
+
+impl Handler<RobotTelemetry> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: RobotTelemetry, _: &mut Context<Self>) {
+        let Some(l) = self
+            .links
+            .get_mut(&m.robot_id)
+            .filter(|l| l.conn_id == m.conn_id)
+        else {
+            return;
+        };
+        l.telemetry += 1;
+        l.last_ack = m.telemetry.ack_seq;
+        l.rtt_us = m.rtt_us;
+        if let Some(r) = &self.recorder {
+            r.do_send(RecordTelemetry {
+                tick: self.tick,
+                robot_id: m.robot_id,
+                telemetry: m.telemetry,
+                rtt_us: m.rtt_us,
+            });
+        }
+        let done = match self.ack_wait.as_mut() {
+            Some((set, seq, _)) if m.telemetry.ack_seq >= *seq && set.contains(&m.robot_id) => {
+                set.remove(&m.robot_id);
+                self.expect.insert(m.robot_id, *seq);
+                set.is_empty()
+            }
+            _ => false,
+        };
+        if done {
+            if let Some((_, _, tx)) = self.ack_wait.take() {
+                let _ = tx.send(());
+            }
+        }
+    }
+}
+
+impl Handler<LinkRejected> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: LinkRejected, _: &mut Context<Self>) {
+        match m.reason {
+            RejectReason::UnknownRobot => self.counters.rejected_unknown += 1,
+            _ => self.counters.rejected_other += 1,
+        }
+        self.event(
+            "robot_rejected",
+            serde_json::json!({"robot": m.robot_id, "reason": format!("{:?}", m.reason)}),
+            false,
+        );
+    }
+}
+
+impl Handler<LinkRxError> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: LinkRxError, _: &mut Context<Self>) {
+        self.counters.rx_errors += 1;
+        if self.counters.rx_errors <= 20 {
+            self.event(
+                "rx_error",
+                serde_json::json!({"robot": m.robot_id, "error": m.error}),
+                false,
+            );
+        }
+    }
+}
