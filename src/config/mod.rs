@@ -370,6 +370,10 @@ mod tests {
         assert!(err("", &["grid.dim=4"]).starts_with("grid.dim:"));
         assert!(err("", &["grid.dim=3", "grid.mesh=300"]).contains("8..=256"));
         assert!(err("", &["agents.count=0"]).starts_with("agents.count:"));
+        // the robot controller's checks, reported with the station's key names
+        assert!(err("", &["safety.gamma=100"]).starts_with("safety.gamma:"));
+        assert!(err("", &["safety.max_speed_m_s=0"]).starts_with("safety.max_speed_m_s:"));
+        assert!(err("", &["safety.arena_margin_m=0.98"]).starts_with("safety.arena_margin_m:"));
         assert!(err("", &["sim.dt=0"]).starts_with("sim.dt:"));
         assert!(err("", &["sim.dt=inf"]).starts_with("sim.dt:"));
         assert!(err("", &["grid.dim=3"]).starts_with("desired.modes[0].mean"));
