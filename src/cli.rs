@@ -44,6 +44,18 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Serve the operator API and the dashboard with a station of virtual agents.
+    Serve {
+        /// Address to listen on (loopback by default).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        bind: std::net::SocketAddr,
+        /// Where trials are recorded.
+        #[arg(long, default_value = "data/trials")]
+        data: PathBuf,
+        /// The scenario presets.
+        #[arg(long, default_value = "config/scenarios")]
+        scenarios: PathBuf,
+    },
     /// Configuration files.
     Config {
         #[command(subcommand)]

@@ -5,3 +5,4 @@ pub mod trial;
 pub mod snapshot;
 pub mod bench;
 pub mod cli;
+pub mod api;

@@ -88,10 +88,56 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
+        Some(Command::Serve { bind, data, scenarios }) => serve(bind, data, scenarios)?,
         Some(Command::Config { action: ConfigAction::Check { file } }) => {
             Config::load(Some(&file), &[])?;
             println!("{}: ok", file.display());
         }
     }
     Ok(())
+}
+
+async fn terminate_signal() {
+    #[cfg(unix)]
+    {
+        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(t) => t,
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+                return;
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+fn serve(bind: std::net::SocketAddr, data: std::path::PathBuf, scenarios: std::path::PathBuf) -> anyhow::Result<()> {
+    use std::sync::Arc;
+    use swarmlab::api::{LocalOptions, LocalStation};
+    std::fs::create_dir_all(&data)?;
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(bind).await?;
+        let station = LocalStation::new(LocalOptions::new(data, scenarios));
+        println!("swarmlab: serving http://{}/ (API under /api/v1)", listener.local_addr()?);
+        let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+        let shutdown = async move {
+            let _ = stop_rx.wait_for(|v| *v).await;
+        };
+        let server = tokio::spawn(swarmlab::api::serve(listener, Arc::new(station.clone()), shutdown));
+        terminate_signal().await;
+        eprintln!("swarmlab: shutting down");
+        let _ = stop_tx.send(true);
+        // Open WebSockets would hold a graceful shutdown forever: give them a moment, then go.
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(2), server).await;
+        station.shutdown().await;
+        anyhow::Ok(())
+    })
 }

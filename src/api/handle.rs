@@ -1,0 +1,318 @@
+//! The seam between the operator API and whatever runs trials: the [`StationHandle`] trait
+//! and the plain data types that cross it.
+//!
+//! The API layer (routes, WebSocket stream, OpenAPI) only ever talks to a
+//! `Arc<dyn StationHandle>`. Today [`crate::api::LocalStation`] implements it for purely
+//! virtual swarms; at merge, the actix station's `Trial` supervisor actor implements the same
+//! trait (each method becomes a message send plus an awaited reply, and `subscribe` hands out
+//! a receiver of the `watch` channel the actor publishes each tick into), so the HTTP API and
+//! the dashboard need no change.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+use tokio::sync::watch;
+use utoipa::ToSchema;
+
+use crate::continuum::{DesiredSpec, Law};
+
+/// Why a station operation was refused; the API maps each case to one HTTP status.
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
+pub enum StationError {
+    /// An unknown trial, scenario, robot or file (404).
+    #[error("{what} {id:?} not found")]
+    NotFound { what: &'static str, id: String },
+    /// The request conflicts with the station's state, e.g. a trial is already running (409).
+    #[error("{0}")]
+    Conflict(String),
+    /// A value was rejected; `field` names it (422).
+    #[error("{field}: {message}")]
+    Invalid { field: String, message: String },
+    /// The station is busy or shutting down (503).
+    #[error("{0}")]
+    Unavailable(String),
+    /// Something failed inside the station; the message is for logs, not for clients (500).
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl StationError {
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Invalid {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// What a running trial is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TrialState {
+    Running,
+    Finished,
+}
+
+/// `GET /status`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct StationStatus {
+    /// "idle" or "running".
+    pub state: String,
+    /// The running trial, if any.
+    pub trial: Option<String>,
+    pub tick: u64,
+    pub t: f64,
+    /// Measured control-loop rate over the last ticks (Hz).
+    pub tick_rate_hz: f64,
+    /// The nominal rate (Hz).
+    pub target_rate_hz: f64,
+    /// Ticks that missed their deadline in the running trial.
+    pub overruns: u64,
+    pub robots: Vec<RobotInfo>,
+    /// Connected WebSocket clients (filled in by the API layer).
+    pub clients: usize,
+}
+
+/// One preset of `config/scenarios`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ScenarioInfo {
+    pub name: String,
+    /// The first comment line of the file.
+    pub description: String,
+    pub agents: usize,
+    pub dim: usize,
+    pub duration: f64,
+}
+
+/// Where a trial's configuration comes from.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum InlineScenario {
+    /// Scenario TOML text.
+    Toml(String),
+    /// The same tree as a JSON object.
+    #[schema(value_type = Object)]
+    Json(serde_json::Map<String, serde_json::Value>),
+}
+
+/// `POST /trials`: exactly one of `scenario` and `inline`, plus `KEY=VALUE` overrides.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StartTrial {
+    /// A preset name from `GET /scenarios`.
+    #[serde(default)]
+    pub scenario: Option<String>,
+    /// An inline scenario layered over the defaults.
+    #[serde(default)]
+    pub inline: Option<InlineScenario>,
+    /// Overrides such as `control.kp=10`.
+    #[serde(default)]
+    pub overrides: Vec<String>,
+}
+
+/// `201` answer of `POST /trials`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TrialStarted {
+    pub id: String,
+    pub name: String,
+    pub ticks: u64,
+    pub dt: f64,
+    /// The trial's initial desired density (for editors).
+    #[schema(value_type = Object)]
+    pub desired: DesiredSpec,
+}
+
+/// `PATCH /trials/current/params`: any subset.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ParamsPatch {
+    /// Proportional gain, finite and > 0.
+    #[serde(default)]
+    pub kp: Option<f64>,
+    /// "tracking" or "paper".
+    #[serde(default)]
+    #[schema(value_type = Option<String>)]
+    pub law: Option<Law>,
+    /// KDE bandwidth sigma in (0, pi].
+    #[serde(default)]
+    pub bandwidth: Option<f64>,
+    /// Bound on agent speed, finite and > 0.
+    #[serde(default)]
+    pub speed_limit: Option<f64>,
+}
+
+/// The acknowledgement of a live change: it took effect for the tick `tick` (sim time `t`).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct Applied {
+    pub tick: u64,
+    pub t: f64,
+}
+
+/// Acknowledgement of a stop.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TrialStopped {
+    pub id: String,
+    pub tick: u64,
+    pub reason: String,
+}
+
+/// `POST /estop`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct EstopReport {
+    pub robots_stopped: usize,
+    /// The trial that was ended, if one was running.
+    pub trial_stopped: Option<String>,
+}
+
+/// A robot as the station sees it.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RobotInfo {
+    pub id: String,
+    pub connected: bool,
+    pub rtt_ms: Option<f64>,
+    pub battery: Option<f64>,
+    pub tracking_error: Option<f64>,
+    /// Seen by the camera recently.
+    pub found: bool,
+}
+
+/// Acknowledgement of `POST /robots/{id}/stop`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RobotStopped {
+    pub id: String,
+}
+
+/// A recorded (or running) trial in the history.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TrialInfo {
+    pub id: String,
+    pub name: String,
+    pub state: TrialState,
+    /// Unix time in milliseconds at the start.
+    pub started_ms: u64,
+    /// Downloadable files.
+    pub files: Vec<String>,
+}
+
+/// `GET /trials/{id}`: the history entry plus its summary.json once finished.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TrialDetail {
+    #[serde(flatten)]
+    pub info: TrialInfo,
+    #[schema(value_type = Option<Object>)]
+    pub summary: Option<serde_json::Value>,
+}
+
+/// A robot pose in a frame.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct RobotPose {
+    pub id: String,
+    pub x: f64,
+    pub y: f64,
+    /// Heading in radians.
+    pub theta: f64,
+}
+
+/// A robot's reference point in a frame.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct Reference {
+    pub id: String,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// The per-tick metrics.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct FrameMetrics {
+    /// ||e||^2.
+    pub l2_error_sq: f64,
+    /// E, percent.
+    pub ebar_pct: f64,
+    pub kl: f64,
+}
+
+/// A downsampled desired / estimated density grid, `n` x `n`, row-major with axis 0 (x)
+/// slowest: value `[i * n + j]` is at x = -pi + (i + 0.5) 2 pi / n, y likewise with `j`.
+/// Refreshed every few ticks; `seq` increases with each refresh.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct DensityGrid {
+    pub seq: u64,
+    pub tick: u64,
+    pub n: usize,
+    pub desired: Vec<f32>,
+    pub estimated: Vec<f32>,
+}
+
+/// One tick of the running trial as published to subscribers.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct Frame {
+    pub trial: Option<String>,
+    pub tick: u64,
+    pub t: f64,
+    pub dim: usize,
+    /// Virtual agent positions, one `[x0, x1, ..]` per agent, in [-pi, pi).
+    pub agents: Vec<Vec<f64>>,
+    pub robots: Vec<RobotPose>,
+    pub references: Vec<Reference>,
+    pub metrics: FrameMetrics,
+    /// Current means of the desired modes.
+    pub modes: Vec<Vec<f64>>,
+    pub kp: f64,
+    pub tick_rate_hz: f64,
+    /// The latest density grid (2-D trials); shared between frames until refreshed.
+    #[serde(skip)]
+    pub density: Option<Arc<DensityGrid>>,
+}
+
+/// Everything the operator API needs from a station.
+///
+/// Object-safe (`Arc<dyn StationHandle>`), `Send + Sync`; no method blocks the async runtime.
+/// Live changes are applied at a tick boundary and acknowledged with that tick.
+#[async_trait::async_trait]
+pub trait StationHandle: Send + Sync + std::fmt::Debug + 'static {
+    /// Trial state, loop rate and overruns, robots.
+    async fn status(&self) -> StationStatus;
+    /// The scenario presets.
+    async fn scenarios(&self) -> Result<Vec<ScenarioInfo>, StationError>;
+    /// Starts a trial; `Conflict` if one is running.
+    async fn start_trial(&self, req: StartTrial) -> Result<TrialStarted, StationError>;
+    /// Stops the running trial `id` (`NotFound` for an unknown id, `Conflict` if it is not running).
+    async fn stop_trial(&self, id: &str) -> Result<TrialStopped, StationError>;
+    /// Changes control parameters of the running trial.
+    async fn patch_params(&self, patch: ParamsPatch) -> Result<Applied, StationError>;
+    /// Replaces the desired density of the running trial.
+    async fn put_desired(&self, spec: DesiredSpec) -> Result<Applied, StationError>;
+    /// The robots.
+    async fn robots(&self) -> Vec<RobotInfo>;
+    /// Stops one robot.
+    async fn stop_robot(&self, id: &str) -> Result<RobotStopped, StationError>;
+    /// Stops every robot at once and ends the running trial.
+    async fn estop(&self) -> Result<EstopReport, StationError>;
+    /// The trial history, newest first.
+    async fn trials(&self) -> Result<Vec<TrialInfo>, StationError>;
+    /// One trial with its summary.
+    async fn trial(&self, id: &str) -> Result<TrialDetail, StationError>;
+    /// The path of a downloadable file of a trial; `name` is checked by the implementation too.
+    async fn trial_file(&self, id: &str, name: &str) -> Result<PathBuf, StationError>;
+    /// Latest-wins per-tick frames.
+    fn subscribe(&self) -> watch::Receiver<Arc<Frame>>;
+}
+
+/// A trial id or file name that is safe to join under a directory: `[A-Za-z0-9._-]`,
+/// not starting with a dot, at most 128 bytes.
+pub fn safe_name(s: &str) -> bool {
+    !s.is_empty()
+        && s.len() <= 128
+        && !s.starts_with('.')
+        && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'_' || b == b'-')
+}
+
+/// The files of a trial that may be downloaded.
+pub fn downloadable(name: &str) -> bool {
+    safe_name(name)
+        && (matches!(
+            name,
+            "metrics.csv" | "positions.csv" | "summary.json" | "events.jsonl" | "config.toml"
+        ) || name.ends_with(".png"))
+}

@@ -1,0 +1,30 @@
+//! The operator API: axum HTTP + WebSocket under `/api/v1`, the embedded dashboard at `/`,
+//! and the [`StationHandle`] seam they run against ([`LocalStation`] until the actix station
+//! is merged).
+
+pub mod error;
+pub mod handle;
+pub mod local;
+pub mod openapi;
+pub mod routes;
+pub mod stream;
+pub mod web;
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+pub use error::{ApiError, Problem};
+pub use handle::{Frame, StationError, StationHandle};
+pub use local::{LocalOptions, LocalStation};
+pub use routes::app;
+
+/// Serves `app(station)` on `listener` until `shutdown` resolves.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    station: Arc<dyn StationHandle>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, app(station).into_make_service_with_connect_info::<SocketAddr>())
+        .with_graceful_shutdown(shutdown)
+        .await
+}

@@ -1,0 +1,192 @@
+//! The `/api/v1` HTTP routes: thin handlers that parse and bound the request, call the
+//! [`StationHandle`], and answer JSON (errors as problem details).
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, Path, State};
+use axum::http::{header, StatusCode, Uri};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, patch, post, put};
+use axum::{Json, Router};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::error::{ApiError, Problem};
+use super::handle::*;
+use crate::continuum::DesiredSpec;
+
+/// Request bodies larger than this are refused with 413.
+pub const BODY_LIMIT: usize = 64 * 1024;
+
+/// What every handler shares.
+#[derive(Debug, Clone)]
+pub struct AppState {
+    pub station: Arc<dyn StationHandle>,
+    /// Connected WebSocket clients.
+    pub clients: Arc<AtomicUsize>,
+}
+
+type ApiResult<T> = Result<Json<T>, ApiError>;
+
+/// `GET /health`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    pub status: String,
+    pub version: String,
+}
+
+/// Parses a JSON body strictly, naming the field at fault.
+pub fn parse_json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    let mut de = serde_json::Deserializer::from_slice(body);
+    let v = serde_path_to_error::deserialize(&mut de).map_err(ApiError::from_json)?;
+    de.end().map_err(|e| ApiError::BadRequest(e.to_string()))?;
+    Ok(v)
+}
+
+#[utoipa::path(get, path = "/api/v1/health", responses((status = 200, body = Health)))]
+pub async fn health() -> Json<Health> {
+    Json(Health {
+        status: "ok".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+    })
+}
+
+#[utoipa::path(get, path = "/api/v1/status", responses((status = 200, body = StationStatus)))]
+pub async fn status(State(s): State<AppState>) -> Json<StationStatus> {
+    let mut st = s.station.status().await;
+    st.clients = s.clients.load(Ordering::Relaxed);
+    Json(st)
+}
+
+#[utoipa::path(get, path = "/api/v1/scenarios", responses((status = 200, body = [ScenarioInfo])))]
+pub async fn scenarios(State(s): State<AppState>) -> ApiResult<Vec<ScenarioInfo>> {
+    Ok(Json(s.station.scenarios().await?))
+}
+
+#[utoipa::path(post, path = "/api/v1/trials", request_body = StartTrial, responses(
+    (status = 201, body = TrialStarted), (status = 404, body = Problem),
+    (status = 409, body = Problem), (status = 422, body = Problem)))]
+pub async fn start_trial(State(s): State<AppState>, body: Bytes) -> Result<(StatusCode, Json<TrialStarted>), ApiError> {
+    let req: StartTrial = parse_json(&body)?;
+    Ok((StatusCode::CREATED, Json(s.station.start_trial(req).await?)))
+}
+
+#[utoipa::path(post, path = "/api/v1/trials/{id}/stop", params(("id" = String, Path)), responses(
+    (status = 200, body = TrialStopped), (status = 404, body = Problem), (status = 409, body = Problem)))]
+pub async fn stop_trial(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<TrialStopped> {
+    let id = if id == "current" {
+        s.station
+            .status()
+            .await
+            .trial
+            .ok_or_else(|| ApiError::Conflict("no trial is running".into()))?
+    } else {
+        id
+    };
+    Ok(Json(s.station.stop_trial(&id).await?))
+}
+
+#[utoipa::path(get, path = "/api/v1/trials", responses((status = 200, body = [TrialInfo])))]
+pub async fn trials(State(s): State<AppState>) -> ApiResult<Vec<TrialInfo>> {
+    Ok(Json(s.station.trials().await?))
+}
+
+#[utoipa::path(get, path = "/api/v1/trials/{id}", params(("id" = String, Path)), responses(
+    (status = 200, body = TrialDetail), (status = 404, body = Problem)))]
+pub async fn trial(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<TrialDetail> {
+    Ok(Json(s.station.trial(&id).await?))
+}
+
+#[utoipa::path(get, path = "/api/v1/trials/{id}/files/{name}",
+    params(("id" = String, Path), ("name" = String, Path, description = "metrics.csv, positions.csv, summary.json, events.jsonl, config.toml or a .png")),
+    responses((status = 200, description = "the file"), (status = 404, body = Problem)))]
+pub async fn trial_file(State(s): State<AppState>, Path((id, name)): Path<(String, String)>) -> Result<Response, ApiError> {
+    if !downloadable(&name) {
+        return Err(ApiError::NotFound(format!("file {name:?} not found")));
+    }
+    let path = s.station.trial_file(&id, &name).await?;
+    let bytes = tokio::fs::read(&path)
+        .await
+        .map_err(|_| ApiError::NotFound(format!("file {name:?} not found")))?;
+    let ctype = match name.rsplit('.').next() {
+        Some("csv") => "text/csv; charset=utf-8",
+        Some("json") => "application/json",
+        Some("jsonl") => "application/x-ndjson",
+        Some("toml") => "text/plain; charset=utf-8",
+        Some("png") => "image/png",
+        _ => "application/octet-stream",
+    };
+    let disposition = format!("attachment; filename=\"{id}-{name}\"");
+    Ok(([(header::CONTENT_TYPE, ctype.to_string()), (header::CONTENT_DISPOSITION, disposition)], bytes).into_response())
+}
+
+#[utoipa::path(patch, path = "/api/v1/trials/current/params", request_body = ParamsPatch, responses(
+    (status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
+pub async fn patch_params(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
+    let p: ParamsPatch = parse_json(&body)?;
+    Ok(Json(s.station.patch_params(p).await?))
+}
+
+#[utoipa::path(put, path = "/api/v1/trials/current/desired-density",
+    request_body(content = Object, description = "`{modes: [{mean: [x, y], kappa: [k, k], weight: 1, trajectory: [..]}]}`"),
+    responses((status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
+pub async fn put_desired(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
+    let spec: DesiredSpec = parse_json(&body)?;
+    Ok(Json(s.station.put_desired(spec).await?))
+}
+
+#[utoipa::path(get, path = "/api/v1/robots", responses((status = 200, body = [RobotInfo])))]
+pub async fn robots(State(s): State<AppState>) -> Json<Vec<RobotInfo>> {
+    Json(s.station.robots().await)
+}
+
+#[utoipa::path(post, path = "/api/v1/robots/{id}/stop", params(("id" = String, Path)), responses(
+    (status = 200, body = RobotStopped), (status = 404, body = Problem)))]
+pub async fn stop_robot(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<RobotStopped> {
+    Ok(Json(s.station.stop_robot(&id).await?))
+}
+
+#[utoipa::path(post, path = "/api/v1/estop", responses((status = 200, body = EstopReport)))]
+pub async fn estop(State(s): State<AppState>) -> ApiResult<EstopReport> {
+    Ok(Json(s.station.estop().await?))
+}
+
+async fn api_not_found(uri: Uri) -> ApiError {
+    ApiError::NotFound(format!("no route {}", uri.path()))
+}
+
+/// The `/api/v1` router (without state).
+pub fn api_router() -> Router<AppState> {
+    Router::new()
+        .route("/health", get(health))
+        .route("/status", get(status))
+        .route("/scenarios", get(scenarios))
+        .route("/trials", post(start_trial).get(trials))
+        .route("/trials/current/params", patch(patch_params))
+        .route("/trials/current/desired-density", put(put_desired))
+        .route("/trials/{id}", get(trial))
+        .route("/trials/{id}/stop", post(stop_trial))
+        .route("/trials/{id}/files/{name}", get(trial_file))
+        .route("/robots", get(robots))
+        .route("/robots/{id}/stop", post(stop_robot))
+        .route("/estop", post(estop))
+        .route("/stream", get(super::stream::stream))
+        .route("/openapi.json", get(super::openapi::openapi_json))
+        .fallback(api_not_found)
+        .layer(DefaultBodyLimit::max(BODY_LIMIT))
+}
+
+/// The whole application: the API under `/api/v1` and the dashboard at `/`.
+pub fn app(station: Arc<dyn StationHandle>) -> Router {
+    let state = AppState {
+        station,
+        clients: Arc::new(AtomicUsize::new(0)),
+    };
+    Router::new()
+        .nest("/api/v1", api_router())
+        .merge(super::web::router())
+        .with_state(state)
+}
