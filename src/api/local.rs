@@ -469,7 +469,13 @@ impl StationHandle for LocalStation {
         if spec.modes.len() > 64 {
             return Err(StationError::invalid("modes", "at most 64 modes"));
         }
-        Desired::new(&spec, dim, agents as f64).map_err(|e| StationError::invalid(e.field, e.message))?;
+        if spec.modes.is_empty() {
+            return Err(StationError::invalid("modes", "needs at least one mode"));
+        }
+        Desired::new(&spec, dim, agents as f64).map_err(|e| {
+            let field = e.field.strip_prefix("desired.").unwrap_or(&e.field).to_string();
+            StationError::invalid(field, e.message)
+        })?;
         let (otx, orx) = oneshot::channel();
         Self::send(&tx, Cmd::Desired(spec, otx))?;
         Self::reply(orx).await?

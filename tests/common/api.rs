@@ -1,0 +1,92 @@
+//! Helpers for the API integration tests: a `LocalStation` served on 127.0.0.1 port 0.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use swarmlab::api::{LocalOptions, LocalStation};
+
+/// A running server with its own data directory.
+pub struct Server {
+    pub base: String,
+    pub ws: String,
+    pub data: tempfile::TempDir,
+    pub client: reqwest::Client,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    pub station: LocalStation,
+}
+
+impl Server {
+    pub async fn start() -> Self {
+        let data = tempfile::tempdir().unwrap();
+        let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/scenarios");
+        let station = LocalStation::new(LocalOptions::new(data.path(), scenarios));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let handle: Arc<dyn swarmlab::api::StationHandle> = Arc::new(station.clone());
+        tokio::spawn(swarmlab::api::serve(listener, handle, async move {
+            let _ = rx.await;
+        }));
+        Self {
+            base: format!("http://{addr}/api/v1"),
+            ws: format!("ws://{addr}/api/v1/stream"),
+            data,
+            client: reqwest::Client::builder().timeout(Duration::from_secs(30)).build().unwrap(),
+            stop: Some(tx),
+            station,
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    pub async fn get(&self, path: &str) -> reqwest::Response {
+        self.client.get(self.url(path)).send().await.unwrap()
+    }
+
+    pub async fn post(&self, path: &str, body: serde_json::Value) -> reqwest::Response {
+        self.client.post(self.url(path)).json(&body).send().await.unwrap()
+    }
+
+    pub async fn json(&self, method: reqwest::Method, path: &str, body: serde_json::Value) -> (u16, serde_json::Value) {
+        let r = self.client.request(method, self.url(path)).json(&body).send().await.unwrap();
+        let status = r.status().as_u16();
+        let v = r.json().await.unwrap_or(serde_json::Value::Null);
+        (status, v)
+    }
+
+    /// Starts a small, long trial (64 x 64 grid, 50 agents) and returns its id.
+    pub async fn start_small(&self, extra: &[&str]) -> String {
+        let mut overrides = vec!["grid.mesh=64", "agents.count=50", "sim.duration=1000"];
+        overrides.extend_from_slice(extra);
+        let r = self
+            .post("/trials", serde_json::json!({ "scenario": "monomodal-regulation", "overrides": overrides }))
+            .await;
+        assert_eq!(r.status().as_u16(), 201, "{}", r.text().await.unwrap_or_default());
+        let v: serde_json::Value = r.json().await.unwrap();
+        v["id"].as_str().unwrap().to_string()
+    }
+
+    /// Waits until the status reports at least `tick` ticks.
+    pub async fn wait_tick(&self, tick: u64) {
+        let t0 = Instant::now();
+        loop {
+            let v: serde_json::Value = self.get("/status").await.json().await.unwrap();
+            if v["tick"].as_u64().unwrap_or(0) >= tick {
+                return;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(30), "loop did not reach tick {tick}: {v}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+    }
+}
