@@ -86,13 +86,12 @@ pub struct ScenarioInfo {
 }
 
 /// Where a trial's configuration comes from.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum InlineScenario {
     /// Scenario TOML text.
     Toml(String),
     /// The same tree as a JSON object.
-    #[schema(value_type = Object)]
     Json(serde_json::Map<String, serde_json::Value>),
 }
 
@@ -103,8 +102,9 @@ pub struct StartTrial {
     /// A preset name from `GET /scenarios`.
     #[serde(default)]
     pub scenario: Option<String>,
-    /// An inline scenario layered over the defaults.
+    /// An inline scenario layered over the defaults: TOML text or the same tree as JSON.
     #[serde(default)]
+    #[schema(value_type = Option<Object>)]
     pub inline: Option<InlineScenario>,
     /// Overrides such as `control.kp=10`.
     #[serde(default)]

@@ -6,7 +6,7 @@ use utoipa::OpenApi;
 
 use super::error::Problem;
 use super::handle::*;
-use super::routes::{self, Health};
+use super::routes::{self, DesiredDensityBody, Health};
 use super::stream;
 
 #[derive(Debug, OpenApi)]
@@ -18,7 +18,7 @@ use super::stream;
         routes::robots, routes::stop_robot, routes::estop, stream::stream
     ),
     components(schemas(
-        Problem, Health, StationStatus, ScenarioInfo, StartTrial, InlineScenario, TrialStarted,
+        Problem, Health, StationStatus, ScenarioInfo, StartTrial, DesiredDensityBody, TrialStarted,
         ParamsPatch, Applied, TrialStopped, EstopReport, RobotInfo, RobotStopped, TrialInfo,
         TrialState, TrialDetail, Frame, FrameMetrics, DensityGrid, RobotPose, Reference
     ))

@@ -38,6 +38,14 @@ pub struct Health {
     pub version: String,
 }
 
+/// `PUT /trials/current/desired-density` (a `DesiredSpec`; documented shape only).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct DesiredDensityBody {
+    /// `[{mean: [x, y], kappa: [kx, ky], weight: 1, trajectory: [{kind: "hold"|"line"|"orbit", ..}]}]`
+    #[schema(value_type = Vec<Object>)]
+    pub modes: Vec<serde_json::Value>,
+}
+
 /// Parses a JSON body strictly, naming the field at fault.
 pub fn parse_json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
     let mut de = serde_json::Deserializer::from_slice(body);
@@ -131,7 +139,7 @@ pub async fn patch_params(State(s): State<AppState>, body: Bytes) -> ApiResult<A
 }
 
 #[utoipa::path(put, path = "/api/v1/trials/current/desired-density",
-    request_body(content = Object, description = "`{modes: [{mean: [x, y], kappa: [k, k], weight: 1, trajectory: [..]}]}`"),
+    request_body = DesiredDensityBody,
     responses((status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn put_desired(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
     let spec: DesiredSpec = parse_json(&body)?;

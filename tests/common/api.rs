@@ -13,7 +13,6 @@ pub struct Server {
     pub data: tempfile::TempDir,
     pub client: reqwest::Client,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
-    pub station: LocalStation,
 }
 
 impl Server {
@@ -34,7 +33,6 @@ impl Server {
             data,
             client: reqwest::Client::builder().timeout(Duration::from_secs(30)).build().unwrap(),
             stop: Some(tx),
-            station,
         }
     }
 
