@@ -6,7 +6,9 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
 use crate::config::{validate_grid, ConfigError};
-use crate::continuum::{ClosedLoop, ControlParams, DesiredSpec, InteractionMethod, KernelParams, LoopSetup, Mode};
+use crate::continuum::{
+    ClosedLoop, ControlParams, DesiredSpec, InteractionMethod, KernelParams, LoopSetup, Mode,
+};
 use crate::trial::headless::Percentiles;
 
 /// What to time.
@@ -52,17 +54,29 @@ pub struct BenchReport {
 /// Validates the arguments.
 pub fn validate(a: &BenchArgs) -> Result<(), ConfigError> {
     validate_grid("bench", a.dim, a.mesh).map_err(|e| match e {
-        ConfigError::Invalid { key, reason } => ConfigError::Invalid { key: key.replace("bench.", "--"), reason },
+        ConfigError::Invalid { key, reason } => ConfigError::Invalid {
+            key: key.replace("bench.", "--"),
+            reason,
+        },
         o => o,
     })?;
     if a.agents == 0 || a.agents > 10_000_000 {
-        return Err(ConfigError::invalid("--agents", format!("must be in 1..=10000000, got {}", a.agents)));
+        return Err(ConfigError::invalid(
+            "--agents",
+            format!("must be in 1..=10000000, got {}", a.agents),
+        ));
     }
     if a.ticks == 0 || a.ticks > 1_000_000 {
-        return Err(ConfigError::invalid("--ticks", format!("must be in 1..=1000000, got {}", a.ticks)));
+        return Err(ConfigError::invalid(
+            "--ticks",
+            format!("must be in 1..=1000000, got {}", a.ticks),
+        ));
     }
     if a.threads == 0 || a.threads > 256 {
-        return Err(ConfigError::invalid("--threads", format!("must be in 1..=256, got {}", a.threads)));
+        return Err(ConfigError::invalid(
+            "--threads",
+            format!("must be in 1..=256, got {}", a.threads),
+        ));
     }
     Ok(())
 }
@@ -80,7 +94,9 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport, ConfigError> {
 fn run_in_pool(a: &BenchArgs) -> BenchReport {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(42);
     let pi = std::f64::consts::PI;
-    let positions: Vec<f64> = (0..a.agents * a.dim).map(|_| rng.gen_range(-pi..pi)).collect();
+    let positions: Vec<f64> = (0..a.agents * a.dim)
+        .map(|_| rng.gen_range(-pi..pi))
+        .collect();
     let setup = LoopSetup {
         dim: a.dim,
         mesh: a.mesh,
@@ -90,7 +106,12 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         dt: 0.01,
         interaction: a.interaction,
         desired: DesiredSpec {
-            modes: vec![Mode { mean: vec![0.0; a.dim], kappa: vec![1.5; a.dim], weight: 1.0, trajectory: vec![] }],
+            modes: vec![Mode {
+                mean: vec![0.0; a.dim],
+                kappa: vec![1.5; a.dim],
+                weight: 1.0,
+                trajectory: vec![],
+            }],
         },
         positions,
     };
@@ -109,7 +130,13 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         tick.push(t0.elapsed().as_secs_f64() * 1e6);
         let s = r.stages;
         control.push(s.desired_us + s.density_us + s.field_us + s.sample_us);
-        for (v, x) in st.iter_mut().zip([s.desired_us, s.density_us, s.field_us, s.sample_us, r.interaction_us]) {
+        for (v, x) in st.iter_mut().zip([
+            s.desired_us,
+            s.density_us,
+            s.field_us,
+            s.sample_us,
+            r.interaction_us,
+        ]) {
             v.push(x);
         }
     }
@@ -134,6 +161,10 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         // estimate: 1 forward + 1 inverse; field: d inverse (V), 1 forward (q), d inverse (w);
         // particle-mesh interaction: 1 forward + d inverse on its own grid.
         transforms_per_tick: 3 + 2 * a.dim + if mesh_pm { 1 + a.dim } else { 0 },
-        target_cpu: if cfg!(target_feature = "avx2") { "avx2" } else { "baseline" },
+        target_cpu: if cfg!(target_feature = "avx2") {
+            "avx2"
+        } else {
+            "baseline"
+        },
     }
 }

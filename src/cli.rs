@@ -5,7 +5,11 @@ use std::path::PathBuf;
 use clap::{Parser, Subcommand, ValueEnum};
 
 #[derive(Debug, Parser)]
-#[command(name = "swarmlab", version, about = "Mixed-reality swarm station with continuification control")]
+#[command(
+    name = "swarmlab",
+    version,
+    about = "Mixed-reality swarm station with continuification control"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Option<Command>,

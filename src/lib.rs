@@ -1,8 +1,8 @@
 //! swarmlab: a mixed-reality swarm robotics station steered by continuification control.
-pub mod config;
-pub mod continuum;
-pub mod trial;
-pub mod snapshot;
+pub mod api;
 pub mod bench;
 pub mod cli;
-pub mod api;
+pub mod config;
+pub mod continuum;
+pub mod snapshot;
+pub mod trial;

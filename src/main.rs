@@ -53,10 +53,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print_summary(&s, &out);
         }
         Some(Command::Trial {
-            action: TrialAction::Run { scenario, out, set, quiet },
+            action:
+                TrialAction::Run {
+                    scenario,
+                    out,
+                    set,
+                    quiet,
+                },
         }) => {
             let cfg = Config::load(Some(&scenario), &set)?;
-            let s = run_headless(&cfg, &out, HeadlessOptions { progress: progress && !quiet })?;
+            let s = run_headless(
+                &cfg,
+                &out,
+                HeadlessOptions {
+                    progress: progress && !quiet,
+                },
+            )?;
             print_summary(&s, &out);
         }
         Some(Command::Control { snapshot }) => {
@@ -68,7 +80,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let out = swarmlab::snapshot::evaluate(&input);
             println!("{}", serde_json::to_string(&out)?);
         }
-        Some(Command::Bench { dim, mesh, agents, ticks, interaction, threads, bandwidth, json }) => {
+        Some(Command::Bench {
+            dim,
+            mesh,
+            agents,
+            ticks,
+            interaction,
+            threads,
+            bandwidth,
+            json,
+        }) => {
             let args = swarmlab::bench::BenchArgs {
                 dim,
                 mesh,
@@ -88,8 +109,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
-        Some(Command::Serve { bind, data, scenarios }) => serve(bind, data, scenarios)?,
-        Some(Command::Config { action: ConfigAction::Check { file } }) => {
+        Some(Command::Serve {
+            bind,
+            data,
+            scenarios,
+        }) => serve(bind, data, scenarios)?,
+        Some(Command::Config {
+            action: ConfigAction::Check { file },
+        }) => {
             Config::load(Some(&file), &[])?;
             println!("{}: ok", file.display());
         }
@@ -100,13 +127,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 async fn terminate_signal() {
     #[cfg(unix)]
     {
-        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(t) => t,
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-                return;
-            }
-        };
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(t) => t,
+                Err(_) => {
+                    let _ = tokio::signal::ctrl_c().await;
+                    return;
+                }
+            };
         tokio::select! {
             _ = tokio::signal::ctrl_c() => {}
             _ = term.recv() => {}
@@ -118,20 +146,34 @@ async fn terminate_signal() {
     }
 }
 
-fn serve(bind: std::net::SocketAddr, data: std::path::PathBuf, scenarios: std::path::PathBuf) -> anyhow::Result<()> {
+fn serve(
+    bind: std::net::SocketAddr,
+    data: std::path::PathBuf,
+    scenarios: std::path::PathBuf,
+) -> anyhow::Result<()> {
     use std::sync::Arc;
     use swarmlab::api::{LocalOptions, LocalStation};
     std::fs::create_dir_all(&data)?;
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
     rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind(bind).await?;
         let station = LocalStation::new(LocalOptions::new(data, scenarios));
-        println!("swarmlab: serving http://{}/ (API under /api/v1)", listener.local_addr()?);
+        println!(
+            "swarmlab: serving http://{}/ (API under /api/v1)",
+            listener.local_addr()?
+        );
         let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
         let shutdown = async move {
             let _ = stop_rx.wait_for(|v| *v).await;
         };
-        let server = tokio::spawn(swarmlab::api::serve(listener, Arc::new(station.clone()), shutdown));
+        let server = tokio::spawn(swarmlab::api::serve(
+            listener,
+            Arc::new(station.clone()),
+            shutdown,
+        ));
         terminate_signal().await;
         eprintln!("swarmlab: shutting down");
         let _ = stop_tx.send(true);

@@ -3,8 +3,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{validate_bandwidth, validate_control, validate_grid, validate_kernel, ConfigError};
-use crate::continuum::{ControlParams, Controller, Desired, DesiredSpec, Grid, Kernel, KernelParams, Law};
+use crate::config::{
+    validate_bandwidth, validate_control, validate_grid, validate_kernel, ConfigError,
+};
+use crate::continuum::{
+    ControlParams, Controller, Desired, DesiredSpec, Grid, Kernel, KernelParams, Law,
+};
 
 /// The snapshot input document.
 #[derive(Debug, Clone, Deserialize)]
@@ -39,14 +43,20 @@ pub fn parse(text: &str) -> Result<SnapshotInput, ConfigError> {
         let msg = e.into_inner().to_string();
         ConfigError::invalid(if path == "." { "snapshot".into() } else { path }, msg)
     })?;
-    validate_grid("snapshot", input.dim, input.mesh)
-        .map_err(|e| rename(e, "snapshot.", ""))?;
+    validate_grid("snapshot", input.dim, input.mesh).map_err(|e| rename(e, "snapshot.", ""))?;
     validate_bandwidth("bandwidth", input.bandwidth)?;
     validate_kernel("kernel", &input.kernel)?;
-    let params = ControlParams { law: input.law, kp: input.kp, ..ControlParams::default() };
+    let params = ControlParams {
+        law: input.law,
+        kp: input.kp,
+        ..ControlParams::default()
+    };
     validate_control("control", &params).map_err(|e| rename(e, "control.", ""))?;
     if input.positions.is_empty() {
-        return Err(ConfigError::invalid("positions", "needs at least one agent"));
+        return Err(ConfigError::invalid(
+            "positions",
+            "needs at least one agent",
+        ));
     }
     for (i, p) in input.positions.iter().enumerate() {
         if p.len() != input.dim {
@@ -56,7 +66,10 @@ pub fn parse(text: &str) -> Result<SnapshotInput, ConfigError> {
             ));
         }
         if p.iter().any(|x| !x.is_finite()) {
-            return Err(ConfigError::invalid(format!("positions[{i}]"), "must be finite numbers"));
+            return Err(ConfigError::invalid(
+                format!("positions[{i}]"),
+                "must be finite numbers",
+            ));
         }
     }
     for (i, m) in input.desired.modes.iter().enumerate() {
@@ -74,7 +87,10 @@ pub fn parse(text: &str) -> Result<SnapshotInput, ConfigError> {
 
 fn rename(e: ConfigError, from: &str, to: &str) -> ConfigError {
     match e {
-        ConfigError::Invalid { key, reason } => ConfigError::Invalid { key: key.replacen(from, to, 1), reason },
+        ConfigError::Invalid { key, reason } => ConfigError::Invalid {
+            key: key.replacen(from, to, 1),
+            reason,
+        },
         other => other,
     }
 }
@@ -85,7 +101,11 @@ pub fn evaluate(input: &SnapshotInput) -> SnapshotOutput {
     let n = input.positions.len();
     let grid = Grid::new(d, input.mesh);
     let kernel = Kernel::new(input.kernel, d);
-    let params = ControlParams { law: input.law, kp: input.kp, ..ControlParams::default() };
+    let params = ControlParams {
+        law: input.law,
+        kp: input.kp,
+        ..ControlParams::default()
+    };
     let mut c = Controller::new(grid, &kernel, input.bandwidth, params, n as f64);
     let flat: Vec<f64> = input
         .positions
@@ -126,13 +146,20 @@ mod tests {
         assert_eq!(out.velocities.len(), 3);
         assert!(out.l2_error_sq > 0.0 && out.kl > 0.0);
         // two agents far apart repel: interaction of agent 0 points away from the others' mean
-        assert!(out.interaction.iter().all(|v| v.len() == 2 && v.iter().all(|x| x.is_finite())));
+        assert!(out
+            .interaction
+            .iter()
+            .all(|v| v.len() == 2 && v.iter().all(|x| x.is_finite())));
     }
 
     #[test]
     fn bad_snapshots_name_the_field() {
         let e = |s: &str| parse(s).unwrap_err().to_string();
-        assert!(e(&OK.replace("10.0", "-1.0")).starts_with("kp:"), "{}", e(&OK.replace("10.0", "-1.0")));
+        assert!(
+            e(&OK.replace("10.0", "-1.0")).starts_with("kp:"),
+            "{}",
+            e(&OK.replace("10.0", "-1.0"))
+        );
         assert!(e(&OK.replace("[0.5, 0.1]", "[0.5]")).starts_with("positions[0]:"));
         assert!(e(&OK.replace("\"dim\": 2", "\"dim\": 4")).starts_with("dim:"));
         assert!(e(&OK.replace("\"mesh\": 32", "\"mesh\": 2000")).starts_with("mesh:"));

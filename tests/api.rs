@@ -12,7 +12,9 @@ use serde_json::{json, Value};
 
 fn events(server: &Server, id: &str) -> Vec<Value> {
     let text = std::fs::read_to_string(server.data.path().join(id).join("events.jsonl")).unwrap();
-    text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+    text.lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
 }
 
 #[tokio::test]
@@ -24,12 +26,22 @@ async fn health_status_scenarios_and_openapi() {
     assert_eq!(v["state"], "idle");
     assert_eq!(v["robots"], json!([]));
     let v: Value = s.get("/scenarios").await.json().await.unwrap();
-    let names: Vec<&str> = v.as_array().unwrap().iter().filter_map(|s| s["name"].as_str()).collect();
+    let names: Vec<&str> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|s| s["name"].as_str())
+        .collect();
     assert!(names.contains(&"monomodal-regulation"), "{names:?}");
     assert_eq!(names.len(), 4);
     let v: Value = s.get("/openapi.json").await.json().await.unwrap();
     assert!(v["openapi"].as_str().unwrap().starts_with('3'));
-    for p in ["/api/v1/trials", "/api/v1/trials/current/params", "/api/v1/estop", "/api/v1/stream"] {
+    for p in [
+        "/api/v1/trials",
+        "/api/v1/trials/current/params",
+        "/api/v1/estop",
+        "/api/v1/stream",
+    ] {
         assert!(v["paths"].get(p).is_some(), "missing {p}");
     }
     assert!(v["components"]["schemas"].get("Problem").is_some());
@@ -40,14 +52,22 @@ async fn trial_lifecycle_live_changes_and_downloads() {
     let s = Server::start().await;
     let id = s.start_small(&[]).await;
     // A second start while one runs is a conflict.
-    let r = s.post("/trials", json!({ "scenario": "monomodal-regulation" })).await;
+    let r = s
+        .post("/trials", json!({ "scenario": "monomodal-regulation" }))
+        .await;
     assert_eq!(r.status().as_u16(), 409);
     let p: Value = r.json().await.unwrap();
     assert_eq!(p["status"], 409);
     assert_eq!(p["type"], "/problems/conflict");
 
     s.wait_tick(3).await;
-    let (code, ack) = s.json(Method::PATCH, "/trials/current/params", json!({ "kp": 5.5 })).await;
+    let (code, ack) = s
+        .json(
+            Method::PATCH,
+            "/trials/current/params",
+            json!({ "kp": 5.5 }),
+        )
+        .await;
     assert_eq!(code, 200, "{ack}");
     let kp_tick = ack["tick"].as_u64().unwrap();
     assert!(kp_tick >= 3);
@@ -66,7 +86,9 @@ async fn trial_lifecycle_live_changes_and_downloads() {
     // The frame after the change carries the new Kp and the two modes.
     s.wait_tick(desired_tick + 2).await;
 
-    let (code, stopped) = s.json(Method::POST, &format!("/trials/{id}/stop"), json!({})).await;
+    let (code, stopped) = s
+        .json(Method::POST, &format!("/trials/{id}/stop"), json!({}))
+        .await;
     assert_eq!(code, 200, "{stopped}");
     assert_eq!(stopped["id"], id.as_str());
     let v: Value = s.get("/status").await.json().await.unwrap();
@@ -76,10 +98,16 @@ async fn trial_lifecycle_live_changes_and_downloads() {
     let kinds: Vec<&str> = ev.iter().filter_map(|e| e["event"].as_str()).collect();
     assert_eq!(kinds.first(), Some(&"started"));
     assert_eq!(kinds.last(), Some(&"stopped"));
-    let params = ev.iter().find(|e| e["event"] == "params").expect("a params event");
+    let params = ev
+        .iter()
+        .find(|e| e["event"] == "params")
+        .expect("a params event");
     assert_eq!(params["tick"].as_u64(), Some(kp_tick));
     assert_eq!(params["kp"].as_f64(), Some(5.5));
-    let desired = ev.iter().find(|e| e["event"] == "desired").expect("a desired event");
+    let desired = ev
+        .iter()
+        .find(|e| e["event"] == "desired")
+        .expect("a desired event");
     assert_eq!(desired["tick"].as_u64(), Some(desired_tick));
     assert_eq!(desired["desired"]["modes"].as_array().unwrap().len(), 2);
 
@@ -94,7 +122,10 @@ async fn trial_lifecycle_live_changes_and_downloads() {
 
     let r = s.get(&format!("/trials/{id}/files/metrics.csv")).await;
     assert_eq!(r.status().as_u16(), 200);
-    assert!(r.headers()["content-type"].to_str().unwrap().starts_with("text/csv"));
+    assert!(r.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/csv"));
     let text = r.text().await.unwrap();
     assert!(text.starts_with("tick,t,l2_error_sq,ebar_pct,kl,tick_us"));
     assert!(text.lines().count() > 3);
@@ -108,7 +139,13 @@ async fn trial_lifecycle_live_changes_and_downloads() {
     assert_eq!(&r.bytes().await.unwrap()[1..4], b"PNG");
 
     // Path traversal and unknown files are refused.
-    for bad in ["..%2Fconfig.toml", "..%2F..%2FCargo.toml", "%2Fetc%2Fpasswd", "trial.json", "nope.csv"] {
+    for bad in [
+        "..%2Fconfig.toml",
+        "..%2F..%2FCargo.toml",
+        "%2Fetc%2Fpasswd",
+        "trial.json",
+        "nope.csv",
+    ] {
         let r = s.get(&format!("/trials/{id}/files/{bad}")).await;
         assert_eq!(r.status().as_u16(), 404, "{bad}");
     }
@@ -116,9 +153,17 @@ async fn trial_lifecycle_live_changes_and_downloads() {
     assert_eq!(r.status().as_u16(), 404);
 
     // Stopping it again is a conflict; changes without a trial too.
-    let (code, _) = s.json(Method::POST, &format!("/trials/{id}/stop"), json!({})).await;
+    let (code, _) = s
+        .json(Method::POST, &format!("/trials/{id}/stop"), json!({}))
+        .await;
     assert_eq!(code, 409);
-    let (code, _) = s.json(Method::PATCH, "/trials/current/params", json!({ "kp": 3.0 })).await;
+    let (code, _) = s
+        .json(
+            Method::PATCH,
+            "/trials/current/params",
+            json!({ "kp": 3.0 }),
+        )
+        .await;
     assert_eq!(code, 409);
 }
 
@@ -126,12 +171,26 @@ async fn trial_lifecycle_live_changes_and_downloads() {
 async fn bad_input_is_422_with_the_field() {
     let s = Server::start().await;
     // Bad scenarios are refused before anything runs.
-    let (code, p) = s.json(Method::POST, "/trials", json!({ "scenario": "monomodal-regulation", "overrides": ["control.kp=-1"] })).await;
+    let (code, p) = s
+        .json(
+            Method::POST,
+            "/trials",
+            json!({ "scenario": "monomodal-regulation", "overrides": ["control.kp=-1"] }),
+        )
+        .await;
     assert_eq!(code, 422, "{p}");
     assert_eq!(p["field"], "control.kp");
-    let (code, p) = s.json(Method::POST, "/trials", json!({ "inline": "name = 3" })).await;
+    let (code, p) = s
+        .json(Method::POST, "/trials", json!({ "inline": "name = 3" }))
+        .await;
     assert_eq!(code, 422, "{p}");
-    let (code, p) = s.json(Method::POST, "/trials", json!({ "scenario": "x", "inline": "name = 'a'" })).await;
+    let (code, p) = s
+        .json(
+            Method::POST,
+            "/trials",
+            json!({ "scenario": "x", "inline": "name = 'a'" }),
+        )
+        .await;
     assert_eq!(code, 422, "{p}");
     let (code, p) = s.json(Method::POST, "/trials", json!({ "bogus": 1 })).await;
     assert_eq!(code, 422, "{p}");
@@ -144,22 +203,35 @@ async fn bad_input_is_422_with_the_field() {
         (json!({ "law": "magic" }), "law"),
         (json!({ "bandwidth": 10.0 }), "bandwidth"),
         (json!({ "speed_limit": 0.0 }), "speed_limit"),
-        (json!({ "gain": 1.0 }), "body"),
+        (json!({ "gain": 1.0 }), "gain"),
         (json!({}), "params"),
     ] {
-        let (code, p) = s.json(Method::PATCH, "/trials/current/params", body.clone()).await;
+        let (code, p) = s
+            .json(Method::PATCH, "/trials/current/params", body.clone())
+            .await;
         assert_eq!(code, 422, "{body} -> {p}");
         assert_eq!(p["field"], field, "{body} -> {p}");
         assert_eq!(p["type"], "/problems/invalid");
     }
     for (body, field) in [
-        (json!({ "modes": [{ "mean": [0.0], "kappa": [1.0, 1.0] }] }), "modes[0].mean"),
-        (json!({ "modes": [{ "mean": [0.0, 0.0], "kappa": [-1.0, 1.0] }] }), "modes[0].kappa"),
+        (
+            json!({ "modes": [{ "mean": [0.0], "kappa": [1.0, 1.0] }] }),
+            "modes[0].mean",
+        ),
+        (
+            json!({ "modes": [{ "mean": [0.0, 0.0], "kappa": [-1.0, 1.0] }] }),
+            "modes[0].kappa",
+        ),
         (json!({ "modes": [] }), "modes"),
     ] {
-        let (code, p) = s.json(Method::PUT, "/trials/current/desired-density", body.clone()).await;
+        let (code, p) = s
+            .json(Method::PUT, "/trials/current/desired-density", body.clone())
+            .await;
         assert_eq!(code, 422, "{body} -> {p}");
-        assert!(p["field"].as_str().unwrap().starts_with(field), "{body} -> {p}");
+        assert!(
+            p["field"].as_str().unwrap().starts_with(field),
+            "{body} -> {p}"
+        );
     }
     // Malformed JSON is a 400, an oversized body 413.
     let r = s
@@ -172,17 +244,33 @@ async fn bad_input_is_422_with_the_field() {
         .unwrap();
     assert_eq!(r.status().as_u16(), 400);
     let big = format!("{{\"inline\": \"{}\"}}", "a".repeat(200_000));
-    let r = s.client.post(s.url("/trials")).body(big).send().await.unwrap();
+    let r = s
+        .client
+        .post(s.url("/trials"))
+        .body(big)
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status().as_u16(), 413);
     // Still running and still taking good changes.
-    let (code, _) = s.json(Method::PATCH, "/trials/current/params", json!({ "kp": 8.0, "law": "paper" })).await;
+    let (code, _) = s
+        .json(
+            Method::PATCH,
+            "/trials/current/params",
+            json!({ "kp": 8.0, "law": "paper" }),
+        )
+        .await;
     assert_eq!(code, 200);
 }
 
 #[tokio::test]
 async fn unknown_ids_are_404() {
     let s = Server::start().await;
-    for path in ["/trials/nope", "/trials/nope/files/metrics.csv", "/no/such/route"] {
+    for path in [
+        "/trials/nope",
+        "/trials/nope/files/metrics.csv",
+        "/no/such/route",
+    ] {
         let r = s.get(path).await;
         assert_eq!(r.status().as_u16(), 404, "{path}");
         let p: Value = r.json().await.unwrap();
@@ -192,9 +280,17 @@ async fn unknown_ids_are_404() {
         let (code, _) = s.json(Method::POST, path, json!({})).await;
         assert_eq!(code, 404, "{path}");
     }
-    let (code, _) = s.json(Method::POST, "/trials", json!({ "scenario": "no-such-scenario" })).await;
+    let (code, _) = s
+        .json(
+            Method::POST,
+            "/trials",
+            json!({ "scenario": "no-such-scenario" }),
+        )
+        .await;
     assert_eq!(code, 404);
-    let (code, _) = s.json(Method::POST, "/trials", json!({ "scenario": "../default" })).await;
+    let (code, _) = s
+        .json(Method::POST, "/trials", json!({ "scenario": "../default" }))
+        .await;
     assert_eq!(code, 404);
 }
 
@@ -222,16 +318,26 @@ async fn estop_ends_the_trial() {
 async fn websocket_frames_arrive() {
     let s = Server::start().await;
     let _id = s.start_small(&[]).await;
-    let (mut ws, _) = tokio_tungstenite::connect_async(s.ws.as_str()).await.unwrap();
+    let (mut ws, _) = tokio_tungstenite::connect_async(s.ws.as_str())
+        .await
+        .unwrap();
     // A second, never-reading client must not hold anything up.
-    let (_lazy, _) = tokio_tungstenite::connect_async(s.ws.as_str()).await.unwrap();
+    let (_lazy, _) = tokio_tungstenite::connect_async(s.ws.as_str())
+        .await
+        .unwrap();
     let mut last_tick = None;
     let mut frames = 0;
     let mut density = false;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
     while frames < 25 || !density {
-        let msg = tokio::time::timeout_at(deadline, ws.next()).await.expect("frames in time").unwrap().unwrap();
-        let tokio_tungstenite::tungstenite::Message::Text(text) = msg else { continue };
+        let msg = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .expect("frames in time")
+            .unwrap()
+            .unwrap();
+        let tokio_tungstenite::tungstenite::Message::Text(text) = msg else {
+            continue;
+        };
         let f: Value = serde_json::from_str(text.as_str()).unwrap();
         assert_eq!(f["type"], "frame");
         if f["trial"].is_null() {

@@ -75,8 +75,13 @@ impl ApiError {
             Self::Internal(_) => ("internal", "Internal error"),
         };
         let (detail, field) = match self {
-            Self::Invalid { field, message } => (format!("{field}: {message}"), Some(field.clone())),
-            Self::Internal(_) => ("the station failed to carry out the request".to_string(), None),
+            Self::Invalid { field, message } => {
+                (format!("{field}: {message}"), Some(field.clone()))
+            }
+            Self::Internal(_) => (
+                "the station failed to carry out the request".to_string(),
+                None,
+            ),
             other => (other.to_string(), None),
         };
         Problem {
@@ -109,6 +114,11 @@ impl IntoResponse for ApiError {
         }
         let p = self.problem();
         let body = serde_json::to_string(&p).unwrap_or_default();
-        (self.status(), [(header::CONTENT_TYPE, "application/problem+json")], body).into_response()
+        (
+            self.status(),
+            [(header::CONTENT_TYPE, "application/problem+json")],
+            body,
+        )
+            .into_response()
     }
 }

@@ -124,7 +124,9 @@ fn config_error(e: ConfigError) -> StationError {
     match e {
         ConfigError::Invalid { key, reason } => StationError::invalid(key, reason),
         ConfigError::Syntax { reason, .. } => StationError::invalid("inline", reason),
-        ConfigError::Override { arg, reason } => StationError::invalid("overrides", format!("{arg}: {reason}")),
+        ConfigError::Override { arg, reason } => {
+            StationError::invalid("overrides", format!("{arg}: {reason}"))
+        }
         ConfigError::Io { .. } => StationError::Internal(e.to_string()),
     }
 }
@@ -133,7 +135,10 @@ fn positive(field: &str, x: f64) -> Result<(), StationError> {
     if x.is_finite() && x > 0.0 {
         Ok(())
     } else {
-        Err(StationError::invalid(field, format!("must be a finite number > 0, got {x}")))
+        Err(StationError::invalid(
+            field,
+            format!("must be a finite number > 0, got {x}"),
+        ))
     }
 }
 
@@ -211,7 +216,9 @@ impl LocalStation {
 
     fn send(tx: &SyncSender<Cmd>, cmd: Cmd) -> Result<(), StationError> {
         tx.try_send(cmd).map_err(|e| match e {
-            TrySendError::Full(_) => StationError::Unavailable("the control loop is busy; try again".into()),
+            TrySendError::Full(_) => {
+                StationError::Unavailable("the control loop is busy; try again".into())
+            }
             TrySendError::Disconnected(_) => StationError::Conflict("the trial has ended".into()),
         })
     }
@@ -220,7 +227,9 @@ impl LocalStation {
         match tokio::time::timeout(REPLY_TIMEOUT, rx).await {
             Ok(Ok(v)) => Ok(v),
             Ok(Err(_)) => Err(StationError::Conflict("the trial has ended".into())),
-            Err(_) => Err(StationError::Unavailable("the control loop did not answer".into())),
+            Err(_) => Err(StationError::Unavailable(
+                "the control loop did not answer".into(),
+            )),
         }
     }
 
@@ -231,10 +240,21 @@ impl LocalStation {
                 Some(r) if r.id == id => r.cmds.clone(),
                 _ => {
                     drop(cur);
-                    return if self.shared.opts.data_root.join(id).join("trial.json").is_file() && safe_name(id) {
+                    return if self
+                        .shared
+                        .opts
+                        .data_root
+                        .join(id)
+                        .join("trial.json")
+                        .is_file()
+                        && safe_name(id)
+                    {
                         Err(StationError::Conflict(format!("trial {id} is not running")))
                     } else {
-                        Err(StationError::NotFound { what: "trial", id: id.into() })
+                        Err(StationError::NotFound {
+                            what: "trial",
+                            id: id.into(),
+                        })
                     };
                 }
             }
@@ -253,7 +273,10 @@ impl LocalStation {
             (Some(name), None) => {
                 let path = self.shared.opts.scenarios_dir.join(format!("{name}.toml"));
                 if !safe_name(name) || !path.is_file() {
-                    return Err(StationError::NotFound { what: "scenario", id: name.clone() });
+                    return Err(StationError::NotFound {
+                        what: "scenario",
+                        id: name.clone(),
+                    });
                 }
                 let text = std::fs::read_to_string(&path).map_err(internal)?;
                 Config::from_layers(Some((name, &text)), &req.overrides).map_err(config_error)?
@@ -262,9 +285,12 @@ impl LocalStation {
                 Config::from_layers(Some(("inline", text)), &req.overrides).map_err(config_error)?
             }
             (None, Some(InlineScenario::Json(map))) => {
-                let tree = toml::Value::try_from(map).map_err(|e| StationError::invalid("inline", e.to_string()))?;
-                let text = toml::to_string(&tree).map_err(|e| StationError::invalid("inline", e.to_string()))?;
-                Config::from_layers(Some(("inline", &text)), &req.overrides).map_err(config_error)?
+                let tree = toml::Value::try_from(map)
+                    .map_err(|e| StationError::invalid("inline", e.to_string()))?;
+                let text = toml::to_string(&tree)
+                    .map_err(|e| StationError::invalid("inline", e.to_string()))?;
+                Config::from_layers(Some(("inline", &text)), &req.overrides)
+                    .map_err(config_error)?
             }
             _ => {
                 return Err(StationError::invalid(
@@ -303,12 +329,19 @@ impl LocalStation {
 
     fn start_inner(&self, req: StartTrial) -> Result<TrialStarted, StationError> {
         let cfg = self.load_config(&req)?;
-        let lp = ClosedLoop::new(setup_from_config(&cfg)).map_err(|e| StationError::invalid(e.field, e.message))?;
+        let lp = ClosedLoop::new(setup_from_config(&cfg))
+            .map_err(|e| StationError::invalid(e.field, e.message))?;
         let started_ms = now_ms();
         let base: String = cfg
             .name
             .chars()
-            .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                    c
+                } else {
+                    '_'
+                }
+            })
             .take(64)
             .collect();
         let root = &self.shared.opts.data_root;
@@ -326,8 +359,13 @@ impl LocalStation {
             name: cfg.name.clone(),
             started_ms,
         };
-        std::fs::write(dir.join("trial.json"), serde_json::to_string(&meta).map_err(internal)?).map_err(internal)?;
-        let rec = Recording::create(&dir, cfg.grid.dim, cfg.output.positions_every).map_err(internal)?;
+        std::fs::write(
+            dir.join("trial.json"),
+            serde_json::to_string(&meta).map_err(internal)?,
+        )
+        .map_err(internal)?;
+        let rec =
+            Recording::create(&dir, cfg.grid.dim, cfg.output.positions_every).map_err(internal)?;
         let events = BufWriter::new(File::create(dir.join("events.jsonl")).map_err(internal)?);
         let (tx, rx) = mpsc::sync_channel(64);
         let started = TrialStarted {
@@ -374,13 +412,21 @@ impl LocalStation {
         if safe_name(id) && dir.join("trial.json").is_file() {
             Ok(dir)
         } else {
-            Err(StationError::NotFound { what: "trial", id: id.into() })
+            Err(StationError::NotFound {
+                what: "trial",
+                id: id.into(),
+            })
         }
     }
 
     fn info(&self, dir: &Path) -> Option<TrialInfo> {
-        let meta: TrialMeta = serde_json::from_str(&std::fs::read_to_string(dir.join("trial.json")).ok()?).ok()?;
-        let running = self.shared.current().as_ref().is_some_and(|r| r.id == meta.id);
+        let meta: TrialMeta =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("trial.json")).ok()?).ok()?;
+        let running = self
+            .shared
+            .current()
+            .as_ref()
+            .is_some_and(|r| r.id == meta.id);
         let mut files: Vec<String> = std::fs::read_dir(dir)
             .ok()?
             .filter_map(|e| e.ok()?.file_name().into_string().ok())
@@ -390,7 +436,11 @@ impl LocalStation {
         Some(TrialInfo {
             id: meta.id,
             name: meta.name,
-            state: if running { TrialState::Running } else { TrialState::Finished },
+            state: if running {
+                TrialState::Running
+            } else {
+                TrialState::Finished
+            },
             started_ms: meta.started_ms,
             files,
         })
@@ -430,8 +480,12 @@ impl StationHandle for LocalStation {
                 else {
                     continue;
                 };
-                let Ok(text) = std::fs::read_to_string(&path) else { continue };
-                let Ok(cfg) = Config::from_layers(Some((&name, &text)), &[]) else { continue };
+                let Ok(text) = std::fs::read_to_string(&path) else {
+                    continue;
+                };
+                let Ok(cfg) = Config::from_layers(Some((&name, &text)), &[]) else {
+                    continue;
+                };
                 out.push(ScenarioInfo {
                     name,
                     description: first_comment(&text),
@@ -449,7 +503,9 @@ impl StationHandle for LocalStation {
 
     async fn start_trial(&self, req: StartTrial) -> Result<TrialStarted, StationError> {
         let me = self.clone();
-        tokio::task::spawn_blocking(move || me.start_blocking(req)).await.map_err(internal)?
+        tokio::task::spawn_blocking(move || me.start_blocking(req))
+            .await
+            .map_err(internal)?
     }
 
     async fn stop_trial(&self, id: &str) -> Result<TrialStopped, StationError> {
@@ -473,7 +529,11 @@ impl StationHandle for LocalStation {
             return Err(StationError::invalid("modes", "needs at least one mode"));
         }
         Desired::new(&spec, dim, agents as f64).map_err(|e| {
-            let field = e.field.strip_prefix("desired.").unwrap_or(&e.field).to_string();
+            let field = e
+                .field
+                .strip_prefix("desired.")
+                .unwrap_or(&e.field)
+                .to_string();
             StationError::invalid(field, e.message)
         })?;
         let (otx, orx) = oneshot::channel();
@@ -486,7 +546,10 @@ impl StationHandle for LocalStation {
     }
 
     async fn stop_robot(&self, id: &str) -> Result<RobotStopped, StationError> {
-        Err(StationError::NotFound { what: "robot", id: id.into() })
+        Err(StationError::NotFound {
+            what: "robot",
+            id: id.into(),
+        })
     }
 
     async fn estop(&self) -> Result<EstopReport, StationError> {
@@ -526,7 +589,10 @@ impl StationHandle for LocalStation {
         let id = id.to_string();
         tokio::task::spawn_blocking(move || {
             let dir = me.trial_dir(&id)?;
-            let info = me.info(&dir).ok_or_else(|| StationError::NotFound { what: "trial", id: id.clone() })?;
+            let info = me.info(&dir).ok_or_else(|| StationError::NotFound {
+                what: "trial",
+                id: id.clone(),
+            })?;
             let summary = std::fs::read_to_string(dir.join("summary.json"))
                 .ok()
                 .and_then(|s| serde_json::from_str(&s).ok());
@@ -542,7 +608,10 @@ impl StationHandle for LocalStation {
         if downloadable(name) && path.is_file() {
             Ok(path)
         } else {
-            Err(StationError::NotFound { what: "file", id: name.into() })
+            Err(StationError::NotFound {
+                what: "file",
+                id: name.into(),
+            })
         }
     }
 
@@ -590,13 +659,17 @@ impl Job {
         let ticks = self.cfg.ticks() as u64;
         let scenario = self.cfg.name.clone();
         let kp = self.cfg.control.kp;
-        self.event("started", serde_json::json!({ "scenario": scenario, "ticks": ticks, "kp": kp }));
+        self.event(
+            "started",
+            serde_json::json!({ "scenario": scenario, "ticks": ticks, "kp": kp }),
+        );
         let mut stop: Option<(String, Option<oneshot::Sender<TrialStopped>>)> = None;
         let mut next = Instant::now();
         let mut last = Instant::now();
         let mut density_seq = 0u64;
         let mut density: Option<Arc<DensityGrid>> = None;
-        let (mut ts, mut es, mut kls, mut tick_us) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut ts, mut es, mut kls, mut tick_us) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let (mut min_e, mut max_kl) = (f64::INFINITY, 0f64);
         let mut last_metrics = Default::default();
         let mut before = self.lp.positions().to_vec();
@@ -672,7 +745,12 @@ impl Job {
                 tick: r.tick,
                 t: r.t,
                 dim: d,
-                agents: self.lp.positions().chunks_exact(d).map(<[f64]>::to_vec).collect(),
+                agents: self
+                    .lp
+                    .positions()
+                    .chunks_exact(d)
+                    .map(<[f64]>::to_vec)
+                    .collect(),
                 robots: Vec::new(),
                 references: Vec::new(),
                 metrics: FrameMetrics {
@@ -680,7 +758,12 @@ impl Job {
                     ebar_pct: r.metrics.ebar_pct,
                     kl: r.metrics.kl,
                 },
-                modes: self.lp.desired_means().iter().map(|(m, _)| m[..d].to_vec()).collect(),
+                modes: self
+                    .lp
+                    .desired_means()
+                    .iter()
+                    .map(|(m, _)| m[..d].to_vec())
+                    .collect(),
                 kp: self.lp.controller().params().kp,
                 tick_rate_hz: rate,
                 density: density.clone(),
@@ -697,7 +780,9 @@ impl Job {
         }
         let (reason, reply) = stop.unwrap_or_else(|| ("completed".into(), None));
         self.event("stopped", serde_json::json!({ "reason": reason }));
-        let _ = self.rec.positions_row(self.lp.tick(), self.lp.time(), self.lp.positions());
+        let _ = self
+            .rec
+            .positions_row(self.lp.tick(), self.lp.time(), self.lp.positions());
         let _ = self.rec.flush();
         let summary = Summary {
             name: self.cfg.name.clone(),
@@ -727,7 +812,13 @@ impl Job {
         );
         if self.cfg.output.plots {
             let dir = &self.dir;
-            let _ = plots::series(&dir.join("ebar.png"), "percentage error E(t)", "E (%)", &ts, &es);
+            let _ = plots::series(
+                &dir.join("ebar.png"),
+                "percentage error E(t)",
+                "E (%)",
+                &ts,
+                &es,
+            );
             let _ = plots::series(&dir.join("kl.png"), "KL divergence", "D_KL", &ts, &kls);
             if self.lp.grid().dim() == 2 {
                 let _ = plots::positions_over_density(

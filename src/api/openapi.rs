@@ -11,16 +11,48 @@ use super::stream;
 
 #[derive(Debug, OpenApi)]
 #[openapi(
-    info(title = "swarmlab operator API", description = "Start and stop trials, change Kp and the desired density live, watch the swarm."),
+    info(
+        title = "swarmlab operator API",
+        description = "Start and stop trials, change Kp and the desired density live, watch the swarm."
+    ),
     paths(
-        routes::health, routes::status, routes::scenarios, routes::start_trial, routes::stop_trial,
-        routes::trials, routes::trial, routes::trial_file, routes::patch_params, routes::put_desired,
-        routes::robots, routes::stop_robot, routes::estop, stream::stream
+        routes::health,
+        routes::status,
+        routes::scenarios,
+        routes::start_trial,
+        routes::stop_trial,
+        routes::trials,
+        routes::trial,
+        routes::trial_file,
+        routes::patch_params,
+        routes::put_desired,
+        routes::robots,
+        routes::stop_robot,
+        routes::estop,
+        stream::stream
     ),
     components(schemas(
-        Problem, Health, StationStatus, ScenarioInfo, StartTrial, DesiredDensityBody, TrialStarted,
-        ParamsPatch, Applied, TrialStopped, EstopReport, RobotInfo, RobotStopped, TrialInfo,
-        TrialState, TrialDetail, Frame, FrameMetrics, DensityGrid, RobotPose, Reference
+        Problem,
+        Health,
+        StationStatus,
+        ScenarioInfo,
+        StartTrial,
+        DesiredDensityBody,
+        TrialStarted,
+        ParamsPatch,
+        Applied,
+        TrialStopped,
+        EstopReport,
+        RobotInfo,
+        RobotStopped,
+        TrialInfo,
+        TrialState,
+        TrialDetail,
+        Frame,
+        FrameMetrics,
+        DensityGrid,
+        RobotPose,
+        Reference
     ))
 )]
 pub struct ApiDoc;

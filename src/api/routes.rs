@@ -77,14 +77,20 @@ pub async fn scenarios(State(s): State<AppState>) -> ApiResult<Vec<ScenarioInfo>
 #[utoipa::path(post, path = "/api/v1/trials", request_body = StartTrial, responses(
     (status = 201, body = TrialStarted), (status = 404, body = Problem),
     (status = 409, body = Problem), (status = 422, body = Problem)))]
-pub async fn start_trial(State(s): State<AppState>, body: Bytes) -> Result<(StatusCode, Json<TrialStarted>), ApiError> {
+pub async fn start_trial(
+    State(s): State<AppState>,
+    body: Bytes,
+) -> Result<(StatusCode, Json<TrialStarted>), ApiError> {
     let req: StartTrial = parse_json(&body)?;
     Ok((StatusCode::CREATED, Json(s.station.start_trial(req).await?)))
 }
 
 #[utoipa::path(post, path = "/api/v1/trials/{id}/stop", params(("id" = String, Path)), responses(
     (status = 200, body = TrialStopped), (status = 404, body = Problem), (status = 409, body = Problem)))]
-pub async fn stop_trial(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<TrialStopped> {
+pub async fn stop_trial(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<TrialStopped> {
     let id = if id == "current" {
         s.station
             .status()
@@ -111,7 +117,10 @@ pub async fn trial(State(s): State<AppState>, Path(id): Path<String>) -> ApiResu
 #[utoipa::path(get, path = "/api/v1/trials/{id}/files/{name}",
     params(("id" = String, Path), ("name" = String, Path, description = "metrics.csv, positions.csv, summary.json, events.jsonl, config.toml or a .png")),
     responses((status = 200, description = "the file"), (status = 404, body = Problem)))]
-pub async fn trial_file(State(s): State<AppState>, Path((id, name)): Path<(String, String)>) -> Result<Response, ApiError> {
+pub async fn trial_file(
+    State(s): State<AppState>,
+    Path((id, name)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
     if !downloadable(&name) {
         return Err(ApiError::NotFound(format!("file {name:?} not found")));
     }
@@ -128,7 +137,14 @@ pub async fn trial_file(State(s): State<AppState>, Path((id, name)): Path<(Strin
         _ => "application/octet-stream",
     };
     let disposition = format!("attachment; filename=\"{id}-{name}\"");
-    Ok(([(header::CONTENT_TYPE, ctype.to_string()), (header::CONTENT_DISPOSITION, disposition)], bytes).into_response())
+    Ok((
+        [
+            (header::CONTENT_TYPE, ctype.to_string()),
+            (header::CONTENT_DISPOSITION, disposition),
+        ],
+        bytes,
+    )
+        .into_response())
 }
 
 #[utoipa::path(patch, path = "/api/v1/trials/current/params", request_body = ParamsPatch, responses(
@@ -153,7 +169,10 @@ pub async fn robots(State(s): State<AppState>) -> Json<Vec<RobotInfo>> {
 
 #[utoipa::path(post, path = "/api/v1/robots/{id}/stop", params(("id" = String, Path)), responses(
     (status = 200, body = RobotStopped), (status = 404, body = Problem)))]
-pub async fn stop_robot(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<RobotStopped> {
+pub async fn stop_robot(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<RobotStopped> {
     Ok(Json(s.station.stop_robot(&id).await?))
 }
 

@@ -47,7 +47,8 @@ pub fn encode(frame: &Frame, last_seq: &mut u64) -> String {
 #[utoipa::path(get, path = "/api/v1/stream", responses(
     (status = 101, description = "WebSocket of per-tick JSON frames (see the Frame schema; plus `type: \"frame\"` and an optional `density` grid)")))]
 pub async fn stream(State(s): State<AppState>, ws: WebSocketUpgrade) -> Response {
-    ws.max_message_size(64 * 1024).on_upgrade(move |socket| client(s, socket))
+    ws.max_message_size(64 * 1024)
+        .on_upgrade(move |socket| client(s, socket))
 }
 
 struct Count(Arc<std::sync::atomic::AtomicUsize>);

@@ -109,7 +109,10 @@ fn positive(key: &str, x: f64) -> Result<(), ConfigError> {
     if x.is_finite() && x > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be a finite number > 0, got {x}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be a finite number > 0, got {x}"),
+        ))
     }
 }
 
@@ -117,14 +120,20 @@ fn in_range(key: &str, x: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if x.is_finite() && x > lo && x <= hi {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be in ({lo}, {hi}], got {x}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be in ({lo}, {hi}], got {x}"),
+        ))
     }
 }
 
 /// Checks the grid: d in 1..=3, M in 8..=1024 and M^d at most [`MAX_NODES`].
 pub fn validate_grid(key: &str, dim: usize, mesh: usize) -> Result<(), ConfigError> {
     if !(1..=3).contains(&dim) {
-        return Err(ConfigError::invalid(format!("{key}.dim"), format!("must be 1, 2 or 3, got {dim}")));
+        return Err(ConfigError::invalid(
+            format!("{key}.dim"),
+            format!("must be 1, 2 or 3, got {dim}"),
+        ));
     }
     let max_mesh = (MESH_RANGE.0..=MESH_RANGE.1)
         .take_while(|m| m.pow(dim as u32) <= MAX_NODES)
@@ -133,7 +142,10 @@ pub fn validate_grid(key: &str, dim: usize, mesh: usize) -> Result<(), ConfigErr
     if mesh < MESH_RANGE.0 || mesh > max_mesh {
         return Err(ConfigError::invalid(
             format!("{key}.mesh"),
-            format!("must be in {}..={max_mesh} for dim {dim}, got {mesh}", MESH_RANGE.0),
+            format!(
+                "must be in {}..={max_mesh} for dim {dim}, got {mesh}",
+                MESH_RANGE.0
+            ),
         ));
     }
     Ok(())
@@ -143,17 +155,23 @@ pub fn validate_grid(key: &str, dim: usize, mesh: usize) -> Result<(), ConfigErr
 pub fn validate_kernel(key: &str, k: &KernelParams) -> Result<(), ConfigError> {
     positive(&format!("{key}.length"), k.length)?;
     if !k.strength.is_finite() {
-        return Err(ConfigError::invalid(format!("{key}.strength"), "must be finite"));
+        return Err(ConfigError::invalid(
+            format!("{key}.strength"),
+            "must be finite",
+        ));
     }
     if k.images > 8 {
-        return Err(ConfigError::invalid(format!("{key}.images"), format!("must be in 0..=8, got {}", k.images)));
+        return Err(ConfigError::invalid(
+            format!("{key}.images"),
+            format!("must be in 0..=8, got {}", k.images),
+        ));
     }
-    for (name, v) in [
-        ("repulsion", k.repulsion),
-        ("attraction", k.attraction),
-    ] {
+    for (name, v) in [("repulsion", k.repulsion), ("attraction", k.attraction)] {
         if !v.is_finite() || v < 0.0 {
-            return Err(ConfigError::invalid(format!("{key}.{name}"), format!("must be finite and >= 0, got {v}")));
+            return Err(ConfigError::invalid(
+                format!("{key}.{name}"),
+                format!("must be finite and >= 0, got {v}"),
+            ));
         }
     }
     positive(&format!("{key}.repulsion_length"), k.repulsion_length)?;
@@ -193,11 +211,17 @@ impl Config {
             }
             None => None,
         };
-        Self::from_layers(layer.as_ref().map(|(p, t)| (p.as_str(), t.as_str())), overrides)
+        Self::from_layers(
+            layer.as_ref().map(|(p, t)| (p.as_str(), t.as_str())),
+            overrides,
+        )
     }
 
     /// Merges the defaults, an optional (name, TOML text) layer and overrides.
-    pub fn from_layers(layer: Option<(&str, &str)>, overrides: &[String]) -> Result<Self, ConfigError> {
+    pub fn from_layers(
+        layer: Option<(&str, &str)>,
+        overrides: &[String],
+    ) -> Result<Self, ConfigError> {
         let mut tree = parse("config/default.toml", DEFAULT_TOML)?;
         if let Some((name, text)) = layer {
             let top = parse(name, text)?;
@@ -239,7 +263,10 @@ impl Config {
             ));
         }
         if self.output.positions_every == 0 {
-            return Err(ConfigError::invalid("output.positions_every", "must be >= 1"));
+            return Err(ConfigError::invalid(
+                "output.positions_every",
+                "must be >= 1",
+            ));
         }
         Desired::new(&self.desired, self.grid.dim, self.agents.count as f64)
             .map_err(|e| ConfigError::invalid(e.field, e.message))?;
@@ -289,7 +316,9 @@ mod tests {
 
     fn err(layer: &str, sets: &[&str]) -> String {
         let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-        Config::from_layers(Some(("test.toml", layer)), &sets).unwrap_err().to_string()
+        Config::from_layers(Some(("test.toml", layer)), &sets)
+            .unwrap_err()
+            .to_string()
     }
 
     #[test]
@@ -324,7 +353,9 @@ mod tests {
         assert!(err("", &["sim.dt=0"]).starts_with("sim.dt:"));
         assert!(err("", &["sim.dt=inf"]).starts_with("sim.dt:"));
         assert!(err("", &["grid.dim=3"]).starts_with("desired.modes[0].mean"));
-        assert!(err("[control]\nlaw = \"pid\"", &[]).starts_with("control.law: unknown variant `pid`"));
+        assert!(
+            err("[control]\nlaw = \"pid\"", &[]).starts_with("control.law: unknown variant `pid`")
+        );
         assert!(err("[grid\n", &[]).starts_with("test.toml: invalid TOML"));
         assert!(err("", &["nosuch.key=1"]).contains("unknown field `nosuch`"));
     }

@@ -9,14 +9,18 @@ pub fn apply_override(tree: &mut toml::Value, arg: &str) -> Result<(), ConfigErr
         arg: arg.to_string(),
         reason: reason.to_string(),
     };
-    let (key, raw) = arg.split_once('=').ok_or_else(|| bad("expected key=value"))?;
+    let (key, raw) = arg
+        .split_once('=')
+        .ok_or_else(|| bad("expected key=value"))?;
     let key = key.trim();
     if key.is_empty() || key.split('.').any(|p| p.is_empty()) {
         return Err(bad("the key must be a dotted path like control.kp"));
     }
     let raw = raw.trim();
     let value = match format!("v = {raw}").parse::<toml::Table>() {
-        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(raw.to_string())),
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or(toml::Value::String(raw.to_string())),
         Err(_) => toml::Value::String(raw.to_string()),
     };
     let mut node = tree;

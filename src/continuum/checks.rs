@@ -10,7 +10,10 @@ use super::*;
 fn controller(dim: usize, mesh: usize, kp: f64) -> Controller {
     let grid = Grid::new(dim, mesh);
     let kernel = Kernel::new(KernelParams::default(), dim);
-    let params = ControlParams { kp, ..ControlParams::default() };
+    let params = ControlParams {
+        kp,
+        ..ControlParams::default()
+    };
     Controller::new(grid, &kernel, 0.3, params, 100.0)
 }
 
@@ -32,8 +35,14 @@ fn poisson_solve_recovers_the_gradient_of_a_trigonometric_potential() {
         // phi = prod_a sin((a+2) x_a + a), lap phi = -sum (a+2)^2 phi
         let kk: Vec<f64> = (0..dim).map(|a| a as f64 + 2.0).collect();
         let lap: f64 = kk.iter().map(|k| k * k).sum();
-        let phi = |x: [f64; 3]| (0..dim).map(|a| (kk[a] * x[a] + a as f64).sin()).product::<f64>();
-        let q: Vec<f64> = (0..grid.len()).map(|i| -lap * phi(coords(&grid, i))).collect();
+        let phi = |x: [f64; 3]| {
+            (0..dim)
+                .map(|a| (kk[a] * x[a] + a as f64).sin())
+                .product::<f64>()
+        };
+        let q: Vec<f64> = (0..grid.len())
+            .map(|i| -lap * phi(coords(&grid, i)))
+            .collect();
         let w = c.flux_for_source(&q).to_vec();
         for i in 0..grid.len() {
             let x = coords(&grid, i);
@@ -43,7 +52,12 @@ fn poisson_solve_recovers_the_gradient_of_a_trigonometric_potential() {
                 for b in (0..dim).filter(|b| *b != a) {
                     g *= (kk[b] * x[b] + b as f64).sin();
                 }
-                assert!((w[a][i] + g).abs() < 1e-10, "dim {dim} axis {a}: {} vs {}", w[a][i], -g);
+                assert!(
+                    (w[a][i] + g).abs() < 1e-10,
+                    "dim {dim} axis {a}: {} vs {}",
+                    w[a][i],
+                    -g
+                );
             }
         }
     }
@@ -81,7 +95,12 @@ fn fft_convolution_matches_the_direct_sum() {
                 }
             }
             for a in 0..dim {
-                assert!((v[a][i] - direct[a]).abs() < 1e-9, "dim {dim} node {i} axis {a}: {} vs {}", v[a][i], direct[a]);
+                assert!(
+                    (v[a][i] - direct[a]).abs() < 1e-9,
+                    "dim {dim} node {i} axis {a}: {} vs {}",
+                    v[a][i],
+                    direct[a]
+                );
             }
         }
         // a mass to the right of a node pushes it left: the sign of V is physical
@@ -98,7 +117,11 @@ fn spectral_div(sp: &mut Spectral, field: &[Vec<f64>], out: &mut [f64]) {
         sp.forward(f, &mut s);
         for (flat, (o, c)) in acc.iter_mut().zip(&s).enumerate() {
             let idx = sp.unflatten(flat);
-            let k = if sp.is_nyquist(idx[a]) { 0.0 } else { sp.wavenumber(a, idx[a]) };
+            let k = if sp.is_nyquist(idx[a]) {
+                0.0
+            } else {
+                sp.wavenumber(a, idx[a])
+            };
             *o += Complex64::new(0.0, k) * c;
         }
     }
@@ -148,13 +171,19 @@ fn tracking_law_makes_the_error_decay_at_rate_kp() {
         let mut c = controller(dim, mesh, kp);
         let grid = c.grid();
         let spec = DesiredSpec {
-            modes: vec![Mode { mean: vec![0.5; dim], kappa: vec![1.0; dim], weight: 1.0, trajectory: vec![] }],
+            modes: vec![Mode {
+                mean: vec![0.5; dim],
+                kappa: vec![1.0; dim],
+                weight: 1.0,
+                trajectory: vec![],
+            }],
         };
         let mut des = Desired::new(&spec, dim, total).unwrap();
         let mut rho = initial_state(&grid, total);
         let n = grid.len();
         let mut sp = Spectral::new(grid);
-        let (mut flux, mut div_a, mut div_b) = (vec![vec![0.0; n]; dim], vec![0.0; n], vec![0.0; n]);
+        let (mut flux, mut div_a, mut div_b) =
+            (vec![vec![0.0; n]; dim], vec![0.0; n], vec![0.0; n]);
         let dt = 1e-3;
         let mut log_e = Vec::new();
         for step in 0..=300 {
@@ -185,6 +214,9 @@ fn tracking_law_makes_the_error_decay_at_rate_kp() {
             }
         }
         let rate = -(log_e[300] - log_e[50]) / (250.0 * dt);
-        assert!((rate / kp - 1.0).abs() < 0.02, "dim {dim}: decay rate {rate} vs Kp {kp}");
+        assert!(
+            (rate / kp - 1.0).abs() < 0.02,
+            "dim {dim}: decay rate {rate} vs Kp {kp}"
+        );
     }
 }

@@ -11,7 +11,11 @@ use super::grid::{Grid, PERIOD};
 pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
     let n = u.round();
     let d = u - n;
-    let w = [0.5 * (0.5 - d) * (0.5 - d), 0.75 - d * d, 0.5 * (0.5 + d) * (0.5 + d)];
+    let w = [
+        0.5 * (0.5 - d) * (0.5 - d),
+        0.75 - d * d,
+        0.5 * (0.5 + d) * (0.5 + d),
+    ];
     let mi = m as i64;
     let c = n as i64;
     let idx = [
@@ -271,7 +275,10 @@ mod tests {
         let diff: f64 = rho.iter().zip(&exact).map(|(a, b)| (a - b).powi(2)).sum();
         let base: f64 = exact.iter().map(|b| b * b).sum();
         let rel = (diff / base).sqrt();
-        assert!(rel < 1e-3, "dim {dim} mesh {mesh} sigma {sigma}: relative L2 {rel:e}");
+        assert!(
+            rel < 1e-3,
+            "dim {dim} mesh {mesh} sigma {sigma}: relative L2 {rel:e}"
+        );
     }
 
     #[test]

@@ -118,7 +118,11 @@ impl CompiledMode {
             }
         }
         let (t0, t1, piece) = *chosen;
-        let (tau, moving) = if t < t1 { (t - t0, true) } else { (t1 - t0, false) };
+        let (tau, moving) = if t < t1 {
+            (t - t0, true)
+        } else {
+            (t1 - t0, false)
+        };
         let tau = tau.max(0.0);
         let mut pos = [0.0; 3];
         let mut vel = [0.0; 3];
@@ -166,7 +170,10 @@ fn err(field: String, message: impl Into<String>) -> DesiredError {
 
 fn vec3(v: &[f64], d: usize, field: String) -> Result<[f64; 3], DesiredError> {
     if v.len() != d {
-        return Err(err(field, format!("needs {d} coordinates, got {}", v.len())));
+        return Err(err(
+            field,
+            format!("needs {d} coordinates, got {}", v.len()),
+        ));
     }
     if v.iter().any(|x| !x.is_finite()) {
         return Err(err(field, "must be finite numbers"));
@@ -225,7 +232,14 @@ impl Desired {
                 match seg {
                     Segment::Hold { duration } => {
                         let dur = finite_pos(*duration, g("duration"), false)?;
-                        pieces.push((t, t + dur, Piece::Line { from: here, vel: [0.0; 3] }));
+                        pieces.push((
+                            t,
+                            t + dur,
+                            Piece::Line {
+                                from: here,
+                                vel: [0.0; 3],
+                            },
+                        ));
                         t += dur;
                     }
                     Segment::Line { to, duration } => {
@@ -286,7 +300,14 @@ impl Desired {
                 }
             }
             if t.is_finite() {
-                pieces.push((t, f64::INFINITY, Piece::Line { from: here, vel: [0.0; 3] }));
+                pieces.push((
+                    t,
+                    f64::INFINITY,
+                    Piece::Line {
+                        from: here,
+                        vel: [0.0; 3],
+                    },
+                ));
             }
             modes.push(CompiledMode {
                 weight: m.weight,
@@ -405,8 +426,18 @@ mod tests {
         for dim in 1..=3 {
             let grid = Grid::new(dim, if dim == 3 { 32 } else { 64 });
             let modes = vec![
-                Mode { mean: vec![0.3; dim], kappa: vec![1.5; dim], weight: 2.0, trajectory: vec![] },
-                Mode { mean: vec![-2.0; dim], kappa: vec![4.0; dim], weight: 1.0, trajectory: vec![] },
+                Mode {
+                    mean: vec![0.3; dim],
+                    kappa: vec![1.5; dim],
+                    weight: 2.0,
+                    trajectory: vec![],
+                },
+                Mode {
+                    mean: vec![-2.0; dim],
+                    kappa: vec![4.0; dim],
+                    weight: 1.0,
+                    trajectory: vec![],
+                },
             ];
             let mut des = Desired::new(&spec(modes), dim, 100.0).unwrap();
             let mut rho = vec![0.0; grid.len()];
@@ -427,19 +458,34 @@ mod tests {
             weight: 1.0,
             trajectory: vec![
                 Segment::Hold { duration: 1.0 },
-                Segment::Line { to: vec![PI / 2.0, 0.0], duration: 1.0 },
-                Segment::Orbit { center: vec![0.0, 0.0], angular_speed: PI / 4.0, radius: None, phase: None, duration: None },
+                Segment::Line {
+                    to: vec![PI / 2.0, 0.0],
+                    duration: 1.0,
+                },
+                Segment::Orbit {
+                    center: vec![0.0, 0.0],
+                    angular_speed: PI / 4.0,
+                    radius: None,
+                    phase: None,
+                    duration: None,
+                },
             ],
         }];
         let mut des = Desired::new(&spec(modes), 2, 100.0).unwrap();
         let n = grid.len();
-        let (mut a, mut b, mut c, mut dt_) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let (mut a, mut b, mut c, mut dt_) =
+            (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         for t in [0.5, 1.5, 3.0] {
             let h = 1e-5;
             des.evaluate(&grid, t + h, &mut a, &mut c);
             des.evaluate(&grid, t - h, &mut b, &mut c);
             des.evaluate(&grid, t, &mut c, &mut dt_);
-            let err = a.iter().zip(&b).zip(&dt_).map(|((p, q), r)| ((p - q) / (2.0 * h) - r).abs()).fold(0.0, f64::max);
+            let err = a
+                .iter()
+                .zip(&b)
+                .zip(&dt_)
+                .map(|((p, q), r)| ((p - q) / (2.0 * h) - r).abs())
+                .fold(0.0, f64::max);
             let scale = dt_.iter().map(|v| v.abs()).fold(1e-12, f64::max);
             assert!(err < 1e-5 * scale.max(1.0), "t {t}: {err}");
         }
@@ -453,8 +499,17 @@ mod tests {
             weight: 1.0,
             trajectory: vec![
                 Segment::Hold { duration: 1.0 },
-                Segment::Line { to: vec![PI / 2.0, 0.0], duration: 1.0 },
-                Segment::Orbit { center: vec![0.0, 0.0], angular_speed: PI / 4.0, radius: None, phase: None, duration: None },
+                Segment::Line {
+                    to: vec![PI / 2.0, 0.0],
+                    duration: 1.0,
+                },
+                Segment::Orbit {
+                    center: vec![0.0, 0.0],
+                    angular_speed: PI / 4.0,
+                    radius: None,
+                    phase: None,
+                    duration: None,
+                },
             ],
         }];
         let des = Desired::new(&spec(modes), 2, 1.0).unwrap();
@@ -470,11 +525,24 @@ mod tests {
 
     #[test]
     fn bad_specs_name_the_field() {
-        let m = Mode { mean: vec![0.0], kappa: vec![1.0, 1.0], weight: 1.0, trajectory: vec![] };
+        let m = Mode {
+            mean: vec![0.0],
+            kappa: vec![1.0, 1.0],
+            weight: 1.0,
+            trajectory: vec![],
+        };
         let e = Desired::new(&spec(vec![m]), 2, 1.0).unwrap_err();
         assert_eq!(e.field, "desired.modes[0].mean");
-        let m = Mode { mean: vec![0.0, 0.0], kappa: vec![-1.0, 1.0], weight: 1.0, trajectory: vec![] };
-        assert_eq!(Desired::new(&spec(vec![m]), 2, 1.0).unwrap_err().field, "desired.modes[0].kappa");
+        let m = Mode {
+            mean: vec![0.0, 0.0],
+            kappa: vec![-1.0, 1.0],
+            weight: 1.0,
+            trajectory: vec![],
+        };
+        assert_eq!(
+            Desired::new(&spec(vec![m]), 2, 1.0).unwrap_err().field,
+            "desired.modes[0].kappa"
+        );
         assert!(Desired::new(&spec(vec![]), 2, 1.0).is_err());
     }
 }

@@ -30,7 +30,9 @@ pub struct Spectral {
 
 impl std::fmt::Debug for Spectral {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Spectral").field("grid", &self.grid).finish()
+        f.debug_struct("Spectral")
+            .field("grid", &self.grid)
+            .finish()
     }
 }
 
@@ -233,12 +235,18 @@ mod tests {
     fn roundtrip(dim: usize, mesh: usize) {
         let g = Grid::new(dim, mesh);
         let mut sp = Spectral::new(g);
-        let f: Vec<f64> = (0..g.len()).map(|i| ((i * 7919) % 113) as f64 / 113.0 - 0.3).collect();
+        let f: Vec<f64> = (0..g.len())
+            .map(|i| ((i * 7919) % 113) as f64 / 113.0 - 0.3)
+            .collect();
         let mut s = sp.make_spectrum();
         sp.forward(&f, &mut s);
         let mut back = vec![0.0; g.len()];
         sp.inverse(&mut s, &mut back);
-        let err = f.iter().zip(&back).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let err = f
+            .iter()
+            .zip(&back)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
         assert!(err < 1e-12, "dim {dim} mesh {mesh}: {err}");
     }
 
@@ -267,7 +275,11 @@ mod tests {
         for (flat, c) in s.iter().enumerate() {
             let [i0, i1, _] = sp.unflatten(flat);
             let k = (sp.wavenumber(0, i0), sp.wavenumber(1, i1));
-            let expect = if k == (-3.0, 2.0) { g.len() as f64 / 2.0 } else { 0.0 };
+            let expect = if k == (-3.0, 2.0) {
+                g.len() as f64 / 2.0
+            } else {
+                0.0
+            };
             assert!((c.norm() - expect).abs() < 1e-9, "k {k:?}: {c}");
         }
     }

@@ -79,7 +79,11 @@ impl Grid {
     #[inline]
     pub fn lag(&self, j: usize) -> f64 {
         let m = self.mesh;
-        let jj = if 2 * j < m { j as f64 } else { j as f64 - m as f64 };
+        let jj = if 2 * j < m {
+            j as f64
+        } else {
+            j as f64 - m as f64
+        };
         jj * self.spacing()
     }
 

@@ -77,7 +77,11 @@ impl Kernel {
                 }
             }
         }
-        Self { params, dim, offsets }
+        Self {
+            params,
+            dim,
+            offsets,
+        }
     }
 
     pub fn params(&self) -> &KernelParams {
@@ -229,9 +233,15 @@ mod tests {
         let n = PAIRWISE_PARALLEL_MIN + 3;
         let pos: Vec<f64> = (0..2 * n).map(|i| wrap(i as f64 * 0.731)).collect();
         let mut a = vec![0.0; 2 * n];
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
         pool.install(|| k.pairwise(&pos, &mut a));
-        let pool1 = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let pool1 = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
         let mut b = vec![0.0; 2 * n];
         pool1.install(|| k.pairwise(&pos, &mut b));
         for (x, y) in a.iter().zip(&b) {

@@ -126,7 +126,13 @@ impl Controller {
             .map(|a| {
                 let n = if a + 1 == d { spectral.half() } else { m };
                 (0..n)
-                    .map(|i| if spectral.is_nyquist(i) { 0.0 } else { spectral.wavenumber(a, i) })
+                    .map(|i| {
+                        if spectral.is_nyquist(i) {
+                            0.0
+                        } else {
+                            spectral.wavenumber(a, i)
+                        }
+                    })
                     .collect()
             })
             .collect();
@@ -213,8 +219,12 @@ impl Controller {
 
     /// Kernel density estimate of `positions` (flat, stride d).
     pub fn estimate(&mut self, positions: &[f64]) {
-        self.estimator
-            .estimate(&mut self.spectral, positions, &mut self.rho_hat, &mut self.rho);
+        self.estimator.estimate(
+            &mut self.spectral,
+            positions,
+            &mut self.rho_hat,
+            &mut self.rho,
+        );
     }
 
     /// Uses a given density field instead of an estimate (continuum tests, replays).
@@ -332,7 +342,11 @@ impl Controller {
             // w_hat_a = -i k_a phi_hat
             let ka = &self.k[a];
             let (m, half) = (self.grid.mesh(), self.spectral.half());
-            let inner = if a + 1 == d { 1 } else { (self.spectral.spectral_len() / m.pow(a as u32 + 1)).max(1) };
+            let inner = if a + 1 == d {
+                1
+            } else {
+                (self.spectral.spectral_len() / m.pow(a as u32 + 1)).max(1)
+            };
             let n_axis = if a + 1 == d { half } else { m };
             for (flat, (w, p)) in self.spec.iter_mut().zip(&self.spec2).enumerate() {
                 let i = (flat / inner) % n_axis;

@@ -66,7 +66,9 @@ mod tests {
     #[test]
     fn kl_is_zero_for_equal_densities_and_positive_otherwise() {
         let g = Grid::new(1, 16);
-        let a: Vec<f64> = (0..16).map(|i| 1.0 + (i as f64 * 0.4).sin() * 0.5).collect();
+        let a: Vec<f64> = (0..16)
+            .map(|i| 1.0 + (i as f64 * 0.4).sin() * 0.5)
+            .collect();
         let total = g.integrate(&a);
         assert!(kl_divergence(&g, &a, &a, total, 1e-12).abs() < 1e-15);
         let b = vec![total / g.volume(); 16];

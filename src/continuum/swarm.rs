@@ -156,7 +156,11 @@ pub fn euler_step(positions: &mut [f64], interaction: &[f64], control: &[f64], d
 /// n^d lattice holding `count` agents, filled in row-major order, cell-centred.
 pub fn lattice(count: usize, dim: usize) -> Vec<f64> {
     let per = (count as f64).powf(1.0 / dim as f64).ceil().max(1.0) as usize;
-    let per = if per.pow(dim as u32) < count { per + 1 } else { per };
+    let per = if per.pow(dim as u32) < count {
+        per + 1
+    } else {
+        per
+    };
     let h = super::grid::PERIOD / per as f64;
     let mut out = Vec::with_capacity(count * dim);
     for i in 0..count {
@@ -183,7 +187,9 @@ mod tests {
     fn clustered(n: usize, d: usize, seed: u64) -> Vec<f64> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let g = Normal::new(0.0, 0.8).unwrap();
-        (0..n * d).map(|i| wrap(g.sample(&mut rng) + if i % d == 0 { 0.5 } else { -0.3 })).collect()
+        (0..n * d)
+            .map(|i| wrap(g.sample(&mut rng) + if i % d == 0 { 0.5 } else { -0.3 }))
+            .collect()
     }
 
     fn compare(dim: usize, mesh: usize, n: usize, tol: f64) {
@@ -192,7 +198,8 @@ mod tests {
         let pos = clustered(n, dim, 11);
         let mut direct = vec![0.0; n * dim];
         let mut pm = vec![0.0; n * dim];
-        Interaction::new(kernel.clone(), InteractionMethod::Pairwise, n, grid).compute(&pos, &mut direct);
+        Interaction::new(kernel.clone(), InteractionMethod::Pairwise, n, grid)
+            .compute(&pos, &mut direct);
         Interaction::new(kernel, InteractionMethod::Mesh, n, grid).compute(&pos, &mut pm);
         let num: f64 = direct.iter().zip(&pm).map(|(a, b)| (a - b).powi(2)).sum();
         let den: f64 = direct.iter().map(|a| a * a).sum();
@@ -211,7 +218,9 @@ mod tests {
     fn lattice_is_uniform_and_inside_omega() {
         let p = lattice(100, 2);
         assert_eq!(p.len(), 200);
-        assert!(p.iter().all(|x| (-std::f64::consts::PI..std::f64::consts::PI).contains(x)));
+        assert!(p
+            .iter()
+            .all(|x| (-std::f64::consts::PI..std::f64::consts::PI).contains(x)));
         let mean: f64 = p.iter().sum::<f64>() / 200.0;
         assert!(mean.abs() < 1e-12);
         assert_eq!(lattice(27, 3).len(), 81);
@@ -219,7 +228,13 @@ mod tests {
 
     #[test]
     fn auto_switches_to_mesh_for_large_swarms() {
-        assert_eq!(InteractionMethod::Auto.resolve(100), InteractionMethod::Pairwise);
-        assert_eq!(InteractionMethod::Auto.resolve(100_000), InteractionMethod::Mesh);
+        assert_eq!(
+            InteractionMethod::Auto.resolve(100),
+            InteractionMethod::Pairwise
+        );
+        assert_eq!(
+            InteractionMethod::Auto.resolve(100_000),
+            InteractionMethod::Mesh
+        );
     }
 }

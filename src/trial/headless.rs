@@ -41,7 +41,10 @@ impl Percentiles {
                 samples[((samples.len() - 1) as f64 * p).round() as usize]
             }
         };
-        Self { p50: q(0.5), p99: q(0.99) }
+        Self {
+            p50: q(0.5),
+            p99: q(0.99),
+        }
     }
 }
 
@@ -100,7 +103,11 @@ pub fn setup_from_config(cfg: &Config) -> LoopSetup {
 }
 
 /// Runs the trial to its end, writing the recording into `out`.
-pub fn run_headless(cfg: &Config, out: &Path, opts: HeadlessOptions) -> Result<Summary, TrialError> {
+pub fn run_headless(
+    cfg: &Config,
+    out: &Path,
+    opts: HeadlessOptions,
+) -> Result<Summary, TrialError> {
     let io = |source| TrialError::Io {
         path: out.to_path_buf(),
         source,
@@ -113,8 +120,10 @@ pub fn run_headless(cfg: &Config, out: &Path, opts: HeadlessOptions) -> Result<S
     let bar = opts.progress.then(|| {
         let b = indicatif::ProgressBar::new(ticks);
         b.set_style(
-            indicatif::ProgressStyle::with_template("{msg:>24} [{bar:40}] {pos}/{len} ticks, eta {eta}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            indicatif::ProgressStyle::with_template(
+                "{msg:>24} [{bar:40}] {pos}/{len} ticks, eta {eta}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
         b.set_message(cfg.name.clone());
         b
@@ -146,7 +155,8 @@ pub fn run_headless(cfg: &Config, out: &Path, opts: HeadlessOptions) -> Result<S
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    rec.positions_row(lp.tick(), lp.time(), lp.positions()).map_err(io)?;
+    rec.positions_row(lp.tick(), lp.time(), lp.positions())
+        .map_err(io)?;
     rec.flush().map_err(io)?;
     let wall = start.elapsed().as_secs_f64();
     let m = last.map(|r| r.metrics).unwrap_or_default();
@@ -169,8 +179,20 @@ pub fn run_headless(cfg: &Config, out: &Path, opts: HeadlessOptions) -> Result<S
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
     std::fs::write(out.join("summary.json"), json).map_err(io)?;
     if cfg.output.plots {
-        let _ = plots::series(&out.join("ebar.png"), "percentage error E(t)", "E (%)", &t_series, &e_series);
-        let _ = plots::series(&out.join("kl.png"), "KL divergence", "D_KL", &t_series, &kl_series);
+        let _ = plots::series(
+            &out.join("ebar.png"),
+            "percentage error E(t)",
+            "E (%)",
+            &t_series,
+            &e_series,
+        );
+        let _ = plots::series(
+            &out.join("kl.png"),
+            "KL divergence",
+            "D_KL",
+            &t_series,
+            &kl_series,
+        );
         if cfg.grid.dim == 2 {
             let _ = plots::positions_over_density(
                 &out.join("positions.png"),

@@ -28,7 +28,13 @@ pub fn series(path: &Path, title: &str, y_label: &str, t: &[f64], y: &[f64]) -> 
     let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
     root.fill(&WHITE)?;
     let t_max = t.last().copied().unwrap_or(1.0).max(1e-9);
-    let y_max = y.iter().cloned().filter(|v| v.is_finite()).fold(0.0, f64::max) * 1.05 + 1e-12;
+    let y_max = y
+        .iter()
+        .cloned()
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max)
+        * 1.05
+        + 1e-12;
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 24))
         .margin(12)
@@ -49,13 +55,21 @@ pub fn series(path: &Path, title: &str, y_label: &str, t: &[f64], y: &[f64]) -> 
 }
 
 /// Final agent positions over a heatmap of the desired density (2-D only).
-pub fn positions_over_density(path: &Path, grid: &Grid, rho_d: &[f64], positions: &[f64]) -> PlotResult {
+pub fn positions_over_density(
+    path: &Path,
+    grid: &Grid,
+    rho_d: &[f64],
+    positions: &[f64],
+) -> PlotResult {
     register_font();
     let pi = std::f64::consts::PI;
     let root = BitMapBackend::new(path, (700, 700)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption("final positions over the desired density", ("sans-serif", 22))
+        .caption(
+            "final positions over the desired density",
+            ("sans-serif", 22),
+        )
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(46)
@@ -67,9 +81,16 @@ pub fn positions_over_density(path: &Path, grid: &Grid, rho_d: &[f64], positions
     chart.draw_series((0..grid.len()).map(|flat| {
         let [i, j, _] = grid.unflatten(flat);
         let v = (rho_d[i * m + j] / max).clamp(0.0, 1.0);
-        let c = RGBColor(255, (255.0 * (1.0 - 0.8 * v)) as u8, (255.0 * (1.0 - v)) as u8);
+        let c = RGBColor(
+            255,
+            (255.0 * (1.0 - 0.8 * v)) as u8,
+            (255.0 * (1.0 - v)) as u8,
+        );
         let (x, y) = (grid.node(i), grid.node(j));
-        Rectangle::new([(x - h / 2.0, y - h / 2.0), (x + h / 2.0, y + h / 2.0)], c.filled())
+        Rectangle::new(
+            [(x - h / 2.0, y - h / 2.0), (x + h / 2.0, y + h / 2.0)],
+            c.filled(),
+        )
     }))?;
     chart.draw_series(
         positions

@@ -31,7 +31,10 @@ impl Server {
             base: format!("http://{addr}/api/v1"),
             ws: format!("ws://{addr}/api/v1/stream"),
             data,
-            client: reqwest::Client::builder().timeout(Duration::from_secs(30)).build().unwrap(),
+            client: reqwest::Client::builder()
+                .timeout(Duration::from_secs(30))
+                .build()
+                .unwrap(),
             stop: Some(tx),
         }
     }
@@ -45,11 +48,27 @@ impl Server {
     }
 
     pub async fn post(&self, path: &str, body: serde_json::Value) -> reqwest::Response {
-        self.client.post(self.url(path)).json(&body).send().await.unwrap()
+        self.client
+            .post(self.url(path))
+            .json(&body)
+            .send()
+            .await
+            .unwrap()
     }
 
-    pub async fn json(&self, method: reqwest::Method, path: &str, body: serde_json::Value) -> (u16, serde_json::Value) {
-        let r = self.client.request(method, self.url(path)).json(&body).send().await.unwrap();
+    pub async fn json(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        body: serde_json::Value,
+    ) -> (u16, serde_json::Value) {
+        let r = self
+            .client
+            .request(method, self.url(path))
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
         let status = r.status().as_u16();
         let v = r.json().await.unwrap_or(serde_json::Value::Null);
         (status, v)
@@ -60,9 +79,17 @@ impl Server {
         let mut overrides = vec!["grid.mesh=64", "agents.count=50", "sim.duration=1000"];
         overrides.extend_from_slice(extra);
         let r = self
-            .post("/trials", serde_json::json!({ "scenario": "monomodal-regulation", "overrides": overrides }))
+            .post(
+                "/trials",
+                serde_json::json!({ "scenario": "monomodal-regulation", "overrides": overrides }),
+            )
             .await;
-        assert_eq!(r.status().as_u16(), 201, "{}", r.text().await.unwrap_or_default());
+        assert_eq!(
+            r.status().as_u16(),
+            201,
+            "{}",
+            r.text().await.unwrap_or_default()
+        );
         let v: serde_json::Value = r.json().await.unwrap();
         v["id"].as_str().unwrap().to_string()
     }
@@ -75,7 +102,10 @@ impl Server {
             if v["tick"].as_u64().unwrap_or(0) >= tick {
                 return;
             }
-            assert!(t0.elapsed() < Duration::from_secs(30), "loop did not reach tick {tick}: {v}");
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "loop did not reach tick {tick}: {v}"
+            );
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
     }
