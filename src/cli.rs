@@ -48,16 +48,23 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Run the station (actors, robot links, simulated robots per config) on a trial.
+    /// Run the station (actors, robot links, the configured simulated robots) with the operator
+    /// API and dashboard, and start the default trial; runs until ctrl-c / SIGTERM.
     Serve {
-        /// Scenario TOML, layered over config/default.toml.
+        /// Scenario TOML of the first trial, layered over config/default.toml.
         scenario: Option<PathBuf>,
         /// Override a key: --set station.mode=lockstep (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
-        /// Output directory (default: under station.data_root).
+        /// HTTP address of the API and dashboard (default 127.0.0.1:8080, or $SWARMLAB_BIND).
         #[arg(long)]
-        out: Option<PathBuf>,
+        bind: Option<std::net::SocketAddr>,
+        /// The scenario presets offered by the API.
+        #[arg(long, default_value = "config/scenarios")]
+        scenarios: PathBuf,
+        /// Do not start a trial; wait for one from the API.
+        #[arg(long)]
+        idle: bool,
     },
     /// A simulated robot running the firmware core over TCP.
     RobotSim {

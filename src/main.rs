@@ -39,7 +39,98 @@ fn print_summary(s: &Summary, out: &Path) {
     );
 }
 
-fn serve(cfg: Config, out: Option<std::path::PathBuf>) -> anyhow::Result<()> {
+/// The HTTP address: `--bind`, else `$SWARMLAB_BIND`, else 127.0.0.1:8080.
+fn bind_addr(bind: Option<std::net::SocketAddr>) -> anyhow::Result<std::net::SocketAddr> {
+    if let Some(b) = bind {
+        return Ok(b);
+    }
+    match std::env::var("SWARMLAB_BIND") {
+        Ok(v) => v
+            .parse()
+            .map_err(|e| anyhow::anyhow!("SWARMLAB_BIND={v}: {e}")),
+        Err(_) => Ok(std::net::SocketAddr::from(([127, 0, 0, 1], 8080))),
+    }
+}
+
+/// Resolves on ctrl-c or SIGTERM.
+async fn terminate_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+/// `serve` and the default path: the actor station (with its configured simulated robots),
+/// the operator API and dashboard on `bind`, and, unless `idle`, a first trial of `cfg`;
+/// runs until ctrl-c / SIGTERM, then ends the trial, the server and the station.
+fn serve(
+    cfg: Config,
+    bind: Option<std::net::SocketAddr>,
+    scenarios: std::path::PathBuf,
+    idle: bool,
+) -> anyhow::Result<()> {
+    use std::sync::Arc;
+    use std::time::Duration;
+    use swarmlab::api::ActorStation;
+    let bind = bind_addr(bind)?;
+    std::fs::create_dir_all(&cfg.station.data_root)?;
+    let station = swarmlab::station::StationHandle::start(cfg.clone())?;
+    eprintln!("station: robots connect to {}", station.listen);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let trial = station.trial.clone();
+    let res = rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(bind).await?;
+        let api = ActorStation::connect(trial, cfg.clone(), scenarios).await?;
+        println!(
+            "swarmlab: serving http://{}/ (API under /api/v1)",
+            listener.local_addr()?
+        );
+        if !idle {
+            let t = api.start_config(cfg).await?;
+            println!("swarmlab: trial {} started ({} ticks)", t.id, t.ticks);
+        }
+        let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+        let shutdown = async move {
+            let _ = stop_rx.wait_for(|v| *v).await;
+        };
+        let server = tokio::spawn(swarmlab::api::serve(
+            listener,
+            Arc::new(api.clone()),
+            shutdown,
+        ));
+        terminate_signal().await;
+        eprintln!("swarmlab: shutting down");
+        let _ = stop_tx.send(true);
+        api.shutdown().await;
+        // open WebSockets would hold a graceful shutdown forever: give them a moment, then go
+        let _ = tokio::time::timeout(Duration::from_millis(500), server).await;
+        anyhow::Ok(())
+    });
+    rt.shutdown_timeout(Duration::from_millis(200));
+    station.shutdown();
+    res
+}
+
+/// `trial run --robots K`: one trial of the station to its end, no HTTP.
+fn station_trial(cfg: Config, out: Option<std::path::PathBuf>) -> anyhow::Result<()> {
     let station = swarmlab::station::StationHandle::start(cfg)?;
     eprintln!("station listening on {}", station.listen);
     let st = station.run_trial(out)?;
@@ -62,8 +153,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let progress = std::io::stderr().is_terminal();
     match cli.command {
         None => {
-            // the default path: the station with its simulated robots on the default trial
-            serve(Config::defaults()?, None)?;
+            // the default path: the station with its simulated robots, the API and dashboard,
+            // and the default trial
+            let mut cfg = Config::defaults()?;
+            if let Ok(listen) = std::env::var("SWARMLAB_ROBOT_LISTEN") {
+                cfg.station.listen = listen;
+            }
+            serve(cfg, None, "config/scenarios".into(), false)?;
         }
         Some(Command::Trial {
             action:
@@ -84,11 +180,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             ));
             set.push("robots.initial=[]".into());
             let cfg = Config::load(Some(&scenario), &set)?;
-            serve(cfg, Some(out))?;
+            station_trial(cfg, Some(out))?;
         }
-        Some(Command::Serve { scenario, set, out }) => {
+        Some(Command::Serve {
+            scenario,
+            set,
+            bind,
+            scenarios,
+            idle,
+        }) => {
             let cfg = Config::load(scenario.as_deref(), &set)?;
-            serve(cfg, out)?;
+            serve(cfg, bind, scenarios, idle)?;
         }
         Some(Command::RobotSim {
             id,

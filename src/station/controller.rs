@@ -140,3 +140,58 @@ pub fn start_controller(cfg: &Config) -> Result<(Addr<ControllerActor>, Arbiter)
     let addr = ControllerActor::start_in_arbiter(&arbiter.handle(), move |_| actor);
     Ok((addr, arbiter))
 }
+
+/// Change the KDE bandwidth (core units) from the next tick on.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "()")]
+pub struct SetBandwidth(pub f64);
+
+impl Handler<SetBandwidth> for ControllerActor {
+    type Result = ();
+    fn handle(&mut self, msg: SetBandwidth, _: &mut Context<Self>) {
+        self.controller.set_bandwidth(msg.0);
+    }
+}
+
+/// The arena's part of the desired and estimated densities (the inner half of the extended
+/// grid), block-averaged to `n` x `n`, row-major with axis 0 slowest.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "(Vec<f32>, Vec<f32>)")]
+pub struct GetArenaDensity {
+    pub n: usize,
+}
+
+impl Handler<GetArenaDensity> for ControllerActor {
+    type Result = MessageResult<GetArenaDensity>;
+    fn handle(&mut self, msg: GetArenaDensity, _: &mut Context<Self>) -> Self::Result {
+        let m = self.grid.mesh();
+        let n = msg.n.clamp(1, (m / 2).max(1));
+        MessageResult((
+            downsample_inner(m, self.controller.rho_d(), n),
+            downsample_inner(m, self.controller.rho(), n),
+        ))
+    }
+}
+
+/// Block averages of the cells `[m/4, 3m/4)^2` of an `m` x `m` field onto `n` x `n`.
+fn downsample_inner(m: usize, field: &[f64], n: usize) -> Vec<f32> {
+    let (lo, side) = (m / 4, m / 2);
+    let mut out = vec![0f32; n * n];
+    let mut count = vec![0u32; n * n];
+    for i in 0..side {
+        let a = i * n / side;
+        for j in 0..side {
+            let b = j * n / side;
+            if let Some(v) = field.get((lo + i) * m + lo + j) {
+                out[a * n + b] += *v as f32;
+                count[a * n + b] += 1;
+            }
+        }
+    }
+    for (o, c) in out.iter_mut().zip(count) {
+        if c > 0 {
+            *o /= c as f32;
+        }
+    }
+    out
+}

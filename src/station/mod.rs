@@ -18,6 +18,8 @@ pub mod robot_link;
 pub mod swarm;
 pub mod tracking_glue;
 pub mod trial;
+/// The operator-API messages of the trial supervisor (`src/station/trial_api.rs`).
+pub use trial::api as trial_api;
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;

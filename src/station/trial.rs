@@ -31,6 +31,10 @@ use super::{initial_robot_poses, StationError};
 use crate::config::{ClockMode, Config};
 use crate::continuum::{ControlParams, DesiredSpec, Grid};
 
+// operator-API hooks (issue 6): handlers and the per-tick frame live in trial_api.rs
+#[path = "trial_api.rs"]
+pub mod api;
+
 /// Lifecycle of a trial.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -172,6 +176,8 @@ pub struct Trial {
     out_dir: Option<PathBuf>,
     error: Option<String>,
     latencies: Vec<f64>,
+    /// operator-API state (trial_api.rs)
+    api: api::ApiState,
 }
 
 #[derive(Debug, Default, Clone, Copy)]
@@ -275,6 +281,7 @@ impl Trial {
                 out_dir: None,
                 error: None,
                 latencies: Vec::new(),
+                api: api::ApiState::default(),
                 cfg,
             }
         }))
@@ -379,6 +386,7 @@ impl Trial {
                 serde_json::to_string_pretty(&st).unwrap_or_default(),
             );
         }
+        self.api_finished(); // trial_api hook: summary extras, plots
         for w in self.waiters.drain(..) {
             let _ = w.send(st.clone());
         }
@@ -444,7 +452,8 @@ impl Trial {
         let mut who = Vec::new();
         let mut leash = Vec::new();
         for s in self.slots.iter_mut() {
-            let Some(e) = s.estimate.filter(|_| s.active) else {
+            // trial_api hook: a robot stopped by the operator gets no drive
+            let Some(e) = s.estimate.filter(|_| s.active && !self.api.held(s.id)) else {
                 continue;
             };
             let r = s.ref_index;
@@ -521,7 +530,7 @@ impl Trial {
         }
         // connected robots without an estimate are told to stop
         for s in &self.slots {
-            if !s.active {
+            if !s.active || self.api.held(s.id) {
                 if let Some(l) = self.links.get(&s.id) {
                     l.addr.do_send(SendStop);
                 }
@@ -564,6 +573,7 @@ impl Handler<Tick> for Trial {
         self.in_flight = Some(tick.seq);
         self.tick = tick.seq;
         self.t = tick.t;
+        self.api_tick_boundary(tick.seq, tick.t); // trial_api hook: live changes apply here
         let (seq, t, fired_at) = (tick.seq, tick.t, tick.fired_at);
         let camera = self.camera.clone();
         let estimator = self.estimator.clone();
@@ -621,6 +631,7 @@ impl Handler<Tick> for Trial {
                         }
                         act.positions = positions;
                         act.record(seq, t, &out, rows, latency);
+                        act.api_publish(seq, t, &out, ctx); // trial_api hook: the frame
                         act.last = out;
                         if seq + 1 >= act.max_ticks {
                             act.tick = seq + 1;
@@ -900,6 +911,7 @@ impl Handler<RobotTelemetry> for Trial {
         l.telemetry += 1;
         l.last_ack = m.telemetry.ack_seq;
         l.rtt_us = m.rtt_us;
+        self.api.battery(m.robot_id, m.telemetry.battery_v); // trial_api hook
         if let Some(r) = &self.recorder {
             r.do_send(RecordTelemetry {
                 tick: self.tick,

@@ -1,0 +1,576 @@
+//! Operator-API side of the [`Trial`] supervisor (issue 6): preparing a new trial for a new
+//! configuration, live changes applied at a tick boundary and acknowledged with that tick,
+//! stop / e-stop / stop-one-robot, the status snapshot, and the latest-wins per-tick frame.
+//!
+//! A child module of `trial` (declared there with `#[path]`), so the handlers see the
+//! supervisor's state without widening its fields; `trial.rs` only calls the hooks
+//! [`Trial::api_tick_boundary`], [`Trial::api_publish`], [`Trial::api_finished`],
+//! [`ApiState::held`] and [`ApiState::battery`].
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
+use std::time::Instant;
+
+use actix::prelude::*;
+use tokio::sync::{oneshot, watch};
+
+use super::{Trial, TrialState, TrialStatus};
+use crate::api::handle::{
+    Applied, DensityGrid, EstopReport, Frame, FrameMetrics, ParamsPatch, Reference, RobotPose,
+    StationError, TrialStopped,
+};
+use crate::config::Config;
+use crate::continuum::{Desired, DesiredSpec, Grid};
+use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired, SCALE};
+use crate::station::clock::GetClockStats;
+use crate::station::controller::{
+    start_controller, GetArenaDensity, SetBandwidth, SetControlParams, SetDesiredSpec,
+};
+use crate::station::recorder::CloseRecording;
+use crate::station::robot_link::SendStop;
+use crate::station::swarm::{Dynamics, VirtualSwarm};
+
+/// Side of the downsampled density grid in frames.
+pub const DENSITY_SIDE: usize = 50;
+/// A density grid is refreshed every this many ticks.
+pub const DENSITY_EVERY: u64 = 10;
+
+type Reply = oneshot::Sender<Result<Applied, StationError>>;
+
+#[derive(Debug)]
+enum Pending {
+    Params(ParamsPatch, Reply),
+    Desired(DesiredSpec, Reply),
+}
+
+/// What the supervisor keeps for the operator API.
+#[derive(Debug, Default)]
+pub struct ApiState {
+    frames: Option<watch::Sender<Arc<Frame>>>,
+    id: Option<String>,
+    pending: Vec<Pending>,
+    held: BTreeSet<u16>,
+    battery: BTreeMap<u16, f64>,
+    desired: Option<Desired>,
+    density: Option<Arc<DensityGrid>>,
+    density_seq: u64,
+    density_busy: bool,
+    last_frame: Option<Instant>,
+    rate_hz: f64,
+    series: (Vec<f64>, Vec<f64>, Vec<f64>),
+    stop_reason: Option<String>,
+}
+
+impl ApiState {
+    /// The operator stopped this robot for the rest of the trial.
+    pub fn held(&self, id: u16) -> bool {
+        self.held.contains(&id)
+    }
+
+    /// Latest battery voltage from a robot's telemetry.
+    pub fn battery(&mut self, id: u16, volts: f32) {
+        self.battery.insert(id, f64::from(volts));
+    }
+}
+
+/// Hand the supervisor the sender it publishes one [`Frame`] per tick into.
+#[derive(Debug, Message)]
+#[rtype(result = "()")]
+pub struct InstallFrames(pub watch::Sender<Arc<Frame>>);
+
+/// Re-plan the idle supervisor for a new trial `id` with `cfg` (same robots, clock and
+/// camera as the station; new controller and swarm). Follow with `StartTrial`.
+#[derive(Debug, Message)]
+#[rtype(result = "Result<(), StationError>")]
+pub struct PrepareTrial {
+    pub id: String,
+    pub cfg: Box<Config>,
+}
+
+/// Change control parameters at the next tick boundary; answered with that tick.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "Result<Applied, StationError>")]
+pub struct ApiPatch(pub ParamsPatch);
+
+/// Replace the desired density at the next tick boundary; answered with that tick.
+#[derive(Debug, Clone, Message)]
+#[rtype(result = "Result<Applied, StationError>")]
+pub struct ApiDesired(pub DesiredSpec);
+
+/// Stop the running trial `id`; answered once its recording is closed.
+#[derive(Debug, Clone, Message)]
+#[rtype(result = "Result<TrialStopped, StationError>")]
+pub struct ApiStop {
+    pub id: String,
+    pub reason: String,
+}
+
+/// Stop every robot at once and end the running trial, if any.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "EstopReport")]
+pub struct Estop;
+
+/// Stop one robot for the rest of the trial (its reference goes on as a virtual agent).
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "Result<(), StationError>")]
+pub struct StopRobot(pub u16);
+
+/// Ask for the status with the API's extras.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "ApiSnapshot")]
+pub struct ApiStatus;
+
+/// The trial status plus what only the API needs.
+#[derive(Debug, Clone)]
+pub struct ApiSnapshot {
+    pub status: TrialStatus,
+    pub id: Option<String>,
+    pub tick_rate_hz: f64,
+    pub target_rate_hz: f64,
+    pub overruns: u64,
+    pub battery: BTreeMap<u16, f64>,
+    pub held: BTreeSet<u16>,
+}
+
+fn ended() -> StationError {
+    StationError::Conflict("no trial is running".into())
+}
+
+impl Trial {
+    fn live(&self) -> bool {
+        matches!(self.state, TrialState::Starting | TrialState::Running)
+    }
+
+    /// Hook at the start of tick `seq`: applies the queued live changes before the tick's
+    /// compute is sent (the controller's mailbox keeps the order) and acknowledges them.
+    pub(super) fn api_tick_boundary(&mut self, seq: u64, t: f64) {
+        for p in std::mem::take(&mut self.api.pending) {
+            let (detail, kind, reply) = match p {
+                Pending::Params(patch, reply) => {
+                    let c = &mut self.cfg.control;
+                    if let Some(kp) = patch.kp {
+                        c.kp = kp;
+                    }
+                    if let Some(law) = patch.law {
+                        c.law = law;
+                    }
+                    if let Some(s) = patch.speed_limit {
+                        c.speed_limit = Some(s);
+                    }
+                    self.controller.do_send(SetControlParams(*c));
+                    if let Some(b) = patch.bandwidth {
+                        self.cfg.density.bandwidth = b;
+                        self.controller
+                            .do_send(SetBandwidth(core_bandwidth(&self.cfg)));
+                    }
+                    let c = self.cfg.control;
+                    let detail = serde_json::json!({"patch": patch, "kp": c.kp, "law": c.law,
+                        "speed_limit": c.speed_limit, "bandwidth": self.cfg.density.bandwidth});
+                    (detail, "set_params", reply)
+                }
+                Pending::Desired(spec, reply) => {
+                    self.controller.do_send(SetDesiredSpec(spec.clone()));
+                    self.api.desired = Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
+                    let detail = serde_json::json!({ "desired": spec });
+                    self.cfg.desired = spec;
+                    (detail, "set_desired", reply)
+                }
+            };
+            self.event(kind, detail, true);
+            let _ = reply.send(Ok(Applied { tick: seq, t }));
+        }
+    }
+
+    /// Hook after tick `seq` completed: publishes its frame (latest wins) and refreshes the
+    /// density grid every [`DENSITY_EVERY`] ticks without waiting for it.
+    pub(super) fn api_publish(
+        &mut self,
+        seq: u64,
+        t: f64,
+        out: &super::ControlOutput,
+        ctx: &mut Context<Self>,
+    ) {
+        let now = Instant::now();
+        if let Some(prev) = self.api.last_frame.replace(now) {
+            let dt = (now - prev).as_secs_f64();
+            if dt > 0.0 {
+                let r = 1.0 / dt;
+                self.api.rate_hz = if self.api.rate_hz > 0.0 {
+                    0.9 * self.api.rate_hz + 0.1 * r
+                } else {
+                    r
+                };
+            }
+        }
+        let (ts, es, kls) = &mut self.api.series;
+        ts.push(t);
+        es.push(out.ebar_pct);
+        kls.push(out.kl);
+        if seq % DENSITY_EVERY == 0 && !self.api.density_busy {
+            self.api.density_busy = true;
+            let controller = self.controller.clone();
+            let n = DENSITY_SIDE.min(self.cfg.grid.mesh / 2);
+            ctx.spawn(
+                async move { controller.send(GetArenaDensity { n }).await }
+                    .into_actor(self)
+                    .map(move |res, act, _| {
+                        act.api.density_busy = false;
+                        if let Ok((desired, estimated)) = res {
+                            act.api.density_seq += 1;
+                            act.api.density = Some(Arc::new(DensityGrid {
+                                seq: act.api.density_seq,
+                                tick: seq,
+                                n: (desired.len() as f64).sqrt().round() as usize,
+                                desired,
+                                estimated,
+                            }));
+                        }
+                    }),
+            );
+        }
+        let Some(tx) = &self.api.frames else { return };
+        // frames are in scenario units: the arena is [-pi, pi)^2
+        let s = |q: [f64; 2]| vec![q[0] / SCALE, q[1] / SCALE];
+        let p = &self.positions;
+        let agents = p[..2 * self.n_virtual]
+            .chunks_exact(2)
+            .map(|q| s([q[0], q[1]]))
+            .collect();
+        let mut robots = Vec::new();
+        let mut references = Vec::new();
+        for slot in &self.slots {
+            let r = slot.ref_index;
+            if let Some(q) = p.get(2 * r..2 * r + 2) {
+                let q = s([q[0], q[1]]);
+                references.push(Reference {
+                    id: slot.id.to_string(),
+                    x: q[0],
+                    y: q[1],
+                });
+            }
+            if let Some(e) = slot.estimate {
+                let q = s(self.arena.to_core([e.pose.x, e.pose.y]));
+                robots.push(RobotPose {
+                    id: slot.id.to_string(),
+                    x: q[0],
+                    y: q[1],
+                    theta: e.pose.theta,
+                });
+            }
+        }
+        let modes = match &self.api.desired {
+            Some(d) => d.means(t).iter().map(|(m, _)| m[..2].to_vec()).collect(),
+            None => Vec::new(),
+        };
+        let frame = Frame {
+            trial: self.api.id.clone(),
+            tick: seq,
+            t,
+            dim: 2,
+            agents,
+            robots,
+            references,
+            metrics: FrameMetrics {
+                l2_error_sq: out.l2_error_sq,
+                ebar_pct: out.ebar_pct,
+                kl: out.kl,
+            },
+            modes,
+            kp: self.cfg.control.kp,
+            tick_rate_hz: self.api.rate_hz,
+            density: self.api.density.clone(),
+        };
+        tx.send_replace(Arc::new(frame));
+    }
+
+    /// Hook when the trial stops or fails: answers queued changes, completes summary.json
+    /// with the API's fields and draws the plots.
+    pub(super) fn api_finished(&mut self) {
+        for p in self.api.pending.drain(..) {
+            let (Pending::Params(_, r) | Pending::Desired(_, r)) = p;
+            let _ = r.send(Err(ended()));
+        }
+        let reason = self.api.stop_reason.take().unwrap_or_else(|| {
+            if self.state == TrialState::Failed {
+                "failed".into()
+            } else {
+                "completed".into()
+            }
+        });
+        let Some(dir) = self.out_dir.clone() else {
+            return;
+        };
+        let mut v = serde_json::to_value(self.status()).unwrap_or_default();
+        if let Some(o) = v.as_object_mut() {
+            o.insert("id".into(), self.api.id.clone().into());
+            o.insert("reason".into(), reason.into());
+            o.insert("ticks".into(), self.tick.into());
+            o.insert("kp".into(), self.cfg.control.kp.into());
+            o.insert("law".into(), self.cfg.control.law.to_string().into());
+            o.insert("agents".into(), self.cfg.agents.count.into());
+        }
+        let _ = std::fs::write(
+            dir.join("summary.json"),
+            serde_json::to_string_pretty(&v).unwrap_or_default(),
+        );
+        if self.cfg.output.plots {
+            let (ts, es, kls) = &self.api.series;
+            let plot = crate::trial::plots::series;
+            let _ = plot(
+                &dir.join("ebar.png"),
+                "percentage error E(t)",
+                "E (%)",
+                &ts[..],
+                &es[..],
+            );
+            let _ = plot(
+                &dir.join("kl.png"),
+                "KL divergence",
+                "D_KL",
+                &ts[..],
+                &kls[..],
+            );
+        }
+    }
+}
+
+impl Handler<InstallFrames> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: InstallFrames, _: &mut Context<Self>) {
+        self.api.frames = Some(m.0);
+    }
+}
+
+impl Handler<PrepareTrial> for Trial {
+    type Result = Result<(), StationError>;
+    fn handle(&mut self, m: PrepareTrial, _: &mut Context<Self>) -> Self::Result {
+        if self.live() {
+            return Err(StationError::Conflict("a trial is already running".into()));
+        }
+        if self.in_flight.is_some() {
+            return Err(StationError::Unavailable(
+                "the previous trial is finishing; try again".into(),
+            ));
+        }
+        let cfg = *m.cfg;
+        let k = self.slots.len();
+        if cfg.agents.count <= k {
+            return Err(StationError::invalid(
+                "agents.count",
+                format!("needs more agents than the station's {k} robots"),
+            ));
+        }
+        let desired = Desired::new(&cfg.desired, 2, cfg.agents.count as f64)
+            .map_err(|e| StationError::invalid(e.field.clone(), e.message.clone()))?;
+        let (controller, arbiter) =
+            start_controller(&cfg).map_err(|e| StationError::invalid("desired", e))?;
+        let n_virtual = cfg.agents.count - k;
+        let mut positions = crate::station::initial_virtual(&cfg, n_virtual);
+        let poses = crate::station::initial_robot_poses(&cfg);
+        for (i, slot) in self.slots.iter_mut().enumerate() {
+            // a robot's reference starts where the robot is (or at its initial pose)
+            let p = slot
+                .estimate
+                .map(|e| e.pose)
+                .or_else(|| poses.get(&slot.id).copied())
+                .unwrap_or_default();
+            positions.extend_from_slice(&self.arena.to_core([p.x, p.y]));
+            slot.ref_index = n_virtual + i;
+            slot.tracking_error_m = 0.0;
+            slot.active = false;
+        }
+        self.swarm = VirtualSwarm::new(
+            positions.clone(),
+            core_kernel(&cfg.kernel),
+            cfg.sim.interaction,
+            Grid::new(2, cfg.grid.mesh),
+            cfg.sim.dt,
+            Dynamics::SingleIntegrator,
+        )
+        .start();
+        self.controller = controller;
+        std::mem::replace(&mut self._controller_arbiter, arbiter).stop();
+        self.positions = positions;
+        self.n_virtual = n_virtual;
+        self.max_ticks = cfg.ticks() as u64;
+        self.time_unit_s = 1.0 / (cfg.sim.dt * cfg.station.tick_hz);
+        self.state = TrialState::Idle;
+        self.tick = 0;
+        self.t = 0.0;
+        self.ack_wait = None;
+        self.pending_ack = None;
+        self.expect.clear();
+        self.last = Default::default();
+        self.counters = super::Counters {
+            min_dist: f64::INFINITY,
+            ..Default::default()
+        };
+        self.out_dir = None;
+        self.error = None;
+        self.latencies.clear();
+        self.cfg = cfg;
+        let frames = self.api.frames.take();
+        let battery = std::mem::take(&mut self.api.battery);
+        self.api = ApiState {
+            frames,
+            battery,
+            id: Some(m.id),
+            desired: Some(desired),
+            ..ApiState::default()
+        };
+        Ok(())
+    }
+}
+
+impl Handler<ApiPatch> for Trial {
+    type Result = ResponseFuture<Result<Applied, StationError>>;
+    fn handle(&mut self, m: ApiPatch, _: &mut Context<Self>) -> Self::Result {
+        let r = if self.live() {
+            let (tx, rx) = oneshot::channel();
+            self.api.pending.push(Pending::Params(m.0, tx));
+            Ok(rx)
+        } else {
+            Err(ended())
+        };
+        Box::pin(async move { r?.await.unwrap_or_else(|_| Err(ended())) })
+    }
+}
+
+impl Handler<ApiDesired> for Trial {
+    type Result = ResponseFuture<Result<Applied, StationError>>;
+    fn handle(&mut self, m: ApiDesired, _: &mut Context<Self>) -> Self::Result {
+        let r = if !self.live() {
+            Err(ended())
+        } else {
+            let grid = Grid::new(2, self.cfg.grid.mesh);
+            let total = self.cfg.agents.count as f64;
+            Desired::new(&m.0, 2, total)
+                .map_err(|e| {
+                    let f = e.field.strip_prefix("desired.").unwrap_or(&e.field);
+                    StationError::invalid(f, e.message.clone())
+                })
+                .and_then(|_| {
+                    ArenaDesired::new(&m.0, grid, total, &self.cfg.arena)
+                        .map_err(|e| StationError::invalid("modes", e))
+                })
+                .map(|_| {
+                    let (tx, rx) = oneshot::channel();
+                    self.api.pending.push(Pending::Desired(m.0, tx));
+                    rx
+                })
+        };
+        Box::pin(async move { r?.await.unwrap_or_else(|_| Err(ended())) })
+    }
+}
+
+impl Trial {
+    /// Ends the live trial with `reason`; resolves once its recorder has closed its files.
+    fn api_stop(
+        &mut self,
+        reason: &str,
+        ctx: &mut Context<Self>,
+    ) -> std::pin::Pin<Box<dyn std::future::Future<Output = TrialStopped>>> {
+        self.api.stop_reason = Some(reason.to_string());
+        let rec = self.recorder.clone();
+        self.finish(TrialState::Stopped, ctx);
+        let stopped = TrialStopped {
+            id: self.api.id.clone().unwrap_or_default(),
+            tick: self.tick,
+            reason: reason.to_string(),
+        };
+        Box::pin(async move {
+            // a barrier: answered (or dropped) only after the recorder handled its close
+            if let Some(r) = rec {
+                let _ = r.send(CloseRecording).await;
+            }
+            stopped
+        })
+    }
+}
+
+impl Handler<ApiStop> for Trial {
+    type Result = ResponseFuture<Result<TrialStopped, StationError>>;
+    fn handle(&mut self, m: ApiStop, ctx: &mut Context<Self>) -> Self::Result {
+        if !self.live() || self.api.id.as_deref() != Some(m.id.as_str()) {
+            let e = StationError::Conflict(format!("trial {} is not running", m.id));
+            return Box::pin(async move { Err(e) });
+        }
+        let done = self.api_stop(&m.reason, ctx);
+        Box::pin(async move { Ok(done.await) })
+    }
+}
+
+impl Handler<Estop> for Trial {
+    type Result = ResponseFuture<EstopReport>;
+    fn handle(&mut self, _: Estop, ctx: &mut Context<Self>) -> Self::Result {
+        // every robot first, in one go, before anything else happens
+        for l in self.links.values() {
+            l.addr.do_send(SendStop);
+        }
+        let robots_stopped = self.links.len();
+        self.api.held.extend(self.slots.iter().map(|s| s.id));
+        if !self.live() {
+            return Box::pin(async move {
+                EstopReport {
+                    robots_stopped,
+                    trial_stopped: None,
+                }
+            });
+        }
+        self.event(
+            "estop",
+            serde_json::json!({ "robots_stopped": robots_stopped }),
+            true,
+        );
+        let done = self.api_stop("estop", ctx);
+        Box::pin(async move {
+            EstopReport {
+                robots_stopped,
+                trial_stopped: Some(done.await.id),
+            }
+        })
+    }
+}
+
+impl Handler<StopRobot> for Trial {
+    type Result = Result<(), StationError>;
+    fn handle(&mut self, m: StopRobot, _: &mut Context<Self>) -> Self::Result {
+        if !self.slots.iter().any(|s| s.id == m.0) {
+            return Err(StationError::NotFound {
+                what: "robot",
+                id: m.0.to_string(),
+            });
+        }
+        if let Some(l) = self.links.get(&m.0) {
+            l.addr.do_send(SendStop);
+        }
+        if self.api.held.insert(m.0) {
+            self.event("robot_stopped", serde_json::json!({ "robot": m.0 }), true);
+        }
+        Ok(())
+    }
+}
+
+impl Handler<ApiStatus> for Trial {
+    type Result = ResponseActFuture<Self, ApiSnapshot>;
+    fn handle(&mut self, _: ApiStatus, _: &mut Context<Self>) -> Self::Result {
+        let clock = self.clock.clone();
+        Box::pin(
+            async move { clock.send(GetClockStats).await.unwrap_or_default() }
+                .into_actor(self)
+                .map(|stats, act, _| ApiSnapshot {
+                    status: act.status(),
+                    id: act.api.id.clone(),
+                    tick_rate_hz: if act.state == TrialState::Running {
+                        act.api.rate_hz
+                    } else {
+                        0.0
+                    },
+                    target_rate_hz: act.cfg.station.tick_hz,
+                    overruns: stats.overruns,
+                    battery: act.api.battery.clone(),
+                    held: act.api.held.clone(),
+                }),
+        )
+    }
+}
