@@ -314,6 +314,14 @@ pub fn downloadable(name: &str) -> bool {
     safe_name(name)
         && (matches!(
             name,
-            "metrics.csv" | "positions.csv" | "summary.json" | "events.jsonl" | "config.toml"
+            "metrics.csv"
+                | "positions.csv"
+                | "commands.csv"
+                | "telemetry.csv"
+                | "timings.csv"
+                | "summary.json"
+                | "events.jsonl"
+                | "links.jsonl"
+                | "config.toml"
         ) || name.ends_with(".png"))
 }
