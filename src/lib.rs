@@ -1,4 +1,5 @@
 //! swarmlab: a mixed-reality swarm robotics station steered by continuification control.
+pub mod api;
 pub mod bench;
 pub mod cli;
 pub mod config;

@@ -21,6 +21,8 @@ pub mod swarm;
 pub mod trial;
 mod trial_robots;
 mod trial_tick;
+/// The operator-API messages of the trial supervisor (`src/station/trial_api.rs`).
+pub use trial::api as trial_api;
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;

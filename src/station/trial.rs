@@ -26,6 +26,10 @@ use crate::config::{ClockMode, Config};
 use crate::continuum::{ControlParams, DesiredSpec, Grid};
 use crate::robotics::{Pose, RobotController};
 
+// operator-API hooks (issue 6): handlers and the per-tick frame live in trial_api.rs
+#[path = "trial_api.rs"]
+pub mod api;
+
 /// Lifecycle of a trial.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -153,6 +157,8 @@ pub struct Trial {
     pub(super) latencies: Vec<f64>,
     /// Tracking -> CBF safety QP -> wheel saturation for the configured robots (slot order).
     pub(super) robot_ctl: RobotController,
+    /// operator-API state (trial_api.rs)
+    pub(super) api: api::ApiState,
 }
 
 /// Running totals over a trial.
@@ -266,6 +272,7 @@ impl Trial {
                 error: None,
                 latencies: Vec::new(),
                 robot_ctl,
+                api: api::ApiState::default(),
                 cfg,
             }
         }))
@@ -373,6 +380,7 @@ impl Trial {
                 serde_json::to_string_pretty(&st).unwrap_or_default(),
             );
         }
+        self.api_finished(); // trial_api hook: summary extras, plots
         for w in self.waiters.drain(..) {
             let _ = w.send(st.clone());
         }

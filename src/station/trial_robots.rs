@@ -163,6 +163,7 @@ impl Handler<RobotTelemetry> for Trial {
         l.telemetry += 1;
         l.last_ack = m.telemetry.ack_seq;
         l.rtt_us = m.rtt_us;
+        self.api.battery(m.robot_id, m.telemetry.battery_v); // trial_api hook
         if let Some(r) = &self.recorder {
             r.do_send(RecordTelemetry {
                 tick: self.tick,

@@ -74,7 +74,8 @@ impl Trial {
         for s in &self.slots {
             let est = s.estimate.filter(|e| s.active && e.pose.is_finite());
             poses.push(est.map(|e| e.pose).unwrap_or(s.last_pose));
-            active.push(est.is_some() && self.links.contains_key(&s.id));
+            // trial_api hook: a robot stopped by the operator is inactive (stopped, avoided)
+            active.push(est.is_some() && self.links.contains_key(&s.id) && !self.api.held(s.id));
             let r = s.ref_index;
             let p = self
                 .arena
@@ -265,6 +266,7 @@ impl Handler<Tick> for Trial {
         self.in_flight = Some(tick.seq);
         self.tick = tick.seq;
         self.t = tick.t;
+        self.api_tick_boundary(tick.seq, tick.t); // trial_api hook: live changes apply here
         let (seq, t, fired_at) = (tick.seq, tick.t, tick.fired_at);
         let camera = self.camera.clone();
         let estimator = self.estimator.clone();
@@ -322,6 +324,7 @@ impl Handler<Tick> for Trial {
                         }
                         act.positions = positions;
                         act.record(seq, t, &out, rows, latency);
+                        act.api_publish(seq, t, &out, ctx); // trial_api hook: the frame
                         act.last = out;
                         if seq + 1 >= act.max_ticks {
                             act.tick = seq + 1;
