@@ -58,6 +58,14 @@ pub enum Command {
         /// Output directory (default: under station.data_root).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Camera source, overriding camera.source (all but `simulated` need `--features vision`).
+        #[arg(long, value_enum)]
+        camera: Option<CameraArg>,
+    },
+    /// Camera calibration (needs `--features vision`).
+    Calibrate {
+        #[command(subcommand)]
+        action: CalibrateAction,
     },
     /// A simulated robot running the firmware core over TCP.
     RobotSim {
@@ -112,6 +120,65 @@ pub enum TrialAction {
 pub enum ConfigAction {
     /// Validate a configuration file and print every problem with its key.
     Check { file: PathBuf },
+}
+
+/// `serve --camera`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CameraArg {
+    Simulated,
+    Synthetic,
+    Device,
+    File,
+    Url,
+}
+
+impl CameraArg {
+    /// The `camera.source` value.
+    pub fn as_config(self) -> &'static str {
+        match self {
+            Self::Simulated => "simulated",
+            Self::Synthetic => "synthetic",
+            Self::Device => "device",
+            Self::File => "file",
+            Self::Url => "url",
+        }
+    }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum CalibrateAction {
+    /// Camera intrinsics and distortion from a directory of board images, written as JSON.
+    Intrinsics {
+        /// Directory of images (png, jpg, bmp, tif, pgm) of the board in varied poses.
+        #[arg(long)]
+        images: PathBuf,
+        #[arg(long, value_enum)]
+        board: BoardArg,
+        /// Chessboard: inner corners per row; ChArUco: squares per row.
+        #[arg(long, default_value_t = 9)]
+        cols: i32,
+        /// Chessboard: inner corners per column; ChArUco: squares per column.
+        #[arg(long, default_value_t = 6)]
+        rows: i32,
+        /// Side of a board square, metres.
+        #[arg(long, default_value_t = 0.025)]
+        square_m: f64,
+        /// ChArUco: side of a marker, metres.
+        #[arg(long, default_value_t = 0.018)]
+        marker_m: f64,
+        /// ChArUco: ArUco dictionary.
+        #[arg(long, default_value = "4x4_50")]
+        dictionary: String,
+        /// Output JSON (the vision config's intrinsics_file).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BoardArg {
+    Chessboard,
+    Charuco,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -5,7 +5,9 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use clap::Parser;
-use swarmlab::cli::{Cli, Command, ConfigAction, TrialAction};
+use swarmlab::cli::{CalibrateAction, Cli, Command, ConfigAction, TrialAction};
+
+mod calibrate;
 use swarmlab::config::{Config, ConfigError};
 use swarmlab::trial::{run_headless, HeadlessOptions, Summary};
 
@@ -86,9 +88,43 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let cfg = Config::load(Some(&scenario), &set)?;
             serve(cfg, Some(out))?;
         }
-        Some(Command::Serve { scenario, set, out }) => {
+        Some(Command::Serve {
+            scenario,
+            set,
+            out,
+            camera,
+        }) => {
+            let mut set = set;
+            if let Some(c) = camera {
+                set.push(format!("camera.source=\"{}\"", c.as_config()));
+            }
             let cfg = Config::load(scenario.as_deref(), &set)?;
             serve(cfg, out)?;
+        }
+        Some(Command::Calibrate {
+            action:
+                CalibrateAction::Intrinsics {
+                    images,
+                    board,
+                    cols,
+                    rows,
+                    square_m,
+                    marker_m,
+                    dictionary,
+                    out,
+                },
+        }) => {
+            let args = calibrate::IntrinsicsArgs {
+                images,
+                board,
+                cols,
+                rows,
+                square_m,
+                marker_m,
+                dictionary,
+                out,
+            };
+            calibrate::intrinsics(&args)?;
         }
         Some(Command::RobotSim {
             id,

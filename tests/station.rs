@@ -91,9 +91,7 @@ fn killed_robot_becomes_virtual_and_gets_its_reference_back() {
         s.robots[1].connected && s.robots[1].connects == 2 && s.robots[1].last_ack > 0
     });
     assert_eq!(s.state, TrialState::Running);
-    wait(&st, &|s| {
-        s.tick > s.tick.min(u64::MAX) - 1 && s.robots[1].telemetry > 5
-    });
+    wait(&st, &|s| s.robots[1].telemetry > 5);
     st.call(swarmlab::station::trial::StopTrial).unwrap();
     let s = st.call(WaitFinished).unwrap();
     st.shutdown();

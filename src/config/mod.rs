@@ -13,8 +13,8 @@ use crate::continuum::{ControlParams, Desired, DesiredSpec, InteractionMethod, K
 
 pub use overrides::apply_override;
 pub use station::{
-    ArenaConfig, CameraConfig, ClockMode, RecordingConfig, RobotsConfig, SafetyConfig,
-    StationConfig, TrackingConfig,
+    ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig, RobotsConfig,
+    SafetyConfig, StallPolicy, StationConfig, TrackingConfig,
 };
 
 /// The defaults every configuration is layered on.

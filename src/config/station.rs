@@ -123,6 +123,54 @@ pub struct CameraConfig {
     pub alpha: f64,
     /// Estimator: weight of a new measurement in the velocity filter (0 <= beta <= 1).
     pub beta: f64,
+    /// Where observations come from (`synthetic`, `device`, `file`, `url` need the `vision`
+    /// feature).
+    pub source: CameraSource,
+    /// Device index for `source = "device"`.
+    pub device: i32,
+    /// Video file path (`source = "file"`) or stream URL (`source = "url"`).
+    pub path: Option<String>,
+    /// A TOML file with the `vision::VisionConfig` fields (markers, corners, intrinsics file,
+    /// quality gate); defaults derived from the arena and robot list when absent.
+    pub vision_config: Option<std::path::PathBuf>,
+    /// Frame size of the synthetic camera, pixels (width, height).
+    pub synthetic_resolution: [u32; 2],
+    /// Sensor noise of the synthetic camera (grey levels, standard deviation).
+    pub synthetic_noise: f64,
+    /// No frame for this long (milliseconds) is a camera stall.
+    pub stall_timeout_ms: u64,
+    /// What a stall does to the trial.
+    pub stall_policy: StallPolicy,
+}
+
+/// `camera.source`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraSource {
+    /// Noisy copies of the simulated robots' true poses (no OpenCV).
+    #[default]
+    Simulated,
+    /// The simulated poses rendered by the synthetic camera and run through the vision pipeline.
+    Synthetic,
+    /// A camera device (`camera.device`).
+    Device,
+    /// A video file (`camera.path`).
+    File,
+    /// A stream URL (`camera.path`).
+    Url,
+}
+
+/// `camera.stall_policy`: what happens while the camera delivers no frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StallPolicy {
+    /// Hold the tick until frames return: no drive commands go out (the robots' link silence
+    /// timeout stops them) and the trial does not advance.
+    #[default]
+    StopAndPause,
+    /// Carry on without observations: the robots are predicted, then lost (and no longer
+    /// driven) while the virtual agents continue.
+    ContinueVirtual,
 }
 
 impl Default for CameraConfig {
@@ -135,6 +183,14 @@ impl Default for CameraConfig {
             lost_timeout_s: 0.5,
             alpha: 0.7,
             beta: 0.3,
+            source: CameraSource::Simulated,
+            device: 0,
+            path: None,
+            vision_config: None,
+            synthetic_resolution: [1600, 1200],
+            synthetic_noise: 0.0,
+            stall_timeout_ms: 250,
+            stall_policy: StallPolicy::StopAndPause,
         }
     }
 }
@@ -307,6 +363,32 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
     pos("camera.lost_timeout_s", c.camera.lost_timeout_s)?;
     unit("camera.alpha", c.camera.alpha, true)?;
     unit("camera.beta", c.camera.beta, false)?;
+    if c.camera.stall_timeout_ms == 0 {
+        return Err(ConfigError::invalid(
+            "camera.stall_timeout_ms",
+            "must be > 0",
+        ));
+    }
+    let [w, h] = c.camera.synthetic_resolution;
+    if w < 64 || h < 48 {
+        return Err(ConfigError::invalid(
+            "camera.synthetic_resolution",
+            format!("must be at least [64, 48], got [{w}, {h}]"),
+        ));
+    }
+    if !(c.camera.synthetic_noise.is_finite() && c.camera.synthetic_noise >= 0.0) {
+        return Err(ConfigError::invalid(
+            "camera.synthetic_noise",
+            "must be >= 0",
+        ));
+    }
+    if matches!(c.camera.source, CameraSource::File | CameraSource::Url) && c.camera.path.is_none()
+    {
+        return Err(ConfigError::invalid(
+            "camera.path",
+            "camera.source = \"file\" or \"url\" needs camera.path",
+        ));
+    }
     pos("tracking.b_m", c.tracking.b_m)?;
     pos("tracking.gain", c.tracking.gain)?;
     pos("tracking.leash_m", c.tracking.leash_m)?;

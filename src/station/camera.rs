@@ -22,9 +22,38 @@ pub struct TruePose {
     pub applied_seq: u32,
 }
 
-/// Ground truth shared by the simulated robots (writers) and the simulated camera (reader).
+/// Ground truth shared by the simulated robots (writers) and the simulated camera (reader),
+/// and the camera's accuracy against it (written by cameras that measure it).
 #[derive(Debug, Clone, Default)]
-pub struct SimWorld(Arc<Mutex<BTreeMap<u16, TruePose>>>);
+pub struct SimWorld(Arc<Mutex<BTreeMap<u16, TruePose>>>, Arc<Mutex<TruthErrors>>);
+
+/// A camera source's detections compared with the truth it observed, summed over frames
+/// (the synthetic vision camera fills this in; the simulated tracker does not).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct TruthErrors {
+    pub frames: u64,
+    /// Robots in view of the truth, summed over frames.
+    pub robots_truth: u64,
+    /// Robots detected, summed over frames.
+    pub robots_seen: u64,
+    /// Sum of squared position errors, m^2.
+    pub pos_sq_sum_m2: f64,
+    pub pos_max_m: f64,
+    /// Sum of squared heading errors, rad^2.
+    pub heading_sq_sum_rad2: f64,
+    pub heading_max_rad: f64,
+}
+
+impl TruthErrors {
+    /// RMS position error, metres (0 before any detection).
+    pub fn pos_rms_m(&self) -> f64 {
+        (self.pos_sq_sum_m2 / self.robots_seen.max(1) as f64).sqrt()
+    }
+    /// RMS heading error, radians.
+    pub fn heading_rms_rad(&self) -> f64 {
+        (self.heading_sq_sum_rad2 / self.robots_seen.max(1) as f64).sqrt()
+    }
+}
 
 impl SimWorld {
     pub fn set(&self, id: u16, p: TruePose) {
@@ -37,6 +66,32 @@ impl SimWorld {
     }
     pub fn snapshot(&self) -> BTreeMap<u16, TruePose> {
         self.0.lock().map(|m| m.clone()).unwrap_or_default()
+    }
+    /// The camera's accuracy so far.
+    pub fn truth_errors(&self) -> TruthErrors {
+        self.1.lock().map(|e| *e).unwrap_or_default()
+    }
+    /// Adds one frame: the truth it showed and what was detected.
+    pub fn add_truth_errors(&self, truth: &BTreeMap<u16, TruePose>, seen: &[Detection]) {
+        let Ok(mut e) = self.1.lock() else {
+            return;
+        };
+        e.frames += 1;
+        e.robots_truth += truth.len() as u64;
+        for d in seen {
+            let Some(p) = truth.get(&d.robot_id) else {
+                continue;
+            };
+            let dp = (d.x_m - p.pose.x).hypot(d.y_m - p.pose.y);
+            let dth = (d.theta - p.pose.theta)
+                .sin()
+                .atan2((d.theta - p.pose.theta).cos());
+            e.robots_seen += 1;
+            e.pos_sq_sum_m2 += dp * dp;
+            e.pos_max_m = e.pos_max_m.max(dp);
+            e.heading_sq_sum_rad2 += dth * dth;
+            e.heading_max_rad = e.heading_max_rad.max(dth.abs());
+        }
     }
 }
 
@@ -128,5 +183,34 @@ impl Handler<Capture> for SimCamera {
         } else {
             MessageResult(Vec::new())
         }
+    }
+}
+
+/// Starts the configured camera source: the simulated tracker, or (feature `vision`) the
+/// synthetic / device / file / url camera of [`super::camera_vision`]. Without the feature a
+/// vision source is a configuration error naming the fix.
+pub fn start_camera(
+    cfg: &crate::config::Config,
+    world: SimWorld,
+    wait: Duration,
+    time_unit_s: f64,
+) -> Result<Recipient<Capture>, super::StationError> {
+    use crate::config::CameraSource;
+    match cfg.camera.source {
+        CameraSource::Simulated => {
+            let _ = time_unit_s;
+            Ok(SimCamera::new(world, cfg.camera.clone(), cfg.seed, wait)
+                .start()
+                .recipient())
+        }
+        #[cfg(feature = "vision")]
+        _ => super::camera_vision::start(cfg, world, wait, time_unit_s)
+            .map(|(addr, _stats)| addr.recipient()),
+        #[cfg(not(feature = "vision"))]
+        other => Err(super::StationError::Config(format!(
+            "camera.source = {other:?} needs swarmlab built with `--features vision` \
+             (system OpenCV: scripts/install-vision-deps.sh); this binary has only the \
+             simulated camera"
+        ))),
     }
 }

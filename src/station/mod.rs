@@ -1,7 +1,8 @@
 //! The mixed-reality station (issue 3): an actix actor tree on a clocked tick steering one
 //! swarm of robots (over TCP) and virtual agents with the continuification controller.
 //!
-//! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::SimCamera`],
+//! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::SimCamera`] (or,
+//! with feature `vision`, `camera_vision::VisionCamera`; chosen by `camera.source`),
 //! [`estimator::Estimator`], [`controller::ControllerActor`] (own arbiter),
 //! [`swarm::VirtualSwarm`], [`robot_link::RobotLink`], [`listener::Listener`],
 //! [`recorder::Recorder`] and the supervisor [`trial::Trial`]. [`StationHandle`] runs the
@@ -9,6 +10,8 @@
 
 pub mod arena;
 pub mod camera;
+#[cfg(feature = "vision")]
+pub mod camera_vision;
 pub mod clock;
 pub mod controller;
 pub mod estimator;

@@ -12,7 +12,7 @@ use swarmlab_protocol::{Drive, Hello, RejectReason};
 use tokio::sync::oneshot;
 
 use super::arena::Arena;
-use super::camera::{Capture, SimCamera, SimWorld};
+use super::camera::{Capture, SimWorld}; // integ-vision: camera source chosen by config
 use super::clock::{Clock, StartClock, StopClock, Tick, TickDone};
 use super::controller::{
     start_controller, Compute, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec,
@@ -149,7 +149,7 @@ pub struct Trial {
     dt_s: f64,
     state: TrialState,
     clock: Addr<Clock>,
-    camera: Addr<SimCamera>,
+    camera: Recipient<Capture>, // integ-vision: any camera source
     estimator: Addr<Estimator>,
     controller: Addr<ControllerActor>,
     _controller_arbiter: Arbiter,
@@ -232,7 +232,8 @@ impl Trial {
         } else {
             Duration::ZERO
         };
-        let camera = SimCamera::new(world, cfg.camera.clone(), cfg.seed, wait).start();
+        // integ-vision: simulated tracker or vision camera per camera.source
+        let camera = super::camera::start_camera(&cfg, world, wait, time_unit_s)?;
         let estimator = Estimator::new(cfg.camera.clone(), time_unit_s).start();
         let max_ticks = cfg.ticks() as u64;
         Ok(Trial::create(move |ctx| {

@@ -2,12 +2,14 @@
 //!
 //! * [`Intrinsics`]: camera matrix + distortion + RMS error, JSON-serialisable; undistorts pixel
 //!   coordinates into the ideal (distortion-free) pixel frame of the same camera matrix.
-//! * [`calibrate_chessboard`] / [`calibrate_charuco`]: intrinsics from a list of images.
+//! * [`calibrate_chessboard`] / [`calibrate_charuco`]: intrinsics from a list of images;
+//!   [`images::calibrate_dir`] from a directory of image files (`swarmlab calibrate intrinsics`).
 //! * [`ArenaCalibration`]: homography from undistorted pixels to arena metres, estimated from the
 //!   four corner markers (16 corner points), with the camera nadir and height for the parallax
 //!   correction and a [`ReprojectionReport`] (pixels and millimetres) checked by the quality gate.
 
 mod arena;
+pub mod images;
 mod intrinsics;
 
 pub use arena::{
