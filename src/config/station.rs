@@ -160,6 +160,19 @@ pub enum CameraSource {
     Url,
 }
 
+impl CameraSource {
+    /// The configuration value.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Simulated => "simulated",
+            Self::Synthetic => "synthetic",
+            Self::Device => "device",
+            Self::File => "file",
+            Self::Url => "url",
+        }
+    }
+}
+
 /// `camera.stall_policy`: what happens while the camera delivers no frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

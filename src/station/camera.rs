@@ -208,9 +208,10 @@ pub fn start_camera(
             .map(|(addr, _stats)| addr.recipient()),
         #[cfg(not(feature = "vision"))]
         other => Err(super::StationError::Config(format!(
-            "camera.source = {other:?} needs swarmlab built with `--features vision` \
+            "camera.source = \"{}\" needs swarmlab built with `--features vision` \
              (system OpenCV: scripts/install-vision-deps.sh); this binary has only the \
-             simulated camera"
+             simulated camera",
+            other.as_str()
         ))),
     }
 }
