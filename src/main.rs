@@ -5,7 +5,9 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use clap::Parser;
-use swarmlab::cli::{Cli, Command, ConfigAction, TrialAction};
+use swarmlab::cli::{CalibrateAction, Cli, Command, ConfigAction, TrialAction};
+
+mod calibrate;
 use swarmlab::config::{Config, ConfigError};
 use swarmlab::trial::{run_headless, HeadlessOptions, Summary};
 
@@ -188,9 +190,39 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             bind,
             scenarios,
             idle,
+            camera,
         }) => {
+            let mut set = set;
+            if let Some(c) = camera {
+                set.push(format!("camera.source=\"{}\"", c.as_config()));
+            }
             let cfg = Config::load(scenario.as_deref(), &set)?;
             serve(cfg, bind, scenarios, idle)?;
+        }
+        Some(Command::Calibrate {
+            action:
+                CalibrateAction::Intrinsics {
+                    images,
+                    board,
+                    cols,
+                    rows,
+                    square_m,
+                    marker_m,
+                    dictionary,
+                    out,
+                },
+        }) => {
+            let args = calibrate::IntrinsicsArgs {
+                images,
+                board,
+                cols,
+                rows,
+                square_m,
+                marker_m,
+                dictionary,
+                out,
+            };
+            calibrate::intrinsics(&args)?;
         }
         Some(Command::RobotSim {
             id,

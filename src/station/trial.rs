@@ -11,7 +11,7 @@ use actix::prelude::*;
 use tokio::sync::oneshot;
 
 use super::arena::Arena;
-use super::camera::{SimCamera, SimWorld};
+use super::camera::{Capture, SimWorld}; // integ-vision: camera source chosen by config
 use super::clock::{Clock, StartClock, StopClock};
 use super::controller::{
     start_controller, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec,
@@ -132,7 +132,7 @@ pub struct Trial {
     pub(super) time_unit_s: f64,
     pub(super) state: TrialState,
     pub(super) clock: Addr<Clock>,
-    pub(super) camera: Addr<SimCamera>,
+    pub(super) camera: Recipient<Capture>, // integ-vision: any camera source
     pub(super) estimator: Addr<Estimator>,
     pub(super) controller: Addr<ControllerActor>,
     pub(super) _controller_arbiter: Arbiter,
@@ -229,7 +229,8 @@ impl Trial {
         } else {
             Duration::ZERO
         };
-        let camera = SimCamera::new(world, cfg.camera.clone(), cfg.seed, wait).start();
+        // integ-vision: simulated tracker or vision camera per camera.source
+        let camera = super::camera::start_camera(&cfg, world, wait, time_unit_s)?;
         let estimator = Estimator::new(cfg.camera.clone(), time_unit_s).start();
         let max_ticks = cfg.ticks() as u64;
         Ok(Trial::create(move |ctx| {
