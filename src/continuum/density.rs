@@ -32,19 +32,27 @@ pub(crate) fn node_units(x: f64, m: usize) -> f64 {
     (x + std::f64::consts::PI) * m as f64 / PERIOD
 }
 
+/// Per-axis TSC node indices and weights of a point (unused axes weigh 1).
+#[inline]
+fn tsc_stencil(grid: &Grid, p: &[f64]) -> ([[usize; 3]; 3], [[f64; 3]; 3]) {
+    let m = grid.mesh();
+    let mut ix = [[0usize; 3]; 3];
+    let mut wx = [[1.0f64; 3]; 3];
+    for a in 0..grid.dim() {
+        let (i, w) = tsc(node_units(p[a], m), m);
+        ix[a] = i;
+        wx[a] = w;
+    }
+    (ix, wx)
+}
+
 /// Adds each agent's unit mass to the grid with TSC weights (`out` is cleared first).
 pub fn deposit(grid: &Grid, positions: &[f64], out: &mut [f64]) {
     let d = grid.dim();
     let m = grid.mesh();
     out.iter_mut().for_each(|v| *v = 0.0);
     for p in positions.chunks_exact(d) {
-        let mut ix = [[0usize; 3]; 3];
-        let mut wx = [[1.0f64; 3]; 3];
-        for a in 0..d {
-            let (i, w) = tsc(node_units(p[a], m), m);
-            ix[a] = i;
-            wx[a] = w;
-        }
+        let (ix, wx) = tsc_stencil(grid, p);
         match d {
             1 => (0..3).for_each(|a| out[ix[0][a]] += wx[0][a]),
             2 => {
@@ -75,13 +83,7 @@ pub fn deposit(grid: &Grid, positions: &[f64], out: &mut [f64]) {
 pub fn gather_tsc(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
     let d = grid.dim();
     let m = grid.mesh();
-    let mut ix = [[0usize; 3]; 3];
-    let mut wx = [[1.0f64; 3]; 3];
-    for a in 0..d {
-        let (i, w) = tsc(node_units(p[a], m), m);
-        ix[a] = i;
-        wx[a] = w;
-    }
+    let (ix, wx) = tsc_stencil(grid, p);
     let mut acc = 0.0;
     match d {
         1 => (0..3).for_each(|a| acc += field[ix[0][a]] * wx[0][a]),

@@ -407,6 +407,29 @@ mod tests {
     use super::*;
     use std::f64::consts::PI;
 
+    /// The monomodal tracking scenario's mode: hold, line to (pi/2, 0), orbit.
+    fn monomodal_tracking() -> Mode {
+        Mode {
+            mean: vec![0.0, 0.0],
+            kappa: vec![1.0, 1.0],
+            weight: 1.0,
+            trajectory: vec![
+                Segment::Hold { duration: 1.0 },
+                Segment::Line {
+                    to: vec![PI / 2.0, 0.0],
+                    duration: 1.0,
+                },
+                Segment::Orbit {
+                    center: vec![0.0, 0.0],
+                    angular_speed: PI / 4.0,
+                    radius: None,
+                    phase: None,
+                    duration: None,
+                },
+            ],
+        }
+    }
+
     fn spec(modes: Vec<Mode>) -> DesiredSpec {
         DesiredSpec { modes }
     }
@@ -452,25 +475,7 @@ mod tests {
     #[test]
     fn time_derivative_matches_a_central_difference() {
         let grid = Grid::new(2, 48);
-        let modes = vec![Mode {
-            mean: vec![0.0, 0.0],
-            kappa: vec![1.0, 1.0],
-            weight: 1.0,
-            trajectory: vec![
-                Segment::Hold { duration: 1.0 },
-                Segment::Line {
-                    to: vec![PI / 2.0, 0.0],
-                    duration: 1.0,
-                },
-                Segment::Orbit {
-                    center: vec![0.0, 0.0],
-                    angular_speed: PI / 4.0,
-                    radius: None,
-                    phase: None,
-                    duration: None,
-                },
-            ],
-        }];
+        let modes = vec![monomodal_tracking()];
         let mut des = Desired::new(&spec(modes), 2, 100.0).unwrap();
         let n = grid.len();
         let (mut a, mut b, mut c, mut dt_) =
@@ -493,25 +498,7 @@ mod tests {
 
     #[test]
     fn trajectories_follow_the_scenario() {
-        let modes = vec![Mode {
-            mean: vec![0.0, 0.0],
-            kappa: vec![1.0, 1.0],
-            weight: 1.0,
-            trajectory: vec![
-                Segment::Hold { duration: 1.0 },
-                Segment::Line {
-                    to: vec![PI / 2.0, 0.0],
-                    duration: 1.0,
-                },
-                Segment::Orbit {
-                    center: vec![0.0, 0.0],
-                    angular_speed: PI / 4.0,
-                    radius: None,
-                    phase: None,
-                    duration: None,
-                },
-            ],
-        }];
+        let modes = vec![monomodal_tracking()];
         let des = Desired::new(&spec(modes), 2, 1.0).unwrap();
         let at = |t: f64| des.means(t)[0];
         assert_eq!(at(0.5).0[0], 0.0);
