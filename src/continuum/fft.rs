@@ -9,8 +9,10 @@ use rustfft::{num_complex::Complex64, Fft, FftPlanner};
 
 use super::grid::Grid;
 
-/// Real fields below this many nodes are transformed on one thread.
-const PARALLEL_MIN_NODES: usize = 1 << 15;
+/// Real fields below this many nodes are transformed on one thread. Measured on the 2-core
+/// development machine, splitting transforms of up to 64^3 nodes across rayon threads made
+/// the tick slower (the transposes between axes dominate), so only very large grids split.
+const PARALLEL_MIN_NODES: usize = 1 << 22;
 
 /// Planned forward and inverse transforms of real M^d fields.
 ///
@@ -195,15 +197,16 @@ impl Spectral {
         let outer = self.spectral_len() / (m * inner);
         let groups = self.groups();
         let lines = &mut self.lines;
-        // gather: line (o, i) holds data[o*m*inner + j*inner + i] for j in 0..m
+        // gather: line (o, i) holds data[o*m*inner + j*inner + i] for j in 0..m; a tiled
+        // transpose keeps both sides in cache
         for o in 0..outer {
             let base = o * m * inner;
-            for j in 0..m {
-                let src = &data[base + j * inner..base + (j + 1) * inner];
-                for (i, v) in src.iter().enumerate() {
-                    lines[(o * inner + i) * m + j] = *v;
-                }
-            }
+            transpose_tiled(
+                &data[base..base + m * inner],
+                &mut lines[o * inner * m..(o + 1) * inner * m],
+                m,
+                inner,
+            );
         }
         let fft = if forward { &self.fwd } else { &self.inv };
         let n_lines = outer * inner;
@@ -218,10 +221,28 @@ impl Spectral {
         }
         for o in 0..outer {
             let base = o * m * inner;
-            for j in 0..m {
-                let dst = &mut data[base + j * inner..base + (j + 1) * inner];
-                for (i, v) in dst.iter_mut().enumerate() {
-                    *v = lines[(o * inner + i) * m + j];
+            transpose_tiled(
+                &lines[o * inner * m..(o + 1) * inner * m],
+                &mut data[base..base + m * inner],
+                inner,
+                m,
+            );
+        }
+    }
+}
+
+/// Writes the transpose of the row-major `rows x cols` matrix `src` into `dst` (`cols x rows`),
+/// in square tiles so that reads and writes both stay within cache lines.
+fn transpose_tiled(src: &[Complex64], dst: &mut [Complex64], rows: usize, cols: usize) {
+    const TILE: usize = 16;
+    for r0 in (0..rows).step_by(TILE) {
+        let r1 = (r0 + TILE).min(rows);
+        for c0 in (0..cols).step_by(TILE) {
+            let c1 = (c0 + TILE).min(cols);
+            for r in r0..r1 {
+                let row = &src[r * cols..(r + 1) * cols];
+                for c in c0..c1 {
+                    dst[c * rows + r] = row[c];
                 }
             }
         }
