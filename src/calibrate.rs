@@ -1,22 +1,7 @@
 //! `swarmlab calibrate intrinsics`: board images to an intrinsics JSON (needs feature `vision`).
 
-use std::path::PathBuf;
-
-use swarmlab::cli::BoardArg;
+use swarmlab::cli::{BoardArg, IntrinsicsArgs};
 use swarmlab::config::ConfigError;
-
-/// Arguments of `calibrate intrinsics`.
-#[derive(Debug)]
-pub struct IntrinsicsArgs {
-    pub images: PathBuf,
-    pub board: BoardArg,
-    pub cols: i32,
-    pub rows: i32,
-    pub square_m: f64,
-    pub marker_m: f64,
-    pub dictionary: String,
-    pub out: PathBuf,
-}
 
 fn check(args: &IntrinsicsArgs) -> Result<(), ConfigError> {
     let bad = |key: &str, reason: String| ConfigError::Invalid {

@@ -155,31 +155,7 @@ impl CameraArg {
 #[derive(Debug, Subcommand)]
 pub enum CalibrateAction {
     /// Camera intrinsics and distortion from a directory of board images, written as JSON.
-    Intrinsics {
-        /// Directory of images (png, jpg, bmp, tif, pgm) of the board in varied poses.
-        #[arg(long)]
-        images: PathBuf,
-        #[arg(long, value_enum)]
-        board: BoardArg,
-        /// Chessboard: inner corners per row; ChArUco: squares per row.
-        #[arg(long, default_value_t = 9)]
-        cols: i32,
-        /// Chessboard: inner corners per column; ChArUco: squares per column.
-        #[arg(long, default_value_t = 6)]
-        rows: i32,
-        /// Side of a board square, metres.
-        #[arg(long, default_value_t = 0.025)]
-        square_m: f64,
-        /// ChArUco: side of a marker, metres.
-        #[arg(long, default_value_t = 0.018)]
-        marker_m: f64,
-        /// ChArUco: ArUco dictionary.
-        #[arg(long, default_value = "4x4_50")]
-        dictionary: String,
-        /// Output JSON (the vision config's intrinsics_file).
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Intrinsics(IntrinsicsArgs),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -205,4 +181,32 @@ impl From<InteractionArg> for crate::continuum::InteractionMethod {
             InteractionArg::None => Self::None,
         }
     }
+}
+
+/// Arguments of `calibrate intrinsics`.
+#[derive(Debug, clap::Args)]
+pub struct IntrinsicsArgs {
+    /// Directory of images (png, jpg, bmp, tif, pgm) of the board in varied poses.
+    #[arg(long)]
+    pub images: PathBuf,
+    #[arg(long, value_enum)]
+    pub board: BoardArg,
+    /// Chessboard: inner corners per row; ChArUco: squares per row.
+    #[arg(long, default_value_t = 9)]
+    pub cols: i32,
+    /// Chessboard: inner corners per column; ChArUco: squares per column.
+    #[arg(long, default_value_t = 6)]
+    pub rows: i32,
+    /// Side of a board square, metres.
+    #[arg(long, default_value_t = 0.025)]
+    pub square_m: f64,
+    /// ChArUco: side of a marker, metres.
+    #[arg(long, default_value_t = 0.018)]
+    pub marker_m: f64,
+    /// ChArUco: ArUco dictionary.
+    #[arg(long, default_value = "4x4_50")]
+    pub dictionary: String,
+    /// Output JSON (the vision config's intrinsics_file).
+    #[arg(long)]
+    pub out: PathBuf,
 }

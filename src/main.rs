@@ -200,28 +200,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             serve(cfg, bind, scenarios, idle)?;
         }
         Some(Command::Calibrate {
-            action:
-                CalibrateAction::Intrinsics {
-                    images,
-                    board,
-                    cols,
-                    rows,
-                    square_m,
-                    marker_m,
-                    dictionary,
-                    out,
-                },
+            action: CalibrateAction::Intrinsics(args),
         }) => {
-            let args = calibrate::IntrinsicsArgs {
-                images,
-                board,
-                cols,
-                rows,
-                square_m,
-                marker_m,
-                dictionary,
-                out,
-            };
             calibrate::intrinsics(&args)?;
         }
         Some(Command::RobotSim {

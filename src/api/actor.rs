@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
 use super::handle::*;
-use crate::config::{validate_bandwidth, Config, ConfigError};
+use crate::config::{positive, validate_bandwidth, Config, ConfigError};
 use crate::continuum::DesiredSpec;
 use crate::station::estimator::TrackStatus;
 use crate::station::trial::{StartTrial as StartRecording, Trial};
@@ -72,24 +72,13 @@ fn config_error(e: ConfigError) -> StationError {
     }
 }
 
-fn positive(field: &str, x: f64) -> Result<(), StationError> {
-    if x.is_finite() && x > 0.0 {
-        Ok(())
-    } else {
-        Err(StationError::invalid(
-            field,
-            format!("must be a finite number > 0, got {x}"),
-        ))
-    }
-}
-
 /// Checks a parameter patch on its own (Kp and speed limit finite and > 0, bandwidth in (0, pi]).
 pub fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
     if let Some(kp) = p.kp {
-        positive("kp", kp)?;
+        positive("kp", kp).map_err(config_error)?;
     }
     if let Some(s) = p.speed_limit {
-        positive("speed_limit", s)?;
+        positive("speed_limit", s).map_err(config_error)?;
     }
     if let Some(b) = p.bandwidth {
         validate_bandwidth("bandwidth", b).map_err(config_error)?;

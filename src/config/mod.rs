@@ -141,7 +141,8 @@ pub struct Config {
     pub link: LinkConfig,
 }
 
-fn positive(key: &str, x: f64) -> Result<(), ConfigError> {
+/// Checks that `x` is finite and > 0, naming `key` otherwise.
+pub fn positive(key: &str, x: f64) -> Result<(), ConfigError> {
     if x.is_finite() && x > 0.0 {
         Ok(())
     } else {

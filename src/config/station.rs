@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::ConfigError;
+use super::{positive, ConfigError};
 use crate::robotics::{
     Arena as RoboticsArena, ControllerConfig, DriveGeometry, SafetyConfig as RoboticsSafety,
     TrackingConfig as RoboticsTracking, TrackingGains,
@@ -345,17 +345,6 @@ impl Default for RecordingConfig {
     }
 }
 
-fn pos(key: &str, x: f64) -> Result<(), ConfigError> {
-    if x.is_finite() && x > 0.0 {
-        Ok(())
-    } else {
-        Err(ConfigError::invalid(
-            key,
-            format!("must be a finite number > 0, got {x}"),
-        ))
-    }
-}
-
 fn unit(key: &str, x: f64, lo_open: bool) -> Result<(), ConfigError> {
     let ok = x.is_finite() && x <= 1.0 && if lo_open { x > 0.0 } else { x >= 0.0 };
     if ok {
@@ -373,7 +362,7 @@ fn unit(key: &str, x: f64, lo_open: bool) -> Result<(), ConfigError> {
 
 /// Checks the station sections; `agents` is `agents.count`, `dim` and `mesh` the grid's.
 pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
-    pos("station.tick_hz", c.station.tick_hz)?;
+    positive("station.tick_hz", c.station.tick_hz)?;
     if c.station.tick_hz > 1000.0 {
         return Err(ConfigError::invalid("station.tick_hz", "must be <= 1000"));
     }
@@ -383,12 +372,12 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
             format!("not a socket address: {:?}", c.station.listen),
         ));
     }
-    pos("station.connect_timeout_s", c.station.connect_timeout_s)?;
+    positive("station.connect_timeout_s", c.station.connect_timeout_s)?;
     if c.station.link_queue == 0 {
         return Err(ConfigError::invalid("station.link_queue", "must be >= 1"));
     }
-    pos("arena.width_m", c.arena.width_m)?;
-    pos("arena.height_m", c.arena.height_m)?;
+    positive("arena.width_m", c.arena.width_m)?;
+    positive("arena.height_m", c.arena.height_m)?;
     unit("arena.taper", c.arena.taper, true)?;
     unit("arena.floor", c.arena.floor, true)?;
     let ids = &c.robots.ids;
@@ -408,9 +397,9 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
             ),
         ));
     }
-    pos("robots.wheel_radius_m", c.robots.wheel_radius_m)?;
-    pos("robots.axle_length_m", c.robots.axle_length_m)?;
-    pos(
+    positive("robots.wheel_radius_m", c.robots.wheel_radius_m)?;
+    positive("robots.axle_length_m", c.robots.axle_length_m)?;
+    positive(
         "robots.max_wheel_speed_rad_s",
         c.robots.max_wheel_speed_rad_s,
     )?;
@@ -451,7 +440,7 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
             "must be in [0, 1)",
         ));
     }
-    pos("camera.lost_timeout_s", c.camera.lost_timeout_s)?;
+    positive("camera.lost_timeout_s", c.camera.lost_timeout_s)?;
     unit("camera.alpha", c.camera.alpha, true)?;
     unit("camera.beta", c.camera.beta, false)?;
     if c.camera.stall_timeout_ms == 0 {
@@ -480,10 +469,10 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
             "camera.source = \"file\" or \"url\" needs camera.path",
         ));
     }
-    pos("tracking.b_m", c.tracking.b_m)?;
-    pos("tracking.gain", c.tracking.gain)?;
-    pos("tracking.leash_m", c.tracking.leash_m)?;
-    pos("safety.min_distance_m", c.safety.min_distance_m)?;
+    positive("tracking.b_m", c.tracking.b_m)?;
+    positive("tracking.gain", c.tracking.gain)?;
+    positive("tracking.leash_m", c.tracking.leash_m)?;
+    positive("safety.min_distance_m", c.safety.min_distance_m)?;
     if !(c.safety.arena_margin_m.is_finite() && c.safety.arena_margin_m >= 0.0)
         || 2.0 * c.safety.arena_margin_m >= c.arena.width_m.min(c.arena.height_m)
     {
