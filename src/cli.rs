@@ -47,6 +47,13 @@ pub enum Command {
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
+        /// Instead of control ticks, probe the host's real-time jitter for this many seconds
+        /// (a fixed workload every 50 ms; no station code involved).
+        #[arg(long, value_name = "SECONDS", value_parser = positive_seconds)]
+        host_jitter: Option<f64>,
+        /// Milliseconds of fixed work per period for `--host-jitter`.
+        #[arg(long, default_value_t = 2.0, value_parser = positive_seconds)]
+        work_ms: f64,
     },
     /// Run the station (actors, robot links, the configured simulated robots) with the operator
     /// API and dashboard, and start the default trial; runs until ctrl-c / SIGTERM.
@@ -209,4 +216,12 @@ pub struct IntrinsicsArgs {
     /// Output JSON (the vision config's intrinsics_file).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// A finite, positive number of seconds or milliseconds.
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 86_400.0 => Ok(v),
+        _ => Err(format!("`{s}` is not a positive number up to 86400")),
+    }
 }

@@ -269,7 +269,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             threads,
             bandwidth,
             json,
+            host_jitter,
+            work_ms,
         }) => {
+            if let Some(seconds) = host_jitter {
+                let r = swarmlab::jitter::run(seconds, work_ms);
+                println!("{}", serde_json::to_string_pretty(&r)?);
+                return Ok(());
+            }
             let args = swarmlab::bench::BenchArgs {
                 dim,
                 mesh,

@@ -138,7 +138,7 @@ impl ClosedLoop {
         let t0 = Instant::now();
         {
             let (rd, rdt) = self.controller.desired_buffers();
-            self.desired.evaluate(&self.grid, t, rd, rdt);
+            self.desired.evaluate_if_moved(&self.grid, t, rd, rdt);
         }
         let t1 = Instant::now();
         self.controller.estimate(&self.positions);

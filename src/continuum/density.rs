@@ -112,6 +112,12 @@ pub fn gather_tsc(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
 /// Multilinear interpolation of a periodic grid field at a point.
 #[inline]
 pub fn interpolate(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
+    interpolate_with(grid, p, |i| field[i])
+}
+
+/// Multilinear interpolation at `p` of the grid field whose value at flat node `i` is
+/// `node(i)`; only the 2^d corner nodes around `p` are evaluated.
+pub fn interpolate_with(grid: &Grid, p: &[f64], node: impl Fn(usize) -> f64) -> f64 {
     let d = grid.dim();
     let m = grid.mesh();
     let mut i0 = [0usize; 3];
@@ -126,12 +132,12 @@ pub fn interpolate(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
         i1[a] = (base + 1) % m;
     }
     match d {
-        1 => field[i0[0]] * (1.0 - t[0]) + field[i1[0]] * t[0],
+        1 => node(i0[0]) * (1.0 - t[0]) + node(i1[0]) * t[0],
         2 => {
             let r0 = i0[0] * m;
             let r1 = i1[0] * m;
-            let a = field[r0 + i0[1]] * (1.0 - t[1]) + field[r0 + i1[1]] * t[1];
-            let b = field[r1 + i0[1]] * (1.0 - t[1]) + field[r1 + i1[1]] * t[1];
+            let a = node(r0 + i0[1]) * (1.0 - t[1]) + node(r0 + i1[1]) * t[1];
+            let b = node(r1 + i0[1]) * (1.0 - t[1]) + node(r1 + i1[1]) * t[1];
             a * (1.0 - t[0]) + b * t[0]
         }
         _ => {
@@ -139,7 +145,7 @@ pub fn interpolate(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
             for (c0, w0) in [(i0[0], 1.0 - t[0]), (i1[0], t[0])] {
                 for (c1, w1) in [(i0[1], 1.0 - t[1]), (i1[1], t[1])] {
                     for (c2, w2) in [(i0[2], 1.0 - t[2]), (i1[2], t[2])] {
-                        acc += field[(c0 * m + c1) * m + c2] * w0 * w1 * w2;
+                        acc += node((c0 * m + c1) * m + c2) * w0 * w1 * w2;
                     }
                 }
             }

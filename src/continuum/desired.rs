@@ -192,6 +192,9 @@ fn finite_pos(x: f64, field: String, allow_zero: bool) -> Result<f64, DesiredErr
 }
 
 /// A compiled desired density that evaluates rho_d and d/dt rho_d on a grid.
+/// A mode's mean and mean velocity at one time.
+type ModeState = ([f64; 3], [f64; 3]);
+
 #[derive(Debug, Clone)]
 pub struct Desired {
     dim: usize,
@@ -199,6 +202,9 @@ pub struct Desired {
     modes: Vec<CompiledMode>,
     g: Vec<Vec<f64>>,
     s: Vec<Vec<f64>>,
+    /// Mode states (mean, mean velocity) and mesh of the last evaluation, for
+    /// [`Desired::evaluate_if_moved`].
+    last: Option<(usize, Vec<ModeState>)>,
 }
 
 impl Desired {
@@ -325,6 +331,7 @@ impl Desired {
             modes,
             g: Vec::new(),
             s: Vec::new(),
+            last: None,
         })
     }
 
@@ -343,6 +350,40 @@ impl Desired {
     }
 
     /// Writes rho_d(., t) and d/dt rho_d(., t) on the grid nodes.
+    /// Like [`Self::evaluate`], but leaves the buffers alone and returns false when no mode
+    /// moved since the previous call of this method (same means and mean velocities, same
+    /// mesh): the fields would come out identical. The caller passes the same buffers every
+    /// time and writes nothing else into them. A regulation trial evaluates its target once.
+    pub fn evaluate_if_moved(
+        &mut self,
+        grid: &Grid,
+        t: f64,
+        rho_d: &mut [f64],
+        rho_d_t: &mut [f64],
+    ) -> bool {
+        let d = self.dim;
+        let m = grid.mesh();
+        let n = self.modes.len();
+        let last = self
+            .last
+            .get_or_insert_with(|| (0, vec![Default::default(); n]));
+        let mut moved = last.0 != m || last.1.len() != n;
+        last.0 = m;
+        last.1.resize(n, Default::default());
+        for (mode, st) in self.modes.iter().zip(last.1.iter_mut()) {
+            let now = mode.at(t, d);
+            if now != *st {
+                *st = now;
+                moved = true;
+            }
+        }
+        if !moved {
+            return false;
+        }
+        self.evaluate(grid, t, rho_d, rho_d_t);
+        true
+    }
+
     pub fn evaluate(&mut self, grid: &Grid, t: f64, rho_d: &mut [f64], rho_d_t: &mut [f64]) {
         let d = self.dim;
         let m = grid.mesh();
@@ -508,6 +549,23 @@ mod tests {
         let (p, v) = at(4.0);
         assert!(p[0].abs() < 1e-12 && (p[1] - PI / 2.0).abs() < 1e-12);
         assert!((v[0] + PI / 2.0 * PI / 4.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_held_target_is_evaluated_once_and_a_moving_one_every_time() {
+        let grid = Grid::new(2, 32);
+        let mut des = Desired::new(&spec(vec![monomodal_tracking()]), 2, 10.0).unwrap();
+        let (mut a, mut at) = (vec![0.0; grid.len()], vec![0.0; grid.len()]);
+        let (mut b, mut bt) = (vec![0.0; grid.len()], vec![0.0; grid.len()]);
+        // held until t = 1: evaluated at the first call only
+        assert!(des.evaluate_if_moved(&grid, 0.0, &mut a, &mut at));
+        assert!(!des.evaluate_if_moved(&grid, 0.5, &mut a, &mut at));
+        // moving on the segment: every call, and the same fields as a plain evaluation
+        for t in [1.2, 1.3] {
+            assert!(des.evaluate_if_moved(&grid, t, &mut a, &mut at));
+            des.clone().evaluate(&grid, t, &mut b, &mut bt);
+            assert_eq!((&a, &at), (&b, &bt));
+        }
     }
 
     #[test]

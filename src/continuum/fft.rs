@@ -16,8 +16,11 @@ const PARALLEL_MIN_NODES: usize = 1 << 22;
 
 /// Planned forward and inverse transforms of real M^d fields.
 ///
-/// The spectrum has shape `[M; d-1] x (M/2 + 1)` in row-major order. Forward transforms are
-/// unnormalised; inverse transforms divide by M^d, so `inverse(forward(f)) == f`.
+/// For d = 1 and 3 the spectrum has shape `[M; d-1] x (M/2 + 1)` in row-major order. For d = 2
+/// it is stored transposed, `(M/2 + 1) x M` (the half axis slowest), so that the column pass
+/// runs on contiguous lines with no transpose back; use [`Self::unflatten`] to read indices.
+/// Forward transforms are unnormalised; inverse transforms divide by M^d, so
+/// `inverse(forward(f)) == f`.
 pub struct Spectral {
     grid: Grid,
     half: usize,
@@ -27,6 +30,8 @@ pub struct Spectral {
     inv: Arc<dyn Fft<f64>>,
     real_work: Vec<f64>,
     lines: Vec<Complex64>,
+    /// One row's half spectrum (d = 2 with odd M: the unpaired last row).
+    row_spec: Vec<Complex64>,
     scratch: Vec<Vec<Complex64>>,
 }
 
@@ -64,6 +69,7 @@ impl Spectral {
             inv,
             real_work: vec![0.0; grid.len()],
             lines: vec![Complex64::default(); if grid.dim() > 1 { spectral_len } else { 0 }],
+            row_spec: vec![Complex64::default(); half],
             scratch: vec![vec![Complex64::default(); per]; threads],
         }
     }
@@ -110,6 +116,10 @@ impl Spectral {
     pub fn unflatten(&self, mut flat: usize) -> [usize; 3] {
         let d = self.grid.dim();
         let mut idx = [0usize; 3];
+        if d == 2 {
+            let m = self.grid.mesh();
+            return [flat % m, flat / m, 0];
+        }
         idx[d - 1] = flat % self.half;
         flat /= self.half;
         for a in (0..d - 1).rev() {
@@ -121,9 +131,15 @@ impl Spectral {
 
     /// Forward transform of a real field into `out`.
     pub fn forward(&mut self, input: &[f64], out: &mut [Complex64]) {
+        if self.grid.dim() == 2 {
+            self.forward_2d(input, out);
+            return;
+        }
         let m = self.grid.mesh();
         let half = self.half;
-        self.real_work.copy_from_slice(input);
+        if !self.paired() || self.groups() > 1 {
+            self.real_work.copy_from_slice(input);
+        }
         let r2c = &self.r2c;
         let groups = self.groups();
         let rows_per = (self.grid.len() / m).div_ceil(groups);
@@ -133,7 +149,9 @@ impl Spectral {
                 let _ = r2c.process_with_scratch(row, spec, scratch);
             }
         };
-        if groups == 1 {
+        if groups == 1 && self.paired() {
+            self.forward_rows_paired(input, out);
+        } else if groups == 1 {
             run(&mut self.real_work, out, &mut self.scratch[0]);
         } else {
             self.real_work
@@ -150,6 +168,10 @@ impl Spectral {
 
     /// Inverse transform of a spectrum into a real field; `spec` is used as scratch.
     pub fn inverse(&mut self, spec: &mut [Complex64], out: &mut [f64]) {
+        if self.grid.dim() == 2 {
+            self.inverse_2d(spec, out);
+            return;
+        }
         let m = self.grid.mesh();
         let half = self.half;
         for axis in 0..self.grid.dim() - 1 {
@@ -170,7 +192,9 @@ impl Spectral {
                 row.iter_mut().for_each(|v| *v *= norm);
             }
         };
-        if groups == 1 {
+        if groups == 1 && self.paired() {
+            self.inverse_rows_paired(spec, out);
+        } else if groups == 1 {
             run(spec, out, &mut self.scratch[0]);
         } else {
             spec.par_chunks_mut(rows_per * half)
@@ -178,6 +202,173 @@ impl Spectral {
                 .zip(self.scratch.par_iter_mut())
                 .with_max_len(1)
                 .for_each(|((specs, rows), scratch)| run(specs, rows, scratch));
+        }
+    }
+
+    /// Whether the real rows are transformed two at a time as one complex FFT (z = a + i b):
+    /// an M-point complex FFT costs less than two M-point real FFTs here (measured: 100
+    /// complex 200-point FFTs plus the split take about 2/3 of 200 real ones).
+    fn paired(&self) -> bool {
+        self.grid.dim() > 1 && (self.grid.len() / self.grid.mesh()) % 2 == 0
+    }
+
+    /// Forward real FFT of every row, two rows per complex transform: with z = a + i b,
+    /// A_k = (Z_k + conj Z_{-k}) / 2 and B_k = (Z_k - conj Z_{-k}) / 2i.
+    fn forward_rows_paired(&mut self, input: &[f64], out: &mut [Complex64]) {
+        let (m, half) = (self.grid.mesh(), self.half);
+        let n = input.len() / (2 * m) * m;
+        let z = &mut self.lines[..n];
+        for (zr, rows) in z.chunks_exact_mut(m).zip(input.chunks_exact(2 * m)) {
+            let (a, b) = rows.split_at(m);
+            for ((c, x), y) in zr.iter_mut().zip(a).zip(b) {
+                *c = Complex64::new(*x, *y);
+            }
+        }
+        self.fwd.process_with_scratch(z, &mut self.scratch[0]);
+        for (zr, specs) in z.chunks_exact(m).zip(out.chunks_exact_mut(2 * half)) {
+            let (sa, sb) = specs.split_at_mut(half);
+            for k in 0..half {
+                let p = zr[k];
+                let q = zr[(m - k) % m].conj();
+                sa[k] = (p + q) * 0.5;
+                let d = (p - q) * 0.5;
+                sb[k] = Complex64::new(d.im, -d.re);
+            }
+        }
+    }
+
+    /// Inverse of [`Self::forward_rows_paired`]: Z_k = A_k + i B_k over the full row (the
+    /// negative frequencies from Hermitian symmetry), one complex inverse FFT, a = Re z,
+    /// b = Im z. DC and Nyquist imaginary parts are dropped, as a real inverse does.
+    fn inverse_rows_paired(&mut self, spec: &mut [Complex64], out: &mut [f64]) {
+        let (m, half) = (self.grid.mesh(), self.half);
+        let nyq = m % 2 == 0;
+        let n = out.len() / (2 * m) * m;
+        let z = &mut self.lines[..n];
+        for (zr, specs) in z.chunks_exact_mut(m).zip(spec.chunks_exact_mut(2 * half)) {
+            let (sa, sb) = specs.split_at_mut(half);
+            for s in [&mut *sa, &mut *sb] {
+                s[0].im = 0.0;
+                if nyq {
+                    s[half - 1].im = 0.0;
+                }
+            }
+            for k in 0..half {
+                zr[k] = Complex64::new(sa[k].re - sb[k].im, sa[k].im + sb[k].re);
+            }
+            for k in half..m {
+                let (a, b) = (sa[m - k], sb[m - k]);
+                // conj(a) + i conj(b)
+                zr[k] = Complex64::new(a.re + b.im, b.re - a.im);
+            }
+        }
+        self.inv.process_with_scratch(z, &mut self.scratch[0]);
+        let norm = 1.0 / self.grid.len() as f64;
+        for (zr, rows) in z.chunks_exact(m).zip(out.chunks_exact_mut(2 * m)) {
+            let (a, b) = rows.split_at_mut(m);
+            for ((c, x), y) in zr.iter().zip(a).zip(b) {
+                *x = c.re * norm;
+                *y = c.im * norm;
+            }
+        }
+    }
+
+    /// d = 2 forward: rows two at a time as complex FFTs, split straight into the transposed
+    /// layout (column `r` of the `half x M` spectrum is row `r`'s half spectrum), then the
+    /// column FFTs in place on contiguous lines.
+    fn forward_2d(&mut self, input: &[f64], out: &mut [Complex64]) {
+        let (m, half) = (self.grid.mesh(), self.half);
+        let pairs = m / 2;
+        let z = &mut self.lines[..pairs * m];
+        for (zr, rows) in z.chunks_exact_mut(m).zip(input.chunks_exact(2 * m)) {
+            let (a, b) = rows.split_at(m);
+            for ((c, x), y) in zr.iter_mut().zip(a).zip(b) {
+                *c = Complex64::new(*x, *y);
+            }
+        }
+        self.fwd.process_with_scratch(z, &mut self.scratch[0]);
+        // split: A_k = (Z_k + conj Z_{-k}) / 2, B_k = (Z_k - conj Z_{-k}) / 2i, written to
+        // out[k * m + 2r] and out[k * m + 2r + 1]; blocks of pair rows keep the writes local
+        const BLOCK: usize = 8;
+        for p0 in (0..pairs).step_by(BLOCK) {
+            let p1 = (p0 + BLOCK).min(pairs);
+            for (k, col) in out.chunks_exact_mut(m).enumerate() {
+                let nk = (m - k) % m;
+                for p in p0..p1 {
+                    let zr = &z[p * m..(p + 1) * m];
+                    let (zp, zq) = (zr[k], zr[nk].conj());
+                    let d = (zp - zq) * 0.5;
+                    col[2 * p] = (zp + zq) * 0.5;
+                    col[2 * p + 1] = Complex64::new(d.im, -d.re);
+                }
+            }
+        }
+        if m % 2 == 1 {
+            // the unpaired last row
+            self.real_work[..m].copy_from_slice(&input[(m - 1) * m..]);
+            let _ = self.r2c.process_with_scratch(
+                &mut self.real_work[..m],
+                &mut self.row_spec,
+                &mut self.scratch[0],
+            );
+            for (k, c) in self.row_spec.iter().enumerate() {
+                out[k * m + m - 1] = *c;
+            }
+        }
+        self.fwd
+            .process_with_scratch(&mut out[..half * m], &mut self.scratch[0]);
+    }
+
+    /// d = 2 inverse: column FFTs in place, then rows two at a time: Z_k = A_k + i B_k over
+    /// the full row (negative frequencies from Hermitian symmetry), one complex inverse FFT,
+    /// a = Re z, b = Im z. DC and Nyquist imaginary parts are dropped, as a real inverse does.
+    fn inverse_2d(&mut self, spec: &mut [Complex64], out: &mut [f64]) {
+        let (m, half) = (self.grid.mesh(), self.half);
+        let nyq = m % 2 == 0;
+        self.inv
+            .process_with_scratch(&mut spec[..half * m], &mut self.scratch[0]);
+        for r in 0..m {
+            spec[r].im = 0.0;
+            if nyq {
+                spec[(half - 1) * m + r].im = 0.0;
+            }
+        }
+        let pairs = m / 2;
+        let z = &mut self.lines[..pairs * m];
+        const BLOCK: usize = 8;
+        for p0 in (0..pairs).step_by(BLOCK) {
+            let p1 = (p0 + BLOCK).min(pairs);
+            for (k, col) in spec.chunks_exact(m).enumerate() {
+                for p in p0..p1 {
+                    let (a, b) = (col[2 * p], col[2 * p + 1]);
+                    let zr = &mut z[p * m..(p + 1) * m];
+                    // Z_k = A_k + i B_k; Z_{-k} = conj(A_k) + i conj(B_k)
+                    zr[k] = Complex64::new(a.re - b.im, a.im + b.re);
+                    if k != 0 && (k != m - k) {
+                        zr[m - k] = Complex64::new(a.re + b.im, b.re - a.im);
+                    }
+                }
+            }
+        }
+        self.inv.process_with_scratch(z, &mut self.scratch[0]);
+        let norm = 1.0 / self.grid.len() as f64;
+        for (zr, rows) in z.chunks_exact(m).zip(out.chunks_exact_mut(2 * m)) {
+            let (a, b) = rows.split_at_mut(m);
+            for ((c, x), y) in zr.iter().zip(a).zip(b) {
+                *x = c.re * norm;
+                *y = c.im * norm;
+            }
+        }
+        if m % 2 == 1 {
+            for k in 0..half {
+                self.row_spec[k] = spec[k * m + m - 1];
+            }
+            let _ = self.c2r.process_with_scratch(
+                &mut self.row_spec,
+                &mut out[(m - 1) * m..],
+                &mut self.scratch[0],
+            );
+            out[(m - 1) * m..].iter_mut().for_each(|v| *v *= norm);
         }
     }
 
@@ -278,6 +469,8 @@ mod tests {
         roundtrip(2, 9);
         roundtrip(3, 8);
         roundtrip(2, 256);
+        roundtrip(3, 9);
+        roundtrip(2, 200);
     }
 
     #[test]

@@ -12,11 +12,11 @@
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
-use super::density::{interpolate, DensityEstimator};
+use super::density::{interpolate_with, DensityEstimator};
 use super::fft::Spectral;
 use super::grid::Grid;
 use super::kernel::Kernel;
-use super::metrics::{kl_divergence, l2_error_sq};
+use super::metrics::{kl_divergence, kl_divergence_where, l2_error_sq};
 
 /// Which macroscopic control law to apply.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -87,8 +87,7 @@ pub struct Controller {
     params: ControlParams,
     total: f64,
     kernel_hat: Vec<Vec<Complex64>>,
-    k: Vec<Vec<f64>>,
-    inv_k2: Vec<f64>,
+    k_over_k2: Vec<Vec<f64>>,
     pub(crate) rho: Vec<f64>,
     rho_hat: Vec<Complex64>,
     pub(crate) rho_d: Vec<f64>,
@@ -98,9 +97,7 @@ pub struct Controller {
     spec2: Vec<Complex64>,
     v: Vec<Vec<f64>>,
     v2: Vec<Vec<f64>>,
-    rho_v: Vec<Vec<f64>>,
     pub(crate) w: Vec<Vec<f64>>,
-    pub(crate) u: Vec<Vec<f64>>,
 }
 
 impl Controller {
@@ -120,31 +117,21 @@ impl Controller {
                 s
             })
             .collect();
-        // per-axis wavenumbers of the spectral layout, Nyquist zeroed for first derivatives
-        let m = grid.mesh();
-        let k = (0..d)
+        // k_a / |k|^2 per spectral coefficient (Nyquist zeroed for first derivatives, 0 at
+        // k = 0): w_hat_a = i k_a q_hat / |k|^2 solves lap(phi) = q, w = -grad phi
+        let k_over_k2 = (0..d)
             .map(|a| {
-                let n = if a + 1 == d { spectral.half() } else { m };
-                (0..n)
-                    .map(|i| {
-                        if spectral.is_nyquist(i) {
+                (0..spectral.spectral_len())
+                    .map(|flat| {
+                        let idx = spectral.unflatten(flat);
+                        let k2: f64 = (0..d).map(|b| spectral.wavenumber(b, idx[b]).powi(2)).sum();
+                        if k2 == 0.0 || spectral.is_nyquist(idx[a]) {
                             0.0
                         } else {
-                            spectral.wavenumber(a, i)
+                            spectral.wavenumber(a, idx[a]) / k2
                         }
                     })
                     .collect()
-            })
-            .collect();
-        let inv_k2 = (0..spectral.spectral_len())
-            .map(|flat| {
-                let idx = spectral.unflatten(flat);
-                let k2: f64 = (0..d).map(|a| spectral.wavenumber(a, idx[a]).powi(2)).sum();
-                if k2 == 0.0 {
-                    0.0
-                } else {
-                    1.0 / k2
-                }
             })
             .collect();
         let n = grid.len();
@@ -156,8 +143,7 @@ impl Controller {
             params,
             total,
             kernel_hat,
-            k,
-            inv_k2,
+            k_over_k2,
             rho: field(),
             rho_hat: spectral.make_spectrum(),
             rho_d: field(),
@@ -167,9 +153,7 @@ impl Controller {
             spec2: spectral.make_spectrum(),
             v: fields(),
             v2: fields(),
-            rho_v: fields(),
             w: fields(),
-            u: fields(),
             spectral,
         }
     }
@@ -202,9 +186,25 @@ impl Controller {
         &self.rho_d
     }
 
-    /// Controlled velocity field U, one grid field per axis.
-    pub fn velocity_field(&self) -> &[Vec<f64>] {
-        &self.u
+    /// Controlled velocity field U = w / max(rho, floor) on the whole grid, one field per axis.
+    /// A diagnostic: it allocates. The tick itself evaluates U only at the nodes around the
+    /// sample positions ([`Self::sample`]).
+    pub fn velocity_field(&self) -> Vec<Vec<f64>> {
+        let floor = self.floor();
+        self.w
+            .iter()
+            .map(|w| {
+                w.iter()
+                    .zip(&self.rho)
+                    .map(|(w, r)| w / r.max(floor))
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The density floor of U = w / rho, in agents per unit volume.
+    fn floor(&self) -> f64 {
+        self.params.rho_floor * self.total / self.grid.volume()
     }
 
     /// Flux w = rho U = -grad phi, one grid field per axis.
@@ -255,9 +255,9 @@ impl Controller {
         }
     }
 
-    /// Computes q, w and U from the current rho and the desired buffers.
+    /// Computes q and w from the current rho and the desired buffers (U = w / rho is
+    /// evaluated where it is sampled).
     pub fn compute(&mut self) {
-        let d = self.grid.dim();
         let kp = self.params.kp;
         match self.params.law {
             Law::Tracking => {
@@ -268,20 +268,17 @@ impl Controller {
                     &mut self.spec,
                     &mut self.v,
                 );
-                for a in 0..d {
-                    for ((f, r), v) in self.rho_v[a].iter_mut().zip(&self.rho).zip(&self.v[a]) {
-                        *f = r * v;
-                    }
-                }
-                divergence(&self.grid, &self.rho_v, &mut self.source);
+                // q = Kp e + d/dt rho_d + div(rho V), the divergence of the product taken
+                // without storing it
                 for ((s, (rd, rdt)), r) in self
                     .source
                     .iter_mut()
                     .zip(self.rho_d.iter().zip(&self.rho_d_t))
                     .zip(&self.rho)
                 {
-                    *s += kp * (rd - r) + rdt;
+                    *s = kp * (rd - r) + rdt;
                 }
+                add_divergence_of_product(&self.grid, &self.rho, &self.v, &mut self.source);
             }
             Law::Paper => {
                 // V_d = f * rho_d, V_e = f * e
@@ -304,69 +301,37 @@ impl Controller {
                     &mut self.spec,
                     &mut self.v,
                 );
-                for a in 0..d {
-                    for (((f, r), rd), (vd, ve)) in self.rho_v[a]
-                        .iter_mut()
-                        .zip(&self.rho)
-                        .zip(&self.rho_d)
-                        .zip(self.v2[a].iter().zip(&self.v[a]))
-                    {
-                        *f = (rd - r) * vd + r * ve;
-                    }
+                // div(e V_d + rho V_e) = div(rho_d V_d) + div(rho (V_e - V_d))
+                for (vd, ve) in self.v2.iter().zip(self.v.iter_mut()) {
+                    ve.iter_mut().zip(vd).for_each(|(e, d)| *e -= d);
                 }
-                divergence(&self.grid, &self.rho_v, &mut self.source);
+                self.source.iter_mut().for_each(|s| *s = 0.0);
+                add_divergence_of_product(&self.grid, &self.rho_d, &self.v2, &mut self.source);
+                add_divergence_of_product(&self.grid, &self.rho, &self.v, &mut self.source);
                 for ((s, rd), r) in self.source.iter_mut().zip(&self.rho_d).zip(&self.rho) {
                     *s = kp * (rd - r) - *s;
+                }
+                // keep V = V_e in the interaction field
+                for (vd, ve) in self.v2.iter().zip(self.v.iter_mut()) {
+                    ve.iter_mut().zip(vd).for_each(|(e, d)| *e += d);
                 }
             }
         }
         self.solve_flux();
-        let floor = self.params.rho_floor * self.total / self.grid.volume();
-        for a in 0..d {
-            for ((u, w), r) in self.u[a].iter_mut().zip(&self.w[a]).zip(&self.rho) {
-                *u = w / r.max(floor);
-            }
-        }
     }
 
     /// Solves lap(phi) = q (q in `source`, mean dropped) and writes w = -grad phi.
     fn solve_flux(&mut self) {
         self.spectral.forward(&self.source, &mut self.spec2);
-        // phi_hat = -q_hat / |k|^2
-        self.spec2
-            .iter_mut()
-            .zip(&self.inv_k2)
-            .for_each(|(c, ik2)| *c *= -ik2);
-        let d = self.grid.dim();
-        for a in 0..d {
-            // w_hat_a = -i k_a phi_hat
-            let ka = &self.k[a];
-            let half = self.spectral.half();
-            let w_of =
-                |w: &mut Complex64, p: &Complex64, k: f64| *w = Complex64::new(k * p.im, -k * p.re);
-            if a + 1 == d {
-                for (wr, pr) in self
-                    .spec
-                    .chunks_exact_mut(half)
-                    .zip(self.spec2.chunks_exact(half))
-                {
-                    for ((w, p), k) in wr.iter_mut().zip(pr).zip(ka) {
-                        w_of(w, p, *k);
-                    }
-                }
-            } else {
-                // blocks of `inner` contiguous coefficients share one wavenumber along axis a
-                let inner = self.spectral.spectral_len() / self.grid.mesh().pow(a as u32 + 1);
-                let n = ka.len();
-                for (b, (wb, pb)) in self
-                    .spec
-                    .chunks_exact_mut(inner)
-                    .zip(self.spec2.chunks_exact(inner))
-                    .enumerate()
-                {
-                    let k = ka[b % n];
-                    wb.iter_mut().zip(pb).for_each(|(w, p)| w_of(w, p, k));
-                }
+        for a in 0..self.grid.dim() {
+            // phi_hat = -q_hat / |k|^2, w_hat_a = -i k_a phi_hat = i k_a q_hat / |k|^2
+            for ((w, q), s) in self
+                .spec
+                .iter_mut()
+                .zip(&self.spec2)
+                .zip(&self.k_over_k2[a])
+            {
+                *w = Complex64::new(-s * q.im, s * q.re);
             }
             self.spectral.inverse(&mut self.spec, &mut self.w[a]);
         }
@@ -382,9 +347,11 @@ impl Controller {
     /// Samples U at `positions` into `out` (both flat, stride d), applying the speed limit.
     pub fn sample(&self, positions: &[f64], out: &mut [f64]) {
         let d = self.grid.dim();
+        let floor = self.floor();
         for (p, o) in positions.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
             for a in 0..d {
-                o[a] = interpolate(&self.grid, &self.u[a], p);
+                let w = &self.w[a];
+                o[a] = interpolate_with(&self.grid, p, |i| w[i] / self.rho[i].max(floor));
             }
             if let Some(limit) = self.params.speed_limit {
                 let s = o.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -405,23 +372,34 @@ impl Controller {
         let floor = 1e-12 * self.total / self.grid.volume();
         kl_divergence(&self.grid, &self.rho_d, &self.rho, self.total, floor)
     }
+
+    /// KL divergence of the current fields over the nodes where `keep(node)` holds.
+    pub fn kl_where(&self, keep: impl Fn(usize) -> bool) -> f64 {
+        let floor = 1e-12 * self.total / self.grid.volume();
+        kl_divergence_where(&self.grid, &self.rho_d, &self.rho, self.total, floor, keep)
+    }
 }
 
-/// Second-order central-difference divergence of a periodic vector field.
-pub fn divergence(grid: &Grid, field: &[Vec<f64>], out: &mut [f64]) {
+/// Adds the second-order central-difference divergence of the periodic field `s f` (a scalar
+/// times a vector field, multiplied node by node) to `out`.
+pub fn add_divergence_of_product(grid: &Grid, s: &[f64], field: &[Vec<f64>], out: &mut [f64]) {
     let m = grid.mesh();
     let inv2h = 1.0 / (2.0 * grid.spacing());
-    out.iter_mut().for_each(|v| *v = 0.0);
     for (a, f) in field.iter().enumerate() {
         let inner = grid.stride(a);
         if inner == 1 {
             // last axis: neighbours are adjacent within each row
-            for (row_out, row) in out.chunks_exact_mut(m).zip(f.chunks_exact(m)) {
-                row_out[0] += (row[1] - row[m - 1]) * inv2h;
+            for ((row_out, row), sr) in out
+                .chunks_exact_mut(m)
+                .zip(f.chunks_exact(m))
+                .zip(s.chunks_exact(m))
+            {
+                let g = |j: usize| sr[j] * row[j];
+                row_out[0] += (g(1) - g(m - 1)) * inv2h;
                 for j in 1..m - 1 {
-                    row_out[j] += (row[j + 1] - row[j - 1]) * inv2h;
+                    row_out[j] += (g(j + 1) - g(j - 1)) * inv2h;
                 }
-                row_out[m - 1] += (row[0] - row[m - 2]) * inv2h;
+                row_out[m - 1] += (g(0) - g(m - 2)) * inv2h;
             }
             continue;
         }
@@ -432,14 +410,22 @@ pub fn divergence(grid: &Grid, field: &[Vec<f64>], out: &mut [f64]) {
                 let plus = base + ((i + 1) % m) * inner;
                 let minus = base + ((i + m - 1) % m) * inner;
                 let dst = &mut out[base + i * inner..base + (i + 1) * inner];
-                for ((d, p), q) in dst
+                for (((d, p), q), (sp, sq)) in dst
                     .iter_mut()
                     .zip(&f[plus..plus + inner])
                     .zip(&f[minus..minus + inner])
+                    .zip(s[plus..plus + inner].iter().zip(&s[minus..minus + inner]))
                 {
-                    *d += (p - q) * inv2h;
+                    *d += (sp * p - sq * q) * inv2h;
                 }
             }
         }
     }
+}
+
+/// Second-order central-difference divergence of a periodic vector field (a diagnostic; it
+/// allocates: the tick uses [`add_divergence_of_product`]).
+pub fn divergence(grid: &Grid, field: &[Vec<f64>], out: &mut [f64]) {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    add_divergence_of_product(grid, &vec![1.0; grid.len()], field, out);
 }

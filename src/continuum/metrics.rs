@@ -27,11 +27,25 @@ pub fn l2_error_sq(grid: &Grid, rho_d: &[f64], rho: &[f64]) -> f64 {
 
 /// D_KL(rho_d/N || rho/N) = (1/N) int rho_d ln(rho_d / rho), with rho floored at `floor`.
 pub fn kl_divergence(grid: &Grid, rho_d: &[f64], rho: &[f64], total: f64, floor: f64) -> f64 {
+    kl_divergence_where(grid, rho_d, rho, total, floor, |_| true)
+}
+
+/// [`kl_divergence`] with the integral restricted to the nodes where `keep(node)` holds (the
+/// station measures over the arena only).
+pub fn kl_divergence_where(
+    grid: &Grid,
+    rho_d: &[f64],
+    rho: &[f64],
+    total: f64,
+    floor: f64,
+    keep: impl Fn(usize) -> bool,
+) -> f64 {
     let s: f64 = rho_d
         .iter()
         .zip(rho)
-        .filter(|(p, _)| **p > 0.0)
-        .map(|(p, q)| p * (p.max(floor) / q.max(floor)).ln())
+        .enumerate()
+        .filter(|(i, (p, _))| **p > 0.0 && keep(*i))
+        .map(|(_, (p, q))| p * (p.max(floor) / q.max(floor)).ln())
         .sum();
     s * grid.cell_volume() / total
 }

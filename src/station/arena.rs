@@ -135,13 +135,16 @@ impl ArenaDesired {
     }
 
     /// Fills the extended rho_d and its time derivative at time `t`, normalised to `total`.
+    /// Skipped when no mode moved since the last call (the caller passes the same buffers).
     pub fn evaluate(&mut self, t: f64, rho_d: &mut [f64], rho_d_t: &mut [f64]) {
-        self.inner.evaluate(
+        if !self.inner.evaluate_if_moved(
             &self.inner_grid,
             t,
             &mut self.inner_rho,
             &mut self.inner_rho_t,
-        );
+        ) {
+            return;
+        }
         for j in 0..self.grid.len() {
             let i = self.inner_index[j];
             rho_d[j] = self.inner_rho[i] * self.taper[j];

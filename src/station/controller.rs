@@ -33,7 +33,7 @@ pub struct ControlOutput {
     pub l2_error_sq: f64,
     /// E(t) over the arena, percent of the running maximum.
     pub ebar_pct: f64,
-    /// KL divergence over the whole extended domain.
+    /// KL divergence over the arena (the same nodes as the L2 error).
     pub kl: f64,
     pub compute_us: f64,
 }
@@ -112,7 +112,7 @@ impl Handler<Compute> for ControllerActor {
             control,
             l2_error_sq: l2,
             ebar_pct: ebar,
-            kl: self.controller.kl(),
+            kl: self.controller.kl_where(|i| self.mask[i]),
             compute_us: t0.elapsed().as_secs_f64() * 1e6,
         })
     }

@@ -5,6 +5,11 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
+/// A command counts as clamped by the safety layer when the QP moved it by more than this
+/// (1 mm/s): the interior-point solver returns the nominal command only to about its
+/// tolerance, so a tighter threshold would count solver noise as clamps.
+const CLAMP_REPORT_M_S: f64 = 1e-3;
+
 use actix::prelude::*;
 use nalgebra::Vector2;
 use swarmlab_protocol::Drive;
@@ -161,7 +166,7 @@ impl Trial {
             self.counters.track_err_sum += c.tracking_error;
             self.counters.track_err_n += 1;
             let stopped = c.stop.is_some();
-            let clamped = stopped || (c.safe_u_b - c.nominal_u_b).norm() > 1e-6;
+            let clamped = stopped || (c.safe_u_b - c.nominal_u_b).norm() > CLAMP_REPORT_M_S;
             self.counters.safety_stops += u64::from(stopped);
             self.counters.safety_clamps += u64::from(clamped);
             let p_b = poses[i].position() + b * poses[i].heading();
