@@ -13,6 +13,13 @@ use clap::{Parser, Subcommand, ValueEnum};
 pub struct Cli {
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Log level filter on stderr, e.g. `info` or `swarmlab=debug,warn` (overrides RUST_LOG
+    /// and log.level).
+    #[arg(long, global = true, value_name = "FILTER")]
+    pub log_level: Option<String>,
+    /// Log format on stderr (overrides log.format).
+    #[arg(long, global = true, value_enum)]
+    pub log_format: Option<crate::config::log::LogFormat>,
 }
 
 #[derive(Debug, Subcommand)]

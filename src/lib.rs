@@ -4,6 +4,7 @@ pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod continuum;
+pub mod obs;
 pub mod robot_sim;
 pub mod robotics;
 pub mod snapshot;

@@ -8,7 +8,9 @@ use clap::Parser;
 use swarmlab::cli::{CalibrateAction, Cli, Command, ConfigAction, TrialAction};
 
 mod calibrate;
+use swarmlab::config::log::LogConfig;
 use swarmlab::config::{Config, ConfigError};
+use swarmlab::obs::logging::{self, LogOptions};
 use swarmlab::trial::{run_headless, HeadlessOptions, Summary};
 
 fn main() -> ExitCode {
@@ -41,17 +43,54 @@ fn print_summary(s: &Summary, out: &Path) {
     );
 }
 
-/// The HTTP address: `--bind`, else `$SWARMLAB_BIND`, else 127.0.0.1:8080.
-fn bind_addr(bind: Option<std::net::SocketAddr>) -> anyhow::Result<std::net::SocketAddr> {
-    if let Some(b) = bind {
-        return Ok(b);
-    }
-    match std::env::var("SWARMLAB_BIND") {
-        Ok(v) => v
+/// Starts tracing on stderr: `--log-level` > `RUST_LOG` > `log.level`, `--log-format` >
+/// `log.format`; a bad filter is a configuration error (exit 2).
+fn init_logging(cli: &LogOptions, cfg: &LogConfig) -> anyhow::Result<()> {
+    let rust_log = std::env::var("RUST_LOG").ok();
+    let r = logging::resolve(cli, rust_log.as_deref(), cfg);
+    logging::init(&r).map_err(|e| match e {
+        logging::LogError::Filter {
+            source_name,
+            reason,
+        } => ConfigError::Invalid {
+            key: source_name,
+            reason,
+        }
+        .into(),
+    })
+}
+
+/// `[log]` of the defaults with `SWARMLAB__LOG__*` applied, for commands without a config.
+fn env_log_config() -> LogConfig {
+    Config::load(None, &[]).map(|c| c.log).unwrap_or_default()
+}
+
+/// The HTTP address: `--bind`, else `$SWARMLAB_BIND`, else `http.listen`. Anything but
+/// loopback needs `http.token` (a configuration error otherwise).
+fn bind_addr(
+    bind: Option<std::net::SocketAddr>,
+    http: &swarmlab::config::HttpConfig,
+) -> anyhow::Result<std::net::SocketAddr> {
+    let addr = match (bind, std::env::var("SWARMLAB_BIND")) {
+        (Some(b), _) => b,
+        (None, Ok(v)) => v
             .parse()
-            .map_err(|e| anyhow::anyhow!("SWARMLAB_BIND={v}: {e}")),
-        Err(_) => Ok(std::net::SocketAddr::from(([127, 0, 0, 1], 8080))),
+            .map_err(|e| anyhow::anyhow!("SWARMLAB_BIND={v}: {e}"))?,
+        (None, Err(_)) => http.listen.parse().map_err(|e| ConfigError::Invalid {
+            key: "http.listen".into(),
+            reason: format!("{e}"),
+        })?,
+    };
+    if !addr.ip().is_loopback() && http.token.as_deref().map_or(true, str::is_empty) {
+        return Err(ConfigError::Invalid {
+            key: "http.token".into(),
+            reason: format!(
+                "required when the API binds to {addr} (not loopback); set SWARMLAB__HTTP__TOKEN"
+            ),
+        }
+        .into());
     }
+    Ok(addr)
 }
 
 /// Resolves on ctrl-c or SIGTERM.
@@ -89,10 +128,11 @@ fn serve(
     use std::sync::Arc;
     use std::time::Duration;
     use swarmlab::api::ActorStation;
-    let bind = bind_addr(bind)?;
+    let bind = bind_addr(bind, &cfg.http)?;
+    let options = swarmlab::api::ApiOptions::from_config(&cfg.http);
     std::fs::create_dir_all(&cfg.station.data_root)?;
     let station = swarmlab::station::StationHandle::start(cfg.clone())?;
-    eprintln!("station: robots connect to {}", station.listen);
+    tracing::info!(listen = %station.listen, "station: robots connect here");
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -113,13 +153,19 @@ fn serve(
         let shutdown = async move {
             let _ = stop_rx.wait_for(|v| *v).await;
         };
-        let server = tokio::spawn(swarmlab::api::serve(
+        tracing::info!(
+            auth_required = options.token.is_some(),
+            protect_stream = options.token.is_some() && options.protect_stream,
+            "api: serving"
+        );
+        let server = tokio::spawn(swarmlab::api::serve_with(
             listener,
             Arc::new(api.clone()),
+            options,
             shutdown,
         ));
         terminate_signal().await;
-        eprintln!("swarmlab: shutting down");
+        tracing::info!("swarmlab: shutting down");
         let _ = stop_tx.send(true);
         api.shutdown().await;
         // open WebSockets would hold a graceful shutdown forever: give them a moment, then go
@@ -134,7 +180,7 @@ fn serve(
 /// `trial run --robots K`: one trial of the station to its end, no HTTP.
 fn station_trial(cfg: Config, out: Option<std::path::PathBuf>) -> anyhow::Result<()> {
     let station = swarmlab::station::StationHandle::start(cfg)?;
-    eprintln!("station listening on {}", station.listen);
+    tracing::info!(listen = %station.listen, "station: robots connect here");
     let st = station.run_trial(out)?;
     station.shutdown();
     println!(
@@ -153,11 +199,16 @@ fn station_trial(cfg: Config, out: Option<std::path::PathBuf>) -> anyhow::Result
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     let progress = std::io::stderr().is_terminal();
+    let log = LogOptions {
+        level: cli.log_level.clone(),
+        format: cli.log_format,
+    };
     match cli.command {
         None => {
             // the default path: the station with its simulated robots, the API and dashboard,
-            // and the default trial
-            let mut cfg = Config::defaults()?;
+            // and the default trial (SWARMLAB__* environment overrides apply)
+            let mut cfg = Config::load(None, &[])?;
+            init_logging(&log, &cfg.log)?;
             if let Ok(listen) = std::env::var("SWARMLAB_ROBOT_LISTEN") {
                 cfg.station.listen = listen;
             }
@@ -182,6 +233,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             ));
             set.push("robots.initial=[]".into());
             let cfg = Config::load(Some(&scenario), &set)?;
+            init_logging(&log, &cfg.log)?;
             station_trial(cfg, Some(out))?;
         }
         Some(Command::Serve {
@@ -197,11 +249,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 set.push(format!("camera.source=\"{}\"", c.as_config()));
             }
             let cfg = Config::load(scenario.as_deref(), &set)?;
+            init_logging(&log, &cfg.log)?;
             serve(cfg, bind, scenarios, idle)?;
         }
         Some(Command::Calibrate {
             action: CalibrateAction::Intrinsics(args),
         }) => {
+            init_logging(&log, &env_log_config())?;
             calibrate::intrinsics(&args)?;
         }
         Some(Command::RobotSim {
@@ -218,6 +272,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 .next()
                 .ok_or_else(|| anyhow::anyhow!("--station {station}: no address"))?;
             let cfg = Config::load(None, &[])?; // ops: SWARMLAB__* env (link secrets) applies
+            init_logging(&log, &cfg.log)?;
             let mut opts = swarmlab::robot_sim::SimOptions::from_config(
                 &cfg,
                 id,
@@ -242,6 +297,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 },
         }) => {
             let cfg = Config::load(Some(&scenario), &set)?;
+            init_logging(&log, &cfg.log)?;
             let s = run_headless(
                 &cfg,
                 &out,
@@ -252,6 +308,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print_summary(&s, &out);
         }
         Some(Command::Control { snapshot }) => {
+            init_logging(&log, &env_log_config())?;
             let text = std::fs::read_to_string(&snapshot).map_err(|e| ConfigError::Io {
                 path: snapshot.display().to_string(),
                 reason: e.to_string(),
@@ -270,6 +327,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             bandwidth,
             json,
         }) => {
+            init_logging(&log, &env_log_config())?;
             let args = swarmlab::bench::BenchArgs {
                 dim,
                 mesh,
@@ -292,6 +350,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Config {
             action: ConfigAction::Check { file },
         }) => {
+            init_logging(&log, &env_log_config())?;
             Config::check_file(&file)?; // ops: report every problem
             println!("{}: ok", file.display());
         }

@@ -15,6 +15,7 @@ use super::handle::*;
 use crate::config::{positive, validate_bandwidth, Config, ConfigError};
 use crate::continuum::DesiredSpec;
 use crate::station::estimator::TrackStatus;
+use crate::station::metrics::GetMetrics;
 use crate::station::trial::{StartTrial as StartRecording, Trial};
 use crate::station::trial_api::{
     ApiDesired, ApiPatch, ApiSnapshot, ApiStatus, ApiStop, Estop, InstallFrames, PrepareTrial,
@@ -42,6 +43,7 @@ pub struct ActorStation {
     scenarios_dir: PathBuf,
     data_root: PathBuf,
     frames: watch::Receiver<Arc<Frame>>,
+    metrics: Arc<crate::obs::StationMetrics>,
     start_lock: Arc<tokio::sync::Mutex<()>>,
 }
 
@@ -77,7 +79,7 @@ pub fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
     if let Some(kp) = p.kp {
         positive("kp", kp).map_err(config_error)?;
     }
-    if let Some(s) = p.speed_limit {
+    if let Some(Some(s)) = p.speed_limit {
         positive("speed_limit", s).map_err(config_error)?;
     }
     if let Some(b) = p.bandwidth {
@@ -104,7 +106,16 @@ impl ActorStation {
         scenarios_dir: impl Into<PathBuf>,
     ) -> Result<Self, StationError> {
         let (tx, frames) = watch::channel(Arc::new(Frame::default()));
+        let metrics = match tokio::time::timeout(REPLY_TIMEOUT, trial.send(GetMetrics)).await {
+            Ok(Ok(m)) => m,
+            _ => {
+                return Err(StationError::Unavailable(
+                    "the station did not answer".into(),
+                ))
+            }
+        };
         let me = Self {
+            metrics,
             trial,
             data_root: PathBuf::from(&base.station.data_root),
             base: Arc::new(base),
@@ -363,6 +374,7 @@ impl StationApi for ActorStation {
                     overruns: s.overruns,
                     robots: robot_infos(&s),
                     clients: 0,
+                    auth_required: false,
                 }
             }
             Err(_) => StationStatus {
@@ -375,6 +387,7 @@ impl StationApi for ActorStation {
                 overruns: 0,
                 robots: Vec::new(),
                 clients: 0,
+                auth_required: false,
             },
         }
     }
@@ -517,5 +530,9 @@ impl StationApi for ActorStation {
 
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>> {
         self.frames.clone()
+    }
+
+    fn metrics(&self) -> Arc<crate::obs::StationMetrics> {
+        self.metrics.clone()
     }
 }

@@ -8,6 +8,9 @@ use utoipa::ToSchema;
 
 use super::handle::StationError;
 
+/// The `Content-Type` of every error body.
+pub const PROBLEM_JSON: &str = "application/problem+json";
+
 /// A problem details body.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct Problem {
@@ -35,6 +38,21 @@ pub enum ApiError {
     Conflict(String),
     #[error("{0}")]
     Unavailable(String),
+    /// A missing or wrong bearer token (401, with `WWW-Authenticate: Bearer`).
+    #[error("{0}")]
+    Unauthorized(String),
+    /// A request from a foreign origin (403).
+    #[error("{0}")]
+    Forbidden(String),
+    /// A request body over the limit (413).
+    #[error("request body larger than {0} bytes")]
+    PayloadTooLarge(usize),
+    /// A body that is not JSON (415).
+    #[error("{0}")]
+    UnsupportedMediaType(String),
+    /// Any other refusal of the HTTP layer (405, 426, ...), with its status.
+    #[error("{1}")]
+    Http(StatusCode, String),
     #[error("internal error: {0}")]
     Internal(String),
 }
@@ -59,6 +77,11 @@ impl ApiError {
             Self::NotFound(_) => StatusCode::NOT_FOUND,
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            Self::Unauthorized(_) => StatusCode::UNAUTHORIZED,
+            Self::Forbidden(_) => StatusCode::FORBIDDEN,
+            Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            Self::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::Http(s, _) => *s,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -72,6 +95,11 @@ impl ApiError {
             Self::NotFound(_) => ("not-found", "Not found"),
             Self::Conflict(_) => ("conflict", "Conflict with the station's state"),
             Self::Unavailable(_) => ("unavailable", "Station unavailable"),
+            Self::Unauthorized(_) => ("unauthorized", "Authentication required"),
+            Self::Forbidden(_) => ("forbidden", "Forbidden"),
+            Self::PayloadTooLarge(_) => ("payload-too-large", "Request body too large"),
+            Self::UnsupportedMediaType(_) => ("unsupported-media-type", "Unsupported media type"),
+            Self::Http(s, _) => ("http", s.canonical_reason().unwrap_or("HTTP error")),
             Self::Internal(_) => ("internal", "Internal error"),
         };
         let (detail, field) = match self {
@@ -110,15 +138,17 @@ impl ApiError {
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         if let Self::Internal(m) = &self {
-            eprintln!("api: internal error: {m}");
+            tracing::error!(error = %m, "api: internal error");
         }
         let p = self.problem();
         let body = serde_json::to_string(&p).unwrap_or_default();
-        (
-            self.status(),
-            [(header::CONTENT_TYPE, "application/problem+json")],
-            body,
-        )
-            .into_response()
+        let mut r = (self.status(), [(header::CONTENT_TYPE, PROBLEM_JSON)], body).into_response();
+        if matches!(self, Self::Unauthorized(_)) {
+            r.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                header::HeaderValue::from_static("Bearer realm=\"swarmlab\""),
+            );
+        }
+        r
     }
 }

@@ -71,6 +71,10 @@ pub struct StationStatus {
     pub robots: Vec<RobotInfo>,
     /// Connected WebSocket clients (filled in by the API layer).
     pub clients: usize,
+    /// Mutating requests (and perhaps the stream) need a bearer token (filled in by the API
+    /// layer).
+    #[serde(default)]
+    pub auth_required: bool,
 }
 
 /// One preset of `config/scenarios`.
@@ -136,9 +140,23 @@ pub struct ParamsPatch {
     /// KDE bandwidth sigma in (0, pi].
     #[serde(default)]
     pub bandwidth: Option<f64>,
-    /// Bound on agent speed, finite and > 0.
-    #[serde(default)]
-    pub speed_limit: Option<f64>,
+    /// Bound on agent speed, finite and > 0; `null` removes the limit, absent leaves it.
+    #[serde(
+        default,
+        deserialize_with = "present",
+        skip_serializing_if = "Option::is_none"
+    )]
+    #[schema(value_type = Option<f64>, nullable)]
+    pub speed_limit: Option<Option<f64>>,
+}
+
+/// A field that is present, even as `null` (`Some(None)`); absent is `None` via `default`.
+fn present<'de, D, T>(d: D) -> Result<Option<Option<T>>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    Option::<T>::deserialize(d).map(Some)
 }
 
 /// The acknowledgement of a live change: it took effect for the tick `tick` (sim time `t`).
@@ -297,6 +315,8 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn trial_file(&self, id: &str, name: &str) -> Result<PathBuf, StationError>;
     /// Latest-wins per-tick frames.
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>>;
+    /// The station's metrics registry (counters and histograms for `/metrics`).
+    fn metrics(&self) -> Arc<crate::obs::StationMetrics>;
 }
 
 /// A trial id or file name that is safe to join under a directory: `[A-Za-z0-9._-]`,

@@ -1,10 +1,14 @@
 //! The operator API: axum HTTP + WebSocket under `/api/v1`, the embedded dashboard at `/`,
-//! and the [`StationApi`] seam they run against ([`ActorStation`], the actix station).
+//! Prometheus metrics at `/metrics`, and the [`StationApi`] seam they run against
+//! ([`ActorStation`], the actix station).
 
 pub mod actor;
+pub mod auth;
 pub mod error;
 pub mod handle;
+pub mod metrics;
 pub mod openapi;
+pub mod rejection;
 pub mod routes;
 pub mod stream;
 pub mod web;
@@ -15,17 +19,54 @@ use std::sync::Arc;
 pub use actor::ActorStation;
 pub use error::{ApiError, Problem};
 pub use handle::{Frame, StationApi, StationError};
-pub use routes::app;
+pub use routes::{app, app_with};
 
-/// Serves `app(station)` on `listener` until `shutdown` resolves.
+/// How the API protects itself (from `[http]`).
+#[derive(Clone, Default, PartialEq)]
+pub struct ApiOptions {
+    /// Bearer token for mutating requests; `None`: no token needed (loopback only).
+    pub token: Option<String>,
+    /// With a token: the WebSocket stream needs it too.
+    pub protect_stream: bool,
+}
+
+impl std::fmt::Debug for ApiOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ApiOptions")
+            .field("token", &self.token.as_ref().map(|_| "<set>"))
+            .field("protect_stream", &self.protect_stream)
+            .finish()
+    }
+}
+
+impl ApiOptions {
+    pub fn from_config(http: &crate::config::HttpConfig) -> Self {
+        Self {
+            token: http.token.clone().filter(|t| !t.is_empty()),
+            protect_stream: http.protect_stream,
+        }
+    }
+}
+
+/// Serves `app(station)` (no token) on `listener` until `shutdown` resolves.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     station: Arc<dyn StationApi>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    serve_with(listener, station, ApiOptions::default(), shutdown).await
+}
+
+/// Serves `app_with(station, options)` on `listener` until `shutdown` resolves.
+pub async fn serve_with(
+    listener: tokio::net::TcpListener,
+    station: Arc<dyn StationApi>,
+    options: ApiOptions,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
     axum::serve(
         listener,
-        app(station).into_make_service_with_connect_info::<SocketAddr>(),
+        app_with(station, options).into_make_service_with_connect_info::<SocketAddr>(),
     )
     .with_graceful_shutdown(shutdown)
     .await

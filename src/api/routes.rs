@@ -7,6 +7,7 @@ use std::sync::Arc;
 use axum::body::Bytes;
 use axum::extract::{DefaultBodyLimit, Path, State};
 use axum::http::{header, StatusCode, Uri};
+use axum::middleware::{from_fn, from_fn_with_state};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, patch, post, put};
 use axum::{Json, Router};
@@ -18,8 +19,7 @@ use super::error::{ApiError, Problem};
 use super::handle::*;
 use crate::continuum::DesiredSpec;
 
-/// Request bodies larger than this are refused with 413.
-pub const BODY_LIMIT: usize = 64 * 1024;
+pub use super::rejection::BODY_LIMIT;
 
 /// What every handler shares.
 #[derive(Debug, Clone)]
@@ -27,6 +27,10 @@ pub struct AppState {
     pub station: Arc<dyn StationApi>,
     /// Connected WebSocket clients.
     pub clients: Arc<AtomicUsize>,
+    /// The station's metrics registry.
+    pub metrics: Arc<crate::obs::StationMetrics>,
+    /// Whether requests need a bearer token.
+    pub auth_required: bool,
 }
 
 type ApiResult<T> = Result<Json<T>, ApiError>;
@@ -66,6 +70,7 @@ pub async fn health() -> Json<Health> {
 pub async fn status(State(s): State<AppState>) -> Json<StationStatus> {
     let mut st = s.station.status().await;
     st.clients = s.clients.load(Ordering::Relaxed);
+    st.auth_required = s.auth_required;
     Json(st)
 }
 
@@ -206,14 +211,32 @@ pub fn api_router() -> Router<AppState> {
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
 }
 
-/// The whole application: the API under `/api/v1` and the dashboard at `/`.
+/// The whole application without a token (loopback): see [`app_with`].
 pub fn app(station: Arc<dyn StationApi>) -> Router {
+    app_with(station, super::ApiOptions::default())
+}
+
+/// The whole application: the API under `/api/v1`, the dashboard at `/`, `/metrics`; behind
+/// the same-origin and token guards (`auth.rs`) and the problem-details rewrite of the HTTP
+/// layer's refusals (`rejection.rs`).
+pub fn app_with(station: Arc<dyn StationApi>, options: super::ApiOptions) -> Router {
+    let metrics = station.metrics();
+    let guard = super::auth::Guard::new(
+        options.token.as_deref(),
+        options.protect_stream,
+        metrics.clone(),
+    );
     let state = AppState {
         station,
         clients: Arc::new(AtomicUsize::new(0)),
+        metrics,
+        auth_required: guard.auth_required(),
     };
     Router::new()
         .nest("/api/v1", api_router())
         .merge(super::web::router())
+        .route("/metrics", get(super::metrics::metrics))
         .with_state(state)
+        .layer(from_fn(super::rejection::problems))
+        .layer(from_fn_with_state(guard, super::auth::check))
 }

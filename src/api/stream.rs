@@ -59,33 +59,54 @@ impl Drop for Count {
     }
 }
 
+/// Frames between the one a client got last and the one it gets now, for the same trial.
+fn skipped(prev: Option<(&Option<String>, u64)>, frame: &Frame) -> u64 {
+    match prev {
+        Some((trial, tick)) if *trial == frame.trial && frame.tick > tick => frame.tick - tick - 1,
+        _ => 0,
+    }
+}
+
 async fn client(s: AppState, mut socket: WebSocket) {
-    s.clients.fetch_add(1, Ordering::Relaxed);
+    let n = s.clients.fetch_add(1, Ordering::Relaxed) + 1;
     let _count = Count(s.clients.clone());
+    s.metrics.ws_connects.inc();
+    tracing::info!(clients = n, "stream client connected");
     let mut rx = s.station.subscribe();
     let mut last_seq = 0u64;
     // The current frame first, so a client sees the state at once.
     let first = rx.borrow_and_update().clone();
-    if !send(&mut socket, encode(&first, &mut last_seq)).await {
-        return;
-    }
-    loop {
-        tokio::select! {
-            changed = rx.changed() => {
-                if changed.is_err() {
-                    break;
+    let mut sent = (first.trial.clone(), first.tick);
+    let mut why = "send failed or timed out";
+    if send(&mut socket, encode(&first, &mut last_seq)).await {
+        s.metrics.ws_frames_sent.inc();
+        why = loop {
+            tokio::select! {
+                changed = rx.changed() => {
+                    if changed.is_err() {
+                        break "station stopped";
+                    }
+                    let frame: Arc<Frame> = rx.borrow_and_update().clone();
+                    s.metrics.ws_frames_dropped.add(skipped(Some((&sent.0, sent.1)), &frame));
+                    if !send(&mut socket, encode(&frame, &mut last_seq)).await {
+                        break "send failed or timed out";
+                    }
+                    s.metrics.ws_frames_sent.inc();
+                    sent = (frame.trial.clone(), frame.tick);
                 }
-                let frame: Arc<Frame> = rx.borrow_and_update().clone();
-                if !send(&mut socket, encode(&frame, &mut last_seq)).await {
-                    break;
-                }
+                msg = socket.recv() => match msg {
+                    Some(Ok(Message::Close(_))) | None => break "closed by the client",
+                    Some(Err(_)) => break "connection error",
+                    Some(Ok(_)) => {}
+                },
             }
-            msg = socket.recv() => match msg {
-                Some(Ok(Message::Close(_))) | Some(Err(_)) | None => break,
-                Some(Ok(_)) => {}
-            },
-        }
+        };
     }
+    tracing::info!(
+        clients = s.clients.load(Ordering::Relaxed).saturating_sub(1),
+        reason = why,
+        "stream client disconnected"
+    );
 }
 
 async fn send(socket: &mut WebSocket, text: String) -> bool {
@@ -93,4 +114,24 @@ async fn send(socket: &mut WebSocket, text: String) -> bool {
         tokio::time::timeout(SEND_TIMEOUT, socket.send(Message::Text(text.into()))).await,
         Ok(Ok(()))
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn skipped_frames_count_within_one_trial() {
+        let f = |trial: Option<&str>, tick| Frame {
+            trial: trial.map(str::to_string),
+            tick,
+            ..Frame::default()
+        };
+        let a = Some("a".to_string());
+        assert_eq!(skipped(Some((&a, 10)), &f(Some("a"), 11)), 0);
+        assert_eq!(skipped(Some((&a, 10)), &f(Some("a"), 14)), 3);
+        assert_eq!(skipped(Some((&a, 10)), &f(Some("b"), 40)), 0);
+        assert_eq!(skipped(Some((&a, 10)), &f(Some("a"), 10)), 0);
+        assert_eq!(skipped(None, &f(Some("a"), 10)), 0);
+    }
 }

@@ -1,6 +1,7 @@
 //! The one validated configuration tree: embedded defaults, a scenario file and dotted
 //! `--set key=value` overrides are merged, deserialised strictly and checked for ranges.
 
+pub mod log; // h1: [log] tracing level and format
 pub mod ops; // ops: [http], [link], env overrides, config check
 mod overrides;
 pub mod station;
@@ -139,6 +140,8 @@ pub struct Config {
     pub http: HttpConfig,
     #[serde(default)]
     pub link: LinkConfig,
+    #[serde(default)]
+    pub log: log::LogConfig,
 }
 
 /// Checks that `x` is finite and > 0, naming `key` otherwise.
@@ -324,7 +327,7 @@ impl Config {
     /// The range checks section by section: the first problem of each section, and every
     /// problem of `[http]` and `[link]`.
     pub fn problems(&self) -> Vec<ConfigError> {
-        let sections: [SectionCheck; 7] = [
+        let sections: [SectionCheck; 8] = [
             |c| validate_grid("grid", c.grid.dim, c.grid.mesh),
             |c| validate_bandwidth("density.bandwidth", c.density.bandwidth),
             |c| validate_kernel("kernel", &c.kernel),
@@ -336,6 +339,7 @@ impl Config {
                     .map_err(|e| ConfigError::invalid(e.field, e.message))
             },
             station::validate,
+            log::validate,
         ];
         let mut out: Vec<ConfigError> = sections.iter().filter_map(|f| f(self).err()).collect();
         out.extend(ops::validate(self));

@@ -24,6 +24,8 @@ pub struct HttpConfig {
     /// serialised: recordings' resolved `config.toml` must not carry secrets.
     #[serde(skip_serializing)]
     pub token: Option<String>,
+    /// With a token: the WebSocket `/api/v1/stream` needs it too (`?token=` or the header).
+    pub protect_stream: bool,
 }
 
 impl Default for HttpConfig {
@@ -31,6 +33,7 @@ impl Default for HttpConfig {
         Self {
             listen: "127.0.0.1:8080".into(),
             token: None,
+            protect_stream: true,
         }
     }
 }

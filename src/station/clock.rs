@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 
 use crate::config::ClockMode;
+use crate::obs::StationMetrics;
 
 /// One tick of the station. `t = seq * dt` in nondimensional time.
 #[derive(Debug, Clone, Copy, Message)]
@@ -70,6 +71,8 @@ pub struct Clock {
     deadline: Instant,
     stats: ClockStats,
     jitter_sum: f64,
+    /// h1: process-wide overrun counter (`/metrics`).
+    metrics: Option<std::sync::Arc<StationMetrics>>,
 }
 
 impl Clock {
@@ -87,6 +90,20 @@ impl Clock {
             deadline: Instant::now(),
             stats: ClockStats::default(),
             jitter_sum: 0.0,
+            metrics: None,
+        }
+    }
+
+    /// Also counts overruns into `metrics`.
+    pub fn with_metrics(mut self, metrics: std::sync::Arc<StationMetrics>) -> Self {
+        self.metrics = Some(metrics);
+        self
+    }
+
+    fn overrun(&mut self) {
+        self.stats.overruns += 1;
+        if let Some(m) = &self.metrics {
+            m.overruns.inc();
         }
     }
 
@@ -121,14 +138,14 @@ impl Clock {
         self.jitter_sum += late * 1e6;
         self.stats.max_jitter_us = self.stats.max_jitter_us.max(late * 1e6);
         if late > self.period.as_secs_f64() / 2.0 {
-            self.stats.overruns += 1;
+            self.overrun();
         }
         if self.finished() {
             if self.in_flight.is_none() {
                 self.running = false;
             }
         } else if self.in_flight.is_some() {
-            self.stats.overruns += 1;
+            self.overrun();
             self.stats.skipped += 1;
         } else {
             self.fire(now);

@@ -17,6 +17,7 @@ pub mod controller;
 pub mod estimator;
 pub mod limits; // ops: robot connection admission
 pub mod listener;
+pub mod metrics; // h1: the metrics registry for /metrics
 pub mod recorder;
 pub mod robot_link;
 pub mod shutdown; // ops: SIGINT/SIGTERM handling for serve

@@ -159,6 +159,8 @@ pub struct Trial {
     pub(super) robot_ctl: RobotController,
     /// operator-API state (trial_api.rs)
     pub(super) api: api::ApiState,
+    /// h1: process-wide metrics (`/metrics`), shared lock-free with the API.
+    pub(super) metrics: std::sync::Arc<crate::obs::StationMetrics>,
 }
 
 /// Running totals over a trial.
@@ -233,6 +235,7 @@ impl Trial {
         let camera = super::camera::start_camera(&cfg, world, wait, time_unit_s)?;
         let estimator = Estimator::new(cfg.camera.clone(), time_unit_s).start();
         let max_ticks = cfg.ticks() as u64;
+        let metrics = std::sync::Arc::new(crate::obs::StationMetrics::default()); // h1
         Ok(Trial::create(move |ctx| {
             let clock = Clock::new(
                 cfg.station.mode,
@@ -240,6 +243,7 @@ impl Trial {
                 cfg.sim.dt,
                 ctx.address().recipient(),
             )
+            .with_metrics(metrics.clone()) // h1: overruns into /metrics
             .start();
             Trial {
                 arena,
@@ -274,6 +278,7 @@ impl Trial {
                 latencies: Vec::new(),
                 robot_ctl,
                 api: api::ApiState::default(),
+                metrics,
                 cfg,
             }
         }))
@@ -362,6 +367,13 @@ impl Trial {
             l.addr.do_send(SendStop);
         }
         let detail = serde_json::json!({"ebar_pct": self.last.ebar_pct, "error": self.error});
+        if state == TrialState::Failed {
+            self.metrics.trials_failed.inc(); // h1
+            tracing::error!(trial = %self.cfg.name, tick = self.tick, error = ?self.error, "trial failed");
+        } else {
+            self.metrics.trials_stopped.inc(); // h1
+            tracing::info!(trial = %self.cfg.name, tick = self.tick, ebar_pct = self.last.ebar_pct, "trial stopped");
+        }
         self.event(
             if state == TrialState::Failed {
                 "failed"
@@ -406,6 +418,8 @@ impl Trial {
     pub(super) fn begin(&mut self) {
         self.state = TrialState::Running;
         let ids: Vec<u16> = self.links.keys().copied().collect();
+        self.metrics.trials_started.inc(); // h1
+        tracing::info!(trial = %self.cfg.name, ticks = self.max_ticks, robots_connected = ?ids, "trial started");
         self.event("start", serde_json::json!({"name": self.cfg.name, "robots": self.slots.iter().map(|s| s.id).collect::<Vec<_>>(), "ticks": self.max_ticks}), true);
         self.event(
             "robots_at_start",

@@ -155,7 +155,7 @@ impl Trial {
                         c.law = law;
                     }
                     if let Some(s) = patch.speed_limit {
-                        c.speed_limit = Some(s);
+                        c.speed_limit = s; // `null` clears the limit
                     }
                     self.controller.do_send(SetControlParams(*c));
                     if let Some(b) = patch.bandwidth {

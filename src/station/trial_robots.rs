@@ -64,6 +64,17 @@ impl Trial {
             }
             if was != active && self.state == TrialState::Running && seq > 0 {
                 let kind = if active { "robot_found" } else { "robot_lost" };
+                if active {
+                    tracing::info!(robot = id, tick = seq, "robot back in the swarm");
+                } else {
+                    self.metrics.robots_lost.inc(); // h1
+                    tracing::warn!(
+                        robot = id,
+                        tick = seq,
+                        connected,
+                        "robot lost: its reference goes on as a virtual agent"
+                    );
+                }
                 self.event(
                     kind,
                     serde_json::json!({"robot": id, "connected": connected}),
@@ -80,9 +91,12 @@ impl Handler<RobotConnected> for Trial {
         if let Some(old) = self.links.remove(&m.robot_id) {
             old.addr.do_send(Replaced);
             self.counters.replaced += 1;
-            eprintln!(
-                "station: robot {} reconnected, connection {} replaces {}",
-                m.robot_id, m.conn_id, old.conn_id
+            self.metrics.robot_replaced.inc(); // h1
+            tracing::warn!(
+                robot = m.robot_id,
+                conn = m.conn_id,
+                old_conn = old.conn_id,
+                "robot reconnected: the new connection replaces the old one"
             );
             self.event(
                 "robot_replaced",
@@ -93,6 +107,13 @@ impl Handler<RobotConnected> for Trial {
         if let Some(s) = self.slots.iter_mut().find(|s| s.id == m.robot_id) {
             s.connects += 1;
         }
+        self.metrics.robot_connects.inc(); // h1
+        tracing::info!(
+            robot = m.robot_id,
+            conn = m.conn_id,
+            firmware = m.hello.firmware.as_str(),
+            "robot connected"
+        );
         self.event("robot_connected", serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "firmware": m.hello.firmware.as_str()}), false);
         let d = self.robot_ctl.config().tracking.drive;
         let h = &m.hello;
@@ -133,6 +154,8 @@ impl Handler<RobotDisconnected> for Trial {
         {
             self.links.remove(&m.robot_id);
             self.expect.remove(&m.robot_id);
+            self.metrics.robot_disconnects.inc(); // h1
+            tracing::warn!(robot = m.robot_id, conn = m.conn_id, reason = %m.reason, "robot disconnected");
             if let Some((set, _, _)) = self.ack_wait.as_mut() {
                 set.remove(&m.robot_id);
                 if set.is_empty() {
@@ -195,6 +218,8 @@ impl Handler<LinkRejected> for Trial {
             RejectReason::UnknownRobot => self.counters.rejected_unknown += 1,
             _ => self.counters.rejected_other += 1,
         }
+        self.metrics.rejected(m.reason); // h1
+        tracing::warn!(robot = ?m.robot_id, reason = ?m.reason, "robot connection refused");
         self.event(
             "robot_rejected",
             serde_json::json!({"robot": m.robot_id, "reason": format!("{:?}", m.reason)}),
@@ -207,6 +232,12 @@ impl Handler<LinkRxError> for Trial {
     type Result = ();
     fn handle(&mut self, m: LinkRxError, _: &mut Context<Self>) {
         self.counters.rx_errors += 1;
+        self.metrics.bad_lines.inc(); // h1
+        if self.counters.rx_errors <= 20 {
+            tracing::warn!(robot = ?m.robot_id, error = %m.error, "protocol error: line rejected");
+        } else {
+            tracing::debug!(robot = ?m.robot_id, error = %m.error, "protocol error: line rejected");
+        }
         if self.counters.rx_errors <= 20 {
             self.event(
                 "rx_error",

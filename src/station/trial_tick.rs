@@ -323,6 +323,7 @@ impl Handler<Tick> for Trial {
                             act.counters.ack_timeouts += 1;
                         }
                         act.positions = positions;
+                        act.metrics.tick(latency, out.compute_us); // h1: /metrics
                         act.record(seq, t, &out, rows, latency);
                         act.api_publish(seq, t, &out, ctx); // trial_api hook: the frame
                         act.last = out;
