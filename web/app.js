@@ -9,15 +9,30 @@ const S = {
   modes: [], selected: -1, drag: null,
   series: { t: [], e: [], kl: [] }, lastTrial: null,
   kpApplied: null, desiredApplied: null, frames: 0,
+  token: localStorage.getItem('swarmlab.token') || '', authRequired: false,
 };
 window.swarmlab = S;
 
 function msg(text) { $('msg').textContent = text || ''; }
 
+// ---- bearer token: shown when /status reports auth_required or a request gets a 401 ----
+function showAuth(required) {
+  S.authRequired = S.authRequired || required;
+  $('auth').hidden = !S.authRequired;
+  $('token').value = S.token;
+}
+$('token').onchange = () => {
+  S.token = $('token').value.trim();
+  localStorage.setItem('swarmlab.token', S.token);
+  if (S.ws) { try { S.ws.close(); } catch (_) { /* reconnects in onclose */ } }
+};
+
 async function api(method, path, body) {
   const opts = { method, headers: {} };
   if (body !== undefined) { opts.headers['content-type'] = 'application/json'; opts.body = JSON.stringify(body); }
+  if (S.token && method !== 'GET') opts.headers.authorization = 'Bearer ' + S.token;
   const r = await fetch(API + path, opts);
+  if (r.status === 401) showAuth(true);
   const text = await r.text();
   let data = null;
   try { data = text ? JSON.parse(text) : null; } catch (_) { data = text; }
@@ -114,10 +129,17 @@ function plot(cv, t, y, color) {
 
 // ---- stream ----
 function connect() {
-  const ws = new WebSocket((location.protocol === 'https:' ? 'wss://' : 'ws://') + location.host + API + '/stream');
+  // browsers cannot set headers on a WebSocket: the stream takes the token as ?token=
+  const q = S.token ? '?token=' + encodeURIComponent(S.token) : '';
+  const ws = new WebSocket((location.protocol === 'https:' ? 'wss://' : 'ws://') + location.host + API + '/stream' + q);
   S.ws = ws;
   ws.onopen = () => { S.connected = true; $('conn').textContent = 'connected'; $('conn').className = 'pill ok'; msg(''); refreshAll(); };
-  ws.onclose = () => { S.connected = false; $('conn').textContent = 'disconnected'; $('conn').className = 'pill bad'; setTimeout(connect, 1000); };
+  ws.onclose = () => {
+    S.connected = false; $('conn').textContent = 'disconnected'; $('conn').className = 'pill bad';
+    refreshStatus(); // open GET: tells whether a token is needed
+    if (S.authRequired && !S.token) msg('this station needs its API token: enter it in the token field');
+    setTimeout(connect, 1000);
+  };
   ws.onerror = () => { try { ws.close(); } catch (_) { /* reconnects in onclose */ } };
   ws.onmessage = (ev) => {
     let f; try { f = JSON.parse(ev.data); } catch (_) { return; }
@@ -141,6 +163,7 @@ function seedModes(f) {
 async function refreshStatus() {
   try {
     const st = await api('GET', '/status');
+    showAuth(!!st.auth_required);
     $('state').textContent = st.state; $('state').className = 'pill' + (st.state === 'running' ? ' ok' : '');
     $('trial-id').textContent = st.trial || '-'; $('overruns').textContent = st.overruns;
     if (st.state !== 'running' && S.frame) S.frame.trial = null;

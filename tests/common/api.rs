@@ -27,6 +27,11 @@ impl Server {
 
     /// A station with `k` in-process simulated robots (ids 1..=k) over loopback TCP.
     pub async fn start_with_robots(k: u16) -> Self {
+        Self::start_with(k, swarmlab::api::ApiOptions::default()).await
+    }
+
+    /// As [`Server::start_with_robots`], with the API's token options.
+    pub async fn start_with(k: u16, options: swarmlab::api::ApiOptions) -> Self {
         let ids: Vec<String> = (1..=k).map(|i| i.to_string()).collect();
         let data = tempfile::tempdir().unwrap();
         let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/scenarios");
@@ -48,9 +53,14 @@ impl Server {
         let addr = listener.local_addr().unwrap();
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let handle: Arc<dyn swarmlab::api::StationApi> = Arc::new(api);
-        tokio::spawn(swarmlab::api::serve(listener, handle, async move {
-            let _ = rx.await;
-        }));
+        tokio::spawn(swarmlab::api::serve_with(
+            listener,
+            handle,
+            options,
+            async move {
+                let _ = rx.await;
+            },
+        ));
         Self {
             base: format!("http://{addr}/api/v1"),
             ws: format!("ws://{addr}/api/v1/stream"),
