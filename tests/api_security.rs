@@ -58,6 +58,33 @@ async fn ws(url: &str, headers: &[(&'static str, &str)]) -> Result<(), u16> {
     }
 }
 
+/// A POST with a chunked body over a raw socket; the whole answer as text.
+async fn chunked_post(s: &Server, path: &str, body: &[u8]) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let host = s
+        .base
+        .trim_start_matches("http://")
+        .trim_end_matches("/api/v1");
+    let mut c = tokio::net::TcpStream::connect(host).await.unwrap();
+    let head = format!("POST {path} HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\nTransfer-Encoding: chunked\r\nConnection: close\r\n\r\n");
+    c.write_all(head.as_bytes()).await.unwrap();
+    for chunk in body.chunks(8192) {
+        // the server may answer and close before the whole body is sent
+        if c.write_all(format!("{:x}\r\n", chunk.len()).as_bytes())
+            .await
+            .is_err()
+            || c.write_all(chunk).await.is_err()
+            || c.write_all(b"\r\n").await.is_err()
+        {
+            break;
+        }
+    }
+    let _ = c.write_all(b"0\r\n\r\n").await;
+    let mut out = Vec::new();
+    let _ = tokio::time::timeout(Duration::from_secs(10), c.read_to_end(&mut out)).await;
+    String::from_utf8_lossy(&out).into_owned()
+}
+
 async fn metrics(s: &Server) -> std::collections::BTreeMap<String, f64> {
     let url = s.base.replace("/api/v1", "/metrics");
     let r = s.client.get(url).send().await.unwrap();
@@ -253,21 +280,11 @@ async fn body_and_protocol_errors_are_problem_json() {
     let (code, p) = problem(r).await;
     assert_eq!(code, 413);
     assert_eq!(p["type"], "/problems/payload-too-large");
-    let chunks = futures_util::stream::iter(
-        big.into_bytes()
-            .chunks(8192)
-            .map(|c| Ok::<_, std::io::Error>(c.to_vec()))
-            .collect::<Vec<_>>(),
-    );
-    let r = s
-        .client
-        .post(s.url("/trials"))
-        .header("content-type", "application/json")
-        .body(reqwest::Body::wrap_stream(chunks))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(problem(r).await.0, 413);
+    // chunked, no Content-Length: refused while it is read
+    let raw = chunked_post(&s, "/api/v1/trials", big.as_bytes()).await;
+    assert!(raw.starts_with("HTTP/1.1 413"), "{raw}");
+    assert!(raw.contains("application/problem+json"), "{raw}");
+    assert!(raw.contains("/problems/payload-too-large"), "{raw}");
     // not JSON
     for ct in ["text/plain", "application/x-www-form-urlencoded"] {
         let r = s
