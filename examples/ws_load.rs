@@ -119,6 +119,11 @@ async fn main() {
         }));
     }
     let connected: Vec<&ClientResult> = results.iter().filter(|r| r.failed.is_none()).collect();
+    let frames: Vec<u64> = connected.iter().map(|r| r.frames).collect();
+    let frames_total: u64 = frames.iter().sum();
+    let bytes_total: u64 = connected.iter().map(|r| r.bytes).sum();
+    let per_client = stats(frames);
+    let median_rate = per_client["median"].as_f64().unwrap_or(0.0) / args.seconds;
     let out = serde_json::json!({
         "clients": args.clients,
         "seconds": args.seconds,
@@ -126,14 +131,11 @@ async fn main() {
         "connect_failures": results.len() - connected.len(),
         "first_failure": results.iter().find_map(|r| r.failed.clone()),
         "disconnects": connected.iter().filter(|r| r.disconnected).count(),
-        "frames_per_client": stats(connected.iter().map(|r| r.frames).collect()),
-        "frames_total": connected.iter().map(|r| r.frames).sum::<u64>(),
-        "frame_rate_hz_median": {
-            let f = stats(connected.iter().map(|r| r.frames).collect());
-            f["median"].as_f64().unwrap_or(0.0) / args.seconds
-        },
+        "frames_per_client": per_client,
+        "frames_total": frames_total,
+        "frame_rate_hz_median": median_rate,
         "skipped_ticks_per_client": stats(connected.iter().map(|r| r.skipped_ticks).collect()),
-        "bytes_total": connected.iter().map(|r| r.bytes).sum::<u64>(),
+        "bytes_total": bytes_total,
     });
     println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
 }
