@@ -5,6 +5,7 @@ pub mod cli;
 pub mod config;
 pub mod continuum;
 pub mod jitter;
+pub mod obs;
 pub mod robot_sim;
 pub mod robotics;
 pub mod snapshot;
