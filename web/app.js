@@ -61,8 +61,9 @@ function renderHeat() {
 
 function draw() {
   ctx.fillStyle = '#000'; ctx.fillRect(0, 0, arena.width, arena.height);
-  if (renderHeat()) { ctx.imageSmoothingEnabled = true; ctx.drawImage(heat, 0, 0, arena.width, arena.height); }
-  const f = S.frame;
+  if (!S.replay && renderHeat()) { ctx.imageSmoothingEnabled = true; ctx.drawImage(heat, 0, 0, arena.width, arena.height); }
+  const f = S.replay ? S.replay.frame : S.frame; // replay.js sets S.replay
+
   if (f) {
     ctx.fillStyle = '#fff';
     for (const a of f.agents) {
@@ -82,18 +83,19 @@ function draw() {
     ctx.strokeStyle = 'rgba(255,120,120,0.9)';
     for (const m of f.modes) { const [px, py] = toPx(m[0], m.length > 1 ? m[1] : 0); ctx.beginPath(); ctx.arc(px, py, 6, 0, 2 * PI); ctx.stroke(); }
   }
-  S.modes.forEach((m, i) => {
+  if (!S.replay) S.modes.forEach((m, i) => {
     const [px, py] = toPx(m.mean[0], m.mean[1]);
     ctx.strokeStyle = i === S.selected ? '#00ff90' : '#ff4da6'; ctx.lineWidth = 2;
     ctx.beginPath(); ctx.moveTo(px - 9, py); ctx.lineTo(px + 9, py); ctx.moveTo(px, py - 9); ctx.lineTo(px, py + 9); ctx.stroke();
     ctx.lineWidth = 1;
   });
-  plot($('plot-e'), S.series.t, S.series.e, '#6fd1ff');
-  plot($('plot-kl'), S.series.t, S.series.kl, '#ffb86f');
+  const ser = S.replay ? S.replay.series : S.series; const cursor = S.replay ? S.replay.frame.t : null;
+  plot($('plot-e'), ser.t, ser.e, '#6fd1ff', cursor);
+  plot($('plot-kl'), ser.t, ser.kl, '#ffb86f', cursor);
   requestAnimationFrame(draw);
 }
 
-function plot(cv, t, y, color) {
+function plot(cv, t, y, color, cursor) {
   const c = cv.getContext('2d');
   c.fillStyle = '#0b0d10'; c.fillRect(0, 0, cv.width, cv.height);
   if (y.length < 2) return;
@@ -107,6 +109,10 @@ function plot(cv, t, y, color) {
     if (i === 0) c.moveTo(x, yy); else c.lineTo(x, yy);
   }
   c.stroke();
+  if (cursor !== null && cursor !== undefined) { // the scrubbed time of a replay
+    const x = (cursor - t0) / Math.max(1e-9, t1 - t0) * (cv.width - 40) + 36;
+    c.strokeStyle = '#ff5a5f'; c.beginPath(); c.moveTo(x, 0); c.lineTo(x, cv.height); c.stroke();
+  }
   c.fillStyle = '#9fb3c8'; c.font = '10px sans-serif';
   c.fillText(hi.toPrecision(3), 2, 12); c.fillText(lo.toPrecision(3), 2, cv.height - 14);
   c.fillText('t=' + t1.toFixed(2), cv.width - 50, cv.height - 2);
@@ -160,7 +166,8 @@ async function refreshHistory() {
     for (const t of list.slice(0, 20)) {
       const tr = document.createElement('tr');
       const files = t.files.map((f) => `<a href="${API}/trials/${encodeURIComponent(t.id)}/files/${encodeURIComponent(f)}" download="${t.id}-${f}" data-file="${f}">${f}</a>`).join('');
-      tr.innerHTML = `<td>${t.id}</td><td>${t.state}</td><td>${files}</td>`;
+      tr.innerHTML = `<td>${t.id}</td><td>${t.state}</td><td>${files}</td><td><button class="replay">replay</button></td>`;
+      tr.querySelector('.replay').onclick = () => window.replayTrial(t.id); // replay.js
       tb.appendChild(tr);
     }
   } catch (_) { /* shown */ }
@@ -247,6 +254,7 @@ function hit(px, py) {
 }
 function canvasPos(ev) { const r = arena.getBoundingClientRect(); return [(ev.clientX - r.left) * arena.width / r.width, (ev.clientY - r.top) * arena.height / r.height]; }
 arena.onmousedown = (ev) => {
+  if (S.replay) return; // no editing while a recording is shown
   const [px, py] = canvasPos(ev); const i = hit(px, py);
   if (i >= 0) { S.selected = i; S.drag = { i, moved: false }; renderModes(); return; }
   const [x, y] = toWorld(px, py); const k = Number($('new-kappa').value) || 2;

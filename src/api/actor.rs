@@ -11,7 +11,9 @@ use actix::prelude::*;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
+use super::camera::CameraInfo;
 use super::handle::*;
+use crate::station::GetCameraView;
 use crate::config::{positive, validate_bandwidth, Config, ConfigError};
 use crate::continuum::DesiredSpec;
 use crate::station::estimator::TrackStatus;
@@ -43,6 +45,7 @@ pub struct ActorStation {
     data_root: PathBuf,
     frames: watch::Receiver<Arc<Frame>>,
     start_lock: Arc<tokio::sync::Mutex<()>>,
+    camera: crate::station::camera_view::CameraView,
 }
 
 fn now_ms() -> u64 {
@@ -104,6 +107,10 @@ impl ActorStation {
         scenarios_dir: impl Into<PathBuf>,
     ) -> Result<Self, StationError> {
         let (tx, frames) = watch::channel(Arc::new(Frame::default()));
+        let camera = match tokio::time::timeout(REPLY_TIMEOUT, trial.send(GetCameraView)).await {
+            Ok(Ok(v)) => v,
+            _ => return Err(StationError::Unavailable("the station did not answer".into())),
+        };
         let me = Self {
             trial,
             data_root: PathBuf::from(&base.station.data_root),
@@ -111,6 +118,7 @@ impl ActorStation {
             scenarios_dir: scenarios_dir.into(),
             frames,
             start_lock: Arc::new(tokio::sync::Mutex::new(())),
+            camera,
         };
         me.ask(InstallFrames(tx)).await?;
         Ok(me)
@@ -363,6 +371,11 @@ impl StationApi for ActorStation {
                     overruns: s.overruns,
                     robots: robot_infos(&s),
                     clients: 0,
+                    camera: CameraInfo::of(
+                        &self.camera,
+                        s.status.camera_stalled,
+                        s.status.camera_stalls,
+                    ),
                 }
             }
             Err(_) => StationStatus {
@@ -375,6 +388,7 @@ impl StationApi for ActorStation {
                 overruns: 0,
                 robots: Vec::new(),
                 clients: 0,
+                camera: CameraInfo::of(&self.camera, false, 0),
             },
         }
     }
@@ -517,5 +531,9 @@ impl StationApi for ActorStation {
 
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>> {
         self.frames.clone()
+    }
+
+    fn camera_view(&self) -> crate::station::camera_view::CameraView {
+        self.camera.clone()
     }
 }

@@ -71,6 +71,8 @@ pub struct StationStatus {
     pub robots: Vec<RobotInfo>,
     /// Connected WebSocket clients (filled in by the API layer).
     pub clients: usize,
+    /// The camera: its annotated view (or why there is none) and stalls.
+    pub camera: super::camera::CameraInfo,
 }
 
 /// One preset of `config/scenarios`.
@@ -297,6 +299,10 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn trial_file(&self, id: &str, name: &str) -> Result<PathBuf, StationError>;
     /// Latest-wins per-tick frames.
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>>;
+    /// The camera's annotated view (latest-wins JPEG frames), or why there is none.
+    fn camera_view(&self) -> crate::station::camera_view::CameraView {
+        crate::station::camera_view::CameraView::unavailable("this station has no camera")
+    }
 }
 
 /// A trial id or file name that is safe to join under a directory: `[A-Za-z0-9._-]`,

@@ -2,9 +2,11 @@
 //! and the [`StationApi`] seam they run against ([`ActorStation`], the actix station).
 
 pub mod actor;
+pub mod camera;
 pub mod error;
 pub mod handle;
 pub mod openapi;
+pub mod replay;
 pub mod routes;
 pub mod stream;
 pub mod web;

@@ -7,7 +7,7 @@ use utoipa::OpenApi;
 use super::error::Problem;
 use super::handle::*;
 use super::routes::{self, DesiredDensityBody, Health};
-use super::stream;
+use super::{camera, replay, stream};
 
 #[derive(Debug, OpenApi)]
 #[openapi(
@@ -29,7 +29,10 @@ use super::stream;
         routes::robots,
         routes::stop_robot,
         routes::estop,
-        stream::stream
+        stream::stream,
+        replay::trial_replay,
+        camera::frame_jpg,
+        camera::stream
     ),
     components(schemas(
         Problem,
@@ -52,7 +55,12 @@ use super::stream;
         FrameMetrics,
         DensityGrid,
         RobotPose,
-        Reference
+        Reference,
+        replay::TrialReplay,
+        camera::CameraInfo,
+        crate::trial::replay::Replay,
+        crate::trial::replay::ReplayFrame,
+        crate::trial::replay::ReplaySeries
     ))
 )]
 pub struct ApiDoc;

@@ -202,6 +202,8 @@ pub fn api_router() -> Router<AppState> {
         .route("/estop", post(estop))
         .route("/stream", get(super::stream::stream))
         .route("/openapi.json", get(super::openapi::openapi_json))
+        .merge(super::replay::router())
+        .merge(super::camera::router())
         .fallback(api_not_found)
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
 }

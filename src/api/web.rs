@@ -8,6 +8,8 @@ use axum::Router;
 const INDEX: &str = include_str!("../../web/index.html");
 const APP_JS: &str = include_str!("../../web/app.js");
 const STYLE: &str = include_str!("../../web/style.css");
+const REPLAY_JS: &str = include_str!("../../web/replay.js");
+const CAMERA_JS: &str = include_str!("../../web/camera.js");
 
 fn asset(ctype: &'static str, body: &'static str) -> impl IntoResponse {
     (
@@ -19,7 +21,7 @@ fn asset(ctype: &'static str, body: &'static str) -> impl IntoResponse {
     )
 }
 
-/// `/`, `/app.js`, `/style.css`.
+/// `/`, `/app.js`, `/replay.js`, `/camera.js`, `/style.css`.
 pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
     Router::new()
         .route(
@@ -33,6 +35,14 @@ pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
         .route(
             "/app.js",
             get(|| async { asset("text/javascript; charset=utf-8", APP_JS) }),
+        )
+        .route(
+            "/replay.js",
+            get(|| async { asset("text/javascript; charset=utf-8", REPLAY_JS) }),
+        )
+        .route(
+            "/camera.js",
+            get(|| async { asset("text/javascript; charset=utf-8", CAMERA_JS) }),
         )
         .route(
             "/style.css",

@@ -145,6 +145,11 @@ pub struct CameraConfig {
     pub stall_timeout_ms: u64,
     /// What a stall does to the trial.
     pub stall_policy: StallPolicy,
+    /// Annotated camera view (vision sources): frames per second drawn and JPEG-encoded
+    /// (0 = off, at most 30).
+    pub view_fps: f64,
+    /// Width of the camera view, pixels (frames are never scaled up).
+    pub view_width: u32,
 }
 
 /// `camera.source`.
@@ -181,12 +186,12 @@ impl CameraSource {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StallPolicy {
-    /// Hold the tick until frames return: no drive commands go out (the robots' link silence
-    /// timeout stops them) and the trial does not advance.
+    /// Hold the tick until frames return: the robots are commanded to stop at once and the
+    /// trial does not advance.
     #[default]
     StopAndPause,
-    /// Carry on without observations: the robots are predicted, then lost (and no longer
-    /// driven) while the virtual agents continue.
+    /// Carry on without observations: the robots are stopped and leave the swarm (their
+    /// references go on as virtual agents) until frames return; the virtual agents continue.
     ContinueVirtual,
 }
 
@@ -208,6 +213,8 @@ impl Default for CameraConfig {
             synthetic_noise: 0.0,
             stall_timeout_ms: 250,
             stall_policy: StallPolicy::StopAndPause,
+            view_fps: 5.0,
+            view_width: 800,
         }
     }
 }
@@ -447,6 +454,18 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
         return Err(ConfigError::invalid(
             "camera.stall_timeout_ms",
             "must be > 0",
+        ));
+    }
+    if !(c.camera.view_fps.is_finite() && (0.0..=30.0).contains(&c.camera.view_fps)) {
+        return Err(ConfigError::invalid(
+            "camera.view_fps",
+            "must be in [0, 30] (0 = no camera view)",
+        ));
+    }
+    if !(64..=4096).contains(&c.camera.view_width) {
+        return Err(ConfigError::invalid(
+            "camera.view_width",
+            "must be in 64..=4096 pixels",
         ));
     }
     let [w, h] = c.camera.synthetic_resolution;

@@ -3,6 +3,7 @@
 //! dropped frames, and emits the same `Detection`s the OpenCV camera will.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -23,9 +24,14 @@ pub struct TruePose {
 }
 
 /// Ground truth shared by the simulated robots (writers) and the simulated camera (reader),
-/// and the camera's accuracy against it (written by cameras that measure it).
+/// the camera's accuracy against it (written by cameras that measure it), and a camera
+/// fault of the simulated world (see [`SimWorld::set_camera_blocked`]).
 #[derive(Debug, Clone, Default)]
-pub struct SimWorld(Arc<Mutex<BTreeMap<u16, TruePose>>>, Arc<Mutex<TruthErrors>>);
+pub struct SimWorld(
+    Arc<Mutex<BTreeMap<u16, TruePose>>>,
+    Arc<Mutex<TruthErrors>>,
+    Arc<AtomicBool>,
+);
 
 /// A camera source's detections compared with the truth it observed, summed over frames
 /// (the synthetic vision camera fills this in; the simulated tracker does not).
@@ -56,6 +62,14 @@ impl TruthErrors {
 }
 
 impl SimWorld {
+    /// A fault of the simulated world: while blocked, the synthetic camera delivers no frames
+    /// (as an unplugged camera), so the station's stall detection and policy apply.
+    pub fn set_camera_blocked(&self, blocked: bool) {
+        self.2.store(blocked, Ordering::Relaxed);
+    }
+    pub fn camera_blocked(&self) -> bool {
+        self.2.load(Ordering::Relaxed)
+    }
     pub fn set(&self, id: u16, p: TruePose) {
         if let Ok(mut m) = self.0.lock() {
             m.insert(id, p);
@@ -189,22 +203,24 @@ impl Handler<Capture> for SimCamera {
 /// Starts the configured camera source: the simulated tracker, or (feature `vision`) the
 /// synthetic / device / file / url camera of [`super::camera_vision`]. Without the feature a
 /// vision source is a configuration error naming the fix.
+/// `hooks` take the vision camera's stall events and annotated view.
 pub fn start_camera(
     cfg: &crate::config::Config,
     world: SimWorld,
     wait: Duration,
     time_unit_s: f64,
+    hooks: super::camera_events::CameraHooks,
 ) -> Result<Recipient<Capture>, super::StationError> {
     use crate::config::CameraSource;
     match cfg.camera.source {
         CameraSource::Simulated => {
-            let _ = time_unit_s;
+            let _ = (time_unit_s, hooks);
             Ok(SimCamera::new(world, cfg.camera.clone(), cfg.seed, wait)
                 .start()
                 .recipient())
         }
         #[cfg(feature = "vision")]
-        _ => super::camera_vision::start(cfg, world, wait, time_unit_s)
+        _ => super::camera_vision::start(cfg, world, wait, time_unit_s, hooks)
             .map(|(addr, _stats)| addr.recipient()),
         #[cfg(not(feature = "vision"))]
         other => Err(super::StationError::Config(format!(

@@ -10,8 +10,16 @@
 
 pub mod arena;
 pub mod camera;
+pub mod camera_events;
+pub mod camera_view;
+#[cfg(feature = "vision")]
+mod camera_view_render;
 #[cfg(feature = "vision")]
 pub mod camera_vision;
+#[cfg(feature = "vision")]
+mod camera_vision_config;
+#[cfg(feature = "vision")]
+mod camera_vision_worker;
 pub mod clock;
 pub mod controller;
 pub mod estimator;
@@ -22,7 +30,9 @@ pub mod robot_link;
 pub mod shutdown; // ops: SIGINT/SIGTERM handling for serve
 pub mod swarm;
 pub mod trial;
+mod trial_camera;
 mod trial_robots;
+pub use trial_camera::GetCameraView;
 mod trial_tick;
 /// The operator-API messages of the trial supervisor (`src/station/trial_api.rs`).
 pub use trial::api as trial_api;

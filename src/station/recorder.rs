@@ -1,7 +1,8 @@
 //! Recorder actor: writes a trial directory as the trial runs, appended and flushed every tick.
 //!
 //! Deterministic in lockstep (compared byte for byte by the tests): `config.toml`,
-//! `metrics.csv`, `positions.csv` (agents, robots, references; metres), `commands.csv`,
+//! `metrics.csv`, `positions.csv` (agents, robots, references; metres; robots with their
+//! heading in `theta_rad`), `commands.csv`,
 //! `events.jsonl`. Wall-clock dependent, kept apart: `timings.csv`, `telemetry.csv`,
 //! `links.jsonl`.
 
@@ -32,8 +33,9 @@ pub struct RecordTick {
     pub ebar_pct: f64,
     pub kl: f64,
     pub min_robot_distance_m: f64,
-    /// (kind, index, x_m, y_m): kind is "agent", "robot" or "ref".
-    pub positions: Vec<(&'static str, u32, f64, f64)>,
+    /// (kind, index, x_m, y_m, heading): kind is "agent", "robot" (with its heading, rad)
+    /// or "ref".
+    pub positions: Vec<(&'static str, u32, f64, f64, Option<f64>)>,
     pub commands: Vec<CommandRow>,
     /// Wall-clock figures (timings.csv): controller compute and tick latency, microseconds.
     pub compute_us: f64,
@@ -106,7 +108,7 @@ impl Recorder {
                 "metrics.csv",
                 "tick,t,l2_error_sq,ebar_pct,kl,min_robot_distance_m",
             )?,
-            positions: f("positions.csv", "tick,t,kind,index,x_m,y_m")?,
+            positions: f("positions.csv", "tick,t,kind,index,x_m,y_m,theta_rad")?,
             commands: f(
                 "commands.csv",
                 "tick,robot,v_m_s,omega_rad_s,wheel_l,wheel_r,tracking_error_m,clamped",
@@ -146,8 +148,12 @@ impl Recorder {
             r.seq, r.t, r.l2_error_sq, r.ebar_pct, r.kl, r.min_robot_distance_m
         )?;
         if r.seq % every == 0 {
-            for (kind, i, x, y) in &r.positions {
-                writeln!(f.positions, "{},{:.4},{kind},{i},{x:.6},{y:.6}", r.seq, r.t)?;
+            for (kind, i, x, y, theta) in &r.positions {
+                write!(f.positions, "{},{:.4},{kind},{i},{x:.6},{y:.6},", r.seq, r.t)?;
+                match theta {
+                    Some(th) => writeln!(f.positions, "{th:.5}")?,
+                    None => writeln!(f.positions)?,
+                }
             }
         }
         for c in &r.commands {

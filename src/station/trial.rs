@@ -119,6 +119,9 @@ pub struct TrialStatus {
     pub robot_ticks_outside_arena: u64,
     pub mean_tracking_error_m: f64,
     pub lockstep_ack_timeouts: u64,
+    /// Camera stalls during the trial, and whether one is going on.
+    pub camera_stalls: u64,
+    pub camera_stalled: bool,
     pub tick_latency_p99_us: f64,
     pub out_dir: Option<PathBuf>,
     pub error: Option<String>,
@@ -159,6 +162,9 @@ pub struct Trial {
     pub(super) robot_ctl: RobotController,
     /// operator-API state (trial_api.rs)
     pub(super) api: api::ApiState,
+    /// The camera's annotated view, and whether the camera is stalled (trial_camera.rs).
+    pub(super) camera_view: super::camera_view::CameraView,
+    pub(super) camera_stalled: bool,
 }
 
 /// Running totals over a trial.
@@ -180,6 +186,7 @@ pub(super) struct Counters {
     pub(super) track_err_sum: f64,
     pub(super) track_err_n: u64,
     pub(super) ack_timeouts: u64,
+    pub(super) camera_stalls: u64,
 }
 
 impl Trial {
@@ -230,10 +237,17 @@ impl Trial {
             Duration::ZERO
         };
         // integ-vision: simulated tracker or vision camera per camera.source
-        let camera = super::camera::start_camera(&cfg, world, wait, time_unit_s)?;
+        let camera_view = super::camera_view::CameraView::for_config(&cfg);
+        let (events, camera_events) = super::camera_events::channel();
+        let hooks = super::camera_events::CameraHooks {
+            events,
+            view: camera_view.clone(),
+        };
+        let camera = super::camera::start_camera(&cfg, world, wait, time_unit_s, hooks)?;
         let estimator = Estimator::new(cfg.camera.clone(), time_unit_s).start();
         let max_ticks = cfg.ticks() as u64;
         Ok(Trial::create(move |ctx| {
+            ctx.add_stream(camera_events); // stalls and recoveries (trial_camera.rs)
             let clock = Clock::new(
                 cfg.station.mode,
                 cfg.station.tick_hz,
@@ -274,6 +288,8 @@ impl Trial {
                 latencies: Vec::new(),
                 robot_ctl,
                 api: api::ApiState::default(),
+                camera_view,
+                camera_stalled: false,
                 cfg,
             }
         }))
@@ -346,6 +362,8 @@ impl Trial {
                 0.0
             },
             lockstep_ack_timeouts: self.counters.ack_timeouts,
+            camera_stalls: self.counters.camera_stalls,
+            camera_stalled: self.camera_stalled,
             tick_latency_p99_us: p99,
             out_dir: self.out_dir.clone(),
             error: self.error.clone(),

@@ -55,7 +55,10 @@ impl Trial {
             let est = by_id.get(&id).copied();
             let was = self.slots[i].active;
             let connected = self.links.contains_key(&id);
-            let active = connected && est.is_some_and(|e| e.status != TrackStatus::Lost);
+            // trial_camera: a continue-virtual camera stall takes the robots out of the swarm
+            let active = connected
+                && !self.camera_excludes_robots()
+                && est.is_some_and(|e| e.status != TrackStatus::Lost);
             let slot = &mut self.slots[i];
             slot.estimate = est;
             slot.active = active;

@@ -223,16 +223,17 @@ impl Trial {
                 .take(self.n_virtual)
             {
                 let m = self.arena.to_m([p[0], p[1]]);
-                positions.push(("agent", i as u32, m[0], m[1]));
+                positions.push(("agent", i as u32, m[0], m[1], None));
             }
             for s in &self.slots {
                 let r = s.ref_index;
                 let m = self
                     .arena
                     .to_m([self.positions[2 * r], self.positions[2 * r + 1]]);
-                positions.push(("ref", u32::from(s.id), m[0], m[1]));
+                positions.push(("ref", u32::from(s.id), m[0], m[1], None));
                 if let Some(e) = s.estimate {
-                    positions.push(("robot", u32::from(s.id), e.pose.x, e.pose.y));
+                    let th = Some(e.pose.theta);
+                    positions.push(("robot", u32::from(s.id), e.pose.x, e.pose.y, th));
                 }
             }
         }

@@ -4,5 +4,6 @@
 pub mod headless;
 pub mod plots;
 pub mod record;
+pub mod replay; // dashboard replay of station recordings
 
 pub use headless::{run_headless, setup_from_config, HeadlessOptions, Summary, TrialError};

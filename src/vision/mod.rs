@@ -17,6 +17,7 @@
 //! when a robot is not found and every `full_detect_every` frames. [`Renderer`] renders
 //! synthetic frames for simulation and tests.
 
+pub mod annotate;
 pub mod calibrate;
 pub mod capture;
 pub mod config;
@@ -26,6 +27,7 @@ pub mod pose;
 pub mod synthetic;
 pub mod track;
 
+pub use annotate::ViewGeometry;
 pub use calibrate::{ArenaCalibration, CalibrationError, Intrinsics, ReprojectionReport};
 pub use capture::{Capture, CaptureError, CaptureEvent, CaptureStats, Frame, StallMonitor};
 pub use config::{

@@ -7,9 +7,9 @@ use crate::vision::config::VisionConfig;
 use crate::vision::detect::{DetectError, Detector, MarkerDetection};
 use crate::vision::pose::{PoseEstimator, RobotPose};
 use crate::vision::track::RoiTracker;
-use opencv::core::{Mat, Point, Point2f, Scalar, Size, Vector};
+use crate::vision::annotate::{self, ViewGeometry};
+use opencv::core::Mat;
 use opencv::prelude::*;
-use opencv::{aruco, imgcodecs, imgproc};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use thiserror::Error;
@@ -241,145 +241,26 @@ impl Pipeline {
 
     /// Raw pixel where an arena point at height `h` appears.
     pub fn arena_to_pixel(&self, p: [f64; 2], h: f64) -> [f64; 2] {
-        let a = self.estimator.arena();
-        let k = a.camera_height_m / (a.camera_height_m - h);
-        let c = a.nadir_m;
-        let floor = [c[0] + (p[0] - c[0]) * k, c[1] + (p[1] - c[1]) * k];
-        self.intrinsics.distort(a.floor_to_image(floor))
+        annotate::arena_to_pixel(self.estimator.arena(), &self.intrinsics, p, h)
     }
 
-    /// Draws markers, ids, poses and the arena outline on a colour copy of `frame`, halves it
+    /// What the annotated view needs to draw on this pipeline's frames.
+    pub fn view_geometry(&self) -> ViewGeometry {
+        ViewGeometry {
+            cfg: self.cfg.clone(),
+            intrinsics: self.intrinsics.clone(),
+            arena: self.estimator.arena().clone(),
+        }
+    }
+
+    /// Draws markers, ids, poses and the arena outline on a half-size colour copy of `frame`
     /// and encodes it as JPEG.
     pub fn annotate(&self, frame: &Mat, out: &FrameOutput) -> Result<Vec<u8>, PipelineError> {
-        let mut img = Mat::default();
-        if frame.channels() == 1 {
-            imgproc::cvt_color_def(frame, &mut img, imgproc::COLOR_GRAY2BGR)?;
-        } else {
-            img = frame.try_clone()?;
-        }
-        let pt = |p: [f64; 2]| Point::new(p[0].round() as i32, p[1].round() as i32);
-        // Arena outline (curved by the lens): 2 m square sampled along each edge.
-        let (w, hgt) = arena_extent(&self.cfg);
-        let mut outline = Vector::<Point>::new();
-        for i in 0..4 * 20 {
-            let (e, s) = (i / 20, (i % 20) as f64 / 20.0);
-            let p = match e {
-                0 => [s * w, 0.0],
-                1 => [w, s * hgt],
-                2 => [w * (1.0 - s), hgt],
-                _ => [0.0, hgt * (1.0 - s)],
-            };
-            outline.push(pt(self.arena_to_pixel(p, 0.0)));
-        }
-        let mut polys = Vector::<Vector<Point>>::new();
-        polys.push(outline);
-        imgproc::polylines(
-            &mut img,
-            &polys,
-            true,
-            Scalar::new(255.0, 200.0, 0.0, 0.0),
-            2,
-            imgproc::LINE_AA,
-            0,
-        )?;
-        // Detected markers with ids.
-        let corners: Vector<Vector<Point2f>> = out
-            .detections
-            .iter()
-            .map(|d| {
-                d.corners
-                    .iter()
-                    .map(|c| Point2f::new(c[0] as f32, c[1] as f32))
-                    .collect()
-            })
-            .collect();
-        let ids: Vector<i32> = out.detections.iter().map(|d| d.id).collect();
-        if !ids.is_empty() {
-            aruco::draw_detected_markers(
-                &mut img,
-                &corners,
-                &ids,
-                Scalar::new(0.0, 255.0, 0.0, 0.0),
-            )?;
-        }
-        // Poses: centre dot, heading arrow, label.
-        for p in &out.poses {
-            let h = self
-                .cfg
-                .robot_for_marker(p.marker_id)
-                .map_or(0.0, |r| r.height_m);
-            let c = self.arena_to_pixel([p.x_m, p.y_m], h);
-            let tip = self.arena_to_pixel(
-                [
-                    p.x_m + 0.06 * p.heading_rad.cos(),
-                    p.y_m + 0.06 * p.heading_rad.sin(),
-                ],
-                h,
-            );
-            imgproc::circle(
-                &mut img,
-                pt(c),
-                5,
-                Scalar::new(0.0, 0.0, 255.0, 0.0),
-                -1,
-                imgproc::LINE_AA,
-                0,
-            )?;
-            imgproc::arrowed_line(
-                &mut img,
-                pt(c),
-                pt(tip),
-                Scalar::new(0.0, 0.0, 255.0, 0.0),
-                2,
-                imgproc::LINE_AA,
-                0,
-                0.3,
-            )?;
-            let label = format!(
-                "R{} ({:.3}, {:.3}) {:.1}deg",
-                p.robot_id,
-                p.x_m,
-                p.y_m,
-                p.heading_rad.to_degrees()
-            );
-            imgproc::put_text(
-                &mut img,
-                &label,
-                pt([c[0] + 12.0, c[1] - 12.0]),
-                imgproc::FONT_HERSHEY_SIMPLEX,
-                0.7,
-                Scalar::new(0.0, 0.0, 255.0, 0.0),
-                2,
-                imgproc::LINE_AA,
-                false,
-            )?;
-        }
-        let mut small = Mat::default();
-        imgproc::resize(
-            &img,
-            &mut small,
-            Size::new(0, 0),
-            0.5,
-            0.5,
-            imgproc::INTER_AREA,
-        )?;
-        let mut buf = Vector::<u8>::new();
-        let params: Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality]
-            .into_iter()
-            .collect();
-        imgcodecs::imencode(".jpg", &small, &mut buf, &params)?;
-        Ok(buf.to_vec())
+        let img = self
+            .view_geometry()
+            .draw(frame, frame.cols() / 2, &out.detections, &out.poses)?;
+        Ok(annotate::encode_jpeg(&img, self.cfg.jpeg_quality)?)
     }
-}
-
-/// Arena size spanned by the corner markers' outer edges (normally 2 m x 2 m).
-fn arena_extent(cfg: &VisionConfig) -> (f64, f64) {
-    let h = cfg.corner_marker_size_m / 2.0;
-    let xs = cfg.corners.iter().map(|c| c.position_m[0]);
-    let ys = cfg.corners.iter().map(|c| c.position_m[1]);
-    let (x0, x1) = xs.fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
-    let (y0, y1) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
-    (x1 - x0 + 2.0 * h, y1 - y0 + 2.0 * h)
 }
 
 fn estimate_arena(
@@ -401,7 +282,7 @@ fn estimate_arena(
 mod tests {
     use super::*;
     use crate::vision::synthetic::{RenderOptions, Renderer, RobotTruth, SyntheticCamera};
-    use opencv::core;
+    use opencv::core::{self, Scalar};
 
     #[test]
     fn end_to_end_on_a_small_frame_with_annotation() {

@@ -27,19 +27,22 @@ impl Server {
 
     /// A station with `k` in-process simulated robots (ids 1..=k) over loopback TCP.
     pub async fn start_with_robots(k: u16) -> Self {
+        Self::start_with(k, &[]).await
+    }
+
+    /// As [`Server::start_with_robots`], with more `--set` overrides (e.g. the camera).
+    pub async fn start_with(k: u16, extra: &[&str]) -> Self {
         let ids: Vec<String> = (1..=k).map(|i| i.to_string()).collect();
         let data = tempfile::tempdir().unwrap();
         let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/scenarios");
-        let cfg = Config::load(
-            None,
-            &[
-                format!("robots.ids=[{}]", ids.join(",")),
-                "robots.initial=[]".into(),
-                "station.listen=\"127.0.0.1:0\"".into(),
-                format!("station.data_root={:?}", data.path().display().to_string()),
-            ],
-        )
-        .unwrap();
+        let mut sets = vec![
+            format!("robots.ids=[{}]", ids.join(",")),
+            "robots.initial=[]".into(),
+            "station.listen=\"127.0.0.1:0\"".into(),
+            format!("station.data_root={:?}", data.path().display().to_string()),
+        ];
+        sets.extend(extra.iter().map(|s| s.to_string()));
+        let cfg = Config::load(None, &sets).unwrap();
         let station = StationHandle::start(cfg.clone()).unwrap();
         let api = ActorStation::connect(station.trial.clone(), cfg, scenarios)
             .await

@@ -12,7 +12,7 @@ const URL = process.env.SWARMLAB_URL || 'http://127.0.0.1:8080';
 const artifacts = join(here, 'artifacts');
 mkdirSync(artifacts, { recursive: true });
 
-test('dashboard starts a trial, changes Kp and the desired density, stops, downloads', async () => {
+test('dashboard starts a trial, changes Kp and the desired density, stops, downloads, replays', async () => {
   const browser = await chromium.launch({
     executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
     headless: true,
@@ -66,6 +66,27 @@ test('dashboard starts a trial, changes Kp and the desired density, stops, downl
     const csv = readFileSync(await download.path(), 'utf8');
     assert.ok(csv.startsWith('tick,t,l2_error_sq,ebar_pct,kl'), csv.slice(0, 80));
     assert.ok(csv.trim().split('\n').length > 10);
+
+    // Replay the stopped trial: the scrubber moves the recorded frame on the canvas.
+    await page.click('#history tbody tr:first-child button.replay');
+    await page.waitForFunction(() => window.swarmlab.replay && window.swarmlab.replay.frame && !document.getElementById('replay-panel').hidden, null, { timeout: 15000 });
+    await page.waitForTimeout(200); // a drawn frame
+    const r0 = await page.evaluate(() => ({ tick: window.swarmlab.replay.frame.tick, pixels: document.getElementById('arena').toDataURL() }));
+    const max = await page.evaluate(() => Number(document.getElementById('replay-scrub').max));
+    assert.ok(max > 5, 'several recorded frames');
+    await page.locator('#replay-scrub').fill(String(max));
+    await page.waitForFunction((t) => window.swarmlab.replay.frame.tick > t, r0.tick, { timeout: 5000 });
+    await page.waitForTimeout(200);
+    const r1 = await page.evaluate(() => ({ tick: window.swarmlab.replay.frame.tick, pixels: document.getElementById('arena').toDataURL(), t: document.getElementById('replay-t').textContent }));
+    assert.notEqual(r0.pixels, r1.pixels, 'the canvas shows the scrubbed frame');
+    assert.ok(Number(r1.t) > 0);
+    await page.screenshot({ path: join(artifacts, 'replay.png'), fullPage: true });
+    // Play from the start, then back to the live view.
+    await page.locator('#replay-scrub').fill('0');
+    await page.click('#replay-play');
+    await page.waitForFunction(() => window.swarmlab.replay.index > 0, null, { timeout: 5000 });
+    await page.click('#replay-live');
+    await page.waitForFunction(() => window.swarmlab.replay === null && document.getElementById('replay-panel').hidden);
   } finally {
     await browser.close();
   }

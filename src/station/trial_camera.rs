@@ -1,0 +1,79 @@
+//! The trial's side of the camera: stall and recovery events from the camera source, written
+//! to the event log (`events.jsonl`) with the camera's tick, and the stall policy applied —
+//! every robot is commanded to stop at once; under `continue_virtual` the robots also leave
+//! the swarm (their references go on as virtual agents) until frames return, while under
+//! `stop_and_pause` the camera holds the tick so the trial does not advance. Also hands the
+//! camera view to the operator API.
+
+use actix::prelude::*;
+
+use super::camera_events::CameraEvent;
+use super::camera_view::CameraView;
+use super::recorder::RecordEvent;
+use super::robot_link::SendStop;
+use super::trial::Trial;
+use crate::config::StallPolicy;
+
+/// Ask for the camera view slot.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "CameraView")]
+pub struct GetCameraView;
+
+impl Trial {
+    /// Robots are out of the swarm while a `continue_virtual` stall lasts.
+    pub(super) fn camera_excludes_robots(&self) -> bool {
+        self.camera_stalled && self.cfg.camera.stall_policy == StallPolicy::ContinueVirtual
+    }
+
+    fn camera_event(&self, tick: u64, kind: &str, detail: serde_json::Value) {
+        if let Some(r) = &self.recorder {
+            r.do_send(RecordEvent {
+                tick,
+                kind: kind.into(),
+                detail,
+                deterministic: true,
+            });
+        }
+    }
+}
+
+impl StreamHandler<CameraEvent> for Trial {
+    fn handle(&mut self, ev: CameraEvent, _: &mut Context<Self>) {
+        match ev {
+            CameraEvent::Stalled { tick, waited_ms } => {
+                self.camera_stalled = true;
+                self.counters.camera_stalls += 1;
+                let stopped: Vec<u16> = self
+                    .links
+                    .iter()
+                    .map(|(id, l)| {
+                        l.addr.do_send(SendStop);
+                        *id
+                    })
+                    .collect();
+                let detail = serde_json::json!({
+                    "waited_ms": (waited_ms * 10.0).round() / 10.0,
+                    "timeout_ms": self.cfg.camera.stall_timeout_ms,
+                    "policy": self.cfg.camera.stall_policy,
+                    "robots_stopped": stopped,
+                });
+                self.camera_event(tick, "camera_stall", detail);
+            }
+            CameraEvent::Recovered { tick, stalled_ms } => {
+                self.camera_stalled = false;
+                let detail = serde_json::json!({ "stalled_ms": (stalled_ms * 10.0).round() / 10.0 });
+                self.camera_event(tick, "camera_recovered", detail);
+            }
+        }
+    }
+
+    /// The camera source went away (or never reports): nothing to stop.
+    fn finished(&mut self, _: &mut Context<Self>) {}
+}
+
+impl Handler<GetCameraView> for Trial {
+    type Result = MessageResult<GetCameraView>;
+    fn handle(&mut self, _: GetCameraView, _: &mut Context<Self>) -> Self::Result {
+        MessageResult(self.camera_view.clone())
+    }
+}

@@ -1,0 +1,609 @@
+//! Replay of a recorded station trial: parses `positions.csv` and `metrics.csv` as the
+//! recorder writes them (`src/station/recorder.rs`) into compact frames in scenario units
+//! (the arena is [-pi, pi)^2, as in the live stream), downsampled to a bounded size.
+//!
+//! Pure: readers in, frames out. A recording cut by a killed process replays up to its last
+//! complete row and frame (a last line without its newline, or a last tick with fewer rows
+//! than the first, is dropped and reported as `partial`); anything else that does not parse
+//! is an error naming the file and line.
+
+use std::io::BufRead;
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::api::handle::{FrameMetrics, Reference, RobotPose};
+use crate::config::ArenaConfig;
+use crate::station::arena::{Arena, SCALE};
+
+/// At most this many frames are returned (plus the last one).
+pub const MAX_FRAMES: usize = 600;
+/// At most this many points of the E / KL series are returned (plus the last one).
+pub const MAX_SERIES: usize = 2000;
+/// Frames are thinned further so that they hold at most about this many numbers.
+pub const MAX_VALUES: usize = 1_000_000;
+
+/// Why a recording cannot be replayed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{file}: {reason}")]
+    Unreadable { file: &'static str, reason: String },
+    #[error("{file} line {line}: {reason}")]
+    Corrupt {
+        file: &'static str,
+        line: usize,
+        reason: String,
+    },
+    #[error("positions.csv holds no complete frame yet")]
+    Empty,
+}
+
+/// One recorded tick.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ReplayFrame {
+    pub tick: u64,
+    pub t: f64,
+    /// Virtual agents, `[x, y]` in scenario units.
+    #[schema(value_type = Vec<Vec<f64>>)]
+    pub agents: Vec<[f64; 2]>,
+    /// Robots as estimated at that tick (heading 0 in recordings without `theta_rad`).
+    pub robots: Vec<RobotPose>,
+    pub references: Vec<Reference>,
+    /// The tick's metrics (zero if metrics.csv has no row for it).
+    pub metrics: FrameMetrics,
+}
+
+/// The E(t) and KL(t) series, downsampled.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ReplaySeries {
+    pub t: Vec<f64>,
+    pub ebar_pct: Vec<f64>,
+    pub kl: Vec<f64>,
+}
+
+/// A recording ready for the dashboard.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Replay {
+    /// Frames in tick order: every `stride`-th recorded frame, and the last one.
+    pub frames: Vec<ReplayFrame>,
+    pub series: ReplaySeries,
+    /// Complete frames in positions.csv.
+    pub frames_recorded: usize,
+    pub stride: usize,
+    /// The station's tick rate when it was recorded (Hz), for real-time playback.
+    pub tick_hz: f64,
+    /// A cut-off last row or frame (a killed process) was left out.
+    pub partial: bool,
+}
+
+/// Keeps every `every`-th item, doubling `every` whenever more than `cap` are kept, plus the
+/// last item: bounded memory in one pass, evenly spaced output.
+#[derive(Debug)]
+struct Thinner<T> {
+    cap: usize,
+    every: usize,
+    seen: usize,
+    kept: Vec<T>,
+    last: Option<T>,
+}
+
+impl<T> Thinner<T> {
+    fn new(cap: usize) -> Self {
+        Self {
+            cap: cap.max(1),
+            every: 1,
+            seen: 0,
+            kept: Vec::new(),
+            last: None,
+        }
+    }
+
+    fn push(&mut self, x: T) {
+        if self.seen % self.every == 0 {
+            self.kept.push(x);
+            self.last = None;
+            if self.kept.len() > self.cap {
+                self.every *= 2;
+                let mut i = 0;
+                self.kept.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+            }
+        } else {
+            self.last = Some(x);
+        }
+        self.seen += 1;
+    }
+
+    fn finish(mut self) -> (Vec<T>, usize) {
+        self.kept.extend(self.last.take());
+        (self.kept, self.every)
+    }
+}
+
+/// Reads lines, numbering them and dropping a last line without its newline (cut off).
+struct Lines<R> {
+    r: R,
+    file: &'static str,
+    line: usize,
+    buf: String,
+    cut: bool,
+}
+
+impl<R: BufRead> Lines<R> {
+    fn new(r: R, file: &'static str) -> Self {
+        Self {
+            r,
+            file,
+            line: 0,
+            buf: String::new(),
+            cut: false,
+        }
+    }
+
+    /// Reads the next complete line (see [`Lines::current`]); false at the end.
+    fn advance(&mut self) -> Result<bool, ReplayError> {
+        self.buf.clear();
+        let n = self
+            .r
+            .read_line(&mut self.buf)
+            .map_err(|e| ReplayError::Unreadable {
+                file: self.file,
+                reason: e.to_string(),
+            })?;
+        if n == 0 {
+            return Ok(false);
+        }
+        self.line += 1;
+        if !self.buf.ends_with('\n') {
+            self.cut = true;
+            return Ok(false);
+        }
+        Ok(true)
+    }
+
+    fn current(&self) -> &str {
+        self.buf.trim_end()
+    }
+
+    fn corrupt(&self, reason: impl Into<String>) -> ReplayError {
+        ReplayError::Corrupt {
+            file: self.file,
+            line: self.line,
+            reason: reason.into(),
+        }
+    }
+
+    fn header(&mut self, expected: &str) -> Result<(), ReplayError> {
+        if !self.advance()? {
+            return Err(ReplayError::Unreadable {
+                file: self.file,
+                reason: "no header line".into(),
+            });
+        }
+        let h = self.current();
+        if h.starts_with(expected) {
+            return Ok(());
+        }
+        let h = h.chars().take(80).collect::<String>();
+        Err(self.corrupt(format!("header {h:?} is not {expected:?}")))
+    }
+}
+
+fn num<T: std::str::FromStr>(f: Option<&str>, what: &str) -> Result<T, String> {
+    let s = f.ok_or_else(|| format!("missing {what}"))?;
+    s.parse().map_err(|_| format!("{what} {s:?} is not a number"))
+}
+
+fn round4(v: f64) -> f64 {
+    (v * 1e4).round() / 1e4
+}
+
+/// One row of positions.csv.
+struct Row<'a> {
+    tick: u64,
+    t: f64,
+    kind: &'a str,
+    index: u32,
+    x: f64,
+    y: f64,
+    theta: Option<f64>,
+}
+
+fn parse_row(line: &str) -> Result<Row<'_>, String> {
+    let mut f = line.split(',');
+    let tick = num(f.next(), "tick")?;
+    let t = num(f.next(), "t")?;
+    let kind = f.next().ok_or("missing kind")?;
+    let index = num(f.next(), "index")?;
+    let x: f64 = num(f.next(), "x_m")?;
+    let y: f64 = num(f.next(), "y_m")?;
+    let theta = match f.next() {
+        None | Some("") => None,
+        Some(s) => Some(num(Some(s), "theta_rad")?),
+    };
+    if !(x.is_finite() && y.is_finite()) {
+        return Err("position is not finite".into());
+    }
+    Ok(Row {
+        tick,
+        t,
+        kind,
+        index,
+        x,
+        y,
+        theta,
+    })
+}
+
+/// Scenario units of a point in metres.
+fn scenario(arena: &Arena, x: f64, y: f64) -> [f64; 2] {
+    let q = arena.to_core([x, y]);
+    [round4(q[0] / SCALE), round4(q[1] / SCALE)]
+}
+
+impl ReplayFrame {
+    fn add(&mut self, arena: &Arena, r: &Row<'_>) -> Result<(), String> {
+        let [x, y] = scenario(arena, r.x, r.y);
+        match r.kind {
+            "agent" => self.agents.push([x, y]),
+            "ref" => self.references.push(Reference {
+                id: r.index.to_string(),
+                x,
+                y,
+            }),
+            "robot" => self.robots.push(RobotPose {
+                id: r.index.to_string(),
+                x,
+                y,
+                theta: round4(r.theta.unwrap_or(0.0)),
+            }),
+            other => return Err(format!("unknown kind {other:?}")),
+        }
+        Ok(())
+    }
+
+    fn values(&self) -> usize {
+        2 * self.agents.len() + 3 * self.robots.len() + 2 * self.references.len() + 5
+    }
+}
+
+/// Parses positions.csv into at most `max_frames` (+1) frames.
+pub fn parse_positions<R: BufRead>(
+    r: R,
+    arena: &ArenaConfig,
+    max_frames: usize,
+) -> Result<(Vec<ReplayFrame>, usize, usize, bool), ReplayError> {
+    let arena = Arena::new(arena);
+    let mut lines = Lines::new(r, "positions.csv");
+    lines.header("tick,t,kind,index,x_m,y_m")?;
+    let mut cur: Option<ReplayFrame> = None;
+    let mut first: Option<(usize, usize)> = None; // agents, references of a complete frame
+    let mut thin: Option<Thinner<ReplayFrame>> = None;
+    let mut recorded = 0usize;
+    let complete = |f: ReplayFrame, thin: &mut Option<Thinner<ReplayFrame>>| {
+        let cap = max_frames.min((MAX_VALUES / f.values()).max(2));
+        thin.get_or_insert_with(|| Thinner::new(cap)).push(f);
+    };
+    while lines.advance()? {
+        let line = lines.current();
+        if line.is_empty() {
+            continue;
+        }
+        let row = parse_row(line).map_err(|e| lines.corrupt(e))?;
+        if cur.as_ref().is_some_and(|c| c.tick != row.tick) {
+            let done = cur.take().unwrap_or_default();
+            if done.tick > row.tick {
+                return Err(lines.corrupt(format!("tick {} after tick {}", row.tick, done.tick)));
+            }
+            let shape = (done.agents.len(), done.references.len());
+            if *first.get_or_insert(shape) != shape {
+                let want = first.unwrap_or_default();
+                return Err(lines.corrupt(format!(
+                    "tick {} has {} agents and {} references, the first tick had {} and {}",
+                    done.tick, shape.0, shape.1, want.0, want.1
+                )));
+            }
+            recorded += 1;
+            complete(done, &mut thin);
+        }
+        let f = cur.get_or_insert_with(|| ReplayFrame {
+            tick: row.tick,
+            t: row.t,
+            ..ReplayFrame::default()
+        });
+        f.add(&arena, &row).map_err(|e| lines.corrupt(e))?;
+    }
+    let mut partial = lines.cut;
+    if let Some(last) = cur {
+        // the last frame is complete only if it has the first frame's shape (or the file
+        // ends cleanly with a single frame)
+        let shape = (last.agents.len(), last.references.len());
+        match first {
+            Some(s) if s != shape => partial = true,
+            None if lines.cut => {}
+            _ => {
+                recorded += 1;
+                complete(last, &mut thin);
+            }
+        }
+    }
+    let Some(thin) = thin else {
+        return Err(ReplayError::Empty);
+    };
+    let (frames, stride) = thin.finish();
+    Ok((frames, recorded, stride, partial))
+}
+
+/// Parses metrics.csv: the downsampled series, and each frame's metrics by tick. Returns
+/// whether a cut-off last line was dropped.
+pub fn parse_metrics<R: BufRead>(
+    r: R,
+    frames: &mut [ReplayFrame],
+) -> Result<(ReplaySeries, bool), ReplayError> {
+    let mut lines = Lines::new(r, "metrics.csv");
+    lines.header("tick,t,l2_error_sq,ebar_pct,kl")?;
+    let mut thin = Thinner::new(MAX_SERIES);
+    let mut k = 0usize;
+    while lines.advance()? {
+        let line = lines.current();
+        if line.is_empty() {
+            continue;
+        }
+        let mut f = line.split(',');
+        let row = (|| -> Result<(u64, f64, FrameMetrics), String> {
+            let tick = num(f.next(), "tick")?;
+            let t = num(f.next(), "t")?;
+            let m = FrameMetrics {
+                l2_error_sq: num(f.next(), "l2_error_sq")?,
+                ebar_pct: num(f.next(), "ebar_pct")?,
+                kl: num(f.next(), "kl")?,
+            };
+            Ok((tick, t, m))
+        })()
+        .map_err(|e| lines.corrupt(e))?;
+        let (tick, t, m) = row;
+        while k < frames.len() && frames[k].tick < tick {
+            k += 1;
+        }
+        if let Some(fr) = frames.get_mut(k).filter(|fr| fr.tick == tick) {
+            fr.metrics = m;
+        }
+        thin.push((t, m.ebar_pct, m.kl));
+    }
+    let (pts, _) = thin.finish();
+    let mut s = ReplaySeries::default();
+    for (t, e, kl) in pts {
+        s.t.push(t);
+        s.ebar_pct.push(e);
+        s.kl.push(kl);
+    }
+    Ok((s, lines.cut))
+}
+
+/// What a replay needs from a recording's `config.toml`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedSetup {
+    pub arena: ArenaConfig,
+    /// The station's tick rate (Hz), for real-time playback.
+    pub tick_hz: f64,
+}
+
+/// The arena and tick rate of a recording from its `config.toml` (the defaults where it says
+/// nothing).
+pub fn setup_of(config_toml: &str) -> Result<RecordedSetup, ReplayError> {
+    let v: toml::Value = toml::from_str(config_toml).map_err(|e| ReplayError::Unreadable {
+        file: "config.toml",
+        reason: e.message().to_string(),
+    })?;
+    let get = |table: &str, k: &str, default: f64| -> Result<f64, ReplayError> {
+        let Some(x) = v.get(table).and_then(|t| t.get(k)) else {
+            return Ok(default);
+        };
+        x.as_float()
+            .or_else(|| x.as_integer().map(|i| i as f64))
+            .filter(|x| x.is_finite() && *x > 0.0)
+            .ok_or_else(|| ReplayError::Unreadable {
+                file: "config.toml",
+                reason: format!("{table}.{k} is not a positive number"),
+            })
+    };
+    let d = ArenaConfig::default();
+    let arena = ArenaConfig {
+        width_m: get("arena", "width_m", d.width_m)?,
+        height_m: get("arena", "height_m", d.height_m)?,
+        ..d
+    };
+    let tick_hz = get("station", "tick_hz", 20.0)?;
+    Ok(RecordedSetup { arena, tick_hz })
+}
+
+/// The whole replay from the three files' contents.
+pub fn build<P: BufRead, M: BufRead>(
+    positions: P,
+    metrics: M,
+    setup: &RecordedSetup,
+    max_frames: usize,
+) -> Result<Replay, ReplayError> {
+    let (mut frames, frames_recorded, stride, cut_p) =
+        parse_positions(positions, &setup.arena, max_frames)?;
+    let (series, cut_m) = parse_metrics(metrics, &mut frames)?;
+    Ok(Replay {
+        frames,
+        series,
+        frames_recorded,
+        stride,
+        tick_hz: setup.tick_hz,
+        partial: cut_p || cut_m,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const POS_HEADER: &str = "tick,t,kind,index,x_m,y_m,theta_rad\n";
+    const MET_HEADER: &str = "tick,t,l2_error_sq,ebar_pct,kl,min_robot_distance_m\n";
+
+    fn arena() -> RecordedSetup {
+        RecordedSetup {
+            arena: ArenaConfig::default(),
+            tick_hz: 20.0,
+        }
+    }
+
+    /// `n` ticks of 2 agents, one reference and one robot.
+    fn positions(n: u64) -> String {
+        let mut s = POS_HEADER.to_string();
+        for k in 0..n {
+            let t = k as f64 * 0.01;
+            s += &format!("{k},{t:.4},agent,0,0.500000,0.000000,\n");
+            s += &format!("{k},{t:.4},agent,1,-1.000000,{:.6},\n", 0.001 * k as f64);
+            s += &format!("{k},{t:.4},ref,7,0.000000,0.500000,\n");
+            s += &format!("{k},{t:.4},robot,7,0.000000,0.400000,1.5708\n");
+        }
+        s
+    }
+
+    fn metrics(n: u64) -> String {
+        let mut s = MET_HEADER.to_string();
+        for k in 0..n {
+            s += &format!(
+                "{k},{:.4},{:.9e},{:.6},{:.9e},0.2\n",
+                k as f64 * 0.01,
+                1.0 / (k + 1) as f64,
+                100.0 - k as f64,
+                0.5 / (k + 1) as f64
+            );
+        }
+        s
+    }
+
+    #[test]
+    fn frames_are_in_scenario_units_with_metrics() {
+        let r = build(
+            positions(5).as_bytes(),
+            metrics(5).as_bytes(),
+            &arena(),
+            MAX_FRAMES,
+        )
+        .unwrap();
+        assert_eq!(r.frames.len(), 5);
+        assert_eq!((r.frames_recorded, r.stride, r.partial), (5, 1, false));
+        let f = &r.frames[3];
+        assert_eq!(f.tick, 3);
+        // 2 m arena: 0.5 m is pi / 2 scenario units, -1 m is -pi
+        assert_eq!(f.agents[0], [round4(std::f64::consts::FRAC_PI_2), 0.0]);
+        assert_eq!(f.agents[1][0], round4(-std::f64::consts::PI));
+        assert_eq!(f.references[0].id, "7");
+        assert_eq!(f.robots[0].id, "7");
+        assert!((f.robots[0].theta - 1.5708).abs() < 1e-9);
+        assert!((f.robots[0].y - round4(0.4 * std::f64::consts::PI)).abs() < 1e-9);
+        assert_eq!(f.metrics.ebar_pct, 97.0);
+        assert_eq!(r.series.t.len(), 5);
+        assert_eq!(r.series.ebar_pct[4], 96.0);
+    }
+
+    #[test]
+    fn long_recordings_are_thinned_evenly_keeping_the_last_frame() {
+        let r = build(
+            positions(1001).as_bytes(),
+            metrics(1001).as_bytes(),
+            &arena(),
+            100,
+        )
+        .unwrap();
+        assert_eq!(r.frames_recorded, 1001);
+        assert!(r.frames.len() <= 101 && r.frames.len() > 50, "{}", r.frames.len());
+        assert_eq!(r.stride, 16);
+        for w in r.frames.windows(2).take(r.frames.len() - 2) {
+            assert_eq!(w[1].tick - w[0].tick, 16);
+        }
+        assert_eq!(r.frames.last().unwrap().tick, 1000);
+        assert_eq!(r.frames.last().unwrap().metrics.ebar_pct, -900.0);
+        assert!(r.frames.iter().all(|f| f.agents.len() == 2));
+    }
+
+    #[test]
+    fn a_recording_cut_mid_row_replays_to_its_last_complete_frame() {
+        let full = positions(4);
+        // cut inside the last tick's third row: tick 3 is incomplete, the line half written
+        let cut_at = full.rfind("ref,7").unwrap() + 3;
+        let m = metrics(4);
+        let m_cut = &m[..m.len() - 5];
+        let r = build(full[..cut_at].as_bytes(), m_cut.as_bytes(), &arena(), 600).unwrap();
+        assert!(r.partial);
+        assert_eq!(r.frames.len(), 3);
+        assert_eq!(r.frames.last().unwrap().tick, 2);
+        assert_eq!(r.series.t.len(), 3);
+        // cut exactly after a full line of an incomplete last tick
+        let cut_at = full.rfind("3,0.0300,ref").unwrap();
+        let r = build(full[..cut_at].as_bytes(), m.as_bytes(), &arena(), 600).unwrap();
+        assert!(r.partial);
+        assert_eq!(r.frames.last().unwrap().tick, 2);
+    }
+
+    #[test]
+    fn corrupt_or_empty_recordings_are_errors_naming_file_and_line() {
+        let p = positions(3).replace("1,0.0100,agent,1,-1.000000", "1,0.0100,agent,1,abc");
+        let e = build(p.as_bytes(), metrics(3).as_bytes(), &arena(), 600).unwrap_err();
+        assert!(
+            matches!(&e, ReplayError::Corrupt { file: "positions.csv", line: 7, reason } if reason.contains("x_m")),
+            "{e}"
+        );
+        let e = build(
+            "tick,t,agent,x0,x1\n0,0,1,2,3\n".as_bytes(),
+            "".as_bytes(),
+            &arena(),
+            600,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("header"), "{e}");
+        let e = build(POS_HEADER.as_bytes(), metrics(1).as_bytes(), &arena(), 600).unwrap_err();
+        assert_eq!(e, ReplayError::Empty);
+        let e = build("".as_bytes(), "".as_bytes(), &arena(), 600).unwrap_err();
+        assert!(matches!(e, ReplayError::Unreadable { file: "positions.csv", .. }));
+        let p = positions(3).replace("2,0.0200,robot", "2,0.0200,ghost");
+        let e = build(p.as_bytes(), metrics(3).as_bytes(), &arena(), 600).unwrap_err();
+        assert!(e.to_string().contains("unknown kind"), "{e}");
+        let m = metrics(3).replace("\n1,", "\nx,");
+        let e = build(positions(3).as_bytes(), m.as_bytes(), &arena(), 600).unwrap_err();
+        assert!(
+            matches!(e, ReplayError::Corrupt { file: "metrics.csv", line: 3, .. }),
+            "{e}"
+        );
+        // ticks going backwards
+        let p = format!("{}0,0.0,agent,0,0,0,\n", positions(2));
+        let e = build(p.as_bytes(), metrics(2).as_bytes(), &arena(), 600).unwrap_err();
+        assert!(e.to_string().contains("after tick"), "{e}");
+    }
+
+    #[test]
+    fn recordings_without_theta_and_arena_from_config() {
+        let p = "tick,t,kind,index,x_m,y_m\n0,0.0,agent,0,1.0,0.0\n0,0.0,robot,2,0.0,0.0\n";
+        let a = setup_of("[arena]\nwidth_m = 4.0\nheight_m = 2\n[station]\ntick_hz = 10.0\n")
+            .unwrap();
+        assert_eq!(a.tick_hz, 10.0);
+        let r = build(p.as_bytes(), MET_HEADER.as_bytes(), &a, 600).unwrap();
+        assert_eq!(r.frames.len(), 1);
+        assert_eq!(r.frames[0].agents[0], [round4(std::f64::consts::FRAC_PI_2), 0.0]);
+        assert_eq!(r.frames[0].robots[0].theta, 0.0);
+        let d = setup_of("name = \"x\"\n").unwrap();
+        assert_eq!((d.arena, d.tick_hz), (ArenaConfig::default(), 20.0));
+        let e = setup_of("[arena]\nwidth_m = -1.0\n").unwrap_err();
+        assert!(e.to_string().contains("arena.width_m"), "{e}");
+        assert!(setup_of("not toml [").is_err());
+    }
+
+    #[test]
+    fn thinner_keeps_evenly_spaced_items_and_the_last() {
+        let mut t = Thinner::new(4);
+        (0..10).for_each(|i| t.push(i));
+        let (v, every) = t.finish();
+        assert_eq!((v, every), (vec![0, 4, 8, 9], 4));
+        let mut t = Thinner::new(4);
+        (0..9).for_each(|i| t.push(i));
+        assert_eq!(t.finish().0, vec![0, 4, 8]);
+    }
+}
