@@ -47,7 +47,9 @@ async fn a_recorded_trial_replays_as_frames_with_its_series() {
         let agents = f["agents"].as_array().unwrap();
         assert_eq!(agents.len(), 50);
         // scenario units: the arena is [-pi, pi)^2 (agents may leave it a little)
-        assert!(agents.iter().all(|a| a[0].as_f64().unwrap().abs() < 2.0 * std::f64::consts::PI));
+        assert!(agents
+            .iter()
+            .all(|a| a[0].as_f64().unwrap().abs() < 2.0 * std::f64::consts::PI));
     }
     // the agents move, and each frame carries its tick's metrics
     assert_ne!(frames[0]["agents"], frames[n - 1]["agents"]);
@@ -68,7 +70,11 @@ async fn a_recorded_trial_replays_as_frames_with_its_series() {
 
     // bad query, unknown id
     let (code, p) = replay(&s, &id, "?max_frames=0").await;
-    assert_eq!((code, p["field"].as_str()), (422, Some("max_frames")), "{p}");
+    assert_eq!(
+        (code, p["field"].as_str()),
+        (422, Some("max_frames")),
+        "{p}"
+    );
     let (code, p) = replay(&s, "no-such-trial", "").await;
     assert_eq!(code, 404, "{p}");
     assert_eq!(p["type"], "/problems/not-found");
@@ -102,11 +108,17 @@ async fn cut_corrupt_and_missing_recordings() {
     assert_eq!(p["field"], "id");
     let detail = p["detail"].as_str().unwrap();
     assert!(detail.contains("positions.csv line 6"), "{detail}");
-    assert!(!detail.contains(s.data.path().to_str().unwrap()), "no paths: {detail}");
+    assert!(
+        !detail.contains(s.data.path().to_str().unwrap()),
+        "no paths: {detail}"
+    );
 
     // no positions at all
     std::fs::remove_file(dir.join("positions.csv")).unwrap();
     let (code, p) = replay(&s, &id, "").await;
     assert_eq!(code, 422, "{p}");
-    assert!(p["detail"].as_str().unwrap().contains("no positions.csv"), "{p}");
+    assert!(
+        p["detail"].as_str().unwrap().contains("no positions.csv"),
+        "{p}"
+    );
 }

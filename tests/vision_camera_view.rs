@@ -21,7 +21,11 @@ async fn frame(s: &Server, after: u64) -> (u64, Vec<u8>) {
         if r.status().as_u16() == 200 {
             assert_eq!(r.headers()["content-type"], "image/jpeg");
             assert_eq!(r.headers()["cache-control"], "no-store");
-            let seq: u64 = r.headers()["x-frame-seq"].to_str().unwrap().parse().unwrap();
+            let seq: u64 = r.headers()["x-frame-seq"]
+                .to_str()
+                .unwrap()
+                .parse()
+                .unwrap();
             if seq > after {
                 return (seq, r.bytes().await.unwrap().to_vec());
             }
@@ -83,7 +87,10 @@ async fn synthetic_camera_serves_annotated_jpeg_frames_and_mjpeg() {
     let r = s.get("/camera/stream").await;
     assert_eq!(r.status().as_u16(), 200);
     let ctype = r.headers()["content-type"].to_str().unwrap().to_string();
-    assert!(ctype.starts_with("multipart/x-mixed-replace; boundary="), "{ctype}");
+    assert!(
+        ctype.starts_with("multipart/x-mixed-replace; boundary="),
+        "{ctype}"
+    );
     let boundary = format!("--{}", ctype.split("boundary=").nth(1).unwrap());
     let mut r = r;
     let mut got = Vec::new();

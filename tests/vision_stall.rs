@@ -49,7 +49,10 @@ fn wait_for<T>(what: &str, secs: u64, mut f: impl FnMut() -> Option<T>) -> T {
         if let Some(v) = f() {
             return v;
         }
-        assert!(t0.elapsed() < Duration::from_secs(secs), "timed out: {what}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(secs),
+            "timed out: {what}"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
 }
@@ -118,7 +121,9 @@ fn assert_robots_still(st: &StationHandle) {
 
 /// Checks the stall event after tick `from`; returns its tick.
 fn check_stall(dir: &Path, policy: &str, from: u64) -> u64 {
-    let e = wait_for("camera_stall event", 10, || event(dir, "camera_stall", from));
+    let e = wait_for("camera_stall event", 10, || {
+        event(dir, "camera_stall", from)
+    });
     let d = &e["detail"];
     let waited = d["waited_ms"].as_f64().unwrap();
     // detected when the frame is 250 ms overdue (plus scheduling slack), not later
@@ -168,7 +173,9 @@ fn stop_and_pause_stops_the_robots_and_holds_the_trial_until_frames_return() {
     });
     assert_eq!(e["tick"].as_u64().unwrap(), stall_tick, "{e}");
     assert!(e["detail"]["stalled_ms"].as_f64().unwrap() >= 700.0, "{e}");
-    wait_for("ticks again", 10, || (status(&st).tick > held + 5).then_some(()));
+    wait_for("ticks again", 10, || {
+        (status(&st).tick > held + 5).then_some(())
+    });
     assert!(!status(&st).camera_stalled);
     finish(st);
 }
@@ -184,7 +191,9 @@ fn continue_virtual_takes_the_robots_out_and_keeps_the_virtual_swarm_going() {
     // the virtual agents go on at the tick rate while the robots stand still
     let t1 = status(&st).tick;
     assert_robots_still(&st);
-    wait_for("ticks during the stall", 10, || (status(&st).tick > t1 + 5).then_some(()));
+    wait_for("ticks during the stall", 10, || {
+        (status(&st).tick > t1 + 5).then_some(())
+    });
     assert!(status(&st).camera_stalled);
     let lost: Vec<Value> = events(&dir)
         .into_iter()
@@ -210,6 +219,9 @@ fn continue_virtual_takes_the_robots_out_and_keeps_the_virtual_swarm_going() {
         .into_iter()
         .filter(|t| *t > stall_tick + 1 && *t < rec_tick)
         .collect();
-    assert!(during.is_empty(), "commands during the stall at ticks {during:?}");
+    assert!(
+        during.is_empty(),
+        "commands during the stall at ticks {during:?}"
+    );
     finish(st);
 }

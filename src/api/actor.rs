@@ -13,7 +13,6 @@ use tokio::sync::watch;
 
 use super::camera::CameraInfo;
 use super::handle::*;
-use crate::station::GetCameraView;
 use crate::config::{positive, validate_bandwidth, Config, ConfigError};
 use crate::continuum::DesiredSpec;
 use crate::station::estimator::TrackStatus;
@@ -22,6 +21,7 @@ use crate::station::trial_api::{
     ApiDesired, ApiPatch, ApiSnapshot, ApiStatus, ApiStop, Estop, InstallFrames, PrepareTrial,
     StopRobot,
 };
+use crate::station::GetCameraView;
 
 /// The largest swarm a live trial accepts.
 pub const MAX_LIVE_AGENTS: usize = 100_000;
@@ -109,7 +109,11 @@ impl ActorStation {
         let (tx, frames) = watch::channel(Arc::new(Frame::default()));
         let camera = match tokio::time::timeout(REPLY_TIMEOUT, trial.send(GetCameraView)).await {
             Ok(Ok(v)) => v,
-            _ => return Err(StationError::Unavailable("the station did not answer".into())),
+            _ => {
+                return Err(StationError::Unavailable(
+                    "the station did not answer".into(),
+                ))
+            }
         };
         let me = Self {
             trial,

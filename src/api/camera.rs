@@ -80,7 +80,10 @@ pub async fn frame_jpg(State(s): State<AppState>) -> Result<Response, ApiError> 
         [
             (header::CONTENT_TYPE, "image/jpeg".to_string()),
             (header::CACHE_CONTROL, "no-store".to_string()),
-            (header::HeaderName::from_static("x-frame-seq"), f.seq.to_string()),
+            (
+                header::HeaderName::from_static("x-frame-seq"),
+                f.seq.to_string(),
+            ),
         ],
         f.jpeg.clone(),
     )
@@ -110,21 +113,22 @@ pub async fn stream(State(s): State<AppState>) -> Result<Response, ApiError> {
     }
     let rx = view.subscribe();
     // ends when the client goes (the body is dropped) or the view closes
-    let parts = futures_util::stream::unfold((rx, view, true), |(mut rx, view, first)| async move {
-        if !first {
-            rx.changed().await.ok()?;
-        }
-        loop {
-            if view.closed() {
-                return None;
+    let parts =
+        futures_util::stream::unfold((rx, view, true), |(mut rx, view, first)| async move {
+            if !first {
+                rx.changed().await.ok()?;
             }
-            let f: Option<Arc<ViewFrame>> = rx.borrow_and_update().clone();
-            if let Some(f) = f {
-                return Some((Ok::<_, Infallible>(part(&f)), (rx, view, false)));
+            loop {
+                if view.closed() {
+                    return None;
+                }
+                let f: Option<Arc<ViewFrame>> = rx.borrow_and_update().clone();
+                if let Some(f) = f {
+                    return Some((Ok::<_, Infallible>(part(&f)), (rx, view, false)));
+                }
+                rx.changed().await.ok()?;
             }
-            rx.changed().await.ok()?;
-        }
-    });
+        });
     Ok((
         [
             (

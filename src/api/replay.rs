@@ -138,7 +138,12 @@ mod tests {
     fn max_frames_query_is_checked() {
         assert_eq!(max_frames(None).unwrap(), MAX_FRAMES);
         assert_eq!(max_frames(Some("max_frames=20")).unwrap(), 20);
-        for bad in ["max_frames=0", "max_frames=601", "max_frames=x", "max_frames"] {
+        for bad in [
+            "max_frames=0",
+            "max_frames=601",
+            "max_frames=x",
+            "max_frames",
+        ] {
             let e = max_frames(Some(bad)).unwrap_err();
             assert!(
                 matches!(&e, ApiError::Invalid { field, .. } if field == "max_frames"),

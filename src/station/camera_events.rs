@@ -55,9 +55,8 @@ pub fn channel() -> (CameraEvents, impl Stream<Item = CameraEvent>) {
         tx,
         dropped: Arc::new(AtomicU64::new(0)),
     };
-    let stream = futures_util::stream::unfold(rx, |mut rx| async move {
-        rx.recv().await.map(|e| (e, rx))
-    });
+    let stream =
+        futures_util::stream::unfold(rx, |mut rx| async move { rx.recv().await.map(|e| (e, rx)) });
     (events, stream)
 }
 

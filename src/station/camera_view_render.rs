@@ -69,7 +69,10 @@ impl ViewFeeder {
     /// True (and the clock restarts) when a frame is due.
     pub fn due(&mut self) -> bool {
         let now = Instant::now();
-        if self.last.is_some_and(|l| now.duration_since(l) < self.period) {
+        if self
+            .last
+            .is_some_and(|l| now.duration_since(l) < self.period)
+        {
             return false;
         }
         self.last = Some(now);

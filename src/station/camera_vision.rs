@@ -136,8 +136,16 @@ fn report_recovery(events: &CameraEvents, tick: u64, since: Instant) {
 }
 
 /// The live capture's detections if its newest frame is fresh, re-timed to the frame's age.
-fn fresh(latest: &Latest, now: Instant, stall: Duration, t: f64, unit: f64) -> Option<Vec<Detection>> {
-    let at = latest.at.filter(|at| now.saturating_duration_since(*at) <= stall)?;
+fn fresh(
+    latest: &Latest,
+    now: Instant,
+    stall: Duration,
+    t: f64,
+    unit: f64,
+) -> Option<Vec<Detection>> {
+    let at = latest
+        .at
+        .filter(|at| now.saturating_duration_since(*at) <= stall)?;
     let age = now.saturating_duration_since(at).as_secs_f64();
     let tc = t - age / unit.max(1e-9);
     Some(

@@ -7,7 +7,9 @@ use crate::config::{CameraSource, Config};
 use crate::station::camera::Detection;
 use crate::station::StationError;
 use crate::vision::pose::wrap_angle;
-use crate::vision::{CaptureSource, CornerMarker, RobotMarker, RobotPose, SyntheticCamera, VisionConfig};
+use crate::vision::{
+    CaptureSource, CornerMarker, RobotMarker, RobotPose, SyntheticCamera, VisionConfig,
+};
 
 /// Errors of the vision camera source.
 #[derive(Debug, thiserror::Error)]
@@ -163,4 +165,3 @@ pub(super) fn to_detections(poses: &[RobotPose], half: [f64; 2], t: f64) -> Vec<
         })
         .collect()
 }
-

@@ -100,7 +100,11 @@ impl SyntheticWorker {
 
     /// The detections of a frame of the arena at time `t`, and the frame for the view if one
     /// is due.
-    fn observe(&mut self, t: f64, expect: &BTreeMap<u16, u32>) -> (Vec<Detection>, Option<ViewJob>) {
+    fn observe(
+        &mut self,
+        t: f64,
+        expect: &BTreeMap<u16, u32>,
+    ) -> (Vec<Detection>, Option<ViewJob>) {
         let truth = self.truth(expect);
         let t0 = Instant::now();
         let robots: Vec<RobotTruth> = truth

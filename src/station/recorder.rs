@@ -149,7 +149,11 @@ impl Recorder {
         )?;
         if r.seq % every == 0 {
             for (kind, i, x, y, theta) in &r.positions {
-                write!(f.positions, "{},{:.4},{kind},{i},{x:.6},{y:.6},", r.seq, r.t)?;
+                write!(
+                    f.positions,
+                    "{},{:.4},{kind},{i},{x:.6},{y:.6},",
+                    r.seq, r.t
+                )?;
                 match theta {
                     Some(th) => writeln!(f.positions, "{th:.5}")?,
                     None => writeln!(f.positions)?,

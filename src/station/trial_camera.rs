@@ -61,7 +61,8 @@ impl StreamHandler<CameraEvent> for Trial {
             }
             CameraEvent::Recovered { tick, stalled_ms } => {
                 self.camera_stalled = false;
-                let detail = serde_json::json!({ "stalled_ms": (stalled_ms * 10.0).round() / 10.0 });
+                let detail =
+                    serde_json::json!({ "stalled_ms": (stalled_ms * 10.0).round() / 10.0 });
                 self.camera_event(tick, "camera_recovered", detail);
             }
         }

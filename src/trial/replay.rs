@@ -193,7 +193,8 @@ impl<R: BufRead> Lines<R> {
 
 fn num<T: std::str::FromStr>(f: Option<&str>, what: &str) -> Result<T, String> {
     let s = f.ok_or_else(|| format!("missing {what}"))?;
-    s.parse().map_err(|_| format!("{what} {s:?} is not a number"))
+    s.parse()
+        .map_err(|_| format!("{what} {s:?} is not a number"))
 }
 
 fn round4(v: f64) -> f64 {
@@ -515,7 +516,11 @@ mod tests {
         )
         .unwrap();
         assert_eq!(r.frames_recorded, 1001);
-        assert!(r.frames.len() <= 101 && r.frames.len() > 50, "{}", r.frames.len());
+        assert!(
+            r.frames.len() <= 101 && r.frames.len() > 50,
+            "{}",
+            r.frames.len()
+        );
         assert_eq!(r.stride, 16);
         for w in r.frames.windows(2).take(r.frames.len() - 2) {
             assert_eq!(w[1].tick - w[0].tick, 16);
@@ -563,14 +568,27 @@ mod tests {
         let e = build(POS_HEADER.as_bytes(), metrics(1).as_bytes(), &arena(), 600).unwrap_err();
         assert_eq!(e, ReplayError::Empty);
         let e = build("".as_bytes(), "".as_bytes(), &arena(), 600).unwrap_err();
-        assert!(matches!(e, ReplayError::Unreadable { file: "positions.csv", .. }));
+        assert!(matches!(
+            e,
+            ReplayError::Unreadable {
+                file: "positions.csv",
+                ..
+            }
+        ));
         let p = positions(3).replace("2,0.0200,robot", "2,0.0200,ghost");
         let e = build(p.as_bytes(), metrics(3).as_bytes(), &arena(), 600).unwrap_err();
         assert!(e.to_string().contains("unknown kind"), "{e}");
         let m = metrics(3).replace("\n1,", "\nx,");
         let e = build(positions(3).as_bytes(), m.as_bytes(), &arena(), 600).unwrap_err();
         assert!(
-            matches!(e, ReplayError::Corrupt { file: "metrics.csv", line: 3, .. }),
+            matches!(
+                e,
+                ReplayError::Corrupt {
+                    file: "metrics.csv",
+                    line: 3,
+                    ..
+                }
+            ),
             "{e}"
         );
         // ticks going backwards
@@ -582,12 +600,15 @@ mod tests {
     #[test]
     fn recordings_without_theta_and_arena_from_config() {
         let p = "tick,t,kind,index,x_m,y_m\n0,0.0,agent,0,1.0,0.0\n0,0.0,robot,2,0.0,0.0\n";
-        let a = setup_of("[arena]\nwidth_m = 4.0\nheight_m = 2\n[station]\ntick_hz = 10.0\n")
-            .unwrap();
+        let a =
+            setup_of("[arena]\nwidth_m = 4.0\nheight_m = 2\n[station]\ntick_hz = 10.0\n").unwrap();
         assert_eq!(a.tick_hz, 10.0);
         let r = build(p.as_bytes(), MET_HEADER.as_bytes(), &a, 600).unwrap();
         assert_eq!(r.frames.len(), 1);
-        assert_eq!(r.frames[0].agents[0], [round4(std::f64::consts::FRAC_PI_2), 0.0]);
+        assert_eq!(
+            r.frames[0].agents[0],
+            [round4(std::f64::consts::FRAC_PI_2), 0.0]
+        );
         assert_eq!(r.frames[0].robots[0].theta, 0.0);
         let d = setup_of("name = \"x\"\n").unwrap();
         assert_eq!((d.arena, d.tick_hz), (ArenaConfig::default(), 20.0));

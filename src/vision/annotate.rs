@@ -83,12 +83,8 @@ impl ViewGeometry {
         } else {
             img = small;
         }
-        let pt = |p: [f64; 2]| {
-            Point::new(
-                (p[0] * scale).round() as i32,
-                (p[1] * scale).round() as i32,
-            )
-        };
+        let pt =
+            |p: [f64; 2]| Point::new((p[0] * scale).round() as i32, (p[1] * scale).round() as i32);
         let thick = |px: f64| ((px * scale).round() as i32).max(2);
         // Arena outline (curved by the lens): the square sampled along each edge.
         let (w, hgt) = arena_extent(&self.cfg);

@@ -1,13 +1,13 @@
 //! Per-frame pipeline: frame -> marker detections -> robot poses, with timings, and the
 //! annotated view (markers, ids, poses, arena outline) as JPEG bytes at a reduced rate.
 
+use crate::vision::annotate::{self, ViewGeometry};
 use crate::vision::calibrate::{ArenaCalibration, CalibrationError, Intrinsics};
 use crate::vision::capture::Frame;
 use crate::vision::config::VisionConfig;
 use crate::vision::detect::{DetectError, Detector, MarkerDetection};
 use crate::vision::pose::{PoseEstimator, RobotPose};
 use crate::vision::track::RoiTracker;
-use crate::vision::annotate::{self, ViewGeometry};
 use opencv::core::Mat;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -256,9 +256,9 @@ impl Pipeline {
     /// Draws markers, ids, poses and the arena outline on a half-size colour copy of `frame`
     /// and encodes it as JPEG.
     pub fn annotate(&self, frame: &Mat, out: &FrameOutput) -> Result<Vec<u8>, PipelineError> {
-        let img = self
-            .view_geometry()
-            .draw(frame, frame.cols() / 2, &out.detections, &out.poses)?;
+        let img =
+            self.view_geometry()
+                .draw(frame, frame.cols() / 2, &out.detections, &out.poses)?;
         Ok(annotate::encode_jpeg(&img, self.cfg.jpeg_quality)?)
     }
 }

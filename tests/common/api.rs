@@ -1,5 +1,6 @@
 //! Helpers for the API integration tests: the actor station with zero robots (a virtual-only
 //! swarm) behind the API, served on 127.0.0.1 port 0.
+#![allow(dead_code)]
 
 use std::path::PathBuf;
 use std::sync::Arc;
