@@ -462,7 +462,7 @@ mod tests {
             s += &format!("{k},{t:.4},agent,0,0.500000,0.000000,\n");
             s += &format!("{k},{t:.4},agent,1,-1.000000,{:.6},\n", 0.001 * k as f64);
             s += &format!("{k},{t:.4},ref,7,0.000000,0.500000,\n");
-            s += &format!("{k},{t:.4},robot,7,0.000000,0.400000,1.5708\n");
+            s += &format!("{k},{t:.4},robot,7,0.000000,0.400000,1.2500\n");
         }
         s
     }
@@ -499,7 +499,7 @@ mod tests {
         assert_eq!(f.agents[1][0], round4(-std::f64::consts::PI));
         assert_eq!(f.references[0].id, "7");
         assert_eq!(f.robots[0].id, "7");
-        assert!((f.robots[0].theta - 1.5708).abs() < 1e-9);
+        assert!((f.robots[0].theta - 1.25).abs() < 1e-9);
         assert!((f.robots[0].y - round4(0.4 * std::f64::consts::PI)).abs() < 1e-9);
         assert_eq!(f.metrics.ebar_pct, 97.0);
         assert_eq!(r.series.t.len(), 5);
@@ -537,14 +537,14 @@ mod tests {
         let cut_at = full.rfind("ref,7").unwrap() + 3;
         let m = metrics(4);
         let m_cut = &m[..m.len() - 5];
-        let r = build(full[..cut_at].as_bytes(), m_cut.as_bytes(), &arena(), 600).unwrap();
+        let r = build(&full.as_bytes()[..cut_at], m_cut.as_bytes(), &arena(), 600).unwrap();
         assert!(r.partial);
         assert_eq!(r.frames.len(), 3);
         assert_eq!(r.frames.last().unwrap().tick, 2);
         assert_eq!(r.series.t.len(), 3);
         // cut exactly after a full line of an incomplete last tick
         let cut_at = full.rfind("3,0.0300,ref").unwrap();
-        let r = build(full[..cut_at].as_bytes(), m.as_bytes(), &arena(), 600).unwrap();
+        let r = build(&full.as_bytes()[..cut_at], m.as_bytes(), &arena(), 600).unwrap();
         assert!(r.partial);
         assert_eq!(r.frames.last().unwrap().tick, 2);
     }
