@@ -52,7 +52,7 @@
     scrub.min = '0'; scrub.max = String(d.frames.length - 1); scrub.value = '0';
     $('replay-id').textContent = id;
     $('replay-end').textContent = d.frames[d.frames.length - 1].t.toFixed(2);
-    $('replay-info').textContent = `${d.frames.length} of ${d.frames_recorded} recorded frames (every ${d.stride}th)` +
+    $('replay-info').textContent = `${d.frames.length} of ${d.frames_recorded} recorded frames (stride ${d.stride})` +
       (d.partial ? '; the recording was cut off, shown up to its last complete frame' : '') + (d.complete ? '' : '; trial not finished');
     panel.hidden = false;
     show(0);
