@@ -23,6 +23,7 @@ async fn with_token() -> Server {
             token: Some(TOKEN.into()),
             protect_stream: true,
         },
+        &[],
     )
     .await
 }
@@ -191,6 +192,7 @@ async fn stream_can_stay_open_with_a_token() {
             token: Some(TOKEN.into()),
             protect_stream: false,
         },
+        &[],
     )
     .await;
     ws(&s.ws, &[]).await.unwrap();

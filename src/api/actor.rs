@@ -11,6 +11,7 @@ use actix::prelude::*;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
+use super::camera::CameraInfo;
 use super::handle::*;
 use crate::config::{positive, validate_bandwidth, Config, ConfigError};
 use crate::continuum::DesiredSpec;
@@ -21,6 +22,7 @@ use crate::station::trial_api::{
     ApiDesired, ApiPatch, ApiSnapshot, ApiStatus, ApiStop, Estop, InstallFrames, PrepareTrial,
     StopRobot,
 };
+use crate::station::GetCameraView;
 
 /// The largest swarm a live trial accepts.
 pub const MAX_LIVE_AGENTS: usize = 100_000;
@@ -45,6 +47,7 @@ pub struct ActorStation {
     frames: watch::Receiver<Arc<Frame>>,
     metrics: Arc<crate::obs::StationMetrics>,
     start_lock: Arc<tokio::sync::Mutex<()>>,
+    camera: crate::station::camera_view::CameraView,
 }
 
 fn now_ms() -> u64 {
@@ -114,6 +117,14 @@ impl ActorStation {
                 ))
             }
         };
+        let camera = match tokio::time::timeout(REPLY_TIMEOUT, trial.send(GetCameraView)).await {
+            Ok(Ok(v)) => v,
+            _ => {
+                return Err(StationError::Unavailable(
+                    "the station did not answer".into(),
+                ))
+            }
+        };
         let me = Self {
             metrics,
             trial,
@@ -122,6 +133,7 @@ impl ActorStation {
             scenarios_dir: scenarios_dir.into(),
             frames,
             start_lock: Arc::new(tokio::sync::Mutex::new(())),
+            camera,
         };
         me.ask(InstallFrames(tx)).await?;
         Ok(me)
@@ -375,6 +387,11 @@ impl StationApi for ActorStation {
                     robots: robot_infos(&s),
                     clients: 0,
                     auth_required: false,
+                    camera: CameraInfo::of(
+                        &self.camera,
+                        s.status.camera_stalled,
+                        s.status.camera_stalls,
+                    ),
                 }
             }
             Err(_) => StationStatus {
@@ -388,6 +405,7 @@ impl StationApi for ActorStation {
                 robots: Vec::new(),
                 clients: 0,
                 auth_required: false,
+                camera: CameraInfo::of(&self.camera, false, 0),
             },
         }
     }
@@ -534,5 +552,9 @@ impl StationApi for ActorStation {
 
     fn metrics(&self) -> Arc<crate::obs::StationMetrics> {
         self.metrics.clone()
+    }
+
+    fn camera_view(&self) -> crate::station::camera_view::CameraView {
+        self.camera.clone()
     }
 }

@@ -75,6 +75,8 @@ pub struct StationStatus {
     /// layer).
     #[serde(default)]
     pub auth_required: bool,
+    /// The camera: its annotated view (or why there is none) and stalls.
+    pub camera: super::camera::CameraInfo,
 }
 
 /// One preset of `config/scenarios`.
@@ -317,6 +319,10 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>>;
     /// The station's metrics registry (counters and histograms for `/metrics`).
     fn metrics(&self) -> Arc<crate::obs::StationMetrics>;
+    /// The camera's annotated view (latest-wins JPEG frames), or why there is none.
+    fn camera_view(&self) -> crate::station::camera_view::CameraView {
+        crate::station::camera_view::CameraView::unavailable("this station has no camera")
+    }
 }
 
 /// A trial id or file name that is safe to join under a directory: `[A-Za-z0-9._-]`,

@@ -4,11 +4,13 @@
 
 pub mod actor;
 pub mod auth;
+pub mod camera;
 pub mod error;
 pub mod handle;
 pub mod metrics;
 pub mod openapi;
 pub mod rejection;
+pub mod replay;
 pub mod routes;
 pub mod stream;
 pub mod web;

@@ -1,5 +1,6 @@
 //! Helpers for the API integration tests: the actor station with zero robots (a virtual-only
 //! swarm) behind the API, served on 127.0.0.1 port 0.
+#![allow(dead_code)]
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -27,24 +28,23 @@ impl Server {
 
     /// A station with `k` in-process simulated robots (ids 1..=k) over loopback TCP.
     pub async fn start_with_robots(k: u16) -> Self {
-        Self::start_with(k, swarmlab::api::ApiOptions::default()).await
+        Self::start_with(k, swarmlab::api::ApiOptions::default(), &[]).await
     }
 
-    /// As [`Server::start_with_robots`], with the API's token options.
-    pub async fn start_with(k: u16, options: swarmlab::api::ApiOptions) -> Self {
+    /// As [`Server::start_with_robots`], with the API's token options and more `--set`
+    /// overrides (e.g. the camera).
+    pub async fn start_with(k: u16, options: swarmlab::api::ApiOptions, extra: &[&str]) -> Self {
         let ids: Vec<String> = (1..=k).map(|i| i.to_string()).collect();
         let data = tempfile::tempdir().unwrap();
         let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/scenarios");
-        let cfg = Config::load(
-            None,
-            &[
-                format!("robots.ids=[{}]", ids.join(",")),
-                "robots.initial=[]".into(),
-                "station.listen=\"127.0.0.1:0\"".into(),
-                format!("station.data_root={:?}", data.path().display().to_string()),
-            ],
-        )
-        .unwrap();
+        let mut sets = vec![
+            format!("robots.ids=[{}]", ids.join(",")),
+            "robots.initial=[]".into(),
+            "station.listen=\"127.0.0.1:0\"".into(),
+            format!("station.data_root={:?}", data.path().display().to_string()),
+        ];
+        sets.extend(extra.iter().map(|s| s.to_string()));
+        let cfg = Config::load(None, &sets).unwrap();
         let station = StationHandle::start(cfg.clone()).unwrap();
         let api = ActorStation::connect(station.trial.clone(), cfg, scenarios)
             .await
