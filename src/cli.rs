@@ -121,6 +121,12 @@ pub enum TrialAction {
         #[arg(long)]
         robots: Option<usize>,
     },
+    /// Read a station trial recording back and check it (every file parses, ticks contiguous,
+    /// latency and missed ticks, event counts); prints JSON, fails if ticks are missing.
+    Check {
+        /// The trial's recording directory.
+        dir: PathBuf,
+    },
 }
 
 #[derive(Debug, Subcommand)]

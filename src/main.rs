@@ -54,32 +54,11 @@ fn bind_addr(bind: Option<std::net::SocketAddr>) -> anyhow::Result<std::net::Soc
     }
 }
 
-/// Resolves on ctrl-c or SIGTERM.
-async fn terminate_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
-    }
-}
-
 /// `serve` and the default path: the actor station (with its configured simulated robots),
 /// the operator API and dashboard on `bind`, and, unless `idle`, a first trial of `cfg`;
-/// runs until ctrl-c / SIGTERM, then ends the trial, the server and the station.
+/// runs until SIGINT / SIGTERM, then shuts down through `station::shutdown` (the one path):
+/// the trial is interrupted (robots stopped, recording closed), the server ends, the station
+/// stops, all within `EXIT_WITHIN`.
 fn serve(
     cfg: Config,
     bind: Option<std::net::SocketAddr>,
@@ -87,43 +66,66 @@ fn serve(
     idle: bool,
 ) -> anyhow::Result<()> {
     use std::sync::Arc;
-    use std::time::Duration;
+    use std::time::{Duration, Instant};
     use swarmlab::api::ActorStation;
+    use swarmlab::station::shutdown::{exit_after, on_signals, Shutdown, EXIT_WITHIN};
     let bind = bind_addr(bind)?;
     std::fs::create_dir_all(&cfg.station.data_root)?;
-    let station = swarmlab::station::StationHandle::start(cfg.clone())?;
-    eprintln!("station: robots connect to {}", station.listen);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()?;
+    let sd = Shutdown::new();
+    // the handlers go in first: a signal during start-up takes the same path
+    rt.block_on(async { on_signals(sd.trigger()) })?;
+    let station = swarmlab::station::StationHandle::start(cfg.clone())?;
+    eprintln!("station: robots connect to {}", station.listen);
     let trial = station.trial.clone();
     let res = rt.block_on(async move {
+        let interrupted = sd.interrupt_trial(trial.clone());
         let listener = tokio::net::TcpListener::bind(bind).await?;
         let api = ActorStation::connect(trial, cfg.clone(), scenarios).await?;
         println!(
             "swarmlab: serving http://{}/ (API under /api/v1)",
             listener.local_addr()?
         );
-        if !idle {
+        if !idle && sd.trigger().cause().is_none() {
             let t = api.start_config(cfg).await?;
             println!("swarmlab: trial {} started ({} ticks)", t.id, t.ticks);
         }
-        let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
-        let shutdown = async move {
-            let _ = stop_rx.wait_for(|v| *v).await;
-        };
-        let server = tokio::spawn(swarmlab::api::serve(
-            listener,
-            Arc::new(api.clone()),
-            shutdown,
-        ));
-        terminate_signal().await;
-        eprintln!("swarmlab: shutting down");
-        let _ = stop_tx.send(true);
-        api.shutdown().await;
-        // open WebSockets would hold a graceful shutdown forever: give them a moment, then go
-        let _ = tokio::time::timeout(Duration::from_millis(500), server).await;
+        let mut stop = sd.listener();
+        let guard = sd.guard();
+        let server = tokio::spawn(async move {
+            let r = swarmlab::api::serve(listener, Arc::new(api), async move {
+                stop.recv().await;
+            })
+            .await;
+            drop(guard);
+            r
+        });
+        let cause = sd.triggered().await;
+        let t0 = Instant::now();
+        exit_after(EXIT_WITHIN);
+        eprintln!("swarmlab: {cause}: shutting down");
+        // open WebSockets can hold the server's graceful end: leave time for the station
+        let left = EXIT_WITHIN.saturating_sub(Duration::from_millis(400));
+        if let Err(e) = sd.complete(left).await {
+            eprintln!("swarmlab: shutdown: {e}, leaving anyway");
+        }
+        if server.is_finished() {
+            if let Ok(Err(e)) = server.await {
+                eprintln!("swarmlab: server: {e}");
+            }
+        }
+        match interrupted.await {
+            Ok(Ok(st)) => eprintln!(
+                "swarmlab: trial {:?} at tick {} ({:.0} ms after {cause})",
+                st.state,
+                st.tick,
+                t0.elapsed().as_secs_f64() * 1e3
+            ),
+            _ => eprintln!("swarmlab: the trial did not answer the shutdown"),
+        }
         anyhow::Ok(())
     });
     rt.shutdown_timeout(Duration::from_millis(200));
@@ -250,6 +252,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 },
             )?;
             print_summary(&s, &out);
+        }
+        Some(Command::Trial {
+            action: TrialAction::Check { dir },
+        }) => {
+            let c = swarmlab::station::recording::check(&dir)?;
+            println!("{}", serde_json::to_string_pretty(&c)?);
+            if !c.contiguous() {
+                anyhow::bail!("{}: ticks missing from the recording", dir.display());
+            }
         }
         Some(Command::Control { snapshot }) => {
             let text = std::fs::read_to_string(&snapshot).map_err(|e| ConfigError::Io {

@@ -5,11 +5,14 @@
 //! Physics modes: `wall` integrates the applied wheel speeds with the wall clock; `per_command`
 //! (lockstep) integrates each accepted drive for exactly one tick, so the motion depends only
 //! on the commands and the seed (deterministic recordings).
+//!
+//! Every simulated robot publishes a [`SimProbe`] (applied wheel speeds, robot-side state, link
+//! state, when the wheels last started or stopped) so tests can measure what the robot did.
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use rand::SeedableRng;
@@ -17,6 +20,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use swarmlab_robot_core::hal::{FixedBattery, NoLed, NoStore};
 use swarmlab_robot_core::mock::MockPwm;
+use swarmlab_protocol::RobotState;
+use swarmlab_robot_core::link::LinkState;
 use swarmlab_robot_core::std_net::TcpByteStream;
 use swarmlab_robot_core::{Geometry, Hardware, Robot, RobotConfig};
 
@@ -39,6 +44,46 @@ pub struct SimOptions {
     pub world: Option<SimWorld>,
     /// ops: the secret answering the station's challenge (`[link]`), if it authenticates.
     pub secret: Option<String>,
+    /// Where the robot publishes what it is doing (set by [`spawn_sim_robot`]).
+    pub probe: Option<Arc<Mutex<SimProbe>>>,
+}
+
+/// What a simulated robot is doing, updated on every poll of its core.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimProbe {
+    /// Wheel speeds physically applied now, rad/s.
+    pub wheels: [f32; 2],
+    /// The robot core's own state (the watchdog, `stop`, running).
+    pub state: RobotState,
+    /// The core's link is in its running state (handshake done).
+    pub link_running: bool,
+    /// When the wheels last went from turning to stopped or back.
+    pub since: Instant,
+}
+
+impl SimProbe {
+    fn new() -> Self {
+        Self {
+            wheels: [0.0; 2],
+            state: RobotState::Idle,
+            link_running: false,
+            since: Instant::now(),
+        }
+    }
+
+    /// Both wheels at rest.
+    pub fn stopped(&self) -> bool {
+        self.wheels == [0.0; 2]
+    }
+
+    fn update(&mut self, now: Instant, wheels: [f32; 2], state: RobotState, link_running: bool) {
+        if (wheels == [0.0; 2]) != self.stopped() {
+            self.since = now;
+        }
+        self.wheels = wheels;
+        self.state = state;
+        self.link_running = link_running;
+    }
 }
 
 impl SimOptions {
@@ -65,6 +110,7 @@ impl SimOptions {
             },
             world,
             secret: cfg.link.secret_for(id).map(str::to_owned),
+            probe: None,
         }
     }
 }
@@ -74,9 +120,18 @@ impl SimOptions {
 pub struct SimRobotHandle {
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<Pose>>,
+    probe: Arc<Mutex<SimProbe>>,
 }
 
 impl SimRobotHandle {
+    /// What the robot is doing now.
+    pub fn probe(&self) -> SimProbe {
+        match self.probe.lock() {
+            Ok(p) => *p,
+            Err(p) => *p.into_inner(),
+        }
+    }
+
     /// Stops the robot (closing its socket) and waits for its thread.
     pub fn kill(mut self) {
         self.stop.store(true, Ordering::SeqCst);
@@ -87,14 +142,22 @@ impl SimRobotHandle {
 }
 
 /// Runs a simulated robot on its own thread.
-pub fn spawn_sim_robot(opts: SimOptions) -> SimRobotHandle {
+pub fn spawn_sim_robot(mut opts: SimOptions) -> SimRobotHandle {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
+    let probe = opts
+        .probe
+        .get_or_insert_with(|| Arc::new(Mutex::new(SimProbe::new())))
+        .clone();
     let thread = std::thread::Builder::new()
         .name(format!("robot-sim-{}", opts.id))
         .spawn(move || run_sim_robot(opts, &s))
         .ok();
-    SimRobotHandle { stop, thread }
+    SimRobotHandle {
+        stop,
+        thread,
+        probe,
+    }
 }
 
 /// Runs a simulated robot until `stop` is set; returns its final pose.
@@ -157,10 +220,23 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
             pose.theta = th2;
         }
     };
+    let probe = |now: Instant, wheels: [f32; 2], state: RobotState, running: bool| {
+        if let Some(p) = &opts.probe {
+            if let Ok(mut p) = p.lock() {
+                p.update(now, wheels, state, running);
+            }
+        }
+    };
     while !stop.load(Ordering::SeqCst) {
         let now = Instant::now();
-        let out = robot.poll(now.duration_since(start).as_millis() as u64);
+        let now_ms = now.duration_since(start).as_millis() as u64;
+        let out = robot.poll(now_ms);
+        let (state, running) = (
+            robot.robot_state(now_ms),
+            robot.link_state() == LinkState::Running,
+        );
         if opts.per_command {
+            probe(now, out.wheel_rad_s, state, running);
             if let Some(seq) = robot.last_seq() {
                 if seq != applied {
                     integrate(&mut pose, out.wheel_rad_s, 1.0 / opts.tick_hz, &mut rng);
@@ -182,6 +258,7 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
             let dt = now.duration_since(last).as_secs_f64();
             last = now;
             integrate(&mut pose, current, dt, &mut rng);
+            probe(now, current, state, running);
             publish(pose, robot.last_seq().unwrap_or(0));
             std::thread::sleep(Duration::from_millis(2));
         }

@@ -1,68 +1,95 @@
-//! Graceful shutdown: a real SIGTERM during a real-time trial stops it within 2 s, the
-//! recording is closed with `stop` and `interrupted` events (one test: signal handlers are
-//! process-wide).
+//! Graceful shutdown through `station::shutdown` (the path `serve` takes): a real SIGTERM
+//! during a real-time trial interrupts it within 2 s, every robot is commanded to stop, the
+//! recording is closed with `interrupted` and `stop` events and a summary (one test: signal
+//! handlers are process-wide).
+
+mod common;
 
 use std::time::{Duration, Instant};
 
-use swarmlab::config::Config;
-use swarmlab::station::shutdown::Shutdown;
-use swarmlab::station::trial::TrialState;
+use swarmlab::station::shutdown::{on_signals, Shutdown, EXIT_WITHIN};
+use swarmlab::station::trial::{GetStatus, StartTrial, TrialState};
 use swarmlab::station::StationHandle;
+use swarmlab_protocol::RobotState;
 
 #[test]
-fn sigterm_stops_the_trial_and_records_the_interruption() {
-    let cfg = Config::from_layers(
-        None,
-        &[
-            "station.listen=\"127.0.0.1:0\"".into(),
-            "grid.mesh=64".into(),
-            "sim.duration=100.0".into(), // far longer than the test
-            "output.plots=false".into(),
-        ],
-    )
-    .unwrap();
-    let st = StationHandle::start(cfg).unwrap();
-    let sd = Shutdown::install_with(&st, None).unwrap();
-    let pid = std::process::id().to_string();
-    let sent = std::thread::spawn(move || {
-        std::thread::sleep(Duration::from_millis(1500));
-        let t = Instant::now();
-        let ok = std::process::Command::new("kill")
+fn sigterm_interrupts_the_trial_stops_the_robots_and_closes_the_recording() {
+    let st = StationHandle::start(common::realtime(&[])).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let (signalled, stopped, status) = rt.block_on(async {
+        let sd = Shutdown::new();
+        on_signals(sd.trigger()).unwrap();
+        let interrupted = sd.interrupt_trial(st.trial.clone());
+        st.trial
+            .send(StartTrial {
+                out_dir: Some(out.clone()),
+            })
+            .await
+            .unwrap()
+            .unwrap();
+        let t0 = Instant::now();
+        loop {
+            let s = st.trial.send(GetStatus).await.unwrap();
+            if s.state == TrialState::Running && s.tick > 20 {
+                break;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(20), "not running: {s:?}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let signalled = Instant::now();
+        let pid = std::process::id().to_string();
+        let kill = std::process::Command::new("kill")
             .args(["-TERM", &pid])
             .status()
-            .unwrap()
-            .success();
-        assert!(ok, "kill -TERM");
-        t
+            .unwrap();
+        assert!(kill.success());
+        assert_eq!(sd.triggered().await, "SIGTERM");
+        sd.complete(EXIT_WITHIN).await.unwrap();
+        let stopped = Instant::now();
+        let status = interrupted.await.unwrap().unwrap();
+        (signalled, stopped, status)
     });
-    let dir = tempfile::tempdir().unwrap();
-    let status = st.run_trial(Some(dir.path().join("t"))).unwrap();
-    let stopped = Instant::now();
-    st.shutdown();
-    let signalled = sent.join().unwrap();
-    assert!(sd.requested());
     assert!(
-        stopped.duration_since(signalled) < Duration::from_secs(2),
-        "trial stopped {:?} after the signal",
+        stopped.duration_since(signalled) < EXIT_WITHIN,
+        "shut down {:?} after the signal",
         stopped.duration_since(signalled)
     );
     assert_eq!(status.state, TrialState::Stopped, "{:?}", status.error);
-    assert!(
-        status.tick > 0 && status.tick < 2000,
-        "tick {}",
-        status.tick
-    );
-    assert!(sd.record(&status).unwrap());
-    let events = std::fs::read_to_string(dir.path().join("t/events.jsonl")).unwrap();
+    assert_eq!(status.interrupted.as_deref(), Some("SIGTERM"));
+    // every robot got `stop` from the station (its own state says so; not its watchdog)
+    let t0 = Instant::now();
+    while !st
+        .robots
+        .values()
+        .all(|r| r.probe().state == RobotState::Stopped && r.probe().stopped())
+    {
+        assert!(
+            t0.elapsed() < Duration::from_millis(500),
+            "robots not stopped: {:?}",
+            st.robots.values().map(|r| r.probe()).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    st.shutdown();
+    let events = std::fs::read_to_string(out.join("events.jsonl")).unwrap();
     let kinds: Vec<String> = events
         .lines()
         .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["event"].to_string())
         .collect();
-    assert!(kinds.iter().any(|k| k == "\"stop\""), "{kinds:?}");
-    assert_eq!(
-        kinds.last().map(String::as_str),
-        Some("\"interrupted\""),
-        "{kinds:?}"
-    );
+    let n = kinds.len();
+    assert!(n >= 3, "{kinds:?}");
+    assert_eq!(kinds[n - 2..], ["\"interrupted\"", "\"stop\""], "{kinds:?}");
     assert!(events.contains("SIGTERM"));
+    let summary = common::read_json(&out.join("summary.json"));
+    assert_eq!(summary["reason"], "shutdown");
+    assert_eq!(summary["interrupted"], "SIGTERM");
+    assert_eq!(summary["state"], "stopped");
+    let c = swarmlab::station::recording::check(&out).unwrap();
+    assert!(c.contiguous() && c.torn.is_empty(), "{c:?}");
 }

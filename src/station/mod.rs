@@ -15,11 +15,13 @@ pub mod camera_vision;
 pub mod clock;
 pub mod controller;
 pub mod estimator;
+pub mod faults;
 pub mod limits; // ops: robot connection admission
 pub mod listener;
 pub mod recorder;
 pub mod robot_link;
-pub mod shutdown; // ops: SIGINT/SIGTERM handling for serve
+pub mod recording;
+pub mod shutdown;
 pub mod swarm;
 pub mod trial;
 mod trial_robots;

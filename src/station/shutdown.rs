@@ -1,20 +1,22 @@
-//! ops: graceful shutdown of `serve` on SIGINT/SIGTERM: the trial is stopped (robots commanded
-//! to stop, recording closed), the interruption is recorded as an `interrupted` event, and a
-//! watchdog exits the process if that takes longer than [`EXIT_WITHIN`].
+//! The one shutdown path of `serve`: a broadcast that tells every long-lived task to stop and a
+//! completion guard that tells the caller when they all have (the mini-redis pattern).
 //!
-//! Hook in `serve` (src/main.rs), after `StationHandle::start` and after `station.shutdown()`:
-//! `let sd = swarmlab::station::shutdown::Shutdown::install(&station)?;` ...
-//! `sd.record(&st);`
+//! SIGINT or SIGTERM ([`on_signals`]) or [`Trigger::fire`] sends the cause to every
+//! [`Listener`]. The trial task ([`Shutdown::interrupt_trial`]) then interrupts the trial: an
+//! `interrupted` event with the signal, every robot commanded to stop, the trial stopped with
+//! reason `shutdown` (summary `interrupted`), its recording flushed and closed. Each task holds
+//! a [`Guard`] (a listener holds one) and drops it when done; [`Shutdown::complete`] waits for
+//! every guard, at most the time given ([`EXIT_WITHIN`] in `serve`). A second signal exits at
+//! once.
 
-use std::io::Write;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use actix::Addr;
+use actix::prelude::*;
+use tokio::sync::{broadcast, mpsc};
 
-use super::trial::{StopTrial, Trial, TrialStatus};
-use super::StationHandle;
+use super::robot_link::SendStop;
+use super::trial::{Trial, TrialStatus};
 
 /// The process exits at most this long after the first signal.
 pub const EXIT_WITHIN: Duration = Duration::from_secs(2);
@@ -24,153 +26,271 @@ pub const EXIT_WITHIN: Duration = Duration::from_secs(2);
 pub enum ShutdownError {
     #[error("cannot install signal handlers: {0}")]
     Install(String),
-    #[error("cannot record the interruption in {path}: {reason}")]
-    Record { path: String, reason: String },
+    #[error("{0} task(s) still running after {1:?}")]
+    Timeout(usize, Duration),
 }
 
-/// What happened: which signal arrived, when.
+/// Fires the shutdown; cheap to clone.
 #[derive(Debug, Clone)]
-struct Fired {
-    signal: &'static str,
-    at: Instant,
+pub struct Trigger {
+    notify: broadcast::Sender<&'static str>,
+    cause: Arc<Mutex<Option<&'static str>>>,
 }
 
-/// The installed handler; dropping it does not uninstall the signal handlers.
+impl Trigger {
+    /// Starts the shutdown with `cause` (a signal name); false if it had already started.
+    pub fn fire(&self, cause: &'static str) -> bool {
+        {
+            let Ok(mut c) = self.cause.lock() else {
+                return false;
+            };
+            if c.is_some() {
+                return false;
+            }
+            *c = Some(cause);
+        }
+        // no receiver left is fine: nobody needs telling
+        let _ = self.notify.send(cause);
+        true
+    }
+
+    /// The cause, once fired.
+    pub fn cause(&self) -> Option<&'static str> {
+        self.cause.lock().ok().and_then(|c| *c)
+    }
+}
+
+/// Held by a task until it has finished shutting down.
 #[derive(Debug, Clone)]
+pub struct Guard(#[allow(dead_code)] mpsc::Sender<()>);
+
+/// A task's end of the broadcast, with its completion guard.
+#[derive(Debug)]
+pub struct Listener {
+    rx: broadcast::Receiver<&'static str>,
+    trigger: Trigger,
+    _guard: Guard,
+}
+
+impl Listener {
+    /// Resolves with the cause once the shutdown has started (at once if it already had).
+    pub async fn recv(&mut self) -> &'static str {
+        loop {
+            if let Some(c) = self.trigger.cause() {
+                return c;
+            }
+            match self.rx.recv().await {
+                Ok(c) => return c,
+                // lagged: the cause is set before the send, look again; closed: never fires
+                Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                Err(broadcast::error::RecvError::Closed) => std::future::pending().await,
+            }
+        }
+    }
+}
+
+/// The coordinator, owned by whoever waits for the shutdown to complete.
+#[derive(Debug)]
 pub struct Shutdown {
-    trial: Addr<Trial>,
-    fired: Arc<Mutex<Option<Fired>>>,
-    requested: Arc<AtomicBool>,
-    watchdog: Option<Duration>,
+    trigger: Trigger,
+    done_tx: mpsc::Sender<()>,
+    done_rx: mpsc::Receiver<()>,
+}
+
+impl Default for Shutdown {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl Shutdown {
-    /// Handles SIGINT and SIGTERM for `station`, with the [`EXIT_WITHIN`] watchdog.
-    pub fn install(station: &StationHandle) -> Result<Self, ShutdownError> {
-        Self::install_with(station, Some(EXIT_WITHIN))
-    }
-
-    /// As [`Shutdown::install`]; `watchdog: None` never exits the process (tests).
-    pub fn install_with(
-        station: &StationHandle,
-        watchdog: Option<Duration>,
-    ) -> Result<Self, ShutdownError> {
-        let sd = Self::manual(station, watchdog);
-        let (tx, rx) = std::sync::mpsc::channel::<Result<(), String>>();
-        let me = sd.clone();
-        std::thread::Builder::new()
-            .name("signals".into())
-            .spawn(move || {
-                let rt = match tokio::runtime::Builder::new_current_thread()
-                    .enable_all()
-                    .build()
-                {
-                    Ok(rt) => rt,
-                    Err(e) => {
-                        let _ = tx.send(Err(e.to_string()));
-                        return;
-                    }
-                };
-                rt.block_on(async move {
-                    use tokio::signal::unix::{signal, SignalKind};
-                    let (mut int, mut term) = match (
-                        signal(SignalKind::interrupt()),
-                        signal(SignalKind::terminate()),
-                    ) {
-                        (Ok(i), Ok(t)) => (i, t),
-                        (Err(e), _) | (_, Err(e)) => {
-                            let _ = tx.send(Err(e.to_string()));
-                            return;
-                        }
-                    };
-                    let _ = tx.send(Ok(()));
-                    loop {
-                        let name = tokio::select! {
-                            _ = int.recv() => "SIGINT",
-                            _ = term.recv() => "SIGTERM",
-                        };
-                        if me.trigger(name) {
-                            // a second signal: leave now
-                            std::process::exit(130);
-                        }
-                    }
-                });
-            })
-            .map_err(|e| ShutdownError::Install(e.to_string()))?;
-        rx.recv()
-            .map_err(|e| ShutdownError::Install(e.to_string()))?
-            .map_err(ShutdownError::Install)?;
-        Ok(sd)
-    }
-
-    /// A handler without signal handlers: [`Shutdown::trigger`] does what a signal would.
-    pub fn manual(station: &StationHandle, watchdog: Option<Duration>) -> Self {
+    pub fn new() -> Self {
+        let (notify, _) = broadcast::channel(4);
+        let (done_tx, done_rx) = mpsc::channel(1);
         Self {
-            trial: station.trial.clone(),
-            fired: Arc::new(Mutex::new(None)),
-            requested: Arc::new(AtomicBool::new(false)),
-            watchdog,
-        }
-    }
-
-    /// Stops the trial as if `signal` had arrived; true if a shutdown was already under way.
-    pub fn trigger(&self, signal: &'static str) -> bool {
-        if self.requested.swap(true, Ordering::SeqCst) {
-            return true;
-        }
-        eprintln!("{signal}: stopping the trial (exit within {EXIT_WITHIN:?})");
-        if let Ok(mut f) = self.fired.lock() {
-            *f = Some(Fired {
-                signal,
-                at: Instant::now(),
-            });
-        }
-        // StopTrial: the clock stops, every robot link gets `stop`, the recording is closed.
-        self.trial.do_send(StopTrial);
-        if let Some(limit) = self.watchdog {
-            let _ = std::thread::Builder::new()
-                .name("shutdown-watchdog".into())
-                .spawn(move || {
-                    std::thread::sleep(limit);
-                    eprintln!("shutdown took longer than {limit:?}: exiting");
-                    std::process::exit(if signal == "SIGINT" { 130 } else { 143 });
-                });
-        }
-        false
-    }
-
-    /// Whether a signal (or [`Shutdown::trigger`]) asked for shutdown.
-    pub fn requested(&self) -> bool {
-        self.requested.load(Ordering::SeqCst)
-    }
-
-    /// After `StationHandle::shutdown` (recorder closed): appends the `interrupted` event to the
-    /// trial's `events.jsonl` if a signal stopped it. Returns whether it did.
-    pub fn record(&self, st: &TrialStatus) -> Result<bool, ShutdownError> {
-        let fired = self.fired.lock().ok().and_then(|f| f.clone());
-        let (Some(fired), Some(dir)) = (fired, &st.out_dir) else {
-            return Ok(false);
-        };
-        let path = dir.join("events.jsonl");
-        let line = serde_json::json!({
-            "tick": st.tick,
-            "event": "interrupted",
-            "detail": {
-                "signal": fired.signal,
-                "shutdown_ms": fired.at.elapsed().as_secs_f64() * 1e3,
+            trigger: Trigger {
+                notify,
+                cause: Arc::new(Mutex::new(None)),
             },
+            done_tx,
+            done_rx,
+        }
+    }
+
+    /// A handle that fires the shutdown.
+    pub fn trigger(&self) -> Trigger {
+        self.trigger.clone()
+    }
+
+    /// A new listener (holding a completion guard).
+    pub fn listener(&self) -> Listener {
+        Listener {
+            rx: self.trigger.notify.subscribe(),
+            trigger: self.trigger.clone(),
+            _guard: self.guard(),
+        }
+    }
+
+    /// A completion guard for a task that learns of the shutdown another way.
+    pub fn guard(&self) -> Guard {
+        Guard(self.done_tx.clone())
+    }
+
+    /// Resolves with the cause once the shutdown has started.
+    pub async fn triggered(&self) -> &'static str {
+        let mut rx = self.trigger.notify.subscribe();
+        loop {
+            if let Some(c) = self.trigger.cause() {
+                return c;
+            }
+            if let Ok(c) = rx.recv().await {
+                return c;
+            }
+        }
+    }
+
+    /// On shutdown, interrupts `trial` (see the module docs) and resolves with its final
+    /// status once its recording is closed; its guard is held until then.
+    pub fn interrupt_trial(
+        &self,
+        trial: Addr<Trial>,
+    ) -> tokio::task::JoinHandle<Result<TrialStatus, MailboxError>> {
+        let mut l = self.listener();
+        tokio::spawn(async move {
+            let signal = l.recv().await;
+            let st = trial.send(Interrupt { signal }).await;
+            drop(l);
+            st
+        })
+    }
+
+    /// Waits until every guard is dropped, at most `within`.
+    pub async fn complete(self, within: Duration) -> Result<(), ShutdownError> {
+        let Shutdown {
+            done_tx,
+            mut done_rx,
+            ..
+        } = self;
+        let weak = done_tx.downgrade();
+        drop(done_tx);
+        match tokio::time::timeout(within, done_rx.recv()).await {
+            Ok(_) => Ok(()),
+            Err(_) => Err(ShutdownError::Timeout(
+                weak.strong_count(),
+                within,
+            )),
+        }
+    }
+}
+
+/// Fires `trigger` on the first SIGINT or SIGTERM; a second one exits the process at once.
+/// Call inside a tokio runtime (the handlers are installed before this returns).
+pub fn on_signals(trigger: Trigger) -> Result<tokio::task::JoinHandle<()>, ShutdownError> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let install = |k| signal(k).map_err(|e| ShutdownError::Install(e.to_string()));
+    let mut int = install(SignalKind::interrupt())?;
+    let mut term = install(SignalKind::terminate())?;
+    Ok(tokio::spawn(async move {
+        loop {
+            let (name, code) = tokio::select! {
+                _ = int.recv() => ("SIGINT", 130),
+                _ = term.recv() => ("SIGTERM", 143),
+            };
+            if !trigger.fire(name) {
+                eprintln!("{name} again: exiting now");
+                std::process::exit(code);
+            }
+        }
+    }))
+}
+
+/// Exits the process (status 1) if it is still running `limit` from now: the last resort when
+/// a task ignores the shutdown.
+pub fn exit_after(limit: Duration) {
+    let _ = std::thread::Builder::new()
+        .name("shutdown-watchdog".into())
+        .spawn(move || {
+            std::thread::sleep(limit);
+            eprintln!("shutdown took longer than {limit:?}: exiting");
+            std::process::exit(1);
         });
-        let err = |e: std::io::Error| ShutdownError::Record {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        };
-        let mut f = std::fs::OpenOptions::new()
-            .append(true)
-            .create(true)
-            .open(&path)
-            .map_err(err)?;
-        writeln!(f, "{line}").map_err(err)?;
-        f.sync_all().map_err(err)?;
-        Ok(true)
+}
+
+/// Interrupt the trial because of `signal` (see the module docs); answered with its final
+/// status once its recording is closed. A trial that is not running is left as it is.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "TrialStatus")]
+pub struct Interrupt {
+    pub signal: &'static str,
+}
+
+impl Handler<Interrupt> for Trial {
+    type Result = ResponseFuture<TrialStatus>;
+    fn handle(&mut self, m: Interrupt, ctx: &mut Context<Self>) -> Self::Result {
+        if !self.live() {
+            let st = self.status();
+            return Box::pin(async move { st });
+        }
+        self.interrupted = Some(m.signal.to_string());
+        self.event("interrupted", serde_json::json!({"signal": m.signal}), true);
+        let links: Vec<_> = self.links.values().map(|l| l.addr.clone()).collect();
+        // finish: the clock stops, every link is sent `stop`, the recorder closes
+        let closed = self.api_stop("shutdown", ctx);
+        let st = self.status();
+        Box::pin(async move {
+            // a barrier per link: its `stop` is queued to the socket before we answer
+            for l in links {
+                let _ = l.send(SendStop).await;
+            }
+            closed.await;
+            st
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rt() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+    }
+
+    #[test]
+    fn every_listener_hears_the_first_cause_and_completion_waits_for_guards() {
+        rt().block_on(async {
+            let sd = Shutdown::new();
+            let early = sd.listener();
+            let trigger = sd.trigger();
+            let task = tokio::spawn(async move {
+                let mut l = early;
+                let c = l.recv().await;
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                c // the guard drops with `l` here
+            });
+            assert!(trigger.fire("SIGTERM"));
+            assert!(!trigger.fire("SIGINT"), "only the first cause counts");
+            let mut late = sd.listener();
+            assert_eq!(late.recv().await, "SIGTERM");
+            drop(late);
+            assert_eq!(sd.triggered().await, "SIGTERM");
+            sd.complete(Duration::from_secs(5)).await.unwrap();
+            assert!(task.is_finished());
+            assert_eq!(task.await.unwrap(), "SIGTERM");
+        });
+    }
+
+    #[test]
+    fn completion_times_out_on_a_held_guard() {
+        rt().block_on(async {
+            let sd = Shutdown::new();
+            let _held = sd.guard();
+            sd.trigger().fire("SIGINT");
+            let e = sd.complete(Duration::from_millis(20)).await.unwrap_err();
+            assert!(matches!(e, ShutdownError::Timeout(1, _)), "{e}");
+        });
     }
 }

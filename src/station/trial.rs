@@ -17,7 +17,7 @@ use super::controller::{
     start_controller, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec,
 };
 use super::estimator::{Estimator, TrackStatus};
-use super::recorder::{CloseRecording, RecordEvent, Recorder};
+use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::robot_link::SendStop;
 use super::swarm::{Dynamics, VirtualSwarm};
 use super::trial_robots::{LinkEntry, Slot};
@@ -89,6 +89,8 @@ pub struct RobotStatus {
     pub telemetry: u64,
     pub last_ack: u32,
     pub connects: u32,
+    /// Times the robot left the swarm (disconnected or lost; its reference went virtual).
+    pub losses: u32,
 }
 
 /// Status of the trial (also its summary when it finished).
@@ -120,8 +122,14 @@ pub struct TrialStatus {
     pub mean_tracking_error_m: f64,
     pub lockstep_ack_timeouts: u64,
     pub tick_latency_p99_us: f64,
+    /// Real time: periods without a tick (a tick fired over half a period late or skipped).
+    pub missed_ticks: u64,
     pub out_dir: Option<PathBuf>,
     pub error: Option<String>,
+    /// The first recording write that failed (the trial went on without a recording).
+    pub recording_error: Option<String>,
+    /// The signal that interrupted the trial (SIGINT, SIGTERM), if one did.
+    pub interrupted: Option<String>,
 }
 
 /// The trial supervisor.
@@ -159,6 +167,12 @@ pub struct Trial {
     pub(super) robot_ctl: RobotController,
     /// operator-API state (trial_api.rs)
     pub(super) api: api::ApiState,
+    /// A fault injected by a test (faults.rs), applied to the next tick.
+    pub(super) fault: Option<super::faults::Fault>,
+    /// When the previous tick fired (missed-tick count, timings.csv interval).
+    pub(super) last_fired: Option<Instant>,
+    pub(super) recording_error: Option<String>,
+    pub(super) interrupted: Option<String>,
 }
 
 /// Running totals over a trial.
@@ -180,6 +194,7 @@ pub(super) struct Counters {
     pub(super) track_err_sum: f64,
     pub(super) track_err_n: u64,
     pub(super) ack_timeouts: u64,
+    pub(super) missed_ticks: u64,
 }
 
 impl Trial {
@@ -212,6 +227,7 @@ impl Trial {
                 tracking_error_m: 0.0,
                 active: false,
                 connects: 0,
+                losses: 0,
                 last_pose: p,
             });
         }
@@ -274,6 +290,10 @@ impl Trial {
                 latencies: Vec::new(),
                 robot_ctl,
                 api: api::ApiState::default(),
+                fault: None,
+                last_fired: None,
+                recording_error: None,
+                interrupted: None,
                 cfg,
             }
         }))
@@ -323,6 +343,7 @@ impl Trial {
                         telemetry: l.map(|l| l.telemetry).unwrap_or(0),
                         last_ack: l.map(|l| l.last_ack).unwrap_or(0),
                         connects: s.connects,
+                        losses: s.losses,
                     }
                 })
                 .collect(),
@@ -347,8 +368,11 @@ impl Trial {
             },
             lockstep_ack_timeouts: self.counters.ack_timeouts,
             tick_latency_p99_us: p99,
+            missed_ticks: self.counters.missed_ticks,
             out_dir: self.out_dir.clone(),
             error: self.error.clone(),
+            recording_error: self.recording_error.clone(),
+            interrupted: self.interrupted.clone(),
         }
     }
 
@@ -405,6 +429,7 @@ impl Trial {
 
     pub(super) fn begin(&mut self) {
         self.state = TrialState::Running;
+        self.last_fired = None;
         let ids: Vec<u16> = self.links.keys().copied().collect();
         self.event("start", serde_json::json!({"name": self.cfg.name, "robots": self.slots.iter().map(|s| s.id).collect::<Vec<_>>(), "ticks": self.max_ticks}), true);
         self.event(
@@ -440,7 +465,8 @@ impl Handler<StartTrial> for Trial {
             .map_err(|e| StationError::Io {
                 path: dir.clone(),
                 reason: e.to_string(),
-            })?;
+            })?
+            .reporting_to(ctx.address().recipient());
             self.recorder = Some(rec.start());
         }
         self.out_dir = Some(dir.clone());
@@ -456,6 +482,17 @@ impl Handler<StartTrial> for Trial {
             let _ = ctx;
         });
         Ok(dir)
+    }
+}
+
+impl Handler<RecordingFailed> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: RecordingFailed, _: &mut Context<Self>) {
+        // the recorder reports its first failure once; the trial goes on without it
+        if self.recording_error.is_none() {
+            eprintln!("station: recording failed, the trial goes on: {}", m.error);
+            self.recording_error = Some(m.error);
+        }
     }
 }
 

@@ -137,7 +137,7 @@ fn ended() -> StationError {
 }
 
 impl Trial {
-    fn live(&self) -> bool {
+    pub(in crate::station) fn live(&self) -> bool {
         matches!(self.state, TrialState::Starting | TrialState::Running)
     }
 
@@ -465,7 +465,7 @@ impl Handler<ApiDesired> for Trial {
 
 impl Trial {
     /// Ends the live trial with `reason`; resolves once its recorder has closed its files.
-    fn api_stop(
+    pub(in crate::station) fn api_stop(
         &mut self,
         reason: &str,
         ctx: &mut Context<Self>,

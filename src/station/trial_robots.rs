@@ -39,6 +39,8 @@ pub(super) struct Slot {
     /// and the robot is stopped, kept as an obstacle at `last_pose`.
     pub(super) active: bool,
     pub(super) connects: u32,
+    /// Times it left the swarm (`robot_lost` events).
+    pub(super) losses: u32,
     /// Last pose the estimator reported (the configured initial pose before that).
     pub(super) last_pose: Pose,
 }
@@ -64,6 +66,7 @@ impl Trial {
             }
             if was != active && self.state == TrialState::Running && seq > 0 {
                 let kind = if active { "robot_found" } else { "robot_lost" };
+                slot.losses += u32::from(!active);
                 self.event(
                     kind,
                     serde_json::json!({"robot": id, "connected": connected}),

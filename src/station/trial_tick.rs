@@ -14,6 +14,7 @@ use super::camera::Capture;
 use super::clock::{Tick, TickDone};
 use super::controller::{Compute, ControlOutput};
 use super::estimator::{Detections, RobotEstimate};
+use super::faults;
 use super::recorder::{CommandRow, RecordTick};
 use super::robot_link::{SendDrive, SendStop};
 use super::swarm::{Integrate, Leash};
@@ -212,6 +213,7 @@ impl Trial {
         out: &ControlOutput,
         commands: Vec<CommandRow>,
         latency_us: f64,
+        interval_us: f64,
     ) {
         let Some(rec) = &self.recorder else { return };
         let mut positions = Vec::with_capacity(self.positions.len() / 2 + 2 * self.slots.len());
@@ -248,7 +250,26 @@ impl Trial {
             commands,
             compute_us: out.compute_us,
             latency_us,
+            interval_us,
         });
+    }
+}
+
+impl Trial {
+    /// Wall time since the previous tick fired, microseconds (0 for the first); in real time,
+    /// a tick more than half a period late counts the periods it missed.
+    fn tick_interval(&mut self, fired_at: Instant) -> f64 {
+        let Some(prev) = self.last_fired.replace(fired_at) else {
+            return 0.0;
+        };
+        let gap = fired_at.saturating_duration_since(prev).as_secs_f64();
+        if self.cfg.station.mode == ClockMode::Realtime {
+            let periods = gap * self.cfg.station.tick_hz;
+            if periods > 1.5 {
+                self.counters.missed_ticks += (periods - 0.5).floor() as u64;
+            }
+        }
+        gap * 1e6
     }
 }
 
@@ -264,6 +285,7 @@ impl Handler<Tick> for Trial {
             return;
         }
         self.in_flight = Some(tick.seq);
+        let interval_us = self.tick_interval(tick.fired_at);
         self.tick = tick.seq;
         self.t = tick.t;
         self.api_tick_boundary(tick.seq, tick.t); // trial_api hook: live changes apply here
@@ -283,21 +305,26 @@ impl Handler<Tick> for Trial {
             .into_actor(self)
             .then(move |res, act, _| {
                 let controller = act.controller.clone();
-                let msg = res.ok().map(|est| act.plan_compute(seq, t, est));
-                async move {
-                    match msg {
-                        Some(m) => controller.send(m).await.map_err(|e| e.to_string()),
-                        None => Err("camera or estimator unavailable".to_string()),
+                let msg = match res {
+                    Ok(est) => {
+                        let mut m = act.plan_compute(seq, t, est);
+                        act.apply_fault(&mut m); // tests only (faults::InjectFault)
+                        // numeric guard: no NaN reaches the controller
+                        faults::check_input(&m).map(|_| m).map_err(|e| e.to_string())
                     }
-                }
+                    Err(_) => Err("camera or estimator unavailable".to_string()),
+                };
+                async move { controller.send(msg?).await.map_err(|e| e.to_string()) }
                 .into_actor(act)
             })
             .then(move |res, act, _| {
                 let swarm = act.swarm.clone();
                 let ack_timeout = Duration::from_millis(act.cfg.station.ack_timeout_ms);
-                let planned = res.map(|out| {
+                // numeric guard: a non-finite output fails the trial before any command is sent
+                let planned = res.and_then(|out| {
+                    faults::check_output(&out).map_err(|e| e.to_string())?;
                     let (integrate, rows, latency) = act.drive_robots(seq, fired_at, &out);
-                    (out, integrate, rows, latency)
+                    Ok((out, integrate, rows, latency))
                 });
                 let ack = act.pending_ack.take();
                 async move {
@@ -323,7 +350,7 @@ impl Handler<Tick> for Trial {
                             act.counters.ack_timeouts += 1;
                         }
                         act.positions = positions;
-                        act.record(seq, t, &out, rows, latency);
+                        act.record(seq, t, &out, rows, latency, interval_us);
                         act.api_publish(seq, t, &out, ctx); // trial_api hook: the frame
                         act.last = out;
                         if seq + 1 >= act.max_ticks {

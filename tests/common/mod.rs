@@ -70,3 +70,39 @@ pub fn hello(id: u16) -> String {
         "{{\"type\":\"hello\",\"robot_id\":{id},\"firmware\":\"test\",\"protocol\":1,\"wheel_radius_m\":0.028,\"axle_length_m\":0.085,\"max_wheel_speed_rad_s\":14.0}}\n"
     )
 }
+
+/// A real-time config (20 Hz) for a long trial on a free loopback port.
+pub fn realtime(extra: &[&str]) -> Config {
+    let mut sets: Vec<String> = vec![
+        "station.listen=\"127.0.0.1:0\"".into(),
+        "grid.mesh=64".into(),
+        "sim.duration=1000.0".into(),
+        "output.plots=false".into(),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    Config::from_layers(None, &sets).unwrap()
+}
+
+/// A free loopback TCP port.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// GET `path` from an HTTP server on `addr`; the JSON body, if it answered.
+pub fn http_get_json(addr: &str, path: &str) -> Option<serde_json::Value> {
+    use std::io::Read;
+    let mut s = TcpStream::connect(addr).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut out = String::new();
+    s.read_to_string(&mut out).ok()?;
+    serde_json::from_str(out.split("\r\n\r\n").nth(1)?).ok()
+}

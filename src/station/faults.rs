@@ -1,0 +1,170 @@
+//! Numeric faults of the tick pipeline: the guard that fails a trial when a controller input,
+//! field or output is not finite (instead of sending garbage to the robots), and the
+//! fault-injection message tests use to put a NaN into the controller's input.
+//!
+//! The guard runs every tick in `trial_tick`: on the density and sample positions before the
+//! compute, and on the controller's output after it (the inputs it returns and the metrics,
+//! which integrate the estimated and desired density fields over the arena and the whole
+//! domain). A failure fails the trial (state `failed`, the reason in `summary.json` and in the
+//! `failed` event) and every connected robot is sent `stop`; no drive command of that tick is
+//! sent.
+
+use actix::prelude::*;
+
+use super::controller::{Compute, ControlOutput};
+use super::trial::Trial;
+
+/// Why a tick's numbers are unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NumericFault {
+    #[error("numeric failure at tick {tick}: non-finite controller input ({what} {index} = {value})")]
+    Input {
+        tick: u64,
+        what: &'static str,
+        index: usize,
+        value: f64,
+    },
+    #[error("numeric failure at tick {tick}: non-finite controller output ({what} = {value})")]
+    Output {
+        tick: u64,
+        what: String,
+        value: f64,
+    },
+}
+
+fn first_non_finite(v: &[f64]) -> Option<(usize, f64)> {
+    v.iter()
+        .enumerate()
+        .find(|(_, x)| !x.is_finite())
+        .map(|(i, x)| (i / 2, *x))
+}
+
+/// Checks the positions a tick's compute is fed (`index` is the agent, robots come last).
+pub fn check_input(c: &Compute) -> Result<(), NumericFault> {
+    for (what, v) in [
+        ("density position of agent", &c.density_positions),
+        ("sample position of agent", &c.sample_positions),
+    ] {
+        if let Some((index, value)) = first_non_finite(v) {
+            return Err(NumericFault::Input {
+                tick: c.seq,
+                what,
+                index,
+                value,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Checks the controller's answer: every input and the field metrics.
+pub fn check_output(o: &ControlOutput) -> Result<(), NumericFault> {
+    if let Some((i, value)) = first_non_finite(&o.control) {
+        return Err(NumericFault::Output {
+            tick: o.seq,
+            what: format!("input of agent {i}"),
+            value,
+        });
+    }
+    for (what, value) in [
+        ("density error ||rho_d - rho||^2", o.l2_error_sq),
+        ("E(t)", o.ebar_pct),
+        ("KL divergence", o.kl),
+    ] {
+        if !value.is_finite() {
+            return Err(NumericFault::Output {
+                tick: o.seq,
+                what: what.into(),
+                value,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// A fault to inject (tests only; not reachable from the configuration or the HTTP API).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Fault {
+    /// The next tick's density estimate sees robot `robot` at NaN, as a broken tracker would
+    /// report it; the input guard must catch it before the controller's output is used.
+    NanRobotPosition { robot: u16 },
+}
+
+/// Injects `Fault` into the running trial from the next tick on.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "()")]
+pub struct InjectFault(pub Fault);
+
+impl Handler<InjectFault> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: InjectFault, _: &mut Context<Self>) {
+        self.fault = Some(m.0);
+    }
+}
+
+impl Trial {
+    /// Applies a pending injected fault to this tick's compute (once).
+    pub(super) fn apply_fault(&mut self, c: &mut Compute) {
+        let Some(Fault::NanRobotPosition { robot }) = self.fault.take() else {
+            return;
+        };
+        if let Some(s) = self.slots.iter().find(|s| s.id == robot) {
+            let r = s.ref_index;
+            if let Some(x) = c.density_positions.get_mut(2 * r) {
+                *x = f64::NAN;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn compute(d: Vec<f64>) -> Compute {
+        Compute {
+            seq: 7,
+            t: 0.07,
+            sample_positions: vec![0.0; d.len()],
+            density_positions: d,
+        }
+    }
+
+    #[test]
+    fn input_guard_names_the_agent() {
+        assert_eq!(check_input(&compute(vec![0.0, 1.0, 2.0, 3.0])), Ok(()));
+        let e = check_input(&compute(vec![0.0, 1.0, f64::NAN, 3.0])).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "numeric failure at tick 7: non-finite controller input (density position of agent 1 = NaN)"
+        );
+        let mut c = compute(vec![0.0; 4]);
+        c.sample_positions[3] = f64::INFINITY;
+        assert!(matches!(
+            check_input(&c),
+            Err(NumericFault::Input { index: 1, what, .. }) if what.starts_with("sample")
+        ));
+    }
+
+    #[test]
+    fn output_guard_checks_inputs_and_metrics() {
+        let ok = ControlOutput {
+            seq: 3,
+            control: vec![0.1, -0.2],
+            ..ControlOutput::default()
+        };
+        assert_eq!(check_output(&ok), Ok(()));
+        let mut bad = ok.clone();
+        bad.control[1] = f64::NAN;
+        assert!(check_output(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("input of agent 0 = NaN"));
+        let mut bad = ok;
+        bad.kl = f64::NEG_INFINITY;
+        assert!(check_output(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("KL divergence = -inf"));
+    }
+}
