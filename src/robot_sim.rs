@@ -18,10 +18,10 @@ use std::time::{Duration, Instant};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use swarmlab_robot_core::hal::{FixedBattery, NoLed, NoStore};
-use swarmlab_robot_core::mock::MockPwm;
 use swarmlab_protocol::RobotState;
+use swarmlab_robot_core::hal::{FixedBattery, NoLed, NoStore};
 use swarmlab_robot_core::link::LinkState;
+use swarmlab_robot_core::mock::MockPwm;
 use swarmlab_robot_core::std_net::TcpByteStream;
 use swarmlab_robot_core::{Geometry, Hardware, Robot, RobotConfig};
 
@@ -59,6 +59,13 @@ pub struct SimProbe {
     pub link_running: bool,
     /// When the wheels last went from turning to stopped or back.
     pub since: Instant,
+    /// The poll at which the core last accepted a new drive command.
+    pub last_drive: Option<Instant>,
+    /// Time between the poll at `since` and the poll before it (how late the robot's thread
+    /// could have seen a change).
+    pub since_gap: Duration,
+    polled: Instant,
+    last_seq: Option<u32>,
 }
 
 impl SimProbe {
@@ -68,6 +75,10 @@ impl SimProbe {
             state: RobotState::Idle,
             link_running: false,
             since: Instant::now(),
+            last_drive: None,
+            since_gap: Duration::ZERO,
+            polled: Instant::now(),
+            last_seq: None,
         }
     }
 
@@ -76,10 +87,22 @@ impl SimProbe {
         self.wheels == [0.0; 2]
     }
 
-    fn update(&mut self, now: Instant, wheels: [f32; 2], state: RobotState, link_running: bool) {
+    fn update(&mut self, now: Instant, out: Polled) {
+        let Polled {
+            wheels,
+            state,
+            link_running,
+            seq,
+        } = out;
+        if seq.is_some() && seq != self.last_seq {
+            self.last_drive = Some(now);
+        }
+        self.last_seq = seq;
         if (wheels == [0.0; 2]) != self.stopped() {
             self.since = now;
+            self.since_gap = now.saturating_duration_since(self.polled);
         }
+        self.polled = now;
         self.wheels = wheels;
         self.state = state;
         self.link_running = link_running;
@@ -113,6 +136,15 @@ impl SimOptions {
             probe: None,
         }
     }
+}
+
+/// One poll's outputs, for the probe.
+#[derive(Debug, Clone, Copy)]
+struct Polled {
+    wheels: [f32; 2],
+    state: RobotState,
+    link_running: bool,
+    seq: Option<u32>,
 }
 
 /// A simulated robot thread.
@@ -220,10 +252,10 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
             pose.theta = th2;
         }
     };
-    let probe = |now: Instant, wheels: [f32; 2], state: RobotState, running: bool| {
+    let probe = |now: Instant, out: Polled| {
         if let Some(p) = &opts.probe {
             if let Ok(mut p) = p.lock() {
-                p.update(now, wheels, state, running);
+                p.update(now, out);
             }
         }
     };
@@ -231,12 +263,14 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
         let now = Instant::now();
         let now_ms = now.duration_since(start).as_millis() as u64;
         let out = robot.poll(now_ms);
-        let (state, running) = (
-            robot.robot_state(now_ms),
-            robot.link_state() == LinkState::Running,
-        );
+        let mut polled = Polled {
+            wheels: out.wheel_rad_s,
+            state: robot.robot_state(now_ms),
+            link_running: robot.link_state() == LinkState::Running,
+            seq: robot.last_seq(),
+        };
         if opts.per_command {
-            probe(now, out.wheel_rad_s, state, running);
+            probe(now, polled);
             if let Some(seq) = robot.last_seq() {
                 if seq != applied {
                     integrate(&mut pose, out.wheel_rad_s, 1.0 / opts.tick_hz, &mut rng);
@@ -258,7 +292,8 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
             let dt = now.duration_since(last).as_secs_f64();
             last = now;
             integrate(&mut pose, current, dt, &mut rng);
-            probe(now, current, state, running);
+            polled.wheels = current;
+            probe(now, polled);
             publish(pose, robot.last_seq().unwrap_or(0));
             std::thread::sleep(Duration::from_millis(2));
         }

@@ -50,12 +50,22 @@ fn count(evs: &[serde_json::Value], kind: &str, robot: u16) -> usize {
 /// Cuts per robot; every fifth one is silent (sockets open, nothing delivered).
 const CUTS_PER_ROBOT: usize = 25;
 
+/// When a robot's wheels stopped after an instant: at the poll of its core `at` later; the
+/// poll before was `before` later (so the robot could not have seen a change any earlier).
+#[derive(Debug, Clone, Copy)]
+struct Stop {
+    at: Duration,
+    before: Duration,
+}
+
 #[derive(Debug, Default)]
 struct CutReport {
-    /// Closed links: robot stopped this long after the cut.
-    closed_stop: Vec<Duration>,
-    /// Silent links: robot stopped this long after the last bytes it received.
-    silent_stop: Vec<Duration>,
+    /// Closed links, from the cut.
+    closed_stop: Vec<Stop>,
+    /// Silent links, from the cut.
+    silent_stop: Vec<Stop>,
+    /// Silent links, from the robot's last drive command.
+    silent_watchdog: Vec<Stop>,
 }
 
 /// One robot's run of cuts: wait until it is driven, cut, wait for it to stop and for the
@@ -63,46 +73,77 @@ struct CutReport {
 fn cut_and_restore(
     id: u16,
     trial: Addr<Trial>,
-    proxy: proxy::LinkProxy,
-    robot: SimRobotHandle,
+    proxy: &proxy::LinkProxy,
+    robot: &SimRobotHandle,
 ) -> CutReport {
     let slot = usize::from(id - 1);
+    let driven = |k: usize| {
+        until(
+            Duration::from_secs(10),
+            &format!("robot {id} driven (cut {k})"),
+            || {
+                let p = robot.probe();
+                let st = status(&trial);
+                assert!(
+                    matches!(st.state, TrialState::Starting | TrialState::Running),
+                    "{:?}: {:?}",
+                    st.state,
+                    st.error
+                );
+                // driven: the station has it back in the swarm (`robot_found` recorded)
+                (p.link_running
+                    && p.state == RobotState::Running
+                    && !p.stopped()
+                    && st.robots[slot].connected)
+                    .then_some(())
+            },
+        )
+    };
     let mut rep = CutReport::default();
     for k in 0..CUTS_PER_ROBOT {
-        until(Duration::from_secs(10), &format!("robot {id} driven again (cut {k})"), || {
-            let p = robot.probe();
-            let st = status(&trial);
-            assert_eq!(st.state, TrialState::Running, "{:?}", st.error);
-            (p.link_running && p.state == RobotState::Running && !p.stopped()
-                && st.robots[slot].connected)
-                .then_some(())
-        });
+        driven(k);
         let silent = k % 5 == 4;
-        let cut_at = if silent { proxy.go_silent() } else { proxy.cut() };
-        let stopped_at = until(Duration::from_secs(2), &format!("robot {id} stops"), || {
-            let p = robot.probe();
-            p.stopped().then_some(p.since)
-        });
-        if silent {
-            let last = proxy.last_to_robot().unwrap().min(cut_at);
-            rep.silent_stop
-                .push(stopped_at.saturating_duration_since(last));
+        let cut_at = if silent {
+            proxy.go_silent()
         } else {
-            rep.closed_stop
-                .push(stopped_at.saturating_duration_since(cut_at));
-        }
-        until(Duration::from_secs(3), &format!("station drops robot {id}"), || {
-            (!status(&trial).robots[slot].connected).then_some(())
+            proxy.cut()
+        };
+        let p = until(Duration::from_secs(2), &format!("robot {id} stops"), || {
+            let p = robot.probe();
+            p.stopped().then_some(p)
         });
+        let after = |t: Instant| {
+            let at = p.since.saturating_duration_since(t);
+            Stop {
+                at,
+                before: at.saturating_sub(p.since_gap),
+            }
+        };
+        if silent {
+            rep.silent_watchdog.push(after(p.last_drive.unwrap()));
+            rep.silent_stop.push(after(cut_at));
+        } else {
+            rep.closed_stop.push(after(cut_at));
+        }
+        until(
+            Duration::from_secs(3),
+            &format!("station drops robot {id}"),
+            || (!status(&trial).robots[slot].connected).then_some(()),
+        );
         proxy.restore();
     }
-    robot.kill();
+    driven(CUTS_PER_ROBOT);
+    assert_eq!(proxy.accepted(), CUTS_PER_ROBOT as u64 + 1);
     rep
 }
 
 #[test]
 fn robot_links_cut_and_restored_100_times_during_a_trial() {
-    let cfg = common::realtime(&["station.spawn_sim_robots=false"]);
+    // four robots reconnecting from one address: above the default per-IP rate limit
+    let cfg = common::realtime(&[
+        "station.spawn_sim_robots=false",
+        "link.connects_per_ip=1000",
+    ]);
     let st = StationHandle::start(cfg.clone()).unwrap();
     let poses = initial_robot_poses(&cfg);
     let dir = tempfile::tempdir().unwrap();
@@ -110,7 +151,8 @@ fn robot_links_cut_and_restored_100_times_during_a_trial() {
     let mut robots = Vec::new();
     for &id in &cfg.robots.ids {
         let proxy = proxy::LinkProxy::start(st.listen);
-        let opts = SimOptions::from_config(&cfg, id, proxy.addr(), poses[&id], Some(st.world.clone()));
+        let opts =
+            SimOptions::from_config(&cfg, id, proxy.addr(), poses[&id], Some(st.world.clone()));
         robots.push((id, proxy, spawn_sim_robot(opts)));
     }
     st.call(StartTrial {
@@ -122,39 +164,60 @@ fn robot_links_cut_and_restored_100_times_during_a_trial() {
         .into_iter()
         .map(|(id, proxy, robot)| {
             let trial = st.trial.clone();
-            std::thread::spawn(move || (id, cut_and_restore(id, trial, proxy, robot)))
+            std::thread::spawn(move || {
+                let rep = cut_and_restore(id, trial, &proxy, &robot);
+                ((id, rep), (proxy, robot))
+            })
         })
         .collect();
-    let reports: BTreeMap<u16, CutReport> =
-        workers.into_iter().map(|w| w.join().unwrap()).collect();
+    let (reports, robots): (BTreeMap<u16, CutReport>, Vec<_>) =
+        workers.into_iter().map(|w| w.join().unwrap()).unzip();
     let before_stop = st.call(GetStatus).unwrap();
-    assert_eq!(before_stop.state, TrialState::Running, "the station stayed up");
+    assert_eq!(
+        before_stop.state,
+        TrialState::Running,
+        "the station stayed up"
+    );
     st.call(StopTrial).unwrap();
     let s = st.call(WaitFinished).unwrap();
+    for (_proxy, robot) in robots {
+        robot.kill();
+    }
     st.shutdown();
     assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
 
-    let all = |f: fn(&CutReport) -> &Vec<Duration>| -> Vec<Duration> {
-        reports.values().flat_map(|r| f(r).iter().copied()).collect()
+    let all = |f: fn(&CutReport) -> &Vec<Stop>| -> Vec<Stop> {
+        reports
+            .values()
+            .flat_map(|r| f(r).iter().copied())
+            .collect()
     };
     let (closed, silent) = (all(|r| &r.closed_stop), all(|r| &r.silent_stop));
+    let watchdog = all(|r| &r.silent_watchdog);
     assert_eq!(closed.len() + silent.len(), 4 * CUTS_PER_ROBOT);
-    let max = |v: &[Duration]| v.iter().max().copied().unwrap_or_default();
+    let max = |v: &[Stop], f: fn(&Stop) -> Duration| v.iter().map(f).max().unwrap_or_default();
     println!(
-        "robot stopped after a closed link: max {:?}; after a silent link (from its last command): max {:?}",
-        max(&closed),
-        max(&silent)
+        "robot stopped after the cut: closed link max {:?}; silent link max {:?} ({:?} after its last command)",
+        max(&closed, |s| s.at),
+        max(&silent, |s| s.at),
+        max(&watchdog, |s| s.at),
     );
-    // the firmware watchdog stops the wheels 250 ms after the last command; the simulated
-    // robot polls its core every 2 ms
-    assert!(max(&closed) <= Duration::from_millis(250), "{closed:?}");
+    // A closed socket stops the wheels at once; a silent link is left to the firmware
+    // watchdog: 250 ms after the last command the wheels stop at the robot's next poll of its
+    // core. The poll before the stop must come before that deadline (a loaded host can hold
+    // the robot's thread for tens of ms between polls, a robot's own loop would not); 1 ms for
+    // the core's millisecond clock.
+    let ms = Duration::from_millis;
+    assert!(max(&closed, |s| s.at) <= ms(250), "{closed:?}");
     assert!(
-        max(&silent) <= Duration::from_millis(250 + 10),
-        "{silent:?}"
+        watchdog
+            .iter()
+            .all(|s| s.at >= ms(249) && s.before <= ms(251)),
+        "the watchdog stops the wheels 250 ms after the last command: {watchdog:?}"
     );
     assert!(
-        silent.iter().all(|d| *d >= Duration::from_millis(240)),
-        "a silent link is only noticed by the watchdog: {silent:?}"
+        silent.iter().all(|s| s.before <= ms(251)),
+        "stopped at the first poll 250 ms after the cut: {silent:?}"
     );
 
     // every cut: the reference went virtual and came back, in the recording and the summary

@@ -17,7 +17,9 @@ use super::trial::Trial;
 /// Why a tick's numbers are unusable.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum NumericFault {
-    #[error("numeric failure at tick {tick}: non-finite controller input ({what} {index} = {value})")]
+    #[error(
+        "numeric failure at tick {tick}: non-finite controller input ({what} {index} = {value})"
+    )]
     Input {
         tick: u64,
         what: &'static str,
@@ -25,11 +27,7 @@ pub enum NumericFault {
         value: f64,
     },
     #[error("numeric failure at tick {tick}: non-finite controller output ({what} = {value})")]
-    Output {
-        tick: u64,
-        what: String,
-        value: f64,
-    },
+    Output { tick: u64, what: String, value: f64 },
 }
 
 fn first_non_finite(v: &[f64]) -> Option<(usize, f64)> {

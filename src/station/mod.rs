@@ -19,8 +19,8 @@ pub mod faults;
 pub mod limits; // ops: robot connection admission
 pub mod listener;
 pub mod recorder;
-pub mod robot_link;
 pub mod recording;
+pub mod robot_link;
 pub mod shutdown;
 pub mod swarm;
 pub mod trial;

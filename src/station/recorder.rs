@@ -164,7 +164,10 @@ impl Recorder {
             return;
         };
         let error = format!("cannot write {}: {e}", self.dir.join(name).display());
-        eprintln!("recorder: {error}; recording stopped at tick {}", self.last_tick);
+        eprintln!(
+            "recorder: {error}; recording stopped at tick {}",
+            self.last_tick
+        );
         let line = serde_json::json!({"tick": self.last_tick, "event": "recording_failed", "detail": {"file": name, "error": e.to_string()}});
         if name != "events.jsonl" {
             let _ = writeln!(f.events, "{line}").and_then(|_| f.events.flush());
@@ -332,7 +335,10 @@ mod tests {
                 rec.fail(e);
             }
         }
-        assert_eq!(rec.errors, 1, "only the first write failed; then it stopped");
+        assert_eq!(
+            rec.errors, 1,
+            "only the first write failed; then it stopped"
+        );
         assert!(rec.files.is_none());
         let events = std::fs::read_to_string(dir.path().join("events.jsonl")).unwrap();
         let lines: Vec<&str> = events.lines().collect();
@@ -341,7 +347,10 @@ mod tests {
         assert_eq!(v["event"], "recording_failed");
         assert_eq!(v["detail"]["file"], "metrics.csv");
         assert!(
-            v["detail"]["error"].as_str().unwrap().contains("No space left"),
+            v["detail"]["error"]
+                .as_str()
+                .unwrap()
+                .contains("No space left"),
             "{v}"
         );
     }

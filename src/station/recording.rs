@@ -90,13 +90,11 @@ pub fn read_jsonl(path: &Path) -> Result<(Vec<serde_json::Value>, bool), Recordi
     let (lines, torn) = lines(path)?;
     let mut out = Vec::with_capacity(lines.len());
     for (i, l) in lines.iter().enumerate() {
-        out.push(
-            serde_json::from_str(l).map_err(|e| RecordingError::Row {
-                path: path.into(),
-                line: i + 1,
-                reason: e.to_string(),
-            })?,
-        );
+        out.push(serde_json::from_str(l).map_err(|e| RecordingError::Row {
+            path: path.into(),
+            line: i + 1,
+            reason: e.to_string(),
+        })?);
     }
     Ok((out, torn))
 }
@@ -270,11 +268,13 @@ pub fn check(dir: &Path) -> Result<RecordingCheck, RecordingError> {
             path: s.clone(),
             reason: e.to_string(),
         })?;
-        out.summary = Some(serde_json::from_str(&text).map_err(|e| RecordingError::Row {
-            path: s,
-            line: 0,
-            reason: e.to_string(),
-        })?);
+        out.summary = Some(
+            serde_json::from_str(&text).map_err(|e| RecordingError::Row {
+                path: s,
+                line: 0,
+                reason: e.to_string(),
+            })?,
+        );
     }
     Ok(out)
 }
@@ -323,7 +323,11 @@ mod tests {
         for f in ["positions.csv", "commands.csv", "telemetry.csv"] {
             std::fs::write(d.join(f), "tick\n").unwrap();
         }
-        std::fs::write(d.join("events.jsonl"), "{\"tick\":0,\"event\":\"start\"}\n{\"tick\":3,\"ev").unwrap();
+        std::fs::write(
+            d.join("events.jsonl"),
+            "{\"tick\":0,\"event\":\"start\"}\n{\"tick\":3,\"ev",
+        )
+        .unwrap();
         std::fs::write(d.join("links.jsonl"), "").unwrap();
         let c = check(d).unwrap();
         assert_eq!(c.metrics.gap_at_row, Some(2));

@@ -175,10 +175,7 @@ impl Shutdown {
         drop(done_tx);
         match tokio::time::timeout(within, done_rx.recv()).await {
             Ok(_) => Ok(()),
-            Err(_) => Err(ShutdownError::Timeout(
-                weak.strong_count(),
-                within,
-            )),
+            Err(_) => Err(ShutdownError::Timeout(weak.strong_count(), within)),
         }
     }
 }

@@ -309,13 +309,15 @@ impl Handler<Tick> for Trial {
                     Ok(est) => {
                         let mut m = act.plan_compute(seq, t, est);
                         act.apply_fault(&mut m); // tests only (faults::InjectFault)
-                        // numeric guard: no NaN reaches the controller
-                        faults::check_input(&m).map(|_| m).map_err(|e| e.to_string())
+                                                 // numeric guard: no NaN reaches the controller
+                        faults::check_input(&m)
+                            .map(|_| m)
+                            .map_err(|e| e.to_string())
                     }
                     Err(_) => Err("camera or estimator unavailable".to_string()),
                 };
                 async move { controller.send(msg?).await.map_err(|e| e.to_string()) }
-                .into_actor(act)
+                    .into_actor(act)
             })
             .then(move |res, act, _| {
                 let swarm = act.swarm.clone();

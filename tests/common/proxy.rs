@@ -27,8 +27,6 @@ struct Pair {
 struct State {
     mode: Mode,
     pairs: Vec<Pair>,
-    /// Last time bytes went from the station to the robot.
-    to_robot_at: Option<Instant>,
 }
 
 /// A running proxy; dropping it stops accepting.
@@ -49,7 +47,6 @@ impl LinkProxy {
         let state = Arc::new(Mutex::new(State {
             mode: Mode::Open,
             pairs: Vec::new(),
-            to_robot_at: None,
         }));
         let stop = Arc::new(AtomicBool::new(false));
         let accepted = Arc::new(AtomicU64::new(0));
@@ -74,8 +71,8 @@ impl LinkProxy {
                 let _ = station.set_nodelay(true);
                 acc.fetch_add(1, Ordering::SeqCst);
                 let silent = Arc::new(AtomicBool::new(false));
-                pump(&robot, &station, &silent, None);
-                pump(&station, &robot, &silent, Some(st.clone()));
+                pump(&robot, &station, &silent);
+                pump(&station, &robot, &silent);
                 s.pairs.push(Pair {
                     a: robot,
                     b: station,
@@ -124,11 +121,6 @@ impl LinkProxy {
         Instant::now()
     }
 
-    /// Last time bytes reached the robot from the station.
-    pub fn last_to_robot(&self) -> Option<Instant> {
-        self.state.lock().unwrap().to_robot_at
-    }
-
     /// Closes what a silent cut left open and accepts connections again.
     pub fn restore(&self) {
         let mut s = self.state.lock().unwrap();
@@ -147,9 +139,8 @@ impl Drop for LinkProxy {
     }
 }
 
-/// Copies `from` to `to` on a thread until either closes; drops bytes once `silent`. With
-/// `note`, records when bytes were last delivered.
-fn pump(from: &TcpStream, to: &TcpStream, silent: &Arc<AtomicBool>, note: Option<Arc<Mutex<State>>>) {
+/// Copies `from` to `to` on a thread until either closes; drops bytes once `silent`.
+fn pump(from: &TcpStream, to: &TcpStream, silent: &Arc<AtomicBool>) {
     let (mut from, mut to) = (from.try_clone().unwrap(), to.try_clone().unwrap());
     let silent = silent.clone();
     std::thread::spawn(move || {
@@ -164,9 +155,6 @@ fn pump(from: &TcpStream, to: &TcpStream, silent: &Arc<AtomicBool>, note: Option
             }
             if to.write_all(&buf[..n]).is_err() {
                 break;
-            }
-            if let Some(s) = &note {
-                s.lock().unwrap().to_robot_at = Some(Instant::now());
             }
         }
         let _ = from.shutdown(Shutdown::Both);
