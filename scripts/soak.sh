@@ -14,7 +14,8 @@
 # exits nonzero when a check fails.
 #
 # Environment: SWARMLAB_BIN (default: build target/release/swarmlab), SOAK_DIR (default: a
-# new /tmp directory; kept), SOAK_MAX_MISSED, SOAK_SEED (bash RANDOM seed).
+# new /tmp directory; kept), SOAK_MAX_MISSED, SOAK_SEED (bash RANDOM seed), SOAK_SET (extra
+# space-separated `--set` overrides, e.g. "grid.mesh=64" for a functional run of a debug build).
 #
 # Note: robot-sim processes are not seen by the station's simulated camera (its ground truth
 # is shared in-process only), so here they stay connected but untracked: the station sends
@@ -41,6 +42,8 @@ SECONDS_TOTAL=$(awk -v m="$MINUTES" 'BEGIN { printf "%d", m * 60 }')
 # sim.duration is nondimensional: dt 0.01 at 20 Hz is 12 units a minute; leave a margin
 DURATION=$(awk -v s="$SECONDS_TOTAL" 'BEGIN { printf "%.1f", (s + 120) * 0.2 }')
 IDS=(1 2 3 4)
+EXTRA=()
+for kv in ${SOAK_SET:-}; do EXTRA+=(--set "$kv"); done
 
 declare -A PID
 STATION=
@@ -58,6 +61,7 @@ echo "soak: $MINUTES min in $WORK"
     --set station.connect_timeout_s=30.0 \
     --set output.plots=false \
     --set "sim.duration=$DURATION" \
+    "${EXTRA[@]}" \
     >"$WORK/logs/station.out" 2>"$WORK/logs/station.err" &
 STATION=$!
 ROBOT_ADDR=
@@ -118,11 +122,12 @@ REC=$(find "$WORK/data" -mindepth 1 -maxdepth 1 -type d | head -n1)
 CHECK=0
 "$BIN" trial check "$REC" >"$WORK/check.json" 2>"$WORK/check.err" || CHECK=$?
 J=$(cat "$WORK/check.json")
-num() { printf '%s' "$J" | grep -o "\"$1\":[0-9.e+-]*" | head -n1 | cut -d: -f2; }
-count() { printf '%s' "$J" | grep -o "\"$1\":[0-9]*" | head -n1 | cut -d: -f2; }
-lat() { printf '%s' "$J" | grep -o '"latency_us":{[^}]*}' | grep -o "\"$1\":[0-9.e+-]*" | cut -d: -f2; }
-MTICKS=$(printf '%s' "$J" | grep -o '"metrics":{[^}]*}' | grep -o '"ticks":[0-9]*' | cut -d: -f2)
-TTICKS=$(printf '%s' "$J" | grep -o '"timings":{[^}]*}' | grep -o '"ticks":[0-9]*' | cut -d: -f2)
+# `trial check` prints one line of JSON; a missing field reads as empty
+field() { printf '%s' "$J" | grep -o "$1" | head -n1 || true; }
+num() { field "\"$1\":[0-9.e+-]*" | cut -d: -f2; }
+inner() { printf '%s' "$(field "\"$1\":{[^}]*}")" | grep -o "\"$2\":[0-9.e+-]*" | cut -d: -f2 || true; }
+MTICKS=$(inner metrics ticks)
+TTICKS=$(inner timings ticks)
 check "recording complete" "$([ $CHECK -eq 0 ] && echo 1)" \
     "metrics.csv ${MTICKS:-?} ticks, timings.csv ${TTICKS:-?} ticks, contiguous $([ $CHECK -eq 0 ] && echo yes || echo no) $(cat "$WORK/check.err")"
 MISSED=$(num missed_ticks)
@@ -130,11 +135,11 @@ check "missed ticks" "$([ "${MISSED:-1}" -le "${SOAK_MAX_MISSED:-0}" ] && echo 1
     "${MISSED:-?} (allowed ${SOAK_MAX_MISSED:-0})"
 INTERRUPTED=$(grep -o '"interrupted": *"[A-Z]*"' "$REC/summary.json" 2>/dev/null | grep -o 'SIG[A-Z]*' || true)
 check "trial interrupted" "$([ "$INTERRUPTED" = SIGTERM ] && echo 1)" "${INTERRUPTED:-no summary}"
-DISC=$(count robot_disconnected)
-CONN=$(count robot_connected)
+DISC=$(num robot_disconnected)
+CONN=$(num robot_connected)
 check "disconnects" "$([ "${DISC:-0}" -eq $KILLS ] && echo 1)" "${DISC:-0} for $KILLS kills"
 check "reconnects" "$([ "${CONN:-0}" -eq $((KILLS + ${#IDS[@]})) ] && echo 1)" \
     "${CONN:-0} connections for ${#IDS[@]} robots and $KILLS restarts"
-echo "  tick latency (us): p50 $(lat p50) p99 $(lat p99) max $(lat max)"
+echo "  tick latency (us): p50 $(inner latency_us p50) p99 $(inner latency_us p99) max $(inner latency_us max)"
 echo "  recording: $REC; logs: $WORK/logs"
 exit $FAIL

@@ -117,8 +117,14 @@ fn serve(
                 eprintln!("swarmlab: server: {e}");
             }
         }
-        match interrupted.await {
-            Ok(Ok(st)) => eprintln!(
+        // finished unless `complete` timed out (it waits for this task's guard)
+        let answer = if interrupted.is_finished() {
+            interrupted.await.ok()
+        } else {
+            None
+        };
+        match answer {
+            Some(Ok(st)) => eprintln!(
                 "swarmlab: trial {:?} at tick {} ({:.0} ms after {cause})",
                 st.state,
                 st.tick,
@@ -257,7 +263,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             action: TrialAction::Check { dir },
         }) => {
             let c = swarmlab::station::recording::check(&dir)?;
-            println!("{}", serde_json::to_string_pretty(&c)?);
+            println!("{}", serde_json::to_string(&c)?); // one line: for scripts and jq
             if !c.contiguous() {
                 anyhow::bail!("{}: ticks missing from the recording", dir.display());
             }
