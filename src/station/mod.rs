@@ -23,12 +23,14 @@ mod camera_vision_worker;
 pub mod clock;
 pub mod controller;
 pub mod estimator;
+pub mod faults;
 pub mod limits; // ops: robot connection admission
 pub mod listener;
 pub mod metrics; // h1: the metrics registry for /metrics
 pub mod recorder;
+pub mod recording;
 pub mod robot_link;
-pub mod shutdown; // ops: SIGINT/SIGTERM handling for serve
+pub mod shutdown;
 pub mod swarm;
 pub mod trial;
 mod trial_camera;

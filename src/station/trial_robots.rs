@@ -39,6 +39,8 @@ pub(super) struct Slot {
     /// and the robot is stopped, kept as an obstacle at `last_pose`.
     pub(super) active: bool,
     pub(super) connects: u32,
+    /// Times it left the swarm (`robot_lost` events).
+    pub(super) losses: u32,
     /// Last pose the estimator reported (the configured initial pose before that).
     pub(super) last_pose: Pose,
 }
@@ -67,6 +69,7 @@ impl Trial {
             }
             if was != active && self.state == TrialState::Running && seq > 0 {
                 let kind = if active { "robot_found" } else { "robot_lost" };
+                slot.losses += u32::from(!active);
                 if active {
                     tracing::info!(robot = id, tick = seq, "robot back in the swarm");
                 } else {

@@ -71,6 +71,18 @@ pub fn hello(id: u16) -> String {
     )
 }
 
+/// A real-time config (20 Hz) for a long trial on a free loopback port.
+pub fn realtime(extra: &[&str]) -> Config {
+    let mut sets: Vec<String> = vec![
+        "station.listen=\"127.0.0.1:0\"".into(),
+        "grid.mesh=64".into(),
+        "sim.duration=1000.0".into(),
+        "output.plots=false".into(),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    Config::from_layers(None, &sets).unwrap()
+}
+
 /// A loopback port that was free a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -94,4 +106,9 @@ pub fn http_get(addr: &str, path: &str) -> Option<String> {
     let mut out = String::new();
     s.read_to_string(&mut out).ok()?;
     Some(out)
+}
+
+/// GET `path` from an HTTP server on `addr`; the JSON body, if it answered.
+pub fn http_get_json(addr: &str, path: &str) -> Option<serde_json::Value> {
+    serde_json::from_str(http_get(addr, path)?.split("\r\n\r\n").nth(1)?).ok()
 }
