@@ -151,15 +151,15 @@ fn serve(
         let cause = sd.triggered().await;
         let t0 = Instant::now();
         exit_after(EXIT_WITHIN);
-        eprintln!("swarmlab: {cause}: shutting down");
+        tracing::info!(%cause, "swarmlab: shutting down");
         // open WebSockets can hold the server's graceful end: leave time for the station
         let left = EXIT_WITHIN.saturating_sub(Duration::from_millis(400));
         if let Err(e) = sd.complete(left).await {
-            eprintln!("swarmlab: shutdown: {e}, leaving anyway");
+            tracing::warn!(error = %e, "swarmlab: shutdown incomplete, leaving anyway");
         }
         if server.is_finished() {
             if let Ok(Err(e)) = server.await {
-                eprintln!("swarmlab: server: {e}");
+                tracing::error!(error = %e, "swarmlab: server failed");
             }
         }
         // finished unless `complete` timed out (it waits for this task's guard)
@@ -169,13 +169,14 @@ fn serve(
             None
         };
         match answer {
-            Some(Ok(st)) => eprintln!(
-                "swarmlab: trial {:?} at tick {} ({:.0} ms after {cause})",
-                st.state,
-                st.tick,
-                t0.elapsed().as_secs_f64() * 1e3
+            Some(Ok(st)) => tracing::info!(
+                state = ?st.state,
+                tick = st.tick,
+                ms = t0.elapsed().as_secs_f64() * 1e3,
+                %cause,
+                "swarmlab: trial ended by the shutdown"
             ),
-            _ => eprintln!("swarmlab: the trial did not answer the shutdown"),
+            _ => tracing::warn!("swarmlab: the trial did not answer the shutdown"),
         }
         anyhow::Ok(())
     });

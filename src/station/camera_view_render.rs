@@ -55,7 +55,9 @@ impl ViewFeeder {
         let thread = std::thread::Builder::new()
             .name("camera-view".into())
             .spawn(move || run(&s2, &v2, &geometry, width, quality))
-            .map_err(|e| eprintln!("camera view: no thread ({e}); the view stays empty"))
+            .map_err(
+                |e| tracing::error!(error = %e, "camera view: no thread; the view stays empty"),
+            )
             .ok()?;
         Some(Self {
             shared,
@@ -128,7 +130,7 @@ fn run(shared: &Shared, view: &CameraView, geometry: &ViewGeometry, width: u32, 
             Ok((w, h, jpeg)) => view.publish(w as u32, h as u32, jpeg),
             Err(e) => {
                 if view.counts().errors == 0 {
-                    eprintln!("camera view: frame not drawn: {e}");
+                    tracing::warn!(error = %e, "camera view: frame not drawn");
                 }
                 view.count_error();
             }

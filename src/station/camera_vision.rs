@@ -117,9 +117,10 @@ fn report_stall(
         StallPolicy::StopAndPause => "robots stopped, trial paused until frames return",
         StallPolicy::ContinueVirtual => "robots stopped, continuing with virtual agents only",
     };
-    eprintln!(
-        "camera stalled at tick {tick}: no frame for {} ms; {what}",
-        waited.as_millis()
+    tracing::warn!(
+        tick,
+        waited_ms = waited.as_millis() as u64,
+        "camera stalled: {what}"
     );
 }
 
@@ -129,9 +130,10 @@ fn report_recovery(events: &CameraEvents, tick: u64, since: Instant) {
         tick,
         stalled_ms: stalled.as_secs_f64() * 1e3,
     });
-    eprintln!(
-        "camera resumed at tick {tick} after {} ms",
-        stalled.as_millis()
+    tracing::info!(
+        tick,
+        stalled_ms = stalled.as_millis() as u64,
+        "camera resumed"
     );
 }
 

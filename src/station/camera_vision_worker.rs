@@ -153,7 +153,7 @@ impl SyntheticWorker {
             Err(e) => {
                 self.stats.update(|s| {
                     if s.frame_errors == 0 {
-                        eprintln!("camera: synthetic frame skipped: {e}");
+                        tracing::warn!(error = %e, "camera: synthetic frame skipped");
                     }
                     s.frame_errors += 1;
                 });

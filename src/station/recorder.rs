@@ -166,10 +166,7 @@ impl Recorder {
             return;
         };
         let error = format!("cannot write {}: {e}", self.dir.join(name).display());
-        eprintln!(
-            "recorder: {error}; recording stopped at tick {}",
-            self.last_tick
-        );
+        tracing::error!(%error, tick = self.last_tick, "recorder: recording stopped");
         let line = serde_json::json!({"tick": self.last_tick, "event": "recording_failed", "detail": {"file": name, "error": e.to_string()}});
         if name != "events.jsonl" {
             let _ = writeln!(f.events, "{line}").and_then(|_| f.events.flush());

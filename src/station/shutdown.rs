@@ -194,7 +194,7 @@ pub fn on_signals(trigger: Trigger) -> Result<tokio::task::JoinHandle<()>, Shutd
                 _ = term.recv() => ("SIGTERM", 143),
             };
             if !trigger.fire(name) {
-                eprintln!("{name} again: exiting now");
+                tracing::warn!(signal = name, "second signal: exiting now");
                 std::process::exit(code);
             }
         }
@@ -208,7 +208,7 @@ pub fn exit_after(limit: Duration) {
         .name("shutdown-watchdog".into())
         .spawn(move || {
             std::thread::sleep(limit);
-            eprintln!("shutdown took longer than {limit:?}: exiting");
+            tracing::error!(?limit, "shutdown took too long: exiting");
             std::process::exit(1);
         });
 }

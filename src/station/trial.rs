@@ -522,7 +522,7 @@ impl Handler<RecordingFailed> for Trial {
     fn handle(&mut self, m: RecordingFailed, _: &mut Context<Self>) {
         // the recorder reports its first failure once; the trial goes on without it
         if self.recording_error.is_none() {
-            eprintln!("station: recording failed, the trial goes on: {}", m.error);
+            tracing::error!(error = %m.error, "station: recording failed, the trial goes on");
             self.recording_error = Some(m.error);
         }
     }
