@@ -108,6 +108,17 @@ pub enum Command {
         wheel_noise: f64,
         #[arg(long, default_value_t = 0)]
         latency_ms: u64,
+        /// The simulated servos' true imperfection: trim (us, within +-200) and gain (0.2..=5)
+        /// of the left and right wheel, as the firmware defines them (what `calibrate motors`
+        /// should recover).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        left_trim_us: f64,
+        #[arg(long, default_value_t = 1.0)]
+        left_gain: f64,
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        right_trim_us: f64,
+        #[arg(long, default_value_t = 1.0)]
+        right_gain: f64,
     },
     /// Configuration files.
     Config {

@@ -274,7 +274,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             lockstep,
             wheel_noise,
             latency_ms,
+            left_trim_us,
+            left_gain,
+            right_trim_us,
+            right_gain,
         }) => {
+            let truth = swarmlab::robot_sim::servo_truth_from_args(
+                [left_trim_us, right_trim_us],
+                [left_gain, right_gain],
+            )?;
             let addr = std::net::ToSocketAddrs::to_socket_addrs(&station)?
                 .next()
                 .ok_or_else(|| anyhow::anyhow!("--station {station}: no address"))?;
@@ -290,6 +298,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             opts.per_command = lockstep;
             opts.wheel_noise = wheel_noise;
             opts.latency_ms = latency_ms;
+            opts.servo_truth = truth;
             let stop = std::sync::atomic::AtomicBool::new(false);
             swarmlab::robot_sim::run_sim_robot(opts, &stop);
         }

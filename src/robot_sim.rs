@@ -6,6 +6,11 @@
 //! (lockstep) integrates each accepted drive for exactly one tick, so the motion depends only
 //! on the commands and the seed (deterministic recordings).
 //!
+//! The servos are simulated from the pulses the core outputs: each wheel's true speed is that
+//! of a servo with the true trim and gain of [`SimOptions::servo_truth`] (nominal by default,
+//! then identical to the core's own belief), so the station's motor calibration can recover
+//! them. Calibration spins are integrated by the wall clock in both physics modes.
+//!
 //! Every simulated robot publishes a [`SimProbe`] (applied wheel speeds, robot-side state, link
 //! state, when the wheels last started or stopped) so tests can measure what the robot did.
 
@@ -19,11 +24,14 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use swarmlab_protocol::RobotState;
+use swarmlab_protocol::WheelTrim;
 use swarmlab_robot_core::hal::{FixedBattery, NoLed, NoStore};
 use swarmlab_robot_core::link::LinkState;
 use swarmlab_robot_core::mock::MockPwm;
 use swarmlab_robot_core::std_net::TcpByteStream;
-use swarmlab_robot_core::{Geometry, Hardware, Robot, RobotConfig};
+use swarmlab_robot_core::{
+    Calibration, Geometry, Hardware, Robot, RobotConfig, ServoModel, WheelCalibration,
+};
 
 use crate::config::{ClockMode, Config};
 use crate::robotics::Pose;
@@ -41,6 +49,8 @@ pub struct SimOptions {
     pub latency_ms: u64,
     pub seed: u64,
     pub geometry: Geometry,
+    /// The servos' true `[left, right]` trim and gain (the firmware's meaning).
+    pub servo_truth: [WheelTrim; 2],
     pub world: Option<SimWorld>,
     /// ops: the secret answering the station's challenge (`[link]`), if it authenticates.
     pub secret: Option<String>,
@@ -131,11 +141,70 @@ impl SimOptions {
                 axle_length_m: cfg.robots.axle_length_m as f32,
                 max_wheel_speed_rad_s: cfg.robots.max_wheel_speed_rad_s as f32,
             },
+            servo_truth: servo_truth(cfg, id),
             world,
             secret: cfg.link.secret_for(id).map(str::to_owned),
             probe: None,
         }
     }
+}
+
+/// The configured true servo imperfection of robot `id` (`robots.sim_trim_us`, `sim_gain`).
+fn servo_truth(cfg: &Config, id: u16) -> [WheelTrim; 2] {
+    let i = cfg.robots.ids.iter().position(|x| *x == id);
+    let trim = i.and_then(|i| cfg.robots.sim_trim_us.get(i)).copied();
+    let gain = i.and_then(|i| cfg.robots.sim_gain.get(i)).copied();
+    [0, 1].map(|w| WheelTrim {
+        trim_us: trim.map_or(0.0, |t| t[w] as f32),
+        gain: gain.map_or(1.0, |g| g[w] as f32),
+    })
+}
+
+/// `robot-sim --left-trim-us ... --right-gain ...` checked: trims within the firmware's
+/// +-200 us, gains within its [0.2, 5], each error naming its flag.
+pub fn servo_truth_from_args(
+    trim_us: [f64; 2],
+    gain: [f64; 2],
+) -> Result<[WheelTrim; 2], crate::config::ConfigError> {
+    use swarmlab_robot_core::wheels::{GAIN_RANGE, TRIM_RANGE_US};
+    let bad = |key: &str, reason: String| crate::config::ConfigError::Invalid {
+        key: key.into(),
+        reason,
+    };
+    let mut out = [WheelTrim::default(); 2];
+    for (w, side) in ["left", "right"].into_iter().enumerate() {
+        let t = trim_us[w];
+        if !(t.is_finite() && t.abs() <= f64::from(TRIM_RANGE_US)) {
+            return Err(bad(
+                &format!("--{side}-trim-us"),
+                format!("must be within +-{TRIM_RANGE_US} us, got {t}"),
+            ));
+        }
+        let g = gain[w];
+        if !(g.is_finite() && g >= f64::from(GAIN_RANGE.0) && g <= f64::from(GAIN_RANGE.1)) {
+            return Err(bad(
+                &format!("--{side}-gain"),
+                format!("must be in [{}, {}], got {g}", GAIN_RANGE.0, GAIN_RANGE.1),
+            ));
+        }
+        out[w] = WheelTrim {
+            trim_us: t as f32,
+            gain: g as f32,
+        };
+    }
+    Ok(out)
+}
+
+/// The true wheel speeds `[left, right]` of servos with calibration `truth` driven by `pulses`.
+fn true_wheel_speeds(
+    servo: &ServoModel,
+    truth: &[WheelCalibration; 2],
+    pulses: [u16; 2],
+) -> [f32; 2] {
+    [
+        servo.speed_for_pulse(pulses[0], &truth[0]),
+        servo.speed_for_pulse(pulses[1], &truth[1]),
+    ]
 }
 
 /// One poll's outputs, for the probe.
@@ -201,6 +270,12 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
         .as_deref()
         .and_then(|s| swarmlab_robot_core::Secret::new(s.as_bytes()));
     let geometry = cfg.geometry;
+    let servo = cfg.servo;
+    let mounting = Calibration::default().wheels;
+    let truth = [0, 1].map(|w| WheelCalibration {
+        deadband_us: 0.0,
+        ..mounting[w].with_trim(opts.servo_truth[w])
+    });
     let mut robot = Robot::new(
         cfg,
         Hardware {
@@ -263,27 +338,31 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
         let now = Instant::now();
         let now_ms = now.duration_since(start).as_millis() as u64;
         let out = robot.poll(now_ms);
+        let wheels = true_wheel_speeds(&servo, &truth, out.pulse_us);
         let mut polled = Polled {
-            wheels: out.wheel_rad_s,
+            wheels,
             state: robot.robot_state(now_ms),
             link_running: robot.link_state() == LinkState::Running,
             seq: robot.last_seq(),
         };
         if opts.per_command {
             probe(now, polled);
-            if let Some(seq) = robot.last_seq() {
+            let dt = now.duration_since(last).as_secs_f64();
+            last = now;
+            if polled.state == RobotState::Calibrating {
+                // a calibration spin has no drive commands: it runs by the wall clock
+                integrate(&mut pose, wheels, dt, &mut rng);
+                publish(pose, applied);
+            } else if let Some(seq) = robot.last_seq() {
                 if seq != applied {
-                    integrate(&mut pose, out.wheel_rad_s, 1.0 / opts.tick_hz, &mut rng);
+                    integrate(&mut pose, wheels, 1.0 / opts.tick_hz, &mut rng);
                     applied = seq;
                     publish(pose, applied);
                 }
             }
             std::thread::sleep(Duration::from_micros(300));
         } else {
-            delayed.push_back((
-                now + Duration::from_millis(opts.latency_ms),
-                out.wheel_rad_s,
-            ));
+            delayed.push_back((now + Duration::from_millis(opts.latency_ms), wheels));
             while delayed.front().is_some_and(|(t, _)| *t <= now) {
                 if let Some((_, w)) = delayed.pop_front() {
                     current = w;

@@ -93,6 +93,11 @@ pub struct RobotsConfig {
     pub sim_wheel_noise: f64,
     /// Simulated robots: command latency, ms (real-time mode only).
     pub sim_latency_ms: u64,
+    /// Simulated robots: the servos' true imperfection per robot (in `ids` order; empty:
+    /// nominal servos), `[left, right]` trim (us) and gain as the firmware defines them, for
+    /// the motor calibration to recover.
+    pub sim_trim_us: Vec<[f64; 2]>,
+    pub sim_gain: Vec<[f64; 2]>,
 }
 
 impl Default for RobotsConfig {
@@ -105,6 +110,8 @@ impl Default for RobotsConfig {
             initial: Vec::new(),
             sim_wheel_noise: 0.0,
             sim_latency_ms: 0,
+            sim_trim_us: Vec::new(),
+            sim_gain: Vec::new(),
         }
     }
 }
@@ -424,6 +431,32 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
             return Err(ConfigError::invalid(
                 format!("robots.initial[{i}]"),
                 "must be finite and inside the arena",
+            ));
+        }
+    }
+    for (key, list, ok) in [
+        (
+            "robots.sim_trim_us",
+            &c.robots.sim_trim_us,
+            (|v: f64| v.abs() <= 200.0) as fn(f64) -> bool,
+        ),
+        ("robots.sim_gain", &c.robots.sim_gain, |v: f64| {
+            (0.2..=5.0).contains(&v)
+        }),
+    ] {
+        if !list.is_empty() && list.len() != ids.len() {
+            return Err(ConfigError::invalid(
+                key,
+                "needs one [left, right] pair per robot id (or none)",
+            ));
+        }
+        if let Some(i) = list
+            .iter()
+            .position(|p| p.iter().any(|v| !(v.is_finite() && ok(*v))))
+        {
+            return Err(ConfigError::invalid(
+                format!("{key}[{i}]"),
+                "trims must be within +-200 us, gains within [0.2, 5]",
             ));
         }
     }

@@ -6,9 +6,11 @@
 pub mod arena;
 pub mod cbf_qp;
 pub mod error;
+pub mod motor_fit;
 pub mod safety;
 pub mod tracking;
 pub mod unicycle;
+pub mod wheel_odometry;
 
 use nalgebra::Vector2;
 

@@ -9,6 +9,7 @@
 //! system on a background thread and gives blocking access to the trial's messages.
 
 pub mod arena;
+pub mod calibration;
 pub mod camera;
 pub mod camera_events;
 pub mod camera_view;

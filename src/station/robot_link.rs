@@ -10,8 +10,9 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 use swarmlab_protocol::codec::std_json::{from_line, to_line};
 use swarmlab_protocol::{
-    auth, bounded, Drive, FrameError, Hello, LineFramer, Ping, Reject, RejectReason,
-    RobotToStation, StationToRobot, Telemetry, Welcome, PROTOCOL_VERSION, STATION_SILENCE_MS,
+    auth, bounded, CalibrationReport, CalibrationStored, Drive, ErrorReport, FrameError, Hello,
+    LineFramer, Ping, Reject, RejectReason, RobotToStation, StationToRobot, Telemetry, Welcome,
+    PROTOCOL_VERSION, STATION_SILENCE_MS,
 };
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
@@ -28,6 +29,26 @@ pub struct SendDrive(pub Drive);
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "()")]
 pub struct SendStop;
+
+/// Calibration traffic (`calibration.rs`): send `msg` (`calibrate`, `store_calibration`, `stop`)
+/// and route this robot's calibration replies and error lines to `replies` from now on (a
+/// bounded queue; a reply that does not fit is dropped, the session then times out).
+#[derive(Debug, Clone, Message)]
+#[rtype(result = "()")]
+pub struct SendCalibration {
+    pub msg: StationToRobot,
+    pub replies: mpsc::Sender<CalibrationReply>,
+}
+
+/// What a robot answered during a calibration session.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CalibrationReply {
+    Report(CalibrationReport),
+    Stored(CalibrationStored),
+    Error(ErrorReport),
+    /// The connection ended.
+    Disconnected,
+}
 
 /// A newer connection with the same id replaced this one: reject and close.
 #[derive(Debug, Clone, Copy, Message)]
@@ -121,6 +142,8 @@ pub struct RobotLink {
     closing: bool,
     /// ops: a `hello` waiting for its `auth`, with the nonce sent and when.
     pending_auth: Option<(Hello, [u8; auth::NONCE_BYTES], Instant)>,
+    /// Where calibration replies go (set by [`SendCalibration`]).
+    calibration: Option<mpsc::Sender<CalibrationReply>>,
 }
 
 impl RobotLink {
@@ -157,6 +180,7 @@ impl RobotLink {
             dropped_tx: 0,
             closing: false,
             pending_auth: None,
+            calibration: None,
         };
         let addr = link.start();
         let me = addr.clone();
@@ -210,6 +234,7 @@ impl RobotLink {
             return;
         }
         self.closing = true;
+        self.calibration_reply(CalibrationReply::Disconnected);
         if let Some(id) = self.robot_id {
             self.trial.do_send(RobotDisconnected {
                 robot_id: id,
@@ -218,6 +243,12 @@ impl RobotLink {
             });
         }
         ctx.stop();
+    }
+
+    fn calibration_reply(&mut self, r: CalibrationReply) {
+        if let Some(tx) = &self.calibration {
+            let _ = tx.try_send(r);
+        }
     }
 
     fn rx_error(&mut self, ctx: &mut Context<Self>, error: String) {
@@ -413,7 +444,15 @@ impl Handler<Incoming> for RobotLink {
                 }
             }
             (Some(_), RobotToStation::Hello(_)) => self.rx_error(ctx, "second hello".into()),
-            (Some(_), RobotToStation::Error(_)) => {}
+            (Some(_), RobotToStation::Error(e)) => {
+                self.calibration_reply(CalibrationReply::Error(e))
+            }
+            (Some(_), RobotToStation::CalibrationReport(r)) => {
+                self.calibration_reply(CalibrationReply::Report(r))
+            }
+            (Some(_), RobotToStation::CalibrationStored(c)) => {
+                self.calibration_reply(CalibrationReply::Stored(c))
+            }
             (Some(_), _) => {}
         }
     }
@@ -441,6 +480,18 @@ impl Handler<SendStop> for RobotLink {
         if self.robot_id.is_some() {
             self.send(&StationToRobot::Stop);
         }
+    }
+}
+
+impl Handler<SendCalibration> for RobotLink {
+    type Result = ();
+    fn handle(&mut self, msg: SendCalibration, _: &mut Context<Self>) {
+        if self.robot_id.is_none() || self.closing {
+            let _ = msg.replies.try_send(CalibrationReply::Disconnected);
+            return;
+        }
+        self.calibration = Some(msg.replies);
+        self.send(&msg.msg);
     }
 }
 

@@ -181,6 +181,8 @@ pub struct Trial {
     pub(super) last_fired: Option<Instant>,
     pub(super) recording_error: Option<String>,
     pub(super) interrupted: Option<String>,
+    /// The robot whose motors are being calibrated (calibration.rs); no trial starts meanwhile.
+    pub(super) calibrating: Option<u16>,
 }
 
 /// Running totals over a trial.
@@ -315,6 +317,7 @@ impl Trial {
                 last_fired: None,
                 recording_error: None,
                 interrupted: None,
+                calibrating: None,
                 cfg,
             }
         }))
@@ -480,6 +483,11 @@ impl Handler<StartTrial> for Trial {
     fn handle(&mut self, msg: StartTrial, ctx: &mut Context<Self>) -> Self::Result {
         if self.state != TrialState::Idle {
             return Err(StationError::State(format!("trial is {:?}", self.state)));
+        }
+        if let Some(id) = self.calibrating {
+            return Err(StationError::State(format!(
+                "the motors of robot {id} are being calibrated"
+            )));
         }
         let dir = msg.out_dir.unwrap_or_else(|| {
             let stamp = std::time::SystemTime::now()
