@@ -187,6 +187,33 @@ impl CameraArg {
 pub enum CalibrateAction {
     /// Camera intrinsics and distortion from a directory of board images, written as JSON.
     Intrinsics(IntrinsicsArgs),
+    /// Motor trim and gain of one robot: starts the station (with its configured simulated
+    /// robots), spins each wheel, measures it with the camera, stores the fit on the robot,
+    /// saves it under `<data_root>/calibration/` and prints it as JSON.
+    Motors(MotorsArgs),
+}
+
+/// Arguments of `calibrate motors`.
+#[derive(Debug, clap::Args)]
+pub struct MotorsArgs {
+    /// The robot id (one of robots.ids).
+    #[arg(long)]
+    pub robot: u16,
+    /// Override a key: --set robots.sim_trim_us=[[20,-10],...] (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Raw servo pulses to spin each wheel at, us (some below, some above 1500).
+    #[arg(long, value_delimiter = ',', default_values_t = [1300u16, 1380, 1440, 1560, 1620, 1700])]
+    pub pulses: Vec<u16>,
+    /// Length of each spin, ms.
+    #[arg(long, default_value_t = 1500)]
+    pub duration_ms: u32,
+    /// Rest after each spin, ms.
+    #[arg(long, default_value_t = 300)]
+    pub settle_ms: u32,
+    /// Measure and fit only; do not send the fit to the robot.
+    #[arg(long)]
+    pub no_store: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

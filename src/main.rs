@@ -8,6 +8,7 @@ use clap::Parser;
 use swarmlab::cli::{CalibrateAction, Cli, Command, ConfigAction, TrialAction};
 
 mod calibrate;
+mod calibrate_motors;
 use swarmlab::config::log::LogConfig;
 use swarmlab::config::{Config, ConfigError};
 use swarmlab::obs::logging::{self, LogOptions};
@@ -264,6 +265,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }) => {
             init_logging(&log, &env_log_config())?;
             calibrate::intrinsics(&args)?;
+        }
+        Some(Command::Calibrate {
+            action: CalibrateAction::Motors(args),
+        }) => {
+            let cfg = Config::load(None, &args.set)?;
+            init_logging(&log, &cfg.log)?;
+            calibrate_motors::run(cfg, &args)?;
         }
         Some(Command::RobotSim {
             id,

@@ -493,6 +493,23 @@ impl StationApi for ActorStation {
         Ok(RobotStopped { id: id.into() })
     }
 
+    async fn calibrate_motors(
+        &self,
+        id: &str,
+        plan: crate::station::calibration::CalibrationPlan,
+    ) -> Result<serde_json::Value, StationError> {
+        let robot_id = robot_id(id)?;
+        // no reply timeout: the routine takes as long as its plan
+        let msg = crate::station::calibration::CalibrateMotors { robot_id, plan };
+        let r = self
+            .trial
+            .send(msg)
+            .await
+            .map_err(|e| StationError::Unavailable(format!("station: {e}")))?
+            .map_err(super::calibration::calibration_error)?;
+        serde_json::to_value(&r).map_err(|e| StationError::Internal(e.to_string()))
+    }
+
     async fn estop(&self) -> Result<EstopReport, StationError> {
         self.ask(Estop).await
     }

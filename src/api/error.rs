@@ -65,6 +65,7 @@ impl From<StationError> for ApiError {
             StationError::Invalid { field, message } => Self::Invalid { field, message },
             StationError::Unavailable(m) => Self::Unavailable(m),
             StationError::Internal(m) => Self::Internal(m),
+            StationError::Failed(m) => Self::Http(StatusCode::BAD_GATEWAY, m),
         }
     }
 }

@@ -34,6 +34,9 @@ pub enum StationError {
     /// Something failed inside the station; the message is for logs, not for clients (500).
     #[error("{0}")]
     Internal(String),
+    /// A robot-side routine failed (the robot or the camera; the message says how) (502).
+    #[error("{0}")]
+    Failed(String),
 }
 
 impl StationError {
@@ -320,6 +323,17 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     /// The station's metrics registry (counters and histograms for `/metrics`).
     fn metrics(&self) -> Arc<crate::obs::StationMetrics>;
     /// The camera's annotated view (latest-wins JPEG frames), or why there is none.
+    /// Calibrates robot `id`'s motors (`crate::station::calibration`), answering the result
+    /// as JSON when done.
+    async fn calibrate_motors(
+        &self,
+        id: &str,
+        _plan: crate::station::calibration::CalibrationPlan,
+    ) -> Result<serde_json::Value, StationError> {
+        Err(StationError::Unavailable(format!(
+            "robot {id}: this station cannot calibrate motors"
+        )))
+    }
     fn camera_view(&self) -> crate::station::camera_view::CameraView {
         crate::station::camera_view::CameraView::unavailable("this station has no camera")
     }

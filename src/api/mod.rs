@@ -4,6 +4,7 @@
 
 pub mod actor;
 pub mod auth;
+pub mod calibration;
 pub mod camera;
 pub mod error;
 pub mod handle;

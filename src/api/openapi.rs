@@ -28,6 +28,7 @@ use super::{camera, replay, stream};
         routes::put_desired,
         routes::robots,
         routes::stop_robot,
+        super::calibration::calibrate_robot,
         routes::estop,
         stream::stream,
         replay::trial_replay,

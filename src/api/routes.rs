@@ -204,6 +204,10 @@ pub fn api_router() -> Router<AppState> {
         .route("/trials/{id}/files/{name}", get(trial_file))
         .route("/robots", get(robots))
         .route("/robots/{id}/stop", post(stop_robot))
+        .route(
+            "/robots/{id}/calibrate",
+            post(super::calibration::calibrate_robot),
+        )
         .route("/estop", post(estop))
         .route("/stream", get(super::stream::stream))
         .route("/openapi.json", get(super::openapi::openapi_json))
