@@ -112,3 +112,69 @@ fn calibration_recovers_the_true_servo_trim_and_gain() {
     st.call(StopTrial).unwrap();
     st.shutdown();
 }
+
+#[path = "common/api.rs"]
+mod api_common;
+
+/// The HTTP entry point: problem JSON for an unknown robot (404), a bad plan (422, naming the
+/// field) and a running trial (409); a short calibration answers 200 with the fit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn calibrate_endpoint_answers_with_the_fit_and_refuses_during_a_trial() {
+    use reqwest::Method;
+    use serde_json::json;
+    let s = api_common::Server::start_with(
+        1,
+        swarmlab::api::ApiOptions::default(),
+        &["robots.sim_trim_us=[[10, -10]]"],
+    )
+    .await;
+    let (code, v) = s.json(Method::POST, "/robots/9/calibrate", json!({})).await;
+    assert_eq!(code, 404, "{v}");
+    let (code, v) = s
+        .json(
+            Method::POST,
+            "/robots/1/calibrate",
+            json!({"duration_ms": 0}),
+        )
+        .await;
+    assert_eq!(code, 422, "{v}");
+    assert_eq!(v["field"], "duration_ms", "{v}");
+    let (code, v) = s
+        .json(Method::POST, "/robots/1/calibrate", json!({"pulse": 1}))
+        .await;
+    assert_eq!(code, 422, "{v}");
+    let t0 = Instant::now();
+    while s
+        .get("/robots")
+        .await
+        .json::<serde_json::Value>()
+        .await
+        .unwrap()[0]["connected"]
+        != true
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "robot never connected"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let plan = json!({"pulses_us": [1300, 1450, 1550, 1700], "duration_ms": 700, "settle_ms": 100});
+    let (code, v) = s
+        .json(Method::POST, "/robots/1/calibrate", plan.clone())
+        .await;
+    assert_eq!(code, 200, "{v}");
+    assert!(
+        (v["fit"]["left"]["trim_us"].as_f64().unwrap() - 10.0).abs() < 8.0,
+        "{v}"
+    );
+    assert!(
+        (v["fit"]["right"]["trim_us"].as_f64().unwrap() + 10.0).abs() < 8.0,
+        "{v}"
+    );
+    assert_eq!(v["stored"]["ok"], true);
+    assert!(std::path::Path::new(v["file"].as_str().unwrap()).exists());
+    let _id = s.start_small(&[]).await;
+    let (code, v) = s.json(Method::POST, "/robots/1/calibrate", plan).await;
+    assert_eq!(code, 409, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("trial"), "{v}");
+}
