@@ -8,6 +8,7 @@ use clap::Parser;
 use swarmlab::cli::{CalibrateAction, Cli, Command, ConfigAction, TrialAction};
 
 mod calibrate;
+mod calibrate_motors;
 use swarmlab::config::log::LogConfig;
 use swarmlab::config::{Config, ConfigError};
 use swarmlab::obs::logging::{self, LogOptions};
@@ -266,6 +267,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             init_logging(&log, &env_log_config())?;
             calibrate::intrinsics(&args)?;
         }
+        Some(Command::Calibrate {
+            action: CalibrateAction::Motors(args),
+        }) => {
+            let cfg = Config::load(None, &args.set)?;
+            init_logging(&log, &cfg.log)?;
+            calibrate_motors::run(cfg, &args)?;
+        }
         Some(Command::RobotSim {
             id,
             station,
@@ -275,7 +283,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             lockstep,
             wheel_noise,
             latency_ms,
+            left_trim_us,
+            left_gain,
+            right_trim_us,
+            right_gain,
         }) => {
+            let truth = swarmlab::robot_sim::servo_truth_from_args(
+                [left_trim_us, right_trim_us],
+                [left_gain, right_gain],
+            )?;
             let addr = std::net::ToSocketAddrs::to_socket_addrs(&station)?
                 .next()
                 .ok_or_else(|| anyhow::anyhow!("--station {station}: no address"))?;
@@ -291,6 +307,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             opts.per_command = lockstep;
             opts.wheel_noise = wheel_noise;
             opts.latency_ms = latency_ms;
+            opts.servo_truth = truth;
             let stop = std::sync::atomic::AtomicBool::new(false);
             swarmlab::robot_sim::run_sim_robot(opts, &stop);
         }
