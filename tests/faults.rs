@@ -125,10 +125,16 @@ fn cut_and_restore(
         } else {
             rep.closed_stop.push(after(cut_at));
         }
+        // restore only once the station has dropped the robot and a tick has taken its
+        // reference virtual (`robot_lost`): on a loaded machine a tick can come late, and a
+        // reconnect before it would leave no loss to count
         until(
             Duration::from_secs(3),
             &format!("station drops robot {id}"),
-            || (!status(&trial).robots[slot].connected).then_some(()),
+            || {
+                let r = &status(&trial).robots[slot];
+                (!r.connected && r.losses as usize == k + 1).then_some(())
+            },
         );
         proxy.restore();
     }
