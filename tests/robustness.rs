@@ -1,6 +1,6 @@
-//! Robustness (stand-in for cargo-fuzz, which needs a nightly toolchain): arbitrary input to the
-//! station-side protocol decoder, the configuration parser and overrides, and the snapshot
-//! parser never panics, and configuration errors always name a key.
+//! Robustness (property tests beside the cargo-fuzz targets in `fuzz/`, run by `scripts/fuzz.sh`):
+//! arbitrary input to the station-side protocol decoder, the configuration parser and overrides,
+//! and the snapshot parser never panics, and configuration errors always name a key.
 
 use proptest::prelude::*;
 use swarmlab::config::{Config, ConfigError};
