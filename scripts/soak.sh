@@ -66,7 +66,8 @@ echo "soak: $MINUTES min in $WORK"
 STATION=$!
 ROBOT_ADDR=
 for _ in $(seq 200); do
-    ROBOT_ADDR=$(sed -n 's/^station: robots connect to //p' "$WORK/logs/station.err" | head -n1)
+    # the station logs `station: robots connect here listen=HOST:PORT` (tracing, text format)
+    ROBOT_ADDR=$(sed -n 's/.*station: robots connect here listen=\([^ ]*\).*/\1/p' "$WORK/logs/station.err" | head -n1)
     [ -n "$ROBOT_ADDR" ] && break
     kill -0 "$STATION" 2>/dev/null || { cat "$WORK/logs/station.err" >&2; exit 1; }
     sleep 0.05
