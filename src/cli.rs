@@ -81,7 +81,7 @@ pub enum Command {
         idle: bool,
         /// Camera source, overriding camera.source (all but `simulated` need `--features vision`).
         #[arg(long, value_enum)]
-        camera: Option<CameraArg>,
+        camera: Option<crate::config::CameraSource>,
     },
     /// Camera calibration (needs `--features vision`).
     Calibrate {
@@ -160,28 +160,6 @@ pub enum ConfigAction {
     Check { file: PathBuf },
 }
 
-/// `serve --camera`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum CameraArg {
-    Simulated,
-    Synthetic,
-    Device,
-    File,
-    Url,
-}
-
-impl CameraArg {
-    /// The `camera.source` value.
-    pub fn as_config(self) -> &'static str {
-        match self {
-            Self::Simulated => "simulated",
-            Self::Synthetic => "synthetic",
-            Self::Device => "device",
-            Self::File => "file",
-            Self::Url => "url",
-        }
-    }
-}
 
 #[derive(Debug, Subcommand)]
 pub enum CalibrateAction {

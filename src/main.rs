@@ -255,7 +255,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }) => {
             let mut set = set;
             if let Some(c) = camera {
-                set.push(format!("camera.source=\"{}\"", c.as_config()));
+                set.push(format!("camera.source=\"{}\"", c.as_str()));
             }
             let cfg = Config::load(scenario.as_deref(), &set)?;
             init_logging(&log, &cfg.log)?;

@@ -159,8 +159,8 @@ pub struct CameraConfig {
     pub view_width: u32,
 }
 
-/// `camera.source`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+/// `camera.source` (also `serve --camera`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum CameraSource {
     /// Noisy copies of the simulated robots' true poses (no OpenCV).
