@@ -160,7 +160,6 @@ pub enum ConfigAction {
     Check { file: PathBuf },
 }
 
-
 #[derive(Debug, Subcommand)]
 pub enum CalibrateAction {
     /// Camera intrinsics and distortion from a directory of board images, written as JSON.
