@@ -1,7 +1,6 @@
 //! swarmlab: a mixed-reality swarm robotics station steered by continuification control.
 pub mod api;
 pub mod bench;
-pub mod cli;
 pub mod config;
 pub mod continuum;
 pub mod jitter;

@@ -1,8 +1,8 @@
 //! The mixed-reality station (issue 3): an actix actor tree on a clocked tick steering one
 //! swarm of robots (over TCP) and virtual agents with the continuification controller.
 //!
-//! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::SimCamera`] (or,
-//! with feature `vision`, `camera_vision::VisionCamera`; chosen by `camera.source`),
+//! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::sim::SimCamera`] (or,
+//! with feature `vision`, `camera::vision::VisionCamera`; chosen by `camera.source`),
 //! [`estimator::Estimator`], [`controller::ControllerActor`] (own arbiter),
 //! [`swarm::VirtualSwarm`], [`robot_link::RobotLink`], [`listener::Listener`],
 //! [`recorder::Recorder`] and the supervisor [`trial::Trial`]. [`StationHandle`] runs the
@@ -11,16 +11,8 @@
 pub mod arena;
 pub mod calibration;
 pub mod camera;
-pub mod camera_events;
-pub mod camera_view;
-#[cfg(feature = "vision")]
-mod camera_view_render;
-#[cfg(feature = "vision")]
-pub mod camera_vision;
-#[cfg(feature = "vision")]
-mod camera_vision_config;
-#[cfg(feature = "vision")]
-mod camera_vision_worker;
+pub use camera::events as camera_events;
+pub use camera::view as camera_view;
 pub mod clock;
 pub mod controller;
 pub mod estimator;

@@ -263,7 +263,7 @@ impl Trial {
             events,
             view: camera_view.clone(),
         };
-        let camera = super::camera::start_camera(&cfg, world, wait, time_unit_s, hooks)?;
+        let camera = super::camera::source::start_camera(&cfg, world, wait, time_unit_s, hooks)?;
         let estimator = Estimator::new(cfg.camera.clone(), time_unit_s).start();
         let max_ticks = cfg.ticks() as u64;
         let metrics = std::sync::Arc::new(crate::obs::StationMetrics::default()); // h1

@@ -3,7 +3,7 @@
 //!
 //! * `synthetic`: every tick the simulated robots' true poses ([`SimWorld`]) are rendered and
 //!   run through the real [`crate::vision::Pipeline`] on a worker thread
-//!   (`camera_vision_worker`).
+//!   (`vision_worker`).
 //! * `device` / `file` / `url`: a capture worker reads frames continuously; the tick takes the
 //!   newest result.
 //!
@@ -21,46 +21,14 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 use tokio::sync::oneshot;
 
-use super::camera::{Capture, Detection, SimWorld};
-use super::camera_events::{CameraEvent, CameraEvents, CameraHooks};
-use super::camera_vision_worker::{
-    run_capture_worker, run_synthetic_worker, Job, Latest, SyntheticSetup,
-};
-use super::StationError;
+use super::events::{CameraEvent, CameraEvents, CameraHooks};
+use super::vision_worker::{run_capture_worker, run_synthetic_worker, Job, Latest, SyntheticSetup};
+use super::{Capture, Detection, SimWorld};
 use crate::config::{CameraSource, Config, StallPolicy};
+use crate::station::StationError;
 
-pub use super::camera_vision_config::{synthetic_camera_for, vision_config_for, VisionSourceError};
-
-/// Counters of the vision camera, shared with whoever holds a clone.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct VisionCameraStats {
-    /// Frames processed.
-    pub frames: u64,
-    /// Frames whose processing failed (skipped).
-    pub frame_errors: u64,
-    /// Stalls reported.
-    pub stalls: u64,
-    /// Robots detected, summed over frames.
-    pub detections: u64,
-    /// Render + detection + pose time of the last frame, microseconds.
-    pub last_frame_us: u64,
-}
-
-/// Shared handle on [`VisionCameraStats`].
-#[derive(Debug, Clone, Default)]
-pub struct StatsHandle(Arc<Mutex<VisionCameraStats>>);
-
-impl StatsHandle {
-    /// A copy of the counters.
-    pub fn get(&self) -> VisionCameraStats {
-        self.0.lock().map(|s| *s).unwrap_or_default()
-    }
-    pub(super) fn update(&self, f: impl FnOnce(&mut VisionCameraStats)) {
-        if let Ok(mut s) = self.0.lock() {
-            f(&mut s);
-        }
-    }
-}
+pub use super::vision_config::{synthetic_camera_for, vision_config_for, VisionSourceError};
+pub use super::vision_worker::{StatsHandle, VisionCameraStats};
 
 #[derive(Debug)]
 enum Mode {

@@ -1,4 +1,5 @@
-//! The command line: subcommands, their arguments, and exit codes (2 for bad input).
+//! The command line: subcommands and their arguments (clap); what each runs is in its own
+//! file beside this one.
 
 use std::path::PathBuf;
 
@@ -19,7 +20,7 @@ pub struct Cli {
     pub log_level: Option<String>,
     /// Log format on stderr (overrides log.format).
     #[arg(long, global = true, value_enum)]
-    pub log_format: Option<crate::config::log::LogFormat>,
+    pub log_format: Option<swarmlab::config::log::LogFormat>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -36,90 +37,17 @@ pub enum Command {
         snapshot: PathBuf,
     },
     /// Time control ticks for a swarm size.
-    Bench {
-        #[arg(long, default_value_t = 2)]
-        dim: usize,
-        #[arg(long, default_value_t = 200)]
-        mesh: usize,
-        #[arg(long, default_value_t = 100)]
-        agents: usize,
-        #[arg(long, default_value_t = 200)]
-        ticks: usize,
-        #[arg(long, value_enum, default_value_t = InteractionArg::Auto)]
-        interaction: InteractionArg,
-        #[arg(long, default_value_t = 1)]
-        threads: usize,
-        #[arg(long, default_value_t = 0.3)]
-        bandwidth: f64,
-        /// Print JSON instead of a table.
-        #[arg(long)]
-        json: bool,
-        /// Instead of control ticks, probe the host's real-time jitter for this many seconds
-        /// (a fixed workload every 50 ms; no station code involved).
-        #[arg(long, value_name = "SECONDS", value_parser = positive_seconds)]
-        host_jitter: Option<f64>,
-        /// Milliseconds of fixed work per period for `--host-jitter`.
-        #[arg(long, default_value_t = 2.0, value_parser = positive_seconds)]
-        work_ms: f64,
-    },
+    Bench(BenchCmd),
     /// Run the station (actors, robot links, the configured simulated robots) with the operator
     /// API and dashboard, and start the default trial; runs until ctrl-c / SIGTERM.
-    Serve {
-        /// Scenario TOML of the first trial, layered over config/default.toml.
-        scenario: Option<PathBuf>,
-        /// Override a key: --set station.mode=lockstep (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// HTTP address of the API and dashboard (default 127.0.0.1:8080, or $SWARMLAB_BIND).
-        #[arg(long)]
-        bind: Option<std::net::SocketAddr>,
-        /// The scenario presets offered by the API.
-        #[arg(long, default_value = "config/scenarios")]
-        scenarios: PathBuf,
-        /// Do not start a trial; wait for one from the API.
-        #[arg(long)]
-        idle: bool,
-        /// Camera source, overriding camera.source (all but `simulated` need `--features vision`).
-        #[arg(long, value_enum)]
-        camera: Option<crate::config::CameraSource>,
-    },
+    Serve(ServeArgs),
     /// Camera calibration (needs `--features vision`).
     Calibrate {
         #[command(subcommand)]
         action: CalibrateAction,
     },
     /// A simulated robot running the firmware core over TCP.
-    RobotSim {
-        #[arg(long)]
-        id: u16,
-        /// Station address HOST:PORT.
-        #[arg(long)]
-        station: String,
-        #[arg(long, default_value_t = 0.0)]
-        x: f64,
-        #[arg(long, default_value_t = 0.0)]
-        y: f64,
-        #[arg(long, default_value_t = 0.0)]
-        theta: f64,
-        /// Integrate each drive for one tick (lockstep) instead of by the wall clock.
-        #[arg(long)]
-        lockstep: bool,
-        #[arg(long, default_value_t = 0.0)]
-        wheel_noise: f64,
-        #[arg(long, default_value_t = 0)]
-        latency_ms: u64,
-        /// The simulated servos' true imperfection: trim (us, within +-200) and gain (0.2..=5)
-        /// of the left and right wheel, as the firmware defines them (what `calibrate motors`
-        /// should recover).
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        left_trim_us: f64,
-        #[arg(long, default_value_t = 1.0)]
-        left_gain: f64,
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        right_trim_us: f64,
-        #[arg(long, default_value_t = 1.0)]
-        right_gain: f64,
-    },
+    RobotSim(RobotSimArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -207,7 +135,7 @@ pub enum InteractionArg {
     None,
 }
 
-impl From<InteractionArg> for crate::continuum::InteractionMethod {
+impl From<InteractionArg> for swarmlab::continuum::InteractionMethod {
     fn from(a: InteractionArg) -> Self {
         match a {
             InteractionArg::Auto => Self::Auto,
@@ -252,4 +180,89 @@ fn positive_seconds(s: &str) -> Result<f64, String> {
         Ok(v) if v.is_finite() && v > 0.0 && v <= 86_400.0 => Ok(v),
         _ => Err(format!("`{s}` is not a positive number up to 86400")),
     }
+}
+
+/// Arguments of `bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchCmd {
+    #[arg(long, default_value_t = 2)]
+    pub dim: usize,
+    #[arg(long, default_value_t = 200)]
+    pub mesh: usize,
+    #[arg(long, default_value_t = 100)]
+    pub agents: usize,
+    #[arg(long, default_value_t = 200)]
+    pub ticks: usize,
+    #[arg(long, value_enum, default_value_t = InteractionArg::Auto)]
+    pub interaction: InteractionArg,
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    #[arg(long, default_value_t = 0.3)]
+    pub bandwidth: f64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Instead of control ticks, probe the host's real-time jitter for this many seconds
+    /// (a fixed workload every 50 ms; no station code involved).
+    #[arg(long, value_name = "SECONDS", value_parser = positive_seconds)]
+    pub host_jitter: Option<f64>,
+    /// Milliseconds of fixed work per period for `--host-jitter`.
+    #[arg(long, default_value_t = 2.0, value_parser = positive_seconds)]
+    pub work_ms: f64,
+}
+
+/// Arguments of `serve`.
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    /// Scenario TOML of the first trial, layered over config/default.toml.
+    pub scenario: Option<PathBuf>,
+    /// Override a key: --set station.mode=lockstep (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// HTTP address of the API and dashboard (default 127.0.0.1:8080, or $SWARMLAB_BIND).
+    #[arg(long)]
+    pub bind: Option<std::net::SocketAddr>,
+    /// The scenario presets offered by the API.
+    #[arg(long, default_value = "config/scenarios")]
+    pub scenarios: PathBuf,
+    /// Do not start a trial; wait for one from the API.
+    #[arg(long)]
+    pub idle: bool,
+    /// Camera source, overriding camera.source (all but `simulated` need `--features vision`).
+    #[arg(long, value_enum)]
+    pub camera: Option<swarmlab::config::CameraSource>,
+}
+
+/// Arguments of `robot-sim`.
+#[derive(Debug, clap::Args)]
+pub struct RobotSimArgs {
+    #[arg(long)]
+    pub id: u16,
+    /// Station address HOST:PORT.
+    #[arg(long)]
+    pub station: String,
+    #[arg(long, default_value_t = 0.0)]
+    pub x: f64,
+    #[arg(long, default_value_t = 0.0)]
+    pub y: f64,
+    #[arg(long, default_value_t = 0.0)]
+    pub theta: f64,
+    /// Integrate each drive for one tick (lockstep) instead of by the wall clock.
+    #[arg(long)]
+    pub lockstep: bool,
+    #[arg(long, default_value_t = 0.0)]
+    pub wheel_noise: f64,
+    #[arg(long, default_value_t = 0)]
+    pub latency_ms: u64,
+    /// The simulated servos' true imperfection: trim (us, within +-200) and gain (0.2..=5)
+    /// of the left and right wheel, as the firmware defines them (what `calibrate motors`
+    /// should recover).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub left_trim_us: f64,
+    #[arg(long, default_value_t = 1.0)]
+    pub left_gain: f64,
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub right_trim_us: f64,
+    #[arg(long, default_value_t = 1.0)]
+    pub right_gain: f64,
 }

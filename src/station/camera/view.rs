@@ -1,7 +1,7 @@
 //! The annotated camera view's slot: the latest JPEG frame, latest-wins (a `watch` channel:
 //! readers always get the newest frame, a frame nobody read before the next is simply
 //! replaced), with counters. Compiles without the `vision` feature, where the view is always
-//! unavailable and says why; with it, the camera's view thread (`camera_view_render`)
+//! unavailable and says why; with it, the camera's view thread (`view_render`)
 //! publishes into it.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};

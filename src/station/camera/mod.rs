@@ -1,19 +1,33 @@
-//! Camera actor: the source of robot observations. Here a simulated tracker that observes the
-//! simulated robots' true poses (a shared [`SimWorld`]) with configurable noise, latency and
-//! dropped frames, and emits the same `Detection`s the OpenCV camera will.
+//! The camera: the source of robot observations, and the messages every camera source shares.
+//!
+//! This file owns the types all sources and their consumers share ([`Capture`], [`Detection`],
+//! the simulated robots' ground truth [`SimWorld`]); the sources live beside it and only import
+//! from here: [`sim::SimCamera`] (a simulated tracker with noise, latency and dropped frames)
+//! and, with feature `vision`, [`vision::VisionCamera`] (OpenCV on synthetic, device, file or
+//! url frames). [`source::start_camera`] picks one from `camera.source`. [`events`] carries
+//! stall and recovery events to the trial; [`view`] holds the latest annotated frame for the
+//! API (drawn on its own thread by `view_render`).
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
 
 use actix::prelude::*;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
-use crate::config::CameraConfig;
 use crate::robotics::Pose;
+
+pub mod events;
+pub mod sim;
+pub mod source;
+pub mod view;
+#[cfg(feature = "vision")]
+mod view_render;
+#[cfg(feature = "vision")]
+pub mod vision;
+#[cfg(feature = "vision")]
+mod vision_config;
+#[cfg(feature = "vision")]
+mod vision_worker;
 
 /// Ground truth of one simulated robot.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -128,106 +142,4 @@ pub struct Capture {
     pub seq: u64,
     pub t: f64,
     pub expect: BTreeMap<u16, u32>,
-}
-
-/// The simulated camera.
-#[derive(Debug)]
-pub struct SimCamera {
-    world: SimWorld,
-    cfg: CameraConfig,
-    rng: ChaCha8Rng,
-    delayed: VecDeque<Vec<Detection>>,
-    wait: Duration,
-}
-
-impl SimCamera {
-    pub fn new(world: SimWorld, cfg: CameraConfig, seed: u64, wait: Duration) -> Self {
-        Self {
-            world,
-            cfg,
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x00ca_3e5a),
-            delayed: VecDeque::new(),
-            wait,
-        }
-    }
-}
-
-impl Actor for SimCamera {
-    type Context = Context<Self>;
-}
-
-impl Handler<Capture> for SimCamera {
-    type Result = MessageResult<Capture>;
-    fn handle(&mut self, msg: Capture, _: &mut Context<Self>) -> Self::Result {
-        let deadline = Instant::now() + self.wait;
-        let mut truth = self.world.snapshot();
-        while msg
-            .expect
-            .iter()
-            .any(|(id, s)| truth.get(id).is_some_and(|p| p.applied_seq < *s))
-            && Instant::now() < deadline
-        {
-            std::thread::sleep(Duration::from_micros(100));
-            truth = self.world.snapshot();
-        }
-        let pos = Normal::new(0.0, self.cfg.noise_m.max(1e-300)).ok();
-        let rot = Normal::new(0.0, self.cfg.noise_rad.max(1e-300)).ok();
-        let mut frame = Vec::new();
-        for (id, p) in truth {
-            // draw every random number whether or not the robot is dropped, for determinism
-            let drop = self.rng.gen::<f64>() < self.cfg.drop_prob;
-            let nx = pos.map(|d| d.sample(&mut self.rng)).unwrap_or(0.0);
-            let ny = pos.map(|d| d.sample(&mut self.rng)).unwrap_or(0.0);
-            let nt = rot.map(|d| d.sample(&mut self.rng)).unwrap_or(0.0);
-            if drop {
-                continue;
-            }
-            let theta = (p.pose.theta + nt).sin().atan2((p.pose.theta + nt).cos());
-            frame.push(Detection {
-                robot_id: id,
-                x_m: p.pose.x + nx,
-                y_m: p.pose.y + ny,
-                theta,
-                t_capture: msg.t,
-            });
-        }
-        self.delayed.push_back(frame);
-        if self.delayed.len() > self.cfg.latency_ticks {
-            MessageResult(self.delayed.pop_front().unwrap_or_default())
-        } else {
-            MessageResult(Vec::new())
-        }
-    }
-}
-
-/// Starts the configured camera source: the simulated tracker, or (feature `vision`) the
-/// synthetic / device / file / url camera of [`super::camera_vision`]. Without the feature a
-/// vision source is a configuration error naming the fix.
-/// `hooks` take the vision camera's stall events and annotated view.
-pub fn start_camera(
-    cfg: &crate::config::Config,
-    world: SimWorld,
-    wait: Duration,
-    time_unit_s: f64,
-    hooks: super::camera_events::CameraHooks,
-) -> Result<Recipient<Capture>, super::StationError> {
-    use crate::config::CameraSource;
-    match cfg.camera.source {
-        CameraSource::Simulated => {
-            let _ = (time_unit_s, hooks);
-            Ok(SimCamera::new(world, cfg.camera.clone(), cfg.seed, wait)
-                .start()
-                .recipient())
-        }
-        #[cfg(feature = "vision")]
-        _ => super::camera_vision::start(cfg, world, wait, time_unit_s, hooks)
-            .map(|(addr, _stats)| addr.recipient()),
-        #[cfg(not(feature = "vision"))]
-        other => Err(super::StationError::Config(format!(
-            "camera.source = \"{}\" needs swarmlab built with `--features vision` \
-             (system OpenCV: scripts/install-vision-deps.sh); this binary has only the \
-             simulated camera",
-            other.as_str()
-        ))),
-    }
 }

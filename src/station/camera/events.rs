@@ -1,6 +1,6 @@
 //! What a camera source reports besides detections: stalls and recoveries (sent to the trial
 //! the moment they happen, on a small bounded channel; a full channel drops and counts), and
-//! the camera view slot. Bundled as [`CameraHooks`] for `camera::start_camera`.
+//! the camera view slot. Bundled as [`CameraHooks`] for `camera::source::start_camera`.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -8,7 +8,7 @@ use std::sync::Arc;
 use futures_util::Stream;
 use tokio::sync::mpsc;
 
-use super::camera_view::CameraView;
+use super::view::CameraView;
 
 /// Capacity of the event channel (events are rare: one per stall and one per recovery).
 const EVENTS: usize = 16;

@@ -3,14 +3,17 @@
 
 use std::time::{Duration, Instant};
 
-use swarmlab::cli::MotorsArgs;
+use super::cli::MotorsArgs;
 use swarmlab::config::{Config, ConfigError};
+use swarmlab::obs::logging::LogOptions;
 use swarmlab::station::calibration::{CalibrateMotors, CalibrationPlan};
 use swarmlab::station::trial::GetStatus;
 use swarmlab::station::StationHandle;
 
 /// Runs the calibration; the error says what failed (a bad robot id or plan is exit 2).
-pub fn run(cfg: Config, args: &MotorsArgs) -> anyhow::Result<()> {
+pub fn run(args: &MotorsArgs, log: &LogOptions) -> anyhow::Result<()> {
+    let cfg = Config::load(None, &args.set)?;
+    super::logging::init(log, &cfg.log)?;
     if !cfg.robots.ids.contains(&args.robot) {
         return Err(ConfigError::Invalid {
             key: "--robot".into(),

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use opencv::core::Mat;
 use opencv::prelude::*;
 
-use super::camera_view::CameraView;
+use super::view::CameraView;
 use crate::vision::annotate::encode_jpeg;
 use crate::vision::{MarkerDetection, RobotPose, ViewGeometry};
 

@@ -3,8 +3,8 @@
 //! capture source), the synthetic camera above the arena, and the mapping of vision poses
 //! (corner-origin arena) to station detections (centred arena).
 
+use super::Detection;
 use crate::config::{CameraSource, Config};
-use crate::station::camera::Detection;
 use crate::station::StationError;
 use crate::vision::pose::wrap_angle;
 use crate::vision::{
@@ -124,7 +124,7 @@ pub fn vision_config_for(cfg: &Config) -> Result<VisionConfig, VisionSourceError
         v.resolution = cfg.camera.synthetic_resolution;
     }
     v.stall_timeout_ms = cfg.camera.stall_timeout_ms;
-    // the camera view is drawn on a thread of its own (camera_view_render), not in the
+    // the camera view is drawn on a thread of its own (view_render), not in the
     // pipeline on the control path
     v.annotate_every = 0;
     v.validate()

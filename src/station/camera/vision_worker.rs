@@ -6,18 +6,15 @@
 
 use std::collections::BTreeMap;
 use std::sync::mpsc;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use tokio::sync::oneshot;
 
-use super::camera::{Detection, SimWorld, TruePose};
-use super::camera_view::CameraView;
-use super::camera_view_render::{ViewFeeder, ViewJob};
-use super::camera_vision::StatsHandle;
-use super::camera_vision_config::{
-    half_arena, synthetic_camera_for, to_detections, VisionSourceError,
-};
+use super::view::CameraView;
+use super::view_render::{ViewFeeder, ViewJob};
+use super::vision_config::{half_arena, synthetic_camera_for, to_detections, VisionSourceError};
+use super::{Detection, SimWorld, TruePose};
 use crate::config::Config;
 use crate::vision::{
     CaptureEvent, FrameOutput, Intrinsics, Pipeline, RenderOptions, Renderer, RobotTruth,
@@ -284,5 +281,36 @@ pub(super) fn run_capture_worker(
     }
     if let Ok(mut l) = latest.lock() {
         l.ended = true;
+    }
+}
+
+/// Counters of the vision camera, shared with whoever holds a clone.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct VisionCameraStats {
+    /// Frames processed.
+    pub frames: u64,
+    /// Frames whose processing failed (skipped).
+    pub frame_errors: u64,
+    /// Stalls reported.
+    pub stalls: u64,
+    /// Robots detected, summed over frames.
+    pub detections: u64,
+    /// Render + detection + pose time of the last frame, microseconds.
+    pub last_frame_us: u64,
+}
+
+/// Shared handle on [`VisionCameraStats`].
+#[derive(Debug, Clone, Default)]
+pub struct StatsHandle(Arc<Mutex<VisionCameraStats>>);
+
+impl StatsHandle {
+    /// A copy of the counters.
+    pub fn get(&self) -> VisionCameraStats {
+        self.0.lock().map(|s| *s).unwrap_or_default()
+    }
+    pub(super) fn update(&self, f: impl FnOnce(&mut VisionCameraStats)) {
+        if let Ok(mut s) = self.0.lock() {
+            f(&mut s);
+        }
     }
 }

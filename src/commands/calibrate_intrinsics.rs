@@ -1,6 +1,6 @@
 //! `swarmlab calibrate intrinsics`: board images to an intrinsics JSON (needs feature `vision`).
 
-use swarmlab::cli::{BoardArg, IntrinsicsArgs};
+use super::cli::{BoardArg, IntrinsicsArgs};
 use swarmlab::config::ConfigError;
 
 fn check(args: &IntrinsicsArgs) -> Result<(), ConfigError> {

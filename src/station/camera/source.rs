@@ -1,0 +1,40 @@
+//! Which camera runs: [`start_camera`] starts the source named by `camera.source`.
+
+use std::time::Duration;
+
+use actix::prelude::*;
+
+use super::sim::SimCamera;
+use super::{Capture, SimWorld};
+
+/// Starts the configured camera source: the simulated tracker, or (feature `vision`) the
+/// synthetic / device / file / url camera of [`super::vision`]. Without the feature a
+/// vision source is a configuration error naming the fix.
+/// `hooks` take the vision camera's stall events and annotated view.
+pub fn start_camera(
+    cfg: &crate::config::Config,
+    world: SimWorld,
+    wait: Duration,
+    time_unit_s: f64,
+    hooks: super::events::CameraHooks,
+) -> Result<Recipient<Capture>, crate::station::StationError> {
+    use crate::config::CameraSource;
+    match cfg.camera.source {
+        CameraSource::Simulated => {
+            let _ = (time_unit_s, hooks);
+            Ok(SimCamera::new(world, cfg.camera.clone(), cfg.seed, wait)
+                .start()
+                .recipient())
+        }
+        #[cfg(feature = "vision")]
+        _ => super::vision::start(cfg, world, wait, time_unit_s, hooks)
+            .map(|(addr, _stats)| addr.recipient()),
+        #[cfg(not(feature = "vision"))]
+        other => Err(crate::station::StationError::Config(format!(
+            "camera.source = \"{}\" needs swarmlab built with `--features vision` \
+             (system OpenCV: scripts/install-vision-deps.sh); this binary has only the \
+             simulated camera",
+            other.as_str()
+        ))),
+    }
+}
