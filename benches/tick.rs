@@ -1,10 +1,12 @@
-//! Criterion benchmarks of the control tick and its transforms.
+//! Criterion benchmarks of the control tick, its transforms and the robots' safety QP.
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use nalgebra::Vector2;
 use swarmlab::continuum::fft::Spectral;
 use swarmlab::continuum::{
     ClosedLoop, ControlParams, DesiredSpec, Grid, InteractionMethod, KernelParams, LoopSetup, Mode,
 };
+use swarmlab::robotics::{SafetyConfig, SafetyFilter};
 
 fn setup(dim: usize, mesh: usize, agents: usize, interaction: InteractionMethod) -> ClosedLoop {
     let positions = swarmlab::continuum::swarm::lattice(agents, dim);
@@ -45,6 +47,19 @@ fn bench(c: &mut Criterion) {
     let mut lp = setup(3, 64, 10_000, InteractionMethod::Mesh);
     group.bench_function("tick_d3_m64_n10000_mesh", |b| b.iter(|| lp.step()));
     group.finish();
+
+    // The CBF safety QP of the station's tick: 4 robots clustered so that 6 pair rows are active.
+    let mut f = SafetyFilter::new(&SafetyConfig::default(), 0.05, 4).expect("valid filter");
+    let p = [
+        Vector2::new(0.9, 0.9),
+        Vector2::new(1.18, 0.9),
+        Vector2::new(1.18, 1.18),
+        Vector2::new(0.9, 1.18),
+    ];
+    let nom: Vec<Vector2<f64>> = p.iter().map(|q| Vector2::new(1.04, 1.04) - q).collect();
+    c.bench_function("cbf_qp_4_robots_clustered", |b| {
+        b.iter(|| f.filter(&p, &nom, &[true; 4]).map(|r| r.iterations).ok())
+    });
 }
 
 criterion_group!(benches, bench);

@@ -4,6 +4,8 @@
 
 #[path = "common/api.rs"]
 mod api_common;
+#[path = "common/prometheus.rs"]
+mod prometheus_text;
 
 use std::time::{Duration, Instant};
 
@@ -94,7 +96,7 @@ async fn metrics(s: &Server) -> std::collections::BTreeMap<String, f64> {
         .to_str()
         .unwrap()
         .starts_with("text/plain; version=0.0.4"));
-    swarmlab::obs::exposition::parse(&r.text().await.unwrap()).unwrap()
+    prometheus_text::parse(&r.text().await.unwrap()).unwrap()
 }
 
 #[tokio::test]

@@ -5,6 +5,7 @@
 use proptest::prelude::*;
 use swarmlab::config::{Config, ConfigError};
 use swarmlab_protocol::codec::std_json::from_line;
+use swarmlab_protocol::codec::{CodecError, MAX_LINE};
 use swarmlab_protocol::{decode, LineFramer, RobotToStation};
 
 /// Type tags the robot may send, to steer generated JSON towards the decoder's branches.
@@ -96,16 +97,31 @@ proptest! {
 
     #[test]
     fn protocol_decoder_survives_arbitrary_bytes(bytes in proptest::collection::vec(any::<u8>(), 0..1200)) {
-        let _ = decode::<RobotToStation>(&bytes);
+        // each refusal names the right cause: too long only when it is, bad UTF-8 only when
+        // it is; nothing is accepted that is not text
+        let utf8 = std::str::from_utf8(&bytes).is_ok();
+        match decode::<RobotToStation>(&bytes) {
+            Ok(_) => prop_assert!(utf8, "accepted bytes that are not UTF-8"),
+            Err(CodecError::LineTooLong) => prop_assert!(bytes.len() > MAX_LINE),
+            Err(CodecError::InvalidUtf8) => prop_assert!(!utf8),
+            Err(_) => {}
+        }
         if let Ok(s) = std::str::from_utf8(&bytes) {
-            let _ = from_line::<RobotToStation>(s);
+            if let Err(e) = from_line::<RobotToStation>(s) {
+                prop_assert!(!e.to_string().is_empty());
+            }
         }
         let mut framer: LineFramer = LineFramer::new();
+        let mut lines = 0usize;
         framer.feed(&bytes, |ev| {
             if let Ok(line) = ev {
+                lines += 1;
+                assert!(!line.contains('\n'), "a framed line holds no newline");
                 let _ = from_line::<RobotToStation>(line);
             }
         });
+        // a complete line ends at a newline: never more lines than newlines
+        prop_assert!(lines <= bytes.iter().filter(|&&b| b == b'\n').count());
     }
 
     #[test]
@@ -120,8 +136,12 @@ proptest! {
         };
         obj.insert("type".into(), serde_json::Value::from(tag));
         let line = serde_json::Value::Object(obj).to_string();
-        let _ = from_line::<RobotToStation>(&line);
-        let _ = decode::<RobotToStation>(line.as_bytes());
+        // the robot's no_std decoder and the station's decoder agree on valid messages
+        let std_ok = from_line::<RobotToStation>(&line).is_ok();
+        let core = decode::<RobotToStation>(line.as_bytes());
+        if let Ok(m) = core {
+            prop_assert!(std_ok, "the no_std decoder accepted what the station refuses: {m:?}");
+        }
     }
 
     #[test]
@@ -166,12 +186,16 @@ proptest! {
 
     #[test]
     fn snapshot_parser_survives_arbitrary_json(v in json_value()) {
-        let _ = swarmlab::snapshot::parse(&v.to_string());
+        if let Err(e) = swarmlab::snapshot::parse(&v.to_string()) {
+            prop_assert!(names_a_key(&e), "{e:?}");
+        }
     }
 
     #[test]
     fn snapshot_parser_survives_arbitrary_text(text in "[ -~]{0,200}") {
-        let _ = swarmlab::snapshot::parse(&text);
+        if let Err(e) = swarmlab::snapshot::parse(&text) {
+            prop_assert!(names_a_key(&e), "{e:?}");
+        }
     }
 
     #[test]

@@ -8,14 +8,43 @@ use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 
+use prometheus::{Encoder, Gauge, GaugeVec, Opts, Registry, TextEncoder};
+
 use super::routes::AppState;
-use crate::obs::exposition::{Exposition, CONTENT_TYPE};
+
+/// Gauges of one scrape, read from the station's status.
+struct Scrape(Registry);
+
+impl Scrape {
+    fn gauge(&mut self, name: &str, help: &str, value: f64) {
+        if let Ok(g) = Gauge::new(name, help) {
+            g.set(value);
+            let _ = self.0.register(Box::new(g));
+        }
+    }
+
+    fn gauge_family(&mut self, name: &str, help: &str, samples: &[(Vec<(&str, &str)>, f64)]) {
+        let Some((labels, _)) = samples.first() else {
+            return;
+        };
+        let names: Vec<&str> = labels.iter().map(|(k, _)| *k).collect();
+        let Ok(g) = GaugeVec::new(Opts::new(name, help), &names) else {
+            return;
+        };
+        for (labels, v) in samples {
+            let values: Vec<&str> = labels.iter().map(|(_, v)| *v).collect();
+            if let Ok(c) = g.get_metric_with_label_values(&values) {
+                c.set(*v);
+            }
+        }
+        let _ = self.0.register(Box::new(g));
+    }
+}
 
 /// `GET /metrics`.
 pub async fn metrics(State(s): State<AppState>) -> Response {
     let st = s.station.status().await;
-    let mut e = Exposition::new();
-    s.metrics.write(&mut e);
+    let mut e = Scrape(Registry::new());
     let running = st.state == "running";
     e.gauge(
         "swarmlab_trial_running",
@@ -75,5 +104,16 @@ pub async fn metrics(State(s): State<AppState>) -> Response {
         "Connected WebSocket clients.",
         s.clients.load(Ordering::Relaxed) as f64,
     );
-    ([(header::CONTENT_TYPE, CONTENT_TYPE)], e.finish()).into_response()
+    let mut families = s.metrics.gather();
+    families.extend(e.0.gather());
+    let encoder = TextEncoder::new();
+    let mut body = Vec::new();
+    if let Err(err) = encoder.encode(&families, &mut body) {
+        tracing::warn!(error = %err, "metrics: encoding failed");
+    }
+    (
+        [(header::CONTENT_TYPE, encoder.format_type().to_string())],
+        body,
+    )
+        .into_response()
 }

@@ -1,7 +1,6 @@
-//! Observability: tracing setup ([`logging`]), the station's lock-free metrics registry
-//! ([`registry`]) and the Prometheus text exposition format it is served in ([`exposition`]).
+//! Observability: tracing setup ([`logging`]) and the station's lock-free metrics registry
+//! ([`registry`], served in the Prometheus text format at `/metrics`).
 
-pub mod exposition;
 pub mod logging;
 pub mod registry;
 

@@ -1,90 +1,59 @@
-//! The station's metrics registry: plain atomics shared by `Arc`, so the control path records
-//! with a relaxed add (no lock, never blocking a tick) and `/metrics` reads a snapshot.
+//! The station's metrics registry, kept by the `prometheus` crate: counters and histograms
+//! are atomics shared by `Arc`, so the control path records with a relaxed add (no lock, never
+//! blocking a tick) and `/metrics` gathers a snapshot.
 //!
 //! Counters are process-wide and monotonic (they survive trials); what describes the current
 //! state (robots connected, round-trip times, the running trial) is read from the station's
 //! status when `/metrics` is scraped (`src/api/metrics.rs`).
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use prometheus::core::Collector;
+use prometheus::proto::MetricFamily;
+use prometheus::{HistogramOpts, IntCounter, IntCounterVec, Opts, Registry};
 
 use swarmlab_protocol::RejectReason;
 
-use super::exposition::Exposition;
-
 /// A monotonic counter.
-#[derive(Debug, Default)]
-pub struct Counter(AtomicU64);
+#[derive(Debug, Clone)]
+pub struct Counter(IntCounter);
 
 impl Counter {
     pub fn inc(&self) {
-        self.add(1);
+        self.0.inc();
     }
 
     pub fn add(&self, n: u64) {
-        self.0.fetch_add(n, Ordering::Relaxed);
+        self.0.inc_by(n);
     }
 
     pub fn get(&self) -> u64 {
-        self.0.load(Ordering::Relaxed)
+        self.0.get()
     }
 }
 
-/// Upper bounds (seconds) of the tick histograms: 0.25 ms to 1 s.
+/// Upper bounds (seconds) of the tick histograms: 0.25 ms to 2 s.
 pub const TICK_BUCKETS_S: [f64; 13] = [
     0.00025, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0,
 ];
 
-/// A fixed-bucket histogram of durations.
-#[derive(Debug)]
-pub struct Histogram {
-    bounds: &'static [f64],
-    /// One count per bound, plus the overflow bucket.
-    counts: Vec<AtomicU64>,
-    sum_ns: AtomicU64,
-}
+/// A fixed-bucket histogram of durations, observed in microseconds and exposed in seconds.
+#[derive(Debug, Clone)]
+pub struct Histogram(prometheus::Histogram);
 
 impl Histogram {
-    pub fn new(bounds: &'static [f64]) -> Self {
-        Self {
-            bounds,
-            counts: (0..=bounds.len()).map(|_| AtomicU64::new(0)).collect(),
-            sum_ns: AtomicU64::new(0),
-        }
-    }
-
     /// Records a duration in microseconds (negative or non-finite values are ignored).
     pub fn observe_us(&self, us: f64) {
-        if !(us.is_finite() && us >= 0.0) {
-            return;
+        if us.is_finite() && us >= 0.0 {
+            self.0.observe(us * 1e-6);
         }
-        let s = us * 1e-6;
-        let i = self
-            .bounds
-            .iter()
-            .position(|&b| s <= b)
-            .unwrap_or(self.bounds.len());
-        self.counts[i].fetch_add(1, Ordering::Relaxed);
-        self.sum_ns
-            .fetch_add((us * 1e3).round() as u64, Ordering::Relaxed);
     }
 
     /// Observations so far.
     pub fn count(&self) -> u64 {
-        self.counts.iter().map(|c| c.load(Ordering::Relaxed)).sum()
-    }
-
-    fn write(&self, e: &mut Exposition, name: &str, help: &str) {
-        let counts: Vec<u64> = self
-            .counts
-            .iter()
-            .map(|c| c.load(Ordering::Relaxed))
-            .collect();
-        let sum = self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9;
-        e.histogram(name, help, self.bounds, &counts, sum);
+        self.0.get_sample_count()
     }
 }
 
-/// Every protocol rejection reason, in label order.
+/// Every protocol rejection reason with its label, in label order.
 const REJECT_REASONS: [(RejectReason, &str); 6] = [
     (RejectReason::UnknownRobot, "unknown_robot"),
     (RejectReason::ProtocolMismatch, "protocol_mismatch"),
@@ -94,9 +63,10 @@ const REJECT_REASONS: [(RejectReason, &str); 6] = [
     (RejectReason::ProtocolError, "protocol_error"),
 ];
 
-/// The station's counters and histograms.
+/// The station's counters and histograms (names prefixed `swarmlab_`).
 #[derive(Debug)]
 pub struct StationMetrics {
+    registry: Registry,
     /// Ticks the pipeline completed.
     pub ticks: Counter,
     /// Real-time ticks that fired late or while the previous was in flight (missed ticks).
@@ -118,7 +88,8 @@ pub struct StationMetrics {
     pub robots_lost: Counter,
     /// Lines from robots rejected (malformed, oversized, unexpected).
     pub bad_lines: Counter,
-    rejected: [Counter; 6],
+    /// One child of `swarmlab_protocol_rejected_total` per reason, resolved once.
+    rejected: Vec<(RejectReason, Counter)>,
     /// HTTP requests refused for a missing or wrong bearer token.
     pub http_auth_failures: Counter,
     /// HTTP requests refused for a foreign `Origin`.
@@ -131,27 +102,125 @@ pub struct StationMetrics {
     pub ws_frames_dropped: Counter,
 }
 
+/// Registers `c` in `r`. The names are fixed and distinct, so registration cannot fail.
+fn register<C: Collector + Clone + 'static>(r: &Registry, c: C) -> C {
+    r.register(Box::new(c.clone()))
+        .expect("metric names are fixed and distinct");
+    c
+}
+
+fn counter(r: &Registry, name: &str, help: &str) -> Counter {
+    Counter(register(
+        r,
+        IntCounter::new(name, help).expect("valid metric name"),
+    ))
+}
+
+fn family(r: &Registry, name: &str, help: &str, label: &str) -> IntCounterVec {
+    register(
+        r,
+        IntCounterVec::new(Opts::new(name, help), &[label]).expect("valid metric name"),
+    )
+}
+
+fn histogram(r: &Registry, name: &str, help: &str) -> Histogram {
+    let opts = HistogramOpts::new(name, help).buckets(TICK_BUCKETS_S.to_vec());
+    Histogram(register(
+        r,
+        prometheus::Histogram::with_opts(opts).expect("valid histogram"),
+    ))
+}
+
 impl Default for StationMetrics {
     fn default() -> Self {
+        let r = Registry::new();
+        let trials = family(
+            &r,
+            "swarmlab_trials_total",
+            "Trials started, and ended by outcome.",
+            "event",
+        );
+        let rejected = family(
+            &r,
+            "swarmlab_protocol_rejected_total",
+            "Robot connections refused, by reason (hello from an unknown id, wrong version, failed authentication, ...).",
+            "reason",
+        );
         Self {
-            ticks: Counter::default(),
-            overruns: Counter::default(),
-            tick_latency: Histogram::new(&TICK_BUCKETS_S),
-            tick_compute: Histogram::new(&TICK_BUCKETS_S),
-            trials_started: Counter::default(),
-            trials_stopped: Counter::default(),
-            trials_failed: Counter::default(),
-            robot_connects: Counter::default(),
-            robot_disconnects: Counter::default(),
-            robot_replaced: Counter::default(),
-            robots_lost: Counter::default(),
-            bad_lines: Counter::default(),
-            rejected: Default::default(),
-            http_auth_failures: Counter::default(),
-            http_origin_refused: Counter::default(),
-            ws_connects: Counter::default(),
-            ws_frames_sent: Counter::default(),
-            ws_frames_dropped: Counter::default(),
+            ticks: counter(&r, "swarmlab_ticks_total", "Control ticks completed."),
+            overruns: counter(
+                &r,
+                "swarmlab_tick_overruns_total",
+                "Real-time ticks that fired late or while the previous tick was still running (missed ticks).",
+            ),
+            tick_latency: histogram(
+                &r,
+                "swarmlab_tick_latency_seconds",
+                "Clock tick to the last robot command of the tick.",
+            ),
+            tick_compute: histogram(
+                &r,
+                "swarmlab_tick_compute_seconds",
+                "Controller compute time per tick.",
+            ),
+            trials_started: Counter(trials.with_label_values(&["started"])),
+            trials_stopped: Counter(trials.with_label_values(&["stopped"])),
+            trials_failed: Counter(trials.with_label_values(&["failed"])),
+            robot_connects: counter(
+                &r,
+                "swarmlab_robot_connects_total",
+                "Robot handshakes completed.",
+            ),
+            robot_disconnects: counter(
+                &r,
+                "swarmlab_robot_disconnects_total",
+                "Robot connections that ended.",
+            ),
+            robot_replaced: counter(
+                &r,
+                "swarmlab_robot_replaced_total",
+                "Robot connections replaced by a newer one with the same id.",
+            ),
+            robots_lost: counter(
+                &r,
+                "swarmlab_robots_lost_total",
+                "Robots that dropped out of the swarm during a trial (link or camera).",
+            ),
+            bad_lines: counter(
+                &r,
+                "swarmlab_protocol_bad_lines_total",
+                "Lines from robots rejected (malformed, oversized, unexpected).",
+            ),
+            rejected: REJECT_REASONS
+                .iter()
+                .map(|(reason, label)| (*reason, Counter(rejected.with_label_values(&[label]))))
+                .collect(),
+            http_auth_failures: counter(
+                &r,
+                "swarmlab_http_auth_failures_total",
+                "HTTP requests refused for a missing or wrong bearer token.",
+            ),
+            http_origin_refused: counter(
+                &r,
+                "swarmlab_http_origin_refused_total",
+                "HTTP requests refused for a foreign Origin.",
+            ),
+            ws_connects: counter(
+                &r,
+                "swarmlab_ws_connects_total",
+                "WebSocket clients that connected.",
+            ),
+            ws_frames_sent: counter(
+                &r,
+                "swarmlab_ws_frames_sent_total",
+                "Frames sent to WebSocket clients.",
+            ),
+            ws_frames_dropped: counter(
+                &r,
+                "swarmlab_ws_frames_dropped_total",
+                "Frames WebSocket clients skipped because they were slower than the loop.",
+            ),
+            registry: r,
         }
     }
 }
@@ -166,117 +235,32 @@ impl StationMetrics {
 
     /// A refused robot connection or handshake.
     pub fn rejected(&self, reason: RejectReason) {
-        if let Some(i) = REJECT_REASONS.iter().position(|(r, _)| *r == reason) {
-            self.rejected[i].inc();
+        if let Some((_, c)) = self.rejected.iter().find(|(r, _)| *r == reason) {
+            c.inc();
         }
     }
 
     /// Rejections so far with `reason`.
     pub fn rejected_count(&self, reason: RejectReason) -> u64 {
-        REJECT_REASONS
+        self.rejected
             .iter()
-            .position(|(r, _)| *r == reason)
-            .map_or(0, |i| self.rejected[i].get())
+            .find(|(r, _)| *r == reason)
+            .map_or(0, |(_, c)| c.get())
     }
 
-    /// Writes every counter and histogram (names prefixed `swarmlab_`).
-    pub fn write(&self, e: &mut Exposition) {
-        e.counter(
-            "swarmlab_ticks_total",
-            "Control ticks completed.",
-            self.ticks.get(),
-        );
-        e.counter(
-            "swarmlab_tick_overruns_total",
-            "Real-time ticks that fired late or while the previous tick was still running (missed ticks).",
-            self.overruns.get(),
-        );
-        self.tick_latency.write(
-            e,
-            "swarmlab_tick_latency_seconds",
-            "Clock tick to the last robot command of the tick.",
-        );
-        self.tick_compute.write(
-            e,
-            "swarmlab_tick_compute_seconds",
-            "Controller compute time per tick.",
-        );
-        e.counter_family(
-            "swarmlab_trials_total",
-            "Trials started, and ended by outcome.",
-            &[
-                (vec![("event", "started")], self.trials_started.get()),
-                (vec![("event", "stopped")], self.trials_stopped.get()),
-                (vec![("event", "failed")], self.trials_failed.get()),
-            ],
-        );
-        e.counter(
-            "swarmlab_robot_connects_total",
-            "Robot handshakes completed.",
-            self.robot_connects.get(),
-        );
-        e.counter(
-            "swarmlab_robot_disconnects_total",
-            "Robot connections that ended.",
-            self.robot_disconnects.get(),
-        );
-        e.counter(
-            "swarmlab_robot_replaced_total",
-            "Robot connections replaced by a newer one with the same id.",
-            self.robot_replaced.get(),
-        );
-        e.counter(
-            "swarmlab_robots_lost_total",
-            "Robots that dropped out of the swarm during a trial (link or camera).",
-            self.robots_lost.get(),
-        );
-        e.counter(
-            "swarmlab_protocol_bad_lines_total",
-            "Lines from robots rejected (malformed, oversized, unexpected).",
-            self.bad_lines.get(),
-        );
-        let rejected: Vec<(Vec<(&str, &str)>, u64)> = REJECT_REASONS
-            .iter()
-            .zip(&self.rejected)
-            .map(|((_, label), c)| (vec![("reason", *label)], c.get()))
-            .collect();
-        e.counter_family(
-            "swarmlab_protocol_rejected_total",
-            "Robot connections refused, by reason (hello from an unknown id, wrong version, failed authentication, ...).",
-            &rejected,
-        );
-        e.counter(
-            "swarmlab_http_auth_failures_total",
-            "HTTP requests refused for a missing or wrong bearer token.",
-            self.http_auth_failures.get(),
-        );
-        e.counter(
-            "swarmlab_http_origin_refused_total",
-            "HTTP requests refused for a foreign Origin.",
-            self.http_origin_refused.get(),
-        );
-        e.counter(
-            "swarmlab_ws_connects_total",
-            "WebSocket clients that connected.",
-            self.ws_connects.get(),
-        );
-        e.counter(
-            "swarmlab_ws_frames_sent_total",
-            "Frames sent to WebSocket clients.",
-            self.ws_frames_sent.get(),
-        );
-        e.counter(
-            "swarmlab_ws_frames_dropped_total",
-            "Frames WebSocket clients skipped because they were slower than the loop.",
-            self.ws_frames_dropped.get(),
-        );
+    /// A snapshot of every counter and histogram, for the text encoder.
+    pub fn gather(&self) -> Vec<MetricFamily> {
+        self.registry.gather()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::obs::exposition::parse;
+
+    fn sample<'a>(fams: &'a [MetricFamily], name: &str) -> &'a MetricFamily {
+        fams.iter().find(|f| f.name() == name).unwrap()
+    }
 
     #[test]
     fn histogram_buckets_are_cumulative_in_seconds() {
@@ -286,25 +270,28 @@ mod tests {
         m.tick(5e6, 100.0); // 5 s -> +Inf
         m.tick(f64::NAN, -1.0); // a tick, but no observation
         m.rejected(RejectReason::AuthFailed);
-        let mut e = Exposition::new();
-        m.write(&mut e);
-        let v = parse(&e.finish()).unwrap();
-        assert_eq!(v["swarmlab_ticks_total"], 4.0);
-        let b = |le: &str| v[&format!("swarmlab_tick_latency_seconds_bucket{{le=\"{le}\"}}")];
-        assert_eq!(b("0.00025"), 0.0);
-        assert_eq!(b("0.0005"), 1.0);
-        assert_eq!(b("0.002"), 1.0);
-        assert_eq!(b("0.005"), 2.0);
-        assert_eq!(b("2"), 2.0);
-        assert_eq!(b("+Inf"), 3.0);
-        assert_eq!(v["swarmlab_tick_latency_seconds_count"], 3.0);
-        assert!((v["swarmlab_tick_latency_seconds_sum"] - 5.0043).abs() < 1e-9);
-        assert_eq!(v["swarmlab_tick_compute_seconds_count"], 3.0);
-        assert_eq!(
-            v["swarmlab_protocol_rejected_total{reason=\"auth_failed\"}"],
-            1.0
-        );
-        assert_eq!(v["swarmlab_protocol_rejected_total{reason=\"busy\"}"], 0.0);
+        let fams = m.gather();
+        let ticks = sample(&fams, "swarmlab_ticks_total");
+        assert_eq!(ticks.get_metric()[0].get_counter().get_value(), 4.0);
+        let h = sample(&fams, "swarmlab_tick_latency_seconds").get_metric()[0].get_histogram();
+        let b: Vec<(f64, u64)> = h
+            .get_bucket()
+            .iter()
+            .map(|b| (b.upper_bound(), b.cumulative_count()))
+            .collect();
+        let at = |le: f64| b.iter().find(|(u, _)| *u == le).unwrap().1;
+        assert_eq!(at(0.00025), 0);
+        assert_eq!(at(0.0005), 1);
+        assert_eq!(at(0.002), 1);
+        assert_eq!(at(0.005), 2);
+        assert_eq!(at(2.0), 2);
+        assert_eq!(h.get_sample_count(), 3);
+        assert!((h.get_sample_sum() - 5.0043).abs() < 1e-9);
+        assert_eq!(m.tick_compute.count(), 3);
         assert_eq!(m.rejected_count(RejectReason::AuthFailed), 1);
+        assert_eq!(m.rejected_count(RejectReason::Busy), 0);
+        // every reason is exposed, at zero until it happens
+        let rej = sample(&fams, "swarmlab_protocol_rejected_total");
+        assert_eq!(rej.get_metric().len(), REJECT_REASONS.len());
     }
 }

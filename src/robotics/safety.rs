@@ -493,35 +493,6 @@ mod tests {
         assert!(SafetyFilter::new(&c, B, 0).is_ok());
     }
 
-    #[test]
-    fn qp_solve_time_for_four_robots() {
-        // Wall time of the whole filter call (fill + solve) on a clustered, constrained state.
-        // Print only; run with `cargo test --release --lib qp_solve_time -- --nocapture`.
-        let mut f = filter(4);
-        let p = [
-            Vector2::new(0.9, 0.9),
-            Vector2::new(1.18, 0.9),
-            Vector2::new(1.18, 1.18),
-            Vector2::new(0.9, 1.18),
-        ];
-        let nom: Vec<Vector2<f64>> = p.iter().map(|q| Vector2::new(1.04, 1.04) - q).collect();
-        let n = 500;
-        let mut iters = 0;
-        let mut times = Vec::with_capacity(n);
-        for _ in 0..n {
-            let t = std::time::Instant::now();
-            iters += f.filter(&p, &nom, &[true; 4]).unwrap().iterations;
-            times.push(t.elapsed().as_secs_f64() * 1e6);
-        }
-        times.sort_by(f64::total_cmp);
-        println!(
-            "CBF QP, 4 robots (6 pair rows active): median {:.1} us, p99 {:.1} us per tick, {:.1} iterations",
-            times[n / 2],
-            times[n * 99 / 100],
-            iters as f64 / n as f64
-        );
-    }
-
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
         #[test]
