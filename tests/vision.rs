@@ -7,7 +7,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::time::{Duration, Instant};
-use swarmlab::vision::calibrate::{calibrate_charuco, calibrate_chessboard, CalibrationError};
+use swarmlab::vision::calibrate::{
+    calibrate_charuco, calibrate_chessboard, CameraCalibrationError,
+};
 use swarmlab::vision::capture::{CaptureError, FrameSource, SkipReason};
 use swarmlab::vision::pose::wrap_angle;
 use swarmlab::vision::synthetic::{chessboard_image, scene_markers};
@@ -265,7 +267,10 @@ fn quality_gate_refuses_wrong_intrinsics() {
     wrong.camera_matrix[0][2] += 40.0;
     let p = Pipeline::calibrate(&cfg, wrong, &frame).unwrap();
     let err = p.check_quality().unwrap_err();
-    assert!(matches!(err, CalibrationError::QualityGate(_)), "{err}");
+    assert!(
+        matches!(err, CameraCalibrationError::QualityGate(_)),
+        "{err}"
+    );
     eprintln!("{err}");
     // Right intrinsics but a poor intrinsics calibration RMS: refused as well.
     let mut poor = cam.intrinsics();

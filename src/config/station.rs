@@ -311,7 +311,7 @@ pub fn controller_config(c: &super::Config) -> Result<ControllerConfig, ConfigEr
         },
     };
     cfg.validate().map_err(|e| {
-        use crate::robotics::ConfigError as E;
+        use crate::robotics::RobotConfigError as E;
         let key = match &e {
             E::NotPositive { name, .. } | E::Negative { name, .. } => match *name {
                 "gains.k1" | "gains.k2" => "tracking.gain",

@@ -4,7 +4,7 @@ use thiserror::Error;
 
 /// A configuration value that cannot be used.
 #[derive(Debug, Clone, PartialEq, Error)]
-pub enum ConfigError {
+pub enum RobotConfigError {
     /// A parameter that must be finite and strictly positive is not.
     #[error("`{name}` must be finite and > 0, got {value}")]
     NotPositive {
@@ -44,20 +44,20 @@ pub enum ConfigError {
 }
 
 /// Validates that `value` is finite and strictly positive.
-pub(crate) fn positive(name: &'static str, value: f64) -> Result<(), ConfigError> {
+pub(crate) fn positive(name: &'static str, value: f64) -> Result<(), RobotConfigError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::NotPositive { name, value })
+        Err(RobotConfigError::NotPositive { name, value })
     }
 }
 
 /// Validates that `value` is finite and non-negative.
-pub(crate) fn non_negative(name: &'static str, value: f64) -> Result<(), ConfigError> {
+pub(crate) fn non_negative(name: &'static str, value: f64) -> Result<(), RobotConfigError> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::Negative { name, value })
+        Err(RobotConfigError::Negative { name, value })
     }
 }
 
@@ -89,7 +89,7 @@ pub enum TickError {
 pub enum SetupError {
     /// The configuration is invalid.
     #[error(transparent)]
-    Config(#[from] ConfigError),
+    Config(#[from] RobotConfigError),
     /// Clarabel refused the problem structure.
     #[error("QP solver setup failed: {0}")]
     Solver(String),

@@ -16,7 +16,7 @@ use nalgebra::Vector2;
 
 pub use arena::Arena;
 pub use cbf_qp::QpFailure;
-pub use error::{ConfigError, SetupError, TickError};
+pub use error::{RobotConfigError, SetupError, TickError};
 pub use safety::{FilterOutcome, SafetyConfig, SafetyFilter, SafetyResult, StopReason};
 pub use tracking::{
     leash, point_b, track, tracking_error, TrackingConfig, TrackingErrorStats, TrackingGains,
@@ -34,7 +34,7 @@ pub struct ControllerConfig {
 
 impl ControllerConfig {
     /// Validates both parts.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), RobotConfigError> {
         self.tracking.validate()?;
         self.safety.validate(self.tracking.b)
     }
@@ -72,7 +72,7 @@ pub struct RobotCommand {
 
 /// Everything one tick produced, borrowed from the controller's buffers.
 #[derive(Debug, Clone, Copy)]
-pub struct TickReport<'a> {
+pub struct RobotTickReport<'a> {
     /// One command per robot, in input order.
     pub commands: &'a [RobotCommand],
     /// How the safety QP went.
@@ -124,7 +124,7 @@ impl RobotController {
         poses: &[Pose],
         references: &mut [RobotReference],
         active: &[bool],
-    ) -> Result<TickReport<'_>, TickError> {
+    ) -> Result<RobotTickReport<'_>, TickError> {
         let n = self.robot_count();
         for (what, got) in [("poses", poses.len()), ("references", references.len())] {
             if got != n {
@@ -165,7 +165,7 @@ impl RobotController {
             c.wheels = s.wheels;
             c.saturation_scale = s.scale;
         }
-        Ok(TickReport {
+        Ok(RobotTickReport {
             commands: &self.commands,
             outcome: res.outcome,
             qp_iterations: res.iterations,

@@ -44,7 +44,7 @@ use nalgebra::Vector2;
 
 use super::arena::Arena;
 use super::cbf_qp::{CbfQp, CbfQpParams, QpFailure, QpStats};
-use super::error::{non_negative, positive, ConfigError, SetupError, TickError};
+use super::error::{non_negative, positive, RobotConfigError, SetupError, TickError};
 
 /// Safety filter configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -82,7 +82,7 @@ impl Default for SafetyConfig {
 
 impl SafetyConfig {
     /// Checks the parameters for a robot whose point B is `b` ahead of the axle.
-    pub fn validate(&self, b: f64) -> Result<(), ConfigError> {
+    pub fn validate(&self, b: f64) -> Result<(), RobotConfigError> {
         positive("min_center_distance", self.min_center_distance)?;
         non_negative("arena_margin", self.arena_margin)?;
         non_negative("b", b)?;
@@ -90,7 +90,7 @@ impl SafetyConfig {
         positive("max_speed", self.max_speed)?;
         positive("dt", self.dt)?;
         if self.gamma * self.dt > 1.0 {
-            return Err(ConfigError::BarrierTooAggressive {
+            return Err(RobotConfigError::BarrierTooAggressive {
                 product: self.gamma * self.dt,
             });
         }
@@ -101,7 +101,7 @@ impl SafetyConfig {
             .iter()
             .all(|v| v.is_finite());
         if !finite || s.x_min >= s.x_max || s.y_min >= s.y_max {
-            return Err(ConfigError::EmptyArena {
+            return Err(RobotConfigError::EmptyArena {
                 x_min: a.x_min,
                 x_max: a.x_max,
                 y_min: a.y_min,
@@ -481,13 +481,16 @@ mod tests {
         };
         assert!(matches!(
             c.validate(B),
-            Err(ConfigError::BarrierTooAggressive { .. })
+            Err(RobotConfigError::BarrierTooAggressive { .. })
         ));
         let c = SafetyConfig {
             arena_margin: 1.0,
             ..SafetyConfig::default()
         };
-        assert!(matches!(c.validate(B), Err(ConfigError::EmptyArena { .. })));
+        assert!(matches!(
+            c.validate(B),
+            Err(RobotConfigError::EmptyArena { .. })
+        ));
         let c = SafetyConfig::default();
         assert!((c.point_b_distance(B) - 0.27).abs() < 1e-12);
         assert!(SafetyFilter::new(&c, B, 0).is_ok());

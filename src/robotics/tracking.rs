@@ -9,7 +9,7 @@
 
 use nalgebra::Vector2;
 
-use super::error::{non_negative, positive, ConfigError};
+use super::error::{non_negative, positive, RobotConfigError};
 use super::unicycle::{BodyVelocity, DriveGeometry, Pose, Saturated};
 
 /// Proportional gains of the point-B tracker (1/s), one per arena axis.
@@ -54,7 +54,7 @@ impl Default for TrackingConfig {
 
 impl TrackingConfig {
     /// Checks gains, `b`, the drive geometry and the leash distance.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), RobotConfigError> {
         positive("gains.k1", self.gains.k1)?;
         positive("gains.k2", self.gains.k2)?;
         positive("b", self.b)?;

@@ -8,7 +8,7 @@ use std::f64::consts::{PI, TAU};
 
 use nalgebra::Vector2;
 
-use super::error::{positive, ConfigError};
+use super::error::{positive, RobotConfigError};
 
 /// Wraps an angle to `(-pi, pi]`.
 pub fn wrap_angle(a: f64) -> f64 {
@@ -194,7 +194,7 @@ impl Default for DriveGeometry {
 
 impl DriveGeometry {
     /// Checks that every field is finite and positive.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), RobotConfigError> {
         positive("wheel_radius", self.wheel_radius)?;
         positive("axle_length", self.axle_length)?;
         positive("max_wheel_speed", self.max_wheel_speed)
@@ -311,7 +311,7 @@ mod tests {
         };
         assert!(matches!(
             g.validate(),
-            Err(ConfigError::NotPositive {
+            Err(RobotConfigError::NotPositive {
                 name: "wheel_radius",
                 ..
             })

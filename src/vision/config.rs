@@ -12,7 +12,7 @@ use thiserror::Error;
 
 /// Errors in a vision configuration.
 #[derive(Debug, Error, PartialEq)]
-pub enum ConfigError {
+pub enum VisionConfigError {
     /// The dictionary name is not one of OpenCV's predefined dictionaries.
     #[error("unknown ArUco dictionary {0:?} (expected e.g. \"4x4_50\", \"5x5_100\", \"6x6_250\", \"aruco_original\")")]
     UnknownDictionary(String),
@@ -64,14 +64,14 @@ pub const DICTIONARIES: &[(&str, i32, i32)] = &[
 ];
 
 /// Looks up a dictionary name (case-insensitive, optional `DICT_` prefix): (OpenCV id, size).
-pub fn dictionary_id(name: &str) -> Result<(i32, i32), ConfigError> {
+pub fn dictionary_id(name: &str) -> Result<(i32, i32), VisionConfigError> {
     let n = name.trim().to_ascii_lowercase();
     let n = n.strip_prefix("dict_").unwrap_or(&n);
     DICTIONARIES
         .iter()
         .find(|(k, _, _)| *k == n)
         .map(|&(_, id, size)| (id, size))
-        .ok_or_else(|| ConfigError::UnknownDictionary(name.to_string()))
+        .ok_or_else(|| VisionConfigError::UnknownDictionary(name.to_string()))
 }
 
 /// One robot's marker.
@@ -343,7 +343,7 @@ impl VisionConfig {
     }
 
     /// Checks ids, sizes and heights.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), VisionConfigError> {
         let (_, size) = dictionary_id(&self.dictionary)?;
         let mut seen = std::collections::HashSet::new();
         let ids = self
@@ -353,14 +353,14 @@ impl VisionConfig {
             .chain(self.corners.iter().map(|c| c.marker_id));
         for id in ids {
             if id < 0 || id >= size {
-                return Err(ConfigError::MarkerOutOfRange {
+                return Err(VisionConfigError::MarkerOutOfRange {
                     id,
                     dictionary: self.dictionary.clone(),
                     size,
                 });
             }
             if !seen.insert(id) {
-                return Err(ConfigError::DuplicateMarker(id));
+                return Err(VisionConfigError::DuplicateMarker(id));
             }
         }
         for (v, name) in [
@@ -370,15 +370,15 @@ impl VisionConfig {
             (self.fps, "fps"),
         ] {
             if v.is_nan() || v <= 0.0 {
-                return Err(ConfigError::NotPositive(name));
+                return Err(VisionConfigError::NotPositive(name));
             }
         }
         if self.resolution[0] == 0 || self.resolution[1] == 0 {
-            return Err(ConfigError::NotPositive("resolution"));
+            return Err(VisionConfigError::NotPositive("resolution"));
         }
         for r in &self.robots {
             if r.height_m >= self.camera_height_m || r.height_m.is_nan() {
-                return Err(ConfigError::MarkerAboveCamera {
+                return Err(VisionConfigError::MarkerAboveCamera {
                     height: r.height_m,
                     camera: self.camera_height_m,
                 });
@@ -388,7 +388,7 @@ impl VisionConfig {
     }
 
     /// OpenCV dictionary id of the configured dictionary.
-    pub fn dictionary_id(&self) -> Result<i32, ConfigError> {
+    pub fn dictionary_id(&self) -> Result<i32, VisionConfigError> {
         dictionary_id(&self.dictionary).map(|(id, _)| id)
     }
 
@@ -430,23 +430,23 @@ mod tests {
     fn validation_errors() {
         assert!(matches!(
             dictionary_id("9x9_7"),
-            Err(ConfigError::UnknownDictionary(_))
+            Err(VisionConfigError::UnknownDictionary(_))
         ));
         assert_eq!(dictionary_id("DICT_6X6_250"), Ok((10, 250)));
         let mut c = VisionConfig::default();
         c.robots[1].marker_id = 40;
-        assert_eq!(c.validate(), Err(ConfigError::DuplicateMarker(40)));
+        assert_eq!(c.validate(), Err(VisionConfigError::DuplicateMarker(40)));
         let mut c = VisionConfig::default();
         c.robots[0].marker_id = 50;
         assert!(matches!(
             c.validate(),
-            Err(ConfigError::MarkerOutOfRange { .. })
+            Err(VisionConfigError::MarkerOutOfRange { .. })
         ));
         let mut c = VisionConfig::default();
         c.robots[0].height_m = 1.5;
         assert!(matches!(
             c.validate(),
-            Err(ConfigError::MarkerAboveCamera { .. })
+            Err(VisionConfigError::MarkerAboveCamera { .. })
         ));
     }
 }

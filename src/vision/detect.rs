@@ -4,7 +4,7 @@
 //! known (robots and corner markers), with corners in raw image pixels; other ids are ignored and
 //! counted in [`DetectStats::unknown_ids`].
 
-use crate::vision::config::{dictionary_id, ConfigError, DetectorTuning, VisionConfig};
+use crate::vision::config::{dictionary_id, DetectorTuning, VisionConfig, VisionConfigError};
 use opencv::core::{self, Mat, Point2f, Ptr, Rect, ToInputArray, Vector};
 use opencv::prelude::*;
 use opencv::{aruco, imgproc};
@@ -20,7 +20,7 @@ pub enum DetectError {
     OpenCv(#[from] opencv::Error),
     /// Bad configuration.
     #[error(transparent)]
-    Config(#[from] ConfigError),
+    Config(#[from] VisionConfigError),
     /// The frame cannot be used.
     #[error("frame is empty or not 8-bit gray/BGR (type {0})")]
     BadFrame(i32),

@@ -28,7 +28,7 @@ pub mod synthetic;
 pub mod track;
 
 pub use annotate::ViewGeometry;
-pub use calibrate::{ArenaCalibration, CalibrationError, Intrinsics, ReprojectionReport};
+pub use calibrate::{ArenaCalibration, CameraCalibrationError, Intrinsics, ReprojectionReport};
 pub use capture::{Capture, CaptureError, CaptureEvent, CaptureStats, Frame, StallMonitor};
 pub use config::{
     CaptureSource, CornerMarker, DetectorTuning, QualityGate, RobotMarker, VisionConfig,

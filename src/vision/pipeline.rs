@@ -2,7 +2,7 @@
 //! annotated view (markers, ids, poses, arena outline) as JPEG bytes at a reduced rate.
 
 use crate::vision::annotate::{self, ViewGeometry};
-use crate::vision::calibrate::{ArenaCalibration, CalibrationError, Intrinsics};
+use crate::vision::calibrate::{ArenaCalibration, CameraCalibrationError, Intrinsics};
 use crate::vision::capture::Frame;
 use crate::vision::config::VisionConfig;
 use crate::vision::detect::{DetectError, Detector, MarkerDetection};
@@ -25,7 +25,7 @@ pub enum PipelineError {
     Detect(#[from] DetectError),
     /// Calibration failed or was rejected.
     #[error(transparent)]
-    Calibration(#[from] CalibrationError),
+    Calibration(#[from] CameraCalibrationError),
     /// Frame size differs from the intrinsics' image size.
     #[error("frame is {got:?} but the intrinsics are for {expected:?}")]
     FrameSize {
@@ -138,10 +138,10 @@ impl Pipeline {
 
     /// The quality gate: intrinsics RMS and arena reprojection errors. A trial must not start
     /// when this fails.
-    pub fn check_quality(&self) -> Result<(), CalibrationError> {
+    pub fn check_quality(&self) -> Result<(), CameraCalibrationError> {
         let gate = &self.cfg.quality_gate;
         if self.intrinsics.rms_px > gate.max_intrinsics_rms_px {
-            return Err(CalibrationError::QualityGate(format!(
+            return Err(CameraCalibrationError::QualityGate(format!(
                 "intrinsics RMS {:.3} px > {:.3} px",
                 self.intrinsics.rms_px, gate.max_intrinsics_rms_px
             )));

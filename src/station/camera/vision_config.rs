@@ -25,7 +25,7 @@ pub enum VisionSourceError {
     #[error(transparent)]
     Pipeline(#[from] crate::vision::PipelineError),
     #[error(transparent)]
-    Calibration(#[from] crate::vision::CalibrationError),
+    Calibration(#[from] crate::vision::CameraCalibrationError),
     #[error(transparent)]
     Capture(#[from] crate::vision::CaptureError),
     #[error("camera {0}: ended before the first usable frame")]

@@ -1,7 +1,7 @@
 //! Arena map: floor homography from the four corner markers, camera nadir, parallax correction
 //! for the marker height, reprojection report in pixels and millimetres, quality gate.
 
-use super::{CalibrationError, Intrinsics, Result};
+use super::{CameraCalibrationError, Intrinsics, Result};
 use crate::vision::config::{QualityGate, VisionConfig};
 use crate::vision::detect::MarkerDetection;
 use nalgebra::{Matrix3, Vector3};
@@ -40,13 +40,13 @@ impl ReprojectionReport {
     /// Checks the arena part of the quality gate.
     pub fn check(&self, gate: &QualityGate) -> Result<()> {
         if self.rms_px > gate.max_reprojection_px {
-            return Err(CalibrationError::QualityGate(format!(
+            return Err(CameraCalibrationError::QualityGate(format!(
                 "homography reprojection RMS {:.3} px > {:.3} px",
                 self.rms_px, gate.max_reprojection_px
             )));
         }
         if self.rms_mm > gate.max_reprojection_mm {
-            return Err(CalibrationError::QualityGate(format!(
+            return Err(CameraCalibrationError::QualityGate(format!(
                 "arena position RMS {:.3} mm > {:.3} mm",
                 self.rms_mm, gate.max_reprojection_mm
             )));
@@ -153,7 +153,7 @@ impl ArenaCalibration {
             }
         }
         if !missing.is_empty() || img_pts.len() < 4 {
-            return Err(CalibrationError::MissingCornerMarkers(missing));
+            return Err(CameraCalibrationError::MissingCornerMarkers(missing));
         }
         let src: Vector<Point2f> = img_pts
             .iter()
@@ -165,7 +165,7 @@ impl ArenaCalibration {
             .collect();
         let h = calib3d::find_homography(&src, &dst, &mut core::no_array(), 0, 3.0)?;
         if h.empty() {
-            return Err(CalibrationError::Homography);
+            return Err(CameraCalibrationError::Homography);
         }
         let mut hm = [[0.0; 3]; 3];
         for (r, row) in hm.iter_mut().enumerate() {
@@ -174,9 +174,11 @@ impl ArenaCalibration {
             }
         }
         let h_na = to_na(&hm);
-        let inv = h_na.try_inverse().ok_or(CalibrationError::Homography)?;
+        let inv = h_na
+            .try_inverse()
+            .ok_or(CameraCalibrationError::Homography)?;
         let centre = camera_centre_from_homography(&intrinsics.k(), &inv)
-            .ok_or(CalibrationError::Homography)?;
+            .ok_or(CameraCalibrationError::Homography)?;
         let nadir_m = cfg.camera_nadir_m.unwrap_or([centre[0], centre[1]]);
         let arena_to_image = from_na(&inv);
         let report = reprojection_report(cfg, &hm, &arena_to_image, undistorted);
@@ -326,7 +328,7 @@ mod tests {
         dets.pop();
         let err = ArenaCalibration::estimate(&cfg, &ideal_intrinsics(), &dets).unwrap_err();
         assert!(
-            matches!(err, CalibrationError::MissingCornerMarkers(ref v) if v == &vec![43]),
+            matches!(err, CameraCalibrationError::MissingCornerMarkers(ref v) if v == &vec![43]),
             "{err}"
         );
         let mut dets = corner_detections(&cfg);
@@ -334,7 +336,7 @@ mod tests {
         let cal = ArenaCalibration::estimate(&cfg, &ideal_intrinsics(), &dets).unwrap();
         assert!(matches!(
             cal.check(&cfg.quality_gate),
-            Err(CalibrationError::QualityGate(_))
+            Err(CameraCalibrationError::QualityGate(_))
         ));
     }
 

@@ -1,6 +1,6 @@
 //! Intrinsics calibration from a directory of board images (the `calibrate intrinsics` command).
 
-use super::{calibrate_charuco, calibrate_chessboard, CalibrationError, Intrinsics, Result};
+use super::{calibrate_charuco, calibrate_chessboard, CameraCalibrationError, Intrinsics, Result};
 use opencv::core::Mat;
 use opencv::imgcodecs;
 use opencv::prelude::*;
@@ -24,7 +24,7 @@ const EXTENSIONS: [&str; 7] = ["png", "jpg", "jpeg", "bmp", "tif", "tiff", "pgm"
 
 /// Image files in `dir` (by extension), sorted by name.
 pub fn image_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    let err = |m: String| CalibrationError::File {
+    let err = |m: String| CameraCalibrationError::File {
         path: dir.display().to_string(),
         message: m,
     };
@@ -54,7 +54,7 @@ pub fn read_images(files: &[PathBuf]) -> Result<Vec<Mat>> {
         .map(|p| {
             let m = imgcodecs::imread(&p.to_string_lossy(), imgcodecs::IMREAD_GRAYSCALE)?;
             if m.empty() {
-                return Err(CalibrationError::File {
+                return Err(CameraCalibrationError::File {
                     path: p.display().to_string(),
                     message: "not a readable image".into(),
                 });

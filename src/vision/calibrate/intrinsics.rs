@@ -1,7 +1,7 @@
 //! Camera intrinsics: the pinhole + distortion model, undistortion, JSON files, and calibration
 //! from chessboard or ChArUco images.
 
-use super::{CalibrationError, Result};
+use super::{CameraCalibrationError, Result};
 use crate::vision::detect::MarkerDetection;
 use nalgebra::Matrix3;
 use opencv::core::{self, Mat, Point2f, Point3f, Size, TermCriteria, Vector};
@@ -104,7 +104,7 @@ impl Intrinsics {
 
     /// Writes the intrinsics as pretty JSON.
     pub fn save_json(&self, path: &Path) -> Result<()> {
-        let err = |m: String| CalibrationError::File {
+        let err = |m: String| CameraCalibrationError::File {
             path: path.display().to_string(),
             message: m,
         };
@@ -117,14 +117,14 @@ impl Intrinsics {
         let path = cfg
             .intrinsics_file
             .as_deref()
-            .ok_or_else(|| CalibrationError::File {
+            .ok_or_else(|| CameraCalibrationError::File {
                 path: "<none>".into(),
                 message: "no intrinsics_file configured: run `swarmlab calibrate intrinsics` first"
                     .into(),
             })?;
         let i = Self::load_json(path)?;
         if i.image_size != cfg.resolution {
-            return Err(CalibrationError::File {
+            return Err(CameraCalibrationError::File {
                 path: path.display().to_string(),
                 message: format!(
                     "intrinsics are for {:?} but the camera is configured for {:?}",
@@ -137,7 +137,7 @@ impl Intrinsics {
 
     /// Reads intrinsics from JSON.
     pub fn load_json(path: &Path) -> Result<Self> {
-        let err = |m: String| CalibrationError::File {
+        let err = |m: String| CameraCalibrationError::File {
             path: path.display().to_string(),
             message: m,
         };
@@ -175,7 +175,7 @@ fn to_gray(img: &Mat) -> Result<Mat> {
 }
 
 fn check_sizes(images: &[Mat]) -> Result<Size> {
-    let first = images.first().ok_or(CalibrationError::TooFewViews {
+    let first = images.first().ok_or(CameraCalibrationError::TooFewViews {
         found: 0,
         total: 0,
         needed: 3,
@@ -184,7 +184,7 @@ fn check_sizes(images: &[Mat]) -> Result<Size> {
     for (index, im) in images.iter().enumerate() {
         let s = im.size()?;
         if s != s0 {
-            return Err(CalibrationError::ImageSize {
+            return Err(CameraCalibrationError::ImageSize {
                 index,
                 got: (s.width, s.height),
                 expected: (s0.width, s0.height),
@@ -243,7 +243,7 @@ fn run_calibration(
     total: usize,
 ) -> Result<Intrinsics> {
     if obj.len() < 3 {
-        return Err(CalibrationError::TooFewViews {
+        return Err(CameraCalibrationError::TooFewViews {
             found: obj.len(),
             total,
             needed: 3,
@@ -351,7 +351,7 @@ mod tests {
         assert_eq!(Intrinsics::load_json(&path).unwrap(), i);
         assert!(matches!(
             Intrinsics::load_json(&dir.path().join("none.json")),
-            Err(CalibrationError::File { .. })
+            Err(CameraCalibrationError::File { .. })
         ));
         let mut cfg = crate::vision::config::VisionConfig::default();
         assert!(Intrinsics::for_config(&cfg).is_err());

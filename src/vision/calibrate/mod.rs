@@ -21,7 +21,7 @@ use thiserror::Error;
 
 /// Calibration errors.
 #[derive(Debug, Error)]
-pub enum CalibrationError {
+pub enum CameraCalibrationError {
     /// An OpenCV call failed.
     #[error("OpenCV error: {0}")]
     OpenCv(#[from] opencv::Error),
@@ -65,4 +65,4 @@ pub enum CalibrationError {
 }
 
 /// Result alias for calibration.
-pub type Result<T, E = CalibrationError> = std::result::Result<T, E>;
+pub type Result<T, E = CameraCalibrationError> = std::result::Result<T, E>;

@@ -13,7 +13,7 @@ mod scene;
 pub use camera::{RenderOptions, SyntheticCamera};
 pub use scene::{chessboard_image, scene_markers, RobotTruth, SceneMarker};
 
-use crate::vision::config::{dictionary_id, ConfigError, VisionConfig};
+use crate::vision::config::{dictionary_id, VisionConfig, VisionConfigError};
 use nalgebra::{Matrix3, Vector3};
 use opencv::core::{
     self, Mat, Ptr, Rect, Scalar, Size, TermCriteria, Vec2f, CV_32F, CV_32FC2, CV_8UC1,
@@ -31,7 +31,7 @@ pub enum SyntheticError {
     OpenCv(#[from] opencv::Error),
     /// Bad dictionary.
     #[error(transparent)]
-    Config(#[from] ConfigError),
+    Config(#[from] VisionConfigError),
     /// Robot not in the configuration.
     #[error("robot {0} is not in the vision configuration")]
     UnknownRobot(u32),
@@ -402,7 +402,7 @@ impl Renderer {
     }
 }
 
-fn calib_to_cv(e: crate::vision::calibrate::CalibrationError) -> opencv::Error {
+fn calib_to_cv(e: crate::vision::calibrate::CameraCalibrationError) -> opencv::Error {
     opencv::Error::new(core::StsError, e.to_string())
 }
 
