@@ -1,10 +1,15 @@
-# swarmlab with Docker Compose.
-#   docker compose up                 station + four simulated robots over the compose network
+# swarmlab with Docker Compose (v1 `docker-compose` or the v2 plugin).
+#   export SWARMLAB_FLEET_SECRET=$(openssl rand -hex 16) SWARMLAB_API_TOKEN=$(openssl rand -hex 16)
+#   docker compose up -d              station + four simulated robots over the compose network;
+#                                     dashboard and API on http://127.0.0.1:8080 (the host only)
 #   docker compose --profile lab up   station-lab: real camera and robots (config/lab.toml)
-# The images are built by docker/Dockerfile, whose build steps live in docker/build.sh.
+# The image is built by docker/Dockerfile (docker/build.sh image-host without a registry).
+# Secrets come from the environment at run time and are never part of the image; the image's
+# entrypoint also takes SWARMLAB__LINK__FLEET_SECRET_FILE / SWARMLAB__HTTP__TOKEN_FILE naming a
+# mounted secret file instead.
 
 x-image: &image
-  image: swarmlab:latest
+  image: ${SWARMLAB_IMAGE:-swarmlab:latest}
   build:
     context: .
     dockerfile: docker/Dockerfile
@@ -14,36 +19,48 @@ x-robot: &robot
   restart: unless-stopped
   environment:
     # the robots answer the station's HMAC challenge with the fleet secret
-    SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:-compose-sim-fleet-secret}
+    SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:?set SWARMLAB_FLEET_SECRET (the robots' HMAC secret)}
   depends_on:
     station:
       condition: service_started
   networks: [swarm]
+  stop_grace_period: 5s
+  # the image's health check probes the station's API, which a robot does not serve
+  healthcheck:
+    disable: true
 
 services:
   station:
     <<: *image
+    # --idle: trials are started from the dashboard or POST /api/v1/trials
     command:
       - serve
+      - --idle
       - --set
       - station.listen="0.0.0.0:7400"
       - --set
       - station.spawn_sim_robots=false
+      - --set
+      - http.listen="0.0.0.0:8080"
     environment:
       SWARMLAB__STATION__CONNECT_TIMEOUT_S: "60"
       # robots connect over the compose network (not loopback): they must authenticate
-      SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:-compose-sim-fleet-secret}
+      SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:?set SWARMLAB_FLEET_SECRET (the robots' HMAC secret)}
+      # the API listens beyond the container's loopback, so writes need the bearer token
+      SWARMLAB__HTTP__TOKEN: ${SWARMLAB_API_TOKEN:?set SWARMLAB_API_TOKEN (16+ characters)}
       SWARMLAB__STATION__DATA_ROOT: /var/lib/swarmlab/data
     volumes:
       - trials:/var/lib/swarmlab/data
-    # The HTTP API stays on the container's loopback (no token needed); the health check runs
-    # inside the container. Use the lab profile (with a token) to publish it.
+    # Published on the host's loopback only; 7400 stays on the compose network.
+    ports:
+      - "127.0.0.1:${SWARMLAB_HTTP_PORT:-8080}:8080"
     healthcheck:
       test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8080/api/v1/health"]
       interval: 10s
       timeout: 3s
       retries: 3
       start_period: 20s
+    # the station stops within 2 s of SIGTERM; the grace period leaves margin before SIGKILL
     stop_grace_period: 5s
     networks: [swarm]
 

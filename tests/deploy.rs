@@ -126,11 +126,12 @@ fn compose_station_and_robots_share_the_fleet_secret_and_the_config_loads() {
         assert_eq!(secret(&env(&format!("robot-{i}"))), secret(&station));
     }
     // the station's command and environment give a valid configuration
+    // ${VAR:?message} (a value the operator must give) -> a test value of 32 characters
     let resolve = |v: &str| {
-        // ${VAR:-default} -> default
-        match v.split_once(":-") {
-            Some((_, d)) if v.starts_with("${") => d.trim_end_matches('}').to_string(),
-            _ => v.to_string(),
+        if v.starts_with("${") && v.contains(":?") {
+            "0123456789abcdef0123456789abcdef".to_string()
+        } else {
+            v.to_string()
         }
     };
     let vars: Vec<(String, String)> = station
@@ -147,6 +148,29 @@ fn compose_station_and_robots_share_the_fleet_secret_and_the_config_loads() {
         .unwrap_or_else(|e| panic!("{e}"));
     assert!(!cfg.station.spawn_sim_robots);
     assert_eq!(cfg.robots.ids, [1, 2, 3, 4]);
+    assert!(cfg.http.token.is_some(), "the published API needs a token");
+    // secrets are required from the operator, never defaulted in the file
+    for (k, v) in &station {
+        if k.ends_with("SECRET") || k.ends_with("TOKEN") {
+            assert!(v.starts_with("${") && v.contains(":?"), "{k}={v}");
+        }
+    }
+}
+
+#[test]
+fn compose_publishes_only_the_api_on_host_loopback() {
+    let c = compose();
+    let station = service(&c, "station");
+    assert_eq!(
+        strings(&station["ports"]),
+        ["127.0.0.1:${SWARMLAB_HTTP_PORT:-8080}:8080"]
+    );
+    assert!(strings(&station["command"]).contains(&"--idle".to_string()));
+    for i in 1..=4 {
+        let r = service(&c, &format!("robot-{i}"));
+        assert!(r.get("ports").is_none(), "robot-{i} publishes nothing");
+        assert_eq!(r["restart"].as_str(), Some("unless-stopped"));
+    }
 }
 
 #[test]
@@ -195,6 +219,10 @@ fn dockerfile_copies_existing_files_and_declares_runtime() {
     let text = std::fs::read_to_string(root().join("docker/Dockerfile")).unwrap();
     let copies = dockerfile_copies(&text);
     assert!(copies.len() >= 5, "{copies:?}");
+    // dist/ holds the host-built binary (docker/build.sh image-host), absent until then
+    let (host_built, copies): (Vec<String>, Vec<String>) =
+        copies.into_iter().partition(|c| c.starts_with("dist/"));
+    assert_eq!(host_built, ["dist/swarmlab"]);
     for src in &copies {
         assert!(
             Path::new(&root()).join(src).exists(),
@@ -206,6 +234,17 @@ fn dockerfile_copies_existing_files_and_declares_runtime() {
     assert!(text.contains("FROM rust:1-bookworm AS builder"));
     assert!(text.contains("FROM debian:bookworm-slim"));
     assert!(text.contains("docker/build.sh build"));
+    // both paths share one runtime stage: the binary comes from the stage SWARMLAB_BINARY names
+    assert!(text.contains("ARG SWARMLAB_BINARY=builder"));
+    assert!(text.contains("FROM scratch AS host"));
+    assert!(text.contains("FROM ${SWARMLAB_BINARY} AS binary"));
+    assert!(text.contains("COPY --from=binary /out/swarmlab /usr/local/bin/swarmlab"));
+    assert_eq!(text.matches("FROM debian:bookworm-slim").count(), 1);
+    assert!(!text.contains("# syntax="), "no frontend image to pull");
+    assert!(text.contains("swarmlab-entrypoint"));
+    for secret in ["FLEET_SECRET=", "TOKEN="] {
+        assert!(!text.contains(secret), "no secret in the image: {secret}");
+    }
     assert!(text.contains("HEALTHCHECK") && text.contains("/api/v1/health"));
     assert!(text.contains("VOLUME"));
     assert!(text.contains("EXPOSE 8080 7400"));
@@ -238,9 +277,118 @@ fn build_script_is_valid_bash_and_overrides_target_cpu() {
     let steps = String::from_utf8_lossy(&out.stdout);
     assert!(steps.contains("scripts/install-vision-deps.sh"), "{steps}");
     assert!(
-        steps.contains("cargo build --release --features vision --locked"),
+        steps.contains("cargo build --release --locked --bin swarmlab --features vision"),
         "{steps}"
     );
+    assert!(steps.contains("strip --strip-debug"), "{steps}");
     let text = std::fs::read_to_string(&script).unwrap();
     assert!(text.contains("target-cpu=x86-64-v3"));
+}
+
+fn dry_run(env: &[(&str, &str)], args: &[&str]) -> String {
+    let out = std::process::Command::new("bash")
+        .arg(root().join("docker/build.sh"))
+        .arg("--dry-run")
+        .args(args)
+        .envs(env.iter().copied())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{args:?}: {out:?}");
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn build_script_without_vision_skips_opencv() {
+    let no_vision = [("SWARMLAB_FEATURES", "")];
+    let steps = dry_run(&no_vision, &["build"]);
+    assert!(!steps.contains("install-vision-deps"), "{steps}");
+    assert!(!steps.contains("--features"), "{steps}");
+    let deps = dry_run(&no_vision, &["runtime-deps"]);
+    assert!(deps.contains("tini") && !deps.contains("opencv"), "{deps}");
+    let deps = dry_run(&[("SWARMLAB_FEATURES", "vision")], &["runtime-deps"]);
+    assert!(deps.contains("libopencv-core406"), "{deps}");
+}
+
+#[test]
+fn build_script_image_host_builds_the_same_runtime_stage() {
+    let steps = dry_run(&[("SWARMLAB_FEATURES", "")], &["image-host"]);
+    let lines: Vec<&str> = steps.lines().collect();
+    let pos = |needle: &str| {
+        lines
+            .iter()
+            .position(|l| l.contains(needle))
+            .unwrap_or_else(|| panic!("no step {needle}: {steps}"))
+    };
+    assert!(pos("docker/base-images.sh") < pos("cargo build --release"));
+    assert!(pos("install -m 0755 target/release/swarmlab dist/swarmlab") < pos(" build -f"));
+    let build = lines[pos(" build -f")];
+    assert!(build.contains("DOCKER_BUILDKIT=1"), "{build}");
+    assert!(
+        build.contains("--build-arg SWARMLAB_BINARY=host"),
+        "{build}"
+    );
+    assert!(build.contains("-t swarmlab:latest"), "{build}");
+}
+
+#[test]
+fn deployment_scripts_are_valid_bash() {
+    for s in [
+        "docker/base-images.sh",
+        "docker/entrypoint.sh",
+        "scripts/compose-check.sh",
+    ] {
+        let ok = std::process::Command::new("bash")
+            .arg("-n")
+            .arg(root().join(s))
+            .status()
+            .unwrap();
+        assert!(ok.success(), "bash -n {s}");
+    }
+}
+
+/// Runs docker/entrypoint.sh with `env` in place of the station; its output and status.
+fn entrypoint(vars: &[(&str, &str)]) -> (String, String, bool) {
+    let out = std::process::Command::new("bash")
+        .arg(root().join("docker/entrypoint.sh"))
+        .env_clear()
+        .env("PATH", std::env::var("PATH").unwrap_or_default())
+        .env("SWARMLAB_BIN", "env")
+        .envs(vars.iter().copied())
+        .output()
+        .unwrap();
+    (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+        out.status.success(),
+    )
+}
+
+#[test]
+fn entrypoint_reads_secret_files_into_the_environment() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("fleet_secret");
+    std::fs::write(&file, "s3cret-from-a-file\n").unwrap();
+    let (out, err, ok) = entrypoint(&[(
+        "SWARMLAB__LINK__FLEET_SECRET_FILE",
+        file.to_str().unwrap(),
+    )]);
+    assert!(ok, "{err}");
+    assert!(
+        out.lines()
+            .any(|l| l == "SWARMLAB__LINK__FLEET_SECRET=s3cret-from-a-file"),
+        "{out}"
+    );
+    assert!(!out.contains("_FILE="), "the _FILE variable is removed: {out}");
+
+    let (_, err, ok) = entrypoint(&[("SWARMLAB__HTTP__TOKEN_FILE", "/nonexistent/token")]);
+    assert!(!ok);
+    assert!(
+        err.contains("SWARMLAB__HTTP__TOKEN_FILE=/nonexistent/token: not a readable file"),
+        "{err}"
+    );
+    let (_, err, ok) = entrypoint(&[
+        ("SWARMLAB__LINK__FLEET_SECRET_FILE", file.to_str().unwrap()),
+        ("SWARMLAB__LINK__FLEET_SECRET", "also-set"),
+    ]);
+    assert!(!ok && err.contains("give one"), "{err}");
 }
