@@ -36,6 +36,8 @@ services:
     command:
       - serve
       - --idle
+      - --scenarios
+      - /etc/swarmlab/scenarios
       - --set
       - station.listen="0.0.0.0:7400"
       - --set
@@ -64,23 +66,24 @@ services:
     stop_grace_period: 5s
     networks: [swarm]
 
+  # negative coordinates as --x=-0.5: a separate "-0.5" would read as a flag
   robot-1:
     <<: *robot
-    command: [robot-sim, --id, "1", --station, "station:7400", --x, "-0.5", --y, "-0.5"]
+    command: [robot-sim, --id, "1", --station, "station:7400", "--x=-0.5", "--y=-0.5"]
   robot-2:
     <<: *robot
-    command: [robot-sim, --id, "2", --station, "station:7400", --x, "0.5", --y, "-0.5"]
+    command: [robot-sim, --id, "2", --station, "station:7400", "--x=0.5", "--y=-0.5"]
   robot-3:
     <<: *robot
-    command: [robot-sim, --id, "3", --station, "station:7400", --x, "0.5", --y, "0.5"]
+    command: [robot-sim, --id, "3", --station, "station:7400", "--x=0.5", "--y=0.5"]
   robot-4:
     <<: *robot
-    command: [robot-sim, --id, "4", --station, "station:7400", --x, "-0.5", --y, "0.5"]
+    command: [robot-sim, --id, "4", --station, "station:7400", "--x=-0.5", "--y=0.5"]
 
   station-lab:
     <<: *image
     profiles: [lab]
-    command: [serve, /etc/swarmlab/lab.toml]
+    command: [serve, /etc/swarmlab/lab.toml, --scenarios, /etc/swarmlab/scenarios]
     environment:
       SWARMLAB__STATION__DATA_ROOT: /var/lib/swarmlab/data
       # The HTTP API is published beyond loopback, so it needs a bearer token.

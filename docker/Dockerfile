@@ -57,4 +57,5 @@ HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \
     CMD curl -fsS http://127.0.0.1:8080/api/v1/health || exit 1
 # tini as PID 1 forwards SIGTERM to the station; the entrypoint reads *_FILE secrets.
 ENTRYPOINT ["/usr/bin/tini", "--", "/usr/local/bin/swarmlab-entrypoint"]
-CMD ["serve", "--set", "station.listen=\"0.0.0.0:7400\""]
+# The scenario presets the API offers are the image's copy of config/scenarios.
+CMD ["serve", "--scenarios", "/etc/swarmlab/scenarios", "--set", "station.listen=\"0.0.0.0:7400\""]

@@ -37,6 +37,9 @@ UP=0
 BUILD_S=null
 
 log() { echo "compose-check: $*" >&2; }
+# Debian's python3 (with PyYAML, a docker-compose dependency) when there, else the first one.
+PY=python3
+[ -x /usr/bin/python3 ] && PY=/usr/bin/python3
 
 # record NAME OK(true|false) DETAIL-JSON
 record() {
@@ -45,11 +48,11 @@ record() {
 }
 
 # A JSON string of its argument.
-jstr() { python3 -c 'import json,sys; print(json.dumps(sys.argv[1]))' "$1"; }
+jstr() { "$PY" -c 'import json,sys; print(json.dumps(sys.argv[1]))' "$1"; }
 
 # jfile FILE: the file's JSON document, compact, else its last lines as a JSON string.
 jfile() {
-    python3 - "$1" <<'EOF'
+    "$PY" - "$1" <<'EOF'
 import json, sys
 t = open(sys.argv[1]).read()
 try:
@@ -59,12 +62,25 @@ except ValueError:
 EOF
 }
 
+# jcheck FILE: the essentials of a `swarmlab trial check` report (its JSON), else jfile.
+jcheck() {
+    "$PY" - "$1" <<'EOF' 2>/dev/null || jfile "$1"
+import json, sys
+r = json.load(open(sys.argv[1]))
+s = r.get("summary") or {}
+print(json.dumps({"ticks": r["metrics"]["ticks"], "torn": r["torn"],
+                  "missed_ticks": r["missed_ticks"], "events": r["events"],
+                  "reason": s.get("reason"), "interrupted": s.get("interrupted")},
+                 separators=(",", ":")))
+EOF
+}
+
 # jget EXPR: evaluates a Python expression over the JSON document `d` read from stdin.
-jget() { python3 -c 'import json,sys; d=json.load(sys.stdin); print(eval(sys.argv[1]))' "$1"; }
+jget() { "$PY" -c 'import json,sys; d=json.load(sys.stdin); print(eval(sys.argv[1]))' "$1"; }
 
 summary() {
     local rc=$1
-    python3 - "$CHECKS" "$START" "$BUILD_S" "$IMAGE_MB" "$rc" <<'EOF'
+    "$PY" - "$CHECKS" "$START" "$BUILD_S" "$IMAGE_MB" "$rc" <<'EOF'
 import json, sys, time
 checks = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
 start, build, image_mb, rc = float(sys.argv[2]), sys.argv[3], sys.argv[4], int(sys.argv[5])
@@ -87,7 +103,7 @@ cleanup() {
         UP=0
         compose down -v --remove-orphans >"$WORK/down-cleanup.log" 2>&1 || true
     fi
-    "$DOCKER" rm -f "$PROJECT-intruder" >/dev/null 2>&1 || true
+    "$DOCKER" rm -f -v "$PROJECT-intruder" >/dev/null 2>&1 || true
     if [ -n "$STARTED_DOCKERD" ]; then
         log "stopping the dockerd it started (pid $STARTED_DOCKERD)"
         kill "$STARTED_DOCKERD" 2>/dev/null || true
@@ -136,17 +152,22 @@ fi
 trap 'cleanup' EXIT
 
 # --- image ------------------------------------------------------------------------------------
-b0=$(date +%s.%N)
-bash docker/build.sh image-host >"$WORK/build.log" 2>&1 || {
-    tail -n 30 "$WORK/build.log" >&2
-    fail_setup "docker/build.sh image-host failed (log $WORK/build.log)"
-}
-BUILD_S=$(python3 -c "import time; print(round(time.time() - $b0, 1))")
-log "image built in $BUILD_S s"
+# SWARMLAB_CHECK_IMAGE_READY=1: check the image $SWARMLAB_IMAGE as it is, without building it.
+if [ "${SWARMLAB_CHECK_IMAGE_READY:-0}" = 1 ]; then
+    log "checking $IMAGE as it is (not built)"
+else
+    b0=$(date +%s.%N)
+    bash docker/build.sh image-host >"$WORK/build.log" 2>&1 || {
+        tail -n 30 "$WORK/build.log" >&2
+        fail_setup "docker/build.sh image-host failed (log $WORK/build.log)"
+    }
+    BUILD_S=$("$PY" -c "import time; print(round(time.time() - $b0, 1))")
+    log "image built in $BUILD_S s"
+fi
 
 size=$("$DOCKER" image inspect -f '{{.Size}}' "$IMAGE" 2>/dev/null)
 if [ -n "$size" ]; then
-    IMAGE_MB=$(python3 -c "print(round($size / 1e6, 1))")
+    IMAGE_MB=$("$PY" -c "print(round($size / 1e6, 1))")
     record image true "{\"bytes\":$size,\"features\":$(jstr "$SWARMLAB_FEATURES")}"
 else
     record image false '"cannot inspect the image"'
@@ -158,7 +179,7 @@ export SWARMLAB_FLEET_SECRET
 export SWARMLAB_API_TOKEN
 SWARMLAB_FLEET_SECRET=$(rand)
 SWARMLAB_API_TOKEN=$(rand)
-SWARMLAB_HTTP_PORT=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+SWARMLAB_HTTP_PORT=$("$PY" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 export SWARMLAB_HTTP_PORT
 BASE="http://127.0.0.1:$SWARMLAB_HTTP_PORT"
 API="$BASE/api/v1"
@@ -186,11 +207,13 @@ for _ in $(seq 1 90); do
     sleep 1
 done
 h_body=$(curl -fsS "$API/health" 2>/dev/null)
+presets=$(curl -fsS "$API/scenarios" 2>/dev/null | jget 'len(d)' 2>/dev/null || echo 0)
 dash=$(curl -fsS "$BASE/" 2>/dev/null | grep -ci '<html' || true)
-if [ "$health" = healthy ] && [ "$(echo "$h_body" | jget 'd["status"]' 2>/dev/null)" = ok ] && [ "$dash" -ge 1 ]; then
-    record health true "{\"container\":\"$health\",\"port\":$SWARMLAB_HTTP_PORT,\"health\":$h_body}"
+if [ "$health" = healthy ] && [ "$(echo "$h_body" | jget 'd["status"]' 2>/dev/null)" = ok ] &&
+    [ "$dash" -ge 1 ] && [ "$presets" -ge 1 ]; then
+    record health true "{\"container\":\"$health\",\"port\":$SWARMLAB_HTTP_PORT,\"health\":$h_body,\"scenario_presets\":$presets}"
 else
-    record health false "{\"container\":$(jstr "$health"),\"health\":$(jstr "$h_body"),\"dashboard_html\":$dash}"
+    record health false "{\"container\":$(jstr "$health"),\"health\":$(jstr "$h_body"),\"dashboard_html\":$dash,\"scenario_presets\":$presets}"
 fi
 
 # robot_state ID -> "true"/"false" (connected) or "absent"
@@ -204,11 +227,11 @@ wait_robot() {
     t0=$(date +%s.%N)
     while :; do
         if [ "$(robot_state "$1")" = "$2" ]; then
-            python3 -c "import time; print(round(time.time() - $t0, 2))"
+            "$PY" -c "import time; print(round(time.time() - $t0, 2))"
             return 0
         fi
         now=$(date +%s.%N)
-        python3 -c "import sys; sys.exit(0 if $now - $t0 < $3 else 1)" || return 1
+        "$PY" -c "import sys; sys.exit(0 if $now - $t0 < $3 else 1)" || return 1
         sleep 0.2
     done
 }
@@ -241,13 +264,13 @@ refused0=$(metric 'swarmlab_protocol_rejected_total{reason="auth_failed"}')
 refused=$refused0
 for _ in $(seq 1 20); do
     refused=$(metric 'swarmlab_protocol_rejected_total{reason="auth_failed"}')
-    python3 -c "import sys; sys.exit(0 if float('$refused') > float('$refused0') else 1)" && break
+    "$PY" -c "import sys; sys.exit(0 if float('$refused') > float('$refused0') else 1)" && break
     sleep 0.5
 done
-"$DOCKER" rm -f "$PROJECT-intruder" >/dev/null 2>&1
+"$DOCKER" rm -f -v "$PROJECT-intruder" >/dev/null 2>&1
 n_after=$(connected_count)
 secret_in_image=$("$DOCKER" image inspect -f '{{range .Config.Env}}{{println .}}{{end}}' "$IMAGE" | grep -c -E 'SECRET|TOKEN' || true)
-if python3 -c "import sys; sys.exit(0 if float('$refused') > float('$refused0') else 1)" &&
+if "$PY" -c "import sys; sys.exit(0 if float('$refused') > float('$refused0') else 1)" &&
     [ "$n_after" = 4 ] && [ "$secret_in_image" = 0 ]; then
     record auth true "{\"wrong_secret_refused\":true,\"auth_failed_total\":$refused,\"connected_after\":$n_after,\"secrets_in_image_env\":0}"
 else
@@ -256,15 +279,18 @@ fi
 
 # --- trial with a killed robot and a cut network -------------------------------------------------
 auth_hdr="Authorization: Bearer $SWARMLAB_API_TOKEN"
-start_trial() { # DURATION_S -> trial id
-    curl -fsS -X POST -H "$auth_hdr" -H 'content-type: application/json' \
-        -d "{\"overrides\":[\"sim.duration=$1\"]}" "$API/trials" 2>"$WORK/start.err" | jget 'd["id"]'
+# start_trial SIM_DURATION -> the trial id (the defaults, sim.dt = 0.01: ticks = 100 x duration,
+# 20 per second of wall-clock time)
+start_trial() {
+    curl -sS -X POST -H "$auth_hdr" -H 'content-type: application/json' \
+        -d "{\"inline\":{},\"overrides\":[\"sim.duration=$1\"]}" "$API/trials" >"$WORK/start.out" 2>&1
+    jget 'd["id"]' <"$WORK/start.out" 2>/dev/null
 }
 trial_state() { curl -fsS "$API/trials/$1" 2>/dev/null | jget 'd["state"]' 2>/dev/null; }
 
-TRIAL=$(start_trial 45)
+TRIAL=$(start_trial 7)
 if [ -z "$TRIAL" ]; then
-    record trial false "$(jstr "POST /api/v1/trials failed: $(cat "$WORK/start.err")")"
+    record trial false "$(jstr "POST /api/v1/trials failed: $(cat "$WORK/start.out")")"
 else
     log "trial $TRIAL started"
     sleep 3
@@ -272,7 +298,12 @@ else
     R2=$(cid robot-2)
     "$DOCKER" kill "$R2" >/dev/null
     lost_s=$(wait_robot 2 false 10)
-    [ "$("$DOCKER" inspect -f '{{.State.Running}}' "$R2")" = true ] || "$DOCKER" start "$R2" >/dev/null
+    # the restart policy (unless-stopped) may have restarted it already
+    restarted_by=engine
+    if [ "$("$DOCKER" inspect -f '{{.State.Running}}' "$R2")" != true ]; then
+        restarted_by=check
+        "$DOCKER" start "$R2" >/dev/null
+    fi
     found_s=$(wait_robot 2 true 20)
     # netcut: take robot 3 off the compose network, then back
     R3=$(cid robot-3)
@@ -283,7 +314,7 @@ else
     cut_found_s=$(wait_robot 3 true 30)
 
     state=""
-    for _ in $(seq 1 90); do
+    for _ in $(seq 1 180); do
         state=$(trial_state "$TRIAL")
         [ "$state" = finished ] && break
         sleep 1
@@ -291,10 +322,11 @@ else
     files=$(onvol_raw ls "/data/$TRIAL" 2>/dev/null | tr '\n' ' ')
     onvol trial check "/data/$TRIAL" >"$WORK/trial-check.json" 2>"$WORK/trial-check.err"
     check_rc=$?
-    onvol_raw cat "/data/$TRIAL/events.jsonl" >"$WORK/events.jsonl" 2>/dev/null
+    # connects and disconnects are in links.jsonl, the tracking handovers in events.jsonl
+    onvol_raw cat "/data/$TRIAL/links.jsonl" "/data/$TRIAL/events.jsonl" >"$WORK/events.jsonl" 2>/dev/null
     # lost then found, for one robot, in the recording's events
     lost_found() {
-        python3 - "$WORK/events.jsonl" "$1" <<'EOF'
+        "$PY" - "$WORK/events.jsonl" "$1" <<'EOF'
 import json, sys
 seq = []
 for line in open(sys.argv[1]):
@@ -302,10 +334,13 @@ for line in open(sys.argv[1]):
         e = json.loads(line)
     except ValueError:
         continue
-    if e.get("event") in ("robot_lost", "robot_found") and str(
-        (e.get("detail") or {}).get("robot")) == sys.argv[2]:
+    # the link's disconnect/connect; robot_lost/robot_found when a camera tracks the robot
+    kind = {"robot_disconnected": "lost", "robot_lost": "lost",
+            "robot_connected": "found", "robot_found": "found"}.get(e.get("event"))
+    if kind and str((e.get("detail") or {}).get("robot")) == sys.argv[2]:
         seq.append(e["event"])
-ok = "robot_lost" in seq and "robot_found" in seq[seq.index("robot_lost"):]
+lost = [i for i, k in enumerate(seq) if k in ("robot_disconnected", "robot_lost")]
+ok = bool(lost) and any(k in ("robot_connected", "robot_found") for k in seq[lost[0]:])
 print(json.dumps(seq))
 sys.exit(0 if ok else 1)
 EOF
@@ -314,17 +349,20 @@ EOF
     ev2_ok=$?
     ev3=$(lost_found 3)
     ev3_ok=$?
-    if [ "$state" = finished ] && [ "$check_rc" -eq 0 ] && [[ "$files" == *events.jsonl* ]]; then
-        record trial true "{\"id\":\"$TRIAL\",\"volume\":\"$VOLUME\",\"files\":$(jstr "$files"),\"trial_check\":$(jfile "$WORK/trial-check.json")}"
+    reason=$(jcheck "$WORK/trial-check.json" | jget 'd["reason"]' 2>/dev/null)
+    if [ "$state" = finished ] && [ "$check_rc" -eq 0 ] && [ "$reason" = completed ] &&
+        [[ "$files" == *events.jsonl* ]]; then
+        record trial true "{\"id\":\"$TRIAL\",\"volume\":\"$VOLUME\",\"files\":$(jstr "$files"),\"trial_check\":$(jcheck "$WORK/trial-check.json")}"
     else
         record trial false "{\"id\":\"$TRIAL\",\"state\":$(jstr "$state"),\"files\":$(jstr "$files"),\"trial_check_rc\":$check_rc,\"err\":$(jstr "$(tail -n3 "$WORK/trial-check.err")")}"
     fi
     detail() { echo "{\"lost_after_s\":${1:-null},\"found_after_s\":${2:-null},\"events\":$3}"; }
     if [ -n "$lost_s" ] && [ -n "$found_s" ] && [ "$ev2_ok" -eq 0 ]; then
-        record kill true "$(detail "$lost_s" "$found_s" "$ev2")"
+        ok=true
     else
-        record kill false "$(detail "$lost_s" "$found_s" "${ev2:-null}")"
+        ok=false
     fi
+    record kill "$ok" "$(detail "$lost_s" "$found_s" "${ev2:-null}" | sed "s/}\$/,\"restarted_by\":\"$restarted_by\"}/")"
     if [ -n "$cut_lost_s" ] && [ -n "$cut_found_s" ] && [ "$ev3_ok" -eq 0 ]; then
         record netcut true "$(detail "$cut_lost_s" "$cut_found_s" "$ev3")"
     else
@@ -337,10 +375,17 @@ uid=$("$DOCKER" exec "$STATION" id -u 2>/dev/null)
 # the station process's real and effective uid (PID 1 is tini, its child the station)
 proc_uid=$("$DOCKER" exec "$STATION" sh -c 'for p in /proc/[0-9]*; do
     [ "$(cat $p/comm 2>/dev/null)" = swarmlab ] && awk "/^Uid:/ {print \$2\",\"\$3}" $p/status; done' 2>/dev/null | head -n1)
-# listening TCP ports inside the container (state 0A in /proc/net/tcp{,6})
-listening=$("$DOCKER" exec "$STATION" sh -c 'cat /proc/net/tcp /proc/net/tcp6 2>/dev/null' |
-    python3 -c 'import sys
-ports = {int(f[1].split(":")[1], 16) for f in (l.split() for l in sys.stdin) if len(f) > 3 and f[3] == "0A"}
+# TCP ports the station process listens on: its sockets' inodes (/proc/PID/fd) among the
+# LISTEN (0A) entries of /proc/net/tcp{,6} (the engine's DNS resolver in the same network
+# namespace is not the station's)
+listening=$("$DOCKER" exec "$STATION" sh -c 'for p in /proc/[0-9]*; do
+    [ "$(cat $p/comm 2>/dev/null)" = swarmlab ] && readlink $p/fd/*; done; echo "== net";
+    cat /proc/net/tcp /proc/net/tcp6 2>/dev/null' |
+    "$PY" -c 'import re, sys
+fds, net = sys.stdin.read().split("== net", 1)
+inodes = set(re.findall(r"socket:\[(\d+)\]", fds))
+ports = {int(f[1].split(":")[1], 16) for f in (l.split() for l in net.splitlines())
+         if len(f) > 9 and f[3] == "0A" and f[9] in inodes}
 print(" ".join(map(str, sorted(ports))))')
 published=$("$DOCKER" port "$STATION" | tr '\n' ';')
 exposed=$("$DOCKER" image inspect -f '{{range $p, $_ := .Config.ExposedPorts}}{{$p}} {{end}}' "$IMAGE" | sed 's/ $//')
@@ -353,9 +398,9 @@ fi
 record user_ports "$ok" "{\"uid\":$(jstr "$uid"),\"station_uid\":$(jstr "$proc_uid"),\"listening\":$(jstr "$listening"),\"exposed\":$(jstr "$exposed"),\"published\":$(jstr "$published")}"
 
 # --- down: SIGTERM mid-trial ----------------------------------------------------------------------
-TRIAL2=$(start_trial 60)
+TRIAL2=$(start_trial 30)
 if [ -z "$TRIAL2" ]; then
-    record down false "$(jstr "POST /api/v1/trials failed: $(cat "$WORK/start.err")")"
+    record down false "$(jstr "POST /api/v1/trials failed: $(cat "$WORK/start.out")")"
 else
     sleep 4
     since=$(date +%s)
@@ -364,7 +409,7 @@ else
     until_t=$(($(date +%s) + 1))
     "$DOCKER" events --since "$since" --until "$until_t" --filter "container=$STATION" \
         --format '{{json .}}' >"$WORK/events-docker.jsonl" 2>/dev/null
-    stop=$(python3 - "$WORK/events-docker.jsonl" <<'EOF'
+    stop=$("$PY" - "$WORK/events-docker.jsonl" <<'EOF'
 import json, sys
 kill_t = die_t = code = None
 sigs = []
@@ -386,18 +431,19 @@ EOF
     # readable: every file parses and the ticks are there, even if the trial was cut short
     readable=$(onvol_raw ls "/data/$TRIAL2" 2>/dev/null | tr '\n' ' ')
     if [ "$down_rc" -eq 0 ] && echo "$stop" | jget '0 if d["stop_s"] is not None and d["stop_s"] <= 2.0 and d["exit_code"] == "0" and d["signals"] == ["15"] else 1' |
-        grep -qx 0 && [ "$check2_rc" -eq 0 ]; then
+        grep -qx 0 && [ "$check2_rc" -eq 0 ] &&
+        [ "$(jcheck "$WORK/trial-check2.json" | jget 'd["interrupted"]' 2>/dev/null)" = SIGTERM ]; then
         ok=true
     else
         ok=false
     fi
-    record down "$ok" "{\"trial\":\"$TRIAL2\",\"sigterm_to_exit\":$stop,\"files\":$(jstr "$readable"),\"trial_check_rc\":$check2_rc,\"trial_check\":$(jfile "$WORK/trial-check2.json"),\"err\":$(jstr "$(tail -n3 "$WORK/trial-check2.err")")}"
+    record down "$ok" "{\"trial\":\"$TRIAL2\",\"sigterm_to_exit\":$stop,\"files\":$(jstr "$readable"),\"trial_check_rc\":$check2_rc,\"trial_check\":$(jcheck "$WORK/trial-check2.json"),\"err\":$(jstr "$(tail -n3 "$WORK/trial-check2.err")")}"
 fi
 
 # --- the lab profile's resolved configuration -------------------------------------------------------
 compose --profile lab config >"$WORK/lab.yaml" 2>"$WORK/lab.err"
 lab_rc=$?
-python3 - "$WORK/lab.yaml" >"$WORK/lab.args" <<'EOF'
+"$PY" - "$WORK/lab.yaml" >"$WORK/lab.args" <<'EOF'
 import sys, yaml
 s = yaml.safe_load(open(sys.argv[1]))["services"]["station-lab"]
 env = s.get("environment") or {}

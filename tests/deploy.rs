@@ -165,7 +165,12 @@ fn compose_publishes_only_the_api_on_host_loopback() {
         strings(&station["ports"]),
         ["127.0.0.1:${SWARMLAB_HTTP_PORT:-8080}:8080"]
     );
-    assert!(strings(&station["command"]).contains(&"--idle".to_string()));
+    let cmd = strings(&station["command"]);
+    assert!(cmd.contains(&"--idle".to_string()));
+    // the image keeps config/ in /etc/swarmlab; the working directory is the data's parent
+    let presets = cmd.iter().position(|a| a == "--scenarios").map(|p| &cmd[p + 1]);
+    assert_eq!(presets.map(String::as_str), Some("/etc/swarmlab/scenarios"));
+    assert!(root().join("config/scenarios").is_dir());
     for i in 1..=4 {
         let r = service(&c, &format!("robot-{i}"));
         assert!(r.get("ports").is_none(), "robot-{i} publishes nothing");
@@ -179,7 +184,15 @@ fn compose_lab_profile_passes_camera_and_publishes_robot_port() {
     let lab = service(&c, "station-lab");
     assert_eq!(strings(&lab["profiles"]), ["lab"]);
     let cmd = strings(&lab["command"]);
-    assert_eq!(cmd, ["serve", "/etc/swarmlab/lab.toml"]);
+    assert_eq!(
+        cmd,
+        [
+            "serve",
+            "/etc/swarmlab/lab.toml",
+            "--scenarios",
+            "/etc/swarmlab/scenarios"
+        ]
+    );
     assert!(root().join("config/lab.toml").exists());
     let devices = strings(&lab["devices"]);
     assert!(
