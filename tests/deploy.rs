@@ -168,7 +168,10 @@ fn compose_publishes_only_the_api_on_host_loopback() {
     let cmd = strings(&station["command"]);
     assert!(cmd.contains(&"--idle".to_string()));
     // the image keeps config/ in /etc/swarmlab; the working directory is the data's parent
-    let presets = cmd.iter().position(|a| a == "--scenarios").map(|p| &cmd[p + 1]);
+    let presets = cmd
+        .iter()
+        .position(|a| a == "--scenarios")
+        .map(|p| &cmd[p + 1]);
     assert_eq!(presets.map(String::as_str), Some("/etc/swarmlab/scenarios"));
     assert!(root().join("config/scenarios").is_dir());
     for i in 1..=4 {
@@ -381,17 +384,18 @@ fn entrypoint_reads_secret_files_into_the_environment() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("fleet_secret");
     std::fs::write(&file, "s3cret-from-a-file\n").unwrap();
-    let (out, err, ok) = entrypoint(&[(
-        "SWARMLAB__LINK__FLEET_SECRET_FILE",
-        file.to_str().unwrap(),
-    )]);
+    let (out, err, ok) =
+        entrypoint(&[("SWARMLAB__LINK__FLEET_SECRET_FILE", file.to_str().unwrap())]);
     assert!(ok, "{err}");
     assert!(
         out.lines()
             .any(|l| l == "SWARMLAB__LINK__FLEET_SECRET=s3cret-from-a-file"),
         "{out}"
     );
-    assert!(!out.contains("_FILE="), "the _FILE variable is removed: {out}");
+    assert!(
+        !out.contains("_FILE="),
+        "the _FILE variable is removed: {out}"
+    );
 
     let (_, err, ok) = entrypoint(&[("SWARMLAB__HTTP__TOKEN_FILE", "/nonexistent/token")]);
     assert!(!ok);
