@@ -16,7 +16,9 @@
 # (docker/build.sh image-host). Needs root (debootstrap) and a running Docker engine.
 set -euo pipefail
 
-DOCKER="${DOCKER:-docker}"
+# The distribution's client (/usr/bin/docker, which builds with BuildKit without a buildx
+# plugin) unless $DOCKER names another.
+DOCKER="${DOCKER:-$([ -x /usr/bin/docker ] && echo /usr/bin/docker || echo docker)}"
 RUNTIME_IMAGE="${SWARMLAB_RUNTIME_IMAGE:-debian:bookworm-slim}"
 SUITE=bookworm
 CACHE="${SWARMLAB_CACHE:-${HOME:-/root}/.cache/swarmlab}"

@@ -31,7 +31,9 @@ export RUSTFLAGS="${SWARMLAB_RUSTFLAGS:--C target-cpu=x86-64-v3}"
 OUT="${SWARMLAB_OUT:-dist}"
 FEATURES="${SWARMLAB_FEATURES-vision}"
 IMAGE="${SWARMLAB_IMAGE:-swarmlab:latest}"
-DOCKER="${DOCKER:-docker}"
+# The distribution's client (/usr/bin/docker, which builds with BuildKit without a buildx
+# plugin) unless $DOCKER names another.
+DOCKER="${DOCKER:-$([ -x /usr/bin/docker ] && echo /usr/bin/docker || echo docker)}"
 
 # curl for the image's HEALTHCHECK, tini as PID 1 (forwards SIGTERM to the station).
 RUNTIME_PKGS=(ca-certificates curl tini)
