@@ -3,7 +3,8 @@
 #   health      the station container becomes healthy and serves the dashboard and
 #               /api/v1/health on the published port
 #   robots      the four robot-sim containers connect over the compose network
-#   auth        ... authenticated: a robot with a wrong fleet secret is refused
+#   auth        ... authenticated: a robot with a wrong fleet secret is refused, one given the
+#               right secret as a secret file (SWARMLAB__LINK__FLEET_SECRET_FILE) is accepted
 #   trial       a trial started over REST completes, its recording is on the named volume and
 #               `swarmlab trial check` passes on it
 #   kill        a robot container killed mid-trial is lost, restarted it is found again
@@ -108,6 +109,7 @@ cleanup() {
         log "stopping the dockerd it started (pid $STARTED_DOCKERD)"
         kill "$STARTED_DOCKERD" 2>/dev/null || true
         for _ in $(seq 1 40); do kill -0 "$STARTED_DOCKERD" 2>/dev/null || break; sleep 0.5; done
+        STARTED_DOCKERD=""
     fi
 }
 
@@ -138,6 +140,9 @@ fi
 export DOCKER
 compose() { docker-compose -p "$PROJECT" -f compose.yaml "$@"; }
 
+trap 'cleanup' EXIT
+trap 'exit 130' INT TERM
+log "logs in $WORK"
 if ! "$DOCKER" info >/dev/null 2>&1; then
     log "starting dockerd"
     dockerd >"$WORK/dockerd.log" 2>&1 &
@@ -149,7 +154,6 @@ if ! "$DOCKER" info >/dev/null 2>&1; then
     done
     "$DOCKER" info >/dev/null 2>&1 || { tail -n 20 "$WORK/dockerd.log" >&2; fail_setup "dockerd did not come up"; }
 fi
-trap 'cleanup' EXIT
 
 # --- image ------------------------------------------------------------------------------------
 # SWARMLAB_CHECK_IMAGE_READY=1: check the image $SWARMLAB_IMAGE as it is, without building it.
@@ -268,13 +272,36 @@ for _ in $(seq 1 20); do
     sleep 0.5
 done
 "$DOCKER" rm -f -v "$PROJECT-intruder" >/dev/null 2>&1
-n_after=$(connected_count)
+# The right secret from a mounted secret file (the entrypoint's SWARMLAB__*_FILE): a second
+# robot 4 is accepted, replacing the connection of the compose one (which then takes it back).
+printf '%s\n' "$SWARMLAB_FLEET_SECRET" >"$WORK/fleet_secret"
+chown 10001 "$WORK/fleet_secret" && chmod 0400 "$WORK/fleet_secret"
+replaced0=$(metric swarmlab_robot_replaced_total)
+"$DOCKER" run -d --name "$PROJECT-intruder" --network "$NET" \
+    -v "$WORK/fleet_secret:/run/secrets/fleet_secret:ro" \
+    -e SWARMLAB__LINK__FLEET_SECRET_FILE=/run/secrets/fleet_secret "$IMAGE" \
+    robot-sim --id 4 --station station:7400 >/dev/null 2>&1
+replaced=$replaced0
+for _ in $(seq 1 20); do
+    replaced=$(metric swarmlab_robot_replaced_total)
+    "$PY" -c "import sys; sys.exit(0 if float('$replaced') > float('$replaced0') else 1)" && break
+    sleep 0.5
+done
+"$DOCKER" rm -f -v "$PROJECT-intruder" >/dev/null 2>&1
+refused_file=$(metric 'swarmlab_protocol_rejected_total{reason="auth_failed"}')
+n_after=0
+for _ in $(seq 1 20); do
+    n_after=$(connected_count)
+    [ "$n_after" = 4 ] && break
+    sleep 0.5
+done
 secret_in_image=$("$DOCKER" image inspect -f '{{range .Config.Env}}{{println .}}{{end}}' "$IMAGE" | grep -c -E 'SECRET|TOKEN' || true)
-if "$PY" -c "import sys; sys.exit(0 if float('$refused') > float('$refused0') else 1)" &&
+detail="{\"auth_failed_before\":$refused0,\"auth_failed_after_wrong\":$refused,\"auth_failed_after_file\":$refused_file,\"replaced_by_file_secret\":$("$PY" -c "print(float('$replaced') - float('$replaced0'))"),\"connected_after\":$n_after,\"secrets_in_image_env\":$secret_in_image}"
+if "$PY" -c "import sys; sys.exit(0 if float('$refused') > float('$refused0') and float('$replaced') > float('$replaced0') and float('$refused_file') == float('$refused') else 1)" &&
     [ "$n_after" = 4 ] && [ "$secret_in_image" = 0 ]; then
-    record auth true "{\"wrong_secret_refused\":true,\"auth_failed_total\":$refused,\"connected_after\":$n_after,\"secrets_in_image_env\":0}"
+    record auth true "$detail"
 else
-    record auth false "{\"auth_failed_before\":$refused0,\"auth_failed_after\":$refused,\"connected_after\":$n_after,\"secrets_in_image_env\":$secret_in_image}"
+    record auth false "$detail"
 fi
 
 # --- trial with a killed robot and a cut network -------------------------------------------------
@@ -470,7 +497,6 @@ fi
 
 cleanup
 trap - EXIT
-STARTED_DOCKERD=""
 if grep -q '"ok":false' "$CHECKS"; then
     summary 1
     exit 1
