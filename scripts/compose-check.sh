@@ -383,13 +383,14 @@ EOF
     else
         record trial false "{\"id\":\"$TRIAL\",\"state\":$(jstr "$state"),\"files\":$(jstr "$files"),\"trial_check_rc\":$check_rc,\"err\":$(jstr "$(tail -n3 "$WORK/trial-check.err")")}"
     fi
-    detail() { echo "{\"lost_after_s\":${1:-null},\"found_after_s\":${2:-null},\"events\":$3}"; }
+    # detail LOST_S FOUND_S EVENTS [MORE]: the check's JSON detail
+    detail() { echo "{\"lost_after_s\":${1:-null},\"found_after_s\":${2:-null},\"events\":$3${4:+,$4}}"; }
     if [ -n "$lost_s" ] && [ -n "$found_s" ] && [ "$ev2_ok" -eq 0 ]; then
         ok=true
     else
         ok=false
     fi
-    record kill "$ok" "$(detail "$lost_s" "$found_s" "${ev2:-null}" | sed "s/}\$/,\"restarted_by\":\"$restarted_by\"}/")"
+    record kill "$ok" "$(detail "$lost_s" "$found_s" "${ev2:-null}" "\"restarted_by\":\"$restarted_by\"")"
     if [ -n "$cut_lost_s" ] && [ -n "$cut_found_s" ] && [ "$ev3_ok" -eq 0 ]; then
         record netcut true "$(detail "$cut_lost_s" "$cut_found_s" "$ev3")"
     else
