@@ -241,11 +241,11 @@ pub struct RobotSimArgs {
     /// Station address HOST:PORT.
     #[arg(long)]
     pub station: String,
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub x: f64,
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub y: f64,
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub theta: f64,
     /// Integrate each drive for one tick (lockstep) instead of by the wall clock.
     #[arg(long)]
