@@ -52,7 +52,7 @@ pub struct SimOptions {
     /// The servos' true `[left, right]` trim and gain (the firmware's meaning).
     pub servo_truth: [WheelTrim; 2],
     pub world: Option<SimWorld>,
-    /// ops: the secret answering the station's challenge (`[link]`), if it authenticates.
+    /// The secret shared with the station (`[link]`, or the station's generated file).
     pub secret: Option<String>,
     /// Where the robot publishes what it is doing (set by [`spawn_sim_robot`]).
     pub probe: Option<Arc<Mutex<SimProbe>>>,
@@ -75,7 +75,7 @@ pub struct SimProbe {
     /// could have seen a change).
     pub since_gap: Duration,
     polled: Instant,
-    last_seq: Option<u32>,
+    last_seq: Option<(u32, u32)>,
 }
 
 impl SimProbe {
@@ -143,7 +143,7 @@ impl SimOptions {
             },
             servo_truth: servo_truth(cfg, id),
             world,
-            secret: cfg.link.secret_for(id).map(str::to_owned),
+            secret: crate::station::link::secret::for_robot(cfg, id),
             probe: None,
         }
     }
@@ -213,7 +213,7 @@ struct Polled {
     wheels: [f32; 2],
     state: RobotState,
     link_running: bool,
-    seq: Option<u32>,
+    seq: Option<(u32, u32)>,
 }
 
 /// A simulated robot thread.
@@ -269,6 +269,7 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
         .secret
         .as_deref()
         .and_then(|s| swarmlab_robot_core::Secret::new(s.as_bytes()));
+    rand::Rng::fill(&mut rand::thread_rng(), &mut cfg.nonce_seed[..]);
     let geometry = cfg.geometry;
     let servo = cfg.servo;
     let mounting = Calibration::default().wheels;
@@ -293,6 +294,7 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
         .filter(|_| opts.wheel_noise > 0.0);
     let mut pose = opts.initial;
     let mut applied = 0u32;
+    let mut applied_drive: Option<(u32, u32)> = None;
     let publish = |pose: Pose, applied: u32| {
         if let Some(w) = &opts.world {
             w.set(
@@ -343,7 +345,7 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
             wheels,
             state: robot.robot_state(now_ms),
             link_running: robot.link_state() == LinkState::Running,
-            seq: robot.last_seq(),
+            seq: robot.last_drive(),
         };
         if opts.per_command {
             probe(now, polled);
@@ -353,10 +355,12 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
                 // a calibration spin has no drive commands: it runs by the wall clock
                 integrate(&mut pose, wheels, dt, &mut rng);
                 publish(pose, applied);
-            } else if let Some(seq) = robot.last_seq() {
-                if seq != applied {
+            } else if let Some((epoch, seq)) = robot.last_drive() {
+                // a new drive (a new trial restarts seq in a new epoch)
+                if applied_drive != Some((epoch, seq)) {
                     integrate(&mut pose, wheels, 1.0 / opts.tick_hz, &mut rng);
                     applied = seq;
+                    applied_drive = Some((epoch, seq));
                     publish(pose, applied);
                 }
             }

@@ -49,13 +49,25 @@ pub struct LinkConfig {
     /// Per-robot secrets, keyed by robot id (`[link.secrets]` `"3" = "..."`).
     #[serde(skip_serializing)]
     pub secrets: BTreeMap<String, String>,
-    /// Open robot connections at once; more are refused.
+    /// Connections that have not authenticated yet, at once. When full, the oldest such
+    /// connection is evicted (`busy`) for a new one, so robots that authenticate always get in.
     pub max_connections: usize,
-    /// New connections one IP address may open per `rate_window_s`.
+    /// Unauthenticated connections one IP address may hold at once (its oldest is evicted).
+    pub preauth_per_ip: usize,
+    /// Failed handshakes from one IP address per `rate_window_s` before it is on probation
+    /// (one unauthenticated connection at a time).
     pub connects_per_ip: u32,
     pub rate_window_s: f64,
     /// How long a robot has to answer the challenge, ms.
     pub auth_timeout_ms: u64,
+    /// Time from TCP accept to an authenticated handshake, ms.
+    pub handshake_timeout_ms: u64,
+    /// Lines an authenticated robot may send per second (sustained; bursts up to 4 s worth);
+    /// a peer sending faster is closed (`flood`).
+    pub max_lines_per_s: u32,
+    /// Where the generated fleet secret lives when no secret is configured (default
+    /// `<station.data_root>/fleet_secret`).
+    pub secret_file: Option<String>,
 }
 
 impl Default for LinkConfig {
@@ -64,9 +76,13 @@ impl Default for LinkConfig {
             fleet_secret: None,
             secrets: BTreeMap::new(),
             max_connections: 64,
+            preauth_per_ip: 8,
             connects_per_ip: 20,
             rate_window_s: 10.0,
             auth_timeout_ms: 2000,
+            handshake_timeout_ms: 1000,
+            max_lines_per_s: 500,
+            secret_file: None,
         }
     }
 }
@@ -173,6 +189,18 @@ pub fn validate(c: &Config) -> Vec<ConfigError> {
     }
     if c.link.auth_timeout_ms == 0 {
         out.push(ConfigError::invalid("link.auth_timeout_ms", "must be >= 1"));
+    }
+    if c.link.preauth_per_ip == 0 {
+        out.push(ConfigError::invalid("link.preauth_per_ip", "must be >= 1"));
+    }
+    if !(50..=60_000).contains(&c.link.handshake_timeout_ms) {
+        out.push(ConfigError::invalid(
+            "link.handshake_timeout_ms",
+            format!("must be in 50..=60000, got {}", c.link.handshake_timeout_ms),
+        ));
+    }
+    if c.link.max_lines_per_s < 10 {
+        out.push(ConfigError::invalid("link.max_lines_per_s", "must be >= 10"));
     }
     out
 }

@@ -85,14 +85,21 @@ impl Histogram {
 }
 
 /// Every protocol rejection reason, in label order.
-const REJECT_REASONS: [(RejectReason, &str); 6] = [
+const REJECT_REASONS: [(RejectReason, &str); 10] = [
     (RejectReason::UnknownRobot, "unknown_robot"),
     (RejectReason::ProtocolMismatch, "protocol_mismatch"),
     (RejectReason::AuthFailed, "auth_failed"),
     (RejectReason::Replaced, "replaced"),
     (RejectReason::Busy, "busy"),
     (RejectReason::ProtocolError, "protocol_error"),
+    (RejectReason::Implausible, "implausible"),
+    (RejectReason::Integrity, "integrity"),
+    (RejectReason::Flood, "flood"),
+    (RejectReason::Timeout, "timeout"),
 ];
+
+/// Lines the robot link dropped, by reason, in label order.
+pub const LINK_DROP_REASONS: [&str; 5] = ["bad_tag", "replay", "unsealed", "implausible", "tx_full"];
 
 /// The station's counters and histograms.
 #[derive(Debug)]
@@ -118,7 +125,9 @@ pub struct StationMetrics {
     pub robots_lost: Counter,
     /// Lines from robots rejected (malformed, oversized, unexpected).
     pub bad_lines: Counter,
-    rejected: [Counter; 6],
+    rejected: [Counter; 10],
+    /// Lines the robot link dropped, by [`LINK_DROP_REASONS`].
+    link_dropped: [Counter; 5],
     /// HTTP requests refused for a missing or wrong bearer token.
     pub http_auth_failures: Counter,
     /// HTTP requests refused for a foreign `Origin`.
@@ -147,6 +156,7 @@ impl Default for StationMetrics {
             robots_lost: Counter::default(),
             bad_lines: Counter::default(),
             rejected: Default::default(),
+            link_dropped: Default::default(),
             http_auth_failures: Counter::default(),
             http_origin_refused: Counter::default(),
             ws_connects: Counter::default(),
@@ -169,6 +179,21 @@ impl StationMetrics {
         if let Some(i) = REJECT_REASONS.iter().position(|(r, _)| *r == reason) {
             self.rejected[i].inc();
         }
+    }
+
+    /// A line the robot link dropped; `label` is one of [`LINK_DROP_REASONS`].
+    pub fn link_dropped(&self, label: &str) {
+        if let Some(i) = LINK_DROP_REASONS.iter().position(|l| *l == label) {
+            self.link_dropped[i].inc();
+        }
+    }
+
+    /// Lines dropped so far with `label`.
+    pub fn link_dropped_count(&self, label: &str) -> u64 {
+        LINK_DROP_REASONS
+            .iter()
+            .position(|l| *l == label)
+            .map_or(0, |i| self.link_dropped[i].get())
     }
 
     /// Rejections so far with `reason`.
@@ -244,6 +269,16 @@ impl StationMetrics {
             "swarmlab_protocol_rejected_total",
             "Robot connections refused, by reason (hello from an unknown id, wrong version, failed authentication, ...).",
             &rejected,
+        );
+        let dropped: Vec<(Vec<(&str, &str)>, u64)> = LINK_DROP_REASONS
+            .iter()
+            .zip(&self.link_dropped)
+            .map(|(label, c)| (vec![("reason", *label)], c.get()))
+            .collect();
+        e.counter_family(
+            "swarmlab_link_dropped_total",
+            "Robot link lines dropped and counted, by reason (bad tag, replayed counter, unsealed, implausible telemetry, send queue full).",
+            &dropped,
         );
         e.counter(
             "swarmlab_http_auth_failures_total",

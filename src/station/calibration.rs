@@ -20,7 +20,7 @@ use tokio::sync::mpsc;
 
 use super::camera::Capture;
 use super::estimator::{Estimator, TrackStatus};
-use super::robot_link::{CalibrationReply, RobotLink, SendCalibration};
+use super::link::{CalibrationReply, RobotLink, SendCalibration};
 use super::trial::{Trial, TrialState};
 use crate::config::CameraConfig;
 use crate::robotics::motor_fit::{fit_motors, FitError, FitSettings, MotorFit, SpinSample};

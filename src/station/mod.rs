@@ -4,7 +4,7 @@
 //! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::SimCamera`] (or,
 //! with feature `vision`, `camera_vision::VisionCamera`; chosen by `camera.source`),
 //! [`estimator::Estimator`], [`controller::ControllerActor`] (own arbiter),
-//! [`swarm::VirtualSwarm`], [`robot_link::RobotLink`], [`listener::Listener`],
+//! [`swarm::VirtualSwarm`], [`link::RobotLink`] and [`link::Listener`] (in [`link`]),
 //! [`recorder::Recorder`] and the supervisor [`trial::Trial`]. [`StationHandle`] runs the
 //! system on a background thread and gives blocking access to the trial's messages.
 
@@ -25,12 +25,10 @@ pub mod clock;
 pub mod controller;
 pub mod estimator;
 pub mod faults;
-pub mod limits; // ops: robot connection admission
-pub mod listener;
+pub mod link;
 pub mod metrics; // h1: the metrics registry for /metrics
 pub mod recorder;
 pub mod recording;
-pub mod robot_link;
 pub mod shutdown;
 pub mod swarm;
 pub mod trial;
@@ -138,8 +136,10 @@ pub struct StationHandle {
 
 impl StationHandle {
     /// Builds the actor tree and binds the listener; spawns the simulated robots if configured.
-    pub fn start(cfg: Config) -> Result<Self, StationError> {
+    pub fn start(mut cfg: Config) -> Result<Self, StationError> {
         crate::config::station::validate_for_station(&cfg)?;
+        // the link always authenticates: without a configured secret, the generated one
+        link::secret::ensure(&mut cfg).map_err(|e| StationError::Setup(e.to_string()))?;
         let std_listener = std::net::TcpListener::bind(&cfg.station.listen).map_err(|e| {
             StationError::Setup(format!("station.listen {}: {e}", cfg.station.listen))
         })?;
@@ -155,13 +155,19 @@ impl StationHandle {
                 let sys = System::new();
                 let res = sys.block_on(async move {
                     let trial = Trial::build(cfg2.clone(), world2)?;
-                    let settings = robot_link::LinkSettings {
+                    let metrics = trial
+                        .send(metrics::GetMetrics)
+                        .await
+                        .map_err(|e| StationError::Setup(e.to_string()))?;
+                    let settings = link::LinkSettings {
                         allowed: cfg2.robots.ids.clone(),
                         tick_hz: cfg2.station.tick_hz.round() as u16,
                         queue: cfg2.station.link_queue,
-                        link: cfg2.link.clone(), // ops: robot auth and limits
+                        link: cfg2.link.clone(),
+                        metrics,
+                        events: link::LinkEvents::to(&trial),
                     };
-                    listener::Listener::start_on(std_listener, settings, trial.clone())
+                    link::Listener::start_on(std_listener, settings)
                         .map_err(|e| StationError::Setup(e.to_string()))?;
                     Ok::<_, StationError>(trial)
                 });

@@ -15,7 +15,7 @@ use std::time::Duration;
 use actix::prelude::*;
 use tokio::sync::{broadcast, mpsc};
 
-use super::robot_link::SendStop;
+use super::link::SendStop;
 use super::trial::{Trial, TrialStatus};
 
 /// The process exits at most this long after the first signal.

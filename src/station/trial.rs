@@ -18,7 +18,7 @@ use super::controller::{
 };
 use super::estimator::{Estimator, TrackStatus};
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
-use super::robot_link::SendStop;
+use super::link::SendStop;
 use super::swarm::{Dynamics, VirtualSwarm};
 use super::trial_robots::{LinkEntry, Slot};
 use super::{initial_robot_poses, StationError};

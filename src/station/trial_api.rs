@@ -27,7 +27,7 @@ use crate::station::controller::{
     start_controller, GetArenaDensity, SetBandwidth, SetControlParams, SetDesiredSpec,
 };
 use crate::station::recorder::CloseRecording;
-use crate::station::robot_link::SendStop;
+use crate::station::link::SendStop;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
 
 /// Side of the downsampled density grid in frames.

@@ -10,7 +10,7 @@ use actix::prelude::*;
 use super::camera_events::CameraEvent;
 use super::camera_view::CameraView;
 use super::recorder::RecordEvent;
-use super::robot_link::SendStop;
+use super::link::SendStop;
 use super::trial::Trial;
 use crate::config::StallPolicy;
 

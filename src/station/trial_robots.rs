@@ -9,7 +9,7 @@ use swarmlab_protocol::{Hello, RejectReason};
 
 use super::estimator::{RobotEstimate, TrackStatus};
 use super::recorder::RecordTelemetry;
-use super::robot_link::{
+use super::link::{
     LinkRejected, LinkRxError, Replaced, RobotConnected, RobotDisconnected, RobotLink,
     RobotTelemetry,
 };
@@ -224,8 +224,7 @@ impl Handler<LinkRejected> for Trial {
             RejectReason::UnknownRobot => self.counters.rejected_unknown += 1,
             _ => self.counters.rejected_other += 1,
         }
-        self.metrics.rejected(m.reason); // h1
-        tracing::warn!(robot = ?m.robot_id, reason = ?m.reason, "robot connection refused");
+        // counted (and logged, rate-limited) by the link
         self.event(
             "robot_rejected",
             serde_json::json!({"robot": m.robot_id, "reason": format!("{:?}", m.reason)}),

@@ -21,7 +21,7 @@ use super::controller::{Compute, ControlOutput};
 use super::estimator::{Detections, RobotEstimate};
 use super::faults;
 use super::recorder::{CommandRow, RecordTick};
-use super::robot_link::{SendDrive, SendStop};
+use super::link::{SendDrive, SendStop};
 use super::swarm::{Integrate, Leash};
 use super::trial::{Trial, TrialState};
 use crate::config::ClockMode;
@@ -178,6 +178,7 @@ impl Trial {
             });
             let wheels = [c.wheels.left, c.wheels.right];
             link.addr.do_send(SendDrive(Drive {
+                epoch: 0, // set by the link
                 seq: dseq,
                 v_m_s: c.body.v as f32,
                 omega_rad_s: c.body.omega as f32,

@@ -65,11 +65,12 @@ pub fn line(r: &mut BufReader<TcpStream>) -> String {
     l
 }
 
+/// A `hello` for robot `id` (the station answers with a challenge, see [`link::RawRobot`]).
 pub fn hello(id: u16) -> String {
-    format!(
-        "{{\"type\":\"hello\",\"robot_id\":{id},\"firmware\":\"test\",\"protocol\":1,\"wheel_radius_m\":0.028,\"axle_length_m\":0.085,\"max_wheel_speed_rad_s\":14.0}}\n"
-    )
+    link::hello_line(id, &[0x33; swarmlab_protocol::NONCE_BYTES])
 }
+
+pub mod link;
 
 /// A real-time config (20 Hz) for a long trial on a free loopback port.
 pub fn realtime(extra: &[&str]) -> Config {

@@ -9,7 +9,7 @@ use std::vec::Vec;
 
 use embedded_hal::pwm::{ErrorKind, ErrorType, SetDutyCycle};
 use swarmlab_protocol::codec::std_json;
-use swarmlab_protocol::{RobotToStation, StationToRobot};
+use swarmlab_protocol::{RobotToStation, Session, StationToRobot};
 
 use crate::hal::{
     BatteryAdc, ByteStream, CalibrationStore, Clock, ConnectStatus, StatusLed, StoreError,
@@ -191,6 +191,9 @@ pub struct MockStream {
     pub connect_calls: u32,
     /// Number of `close` calls.
     pub close_calls: u32,
+    /// The station's integrity session once the test's station has authenticated the robot:
+    /// [`MockStream::push_msg`] seals with it, [`MockStream::take_msgs`] opens with it.
+    pub station: Option<Session>,
 }
 
 impl Default for MockStream {
@@ -211,6 +214,7 @@ impl MockStream {
             max_write: usize::MAX,
             connect_calls: 0,
             close_calls: 0,
+            station: None,
         }
     }
 
@@ -228,7 +232,12 @@ impl MockStream {
     /// Queues a message for the robot (encoded with serde_json, as the station does).
     pub fn push_msg(&mut self, msg: &StationToRobot) {
         if let Ok(line) = std_json::to_line(msg) {
-            self.push_bytes(line.as_bytes());
+            let payload = line.trim_end_matches('\n');
+            let sealed = match &mut self.station {
+                Some(s) => std::format!("{payload}{}\n", s.seal(payload.as_bytes())),
+                None => line.clone(),
+            };
+            self.push_bytes(sealed.as_bytes());
         }
     }
 
@@ -241,9 +250,20 @@ impl MockStream {
     /// Takes and decodes (with serde_json) every complete line the robot wrote.
     pub fn take_msgs(&mut self) -> Vec<RobotToStation> {
         let text = self.take_text();
-        text.lines()
-            .filter_map(|l| std_json::from_line::<RobotToStation>(l).ok())
-            .collect()
+        let mut out = Vec::new();
+        for l in text.lines() {
+            let payload = match &mut self.station {
+                Some(s) => match s.open(l) {
+                    Ok(p) => p,
+                    Err(_) => l,
+                },
+                None => l,
+            };
+            if let Ok(m) = std_json::from_line::<RobotToStation>(payload) {
+                out.push(m);
+            }
+        }
+        out
     }
 }
 

@@ -3,9 +3,9 @@
 
 use embedded_hal::pwm::SetDutyCycle;
 use swarmlab_protocol::{
-    auth, bounded, decode, encode, CalibrationStored, CodecError, ErrorCode, ErrorReport,
-    FirmwareString, Hello, LineFramer, Pong, RejectReason, RobotState, RobotToStation,
-    StationToRobot, Telemetry, DEFAULT_TICK_HZ, MAX_LINE, PROTOCOL_VERSION, ROBOT_WATCHDOG_MS,
+    auth, bounded, encode, CalibrationStored, CodecError, ErrorCode, ErrorReport, FirmwareString,
+    Hello, LineFramer, Pong, RejectReason, RobotState, RobotToStation, Session, StationToRobot,
+    Telemetry, DEFAULT_TICK_HZ, MAX_LINE, NONCE_BYTES, PROTOCOL_VERSION, ROBOT_WATCHDOG_MS,
 };
 
 use crate::calibration::CalibrationRoutine;
@@ -25,29 +25,9 @@ const RX_CHUNK: usize = 256;
 /// Read calls per poll at most (bounds the time one poll takes).
 const MAX_READS_PER_POLL: usize = 8;
 
-/// The HMAC secret used to answer the station's challenge.
-#[derive(Clone)]
-pub struct Secret(heapless::Vec<u8, MAX_SECRET>);
-
-impl Secret {
-    /// A secret from bytes; `None` if empty or longer than [`MAX_SECRET`].
-    pub fn new(bytes: &[u8]) -> Option<Self> {
-        if bytes.is_empty() {
-            return None;
-        }
-        heapless::Vec::from_slice(bytes).ok().map(Secret)
-    }
-    /// The bytes.
-    pub fn as_bytes(&self) -> &[u8] {
-        &self.0
-    }
-}
-
-impl core::fmt::Debug for Secret {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.write_str("Secret(..)")
-    }
-}
+mod secure_link;
+pub use secure_link::Secret;
+use secure_link::{connection_nonce, open_line, Inbound};
 
 /// Which part of a `drive` command sets the wheels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -72,8 +52,13 @@ pub struct RobotConfig {
     pub servo: ServoModel,
     /// Calibration used when the store holds none.
     pub calibration: Calibration,
-    /// Secret for the challenge-response; `None` if the station does not authenticate robots.
+    /// Secret shared with the station (the station always authenticates; without it the robot
+    /// cannot get in).
     pub secret: Option<Secret>,
+    /// Seed of the robot's connection nonces: fill it from a hardware random number generator
+    /// at boot (all zeros makes the nonces predictable, so a recorded station could be
+    /// replayed to this robot).
+    pub nonce_seed: [u8; 32],
     /// Link timeouts and backoff.
     pub link: LinkTiming,
     /// Command watchdog timeout, ms (250).
@@ -96,6 +81,7 @@ impl RobotConfig {
             servo: ServoModel::default(),
             calibration: Calibration::default(),
             secret: None,
+            nonce_seed: [0; 32],
             link: LinkTiming::default(),
             watchdog_ms: u64::from(ROBOT_WATCHDOG_MS),
             telemetry_interval_ms: 200,
@@ -141,8 +127,12 @@ pub struct RobotStats {
     pub rx_errors: u32,
     /// Valid messages not allowed in the current state.
     pub unexpected: u32,
-    /// Drive commands ignored for a stale or repeated sequence number.
+    /// Drive commands ignored for a stale or repeated `(epoch, seq)`.
     pub stale_drives: u32,
+    /// Lines dropped for a bad tag, a replayed counter or a missing seal.
+    pub integrity_drops: u32,
+    /// Challenges whose station proof was wrong (not the station, or another secret).
+    pub auth_failures: u32,
     /// Outgoing messages dropped because the send buffer was full.
     pub tx_dropped: u32,
     /// PWM driver errors.
@@ -162,9 +152,13 @@ pub struct Robot<S, L, R, B, Led, St> {
     routine: CalibrationRoutine,
     target: [f32; 2],
     outputs: Outputs,
-    last_seq: Option<u32>,
+    /// `(epoch, seq)` of the last accepted drive on this connection.
+    last_drive: Option<(u32, u32)>,
     stopped: bool,
     conn_rx_errors: u32,
+    conn_integrity: u32,
+    nonce: [u8; NONCE_BYTES],
+    session: Option<Session>,
     quality: LinkQuality,
     battery: BatteryMonitor,
     last_telemetry_ms: u64,
@@ -197,9 +191,12 @@ where
                 wheel_rad_s: [0.0; 2],
                 pulse_us: [0; 2],
             },
-            last_seq: None,
+            last_drive: None,
             stopped: false,
             conn_rx_errors: 0,
+            conn_integrity: 0,
+            nonce: [0; NONCE_BYTES],
+            session: None,
             quality: LinkQuality::new(DEFAULT_TICK_HZ),
             battery: BatteryMonitor::new(cfg.battery_interval_ms),
             last_telemetry_ms: 0,
@@ -296,7 +293,12 @@ where
 
     /// Sequence number of the last accepted drive command on this connection.
     pub fn last_seq(&self) -> Option<u32> {
-        self.last_seq
+        self.last_drive.map(|(_, s)| s)
+    }
+
+    /// `(epoch, seq)` of the last accepted drive command on this connection.
+    pub fn last_drive(&self) -> Option<(u32, u32)> {
+        self.last_drive
     }
 
     /// The hardware.
@@ -320,7 +322,7 @@ where
             RobotState::Calibrating
         } else if self.stopped {
             RobotState::Stopped
-        } else if self.last_seq.is_none() {
+        } else if self.last_drive.is_none() {
             RobotState::Idle
         } else if self.watchdog.expired(now_ms) {
             RobotState::WatchdogStop
@@ -332,9 +334,12 @@ where
     fn on_connected(&mut self, now_ms: u64) {
         self.framer.reset();
         self.tx.clear();
-        self.last_seq = None;
+        self.last_drive = None;
         self.stopped = false;
         self.conn_rx_errors = 0;
+        self.conn_integrity = 0;
+        self.session = None;
+        self.nonce = connection_nonce(&self.cfg.nonce_seed, u64::from(self.link.connects()));
         self.target = [0.0; 2];
         self.watchdog.disarm();
         self.quality.reset(now_ms, DEFAULT_TICK_HZ);
@@ -345,6 +350,7 @@ where
             wheel_radius_m: self.cfg.geometry.wheel_radius_m,
             axle_length_m: self.cfg.geometry.axle_length_m,
             max_wheel_speed_rad_s: self.cfg.geometry.max_wheel_speed_rad_s,
+            nonce: auth::encode_hex(&self.nonce),
         });
         self.send(&hello);
     }
@@ -352,7 +358,8 @@ where
     fn on_lost(&mut self, _now_ms: u64) {
         self.watchdog.disarm();
         self.target = [0.0; 2];
-        self.last_seq = None;
+        self.last_drive = None;
+        self.session = None;
         // The report cannot be delivered any more; the spin simply ends.
         self.routine = CalibrationRoutine::new();
         self.tx.clear();
@@ -384,13 +391,18 @@ where
             let mut input = &buf[..n];
             while !input.is_empty() {
                 let (used, event) = self.framer.push(input);
-                let decoded = event.map(|line| {
-                    line.map_err(CodecError::from)
-                        .and_then(|l| decode::<StationToRobot>(l.as_bytes()))
+                let session = &mut self.session;
+                let decoded = event.map(|line| match line {
+                    Err(e) => Inbound::Bad(CodecError::from(e)),
+                    Ok(l) => open_line(session, l),
                 });
                 input = input.get(used..).unwrap_or(&[]);
                 if let Some(msg) = decoded {
-                    self.handle(msg, now_ms);
+                    match msg {
+                        Inbound::Msg(m) => self.handle(Ok(m), now_ms),
+                        Inbound::Bad(e) => self.handle(Err(e), now_ms),
+                        Inbound::Integrity => self.on_integrity_failure(now_ms),
+                    }
                     if !self.link.is_connected() {
                         return;
                     }
@@ -436,6 +448,10 @@ where
                     self.error(ErrorCode::InvalidValue, "protocol version mismatch");
                     self.flush(now_ms);
                     self.lose(now_ms, LostReason::ProtocolError, true);
+                } else if self.session.is_none() {
+                    // a station that did not prove the secret is not ours
+                    self.unexpected("welcome before authentication");
+                    self.lose(now_ms, LostReason::ProtocolError, true);
                 } else if self.link.on_welcome(now_ms) {
                     self.quality.reset(now_ms, w.tick_hz);
                     self.telemetry_due = true;
@@ -443,28 +459,7 @@ where
                     self.unexpected("welcome");
                 }
             }
-            StationToRobot::Challenge(c) => {
-                if self.link.state() != LinkState::HelloSent {
-                    self.unexpected("challenge");
-                    return;
-                }
-                let answer = match &self.cfg.secret {
-                    Some(secret) => {
-                        auth::answer_challenge(secret.as_bytes(), &c, self.cfg.robot_id)
-                    }
-                    None => {
-                        self.error(ErrorCode::AuthUnavailable, "no secret configured");
-                        return;
-                    }
-                };
-                match answer {
-                    Ok(a) => {
-                        self.link.on_challenge(now_ms);
-                        self.send(&RobotToStation::Auth(a));
-                    }
-                    Err(_) => self.error(ErrorCode::AuthUnavailable, "bad nonce"),
-                }
-            }
+            StationToRobot::Challenge(c) => self.on_challenge(&c, now_ms),
             StationToRobot::Drive(d) => {
                 if !self.link.is_running() {
                     self.unexpected("drive before welcome");
@@ -477,14 +472,14 @@ where
                     self.error(ErrorCode::InvalidValue, "non-finite drive");
                     return;
                 }
-                if matches!(self.last_seq, Some(last) if d.seq <= last) {
+                if matches!(self.last_drive, Some(last) if (d.epoch, d.seq) <= last) {
                     self.stats.stale_drives = self.stats.stale_drives.saturating_add(1);
                     return;
                 }
                 if let Some(report) = self.routine.abort(now_ms) {
                     self.send(&RobotToStation::CalibrationReport(report));
                 }
-                self.last_seq = Some(d.seq);
+                self.last_drive = Some((d.epoch, d.seq));
                 let max = self.cfg.geometry.max_wheel_speed_rad_s;
                 self.target = match self.cfg.drive_source {
                     DriveSource::WheelSpeeds => saturate(d.wheel_rad_s, max),
@@ -604,7 +599,8 @@ where
 
     fn send_telemetry(&mut self, now_ms: u64) {
         let t = Telemetry {
-            ack_seq: self.last_seq.unwrap_or(0),
+            ack_seq: self.last_drive.map_or(0, |(_, s)| s),
+            ack_epoch: self.last_drive.map_or(0, |(e, _)| e),
             t_ms: now_ms as u32,
             wheel_speed_rad_s: self.outputs.wheel_rad_s,
             battery_v: self.battery.volts(),
@@ -620,10 +616,11 @@ where
     fn send(&mut self, msg: &RobotToStation) {
         let mut line = [0u8; MAX_LINE + 1];
         let ok = match encode(msg, &mut line) {
-            Ok(n) => line
-                .get(..n)
-                .map(|bytes| self.tx.extend_from_slice(bytes).is_ok())
-                .unwrap_or(false),
+            // `encode` ends the line with a newline; the payload is what precedes it
+            Ok(n) => match line.get(..n.saturating_sub(1)) {
+                Some(payload) => self.queue_line(payload),
+                None => false,
+            },
             Err(_) => false,
         };
         if !ok {

@@ -22,6 +22,15 @@ fn send(s: &mut TcpStream, m: &StationToRobot) {
     s.write_all(to_line(m).unwrap().as_bytes()).unwrap();
 }
 
+/// Sends `m` sealed with the station's session.
+fn send_sealed(s: &mut TcpStream, session: &mut Session, m: &StationToRobot) {
+    let line = to_line(m).unwrap();
+    let payload = line.trim_end();
+    let trailer = session.seal(payload.as_bytes());
+    s.write_all(format!("{payload}{trailer}\n").as_bytes())
+        .unwrap();
+}
+
 fn recv(r: &mut BufReader<TcpStream>) -> RobotToStation {
     let mut line = String::new();
     r.read_line(&mut line).unwrap();
@@ -47,13 +56,19 @@ fn station(listener: TcpListener) -> StationReport {
     assert_eq!(hello.robot_id, 7);
     assert_eq!(hello.protocol, PROTOCOL_VERSION);
     let nonce = [0x5c; NONCE_BYTES];
-    send(&mut w, &StationToRobot::Challenge(auth::challenge(&nonce)));
+    let nr = auth::decode_nonce(&hello.nonce).unwrap();
+    send(
+        &mut w,
+        &StationToRobot::Challenge(auth::challenge(SECRET, &nonce, &nr, 7).unwrap()),
+    );
     let RobotToStation::Auth(a) = recv(&mut r) else {
         panic!("expected auth")
     };
-    assert!(auth::verify_auth(SECRET, &nonce, hello.robot_id, &a));
-    send(
+    let mut session = auth::verify_auth(SECRET, &nonce, &nr, hello.robot_id, &a).unwrap();
+    let mut rx_session = session.clone();
+    send_sealed(
         &mut w,
+        &mut session,
         &StationToRobot::Welcome(Welcome {
             protocol: PROTOCOL_VERSION,
             tick_hz: 20,
@@ -65,7 +80,10 @@ fn station(listener: TcpListener) -> StationReport {
         let mut acks = Vec::new();
         let mut line = String::new();
         while r.read_line(&mut line).map(|n| n > 0).unwrap_or(false) {
-            if let Ok(RobotToStation::Telemetry(t)) = from_line::<RobotToStation>(&line) {
+            let opened = rx_session.open(line.trim_end()).map(str::to_owned);
+            if let Ok(Ok(RobotToStation::Telemetry(t))) =
+                opened.map(|p| from_line::<RobotToStation>(&p))
+            {
                 acks.push(t.ack_seq);
             }
             line.clear();
@@ -76,9 +94,11 @@ fn station(listener: TcpListener) -> StationReport {
     let mut last_drive_at = Instant::now();
     for seq in 1..=20 {
         let wheels = geometry_drive(0.1, 0.5);
-        send(
+        send_sealed(
             &mut w,
+            &mut session,
             &StationToRobot::Drive(Drive {
+                epoch: 0,
                 seq,
                 v_m_s: 0.1,
                 omega_rad_s: 0.5,
@@ -91,7 +111,7 @@ fn station(listener: TcpListener) -> StationReport {
     // silent, but connected, for 600 ms: the robot's watchdog must stop the wheels
     thread::sleep(Duration::from_millis(600));
     let silence_end = Instant::now();
-    send(&mut w, &StationToRobot::Ping(Ping { nonce: 1 }));
+    send_sealed(&mut w, &mut session, &StationToRobot::Ping(Ping { nonce: 1 }));
     thread::sleep(Duration::from_millis(50));
     drop(w);
     let acks = reader.join().unwrap_or_default();

@@ -8,9 +8,12 @@ use swarmlab_robot_core::{Hardware, Robot, RobotConfig, Secret};
 
 type TestRobot = Robot<MockStream, MockPwm, MockPwm, MockBattery, MockLed, MockStore>;
 
+const SECRET: &[u8] = b"fleet secret";
+
 fn robot(secret: Option<&[u8]>) -> TestRobot {
     let mut cfg = RobotConfig::new(3);
     cfg.secret = secret.and_then(Secret::new);
+    cfg.nonce_seed = [5; 32];
     Robot::new(
         cfg,
         Hardware {
@@ -34,6 +37,7 @@ fn out(r: &mut TestRobot) -> Vec<RobotToStation> {
 
 fn drive(seq: u32, wheels: [f32; 2]) -> StationToRobot {
     StationToRobot::Drive(Drive {
+        epoch: 0,
         seq,
         v_m_s: 0.0,
         omega_rad_s: 0.0,
@@ -45,21 +49,59 @@ fn duties(r: &TestRobot) -> [u16; 2] {
     [r.hardware().left.duty, r.hardware().right.duty]
 }
 
-/// Connects and completes the handshake at t = 0.
-fn running() -> TestRobot {
-    let mut r = robot(None);
-    r.poll(0);
+/// The station's side of the handshake after the robot's `hello` was sent at `now`: challenge,
+/// check the answer, start sealing, welcome. Returns what the robot sent besides.
+fn handshake(r: &mut TestRobot, now: u64) {
+    let hello = hello_of(&out(r));
+    handshake_with(r, now, &hello);
+}
+
+fn handshake_with(r: &mut TestRobot, now: u64, hello: &Hello) {
+    let nr = auth::decode_nonce(&hello.nonce).unwrap();
+    let ns = [0x42; NONCE_BYTES];
     push(
-        &mut r,
+        r,
+        StationToRobot::Challenge(auth::challenge(SECRET, &ns, &nr, 3).unwrap()),
+    );
+    r.poll(now + 1);
+    assert_eq!(r.link_state(), LinkState::Authenticating);
+    let a = out(r)
+        .into_iter()
+        .find_map(|m| match m {
+            RobotToStation::Auth(a) => Some(a),
+            _ => None,
+        })
+        .expect("an auth");
+    let session = auth::verify_auth(SECRET, &ns, &nr, 3, &a).expect("valid answer");
+    r.hardware_mut().stream.station = Some(session);
+    push(
+        r,
         StationToRobot::Welcome(Welcome {
             protocol: PROTOCOL_VERSION,
             tick_hz: 20,
         }),
     );
-    r.poll(1);
+    r.poll(now + 2);
     assert_eq!(r.link_state(), LinkState::Running);
+}
+
+/// Connects and completes the handshake at t = 0.
+fn running() -> TestRobot {
+    let mut r = robot(Some(SECRET));
+    r.poll(0);
+    handshake(&mut r, 0);
     out(&mut r);
     r
+}
+
+/// Pushes `line` sealed as the station would.
+fn push_sealed(r: &mut TestRobot, line: &[u8]) {
+    let s = r.hardware_mut().stream.station.as_mut().unwrap();
+    let trailer = s.seal(line);
+    let mut bytes = line.to_vec();
+    bytes.extend_from_slice(trailer.as_bytes());
+    bytes.push(b'\n');
+    r.hardware_mut().stream.push_bytes(&bytes);
 }
 
 fn telemetry(msgs: &[RobotToStation]) -> Vec<Telemetry> {
@@ -73,7 +115,7 @@ fn telemetry(msgs: &[RobotToStation]) -> Vec<Telemetry> {
 
 #[test]
 fn boot_stopped_hello_then_welcome() {
-    let mut r = robot(None);
+    let mut r = robot(Some(SECRET));
     // PWM at stop before anything happens
     assert_eq!(duties(&r), [1500, 1500]);
     let o = r.poll(0);
@@ -87,24 +129,30 @@ fn boot_stopped_hello_then_welcome() {
             assert_eq!(h.protocol, PROTOCOL_VERSION);
             assert_eq!(h.max_wheel_speed_rad_s, 14.0);
             assert!(h.firmware.starts_with("swarmlab-robot-core"));
+            assert_eq!(h.nonce.len(), 2 * NONCE_BYTES);
         }
         other => panic!("{other:?}"),
     }
+    // a welcome without authentication is refused: the station must prove the secret
+    let mut u = robot(Some(SECRET));
+    u.poll(0);
+    push(
+        &mut u,
+        StationToRobot::Welcome(Welcome {
+            protocol: PROTOCOL_VERSION,
+            tick_hz: 20,
+        }),
+    );
+    u.poll(1);
+    assert_eq!(u.link_state(), LinkState::Lost);
     // drive before welcome is refused and does not move the wheels
     push(&mut r, drive(1, [5.0, 5.0]));
     assert_eq!(r.poll(10).wheel_rad_s, [0.0, 0.0]);
     assert!(
         matches!(&out(&mut r)[..], [RobotToStation::Error(e)] if e.code == ErrorCode::Unexpected)
     );
-    push(
-        &mut r,
-        StationToRobot::Welcome(Welcome {
-            protocol: PROTOCOL_VERSION,
-            tick_hz: 20,
-        }),
-    );
-    r.poll(20);
-    assert_eq!(r.link_state(), LinkState::Running);
+    let hello = hello_of(&msgs);
+    handshake_with(&mut r, 20, &hello);
     let t = telemetry(&out(&mut r));
     assert_eq!(t.len(), 1);
     assert_eq!(t[0].state, RobotState::Idle);
@@ -183,42 +231,110 @@ fn stop_command_stops_until_next_drive() {
     assert_ne!(r.poll(30).wheel_rad_s, [0.0, 0.0]);
 }
 
+fn hello_of(msgs: &[RobotToStation]) -> Hello {
+    msgs.iter()
+        .find_map(|m| match m {
+            RobotToStation::Hello(h) => Some(h.clone()),
+            _ => None,
+        })
+        .unwrap()
+}
+
 #[test]
-fn challenge_is_answered_with_hmac() {
-    let secret = b"fleet secret";
-    let mut r = robot(Some(secret));
+fn challenge_is_answered_only_for_a_station_with_the_secret() {
+    let mut r = robot(Some(SECRET));
     r.poll(0);
-    out(&mut r);
-    let nonce = [0x42; NONCE_BYTES];
-    push(&mut r, StationToRobot::Challenge(auth::challenge(&nonce)));
-    r.poll(5);
-    assert_eq!(r.link_state(), LinkState::Authenticating);
-    match &out(&mut r)[..] {
-        [RobotToStation::Auth(a)] => {
-            assert!(auth::verify_auth(secret, &nonce, 3, a));
-            assert!(!auth::verify_auth(secret, &nonce, 4, a));
-        }
-        other => panic!("{other:?}"),
-    }
+    let hello = hello_of(&out(&mut r));
+    let nr = auth::decode_nonce(&hello.nonce).unwrap();
+    let ns = [0x42; NONCE_BYTES];
+    // a station that does not know the secret gets no answer, and the robot backs off
     push(
         &mut r,
-        StationToRobot::Welcome(Welcome {
-            protocol: PROTOCOL_VERSION,
-            tick_hz: 20,
-        }),
+        StationToRobot::Challenge(auth::challenge(b"guess", &ns, &nr, 3).unwrap()),
     );
+    r.poll(5);
+    assert!(out(&mut r).iter().all(|m| !matches!(m, RobotToStation::Auth(_))));
+    assert_eq!(r.link_state(), LinkState::Lost);
+    assert_eq!(r.stats().auth_failures, 1);
+    assert_eq!(r.link().retry_at_ms(), 5 + 8000);
+    // the next connection uses a fresh nonce
+    r.poll(5 + 8000);
+    let again = hello_of(&out(&mut r));
+    assert_ne!(again.nonce, hello.nonce);
+}
+
+#[test]
+fn sealed_lines_replays_and_forgeries_after_the_handshake() {
+    let mut r = running();
+    push(&mut r, drive(1, [5.0, 5.0]));
     r.poll(10);
-    assert_eq!(r.link_state(), LinkState::Running);
+    assert_ne!(r.outputs().wheel_rad_s, [0.0, 0.0]);
+    // an unsealed drive (an injector without the key) is dropped and counted
+    r.hardware_mut().stream.push_bytes(
+        codec::std_json::to_line(&drive(4_000_000_000, [-5.0, -5.0]))
+            .unwrap()
+            .as_bytes(),
+    );
+    // so is a replay of a sealed line
+    let line = codec::std_json::to_line(&drive(2, [6.0, 6.0])).unwrap();
+    let payload = line.trim_end().as_bytes().to_vec();
+    let s = r.hardware_mut().stream.station.as_mut().unwrap();
+    let trailer = s.seal(&payload);
+    let mut sealed = payload.clone();
+    sealed.extend_from_slice(trailer.as_bytes());
+    sealed.push(b'\n');
+    r.hardware_mut().stream.push_bytes(&sealed);
+    r.hardware_mut().stream.push_bytes(&sealed);
+    r.poll(20);
+    assert_eq!(r.last_seq(), Some(2));
+    assert_eq!(r.stats().integrity_drops, 2);
+    // a drive seq from the forged line was never accepted: the next real drive works
+    push(&mut r, drive(3, [5.0, 5.0]));
+    r.poll(30);
+    assert_eq!(r.last_seq(), Some(3));
+    // telemetry the robot sends is sealed, and opens on the station side
+    let t = telemetry(&out(&mut r));
+    assert_eq!(t.last().unwrap().ack_seq, 3);
+    // past the budget the link is closed
+    for _ in 0..=INTEGRITY_BUDGET {
+        r.hardware_mut().stream.push_bytes(b"{\"type\":\"stop\"}\t1\t0000000000000000\n");
+    }
+    r.poll(40);
+    assert_eq!(r.link_state(), LinkState::Lost);
+}
+
+#[test]
+fn a_new_epoch_restarts_seq_on_the_same_connection() {
+    let mut r = running();
+    for seq in 1..=5 {
+        push(&mut r, drive(seq, [5.0, 5.0]));
+    }
+    r.poll(10);
+    assert_eq!(r.last_drive(), Some((0, 5)));
+    let mut d = drive(1, [6.0, 6.0]);
+    push(&mut r, d.clone());
+    r.poll(20);
+    assert_eq!(r.last_drive(), Some((0, 5)), "seq 1 of the same epoch is stale");
+    if let StationToRobot::Drive(x) = &mut d {
+        x.epoch = 1;
+    }
+    push(&mut r, d);
+    r.poll(30);
+    assert_eq!(r.last_drive(), Some((1, 1)));
+    let t = telemetry(&out(&mut r));
+    let last = t.last().unwrap();
+    assert_eq!((last.ack_epoch, last.ack_seq), (1, 1));
 }
 
 #[test]
 fn challenge_without_secret_reports_error() {
     let mut r = robot(None);
     r.poll(0);
-    out(&mut r);
+    let hello = hello_of(&out(&mut r));
+    let nr = auth::decode_nonce(&hello.nonce).unwrap();
     push(
         &mut r,
-        StationToRobot::Challenge(auth::challenge(&[1; NONCE_BYTES])),
+        StationToRobot::Challenge(auth::challenge(SECRET, &[1; NONCE_BYTES], &nr, 3).unwrap()),
     );
     r.poll(5);
     assert!(
@@ -241,15 +357,12 @@ fn challenge_without_secret_reports_error() {
 fn bad_input_is_reported_and_survived() {
     let mut r = running();
     r.hardware_mut().stream.max_read = 7; // lines arrive in small pieces
-    r.hardware_mut()
-        .stream
-        .push_bytes(b"{not json}\n\xff\xfe\n");
+    push_sealed(&mut r, b"{not json}");
+    r.hardware_mut().stream.push_bytes(b"\xff\xfe\n");
     let mut long = vec![b'x'; MAX_LINE + 10];
     long.push(b'\n');
     r.hardware_mut().stream.push_bytes(&long);
-    r.hardware_mut()
-        .stream
-        .push_bytes(b"{\"type\":\"ping\",\"nonce\":77}\n");
+    push_sealed(&mut r, b"{\"type\":\"ping\",\"nonce\":77}");
     for t in 0..400 {
         r.poll(10 + t);
     }
@@ -381,15 +494,9 @@ fn silence_loses_link_and_reconnects_with_backoff() {
     r.poll(1260);
     assert_eq!(r.hardware().stream.connect_calls, 2);
     assert_eq!(r.link_state(), LinkState::HelloSent);
-    assert!(matches!(out(&mut r).last(), Some(RobotToStation::Hello(_))));
     // a new connection starts sequence numbers afresh and is stopped until the first drive
-    push(
-        &mut r,
-        StationToRobot::Welcome(Welcome {
-            protocol: PROTOCOL_VERSION,
-            tick_hz: 20,
-        }),
-    );
+    r.hardware_mut().stream.station = None;
+    handshake(&mut r, 1260);
     assert_eq!(r.poll(1270).wheel_rad_s, [0.0, 0.0]);
     push(&mut r, drive(1, [5.0, 5.0]));
     assert_ne!(r.poll(1280).wheel_rad_s, [0.0, 0.0]);

@@ -175,6 +175,14 @@ fn main() -> Result<(), esp_idf_svc::sys::EspError> {
 
     let mut rc = RobotConfig::new(cfg.robot_id);
     rc.secret = Secret::new(cfg.robot_secret.as_bytes());
+    // connection nonces must be unpredictable: seed them from the hardware RNG (true random
+    // while the radio is on, which it is after the WiFi connect above)
+    for chunk in rc.nonce_seed.chunks_mut(4) {
+        // SAFETY: esp_random has no preconditions; it reads the hardware RNG register.
+        #[allow(unsafe_code)]
+        let r = unsafe { esp_idf_svc::sys::esp_random() };
+        chunk.copy_from_slice(&r.to_le_bytes()[..chunk.len()]);
+    }
     rc.firmware = swarmlab_robot_core::protocol::bounded(concat!("swarmlab-esp32 ", env!("CARGO_PKG_VERSION")));
 
     let hw = Hardware {

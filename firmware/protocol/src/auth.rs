@@ -1,24 +1,20 @@
-//! HMAC-SHA256 challenge-response used in the handshake, and the hex helpers it needs.
+//! The handshake's challenge-response (mutual, protocol version 2) and the hex helpers it needs.
 //!
-//! `mac = HMAC-SHA256(secret, nonce || robot_id.to_be_bytes())`, where `nonce` is the
-//! [`NONCE_BYTES`] random bytes of the station's `challenge` and `secret` the fleet or
-//! per-robot secret. Both sides hex-encode in lower case. Binding the robot id into the tag
-//! stops a robot's answer from being replayed under another id; a fresh nonce per connection
-//! stops replays across connections.
-
-use hmac::{Hmac, Mac};
-use sha2::Sha256;
+//! The robot puts a fresh nonce `Nr` in `hello`; the station answers with `challenge {nonce: Ns,
+//! proof}` where `proof` shows it knows the secret (see [`crate::secure`] for the formulas); the
+//! robot checks the proof and answers `auth {mac}`; the station checks that and sends the
+//! (sealed) `welcome`. Binding the robot id into every tag stops an answer from being replayed
+//! under another id; fresh nonces on both sides stop replays across connections.
 
 use crate::common::NonceHex;
 use crate::robot_to_station::Auth;
+use crate::secure::{ct_eq, robot_proof, station_proof, Role, Session};
 use crate::station_to_robot::Challenge;
 
-/// Number of random bytes in a challenge nonce.
+/// Number of random bytes in a nonce (each side draws its own per connection).
 pub const NONCE_BYTES: usize = 16;
 /// Number of bytes in an HMAC-SHA256 tag.
 pub const MAC_BYTES: usize = 32;
-
-type HmacSha256 = Hmac<Sha256>;
 
 /// Errors of the authentication helpers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -27,6 +23,8 @@ pub enum AuthError {
     BadHex,
     /// The secret was rejected by the HMAC implementation (does not happen for HMAC; kept typed).
     BadKey,
+    /// The station's proof in the challenge is wrong: it does not know the secret.
+    StationProof,
 }
 
 impl core::fmt::Display for AuthError {
@@ -34,68 +32,72 @@ impl core::fmt::Display for AuthError {
         match self {
             AuthError::BadHex => f.write_str("invalid hex string"),
             AuthError::BadKey => f.write_str("invalid HMAC key"),
+            AuthError::StationProof => f.write_str("the station's proof is wrong"),
         }
     }
 }
 
-fn mac_state(
+/// Station side: the `challenge` answering a hello with `robot_nonce`.
+pub fn challenge(
     secret: &[u8],
-    nonce: &[u8; NONCE_BYTES],
+    station_nonce: &[u8; NONCE_BYTES],
+    robot_nonce: &[u8; NONCE_BYTES],
     robot_id: u16,
-) -> Result<HmacSha256, AuthError> {
-    let mut mac = <HmacSha256 as Mac>::new_from_slice(secret).map_err(|_| AuthError::BadKey)?;
-    mac.update(nonce);
-    mac.update(&robot_id.to_be_bytes());
-    Ok(mac)
-}
-
-/// Computes the raw tag for a nonce and robot id.
-pub fn compute_mac(
-    secret: &[u8],
-    nonce: &[u8; NONCE_BYTES],
-    robot_id: u16,
-) -> Result<[u8; MAC_BYTES], AuthError> {
-    let tag = mac_state(secret, nonce, robot_id)?.finalize().into_bytes();
-    let mut out = [0u8; MAC_BYTES];
-    out.copy_from_slice(&tag);
-    Ok(out)
-}
-
-/// Verifies a raw tag in constant time.
-pub fn verify_mac(secret: &[u8], nonce: &[u8; NONCE_BYTES], robot_id: u16, tag: &[u8]) -> bool {
-    match mac_state(secret, nonce, robot_id) {
-        Ok(mac) => mac.verify_slice(tag).is_ok(),
-        Err(_) => false,
-    }
-}
-
-/// Robot side: answers a `challenge`.
-pub fn answer_challenge(
-    secret: &[u8],
-    challenge: &Challenge,
-    robot_id: u16,
-) -> Result<Auth, AuthError> {
-    let nonce = decode_nonce(&challenge.nonce)?;
-    let tag = compute_mac(secret, &nonce, robot_id)?;
-    Ok(Auth {
-        mac: encode_hex(&tag),
+) -> Result<Challenge, AuthError> {
+    let proof = station_proof(secret, robot_nonce, station_nonce, robot_id)?;
+    Ok(Challenge {
+        nonce: encode_hex(station_nonce),
+        proof: encode_hex(&proof),
     })
 }
 
-/// Station side: checks an `auth` against the nonce it sent.
-pub fn verify_auth(secret: &[u8], nonce: &[u8; NONCE_BYTES], robot_id: u16, auth: &Auth) -> bool {
-    let mut tag = [0u8; MAC_BYTES];
-    if decode_hex(&auth.mac, &mut tag).is_err() {
-        return false;
+/// Robot side: checks the station's proof and answers; returns the answer and the robot's
+/// integrity session.
+pub fn answer_challenge(
+    secret: &[u8],
+    challenge: &Challenge,
+    robot_nonce: &[u8; NONCE_BYTES],
+    robot_id: u16,
+) -> Result<(Auth, Session), AuthError> {
+    let station_nonce = decode_nonce(&challenge.nonce)?;
+    let mut proof = [0u8; MAC_BYTES];
+    decode_hex(&challenge.proof, &mut proof)?;
+    let want = station_proof(secret, robot_nonce, &station_nonce, robot_id)?;
+    if !ct_eq(&want, &proof) {
+        return Err(AuthError::StationProof);
     }
-    verify_mac(secret, nonce, robot_id, &tag)
+    let mac = robot_proof(secret, &station_nonce, robot_nonce, robot_id)?;
+    let session = Session::new(secret, &station_nonce, robot_nonce, robot_id, Role::Robot)?;
+    Ok((
+        Auth {
+            mac: encode_hex(&mac),
+        },
+        session,
+    ))
 }
 
-/// Station side: builds the `challenge` for a nonce (the station draws the nonce from a CSPRNG).
-pub fn challenge(nonce: &[u8; NONCE_BYTES]) -> Challenge {
-    Challenge {
-        nonce: encode_hex(nonce),
+/// Station side: checks an `auth`; on success the station's integrity session.
+pub fn verify_auth(
+    secret: &[u8],
+    station_nonce: &[u8; NONCE_BYTES],
+    robot_nonce: &[u8; NONCE_BYTES],
+    robot_id: u16,
+    auth: &Auth,
+) -> Option<Session> {
+    let mut tag = [0u8; MAC_BYTES];
+    decode_hex(&auth.mac, &mut tag).ok()?;
+    let want = robot_proof(secret, station_nonce, robot_nonce, robot_id).ok()?;
+    if !ct_eq(&want, &tag) {
+        return None;
     }
+    Session::new(secret, station_nonce, robot_nonce, robot_id, Role::Station).ok()
+}
+
+/// A short fingerprint of a secret for logs: the first 8 bytes of its SHA-256, hex.
+pub fn fingerprint(secret: &[u8]) -> heapless::String<16> {
+    use sha2::Digest;
+    let d = sha2::Sha256::digest(secret);
+    encode_hex(&d[..8])
 }
 
 /// Parses a hex nonce.

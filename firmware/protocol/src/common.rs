@@ -101,8 +101,16 @@ pub enum RejectReason {
     Replaced,
     /// Too many connections or connection attempts.
     Busy,
-    /// Protocol violation (bad handshake order, too many errors).
+    /// Protocol violation (bad handshake order, too many errors, handshake too slow).
     ProtocolError,
+    /// `hello` geometry outside the documented ranges ([`crate::plausible`]).
+    Implausible,
+    /// Too many lines failed their integrity check (bad tag or replayed counter).
+    Integrity,
+    /// The peer sent faster than the station processes (backpressure budget exceeded).
+    Flood,
+    /// The handshake did not finish within the deadline.
+    Timeout,
 }
 
 /// Calibration of one wheel as measured by the station: pulse trim and gain.

@@ -14,7 +14,7 @@
 //! payload fields follow in the same object, e.g.
 //!
 //! ```text
-//! {"type":"drive","seq":42,"v_m_s":0.1,"omega_rad_s":0.5,"wheel_rad_s":[3.07,4.07]}
+//! {"type":"drive","epoch":0,"seq":42,"v_m_s":0.1,"omega_rad_s":0.5,"wheel_rad_s":[3.07,4.07]}
 //! ```
 //!
 //! Unknown fields are ignored (forward compatibility); unknown types, missing fields, wrong
@@ -22,26 +22,36 @@
 //! with an error (`error` from the robot) and count it; they never crash or drop the link for a
 //! single bad line.
 //!
-//! # Handshake
+//! # Handshake (version 2: mutual authentication)
 //!
 //! ```text
 //! robot                                   station
 //!   | --- TCP connect ----------------------> |
 //!   | --- hello {robot_id, firmware, protocol,|
-//!   |     wheel_radius_m, axle_length_m,      |
-//!   |     max_wheel_speed_rad_s} -----------> |  unknown id / wrong protocol -> reject, close
-//!   | <-- challenge {nonce} ----------------- |  (only if robot authentication is configured)
+//!   |     wheel_radius_m, axle_length_m,      |  unknown id / wrong protocol / implausible
+//!   |     max_wheel_speed_rad_s, nonce} ----> |  geometry -> reject, close
+//!   | <-- challenge {nonce, proof} ---------- |  the robot checks the station's proof
 //!   | --- auth {mac} -----------------------> |  wrong mac -> reject {auth_failed}, close
-//!   | <-- welcome {protocol, tick_hz} ------- |
-//!   | <-- drive {seq,...} (every tick) ------ |
-//!   | --- telemetry {ack_seq,...} ----------> |  after every accepted drive, and >= 5 Hz
+//!   | <-- welcome {protocol, tick_hz} ------- |  sealed: from here every line carries a
+//!   | <-- drive {epoch, seq,...} (every tick) |  counter and a tag (see [`secure`])
+//!   | --- telemetry {ack_epoch, ack_seq,...}> |  after every accepted drive, and >= 5 Hz
 //!   | <-- ping {nonce} ---------------------- |
 //!   | --- pong {nonce} ---------------------> |
 //! ```
 //!
-//! `mac = HMAC-SHA256(secret, nonce_bytes || robot_id as u16 big-endian)` in lower-case hex,
-//! with a per-robot or fleet secret; see [`auth`]. The station draws a fresh
-//! [`NONCE_BYTES`]-byte nonce per connection.
+//! Each side draws a fresh [`NONCE_BYTES`]-byte nonce per connection; proofs, the session key
+//! and the per-line tags are HMAC-SHA256 over the per-robot or fleet secret, see [`secure`].
+//! The whole handshake must finish within [`HANDSHAKE_TIMEOUT_MS`]. A station always
+//! authenticates (it generates a fleet secret when none is configured).
+//!
+//! # Drive epochs
+//!
+//! A connection outlives trials: the station's trial numbers `seq` from its tick (tick + 1) and
+//! starts over at every trial. The link therefore owns an `epoch` per connection, starting at 0
+//! and raised by one whenever the trial's `seq` does not increase; the robot accepts a `drive`
+//! only if `(epoch, seq)` is lexicographically above the last it accepted on this connection,
+//! and acknowledges both (`ack_epoch`, `ack_seq`). The station takes an ack of an older epoch as
+//! no ack at all, so a new trial never mistakes the previous trial's acks for its own.
 //!
 //! # Messages
 //!
@@ -50,8 +60,8 @@
 //! | type | fields | meaning |
 //! |---|---|---|
 //! | `welcome` | `protocol: u16, tick_hz: u16` | handshake accepted |
-//! | `challenge` | `nonce: hex(16 bytes)` | answer with `auth` |
-//! | `drive` | `seq: u32, v_m_s: f32, omega_rad_s: f32, wheel_rad_s: [f32; 2]` | command, one per tick; `seq` strictly increasing per connection |
+//! | `challenge` | `nonce: hex(16 bytes), proof: hex(32 bytes)` | station's nonce and proof; answer with `auth` |
+//! | `drive` | `epoch: u32, seq: u32, v_m_s: f32, omega_rad_s: f32, wheel_rad_s: [f32; 2]` | command, one per tick; `(epoch, seq)` strictly increasing per connection |
 //! | `stop` | — | wheels to zero now |
 //! | `ping` | `nonce: u32` | answer `pong` |
 //! | `calibrate` | `wheel: "left"/"right", pulse_us: u16, duration_ms: u32` | raw calibration spin |
@@ -62,9 +72,9 @@
 //!
 //! | type | fields | meaning |
 //! |---|---|---|
-//! | `hello` | `robot_id: u16, firmware: str(32), protocol: u16, wheel_radius_m, axle_length_m, max_wheel_speed_rad_s: f32` | introduction |
+//! | `hello` | `robot_id: u16, firmware: str(32), protocol: u16, wheel_radius_m, axle_length_m, max_wheel_speed_rad_s: f32, nonce: hex(16 bytes)` | introduction; geometry within [`plausible`] |
 //! | `auth` | `mac: hex(32 bytes)` | challenge answer |
-//! | `telemetry` | `ack_seq: u32, t_ms: u32, wheel_speed_rad_s: [f32; 2], battery_v: f32, link_quality: u8 (%), state, rx_errors: u32` | state report |
+//! | `telemetry` | `ack_epoch: u32, ack_seq: u32, t_ms: u32, wheel_speed_rad_s: [f32; 2], battery_v: f32, link_quality: u8 (%), state, rx_errors: u32` | state report |
 //! | `pong` | `nonce: u32` | ping answer |
 //! | `calibration_report` | `wheel, pulse_us: u16, duration_ms: u32, aborted: bool` | end of a spin |
 //! | `calibration_stored` | `ok: bool, left, right: {trim_us, gain}` | calibration in effect |
@@ -89,7 +99,7 @@
 //! ```
 //! use swarmlab_protocol::{codec, Drive, LineFramer, StationToRobot};
 //!
-//! let msg = StationToRobot::Drive(Drive { seq: 1, v_m_s: 0.1, omega_rad_s: 0.0, wheel_rad_s: [3.5, 3.5] });
+//! let msg = StationToRobot::Drive(Drive { epoch: 0, seq: 1, v_m_s: 0.1, omega_rad_s: 0.0, wheel_rad_s: [3.5, 3.5] });
 //! let line = codec::encode_line(&msg).unwrap();
 //! let mut framer: LineFramer = LineFramer::new();
 //! let (_, event) = framer.push(&line);
@@ -102,11 +112,14 @@
 pub mod auth;
 pub mod codec;
 mod common;
+pub mod plausible;
 mod robot_to_station;
+pub mod secure;
 mod station_to_robot;
 mod tagged;
 
 pub use auth::{MAC_BYTES, NONCE_BYTES};
+pub use secure::{IntegrityError, Role, Session, TAG_BYTES};
 pub use codec::{decode, encode, encode_line, CodecError, FrameError, LineFramer, MAX_LINE};
 pub use common::{
     bounded, Detail, ErrorCode, FirmwareString, MacHex, NonceHex, RejectReason, RobotState, Wheel,
@@ -120,15 +133,17 @@ pub use station_to_robot::{
 };
 
 /// Protocol version carried in `hello` and `welcome`.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 /// Default station tick rate, Hz.
 pub const DEFAULT_TICK_HZ: u16 = 20;
 /// Robot command watchdog: wheels stop when no valid `drive` arrived for this long, ms.
 pub const ROBOT_WATCHDOG_MS: u32 = 250;
 /// The station drops a robot silent for this long (and the robot a silent station), ms.
 pub const STATION_SILENCE_MS: u32 = 1000;
-/// Time allowed from TCP connect to `welcome`, ms.
+/// Time allowed from TCP connect to `welcome`, ms (the station may be configured shorter).
 pub const HANDSHAKE_TIMEOUT_MS: u32 = 2000;
+/// Lines failing their integrity check that a receiver tolerates before closing the link.
+pub const INTEGRITY_BUDGET: u32 = 8;
 /// Longest calibration spin a robot accepts, ms.
 pub const MAX_CALIBRATION_MS: u32 = 10_000;
 /// Servo pulse range accepted in `calibrate`, microseconds.

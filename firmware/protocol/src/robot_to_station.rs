@@ -2,7 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::common::{Detail, ErrorCode, FirmwareString, MacHex, RobotState, Wheel, WheelTrim};
+use crate::common::{
+    Detail, ErrorCode, FirmwareString, MacHex, NonceHex, RobotState, Wheel, WheelTrim,
+};
 use crate::tagged::tagged_deserialize;
 
 /// First message on every connection.
@@ -23,12 +25,14 @@ pub struct Hello {
     /// Maximum wheel angular speed in rad/s.
     #[serde(deserialize_with = "crate::common::finite::f32")]
     pub max_wheel_speed_rad_s: f32,
+    /// The robot's fresh random nonce for this connection ([`crate::NONCE_BYTES`] bytes, hex).
+    pub nonce: NonceHex,
 }
 
 /// Answer to a `challenge`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Auth {
-    /// `HMAC-SHA256(secret, nonce || robot_id_be)`, lower-case hex.
+    /// The robot's proof of the secret (see [`crate::secure`]), lower-case hex.
     pub mac: MacHex,
 }
 
@@ -37,6 +41,8 @@ pub struct Auth {
 pub struct Telemetry {
     /// Sequence number of the last accepted `drive` (0 before the first).
     pub ack_seq: u32,
+    /// Epoch of that `drive` (0 before the first).
+    pub ack_epoch: u32,
     /// Robot uptime in milliseconds (wraps after ~49 days).
     pub t_ms: u32,
     /// Wheel angular speeds `[left, right]` in rad/s currently applied (after saturation,

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::common::{Detail, NonceHex, RejectReason, Wheel, WheelTrim};
+use crate::common::{Detail, MacHex, NonceHex, RejectReason, Wheel, WheelTrim};
 use crate::tagged::tagged_deserialize;
 
 /// Handshake accepted: the robot may run. Sent after `hello` (or after a correct `auth`).
@@ -14,18 +14,24 @@ pub struct Welcome {
     pub tick_hz: u16,
 }
 
-/// Authentication challenge: the robot must answer with `auth` carrying
-/// `HMAC-SHA256(secret, nonce || robot_id as u16 big-endian)`; see [`crate::auth`].
+/// Authentication challenge: the station's nonce and its proof of the secret; the robot checks
+/// the proof and answers with `auth`; see [`crate::secure`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Challenge {
     /// [`crate::NONCE_BYTES`] random bytes, lower-case hex.
     pub nonce: NonceHex,
+    /// The station's proof, lower-case hex.
+    pub proof: MacHex,
 }
 
 /// Drive command, one per station tick.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Drive {
-    /// Strictly increasing per connection (the robot ignores stale or repeated ones).
+    /// Drive epoch: set by the station's link, raised whenever `seq` starts over (a new trial on
+    /// the same connection). The robot accepts a drive only if `(epoch, seq)` is above the last
+    /// one it accepted on this connection (lexicographically).
+    pub epoch: u32,
+    /// Strictly increasing within an epoch (the trial's tick + 1).
     pub seq: u32,
     /// Linear velocity of the axle centre, m/s.
     #[serde(deserialize_with = "crate::common::finite::f32")]

@@ -35,7 +35,7 @@ proptest! {
         let mut stream = Vec::new();
         let mut sent = Vec::new();
         for (i, s) in seqs.iter().enumerate() {
-            let msg = StationToRobot::Drive(Drive { seq: *s, v_m_s: i as f32 * 0.01, omega_rad_s: -0.5, wheel_rad_s: [1.0, 2.0] });
+            let msg = StationToRobot::Drive(Drive { epoch: 0, seq: *s, v_m_s: i as f32 * 0.01, omega_rad_s: -0.5, wheel_rad_s: [1.0, 2.0] });
             let mut line = encode_line(&msg).unwrap().to_vec();
             if crlf {
                 line.insert(line.len() - 1, b'\r');

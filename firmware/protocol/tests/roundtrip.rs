@@ -10,8 +10,9 @@ fn station_messages() -> Vec<StationToRobot> {
             protocol: PROTOCOL_VERSION,
             tick_hz: 20,
         }),
-        StationToRobot::Challenge(auth::challenge(&[0xab; NONCE_BYTES])),
+        StationToRobot::Challenge(auth::challenge(b"k", &[0xab; NONCE_BYTES], &[1; NONCE_BYTES], 3).unwrap()),
         StationToRobot::Drive(Drive {
+            epoch: 2,
             seq: 4_000_000_000,
             v_m_s: 0.25,
             omega_rad_s: -1.5,
@@ -50,12 +51,14 @@ fn robot_messages() -> Vec<RobotToStation> {
             wheel_radius_m: 0.028,
             axle_length_m: 0.085,
             max_wheel_speed_rad_s: 14.0,
+            nonce: auth::encode_hex(&[0x11; NONCE_BYTES]),
         }),
         RobotToStation::Auth(Auth {
             mac: auth::encode_hex(&[0x5a; MAC_BYTES]),
         }),
         RobotToStation::Telemetry(Telemetry {
             ack_seq: 17,
+            ack_epoch: 1,
             t_ms: 123_456,
             wheel_speed_rad_s: [1.0e-3, -13.99],
             battery_v: 4.93,
@@ -259,39 +262,52 @@ fn encode_reports_small_buffers() {
 }
 
 #[test]
-fn hmac_challenge_response() {
+fn mutual_challenge_response() {
     let secret = b"fleet secret";
-    let nonce = [7u8; NONCE_BYTES];
-    let ch = auth::challenge(&nonce);
-    let answer = auth::answer_challenge(secret, &ch, 3).unwrap();
+    let (ns, nr) = ([7u8; NONCE_BYTES], [9u8; NONCE_BYTES]);
+    let ch = auth::challenge(secret, &ns, &nr, 3).unwrap();
+    let (answer, mut robot) = auth::answer_challenge(secret, &ch, &nr, 3).unwrap();
     assert_eq!(answer.mac.len(), MAC_HEX_LEN);
-    assert!(auth::verify_auth(secret, &nonce, 3, &answer));
-    assert!(!auth::verify_auth(secret, &nonce, 4, &answer));
-    assert!(!auth::verify_auth(b"other", &nonce, 3, &answer));
-    assert!(!auth::verify_auth(secret, &[8u8; NONCE_BYTES], 3, &answer));
+    let mut station = auth::verify_auth(secret, &ns, &nr, 3, &answer).expect("valid answer");
+    assert!(auth::verify_auth(secret, &ns, &nr, 4, &answer).is_none());
+    assert!(auth::verify_auth(b"other", &ns, &nr, 3, &answer).is_none());
+    assert!(auth::verify_auth(secret, &[8u8; NONCE_BYTES], &nr, 3, &answer).is_none());
+    assert!(auth::verify_auth(secret, &ns, &[8u8; NONCE_BYTES], 3, &answer).is_none());
     let garbage = Auth { mac: bounded("zz") };
-    assert!(!auth::verify_auth(secret, &nonce, 3, &garbage));
+    assert!(auth::verify_auth(secret, &ns, &nr, 3, &garbage).is_none());
+    // a station without the secret cannot make a proof the robot accepts
+    let fake = auth::challenge(b"guess", &ns, &nr, 3).unwrap();
+    assert_eq!(
+        auth::answer_challenge(secret, &fake, &nr, 3).map(|_| ()),
+        Err(auth::AuthError::StationProof)
+    );
     let bad_nonce = Challenge {
         nonce: bounded("xyz"),
+        proof: ch.proof.clone(),
     };
     assert_eq!(
-        auth::answer_challenge(secret, &bad_nonce, 3),
+        auth::answer_challenge(secret, &bad_nonce, &nr, 3).map(|_| ()),
         Err(auth::AuthError::BadHex)
     );
+    // both sides derived the same session key
+    let line = to_line(&StationToRobot::Stop).unwrap();
+    let payload = line.trim_end();
+    let sealed = format!("{payload}{}", station.seal(payload.as_bytes()));
+    assert_eq!(robot.open(&sealed), Ok(payload));
 }
 
 #[test]
-fn hmac_matches_rfc4231_vector() {
-    // RFC 4231 test case 2 uses key "Jefe" and data "what do ya want for nothing?" (28 bytes);
-    // our input is nonce(16) || id(2), so check against a direct HMAC of that layout instead.
+fn station_proof_matches_a_direct_hmac() {
     use hmac::{Hmac, Mac};
-    let nonce = *b"what do ya want ";
-    let id = u16::from_be_bytes(*b"fo");
+    let (ns, nr) = ([1u8; NONCE_BYTES], [2u8; NONCE_BYTES]);
     let mut mac = <Hmac<sha2::Sha256> as Mac>::new_from_slice(b"Jefe").unwrap();
-    mac.update(b"what do ya want fo");
+    mac.update(b"swarmlab-v2 station");
+    mac.update(&nr);
+    mac.update(&ns);
+    mac.update(&5u16.to_be_bytes());
     let expect = mac.finalize().into_bytes();
     assert_eq!(
-        auth::compute_mac(b"Jefe", &nonce, id).unwrap()[..],
+        secure::station_proof(b"Jefe", &nr, &ns, 5).unwrap()[..],
         expect[..]
     );
 }

@@ -1,0 +1,43 @@
+//! The robot link: the listener, one actor per robot connection, admission of unauthenticated
+//! peers, socket glue, the generated fleet secret, and the events links report.
+//!
+//! | file | owns |
+//! |---|---|
+//! | [`server`] | [`Listener`]: accepts robot TCP connections |
+//! | [`admission`] | budgets for unauthenticated peers, eviction, refusal counters and logs |
+//! | [`session`] | [`RobotLink`]: handshake, sealed lines, drive epochs, plausibility |
+//! | [`commands`] | messages to a link: drive, stop, calibration, replaced |
+//! | [`events`] | messages from links: [`LinkEvents`] (recipients, not the trial's type) |
+//! | [`io`] | reader / writer tasks: framing, backpressure, flood budget, release of the socket |
+//! | [`secret`] | the fleet secret file when none is configured |
+
+pub mod admission;
+pub mod commands;
+pub mod events;
+pub mod io;
+pub mod secret;
+pub mod server;
+pub mod session;
+
+use std::sync::Arc;
+
+pub use commands::{CalibrationReply, Replaced, SendCalibration, SendDrive, SendStop};
+pub use events::{
+    LinkEvents, LinkRejected, LinkRxError, RobotConnected, RobotDisconnected, RobotTelemetry,
+};
+pub use server::{GetListenAddr, Listener};
+pub use session::RobotLink;
+
+/// What links need from the station.
+#[derive(Debug, Clone)]
+pub struct LinkSettings {
+    pub allowed: Vec<u16>,
+    pub tick_hz: u16,
+    pub queue: usize,
+    /// Robot secrets and connection limits (`[link]`); a station always has a secret here.
+    pub link: crate::config::LinkConfig,
+    /// Counters for `/metrics`.
+    pub metrics: Arc<crate::obs::StationMetrics>,
+    /// Where connections, telemetry, refusals and bad lines are reported.
+    pub events: LinkEvents,
+}

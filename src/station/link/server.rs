@@ -1,0 +1,111 @@
+//! Listener actor: binds the station's robot address and starts one [`RobotLink`] per accepted
+//! connection, each admitted by [`Admission`] (the unauthenticated budget evicts its oldest
+//! holder instead of refusing, so a robot that authenticates always gets in).
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use actix::prelude::*;
+use swarmlab_protocol::RejectReason;
+use tokio::net::TcpListener;
+
+use super::admission::{Admission, Refusals};
+use super::session::RobotLink;
+use super::LinkSettings;
+
+/// The address the listener is bound to.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "SocketAddr")]
+pub struct GetListenAddr;
+
+/// Stop accepting (the accept task ends; open links are not touched).
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "()")]
+pub struct StopListening;
+
+/// The listener.
+#[derive(Debug)]
+pub struct Listener {
+    addr: SocketAddr,
+    accept: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl Listener {
+    /// Starts accepting on `std_listener`; must run inside an actix system.
+    pub fn start_on(
+        std_listener: std::net::TcpListener,
+        settings: LinkSettings,
+    ) -> std::io::Result<Addr<Listener>> {
+        std_listener.set_nonblocking(true)?;
+        let addr = std_listener.local_addr()?;
+        let listener = TcpListener::from_std(std_listener)?;
+        let admission = Admission::new(&settings.link);
+        let refusals = Refusals::new(settings.metrics.clone());
+        let settings = Arc::new(settings);
+        let accept = actix_rt::spawn(async move {
+            let mut conn_id = 0u64;
+            loop {
+                match listener.accept().await {
+                    Ok((stream, peer)) => {
+                        conn_id += 1;
+                        let admitted =
+                            admission.admit(peer.ip(), conn_id, std::time::Instant::now());
+                        for _ in 0..admitted.evictions {
+                            refusals.refused(
+                                RejectReason::Busy,
+                                peer.ip(),
+                                None,
+                                "unauthenticated budget full: the oldest holder was evicted",
+                            );
+                        }
+                        RobotLink::spawn(
+                            stream,
+                            peer,
+                            conn_id,
+                            settings.clone(),
+                            refusals.clone(),
+                            admitted,
+                        );
+                    }
+                    Err(e) => {
+                        // out of fds or similar: back off instead of spinning
+                        tracing::warn!(error = %e, "robot listener: accept failed");
+                        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                    }
+                }
+            }
+        });
+        Ok(Listener {
+            addr,
+            accept: Some(accept),
+        }
+        .start())
+    }
+}
+
+impl Actor for Listener {
+    type Context = Context<Self>;
+
+    fn stopped(&mut self, _: &mut Context<Self>) {
+        if let Some(a) = self.accept.take() {
+            a.abort();
+        }
+    }
+}
+
+impl Handler<GetListenAddr> for Listener {
+    type Result = MessageResult<GetListenAddr>;
+    fn handle(&mut self, _: GetListenAddr, _: &mut Context<Self>) -> Self::Result {
+        MessageResult(self.addr)
+    }
+}
+
+impl Handler<StopListening> for Listener {
+    type Result = ();
+    fn handle(&mut self, _: StopListening, ctx: &mut Context<Self>) {
+        if let Some(a) = self.accept.take() {
+            a.abort();
+        }
+        ctx.stop();
+    }
+}

@@ -1,0 +1,342 @@
+//! The robot link under attack, over real loopback TCP with raw sockets: a takeover attempt on
+//! a default station, refused peers that never close, unauthenticated holders against a
+//! restarting robot, injected and replayed lines after the handshake, a burst of lines,
+//! implausible hellos and telemetry.
+
+mod common;
+
+use std::io::{Read, Write};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use common::link::{open_fds, secret, Handshake, RawRobot};
+use swarmlab::station::metrics::GetMetrics;
+use swarmlab::station::trial::{GetStatus, StartTrial, TrialState};
+use swarmlab::station::StationHandle;
+use swarmlab_protocol::{Pong, RejectReason, RobotState, RobotToStation, StationToRobot, Telemetry};
+
+fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !ok() {
+        assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn conn_of(st: &StationHandle, id: u16) -> Option<u64> {
+    st.call(GetStatus)
+        .unwrap()
+        .robots
+        .iter()
+        .find(|r| r.robot_id == id)
+        .and_then(|r| r.conn_id)
+}
+
+fn telemetry(ack: u32) -> RobotToStation {
+    RobotToStation::Telemetry(Telemetry {
+        ack_seq: ack,
+        ack_epoch: 0,
+        t_ms: 1,
+        wheel_speed_rad_s: [0.0, 0.0],
+        battery_v: 4.9,
+        link_quality: 100,
+        state: RobotState::Idle,
+        rx_errors: 0,
+    })
+}
+
+/// A loopback address other than 127.0.0.1 (the whole 127/8 is local on Linux).
+fn loopback(i: u8) -> IpAddr {
+    IpAddr::V4(Ipv4Addr::new(127, 0, 1, i))
+}
+
+fn connect_from(src: IpAddr, to: SocketAddr) -> std::io::Result<TcpStream> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let s = tokio::net::TcpSocket::new_v4()?;
+        s.bind(SocketAddr::new(src, 0))?;
+        let s = s.connect(to).await?;
+        s.into_std()
+    })
+    .and_then(|s| {
+        s.set_nonblocking(false)?;
+        Ok(s)
+    })
+}
+
+#[test]
+fn takeover_is_refused_on_a_default_station() {
+    // default configuration: no secret configured, simulated robots, real time
+    let data = tempfile::tempdir().unwrap();
+    let root = format!("station.data_root={:?}", data.path().display().to_string());
+    let st = StationHandle::start(common::realtime(&[&root])).unwrap();
+    assert!(data.path().join("fleet_secret").exists(), "a generated secret");
+    wait_for("robot 1", Duration::from_secs(10), || conn_of(&st, 1).is_some());
+    st.call(StartTrial { out_dir: Some(data.path().join("t")) })
+        .unwrap()
+        .unwrap();
+    wait_for("running", Duration::from_secs(10), || {
+        st.call(GetStatus).unwrap().state == TrialState::Running
+    });
+    let conn = conn_of(&st, 1).unwrap();
+    let t0 = Instant::now();
+    let mut attempts = 0;
+    while t0.elapsed() < Duration::from_secs(2) {
+        attempts += 1;
+        // rotating source addresses, hello as robot 1, a guessed answer
+        let s = connect_from(loopback((attempts % 200 + 2) as u8), st.listen).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        let mut w = s.try_clone().unwrap();
+        let mut r = std::io::BufReader::new(s);
+        w.write_all(common::hello(1).as_bytes()).unwrap();
+        let l = common::link::read(&mut r);
+        assert!(l.contains("\"challenge\""), "no welcome without a secret: {l}");
+        w.write_all(format!("{{\"type\":\"auth\",\"mac\":\"{}\"}}\n", "ab".repeat(32)).as_bytes())
+            .unwrap();
+        let l = common::link::read(&mut r);
+        assert!(l.contains("auth_failed") && !l.contains("welcome"), "{l}");
+        // the real robot keeps its slot and its drive commands
+        assert_eq!(conn_of(&st, 1), Some(conn), "slot taken over");
+        let p = st.robots[&1].probe();
+        assert!(p.link_running);
+        assert!(
+            p.last_drive.is_some_and(|t| t.elapsed() < Duration::from_millis(500)),
+            "robot 1 stopped receiving drives"
+        );
+    }
+    let m = st.call(GetMetrics).unwrap();
+    assert!(m.rejected_count(RejectReason::AuthFailed) >= attempts);
+    st.shutdown();
+}
+
+#[test]
+fn refused_peers_that_never_close_release_their_fds() {
+    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
+        .unwrap();
+    let base = open_fds();
+    let mut peers = Vec::new();
+    for i in 0..600 {
+        let mut s = TcpStream::connect(st.listen).unwrap();
+        match i % 3 {
+            0 => s.write_all(b"garbage\n").unwrap(),
+            1 => s.write_all(common::hello(99).as_bytes()).unwrap(),
+            _ => {} // silent: the handshake deadline closes it
+        }
+        peers.push(s); // never closed, never read
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    let now = open_fds().saturating_sub(peers.len());
+    assert!(now <= base + 30, "fds: baseline {base}, now {now} (besides our 600)");
+    // the station has closed every one of them
+    let mut buf = [0u8; 4096];
+    for s in &mut peers {
+        s.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        while let Ok(n) = s.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+        }
+    }
+    let m = st.call(GetMetrics).unwrap();
+    assert_eq!(m.rejected_count(RejectReason::UnknownRobot), 200);
+    assert_eq!(m.rejected_count(RejectReason::ProtocolError), 200);
+    assert_eq!(m.rejected_count(RejectReason::Timeout), 200);
+    st.shutdown();
+}
+
+#[test]
+fn unauthenticated_holders_do_not_keep_a_restarting_robot_out() {
+    let mut st = StationHandle::start(common::realtime(&[])).unwrap();
+    wait_for("robot 1", Duration::from_secs(10), || conn_of(&st, 1).is_some());
+    let stop = Arc::new(AtomicBool::new(false));
+    let listen = st.listen;
+    let attackers: Vec<_> = (0..64u8)
+        .map(|i| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::SeqCst) {
+                    let Ok(mut s) = connect_from(loopback(i + 10), listen) else {
+                        continue;
+                    };
+                    // half hold silently until the deadline, half send a bad line every 400 ms
+                    let t0 = Instant::now();
+                    while !stop.load(Ordering::SeqCst) && t0.elapsed() < Duration::from_secs(3) {
+                        if i % 2 == 0 && s.write_all(b"{\"type\":\"nope\"}\n").is_err() {
+                            break;
+                        }
+                        s.set_read_timeout(Some(Duration::from_millis(400))).unwrap();
+                        let mut b = [0u8; 512];
+                        if matches!(s.read(&mut b), Ok(0)) {
+                            break; // closed by the station: reconnect
+                        }
+                    }
+                }
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(500));
+    for _ in 0..3 {
+        st.kill_robot(1);
+        std::thread::sleep(Duration::from_millis(100));
+        let t0 = Instant::now();
+        st.spawn_robot(1);
+        wait_for("the restarted robot", Duration::from_secs(3), || {
+            st.robots[&1].probe().link_running
+        });
+        eprintln!("restarted robot in after {:?}", t0.elapsed());
+    }
+    stop.store(true, Ordering::SeqCst);
+    for a in attackers {
+        let _ = a.join();
+    }
+    let m = st.call(GetMetrics).unwrap();
+    assert!(m.rejected_count(RejectReason::ProtocolError) > 0, "bad lines refused");
+    st.shutdown();
+}
+
+#[test]
+fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
+    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
+        .unwrap();
+    let key = secret(&st);
+    let mut r = RawRobot::connect(st.listen, 1, &key).unwrap();
+    wait_for("robot 1", Duration::from_secs(5), || conn_of(&st, 1).is_some());
+    let sealed = r.seal(&telemetry(0));
+    r.send_raw(sealed.as_bytes()).unwrap();
+    // a forged line: right shape, wrong tag
+    let forged = "{\"type\":\"telemetry\",\"ack_seq\":4000000000,\"ack_epoch\":0,\"t_ms\":1,\"wheel_speed_rad_s\":[0,0],\"battery_v\":0.123,\"link_quality\":100,\"state\":\"idle\",\"rx_errors\":0}\t99\t0123456789abcdef\n";
+    r.send_raw(forged.as_bytes()).unwrap();
+    // a replay of the genuine line
+    r.send_raw(sealed.as_bytes()).unwrap();
+    // an unsealed one
+    r.send_raw(b"{\"type\":\"pong\",\"nonce\":1}\n").unwrap();
+    let m = st.call(GetMetrics).unwrap();
+    wait_for("drops counted", Duration::from_secs(3), || {
+        m.link_dropped_count("bad_tag") == 1
+            && m.link_dropped_count("replay") == 1
+            && m.link_dropped_count("unsealed") == 1
+    });
+    let s = st.call(GetStatus).unwrap();
+    let me = s.robots.iter().find(|x| x.robot_id == 1).unwrap();
+    assert_eq!(me.telemetry, 1, "only the genuine line was taken");
+    assert!(me.connected, "a few bad lines do not close the link");
+    // still a working link: a sealed pong is fine
+    r.send(&RobotToStation::Pong(Pong { nonce: 5 }));
+    // past the budget the link is closed with a counted reason
+    for i in 0..swarmlab_protocol::INTEGRITY_BUDGET {
+        r.send_raw(format!("{{\"type\":\"pong\",\"nonce\":1}}\t{}\t0000000000000000\n", 1000 + i).as_bytes())
+            .unwrap();
+    }
+    let mut rejected = None;
+    while let Some(msg) = r.recv() {
+        if let StationToRobot::Reject(j) = msg {
+            rejected = Some(j.reason);
+            break;
+        }
+    }
+    assert_eq!(rejected, Some(RejectReason::Integrity));
+    wait_for("counted", Duration::from_secs(2), || {
+        m.rejected_count(RejectReason::Integrity) == 1
+    });
+    st.shutdown();
+}
+
+#[test]
+fn a_burst_of_1000_lines_is_processed_or_counted() {
+    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
+        .unwrap();
+    let key = secret(&st);
+    let mut r = RawRobot::connect(st.listen, 1, &key).unwrap();
+    wait_for("robot 1", Duration::from_secs(5), || conn_of(&st, 1).is_some());
+    let mut burst = String::new();
+    for i in 0..1000 {
+        burst.push_str(&r.seal(&telemetry(i)));
+    }
+    r.send_raw(burst.as_bytes()).unwrap();
+    let m = st.call(GetMetrics).unwrap();
+    let taken = || {
+        st.call(GetStatus)
+            .unwrap()
+            .robots
+            .iter()
+            .find(|x| x.robot_id == 1)
+            .map_or(0, |x| x.telemetry)
+    };
+    wait_for("1000 lines accounted for", Duration::from_secs(5), || {
+        taken() == 1000 || m.rejected_count(RejectReason::Flood) == 1
+    });
+    assert_eq!(taken(), 1000, "the burst fits the budget: every line processed");
+    assert_eq!(m.link_dropped_count("tx_full"), 0);
+    st.shutdown();
+}
+
+#[test]
+fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
+    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
+        .unwrap();
+    for bad in [
+        "\"wheel_radius_m\":-1.0,\"axle_length_m\":0.085,\"max_wheel_speed_rad_s\":14.0",
+        "\"wheel_radius_m\":0.028,\"axle_length_m\":3e38,\"max_wheel_speed_rad_s\":14.0",
+        "\"wheel_radius_m\":0.028,\"axle_length_m\":0.085,\"max_wheel_speed_rad_s\":0.0",
+    ] {
+        let hello = format!(
+            "{{\"type\":\"hello\",\"robot_id\":1,\"firmware\":\"t\",\"protocol\":{},{bad},\"nonce\":\"{}\"}}\n",
+            swarmlab_protocol::PROTOCOL_VERSION,
+            "00".repeat(16)
+        );
+        let mut c = common::raw(st.listen, hello.as_bytes());
+        let l = common::line(&mut c);
+        assert!(l.contains("\"reject\"") && l.contains("implausible"), "{l}");
+    }
+    let key = secret(&st);
+    let mut r = RawRobot::connect(st.listen, 1, &key).unwrap();
+    let mut t = telemetry(0);
+    if let RobotToStation::Telemetry(x) = &mut t {
+        x.battery_v = 3.4e38;
+    }
+    r.send(&t);
+    let m = st.call(GetMetrics).unwrap();
+    wait_for("counted", Duration::from_secs(3), || {
+        m.link_dropped_count("implausible") == 1
+    });
+    let snap = st.call(swarmlab::station::trial_api::ApiStatus).unwrap();
+    let shown = snap.battery.get(&1).copied();
+    assert!(
+        shown.map_or(true, |v| !v.is_finite()),
+        "implausible battery shown as {shown:?}"
+    );
+    st.shutdown();
+}
+
+#[test]
+fn a_wrong_secret_never_displaces_and_a_right_one_replaces_with_a_count() {
+    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
+        .unwrap();
+    let key = secret(&st);
+    let mut first = RawRobot::connect(st.listen, 2, &key).unwrap();
+    wait_for("robot 2", Duration::from_secs(5), || conn_of(&st, 2).is_some());
+    let conn = conn_of(&st, 2);
+    match RawRobot::connect(st.listen, 2, "not the secret") {
+        Err(Handshake::BadProof) => {}
+        other => panic!("a wrong secret must fail the station's proof: {:?}", other.err()),
+    }
+    assert_eq!(conn_of(&st, 2), conn);
+    first.send(&telemetry(0));
+    let _second = RawRobot::connect(st.listen, 2, &key).unwrap();
+    wait_for("replaced", Duration::from_secs(3), || conn_of(&st, 2) != conn);
+    let mut replaced = None;
+    while let Some(m) = first.recv() {
+        if let StationToRobot::Reject(j) = m {
+            replaced = Some(j.reason);
+            break;
+        }
+    }
+    assert_eq!(replaced, Some(RejectReason::Replaced));
+    let m = st.call(GetMetrics).unwrap();
+    assert_eq!(m.robot_replaced.get(), 1);
+    st.shutdown();
+}
