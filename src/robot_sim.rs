@@ -127,6 +127,14 @@ impl SimOptions {
         initial: Pose,
         world: Option<SimWorld>,
     ) -> Self {
+        let secret = crate::station::link::secret::for_robot(cfg, id);
+        if secret.is_none() {
+            tracing::warn!(
+                robot = id,
+                file = %crate::station::link::secret::secret_path(cfg).display(),
+                "no robot secret configured and no station secret file: the station will refuse this robot"
+            );
+        }
         Self {
             id,
             station,
@@ -143,7 +151,7 @@ impl SimOptions {
             },
             servo_truth: servo_truth(cfg, id),
             world,
-            secret: crate::station::link::secret::for_robot(cfg, id),
+            secret,
             probe: None,
         }
     }

@@ -82,6 +82,9 @@ fn takeover_is_refused_on_a_default_station() {
     wait_for("running", Duration::from_secs(10), || {
         st.call(GetStatus).unwrap().state == TrialState::Running
     });
+    wait_for("drives", Duration::from_secs(5), || {
+        st.robots[&1].probe().last_drive.is_some()
+    });
     let conn = conn_of(&st, 1).unwrap();
     let t0 = Instant::now();
     let mut attempts = 0;
@@ -105,7 +108,8 @@ fn takeover_is_refused_on_a_default_station() {
         assert!(p.link_running);
         assert!(
             p.last_drive.is_some_and(|t| t.elapsed() < Duration::from_millis(500)),
-            "robot 1 stopped receiving drives"
+            "robot 1 stopped receiving drives: last {:?} ago, attempt {attempts}",
+            p.last_drive.map(|t| t.elapsed())
         );
     }
     let m = st.call(GetMetrics).unwrap();
@@ -141,10 +145,19 @@ fn refused_peers_that_never_close_release_their_fds() {
             }
         }
     }
+    // every one refused with a counted reason (peers from one address beyond its share of
+    // the unauthenticated budget were evicted: busy)
     let m = st.call(GetMetrics).unwrap();
-    assert_eq!(m.rejected_count(RejectReason::UnknownRobot), 200);
-    assert_eq!(m.rejected_count(RejectReason::ProtocolError), 200);
-    assert_eq!(m.rejected_count(RejectReason::Timeout), 200);
+    let counted: u64 = [
+        RejectReason::UnknownRobot,
+        RejectReason::ProtocolError,
+        RejectReason::Timeout,
+        RejectReason::Busy,
+    ]
+    .into_iter()
+    .map(|r| m.rejected_count(r))
+    .sum();
+    assert!(counted >= 600, "refusals counted: {counted}");
     st.shutdown();
 }
 

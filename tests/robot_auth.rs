@@ -1,35 +1,40 @@
 //! Robot authentication and admission over real loopback TCP: robots with the right secret run,
-//! a wrong secret is refused with `auth_failed`, too many connections and too fast reconnects
-//! are refused.
+//! a wrong secret is refused with `auth_failed`, a station without a configured secret still
+//! challenges (with its generated one), a full unauthenticated budget evicts its oldest holder,
+//! and addresses with many failed handshakes cannot keep an authenticating robot out.
 
 mod common;
 
-use std::io::{BufReader, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::io::Write;
+use std::net::SocketAddr;
 use std::time::Duration;
 
+use common::link::{secret, Handshake, RawRobot};
 use swarmlab::station::trial::TrialState;
 use swarmlab::station::StationHandle;
 use swarmlab_protocol::codec::std_json::{from_line, to_line};
-use swarmlab_protocol::{auth, RobotToStation, StationToRobot};
+use swarmlab_protocol::{auth, secure, Auth, RobotToStation, StationToRobot, NONCE_BYTES};
 
 const SECRET: &str = "fleet-secret-for-tests";
 
-/// Says hello as `id` and answers the challenge with `secret`; returns the station's verdict.
-fn handshake(addr: SocketAddr, id: u16, secret: &str) -> (StationToRobot, BufReader<TcpStream>) {
-    let mut r = common::raw(addr, common::hello(id).as_bytes());
+/// Says hello as `id` and answers the challenge with `secret` without checking the station's
+/// proof (a robot with the wrong secret); returns the station's verdict line.
+fn answer_with(addr: SocketAddr, id: u16, secret: &str) -> String {
+    let nr = [0x33; NONCE_BYTES];
+    let mut r = common::raw(addr, common::link::hello_line(id, &nr).as_bytes());
     let l = common::line(&mut r);
     let challenge = match from_line::<StationToRobot>(l.trim_end()) {
         Ok(StationToRobot::Challenge(c)) => c,
         other => panic!("expected a challenge, got {other:?} from {l:?}"),
     };
-    let answer = auth::answer_challenge(secret.as_bytes(), &challenge, id).unwrap();
-    let line = to_line(&RobotToStation::Auth(answer)).unwrap();
+    let ns = auth::decode_nonce(&challenge.nonce).unwrap();
+    let mac = secure::robot_proof(secret.as_bytes(), &ns, &nr, id).unwrap();
+    let line = to_line(&RobotToStation::Auth(Auth {
+        mac: auth::encode_hex(&mac),
+    }))
+    .unwrap();
     r.get_mut().write_all(line.as_bytes()).unwrap();
-    let l = common::line(&mut r);
-    let verdict = from_line::<StationToRobot>(l.trim_end())
-        .unwrap_or_else(|e| panic!("bad verdict {l:?}: {e:?}"));
-    (verdict, r)
+    common::line(&mut r)
 }
 
 #[test]
@@ -64,81 +69,65 @@ fn right_secret_is_welcomed_and_wrong_secret_refused() {
         ],
     );
     let st = StationHandle::start(cfg).unwrap();
-    let (v, _keep) = handshake(st.listen, 1, SECRET);
-    assert!(matches!(v, StationToRobot::Welcome(_)), "{v:?}");
-    let (v, _) = handshake(st.listen, 3, "not the secret");
-    match v {
-        StationToRobot::Reject(r) => {
-            assert_eq!(r.reason, swarmlab_protocol::RejectReason::AuthFailed)
-        }
-        other => panic!("expected reject, got {other:?}"),
-    }
-    // robot 2 has its own secret: the fleet secret is wrong for it
-    let (v, _) = handshake(st.listen, 2, SECRET);
-    assert!(matches!(v, StationToRobot::Reject(_)), "{v:?}");
-    let (v, _keep2) = handshake(st.listen, 2, "robot-two-own-secret");
-    assert!(matches!(v, StationToRobot::Welcome(_)), "{v:?}");
-    // an answer for another robot id does not work either (the id is in the MAC)
-    let mut r = common::raw(st.listen, common::hello(4).as_bytes());
-    let l = common::line(&mut r);
-    let Ok(StationToRobot::Challenge(c)) = from_line::<StationToRobot>(l.trim_end()) else {
-        panic!("{l}")
-    };
-    let answer = auth::answer_challenge(SECRET.as_bytes(), &c, 1).unwrap();
-    let line = to_line(&RobotToStation::Auth(answer)).unwrap();
-    r.get_mut().write_all(line.as_bytes()).unwrap();
-    let l = common::line(&mut r);
+    let _one = RawRobot::connect(st.listen, 1, SECRET).expect("right secret welcomed");
+    let l = answer_with(st.listen, 3, "not the secret");
+    assert!(l.contains("\"reject\"") && l.contains("auth_failed"), "{l}");
+    // robot 2 has its own secret: the fleet secret is wrong for it, and the station's proof
+    // (made with robot 2's secret) does not verify for a robot holding the fleet secret
+    assert!(matches!(
+        RawRobot::connect(st.listen, 2, SECRET),
+        Err(Handshake::BadProof)
+    ));
+    let l = answer_with(st.listen, 2, SECRET);
     assert!(l.contains("auth_failed"), "{l}");
+    let _two = RawRobot::connect(st.listen, 2, "robot-two-own-secret").expect("own secret");
     st.shutdown();
 }
 
 #[test]
-fn no_secret_configured_means_no_challenge() {
-    let cfg = common::lockstep(10, &["station.spawn_sim_robots=false"]);
+fn a_station_without_a_configured_secret_still_challenges() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("secret");
+    let set = format!("link.secret_file={:?}", file.display().to_string());
+    let cfg = common::lockstep(10, &["station.spawn_sim_robots=false", &set]);
     let st = StationHandle::start(cfg).unwrap();
     let mut r = common::raw(st.listen, common::hello(1).as_bytes());
     let l = common::line(&mut r);
-    assert!(l.contains("\"welcome\""), "{l}");
+    assert!(l.contains("\"challenge\""), "{l}");
+    let key = secret(&st);
+    assert_eq!(std::fs::read_to_string(&file).unwrap().trim(), key);
+    let _robot = RawRobot::connect(st.listen, 1, &key).expect("the generated secret works");
+    st.shutdown();
+    // a second start reuses it
+    let cfg = common::lockstep(10, &["station.spawn_sim_robots=false", &set]);
+    let st = StationHandle::start(cfg).unwrap();
+    assert_eq!(secret(&st), key);
     st.shutdown();
 }
 
-/// True if the station closed the connection without a word.
-fn refused(addr: SocketAddr) -> bool {
-    let mut r = common::raw(addr, common::hello(1).as_bytes());
-    r.get_ref()
-        .set_read_timeout(Some(Duration::from_millis(1500)))
-        .unwrap();
-    common::line(&mut r).is_empty()
-}
-
 #[test]
-fn too_many_connections_are_refused() {
+fn a_full_unauthenticated_budget_evicts_its_oldest_holder() {
     let cfg = common::lockstep(
         10,
-        &[
-            "station.spawn_sim_robots=false",
-            "link.max_connections=2",
-            "link.connects_per_ip=100",
-        ],
+        &["station.spawn_sim_robots=false", "link.max_connections=2"],
     );
     let st = StationHandle::start(cfg).unwrap();
-    let mut a = common::raw(st.listen, common::hello(1).as_bytes());
-    assert!(common::line(&mut a).contains("welcome"));
-    let mut b = common::raw(st.listen, common::hello(2).as_bytes());
-    assert!(common::line(&mut b).contains("welcome"));
-    assert!(refused(st.listen), "a third connection must be refused");
-    drop(a);
-    std::thread::sleep(Duration::from_millis(300));
-    let mut c = common::raw(st.listen, common::hello(3).as_bytes());
-    assert!(
-        common::line(&mut c).contains("welcome"),
-        "a freed slot is reused"
-    );
+    let key = secret(&st);
+    // authenticated robots do not use the budget
+    let _a = RawRobot::connect(st.listen, 1, &key).unwrap();
+    let _b = RawRobot::connect(st.listen, 2, &key).unwrap();
+    // two silent holders fill it; a third connection evicts the oldest
+    let mut h1 = common::raw(st.listen, b"");
+    let _h2 = common::raw(st.listen, b"");
+    std::thread::sleep(Duration::from_millis(100));
+    let _c = RawRobot::connect(st.listen, 3, &key).expect("a robot always gets in");
+    let l = common::line(&mut h1);
+    assert!(l.contains("busy"), "the oldest holder is evicted: {l:?}");
     st.shutdown();
 }
 
 #[test]
-fn reconnecting_too_fast_is_rate_limited() {
+fn failed_handshakes_do_not_lock_out_an_authenticating_robot() {
     let cfg = common::lockstep(
         10,
         &[
@@ -148,13 +137,12 @@ fn reconnecting_too_fast_is_rate_limited() {
         ],
     );
     let st = StationHandle::start(cfg).unwrap();
-    for _ in 0..3 {
-        let mut r = common::raw(st.listen, common::hello(1).as_bytes());
-        assert!(common::line(&mut r).contains("welcome"));
+    for _ in 0..10 {
+        let l = answer_with(st.listen, 1, "wrong");
+        assert!(l.contains("auth_failed"), "{l}");
     }
-    assert!(
-        refused(st.listen),
-        "the fourth connection within the window"
-    );
+    // 127.0.0.1 is on probation now, yet a robot with the secret from it gets in
+    let key = secret(&st);
+    let _r = RawRobot::connect(st.listen, 1, &key).expect("not locked out");
     st.shutdown();
 }

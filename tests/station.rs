@@ -3,6 +3,7 @@
 
 mod common;
 
+use std::io::Write;
 use std::time::{Duration, Instant};
 
 use swarmlab::station::trial::{GetStatus, StartTrial, TrialState, WaitFinished};
@@ -46,17 +47,21 @@ fn unknown_id_refused_and_bad_lines_counted() {
         l.contains("\"reject\"") && l.contains("unknown_robot"),
         "{l}"
     );
-    // malformed, oversized and wrong-type lines, then a valid hello still works
-    let mut junk = b"not json\n{\"type\":\"nope\"}\n".to_vec();
-    junk.extend(std::iter::repeat(b'x').take(3000));
-    junk.push(b'\n');
-    junk.extend(common::hello(1).as_bytes());
-    let mut r = common::raw(st.listen, &junk);
-    let l = common::line(&mut r);
-    assert!(l.contains("\"welcome\""), "{l}");
+    // before authentication a malformed, oversized or wrong-type line ends the connection
+    let long = [b'x'; 3000];
+    for junk in [&b"not json\n"[..], &b"{\"type\":\"nope\"}\n"[..], &long[..]] {
+        let mut r = common::raw(st.listen, junk);
+        if junk.len() == 3000 {
+            r.get_mut().write_all(b"\n").unwrap();
+        }
+        let l = common::line(&mut r);
+        assert!(l.contains("protocol_error"), "{l}");
+    }
+    // a robot that authenticates still gets in
+    let key = st.cfg.link.fleet_secret.clone().unwrap();
+    let _r = common::link::RawRobot::connect(st.listen, 1, &key).unwrap();
     let s = st.call(GetStatus).unwrap();
     assert_eq!(s.rejected_unknown, 1);
-    assert!(s.rx_errors >= 3, "rx_errors {}", s.rx_errors);
     st.shutdown();
 }
 

@@ -510,6 +510,7 @@ fn peer_close_and_wrong_protocol() {
     assert_eq!(r.link_state(), LinkState::Lost);
     r.poll(350);
     assert_eq!(r.link_state(), LinkState::HelloSent);
+    r.hardware_mut().stream.station = None; // a new connection has no session yet
     push(
         &mut r,
         StationToRobot::Welcome(Welcome {

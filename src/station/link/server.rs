@@ -83,14 +83,10 @@ impl Listener {
     }
 }
 
+/// The accept task runs for the life of the actor system (it does not depend on anyone
+/// holding the listener's address); [`StopListening`] ends it.
 impl Actor for Listener {
     type Context = Context<Self>;
-
-    fn stopped(&mut self, _: &mut Context<Self>) {
-        if let Some(a) = self.accept.take() {
-            a.abort();
-        }
-    }
 }
 
 impl Handler<GetListenAddr> for Listener {
