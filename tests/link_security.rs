@@ -15,7 +15,9 @@ use common::link::{open_fds, secret, Handshake, RawRobot};
 use swarmlab::station::metrics::GetMetrics;
 use swarmlab::station::trial::{GetStatus, StartTrial, TrialState};
 use swarmlab::station::StationHandle;
-use swarmlab_protocol::{Pong, RejectReason, RobotState, RobotToStation, StationToRobot, Telemetry};
+use swarmlab_protocol::{
+    Pong, RejectReason, RobotState, RobotToStation, StationToRobot, Telemetry,
+};
 
 fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
     let t0 = Instant::now();
@@ -74,11 +76,18 @@ fn takeover_is_refused_on_a_default_station() {
     let data = tempfile::tempdir().unwrap();
     let root = format!("station.data_root={:?}", data.path().display().to_string());
     let st = StationHandle::start(common::realtime(&[&root])).unwrap();
-    assert!(data.path().join("fleet_secret").exists(), "a generated secret");
-    wait_for("robot 1", Duration::from_secs(10), || conn_of(&st, 1).is_some());
-    st.call(StartTrial { out_dir: Some(data.path().join("t")) })
-        .unwrap()
-        .unwrap();
+    assert!(
+        data.path().join("fleet_secret").exists(),
+        "a generated secret"
+    );
+    wait_for("robot 1", Duration::from_secs(10), || {
+        conn_of(&st, 1).is_some()
+    });
+    st.call(StartTrial {
+        out_dir: Some(data.path().join("t")),
+    })
+    .unwrap()
+    .unwrap();
     wait_for("running", Duration::from_secs(10), || {
         st.call(GetStatus).unwrap().state == TrialState::Running
     });
@@ -97,7 +106,10 @@ fn takeover_is_refused_on_a_default_station() {
         let mut r = std::io::BufReader::new(s);
         w.write_all(common::hello(1).as_bytes()).unwrap();
         let l = common::link::read(&mut r);
-        assert!(l.contains("\"challenge\""), "no welcome without a secret: {l}");
+        assert!(
+            l.contains("\"challenge\""),
+            "no welcome without a secret: {l}"
+        );
         w.write_all(format!("{{\"type\":\"auth\",\"mac\":\"{}\"}}\n", "ab".repeat(32)).as_bytes())
             .unwrap();
         let l = common::link::read(&mut r);
@@ -107,7 +119,8 @@ fn takeover_is_refused_on_a_default_station() {
         let p = st.robots[&1].probe();
         assert!(p.link_running);
         assert!(
-            p.last_drive.is_some_and(|t| t.elapsed() < Duration::from_millis(500)),
+            p.last_drive
+                .is_some_and(|t| t.elapsed() < Duration::from_millis(500)),
             "robot 1 stopped receiving drives: last {:?} ago, attempt {attempts}",
             p.last_drive.map(|t| t.elapsed())
         );
@@ -119,8 +132,8 @@ fn takeover_is_refused_on_a_default_station() {
 
 #[test]
 fn refused_peers_that_never_close_release_their_fds() {
-    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
-        .unwrap();
+    let st =
+        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
     let base = open_fds();
     let mut peers = Vec::new();
     for i in 0..600 {
@@ -134,11 +147,15 @@ fn refused_peers_that_never_close_release_their_fds() {
     }
     std::thread::sleep(Duration::from_secs(2));
     let now = open_fds().saturating_sub(peers.len());
-    assert!(now <= base + 30, "fds: baseline {base}, now {now} (besides our 600)");
+    assert!(
+        now <= base + 30,
+        "fds: baseline {base}, now {now} (besides our 600)"
+    );
     // the station has closed every one of them
     let mut buf = [0u8; 4096];
     for s in &mut peers {
-        s.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        s.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
         while let Ok(n) = s.read(&mut buf) {
             if n == 0 {
                 break;
@@ -164,7 +181,9 @@ fn refused_peers_that_never_close_release_their_fds() {
 #[test]
 fn unauthenticated_holders_do_not_keep_a_restarting_robot_out() {
     let mut st = StationHandle::start(common::realtime(&[])).unwrap();
-    wait_for("robot 1", Duration::from_secs(10), || conn_of(&st, 1).is_some());
+    wait_for("robot 1", Duration::from_secs(10), || {
+        conn_of(&st, 1).is_some()
+    });
     let stop = Arc::new(AtomicBool::new(false));
     let listen = st.listen;
     let attackers: Vec<_> = (0..64u8)
@@ -181,7 +200,8 @@ fn unauthenticated_holders_do_not_keep_a_restarting_robot_out() {
                         if i % 2 == 0 && s.write_all(b"{\"type\":\"nope\"}\n").is_err() {
                             break;
                         }
-                        s.set_read_timeout(Some(Duration::from_millis(400))).unwrap();
+                        s.set_read_timeout(Some(Duration::from_millis(400)))
+                            .unwrap();
                         let mut b = [0u8; 512];
                         if matches!(s.read(&mut b), Ok(0)) {
                             break; // closed by the station: reconnect
@@ -207,17 +227,22 @@ fn unauthenticated_holders_do_not_keep_a_restarting_robot_out() {
         let _ = a.join();
     }
     let m = st.call(GetMetrics).unwrap();
-    assert!(m.rejected_count(RejectReason::ProtocolError) > 0, "bad lines refused");
+    assert!(
+        m.rejected_count(RejectReason::ProtocolError) > 0,
+        "bad lines refused"
+    );
     st.shutdown();
 }
 
 #[test]
 fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
-    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
-        .unwrap();
+    let st =
+        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
     let key = secret(&st);
     let mut r = RawRobot::connect(st.listen, 1, &key).unwrap();
-    wait_for("robot 1", Duration::from_secs(5), || conn_of(&st, 1).is_some());
+    wait_for("robot 1", Duration::from_secs(5), || {
+        conn_of(&st, 1).is_some()
+    });
     let sealed = r.seal(&telemetry(0));
     r.send_raw(sealed.as_bytes()).unwrap();
     // a forged line: right shape, wrong tag
@@ -241,8 +266,14 @@ fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
     r.send(&RobotToStation::Pong(Pong { nonce: 5 }));
     // past the budget the link is closed with a counted reason
     for i in 0..swarmlab_protocol::INTEGRITY_BUDGET {
-        r.send_raw(format!("{{\"type\":\"pong\",\"nonce\":1}}\t{}\t0000000000000000\n", 1000 + i).as_bytes())
-            .unwrap();
+        r.send_raw(
+            format!(
+                "{{\"type\":\"pong\",\"nonce\":1}}\t{}\t0000000000000000\n",
+                1000 + i
+            )
+            .as_bytes(),
+        )
+        .unwrap();
     }
     let mut rejected = None;
     while let Some(msg) = r.recv() {
@@ -260,11 +291,13 @@ fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
 
 #[test]
 fn a_burst_of_1000_lines_is_processed_or_counted() {
-    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
-        .unwrap();
+    let st =
+        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
     let key = secret(&st);
     let mut r = RawRobot::connect(st.listen, 1, &key).unwrap();
-    wait_for("robot 1", Duration::from_secs(5), || conn_of(&st, 1).is_some());
+    wait_for("robot 1", Duration::from_secs(5), || {
+        conn_of(&st, 1).is_some()
+    });
     let mut burst = String::new();
     for i in 0..1000 {
         burst.push_str(&r.seal(&telemetry(i)));
@@ -282,15 +315,19 @@ fn a_burst_of_1000_lines_is_processed_or_counted() {
     wait_for("1000 lines accounted for", Duration::from_secs(5), || {
         taken() == 1000 || m.rejected_count(RejectReason::Flood) == 1
     });
-    assert_eq!(taken(), 1000, "the burst fits the budget: every line processed");
+    assert_eq!(
+        taken(),
+        1000,
+        "the burst fits the budget: every line processed"
+    );
     assert_eq!(m.link_dropped_count("tx_full"), 0);
     st.shutdown();
 }
 
 #[test]
 fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
-    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
-        .unwrap();
+    let st =
+        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
     for bad in [
         "\"wheel_radius_m\":-1.0,\"axle_length_m\":0.085,\"max_wheel_speed_rad_s\":14.0",
         "\"wheel_radius_m\":0.028,\"axle_length_m\":3e38,\"max_wheel_speed_rad_s\":14.0",
@@ -327,20 +364,27 @@ fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
 
 #[test]
 fn a_wrong_secret_never_displaces_and_a_right_one_replaces_with_a_count() {
-    let st = StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"]))
-        .unwrap();
+    let st =
+        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
     let key = secret(&st);
     let mut first = RawRobot::connect(st.listen, 2, &key).unwrap();
-    wait_for("robot 2", Duration::from_secs(5), || conn_of(&st, 2).is_some());
+    wait_for("robot 2", Duration::from_secs(5), || {
+        conn_of(&st, 2).is_some()
+    });
     let conn = conn_of(&st, 2);
     match RawRobot::connect(st.listen, 2, "not the secret") {
         Err(Handshake::BadProof) => {}
-        other => panic!("a wrong secret must fail the station's proof: {:?}", other.err()),
+        other => panic!(
+            "a wrong secret must fail the station's proof: {:?}",
+            other.err()
+        ),
     }
     assert_eq!(conn_of(&st, 2), conn);
     first.send(&telemetry(0));
     let _second = RawRobot::connect(st.listen, 2, &key).unwrap();
-    wait_for("replaced", Duration::from_secs(3), || conn_of(&st, 2) != conn);
+    wait_for("replaced", Duration::from_secs(3), || {
+        conn_of(&st, 2) != conn
+    });
     let mut replaced = None;
     while let Some(m) = first.recv() {
         if let StationToRobot::Reject(j) = m {

@@ -7,9 +7,9 @@ mod common;
 
 use std::time::{Duration, Instant};
 
+use swarmlab::api::StationError;
 use swarmlab::station::trial::{GetStatus, StartTrial, StopTrial, TrialState};
 use swarmlab::station::trial_api::PrepareTrial;
-use swarmlab::api::StationError;
 use swarmlab::station::StationHandle;
 
 #[test]
@@ -19,8 +19,17 @@ fn three_trials_back_to_back_drive_every_robot_from_their_first_ticks() {
     let ids: Vec<u16> = st.robots.keys().copied().collect();
     assert!(ids.len() >= 2);
     let t0 = Instant::now();
-    while st.call(GetStatus).unwrap().robots.iter().any(|r| !r.connected) {
-        assert!(t0.elapsed() < Duration::from_secs(10), "robots did not connect");
+    while st
+        .call(GetStatus)
+        .unwrap()
+        .robots
+        .iter()
+        .any(|r| !r.connected)
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "robots did not connect"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     for trial in 0..3 {
@@ -55,7 +64,11 @@ fn three_trials_back_to_back_drive_every_robot_from_their_first_ticks() {
             assert!(
                 started.elapsed() < Duration::from_secs(5),
                 "trial {trial}: robots {:?} never moved (state {:?}, tick {})",
-                ids.iter().zip(&moved_at).filter(|(_, m)| m.is_none()).map(|(i, _)| *i).collect::<Vec<_>>(),
+                ids.iter()
+                    .zip(&moved_at)
+                    .filter(|(_, m)| m.is_none())
+                    .map(|(i, _)| *i)
+                    .collect::<Vec<_>>(),
                 s.state,
                 s.tick
             );
@@ -83,17 +96,26 @@ fn three_trials_back_to_back_drive_every_robot_from_their_first_ticks() {
         );
         for ((id, d), m) in ids.iter().zip(&drive_at).zip(&moved_at) {
             let (d, m) = (d.unwrap(), m.unwrap());
-            assert!(d <= 3, "trial {trial}: robot {id} took a drive only {d} ticks after the start");
+            assert!(
+                d <= 3,
+                "trial {trial}: robot {id} took a drive only {d} ticks after the start"
+            );
             // wheels turn with that drive unless the trial's safety layer held the robots
             // (a controller matter, reported in the status), which the link cannot change
             if s.safety_stops == 0 {
-                assert!(m <= 3, "trial {trial}: robot {id} moved only {m} ticks after the start");
+                assert!(
+                    m <= 3,
+                    "trial {trial}: robot {id} moved only {m} ticks after the start"
+                );
             }
         }
         st.call(StopTrial).unwrap();
         let t = Instant::now();
         while st.call(GetStatus).unwrap().state == TrialState::Running {
-            assert!(t.elapsed() < Duration::from_secs(5), "trial {trial} did not stop");
+            assert!(
+                t.elapsed() < Duration::from_secs(5),
+                "trial {trial} did not stop"
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
     }

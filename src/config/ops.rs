@@ -200,7 +200,10 @@ pub fn validate(c: &Config) -> Vec<ConfigError> {
         ));
     }
     if c.link.max_lines_per_s < 10 {
-        out.push(ConfigError::invalid("link.max_lines_per_s", "must be >= 10"));
+        out.push(ConfigError::invalid(
+            "link.max_lines_per_s",
+            "must be >= 10",
+        ));
     }
     out
 }

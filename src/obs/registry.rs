@@ -99,7 +99,8 @@ const REJECT_REASONS: [(RejectReason, &str); 10] = [
 ];
 
 /// Lines the robot link dropped, by reason, in label order.
-pub const LINK_DROP_REASONS: [&str; 5] = ["bad_tag", "replay", "unsealed", "implausible", "tx_full"];
+pub const LINK_DROP_REASONS: [&str; 5] =
+    ["bad_tag", "replay", "unsealed", "implausible", "tx_full"];
 
 /// The station's counters and histograms.
 #[derive(Debug)]

@@ -17,8 +17,8 @@ use super::controller::{
     start_controller, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec,
 };
 use super::estimator::{Estimator, TrackStatus};
-use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::link::SendStop;
+use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::swarm::{Dynamics, VirtualSwarm};
 use super::trial_robots::{LinkEntry, Slot};
 use super::{initial_robot_poses, StationError};

@@ -26,8 +26,8 @@ use crate::station::clock::GetClockStats;
 use crate::station::controller::{
     start_controller, GetArenaDensity, SetBandwidth, SetControlParams, SetDesiredSpec,
 };
-use crate::station::recorder::CloseRecording;
 use crate::station::link::SendStop;
+use crate::station::recorder::CloseRecording;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
 
 /// Side of the downsampled density grid in frames.

@@ -9,8 +9,8 @@ use actix::prelude::*;
 
 use super::camera_events::CameraEvent;
 use super::camera_view::CameraView;
-use super::recorder::RecordEvent;
 use super::link::SendStop;
+use super::recorder::RecordEvent;
 use super::trial::Trial;
 use crate::config::StallPolicy;
 

@@ -8,11 +8,11 @@ use actix::prelude::*;
 use swarmlab_protocol::{Hello, RejectReason};
 
 use super::estimator::{RobotEstimate, TrackStatus};
-use super::recorder::RecordTelemetry;
 use super::link::{
     LinkRejected, LinkRxError, Replaced, RobotConnected, RobotDisconnected, RobotLink,
     RobotTelemetry,
 };
+use super::recorder::RecordTelemetry;
 use super::trial::{Trial, TrialState};
 use crate::robotics::Pose;
 

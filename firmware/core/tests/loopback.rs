@@ -111,7 +111,11 @@ fn station(listener: TcpListener) -> StationReport {
     // silent, but connected, for 600 ms: the robot's watchdog must stop the wheels
     thread::sleep(Duration::from_millis(600));
     let silence_end = Instant::now();
-    send_sealed(&mut w, &mut session, &StationToRobot::Ping(Ping { nonce: 1 }));
+    send_sealed(
+        &mut w,
+        &mut session,
+        &StationToRobot::Ping(Ping { nonce: 1 }),
+    );
     thread::sleep(Duration::from_millis(50));
     drop(w);
     let acks = reader.join().unwrap_or_default();

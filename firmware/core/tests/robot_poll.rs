@@ -253,7 +253,9 @@ fn challenge_is_answered_only_for_a_station_with_the_secret() {
         StationToRobot::Challenge(auth::challenge(b"guess", &ns, &nr, 3).unwrap()),
     );
     r.poll(5);
-    assert!(out(&mut r).iter().all(|m| !matches!(m, RobotToStation::Auth(_))));
+    assert!(out(&mut r)
+        .iter()
+        .all(|m| !matches!(m, RobotToStation::Auth(_))));
     assert_eq!(r.link_state(), LinkState::Lost);
     assert_eq!(r.stats().auth_failures, 1);
     assert_eq!(r.link().retry_at_ms(), 5 + 8000);
@@ -297,7 +299,9 @@ fn sealed_lines_replays_and_forgeries_after_the_handshake() {
     assert_eq!(t.last().unwrap().ack_seq, 3);
     // past the budget the link is closed
     for _ in 0..=INTEGRITY_BUDGET {
-        r.hardware_mut().stream.push_bytes(b"{\"type\":\"stop\"}\t1\t0000000000000000\n");
+        r.hardware_mut()
+            .stream
+            .push_bytes(b"{\"type\":\"stop\"}\t1\t0000000000000000\n");
     }
     r.poll(40);
     assert_eq!(r.link_state(), LinkState::Lost);
@@ -314,7 +318,11 @@ fn a_new_epoch_restarts_seq_on_the_same_connection() {
     let mut d = drive(1, [6.0, 6.0]);
     push(&mut r, d.clone());
     r.poll(20);
-    assert_eq!(r.last_drive(), Some((0, 5)), "seq 1 of the same epoch is stale");
+    assert_eq!(
+        r.last_drive(),
+        Some((0, 5)),
+        "seq 1 of the same epoch is stale"
+    );
     if let StationToRobot::Drive(x) = &mut d {
         x.epoch = 1;
     }

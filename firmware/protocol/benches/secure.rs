@@ -6,8 +6,7 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use swarmlab_protocol::{
-    auth, codec, Drive, RobotState, RobotToStation, StationToRobot, Telemetry,
-    NONCE_BYTES,
+    auth, codec, Drive, RobotState, RobotToStation, StationToRobot, Telemetry, NONCE_BYTES,
 };
 
 const SECRET: &[u8] = b"0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
@@ -51,7 +50,11 @@ fn bench(c: &mut Criterion) {
         rx_errors: 0,
     });
     c.bench_function("plain_decode_drive", |b| {
-        b.iter(|| black_box(codec::decode::<StationToRobot>(black_box(drive_line.as_bytes()))))
+        b.iter(|| {
+            black_box(codec::decode::<StationToRobot>(black_box(
+                drive_line.as_bytes(),
+            )))
+        })
     });
     c.bench_function("plain_encode_telemetry", |b| {
         b.iter(|| black_box(codec::encode(black_box(&telemetry), &mut buf).unwrap()))

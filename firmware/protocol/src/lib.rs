@@ -119,7 +119,6 @@ mod station_to_robot;
 mod tagged;
 
 pub use auth::{MAC_BYTES, NONCE_BYTES};
-pub use secure::{IntegrityError, Role, Session, TAG_BYTES};
 pub use codec::{decode, encode, encode_line, CodecError, FrameError, LineFramer, MAX_LINE};
 pub use common::{
     bounded, Detail, ErrorCode, FirmwareString, MacHex, NonceHex, RejectReason, RobotState, Wheel,
@@ -128,6 +127,7 @@ pub use common::{
 pub use robot_to_station::{
     Auth, CalibrationReport, CalibrationStored, ErrorReport, Hello, Pong, RobotToStation, Telemetry,
 };
+pub use secure::{IntegrityError, Role, Session, TAG_BYTES};
 pub use station_to_robot::{
     Calibrate, Challenge, Drive, Ping, Reject, StationToRobot, StoreCalibration, Welcome,
 };

@@ -280,7 +280,11 @@ mod tests {
     fn sealed_lines_open_in_order_on_the_other_side() {
         let (mut st, mut rb) = pair();
         for i in 0..5 {
-            let p = if i % 2 == 0 { "{\"type\":\"stop\"}" } else { "{}" };
+            let p = if i % 2 == 0 {
+                "{\"type\":\"stop\"}"
+            } else {
+                "{}"
+            };
             let line = sealed(&mut st, p);
             assert_eq!(rb.open(&line), Ok(p));
         }
@@ -307,7 +311,10 @@ mod tests {
         // a session with other nonces does not accept it
         let mut other = Session::new(b"secret", &NR, &NS, 3, Role::Robot).unwrap();
         assert_eq!(other.open(&line2), Err(IntegrityError::BadTag));
-        assert_eq!(rb.open("{\"type\":\"stop\"}"), Err(IntegrityError::Unsealed));
+        assert_eq!(
+            rb.open("{\"type\":\"stop\"}"),
+            Err(IntegrityError::Unsealed)
+        );
         assert_eq!(rb.open("{}\tx\tzz"), Err(IntegrityError::Unsealed));
     }
 

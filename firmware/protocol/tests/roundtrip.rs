@@ -10,7 +10,9 @@ fn station_messages() -> Vec<StationToRobot> {
             protocol: PROTOCOL_VERSION,
             tick_hz: 20,
         }),
-        StationToRobot::Challenge(auth::challenge(b"k", &[0xab; NONCE_BYTES], &[1; NONCE_BYTES], 3).unwrap()),
+        StationToRobot::Challenge(
+            auth::challenge(b"k", &[0xab; NONCE_BYTES], &[1; NONCE_BYTES], 3).unwrap(),
+        ),
         StationToRobot::Drive(Drive {
             epoch: 2,
             seq: 4_000_000_000,

@@ -301,7 +301,11 @@ mod tests {
         let z = a.admit(A, 3, now);
         assert_eq!(z.evictions, 1, "a third from one address evicts its oldest");
         assert_eq!(x.evicted.try_recv(), Ok(()));
-        assert_eq!(a.admit(B, 4, now).evictions, 0, "other addresses unaffected");
+        assert_eq!(
+            a.admit(B, 4, now).evictions,
+            0,
+            "other addresses unaffected"
+        );
         drop(x.ticket);
         drop(z.ticket);
         // three failed handshakes from A: probation, one unauthenticated connection at a time

@@ -35,7 +35,10 @@ pub fn read_existing(path: &Path) -> Result<Option<String>, SecretError> {
         Ok(text) => {
             let s = text.trim();
             if s.is_empty() || s.len() > 64 {
-                return Err(err(path, format!("must hold 1..=64 bytes, has {}", s.len())));
+                return Err(err(
+                    path,
+                    format!("must hold 1..=64 bytes, has {}", s.len()),
+                ));
             }
             Ok(Some(s.to_owned()))
         }
@@ -137,7 +140,10 @@ mod tests {
             assert_eq!(mode & 0o777, 0o600);
         }
         std::fs::write(&path, "").unwrap();
-        assert!(load_or_create(&path).unwrap_err().to_string().contains("fleet_secret"));
+        assert!(load_or_create(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("fleet_secret"));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

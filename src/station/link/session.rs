@@ -11,9 +11,9 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 use swarmlab_protocol::codec::std_json::{from_line, to_line};
 use swarmlab_protocol::{
-    auth, bounded, plausible, Hello,
-    IntegrityError, Ping, Reject, RejectReason, RobotToStation, Session, StationToRobot,
-    Telemetry, Welcome, INTEGRITY_BUDGET, NONCE_BYTES, PROTOCOL_VERSION, STATION_SILENCE_MS,
+    auth, bounded, plausible, Hello, IntegrityError, Ping, Reject, RejectReason, RobotToStation,
+    Session, StationToRobot, Telemetry, Welcome, INTEGRITY_BUDGET, NONCE_BYTES, PROTOCOL_VERSION,
+    STATION_SILENCE_MS,
 };
 use tokio::sync::mpsc;
 
@@ -204,11 +204,15 @@ impl RobotLink {
         self.phase = Phase::Closing;
         self.calibration_reply(CalibrationReply::Disconnected);
         if let Some(id) = was {
-            let _ = self.settings.events.disconnected.do_send(RobotDisconnected {
-                robot_id: id,
-                conn_id: self.conn_id,
-                reason: reason.to_string(),
-            });
+            let _ = self
+                .settings
+                .events
+                .disconnected
+                .do_send(RobotDisconnected {
+                    robot_id: id,
+                    conn_id: self.conn_id,
+                    reason: reason.to_string(),
+                });
         }
         ctx.stop();
     }
@@ -255,7 +259,11 @@ impl RobotLink {
         self.refusals
             .dropped(label, self.peer.ip(), robot, &e.to_string());
         if self.integrity_errors > INTEGRITY_BUDGET {
-            self.reject(ctx, RejectReason::Integrity, "too many lines failed integrity");
+            self.reject(
+                ctx,
+                RejectReason::Integrity,
+                "too many lines failed integrity",
+            );
         }
     }
 
@@ -270,7 +278,11 @@ impl RobotLink {
             return self.reject(ctx, RejectReason::Implausible, problem);
         }
         let Ok(robot_nonce) = auth::decode_nonce(&h.nonce) else {
-            return self.reject(ctx, RejectReason::ProtocolError, "hello nonce is not 16 hex bytes");
+            return self.reject(
+                ctx,
+                RejectReason::ProtocolError,
+                "hello nonce is not 16 hex bytes",
+            );
         };
         let Some(secret) = self.settings.link.secret_for(h.robot_id) else {
             return self.reject(ctx, RejectReason::AuthFailed, "no secret for this robot");
@@ -300,7 +312,13 @@ impl RobotLink {
             return self.rx_error(ctx, "auth without challenge".into());
         };
         let session = self.settings.link.secret_for(hello.robot_id).and_then(|s| {
-            auth::verify_auth(s.as_bytes(), &station_nonce, &robot_nonce, hello.robot_id, a)
+            auth::verify_auth(
+                s.as_bytes(),
+                &station_nonce,
+                &robot_nonce,
+                hello.robot_id,
+                a,
+            )
         });
         let Some(session) = session else {
             self.phase = Phase::Auth {
@@ -363,9 +381,7 @@ impl RobotLink {
         match (&self.phase, parsed) {
             (Phase::Hello, RobotToStation::Hello(h)) => self.on_hello(ctx, h),
             (Phase::Auth { .. }, RobotToStation::Auth(a)) => self.on_auth(ctx, &a),
-            (Phase::Auth { .. }, _) => {
-                self.reject(ctx, RejectReason::AuthFailed, "expected auth")
-            }
+            (Phase::Auth { .. }, _) => self.reject(ctx, RejectReason::AuthFailed, "expected auth"),
             (Phase::Hello, other) => {
                 let kind = format!("{other:?}");
                 let kind = kind.split('(').next().unwrap_or("").to_owned();
@@ -417,8 +433,7 @@ impl RobotLink {
             };
             return self.reject(ctx, reason, "handshake not finished in time");
         }
-        if now.duration_since(self.last_rx) > Duration::from_millis(u64::from(STATION_SILENCE_MS))
-        {
+        if now.duration_since(self.last_rx) > Duration::from_millis(u64::from(STATION_SILENCE_MS)) {
             self.close(ctx, "silent for 1 s");
         }
     }
@@ -457,7 +472,9 @@ impl Actor for RobotLink {
                 }
             });
         }
-        ctx.run_interval(Duration::from_millis(50), |act, ctx| act.check_deadlines(ctx));
+        ctx.run_interval(Duration::from_millis(50), |act, ctx| {
+            act.check_deadlines(ctx)
+        });
         ctx.run_interval(Duration::from_millis(250), |act, _| {
             if act.robot_id().is_some() {
                 act.ping_nonce = act.ping_nonce.wrapping_add(1);
