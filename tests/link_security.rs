@@ -70,6 +70,18 @@ fn connect_from(src: IpAddr, to: SocketAddr) -> std::io::Result<TcpStream> {
     })
 }
 
+/// A station without simulated robots and a raw robot `id` connected to it.
+fn station_with_robot(id: u16) -> (StationHandle, String, RawRobot) {
+    let st =
+        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
+    let key = secret(&st);
+    let r = RawRobot::connect(st.listen, id, &key).unwrap();
+    wait_for("the robot", Duration::from_secs(5), || {
+        conn_of(&st, id).is_some()
+    });
+    (st, key, r)
+}
+
 #[test]
 fn takeover_is_refused_on_a_default_station() {
     // default configuration: no secret configured, simulated robots, real time
@@ -236,13 +248,7 @@ fn unauthenticated_holders_do_not_keep_a_restarting_robot_out() {
 
 #[test]
 fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
-    let st =
-        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
-    let key = secret(&st);
-    let mut r = RawRobot::connect(st.listen, 1, &key).unwrap();
-    wait_for("robot 1", Duration::from_secs(5), || {
-        conn_of(&st, 1).is_some()
-    });
+    let (st, _, mut r) = station_with_robot(1);
     let sealed = r.seal(&telemetry(0));
     r.send_raw(sealed.as_bytes()).unwrap();
     // a forged line: right shape, wrong tag
@@ -291,13 +297,7 @@ fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
 
 #[test]
 fn a_burst_of_1000_lines_is_processed_or_counted() {
-    let st =
-        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
-    let key = secret(&st);
-    let mut r = RawRobot::connect(st.listen, 1, &key).unwrap();
-    wait_for("robot 1", Duration::from_secs(5), || {
-        conn_of(&st, 1).is_some()
-    });
+    let (st, _, mut r) = station_with_robot(1);
     let mut burst = String::new();
     for i in 0..1000 {
         burst.push_str(&r.seal(&telemetry(i)));
@@ -364,13 +364,7 @@ fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
 
 #[test]
 fn a_wrong_secret_never_displaces_and_a_right_one_replaces_with_a_count() {
-    let st =
-        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
-    let key = secret(&st);
-    let mut first = RawRobot::connect(st.listen, 2, &key).unwrap();
-    wait_for("robot 2", Duration::from_secs(5), || {
-        conn_of(&st, 2).is_some()
-    });
+    let (st, key, mut first) = station_with_robot(2);
     let conn = conn_of(&st, 2);
     match RawRobot::connect(st.listen, 2, "not the secret") {
         Err(Handshake::BadProof) => {}

@@ -212,30 +212,23 @@ impl Refusals {
     /// One refusal: counted, and logged unless this reason was logged less than 1 s ago.
     pub fn refused(&self, reason: RejectReason, peer: IpAddr, robot: Option<u16>, detail: &str) {
         self.metrics.rejected(reason);
-        let label = reason_label(reason);
-        if let Some(suppressed) = self.due(label) {
-            tracing::warn!(
-                reason = label,
-                %peer,
-                robot = ?robot,
-                detail,
-                suppressed,
-                "robot connection refused"
-            );
-        }
+        self.log(
+            reason_label(reason),
+            peer,
+            robot,
+            detail,
+            "robot connection refused",
+        );
     }
 
     /// A dropped line (integrity, flood, implausible values), logged like refusals.
     pub fn dropped(&self, label: &'static str, peer: IpAddr, robot: Option<u16>, detail: &str) {
+        self.log(label, peer, robot, detail, "robot line dropped");
+    }
+
+    fn log(&self, label: &'static str, peer: IpAddr, robot: Option<u16>, detail: &str, what: &str) {
         if let Some(suppressed) = self.due(label) {
-            tracing::warn!(
-                reason = label,
-                %peer,
-                robot = ?robot,
-                detail,
-                suppressed,
-                "robot line dropped"
-            );
+            tracing::warn!(reason = label, %peer, robot = ?robot, detail, suppressed, "{what}");
         }
     }
 

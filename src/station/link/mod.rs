@@ -7,12 +7,14 @@
 //! | [`admission`] | budgets for unauthenticated peers, eviction, refusal counters and logs |
 //! | [`session`] | [`RobotLink`]: handshake, sealed lines, drive epochs, plausibility |
 //! | [`commands`] | messages to a link: drive, stop, calibration, replaced |
+//! | [`epoch`] | drive epochs: a new trial on the same connection restarts `seq` |
 //! | [`events`] | messages from links: [`LinkEvents`] (recipients, not the trial's type) |
 //! | [`io`] | reader / writer tasks: framing, backpressure, flood budget, release of the socket |
 //! | [`secret`] | the fleet secret file when none is configured |
 
 pub mod admission;
 pub mod commands;
+pub mod epoch;
 pub mod events;
 pub mod io;
 pub mod secret;

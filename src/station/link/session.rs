@@ -18,6 +18,7 @@ use swarmlab_protocol::{
 use tokio::sync::mpsc;
 
 use super::admission::{Admitted, Refusals, Ticket};
+use super::epoch::DriveEpoch;
 use super::events::{LinkRejected, LinkRxError, RobotConnected, RobotDisconnected, RobotTelemetry};
 use super::io::{spawn_reader, spawn_writer, Incoming, ReaderEnded};
 use super::LinkSettings;
@@ -43,33 +44,6 @@ enum Phase {
     Running { id: u16, session: Session },
     /// Ending; nothing more is processed.
     Closing,
-}
-
-/// Drive epochs of one connection (see the protocol crate's "Drive epochs").
-#[derive(Debug, Default, Clone, Copy)]
-pub(super) struct DriveEpoch {
-    epoch: u32,
-    last_seq: Option<u32>,
-}
-
-impl DriveEpoch {
-    /// The epoch for a drive with the trial's `seq`: raised when `seq` does not increase.
-    pub(super) fn stamp(&mut self, seq: u32) -> u32 {
-        if self.last_seq.is_some_and(|l| seq <= l) {
-            self.epoch = self.epoch.wrapping_add(1);
-        }
-        self.last_seq = Some(seq);
-        self.epoch
-    }
-
-    /// The trial's view of an ack: its seq if it is of the current epoch, else 0 (none).
-    pub(super) fn ack(&self, ack_epoch: u32, ack_seq: u32) -> u32 {
-        if ack_epoch == self.epoch && self.last_seq.is_some() {
-            ack_seq
-        } else {
-            0
-        }
-    }
 }
 
 /// One robot connection.
@@ -238,6 +212,8 @@ impl RobotLink {
             // before authentication nothing but the handshake is accepted: close at once
             return self.reject(ctx, RejectReason::ProtocolError, &error);
         }
+        self.refusals
+            .dropped("bad_line", self.peer.ip(), robot, &error);
         let _ = self.settings.events.rx_error.try_send(LinkRxError {
             robot_id: robot,
             error,
@@ -434,6 +410,15 @@ impl RobotLink {
             return self.reject(ctx, reason, "handshake not finished in time");
         }
         if now.duration_since(self.last_rx) > Duration::from_millis(u64::from(STATION_SILENCE_MS)) {
+            if self.robot_id().is_none() {
+                // an abandoned challenge is a failed authentication
+                let reason = if matches!(self.phase, Phase::Auth { .. }) {
+                    RejectReason::AuthFailed
+                } else {
+                    RejectReason::Timeout
+                };
+                return self.reject(ctx, reason, "silent during the handshake");
+            }
             self.close(ctx, "silent for 1 s");
         }
     }
