@@ -34,7 +34,7 @@ fn bench(c: &mut Criterion) {
         seq: 123_456,
         v_m_s: 0.1234,
         omega_rad_s: -0.5678,
-        wheel_rad_s: [3.1415, -2.7182],
+        wheel_rad_s: [3.25, -2.5],
     });
     let mut buf = [0u8; 512];
     let n = codec::encode(&drive, &mut buf).unwrap();

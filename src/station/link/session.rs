@@ -178,8 +178,7 @@ impl RobotLink {
         self.phase = Phase::Closing;
         self.calibration_reply(CalibrationReply::Disconnected);
         if let Some(id) = was {
-            let _ = self
-                .settings
+            self.settings
                 .events
                 .disconnected
                 .do_send(RobotDisconnected {
@@ -315,7 +314,7 @@ impl RobotLink {
             protocol: PROTOCOL_VERSION,
             tick_hz: self.settings.tick_hz,
         }));
-        let _ = self.settings.events.connected.do_send(RobotConnected {
+        self.settings.events.connected.do_send(RobotConnected {
             robot_id: hello.robot_id,
             conn_id: self.conn_id,
             hello,
@@ -334,7 +333,7 @@ impl RobotLink {
             t.link_quality = t.link_quality.min(100);
         }
         t.ack_seq = self.epoch.ack(t.ack_epoch, t.ack_seq);
-        let _ = self.settings.events.telemetry.do_send(RobotTelemetry {
+        self.settings.events.telemetry.do_send(RobotTelemetry {
             robot_id: id,
             conn_id: self.conn_id,
             telemetry: t,
