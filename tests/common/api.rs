@@ -46,6 +46,18 @@ impl Server {
         sets.extend(extra.iter().map(|s| s.to_string()));
         let cfg = Config::load(None, &sets).unwrap();
         let station = StationHandle::start(cfg.clone()).unwrap();
+        // the simulated robots authenticate first (two round trips): wait until they are in
+        let t0 = Instant::now();
+        while station.cfg.station.spawn_sim_robots
+            && t0.elapsed() < Duration::from_secs(10)
+            && station
+                .trial
+                .send(swarmlab::station::trial::GetStatus)
+                .await
+                .is_ok_and(|s| s.robots.iter().any(|r| !r.connected))
+        {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
         let api = ActorStation::connect(station.trial.clone(), cfg, scenarios)
             .await
             .unwrap();
