@@ -54,14 +54,22 @@ impl Histogram {
 }
 
 /// Every protocol rejection reason with its label, in label order.
-const REJECT_REASONS: [(RejectReason, &str); 6] = [
+const REJECT_REASONS: [(RejectReason, &str); 10] = [
     (RejectReason::UnknownRobot, "unknown_robot"),
     (RejectReason::ProtocolMismatch, "protocol_mismatch"),
     (RejectReason::AuthFailed, "auth_failed"),
     (RejectReason::Replaced, "replaced"),
     (RejectReason::Busy, "busy"),
     (RejectReason::ProtocolError, "protocol_error"),
+    (RejectReason::Implausible, "implausible"),
+    (RejectReason::Integrity, "integrity"),
+    (RejectReason::Flood, "flood"),
+    (RejectReason::Timeout, "timeout"),
 ];
+
+/// Lines the robot link dropped, by reason, in label order.
+pub const LINK_DROP_REASONS: [&str; 5] =
+    ["bad_tag", "replay", "unsealed", "implausible", "tx_full"];
 
 /// The station's counters and histograms (names prefixed `swarmlab_`).
 #[derive(Debug)]
@@ -90,6 +98,8 @@ pub struct StationMetrics {
     pub bad_lines: Counter,
     /// One child of `swarmlab_protocol_rejected_total` per reason, resolved once.
     rejected: Vec<(RejectReason, Counter)>,
+    /// One child of `swarmlab_link_dropped_total` per [`LINK_DROP_REASONS`] label.
+    link_dropped: Vec<(&'static str, Counter)>,
     /// HTTP requests refused for a missing or wrong bearer token.
     pub http_auth_failures: Counter,
     /// HTTP requests refused for a foreign `Origin`.
@@ -146,6 +156,12 @@ impl Default for StationMetrics {
             "Robot connections refused, by reason (hello from an unknown id, wrong version, failed authentication, ...).",
             "reason",
         );
+        let dropped = family(
+            &r,
+            "swarmlab_link_dropped_total",
+            "Robot link lines dropped and counted, by reason (bad tag, replayed counter, unsealed, implausible telemetry, send queue full).",
+            "reason",
+        );
         Self {
             ticks: counter(&r, "swarmlab_ticks_total", "Control ticks completed."),
             overruns: counter(
@@ -195,6 +211,10 @@ impl Default for StationMetrics {
                 .iter()
                 .map(|(reason, label)| (*reason, Counter(rejected.with_label_values(&[label]))))
                 .collect(),
+            link_dropped: LINK_DROP_REASONS
+                .iter()
+                .map(|label| (*label, Counter(dropped.with_label_values(&[label]))))
+                .collect(),
             http_auth_failures: counter(
                 &r,
                 "swarmlab_http_auth_failures_total",
@@ -238,6 +258,21 @@ impl StationMetrics {
         if let Some((_, c)) = self.rejected.iter().find(|(r, _)| *r == reason) {
             c.inc();
         }
+    }
+
+    /// A line the robot link dropped; `label` is one of [`LINK_DROP_REASONS`].
+    pub fn link_dropped(&self, label: &str) {
+        if let Some((_, c)) = self.link_dropped.iter().find(|(l, _)| *l == label) {
+            c.inc();
+        }
+    }
+
+    /// Lines dropped so far with `label`.
+    pub fn link_dropped_count(&self, label: &str) -> u64 {
+        self.link_dropped
+            .iter()
+            .find(|(l, _)| *l == label)
+            .map_or(0, |(_, c)| c.get())
     }
 
     /// Rejections so far with `reason`.
