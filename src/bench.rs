@@ -9,7 +9,7 @@ use crate::config::{validate_grid, ConfigError};
 use crate::continuum::{
     ClosedLoop, ControlParams, DesiredSpec, InteractionMethod, KernelParams, LoopSetup, Mode,
 };
-use crate::trial::headless::Percentiles;
+use crate::recording::Percentiles;
 
 /// What to time.
 #[derive(Debug, Clone)]

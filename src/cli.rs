@@ -61,6 +61,10 @@ pub enum Command {
         /// Milliseconds of fixed work per period for `--host-jitter`.
         #[arg(long, default_value_t = 2.0, value_parser = positive_seconds)]
         work_ms: f64,
+        /// Run `--host-jitter` under SCHED_FIFO at this priority (1..=99) with memory locked,
+        /// as `[station.realtime]` runs the station (best effort: refusals are reported).
+        #[arg(long, value_name = "PRIORITY", value_parser = clap::value_parser!(u8).range(1..=99))]
+        realtime_priority: Option<u8>,
     },
     /// Run the station (actors, robot links, the configured simulated robots) with the operator
     /// API and dashboard, and start the default trial; runs until ctrl-c / SIGTERM.

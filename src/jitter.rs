@@ -3,14 +3,19 @@
 //! runs a fixed arithmetic workload calibrated to `work_ms`; it reports how late the wake-ups
 //! are and how long the fixed work takes. On a quiet bare-metal machine both stay within tens
 //! of microseconds of their ideal; on a shared virtual machine the work's p99 shows the time
-//! the hypervisor takes away, which bounds the station's own tick latency from below.
+//! the hypervisor takes away, which bounds the station's own tick latency from below. It can
+//! run under the station's real-time policy (`--realtime-priority`), re-synchronises after a
+//! stall and reports the periods it missed.
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::trial::headless::Percentiles;
+use crate::config::station::RealtimeConfig;
+use crate::recording::Percentiles;
+use crate::station::clock::{Due, Schedule};
+use crate::station::realtime::Role;
 
 /// The tick period probed (the station's 20 Hz).
 const PERIOD: Duration = Duration::from_millis(50);
@@ -30,8 +35,12 @@ pub struct JitterReport {
     pub work_max_us: f64,
     /// Periods where lateness plus work exceeded 5 ms (the station's p99 latency target).
     pub over_5ms: usize,
-    /// Periods where lateness plus work exceeded the 50 ms period (a missed tick).
+    /// Periods where lateness plus work exceeded the 50 ms period (the next tick is late).
     pub over_period: usize,
+    /// Periods whose deadline passed entirely while the probe was stalled (no wake-up).
+    pub periods_missed: u64,
+    /// Parts of the real-time policy the OS refused.
+    pub policy_refused: Vec<String>,
 }
 
 /// A fixed amount of floating-point work: `n` steps of a logistic-like recurrence that the
@@ -58,8 +67,18 @@ fn calibrate(ms: f64) -> u64 {
     ((ms * 1e-3 / best) * n as f64).max(1.0) as u64
 }
 
-/// Runs the probe for `seconds` with a workload of about `work_ms` per period.
+/// Runs the probe for `seconds` with a workload of about `work_ms` per period, on the normal
+/// scheduler.
 pub fn run(seconds: f64, work_ms: f64) -> JitterReport {
+    run_with(seconds, work_ms, &RealtimeConfig::default())
+}
+
+/// Runs the probe under the station's real-time policy `policy` (SCHED_FIFO priority, memory
+/// locking; best effort, refusals reported in [`JitterReport::policy_refused`]). Deadlines
+/// are a fixed 50 ms grid: after a stall the probe re-synchronises to the grid and counts the
+/// periods that passed as missed, instead of counting one stall as several late periods.
+pub fn run_with(seconds: f64, work_ms: f64, policy: &RealtimeConfig) -> JitterReport {
+    let refused = crate::station::realtime::apply(policy, Role::Probe).0;
     let n = calibrate(work_ms);
     let t_work = {
         let t = Instant::now();
@@ -69,13 +88,18 @@ pub fn run(seconds: f64, work_ms: f64) -> JitterReport {
     let periods = ((seconds / PERIOD.as_secs_f64()).ceil() as usize).max(1);
     let mut late = Vec::with_capacity(periods);
     let mut took = Vec::with_capacity(periods);
-    let (mut over_5ms, mut over_period) = (0, 0);
-    let mut deadline = Instant::now() + PERIOD;
-    for _ in 0..periods {
-        if let Some(d) = deadline.checked_duration_since(Instant::now()) {
+    let (mut over_5ms, mut over_period, mut missed) = (0, 0, 0u64);
+    let mut schedule = Schedule::new(PERIOD, Instant::now() + PERIOD, Some(periods as u64));
+    loop {
+        if let Some(d) = schedule.deadline().checked_duration_since(Instant::now()) {
             std::thread::sleep(d);
         }
         let woke = Instant::now();
+        let (due, deadline) = schedule.due(woke, false);
+        let Due::Fire { periods: k, .. } = due else {
+            break;
+        };
+        missed += k - 1;
         let l = woke.saturating_duration_since(deadline).as_secs_f64() * 1e6;
         black_box(work(n));
         let w = woke.elapsed().as_secs_f64() * 1e6;
@@ -87,7 +111,6 @@ pub fn run(seconds: f64, work_ms: f64) -> JitterReport {
         }
         late.push(l);
         took.push(w);
-        deadline += PERIOD;
     }
     let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
     JitterReport {
@@ -100,6 +123,8 @@ pub fn run(seconds: f64, work_ms: f64) -> JitterReport {
         work_us: Percentiles::of(&mut took),
         over_5ms,
         over_period,
+        periods_missed: missed,
+        policy_refused: refused,
     }
 }
 
@@ -111,6 +136,7 @@ mod tests {
     fn the_probe_reports_every_period() {
         let r = run(0.2, 0.2);
         assert_eq!(r.periods, 4);
+        assert!(r.periods_missed <= 4 && r.policy_refused.is_empty());
         assert!(r.work_us.p50 > 0.0 && r.wake_late_us.p50 >= 0.0);
         assert!(r.over_period <= r.over_5ms && r.over_5ms <= r.periods);
     }

@@ -12,7 +12,8 @@ mod calibrate_motors;
 use swarmlab::config::log::LogConfig;
 use swarmlab::config::{Config, ConfigError};
 use swarmlab::obs::logging::{self, LogOptions};
-use swarmlab::trial::{run_headless, HeadlessOptions, Summary};
+use swarmlab::headless::{run_headless, HeadlessOptions};
+use swarmlab::recording::Summary;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -335,7 +336,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Trial {
             action: TrialAction::Check { dir },
         }) => {
-            let c = swarmlab::station::recording::check(&dir)?;
+            let c = swarmlab::recording::check(&dir)?;
             println!("{}", serde_json::to_string(&c)?); // one line: for scripts and jq
             if !c.contiguous() {
                 anyhow::bail!("{}: ticks missing from the recording", dir.display());
@@ -362,10 +363,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             host_jitter,
             work_ms,
+            realtime_priority,
         }) => {
             init_logging(&log, &env_log_config())?;
             if let Some(seconds) = host_jitter {
-                let r = swarmlab::jitter::run(seconds, work_ms);
+                let policy = swarmlab::config::station::RealtimeConfig {
+                    priority: realtime_priority,
+                    lock_memory: realtime_priority.is_some(),
+                    ..Default::default()
+                };
+                let r = swarmlab::jitter::run_with(seconds, work_ms, &policy);
                 println!("{}", serde_json::to_string_pretty(&r)?);
                 return Ok(());
             }

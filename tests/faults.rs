@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use actix::Addr;
 use swarmlab::robot_sim::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use swarmlab::station::faults::{Fault, InjectFault};
-use swarmlab::station::recording;
+use swarmlab::recording;
 use swarmlab::station::trial::{
     GetStatus, StartTrial, StopTrial, Trial, TrialState, TrialStatus, WaitFinished,
 };

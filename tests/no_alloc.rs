@@ -1,5 +1,7 @@
 //! The control tick allocates nothing in steady state: a counting global allocator watches
-//! closed-loop ticks in 1, 2 and 3 dimensions with pairwise and particle-mesh interaction.
+//! closed-loop ticks in 1, 2 and 3 dimensions with pairwise and particle-mesh interaction, and
+//! the station's pure tick stepper (tracking, CBF safety QP, commands, rows) for four robots.
+//! One test, so that no other test allocates while it counts.
 // A global allocator can only be written with `unsafe`; this one only forwards to `System`.
 #![allow(unsafe_code)]
 
@@ -99,5 +101,48 @@ fn steady_state_ticks_do_not_allocate() {
                 "dim {dim} {inter:?} {law:?}: {n} allocations in 10 ticks"
             );
         }
+        stepper_ticks_do_not_allocate();
     });
+}
+
+fn stepper_ticks_do_not_allocate() {
+    use swarmlab::robotics::{ControllerConfig, Pose, RobotController};
+    use swarmlab::station::arena::Arena;
+    use swarmlab::station::trial::stepper::{RobotIn, RobotOut, Stepper};
+    let arena = Arena::new(&swarmlab::config::ArenaConfig::default());
+    let ctl = RobotController::new(ControllerConfig::default(), 4).unwrap();
+    let mut stepper = Stepper::new(ctl);
+    let starts = [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)];
+    let robots: Vec<RobotIn> = starts
+        .iter()
+        .enumerate()
+        .map(|(i, &(x, y))| RobotIn {
+            id: i as u16 + 1,
+            ref_index: 10 + i,
+            pose: Pose::new(x, y, 0.3 * i as f64),
+            active: true,
+        })
+        .collect();
+    // 10 virtual agents, then one reference per robot a little ahead of it
+    let mut positions = vec![0.1; 20];
+    for &(x, y) in &starts {
+        positions.extend_from_slice(&arena.to_core([x + 0.05, y + 0.02]));
+    }
+    let control = vec![0.02; positions.len()];
+    let mut drives = 0;
+    for seq in 0..3 {
+        stepper.step(&arena, 5.0, seq, &robots, &positions, &control);
+    }
+    let before = ALLOCS.load(Ordering::Relaxed);
+    for seq in 3..13 {
+        let out = stepper.step(&arena, 5.0, seq, &robots, &positions, &control);
+        drives += out
+            .robots
+            .iter()
+            .filter(|r| matches!(r, RobotOut::Drive(_)))
+            .count();
+    }
+    let n = ALLOCS.load(Ordering::Relaxed) - before;
+    assert_eq!(drives, 40, "every robot driven every tick");
+    assert_eq!(n, 0, "stepper: {n} allocations in 10 ticks");
 }

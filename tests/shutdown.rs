@@ -90,6 +90,6 @@ fn sigterm_interrupts_the_trial_stops_the_robots_and_closes_the_recording() {
     assert_eq!(summary["reason"], "shutdown");
     assert_eq!(summary["interrupted"], "SIGTERM");
     assert_eq!(summary["state"], "stopped");
-    let c = swarmlab::station::recording::check(&out).unwrap();
+    let c = swarmlab::recording::check(&out).unwrap();
     assert!(c.contiguous() && c.torn.is_empty(), "{c:?}");
 }

@@ -188,3 +188,30 @@ fn safety_keeps_robots_apart_and_inside_the_arena_at_every_tick() {
     assert!(s.mean_tracking_error_m.is_finite() && s.mean_tracking_error_m > 0.0);
     println!("closest robots over the trial: {closest:.4} m (limit {min_d} m)");
 }
+
+#[test]
+fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
+    use swarmlab::station::trial_api::PrepareTrial;
+    let cfg = common::lockstep(40, &[]);
+    let st = StationHandle::start(cfg.clone()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let s = st.run_trial(Some(dir.path().join("first"))).unwrap();
+    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    st.call(PrepareTrial {
+        id: "second".into(),
+        cfg: Box::new(cfg),
+    })
+    .unwrap()
+    .unwrap();
+    let s = st.run_trial(Some(dir.path().join("second"))).unwrap();
+    st.shutdown();
+    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.safety_stops, 0, "{s:?}");
+    let ev = std::fs::read_to_string(dir.path().join("second/events.jsonl")).unwrap();
+    assert!(!ev.contains("safety_stop"), "{ev}");
+    // the robots were tracked where they are, not predicted far away
+    for r in &s.robots {
+        let p = r.pose.unwrap();
+        assert!(p.x.abs() < 1.0 && p.y.abs() < 1.0, "robot {} at {p:?}", r.robot_id);
+    }
+}

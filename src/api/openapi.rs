@@ -59,9 +59,9 @@ use super::{camera, replay, stream};
         Reference,
         replay::TrialReplay,
         camera::CameraInfo,
-        crate::trial::replay::Replay,
-        crate::trial::replay::ReplayFrame,
-        crate::trial::replay::ReplaySeries
+        crate::recording::replay::Replay,
+        crate::recording::replay::ReplayFrame,
+        crate::recording::replay::ReplaySeries
     ))
 )]
 pub struct ApiDoc;

@@ -1,5 +1,5 @@
 //! `GET /api/v1/trials/{id}/replay`: a recorded trial as compact, downsampled frames for the
-//! dashboard's replay (parsed by [`crate::trial::replay`] off the async runtime).
+//! dashboard's replay (parsed by [`crate::recording::replay`] off the async runtime).
 //!
 //! 404 for an unknown trial; 422 (field `id`) for a recording that cannot be replayed (no
 //! positions, a corrupt row); a recording cut by a killed process replays up to its last
@@ -18,7 +18,7 @@ use utoipa::ToSchema;
 use super::error::ApiError;
 use super::handle::StationError;
 use super::routes::AppState;
-use crate::trial::replay::{self, Replay, ReplayError, MAX_FRAMES};
+use crate::recording::replay::{self, Replay, ReplayError, MAX_FRAMES};
 
 /// The replay of one trial.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]

@@ -37,6 +37,57 @@ pub struct StationConfig {
     pub ack_timeout_ms: u64,
     /// Capacity of each robot link's outgoing queue; commands beyond it are dropped and counted.
     pub link_queue: usize,
+    /// `[station.realtime]`: scheduling policy of the station's threads (best effort).
+    pub realtime: RealtimeConfig,
+}
+
+/// `[station.realtime]`: real-time options, best effort (what the OS refuses is warned about
+/// once and the station runs on without it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority (1..=99) of the station's actor thread; the controller's thread
+    /// runs one below. Unset: the normal scheduler.
+    pub priority: Option<u8>,
+    /// Lock the process's memory (mlockall) so that page faults do not stall a tick.
+    pub lock_memory: bool,
+    /// Pin the controller's thread to this CPU.
+    pub controller_cpu: Option<usize>,
+    /// Wake the controller this many microseconds before each real-time deadline to bring
+    /// its working set back into the caches (it recomputes the last tick; 0: off).
+    pub warm_us: u64,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            priority: None,
+            lock_memory: false,
+            controller_cpu: None,
+            warm_us: 3000,
+        }
+    }
+}
+
+impl RealtimeConfig {
+    /// Checks the ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if let Some(p) = self.priority {
+            if !(1..=99).contains(&p) {
+                return Err(ConfigError::Invalid {
+                    key: "station.realtime.priority".into(),
+                    reason: format!("{p} is not a SCHED_FIFO priority (1..=99)"),
+                });
+            }
+        }
+        if self.warm_us > 20_000 {
+            return Err(ConfigError::Invalid {
+                key: "station.realtime.warm_us".into(),
+                reason: format!("{} us is more than 20 ms", self.warm_us),
+            });
+        }
+        Ok(())
+    }
 }
 
 impl Default for StationConfig {
@@ -50,6 +101,7 @@ impl Default for StationConfig {
             connect_timeout_s: 5.0,
             ack_timeout_ms: 500,
             link_queue: 64,
+            realtime: RealtimeConfig::default(),
         }
     }
 }
@@ -387,6 +439,7 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
         ));
     }
     positive("station.connect_timeout_s", c.station.connect_timeout_s)?;
+    c.station.realtime.validate()?;
     if c.station.link_queue == 0 {
         return Err(ConfigError::invalid("station.link_queue", "must be >= 1"));
     }

@@ -1,6 +1,12 @@
-//! Clock actor: the only reader of the wall clock. Emits `Tick { seq, t }` at `tick_hz` in
-//! real-time mode, or as soon as the pipeline reports the previous tick done in lockstep mode;
-//! counts overruns (a tick that fires late or while the previous is still running) and jitter.
+//! Clock actor: emits `Tick`s at `tick_hz` in real-time mode, or as soon as the pipeline
+//! reports the previous tick done in lockstep mode; counts overruns (a tick that fires late or
+//! while the previous is still running) and jitter.
+//!
+//! Time is honest in real time: periods follow the wall clock ([`Schedule`]), a period whose
+//! deadline passes while the previous tick is still in flight (or while the process was
+//! stalled) is skipped, and the next tick carries the periods it covers, so that virtual time
+//! `t = period * dt` keeps pace with wall time and the swarm steps over the real elapsed time.
+//! In lockstep every tick covers one period and `t = seq * dt`.
 
 use std::time::{Duration, Instant};
 
@@ -9,14 +15,107 @@ use actix::prelude::*;
 use crate::config::ClockMode;
 use crate::obs::StationMetrics;
 
-/// One tick of the station. `t = seq * dt` in nondimensional time.
+/// One tick of the station: tick `seq` (0, 1, 2, ... over the ticks that fired) serves period
+/// `period` at virtual time `t = period * dt` and covers `periods` periods (1, or more after
+/// skipped ones: the swarm steps `periods * dt`).
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "()")]
 pub struct Tick {
     pub seq: u64,
+    pub period: u64,
     pub t: f64,
-    /// Wall-clock instant the tick fired (for latency measurements only, never for dynamics).
+    /// Periods this tick covers: 1 + the periods skipped just before it.
+    pub periods: u64,
+    /// The period's deadline (lockstep: when the tick fired); latency is measured from it.
+    pub deadline: Instant,
+    /// Wall-clock instant the tick fired (intervals between ticks; never for dynamics).
     pub fired_at: Instant,
+}
+
+impl Tick {
+    /// Periods skipped just before this tick.
+    pub fn skipped(&self) -> u64 {
+        self.periods.saturating_sub(1)
+    }
+}
+
+/// What the real-time schedule does at a deadline.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Due {
+    /// Fire a tick for `period` covering `periods` periods.
+    Fire { period: u64, periods: u64 },
+    /// The previous tick is still in flight: this period is skipped.
+    Skip,
+    /// Every period of the trial has passed.
+    Finished,
+}
+
+/// The real-time schedule, pure (no clock reads): periods on a fixed grid of deadlines from
+/// the start; after a stall the deadlines re-synchronise to the grid (counting the periods
+/// that passed as skipped) instead of bursting.
+#[derive(Debug, Clone, Copy)]
+pub struct Schedule {
+    period: Duration,
+    /// Index of the period whose deadline is `deadline`.
+    next_period: u64,
+    deadline: Instant,
+    /// Periods skipped since the last tick fired.
+    pending_skipped: u64,
+    /// Periods skipped since the start.
+    skipped_total: u64,
+    max_periods: Option<u64>,
+}
+
+impl Schedule {
+    /// Period 0's deadline is `start`.
+    pub fn new(period: Duration, start: Instant, max_periods: Option<u64>) -> Self {
+        Self {
+            period,
+            next_period: 0,
+            deadline: start,
+            pending_skipped: 0,
+            skipped_total: 0,
+            max_periods,
+        }
+    }
+
+    /// Periods skipped since the start (in flight or stalled).
+    pub fn skipped(&self) -> u64 {
+        self.skipped_total
+    }
+
+    /// The next deadline to sleep to.
+    pub fn deadline(&self) -> Instant {
+        self.deadline
+    }
+
+    /// At `now` (at or after [`Schedule::deadline`]), with a tick `in_flight` or not: what to
+    /// do, and the schedule moves on to the next deadline in the future.
+    pub fn due(&mut self, now: Instant, in_flight: bool) -> (Due, Instant) {
+        // periods whose deadlines passed entirely while we were away are skipped
+        let behind = now.saturating_duration_since(self.deadline);
+        let missed = (behind.as_nanos() / self.period.as_nanos().max(1)) as u64;
+        if missed > 0 {
+            self.next_period += missed;
+            self.deadline += self.period * missed as u32;
+            self.pending_skipped += missed;
+            self.skipped_total += missed;
+        }
+        let deadline = self.deadline;
+        let period = self.next_period;
+        self.next_period += 1;
+        self.deadline += self.period;
+        if self.max_periods.is_some_and(|m| period >= m) {
+            return (Due::Finished, deadline);
+        }
+        if in_flight {
+            self.pending_skipped += 1;
+            self.skipped_total += 1;
+            return (Due::Skip, deadline);
+        }
+        let periods = 1 + std::mem::take(&mut self.pending_skipped);
+        (Due::Fire { period, periods }, deadline)
+    }
 }
 
 /// The pipeline finished tick `seq`.
@@ -26,7 +125,17 @@ pub struct TickDone {
     pub seq: u64,
 }
 
-/// Start ticking from `seq = 0`; stop by itself after `max_ticks` if given.
+/// To the trial: the last period has passed without a tick that ended the trial (real time:
+/// the final periods were skipped).
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "()")]
+pub struct TimeUp {
+    /// Periods that passed since the start.
+    pub periods: u64,
+}
+
+/// Start ticking from `seq = 0`; stop by itself after `max_ticks` periods if given (in real
+/// time skipped periods count: the trial ends on time).
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "()")]
 pub struct StartClock {
@@ -50,7 +159,7 @@ pub struct ClockStats {
     /// Real-time ticks that fired more than half a period late or while the previous tick was
     /// still in flight (those are skipped: latest wins).
     pub overruns: u64,
-    /// Ticks skipped because the previous one was still in flight.
+    /// Periods skipped (the previous tick still in flight, or the process stalled).
     pub skipped: u64,
     pub mean_jitter_us: f64,
     pub max_jitter_us: f64,
@@ -64,34 +173,43 @@ pub struct Clock {
     period: Duration,
     dt: f64,
     target: Recipient<Tick>,
+    time_up: Option<Recipient<TimeUp>>,
     running: bool,
     in_flight: Option<u64>,
     next_seq: u64,
     max_ticks: Option<u64>,
-    deadline: Instant,
+    schedule: Schedule,
     stats: ClockStats,
     jitter_sum: f64,
-    /// h1: process-wide overrun counter (`/metrics`).
+    /// Process-wide overrun counter (`/metrics`).
     metrics: Option<std::sync::Arc<StationMetrics>>,
 }
 
 impl Clock {
     /// A stopped clock sending ticks to `target`.
     pub fn new(mode: ClockMode, tick_hz: f64, dt: f64, target: Recipient<Tick>) -> Self {
+        let period = Duration::from_secs_f64(1.0 / tick_hz);
         Self {
             mode,
-            period: Duration::from_secs_f64(1.0 / tick_hz),
+            period,
             dt,
             target,
+            time_up: None,
             running: false,
             in_flight: None,
             next_seq: 0,
             max_ticks: None,
-            deadline: Instant::now(),
+            schedule: Schedule::new(period, Instant::now(), None),
             stats: ClockStats::default(),
             jitter_sum: 0.0,
             metrics: None,
         }
+    }
+
+    /// Tells `trial` when the trial's time is up (real time).
+    pub fn with_time_up(mut self, trial: Recipient<TimeUp>) -> Self {
+        self.time_up = Some(trial);
+        self
     }
 
     /// Also counts overruns into `metrics`.
@@ -100,32 +218,36 @@ impl Clock {
         self
     }
 
-    fn overrun(&mut self) {
-        self.stats.overruns += 1;
+    fn overrun(&mut self, n: u64) {
+        self.stats.overruns += n;
         if let Some(m) = &self.metrics {
-            m.overruns.inc();
+            for _ in 0..n {
+                m.overruns.inc();
+            }
         }
     }
 
-    fn finished(&self) -> bool {
+    fn lockstep_finished(&self) -> bool {
         self.max_ticks.is_some_and(|m| self.next_seq >= m)
     }
 
-    fn fire(&mut self, now: Instant) {
+    fn fire(&mut self, period: u64, periods: u64, deadline: Instant, now: Instant) {
         let seq = self.next_seq;
         self.next_seq += 1;
         self.in_flight = Some(seq);
         self.stats.ticks += 1;
         self.target.do_send(Tick {
             seq,
-            t: seq as f64 * self.dt,
+            period,
+            t: period as f64 * self.dt,
+            periods,
+            deadline,
             fired_at: now,
         });
     }
 
-    fn schedule(&mut self, ctx: &mut Context<Self>) {
-        let now = Instant::now();
-        let wait = self.deadline.saturating_duration_since(now);
+    fn schedule_next(&mut self, ctx: &mut Context<Self>) {
+        let wait = self.schedule.deadline().saturating_duration_since(Instant::now());
         ctx.run_later(wait, |act, ctx| act.on_deadline(ctx));
     }
 
@@ -134,31 +256,32 @@ impl Clock {
             return;
         }
         let now = Instant::now();
-        let late = now.saturating_duration_since(self.deadline).as_secs_f64();
+        let (due, deadline) = self.schedule.due(now, self.in_flight.is_some());
+        let late = now.saturating_duration_since(deadline).as_secs_f64();
         self.jitter_sum += late * 1e6;
         self.stats.max_jitter_us = self.stats.max_jitter_us.max(late * 1e6);
         if late > self.period.as_secs_f64() / 2.0 {
-            self.overrun();
+            self.overrun(1);
         }
-        if self.finished() {
-            if self.in_flight.is_none() {
-                self.running = false;
+        match due {
+            Due::Finished => {
+                if self.in_flight.is_none() {
+                    self.running = false;
+                    if let Some(t) = &self.time_up {
+                        t.do_send(TimeUp {
+                            periods: self.max_ticks.unwrap_or(0),
+                        });
+                    }
+                }
             }
-        } else if self.in_flight.is_some() {
-            self.overrun();
-            self.stats.skipped += 1;
-        } else {
-            self.fire(now);
+            Due::Skip => self.overrun(1),
+            Due::Fire { period, periods } => self.fire(period, periods, deadline, now),
         }
+        self.stats.skipped = self.schedule.skipped();
         let n = (self.stats.ticks + self.stats.skipped).max(1) as f64;
         self.stats.mean_jitter_us = self.jitter_sum / n;
-        self.deadline += self.period;
-        if self.deadline < now {
-            // far behind: resynchronise instead of bursting
-            self.deadline = now + self.period;
-        }
         if self.running {
-            self.schedule(ctx);
+            self.schedule_next(ctx);
         }
     }
 }
@@ -181,13 +304,14 @@ impl Handler<StartClock> for Clock {
         self.jitter_sum = 0.0;
         match self.mode {
             ClockMode::Lockstep => {
-                if !self.finished() {
-                    self.fire(Instant::now());
+                if !self.lockstep_finished() {
+                    let now = Instant::now();
+                    self.fire(0, 1, now, now);
                 }
             }
             ClockMode::Realtime => {
-                self.deadline = Instant::now();
-                self.schedule(ctx);
+                self.schedule = Schedule::new(self.period, Instant::now(), msg.max_ticks);
+                self.schedule_next(ctx);
             }
         }
     }
@@ -207,10 +331,11 @@ impl Handler<TickDone> for Clock {
             self.in_flight = None;
         }
         if self.mode == ClockMode::Lockstep && self.running {
-            if self.finished() {
+            if self.lockstep_finished() {
                 self.running = false;
             } else {
-                self.fire(Instant::now());
+                let now = Instant::now();
+                self.fire(self.next_seq, 1, now, now);
             }
         }
     }
@@ -222,5 +347,54 @@ impl Handler<GetClockStats> for Clock {
         let mut s = self.stats;
         s.running = self.running;
         MessageResult(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const P: Duration = Duration::from_millis(50);
+
+    #[test]
+    fn a_skipped_period_makes_the_next_tick_cover_two() {
+        let t0 = Instant::now();
+        let mut s = Schedule::new(P, t0, Some(10));
+        assert_eq!(s.due(t0, false).0, Due::Fire { period: 0, periods: 1 });
+        // the tick of period 0 is still running at period 1's deadline
+        assert_eq!(s.due(t0 + P, true).0, Due::Skip);
+        let (due, deadline) = s.due(t0 + 2 * P + Duration::from_millis(1), false);
+        assert_eq!(due, Due::Fire { period: 2, periods: 2 });
+        assert_eq!(deadline, t0 + 2 * P, "latency counts from the deadline");
+        let dt = 0.01;
+        let Due::Fire { period, periods } = due else { unreachable!() };
+        // virtual time advanced by 2 dt since the previous tick, and the step covers both
+        assert!((period as f64 * dt - 2.0 * dt).abs() < 1e-15);
+        assert_eq!(periods as f64 * dt, 2.0 * dt);
+        assert_eq!(s.deadline(), t0 + 3 * P);
+    }
+
+    #[test]
+    fn after_a_stall_the_schedule_resynchronises_and_counts_what_passed() {
+        let t0 = Instant::now();
+        let mut s = Schedule::new(P, t0, None);
+        s.due(t0, false);
+        // woke 3.4 periods after period 1's deadline: periods 1..=3 passed, period 4 is served
+        let (due, deadline) = s.due(t0 + P + P * 3 + Duration::from_millis(20), false);
+        assert_eq!(due, Due::Fire { period: 4, periods: 4 });
+        assert_eq!(deadline, t0 + 4 * P);
+        assert_eq!(s.deadline(), t0 + 5 * P, "back on the grid, no burst");
+        assert_eq!(s.skipped(), 3);
+        assert_eq!(s.due(t0 + 5 * P, false).0, Due::Fire { period: 5, periods: 1 });
+    }
+
+    #[test]
+    fn the_trial_ends_on_time_even_with_skips() {
+        let t0 = Instant::now();
+        let mut s = Schedule::new(P, t0, Some(3));
+        s.due(t0, false);
+        s.due(t0 + P, true);
+        assert!(matches!(s.due(t0 + 2 * P, false).0, Due::Fire { period: 2, .. }));
+        assert_eq!(s.due(t0 + 3 * P, false).0, Due::Finished);
     }
 }

@@ -3,12 +3,12 @@
 //! and the robots' measured positions) and the sample positions (every agent, references
 //! included) and returns the inputs and the tick's metrics measured over the arena.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use actix::prelude::*;
 
 use super::arena::{core_bandwidth, core_kernel, ArenaDesired};
-use crate::config::Config;
+use crate::config::{ClockMode, Config};
 use crate::continuum::{ControlParams, Controller, DesiredSpec, ErrorTracker, Grid, Kernel};
 
 /// Compute the inputs of one tick.
@@ -58,6 +58,12 @@ pub struct ControllerActor {
     tracker: ErrorTracker,
     total: f64,
     arena: crate::config::ArenaConfig,
+    /// Real time: recompute the last tick this long after it (shortly before the next
+    /// deadline) so that the grids and plans are in the caches when the tick comes.
+    warm_after: Option<Duration>,
+    /// The last tick's density positions (the warm-up recomputes them, bit for bit).
+    last_density: Vec<f64>,
+    warm: Option<SpawnHandle>,
 }
 
 impl ControllerActor {
@@ -68,6 +74,10 @@ impl ControllerActor {
         let kernel = Kernel::new(core_kernel(&cfg.kernel), 2);
         let controller = Controller::new(grid, &kernel, core_bandwidth(cfg), cfg.control, total);
         let desired = ArenaDesired::new(&cfg.desired, grid, total, &cfg.arena)?;
+        let period = Duration::from_secs_f64(1.0 / cfg.station.tick_hz);
+        let warm = Duration::from_micros(cfg.station.realtime.warm_us);
+        let warm_after = (cfg.station.mode == ClockMode::Realtime && !warm.is_zero())
+            .then(|| period.saturating_sub(warm));
         Ok(Self {
             grid,
             controller,
@@ -76,7 +86,21 @@ impl ControllerActor {
             tracker: ErrorTracker::default(),
             total,
             arena: cfg.arena.clone(),
+            warm_after,
+            last_density: Vec::new(),
+            warm: None,
         })
+    }
+
+    /// Recomputes the last tick's fields from the same inputs: the results are identical (the
+    /// controller keeps no state between ticks beyond its fields), the caches warm.
+    fn warm_up(&mut self) {
+        self.warm = None;
+        if self.last_density.is_empty() {
+            return;
+        }
+        self.controller.estimate(&self.last_density);
+        self.controller.compute();
     }
 }
 
@@ -86,8 +110,11 @@ impl Actor for ControllerActor {
 
 impl Handler<Compute> for ControllerActor {
     type Result = MessageResult<Compute>;
-    fn handle(&mut self, msg: Compute, _: &mut Context<Self>) -> Self::Result {
+    fn handle(&mut self, msg: Compute, ctx: &mut Context<Self>) -> Self::Result {
         let t0 = Instant::now();
+        if let Some(h) = self.warm.take() {
+            ctx.cancel_future(h);
+        }
         {
             let (rd, rdt) = self.controller.desired_buffers();
             self.desired.evaluate(msg.t, rd, rdt);
@@ -107,13 +134,22 @@ impl Handler<Compute> for ControllerActor {
             .sum::<f64>()
             * self.grid.cell_volume();
         let ebar = self.tracker.update(l2);
+        let compute_us = t0.elapsed().as_secs_f64() * 1e6;
+        if let Some(after) = self.warm_after {
+            if self.last_density.len() == msg.density_positions.len() {
+                self.last_density.copy_from_slice(&msg.density_positions);
+            } else {
+                self.last_density = msg.density_positions.clone();
+            }
+            self.warm = Some(ctx.run_later(after, |act, _| act.warm_up()));
+        }
         MessageResult(ControlOutput {
             seq: msg.seq,
             control,
             l2_error_sq: l2,
             ebar_pct: ebar,
             kl: self.controller.kl_where(|i| self.mask[i]),
-            compute_us: t0.elapsed().as_secs_f64() * 1e6,
+            compute_us,
         })
     }
 }
@@ -137,6 +173,10 @@ impl Handler<SetDesiredSpec> for ControllerActor {
 pub fn start_controller(cfg: &Config) -> Result<(Addr<ControllerActor>, Arbiter), String> {
     let actor = ControllerActor::new(cfg)?;
     let arbiter = Arbiter::new();
+    let rt = cfg.station.realtime.clone();
+    arbiter.spawn_fn(move || {
+        super::realtime::apply(&rt, super::realtime::Role::Controller);
+    });
     let addr = ControllerActor::start_in_arbiter(&arbiter.handle(), move |_| actor);
     Ok((addr, arbiter))
 }

@@ -74,6 +74,10 @@ impl Estimator {
     pub fn update(&mut self, t: f64, items: &[Detection]) -> Vec<RobotEstimate> {
         let seen: BTreeMap<u16, &Detection> = items.iter().map(|d| (d.robot_id, d)).collect();
         for (id, d) in &seen {
+            // a capture older than the track (time restarted) starts the track afresh
+            if self.tracks.get(id).is_some_and(|tr| d.t_capture < tr.last_t) {
+                self.tracks.remove(id);
+            }
             match self.tracks.get_mut(id) {
                 None => {
                     self.tracks.insert(
@@ -184,5 +188,26 @@ mod tests {
         assert_eq!(r[0].status, TrackStatus::Lost);
         let r = e.update(0.21, &[det(0.21, 0.3, 0.0)]);
         assert_eq!(r[0].status, TrackStatus::Tracked);
+    }
+
+    #[test]
+    fn time_restarting_at_zero_starts_the_track_afresh() {
+        let mut e = Estimator::new(CameraConfig::default(), 5.0);
+        let det = |t: f64, x: f64| Detection {
+            robot_id: 1,
+            x_m: x,
+            y_m: 0.0,
+            theta: 0.0,
+            t_capture: t,
+        };
+        for k in 0..50 {
+            e.update(10.0 + k as f64 * 0.01, &[det(10.0 + k as f64 * 0.01, 0.5)]);
+        }
+        // the next trial: t from 0, the robot where the last one left it
+        let r = e.update(0.0, &[det(0.0, 0.3)]);
+        assert_eq!(r[0].pose.x, 0.3);
+        let r = e.update(0.01, &[det(0.01, 0.3)]);
+        assert!((r[0].pose.x - 0.3).abs() < 1e-6, "{:?}", r[0]);
+        assert!(r[0].vel[0].abs() < 1e-6, "{:?}", r[0]);
     }
 }

@@ -1,4 +1,4 @@
-//! The mixed-reality station (issue 3): an actix actor tree on a clocked tick steering one
+//! The mixed-reality station: an actix actor tree on a clocked tick steering one
 //! swarm of robots (over TCP) and virtual agents with the continuification controller.
 //!
 //! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::SimCamera`] (or,
@@ -25,20 +25,17 @@ pub mod clock;
 pub mod controller;
 pub mod estimator;
 pub mod faults;
-pub mod limits; // ops: robot connection admission
+pub mod limits; // robot connection admission
 pub mod listener;
-pub mod metrics; // h1: the metrics registry for /metrics
+pub mod metrics; // the metrics registry for /metrics
+pub mod realtime;
 pub mod recorder;
-pub mod recording;
 pub mod robot_link;
 pub mod shutdown;
 pub mod swarm;
 pub mod trial;
-mod trial_camera;
-mod trial_robots;
-pub use trial_camera::GetCameraView;
-mod trial_tick;
-/// The operator-API messages of the trial supervisor (`src/station/trial_api.rs`).
+pub use trial::GetCameraView;
+/// The operator-API messages of the trial supervisor (`src/station/trial/api.rs`).
 pub use trial::api as trial_api;
 
 use std::collections::BTreeMap;
@@ -152,6 +149,7 @@ impl StationHandle {
         let thread = std::thread::Builder::new()
             .name("station".into())
             .spawn(move || {
+                realtime::apply(&cfg2.station.realtime, realtime::Role::Station);
                 let sys = System::new();
                 let res = sys.block_on(async move {
                     let trial = Trial::build(cfg2.clone(), world2)?;
@@ -159,7 +157,7 @@ impl StationHandle {
                         allowed: cfg2.robots.ids.clone(),
                         tick_hz: cfg2.station.tick_hz.round() as u16,
                         queue: cfg2.station.link_queue,
-                        link: cfg2.link.clone(), // ops: robot auth and limits
+                        link: cfg2.link.clone(), // robot auth and limits
                     };
                     listener::Listener::start_on(std_listener, settings, trial.clone())
                         .map_err(|e| StationError::Setup(e.to_string()))?;

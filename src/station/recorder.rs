@@ -1,4 +1,5 @@
-//! Recorder actor: writes a trial directory as the trial runs, appended and flushed every tick.
+//! Recorder actor: writes a trial directory with the recording writer as the trial runs,
+//! appended and flushed every tick (the schema: `crate::recording::schema`).
 //!
 //! Deterministic in lockstep (compared byte for byte by the tests): `config.toml`,
 //! `metrics.csv`, `positions.csv` (agents, robots, references; metres; robots with their
@@ -10,42 +11,25 @@
 //! ([`RecordingFailed`]), as a `recording_failed` event in `events.jsonl` if that file still
 //! takes it, and on stderr; the recorder then stops writing and the trial goes on.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 
 use actix::prelude::*;
 
-/// One robot's command and tracking state at a tick.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CommandRow {
-    pub robot_id: u16,
-    pub v: f64,
-    pub omega: f64,
-    pub wheels: [f64; 2],
-    pub tracking_error_m: f64,
-    pub clamped: bool,
-}
+use crate::recording::schema::{
+    CommandRow, EventLine, MetricsRow, PositionRow, TelemetryRow, TimingRow, EVENTS,
+};
+use crate::recording::{Layout, RecordingWriter, WriteError};
 
 /// Everything recorded about one tick.
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "()")]
 pub struct RecordTick {
-    pub seq: u64,
-    pub t: f64,
-    pub l2_error_sq: f64,
-    pub ebar_pct: f64,
-    pub kl: f64,
-    pub min_robot_distance_m: f64,
-    /// (kind, index, x_m, y_m, heading): kind is "agent", "robot" (with its heading, rad)
-    /// or "ref".
-    pub positions: Vec<(&'static str, u32, f64, f64, Option<f64>)>,
+    pub metrics: MetricsRow,
+    /// Agents, robots (with their heading) and references; empty on ticks without positions.
+    pub positions: Vec<PositionRow<&'static str>>,
     pub commands: Vec<CommandRow>,
-    /// Wall-clock figures (timings.csv): controller compute and tick latency, microseconds.
-    pub compute_us: f64,
-    pub latency_us: f64,
-    /// Wall time since the previous tick fired (0 for the first), microseconds.
-    pub interval_us: f64,
+    /// Wall-clock figures (timings.csv).
+    pub timing: TimingRow,
 }
 
 /// An event for events.jsonl (`deterministic`) or links.jsonl.
@@ -80,33 +64,15 @@ pub struct RecordingFailed {
 #[rtype(result = "()")]
 pub struct CloseRecording;
 
-#[derive(Debug)]
-struct Files {
-    metrics: BufWriter<File>,
-    positions: BufWriter<File>,
-    commands: BufWriter<File>,
-    events: BufWriter<File>,
-    links: BufWriter<File>,
-    timings: BufWriter<File>,
-    telemetry: BufWriter<File>,
-}
-
 /// The recorder; a failed write disables it and is reported once.
 #[derive(Debug)]
 pub struct Recorder {
     dir: PathBuf,
-    files: Option<Files>,
+    files: Option<RecordingWriter>,
     positions_every: u64,
     errors: u64,
     last_tick: u64,
     report: Option<Recipient<RecordingFailed>>,
-}
-
-/// A write error with the file it happened on.
-type FileError = (&'static str, std::io::Error);
-
-fn on(name: &'static str) -> impl Fn(std::io::Error) -> FileError {
-    move |e| (name, e)
 }
 
 impl Recorder {
@@ -115,34 +81,8 @@ impl Recorder {
         dir: PathBuf,
         config_toml: &str,
         positions_every: usize,
-    ) -> std::io::Result<Self> {
-        std::fs::create_dir_all(&dir)?;
-        std::fs::write(dir.join("config.toml"), config_toml)?;
-        let f = |name: &str, header: &str| -> std::io::Result<BufWriter<File>> {
-            let mut w = BufWriter::new(File::create(dir.join(name))?);
-            if !header.is_empty() {
-                writeln!(w, "{header}")?;
-            }
-            Ok(w)
-        };
-        let files = Files {
-            metrics: f(
-                "metrics.csv",
-                "tick,t,l2_error_sq,ebar_pct,kl,min_robot_distance_m",
-            )?,
-            positions: f("positions.csv", "tick,t,kind,index,x_m,y_m,theta_rad")?,
-            commands: f(
-                "commands.csv",
-                "tick,robot,v_m_s,omega_rad_s,wheel_l,wheel_r,tracking_error_m,clamped",
-            )?,
-            events: f("events.jsonl", "")?,
-            links: f("links.jsonl", "")?,
-            timings: f("timings.csv", "tick,compute_us,latency_us,interval_us")?,
-            telemetry: f(
-                "telemetry.csv",
-                "tick,robot,ack_seq,t_ms,wheel_l,wheel_r,battery_v,link_quality,rx_errors,rtt_us",
-            )?,
-        };
+    ) -> Result<Self, WriteError> {
+        let files = RecordingWriter::create(&dir, config_toml, Layout::Station)?;
         Ok(Self {
             dir,
             files: Some(files),
@@ -160,76 +100,43 @@ impl Recorder {
     }
 
     /// Disables the recorder; the first failure is reported (trial, events.jsonl, stderr).
-    fn fail(&mut self, (name, e): FileError) {
+    fn fail(&mut self, e: WriteError) {
         self.errors += 1;
         let Some(mut f) = self.files.take() else {
             return;
         };
-        let error = format!("cannot write {}: {e}", self.dir.join(name).display());
-        tracing::error!(%error, tick = self.last_tick, "recorder: recording stopped");
-        let line = serde_json::json!({"tick": self.last_tick, "event": "recording_failed", "detail": {"file": name, "error": e.to_string()}});
-        if name != "events.jsonl" {
-            let _ = writeln!(f.events, "{line}").and_then(|_| f.events.flush());
+        let error = e.to_string();
+        tracing::error!(%error, tick = self.last_tick, dir = %self.dir.display(), "recorder: recording stopped");
+        if e.file != EVENTS {
+            let line = EventLine {
+                tick: self.last_tick,
+                event: "recording_failed".into(),
+                detail: serde_json::json!({"file": e.file, "error": e.source.to_string()}),
+            };
+            let _ = f.event(&line, true);
         }
         if let Some(r) = &self.report {
             r.do_send(RecordingFailed { error });
         }
     }
 
-    fn write_tick(&mut self, r: &RecordTick) -> Result<(), FileError> {
+    fn write_tick(&mut self, r: &RecordTick) -> Result<(), WriteError> {
         let every = self.positions_every;
-        self.last_tick = r.seq;
+        self.last_tick = r.metrics.tick;
         let Some(f) = self.files.as_mut() else {
             return Ok(());
         };
-        writeln!(
-            f.metrics,
-            "{},{:.4},{:.9e},{:.6},{:.9e},{:.6}",
-            r.seq, r.t, r.l2_error_sq, r.ebar_pct, r.kl, r.min_robot_distance_m
-        )
-        .map_err(on("metrics.csv"))?;
-        if r.seq % every == 0 {
-            for (kind, i, x, y, theta) in &r.positions {
-                write!(
-                    f.positions,
-                    "{},{:.4},{kind},{i},{x:.6},{y:.6},",
-                    r.seq, r.t
-                )
-                .map_err(on("positions.csv"))?;
-                match theta {
-                    Some(th) => writeln!(f.positions, "{th:.5}"),
-                    None => writeln!(f.positions),
-                }
-                .map_err(on("positions.csv"))?;
+        f.metrics(r.metrics)?;
+        if r.metrics.tick % every == 0 {
+            for p in &r.positions {
+                f.position(p.clone())?;
             }
         }
         for c in &r.commands {
-            writeln!(
-                f.commands,
-                "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{}",
-                r.seq,
-                c.robot_id,
-                c.v,
-                c.omega,
-                c.wheels[0],
-                c.wheels[1],
-                c.tracking_error_m,
-                c.clamped as u8
-            )
-            .map_err(on("commands.csv"))?;
+            f.command(*c)?;
         }
-        writeln!(
-            f.timings,
-            "{},{:.1},{:.1},{:.1}",
-            r.seq, r.compute_us, r.latency_us, r.interval_us
-        )
-        .map_err(on("timings.csv"))?;
-        f.metrics.flush().map_err(on("metrics.csv"))?;
-        f.positions.flush().map_err(on("positions.csv"))?;
-        f.commands.flush().map_err(on("commands.csv"))?;
-        f.timings.flush().map_err(on("timings.csv"))?;
-        f.telemetry.flush().map_err(on("telemetry.csv"))?;
-        f.links.flush().map_err(on("links.jsonl"))
+        f.timing(r.timing)?;
+        f.flush()
     }
 }
 
@@ -250,16 +157,12 @@ impl Handler<RecordEvent> for Recorder {
     type Result = ();
     fn handle(&mut self, msg: RecordEvent, _: &mut Context<Self>) {
         let Some(f) = self.files.as_mut() else { return };
-        let line = serde_json::json!({"tick": msg.tick, "event": msg.kind, "detail": msg.detail});
-        let (w, name) = if msg.deterministic {
-            (&mut f.events, "events.jsonl")
-        } else {
-            (&mut f.links, "links.jsonl")
+        let line = EventLine {
+            tick: msg.tick,
+            event: msg.kind,
+            detail: msg.detail,
         };
-        let r = writeln!(w, "{line}")
-            .and_then(|_| w.flush())
-            .map_err(on(name));
-        if let Err(e) = r {
+        if let Err(e) = f.event(&line, msg.deterministic) {
             self.fail(e);
         }
     }
@@ -270,21 +173,18 @@ impl Handler<RecordTelemetry> for Recorder {
     fn handle(&mut self, m: RecordTelemetry, _: &mut Context<Self>) {
         let Some(f) = self.files.as_mut() else { return };
         let t = m.telemetry;
-        let r = writeln!(
-            f.telemetry,
-            "{},{},{},{},{:.4},{:.4},{:.3},{},{},{}",
-            m.tick,
-            m.robot_id,
-            t.ack_seq,
-            t.t_ms,
-            t.wheel_speed_rad_s[0],
-            t.wheel_speed_rad_s[1],
-            t.battery_v,
-            t.link_quality,
-            t.rx_errors,
-            m.rtt_us.map(|v| format!("{v:.0}")).unwrap_or_default()
-        )
-        .map_err(on("telemetry.csv"));
+        let r = f.telemetry(TelemetryRow {
+            tick: m.tick,
+            robot: m.robot_id,
+            ack_seq: t.ack_seq,
+            t_ms: u64::from(t.t_ms),
+            wheel_l: f64::from(t.wheel_speed_rad_s[0]),
+            wheel_r: f64::from(t.wheel_speed_rad_s[1]),
+            battery_v: f64::from(t.battery_v),
+            link_quality: t.link_quality,
+            rx_errors: t.rx_errors,
+            rtt_us: m.rtt_us,
+        });
         if let Err(e) = r {
             self.fail(e);
         }
@@ -295,17 +195,7 @@ impl Handler<CloseRecording> for Recorder {
     type Result = ();
     fn handle(&mut self, _: CloseRecording, ctx: &mut Context<Self>) {
         if let Some(mut f) = self.files.take() {
-            for w in [
-                &mut f.metrics,
-                &mut f.positions,
-                &mut f.commands,
-                &mut f.events,
-                &mut f.links,
-                &mut f.timings,
-                &mut f.telemetry,
-            ] {
-                let _ = w.flush();
-            }
+            let _ = f.flush();
         }
         ctx.stop();
     }
@@ -316,18 +206,34 @@ mod tests {
     use super::*;
 
     fn tick(seq: u64) -> RecordTick {
+        let t = seq as f64 * 0.01;
         RecordTick {
-            seq,
-            t: seq as f64 * 0.01,
-            l2_error_sq: 1.0,
-            ebar_pct: 50.0,
-            kl: 0.1,
-            min_robot_distance_m: 0.5,
-            positions: vec![("agent", 0, 0.1, 0.2, None)],
+            metrics: MetricsRow {
+                tick: seq,
+                t,
+                l2_error_sq: 1.0,
+                ebar_pct: 50.0,
+                kl: 0.1,
+                min_robot_distance_m: Some(0.5),
+            },
+            positions: vec![PositionRow {
+                tick: seq,
+                t,
+                kind: "agent",
+                index: 0,
+                x_m: 0.1,
+                y_m: Some(0.2),
+                z_m: None,
+                theta_rad: None,
+            }],
             commands: vec![],
-            compute_us: 100.0,
-            latency_us: 200.0,
-            interval_us: 50_000.0,
+            timing: TimingRow {
+                tick: seq,
+                compute_us: 100.0,
+                latency_us: Some(200.0),
+                interval_us: Some(50_000.0),
+                skipped_periods: Some(0),
+            },
         }
     }
 
@@ -375,10 +281,10 @@ mod tests {
         assert_eq!(
             timings.lines().collect::<Vec<_>>(),
             [
-                "tick,compute_us,latency_us,interval_us",
-                "0,100.0,200.0,50000.0",
-                "1,100.0,200.0,50000.0",
-                "2,100.0,200.0,50000.0"
+                "tick,compute_us,latency_us,interval_us,skipped_periods",
+                "0,100.0,200.0,50000.0,0",
+                "1,100.0,200.0,50000.0,0",
+                "2,100.0,200.0,50000.0,0"
             ]
         );
         assert_eq!(rec.errors, 0);

@@ -22,6 +22,8 @@ pub enum Dynamics {
 #[rtype(result = "Vec<f64>")]
 pub struct Integrate {
     pub seq: u64,
+    /// Periods of `dt` to step (more than 1 after skipped periods: the real elapsed time).
+    pub periods: u64,
     /// Inputs, flat with stride 2, one per agent.
     pub control: Vec<f64>,
     pub leash: Vec<Leash>,
@@ -80,6 +82,29 @@ impl VirtualSwarm {
     }
 }
 
+impl VirtualSwarm {
+    /// Steps `periods` times by `dt` with the same inputs (the interaction recomputed at each
+    /// step): the swarm covers the real elapsed time after skipped periods.
+    pub fn advance(&mut self, control: &[f64], periods: u64) {
+        for _ in 0..periods.max(1) {
+            self.interaction.compute(&self.positions, &mut self.drift);
+            step(
+                &mut self.positions,
+                &mut self.velocities,
+                &self.drift,
+                control,
+                self.dt,
+                self.dynamics,
+            );
+        }
+    }
+
+    /// The current positions (flat, stride 2, core units).
+    pub fn positions(&self) -> &[f64] {
+        &self.positions
+    }
+}
+
 fn step(p: &mut [f64], v: &mut [f64], drift: &[f64], u: &[f64], dt: f64, dynamics: Dynamics) {
     for i in 0..p.len() {
         let a = drift[i] + u.get(i).copied().filter(|x| x.is_finite()).unwrap_or(0.0);
@@ -100,15 +125,7 @@ impl Actor for VirtualSwarm {
 impl Handler<Integrate> for VirtualSwarm {
     type Result = MessageResult<Integrate>;
     fn handle(&mut self, msg: Integrate, _: &mut Context<Self>) -> Self::Result {
-        self.interaction.compute(&self.positions, &mut self.drift);
-        step(
-            &mut self.positions,
-            &mut self.velocities,
-            &self.drift,
-            &msg.control,
-            self.dt,
-            self.dynamics,
-        );
+        self.advance(&msg.control, msg.periods);
         for l in msg.leash {
             let i = 2 * l.index;
             if i + 1 >= self.positions.len() {
@@ -144,5 +161,38 @@ impl Handler<PlaceAgent> for VirtualSwarm {
             self.velocities[i] = 0.0;
             self.velocities[i + 1] = 0.0;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::continuum::InteractionMethod;
+
+    #[test]
+    fn two_periods_advance_by_two_dt() {
+        let kernel = KernelParams {
+            strength: 0.0,
+            ..KernelParams::default()
+        };
+        let mk = || {
+            VirtualSwarm::new(
+                vec![0.1, 0.2, -0.3, 0.4],
+                kernel,
+                InteractionMethod::Pairwise,
+                Grid::new(2, 16),
+                0.01,
+                Dynamics::SingleIntegrator,
+            )
+        };
+        let u = [1.0, -2.0, 0.5, 0.0];
+        let mut a = mk();
+        a.advance(&u, 2);
+        let mut b = mk();
+        b.advance(&u, 1);
+        b.advance(&u, 1);
+        assert_eq!(a.positions(), b.positions());
+        assert!((a.positions()[0] - (0.1 + 2.0 * 0.01 * 1.0)).abs() < 1e-9);
+        assert!((a.positions()[1] - (0.2 - 2.0 * 0.01 * 2.0)).abs() < 1e-9);
     }
 }

@@ -7,49 +7,49 @@ use std::collections::BTreeMap;
 use actix::prelude::*;
 use swarmlab_protocol::{Hello, RejectReason};
 
-use super::estimator::{RobotEstimate, TrackStatus};
-use super::recorder::RecordTelemetry;
-use super::robot_link::{
+use crate::station::estimator::{RobotEstimate, TrackStatus};
+use crate::station::recorder::RecordTelemetry;
+use crate::station::robot_link::{
     LinkRejected, LinkRxError, Replaced, RobotConnected, RobotDisconnected, RobotLink,
     RobotTelemetry,
 };
-use super::trial::{Trial, TrialState};
+use super::{Trial, TrialState};
 use crate::robotics::Pose;
 
 /// One live robot connection.
 #[derive(Debug)]
-pub(super) struct LinkEntry {
-    pub(super) conn_id: u64,
-    pub(super) addr: Addr<RobotLink>,
-    pub(super) hello: Hello,
-    pub(super) rtt_us: Option<f64>,
-    pub(super) telemetry: u64,
-    pub(super) last_ack: u32,
+pub(in crate::station) struct LinkEntry {
+    pub(in crate::station) conn_id: u64,
+    pub(in crate::station) addr: Addr<RobotLink>,
+    pub(in crate::station) hello: Hello,
+    pub(in crate::station) rtt_us: Option<f64>,
+    pub(in crate::station) telemetry: u64,
+    pub(in crate::station) last_ack: u32,
 }
 
 /// One configured robot (sorted by id; slot `i` is robot `i` of the robot controller).
 #[derive(Debug, Clone)]
-pub(super) struct Slot {
-    pub(super) id: u16,
+pub(in crate::station) struct Slot {
+    pub(in crate::station) id: u16,
     /// Index of its reference point among the swarm's agents.
-    pub(super) ref_index: usize,
-    pub(super) estimate: Option<RobotEstimate>,
-    pub(super) tracking_error_m: f64,
+    pub(in crate::station) ref_index: usize,
+    pub(in crate::station) estimate: Option<RobotEstimate>,
+    pub(in crate::station) tracking_error_m: f64,
     /// Robot is part of the swarm (connected and tracked); false: its reference is virtual
     /// and the robot is stopped, kept as an obstacle at `last_pose`.
-    pub(super) active: bool,
-    pub(super) connects: u32,
+    pub(in crate::station) active: bool,
+    pub(in crate::station) connects: u32,
     /// Times it left the swarm (`robot_lost` events).
-    pub(super) losses: u32,
+    pub(in crate::station) losses: u32,
     /// Last pose the estimator reported (the configured initial pose before that).
-    pub(super) last_pose: Pose,
+    pub(in crate::station) last_pose: Pose,
 }
 
 impl Trial {
     /// Takes this tick's estimates: marks each robot active (connected and tracked) or not,
     /// records the handover events (`robot_lost`: its reference continues as a virtual agent;
     /// `robot_found`: the robot takes its reference back, the leash pulls it to the robot).
-    pub(super) fn update_roster(&mut self, seq: u64, estimates: Vec<RobotEstimate>) {
+    pub(in crate::station) fn update_roster(&mut self, seq: u64, estimates: Vec<RobotEstimate>) {
         let by_id: BTreeMap<u16, RobotEstimate> =
             estimates.into_iter().map(|e| (e.robot_id, e)).collect();
         for i in 0..self.slots.len() {
@@ -73,7 +73,7 @@ impl Trial {
                 if active {
                     tracing::info!(robot = id, tick = seq, "robot back in the swarm");
                 } else {
-                    self.metrics.robots_lost.inc(); // h1
+                    self.metrics.robots_lost.inc();
                     tracing::warn!(
                         robot = id,
                         tick = seq,
@@ -97,7 +97,7 @@ impl Handler<RobotConnected> for Trial {
         if let Some(old) = self.links.remove(&m.robot_id) {
             old.addr.do_send(Replaced);
             self.counters.replaced += 1;
-            self.metrics.robot_replaced.inc(); // h1
+            self.metrics.robot_replaced.inc();
             tracing::warn!(
                 robot = m.robot_id,
                 conn = m.conn_id,
@@ -113,7 +113,7 @@ impl Handler<RobotConnected> for Trial {
         if let Some(s) = self.slots.iter_mut().find(|s| s.id == m.robot_id) {
             s.connects += 1;
         }
-        self.metrics.robot_connects.inc(); // h1
+        self.metrics.robot_connects.inc();
         tracing::info!(
             robot = m.robot_id,
             conn = m.conn_id,
@@ -121,7 +121,7 @@ impl Handler<RobotConnected> for Trial {
             "robot connected"
         );
         self.event("robot_connected", serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "firmware": m.hello.firmware.as_str()}), false);
-        let d = self.robot_ctl.config().tracking.drive;
+        let d = self.stepper.config().tracking.drive;
         let h = &m.hello;
         let differs = |a: f32, b: f64| (f64::from(a) - b).abs() > 1e-3 * b.abs().max(1e-9);
         if differs(h.wheel_radius_m, d.wheel_radius)
@@ -160,7 +160,7 @@ impl Handler<RobotDisconnected> for Trial {
         {
             self.links.remove(&m.robot_id);
             self.expect.remove(&m.robot_id);
-            self.metrics.robot_disconnects.inc(); // h1
+            self.metrics.robot_disconnects.inc();
             tracing::warn!(robot = m.robot_id, conn = m.conn_id, reason = %m.reason, "robot disconnected");
             if let Some((set, _, _)) = self.ack_wait.as_mut() {
                 set.remove(&m.robot_id);
@@ -224,7 +224,7 @@ impl Handler<LinkRejected> for Trial {
             RejectReason::UnknownRobot => self.counters.rejected_unknown += 1,
             _ => self.counters.rejected_other += 1,
         }
-        self.metrics.rejected(m.reason); // h1
+        self.metrics.rejected(m.reason);
         tracing::warn!(robot = ?m.robot_id, reason = ?m.reason, "robot connection refused");
         self.event(
             "robot_rejected",
@@ -238,7 +238,7 @@ impl Handler<LinkRxError> for Trial {
     type Result = ();
     fn handle(&mut self, m: LinkRxError, _: &mut Context<Self>) {
         self.counters.rx_errors += 1;
-        self.metrics.bad_lines.inc(); // h1
+        self.metrics.bad_lines.inc();
         if self.counters.rx_errors <= 20 {
             tracing::warn!(robot = ?m.robot_id, error = %m.error, "protocol error: line rejected");
         } else {

@@ -7,11 +7,11 @@
 
 use actix::prelude::*;
 
-use super::camera_events::CameraEvent;
-use super::camera_view::CameraView;
-use super::recorder::RecordEvent;
-use super::robot_link::SendStop;
-use super::trial::Trial;
+use crate::station::camera_events::CameraEvent;
+use crate::station::camera_view::CameraView;
+use crate::station::recorder::RecordEvent;
+use crate::station::robot_link::SendStop;
+use super::Trial;
 use crate::config::StallPolicy;
 
 /// Ask for the camera view slot.

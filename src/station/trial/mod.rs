@@ -1,7 +1,9 @@
 //! Trial actor (supervisor): its messages, state and lifecycle (idle, starting, running,
-//! stopped, failed) and the live parameters. The per-tick pipeline is in `trial_tick`, the
-//! robot roster and link bookkeeping in `trial_robots`; every actor stays reachable by `Addr`
-//! and the fields are `pub(super)` so other `station` files can add `Handler`s for `Trial`.
+//! stopped, failed) and the live parameters — a shell around owned parts: the pure
+//! [`stepper`] (references, safety-filtered commands, rows), the per-tick wiring in `tick`,
+//! the robot roster and link bookkeeping in `robots`, the camera's stall policy in `camera`
+//! and the operator API's handlers in [`api`]. Fields are `pub(super)` so other `station`
+//! files can add `Handler`s for `Trial`.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
@@ -11,8 +13,8 @@ use actix::prelude::*;
 use tokio::sync::oneshot;
 
 use super::arena::Arena;
-use super::camera::{Capture, SimWorld}; // integ-vision: camera source chosen by config
-use super::clock::{Clock, StartClock, StopClock};
+use super::camera::{Capture, SimWorld}; // camera source chosen by config
+use super::clock::{Clock, StartClock, StopClock, TimeUp};
 use super::controller::{
     start_controller, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec,
 };
@@ -20,15 +22,20 @@ use super::estimator::{Estimator, TrackStatus};
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::robot_link::SendStop;
 use super::swarm::{Dynamics, VirtualSwarm};
-use super::trial_robots::{LinkEntry, Slot};
+use robots::{LinkEntry, Slot};
 use super::{initial_robot_poses, StationError};
 use crate::config::{ClockMode, Config};
 use crate::continuum::{ControlParams, DesiredSpec, Grid};
 use crate::robotics::{Pose, RobotController};
 
-// operator-API hooks (issue 6): handlers and the per-tick frame live in trial_api.rs
-#[path = "trial_api.rs"]
+/// The operator API's handlers and the per-tick frame.
 pub mod api;
+mod camera;
+mod robots;
+pub mod stepper;
+mod tick;
+
+pub use camera::GetCameraView;
 
 /// Lifecycle of a trial.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -143,8 +150,9 @@ pub struct Trial {
     pub(super) time_unit_s: f64,
     pub(super) state: TrialState,
     pub(super) clock: Addr<Clock>,
-    pub(super) camera: Recipient<Capture>, // integ-vision: any camera source
-    pub(super) estimator: Addr<Estimator>,
+    pub(super) camera: Recipient<Capture>, // any camera source
+    /// Detections to robot poses (pure; run inline at each tick).
+    pub(super) estimator: Estimator,
     pub(super) controller: Addr<ControllerActor>,
     pub(super) _controller_arbiter: Arbiter,
     pub(super) swarm: Addr<VirtualSwarm>,
@@ -167,12 +175,12 @@ pub struct Trial {
     pub(super) error: Option<String>,
     pub(super) latencies: Vec<f64>,
     /// Tracking -> CBF safety QP -> wheel saturation for the configured robots (slot order).
-    pub(super) robot_ctl: RobotController,
-    /// operator-API state (trial_api.rs)
+    pub(super) stepper: stepper::Stepper,
+    /// operator-API state (api.rs)
     pub(super) api: api::ApiState,
-    /// h1: process-wide metrics (`/metrics`), shared lock-free with the API.
+    /// process-wide metrics (`/metrics`), shared lock-free with the API.
     pub(super) metrics: std::sync::Arc<crate::obs::StationMetrics>,
-    /// The camera's annotated view, and whether the camera is stalled (trial_camera.rs).
+    /// The camera's annotated view, and whether the camera is stalled (camera.rs).
     pub(super) camera_view: super::camera_view::CameraView,
     pub(super) camera_stalled: bool,
     /// A fault injected by a test (faults.rs), applied to the next tick.
@@ -183,6 +191,18 @@ pub struct Trial {
     pub(super) interrupted: Option<String>,
     /// The robot whose motors are being calibrated (calibration.rs); no trial starts meanwhile.
     pub(super) calibrating: Option<u16>,
+    /// Figures over the running trial for its summary (reset when a trial begins).
+    pub(super) run: RunFigures,
+}
+
+/// What a trial's summary needs beyond its status: wall time, E and KL extremes, compute.
+#[derive(Debug, Default)]
+pub(super) struct RunFigures {
+    pub(super) started: Option<Instant>,
+    pub(super) extremes: crate::recording::Extremes,
+    pub(super) compute_us: Vec<f64>,
+    /// The trial ran its full time.
+    pub(super) completed: bool,
 }
 
 /// Running totals over a trial.
@@ -256,7 +276,7 @@ impl Trial {
         } else {
             Duration::ZERO
         };
-        // integ-vision: simulated tracker or vision camera per camera.source
+        // simulated tracker or vision camera per camera.source
         let camera_view = super::camera_view::CameraView::for_config(&cfg);
         let (events, camera_events) = super::camera_events::channel();
         let hooks = super::camera_events::CameraHooks {
@@ -264,18 +284,19 @@ impl Trial {
             view: camera_view.clone(),
         };
         let camera = super::camera::start_camera(&cfg, world, wait, time_unit_s, hooks)?;
-        let estimator = Estimator::new(cfg.camera.clone(), time_unit_s).start();
+        let estimator = Estimator::new(cfg.camera.clone(), time_unit_s);
         let max_ticks = cfg.ticks() as u64;
-        let metrics = std::sync::Arc::new(crate::obs::StationMetrics::default()); // h1
+        let metrics = std::sync::Arc::new(crate::obs::StationMetrics::default());
         Ok(Trial::create(move |ctx| {
-            ctx.add_stream(camera_events); // stalls and recoveries (trial_camera.rs)
+            ctx.add_stream(camera_events); // stalls and recoveries (camera.rs)
             let clock = Clock::new(
                 cfg.station.mode,
                 cfg.station.tick_hz,
                 cfg.sim.dt,
                 ctx.address().recipient(),
             )
-            .with_metrics(metrics.clone()) // h1: overruns into /metrics
+            .with_metrics(metrics.clone()) // overruns into /metrics
+            .with_time_up(ctx.address().recipient())
             .start();
             Trial {
                 arena,
@@ -308,7 +329,7 @@ impl Trial {
                 out_dir: None,
                 error: None,
                 latencies: Vec::new(),
-                robot_ctl,
+                stepper: stepper::Stepper::new(robot_ctl),
                 api: api::ApiState::default(),
                 metrics,
                 camera_view,
@@ -318,6 +339,7 @@ impl Trial {
                 recording_error: None,
                 interrupted: None,
                 calibrating: None,
+                run: RunFigures::default(),
                 cfg,
             }
         }))
@@ -413,10 +435,10 @@ impl Trial {
         }
         let detail = serde_json::json!({"ebar_pct": self.last.ebar_pct, "error": self.error});
         if state == TrialState::Failed {
-            self.metrics.trials_failed.inc(); // h1
+            self.metrics.trials_failed.inc();
             tracing::error!(trial = %self.cfg.name, tick = self.tick, error = ?self.error, "trial failed");
         } else {
-            self.metrics.trials_stopped.inc(); // h1
+            self.metrics.trials_stopped.inc();
             tracing::info!(trial = %self.cfg.name, tick = self.tick, ebar_pct = self.last.ebar_pct, "trial stopped");
         }
         self.event(
@@ -433,16 +455,47 @@ impl Trial {
         }
         let st = self.status();
         if let Some(dir) = &self.out_dir {
-            let _ = std::fs::write(
-                dir.join("summary.json"),
-                serde_json::to_string_pretty(&st).unwrap_or_default(),
-            );
+            let _ = crate::recording::RecordingWriter::write_summary(dir, &self.summary_json());
         }
-        self.api_finished(); // trial_api hook: summary extras, plots
+        self.api_finished(); // operator API: summary extras, plots
         for w in self.waiters.drain(..) {
             let _ = w.send(st.clone());
         }
         let _ = ctx;
+    }
+
+    /// `summary.json`: the figures every trial reports, then the station's status.
+    pub(super) fn summary_json(&self) -> serde_json::Value {
+        let reason = match (self.state, &self.interrupted) {
+            (TrialState::Failed, _) => "failed",
+            (_, Some(_)) => "shutdown",
+            _ if self.run.completed => "completed",
+            _ => "stopped",
+        };
+        let c = &self.cfg;
+        let summary = crate::recording::Summary {
+            name: c.name.clone(),
+            id: None,
+            reason: reason.into(),
+            final_ebar_pct: self.last.ebar_pct,
+            min_ebar_pct: self.run.extremes.min_ebar(),
+            final_l2_error_sq: self.last.l2_error_sq,
+            final_kl: self.last.kl,
+            max_kl: self.run.extremes.max_kl,
+            ticks: self.tick,
+            sim_time: self.t,
+            wall_time_s: self
+                .run
+                .started
+                .map(|s| s.elapsed().as_secs_f64())
+                .unwrap_or(0.0),
+            tick_compute_us: crate::recording::Percentiles::of(&mut self.run.compute_us.clone()),
+            agents: c.agents.count,
+            interaction: format!("{:?}", c.sim.interaction).to_lowercase(),
+            law: c.control.law.to_string(),
+            kp: c.control.kp,
+        };
+        summary.to_json(serde_json::to_value(self.status()).ok())
     }
 
     pub(super) fn fail(&mut self, e: String, ctx: &mut Context<Self>) {
@@ -463,8 +516,15 @@ impl Trial {
     pub(super) fn begin(&mut self) {
         self.state = TrialState::Running;
         self.last_fired = None;
+        self.run = RunFigures {
+            started: Some(Instant::now()),
+            ..RunFigures::default()
+        };
+        // tracks of the previous trial (its later times) would make the estimator predict
+        // robots kilometres away at this trial's first ticks
+        self.estimator = Estimator::new(self.cfg.camera.clone(), self.time_unit_s);
         let ids: Vec<u16> = self.links.keys().copied().collect();
-        self.metrics.trials_started.inc(); // h1
+        self.metrics.trials_started.inc();
         tracing::info!(trial = %self.cfg.name, ticks = self.max_ticks, robots_connected = ?ids, "trial started");
         self.event("start", serde_json::json!({"name": self.cfg.name, "robots": self.slots.iter().map(|s| s.id).collect::<Vec<_>>(), "ticks": self.max_ticks}), true);
         self.event(
@@ -532,6 +592,18 @@ impl Handler<RecordingFailed> for Trial {
         if self.recording_error.is_none() {
             tracing::error!(error = %m.error, "station: recording failed, the trial goes on");
             self.recording_error = Some(m.error);
+        }
+    }
+}
+
+impl Handler<TimeUp> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: TimeUp, ctx: &mut Context<Self>) {
+        // the last periods were skipped: the trial's time is up all the same
+        if self.state == TrialState::Running && self.in_flight.is_none() {
+            self.t = m.periods as f64 * self.cfg.sim.dt;
+            self.run.completed = true;
+            self.finish(TrialState::Stopped, ctx);
         }
     }
 }

@@ -300,7 +300,7 @@ impl Trial {
         let Some(dir) = self.out_dir.clone() else {
             return;
         };
-        let mut v = serde_json::to_value(self.status()).unwrap_or_default();
+        let mut v = self.summary_json();
         if let Some(o) = v.as_object_mut() {
             o.insert("id".into(), self.api.id.clone().into());
             o.insert("reason".into(), reason.into());
@@ -315,7 +315,7 @@ impl Trial {
         );
         if self.cfg.output.plots {
             let (ts, es, kls) = &self.api.series;
-            let plot = crate::trial::plots::series;
+            let plot = crate::recording::plots::series;
             let _ = plot(
                 &dir.join("ebar.png"),
                 "percentage error E(t)",

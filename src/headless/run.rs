@@ -1,14 +1,14 @@
-//! The headless trial runner behind `swarmlab trial run` and the default `cargo run`.
+//! The headless trial runner behind `swarmlab trial run`: the closed loop stepped as fast as
+//! the machine allows, recorded with the recording writer (metrics, positions, timings).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
-use serde::Serialize;
 
-use super::plots;
-use super::record::Recording;
 use crate::config::{AgentInit, Config};
+use crate::recording::schema::{kind, MetricsRow, PositionRow, TimingRow};
+use crate::recording::{plots, Layout, Percentiles, RecordingWriter, Summary, WriteError};
 use crate::continuum::swarm::lattice;
 use crate::continuum::{ClosedLoop, LoopSetup};
 
@@ -21,50 +21,10 @@ pub enum TrialError {
         #[source]
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Write(#[from] WriteError),
     #[error("{0}")]
     Desired(#[from] crate::continuum::desired::DesiredError),
-}
-
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct Percentiles {
-    pub p50: f64,
-    pub p99: f64,
-}
-
-impl Percentiles {
-    pub fn of(samples: &mut [f64]) -> Self {
-        samples.sort_by(f64::total_cmp);
-        let q = |p: f64| {
-            if samples.is_empty() {
-                0.0
-            } else {
-                samples[((samples.len() - 1) as f64 * p).round() as usize]
-            }
-        };
-        Self {
-            p50: q(0.5),
-            p99: q(0.99),
-        }
-    }
-}
-
-/// The summary.json of a trial.
-#[derive(Debug, Clone, Serialize)]
-pub struct Summary {
-    pub name: String,
-    pub final_ebar_pct: f64,
-    pub min_ebar_pct: f64,
-    pub final_l2_error_sq: f64,
-    pub final_kl: f64,
-    pub max_kl: f64,
-    pub ticks: u64,
-    pub sim_time: f64,
-    pub wall_time_s: f64,
-    pub tick_compute_us: Percentiles,
-    pub agents: usize,
-    pub interaction: String,
-    pub law: String,
-    pub kp: f64,
 }
 
 /// Options of a headless run that are not part of the trial's configuration.
@@ -102,6 +62,52 @@ pub fn setup_from_config(cfg: &Config) -> LoopSetup {
     }
 }
 
+/// Headless recordings are flushed every this many ticks (and at the end).
+const FLUSH_EVERY: u64 = 20;
+
+/// Positions rows of a headless trial: the domain `[-pi, pi)^d` mapped onto the configured
+/// arena (metres, like the station's), every agent of kind `agent`.
+#[derive(Debug, Clone, Copy)]
+struct PositionRows {
+    dim: usize,
+    /// Metres per domain unit along x, y, z.
+    scale: [f64; 3],
+}
+
+impl PositionRows {
+    fn new(cfg: &Config) -> Self {
+        let pi = std::f64::consts::PI;
+        let (w, h) = (cfg.arena.width_m / 2.0 / pi, cfg.arena.height_m / 2.0 / pi);
+        Self {
+            dim: cfg.grid.dim,
+            scale: [w, h, w],
+        }
+    }
+
+    fn write(
+        &self,
+        rec: &mut RecordingWriter,
+        tick: u64,
+        t: f64,
+        positions: &[f64],
+    ) -> Result<(), WriteError> {
+        for (i, p) in positions.chunks_exact(self.dim).enumerate() {
+            let at = |k: usize| p.get(k).map(|x| x * self.scale[k]);
+            rec.position(PositionRow {
+                tick,
+                t,
+                kind: kind::AGENT,
+                index: i as u32,
+                x_m: at(0).unwrap_or(0.0),
+                y_m: at(1),
+                z_m: at(2),
+                theta_rad: None,
+            })?;
+        }
+        Ok(())
+    }
+}
+
 /// Runs the trial to its end, writing the recording into `out`.
 pub fn run_headless(
     cfg: &Config,
@@ -114,8 +120,9 @@ pub fn run_headless(
     };
     let mut lp = ClosedLoop::new(setup_from_config(cfg))?;
     std::fs::create_dir_all(out).map_err(io)?;
-    std::fs::write(out.join("config.toml"), cfg.to_toml()).map_err(io)?;
-    let mut rec = Recording::create(out, cfg.grid.dim, cfg.output.positions_every).map_err(io)?;
+    let mut rec = RecordingWriter::create(out, &cfg.to_toml(), Layout::Headless)?;
+    let rows = PositionRows::new(cfg);
+    let every = cfg.output.positions_every.max(1) as u64;
     let ticks = cfg.ticks() as u64;
     let bar = opts.progress.then(|| {
         let b = indicatif::ProgressBar::new(ticks);
@@ -131,8 +138,7 @@ pub fn run_headless(
     let start = Instant::now();
     let mut tick_us = Vec::with_capacity(ticks as usize);
     let (mut t_series, mut e_series, mut kl_series) = (Vec::new(), Vec::new(), Vec::new());
-    let mut min_ebar = f64::INFINITY;
-    let mut max_kl: f64 = 0.0;
+    let mut extremes = crate::recording::Extremes::default();
     let mut last = None;
     let mut before = lp.positions().to_vec();
     for _ in 0..ticks {
@@ -141,12 +147,32 @@ pub fn run_headless(
         let r = lp.step();
         let us = t0.elapsed().as_secs_f64() * 1e6;
         tick_us.push(us);
-        rec.tick(&r, us, &before).map_err(io)?;
-        min_ebar = min_ebar.min(r.metrics.ebar_pct);
-        max_kl = max_kl.max(r.metrics.kl);
+        let m = r.metrics;
+        rec.metrics(MetricsRow {
+            tick: r.tick,
+            t: r.t,
+            l2_error_sq: m.l2_error_sq,
+            ebar_pct: m.ebar_pct,
+            kl: m.kl,
+            min_robot_distance_m: None,
+        })?;
+        rec.timing(TimingRow {
+            tick: r.tick,
+            compute_us: us,
+            latency_us: None,
+            interval_us: None,
+            skipped_periods: None,
+        })?;
+        if r.tick % every == 0 {
+            rows.write(&mut rec, r.tick, r.t, &before)?;
+        }
+        if r.tick % FLUSH_EVERY == 0 {
+            rec.flush()?;
+        }
+        extremes.update(m.ebar_pct, m.kl);
         t_series.push(r.t);
-        e_series.push(r.metrics.ebar_pct);
-        kl_series.push(r.metrics.kl);
+        e_series.push(m.ebar_pct);
+        kl_series.push(m.kl);
         last = Some(r);
         if let Some(b) = &bar {
             b.inc(1);
@@ -155,18 +181,19 @@ pub fn run_headless(
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    rec.positions_row(lp.tick(), lp.time(), lp.positions())
-        .map_err(io)?;
-    rec.flush().map_err(io)?;
+    rows.write(&mut rec, lp.tick(), lp.time(), lp.positions())?;
+    rec.flush()?;
     let wall = start.elapsed().as_secs_f64();
     let m = last.map(|r| r.metrics).unwrap_or_default();
     let summary = Summary {
         name: cfg.name.clone(),
+        id: None,
+        reason: "completed".into(),
         final_ebar_pct: m.ebar_pct,
-        min_ebar_pct: if min_ebar.is_finite() { min_ebar } else { 0.0 },
+        min_ebar_pct: extremes.min_ebar(),
         final_l2_error_sq: m.l2_error_sq,
         final_kl: m.kl,
-        max_kl,
+        max_kl: extremes.max_kl,
         ticks,
         sim_time: lp.time(),
         wall_time_s: wall,
@@ -176,8 +203,7 @@ pub fn run_headless(
         law: cfg.control.law.to_string(),
         kp: cfg.control.kp,
     };
-    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
-    std::fs::write(out.join("summary.json"), json).map_err(io)?;
+    RecordingWriter::write_summary(out, &summary.to_json(None))?;
     if cfg.output.plots {
         let _ = plots::series(
             &out.join("ebar.png"),

@@ -1,5 +1,5 @@
-//! Replay of a recorded station trial: parses `positions.csv` and `metrics.csv` as the
-//! recorder writes them (`src/station/recorder.rs`) into compact frames in scenario units
+//! Replay of a recorded trial: reads `positions.csv` and `metrics.csv` with the recording
+//! reader ([`super::reader`]) into compact frames in scenario units
 //! (the arena is [-pi, pi)^2, as in the live stream), downsampled to a bounded size.
 //!
 //! Pure: readers in, frames out. A recording cut by a killed process replays up to its last
@@ -11,6 +11,9 @@ use std::io::BufRead;
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
+
+use super::reader::{ReadError, Rows};
+use super::schema::{self, kind, MetricsRow, PositionRow};
 
 use crate::api::handle::{FrameMetrics, Reference, RobotPose};
 use crate::config::ArenaConfig;
@@ -122,120 +125,29 @@ impl<T> Thinner<T> {
     }
 }
 
-/// Reads lines, numbering them and dropping a last line without its newline (cut off).
-struct Lines<R> {
-    r: R,
-    file: &'static str,
-    line: usize,
-    buf: String,
-    cut: bool,
-}
-
-impl<R: BufRead> Lines<R> {
-    fn new(r: R, file: &'static str) -> Self {
-        Self {
-            r,
-            file,
-            line: 0,
-            buf: String::new(),
-            cut: false,
-        }
-    }
-
-    /// Reads the next complete line (see [`Lines::current`]); false at the end.
-    fn advance(&mut self) -> Result<bool, ReplayError> {
-        self.buf.clear();
-        let n = self
-            .r
-            .read_line(&mut self.buf)
-            .map_err(|e| ReplayError::Unreadable {
-                file: self.file,
-                reason: e.to_string(),
-            })?;
-        if n == 0 {
-            return Ok(false);
-        }
-        self.line += 1;
-        if !self.buf.ends_with('\n') {
-            self.cut = true;
-            return Ok(false);
-        }
-        Ok(true)
-    }
-
-    fn current(&self) -> &str {
-        self.buf.trim_end()
-    }
-
-    fn corrupt(&self, reason: impl Into<String>) -> ReplayError {
-        ReplayError::Corrupt {
-            file: self.file,
-            line: self.line,
-            reason: reason.into(),
-        }
-    }
-
-    fn header(&mut self, expected: &str) -> Result<(), ReplayError> {
-        if !self.advance()? {
-            return Err(ReplayError::Unreadable {
-                file: self.file,
-                reason: "no header line".into(),
-            });
-        }
-        let h = self.current();
-        if h.starts_with(expected) {
-            return Ok(());
-        }
-        let h = h.chars().take(80).collect::<String>();
-        Err(self.corrupt(format!("header {h:?} is not {expected:?}")))
-    }
-}
-
-fn num<T: std::str::FromStr>(f: Option<&str>, what: &str) -> Result<T, String> {
-    let s = f.ok_or_else(|| format!("missing {what}"))?;
-    s.parse()
-        .map_err(|_| format!("{what} {s:?} is not a number"))
-}
-
 fn round4(v: f64) -> f64 {
     (v * 1e4).round() / 1e4
 }
 
-/// One row of positions.csv.
-struct Row<'a> {
-    tick: u64,
-    t: f64,
-    kind: &'a str,
-    index: u32,
-    x: f64,
-    y: f64,
-    theta: Option<f64>,
+/// A reader error in the replay's terms (`file` named statically for the API's 422).
+fn replay_error(file: &'static str, e: ReadError) -> ReplayError {
+    match e {
+        ReadError::Io { reason, .. } => ReplayError::Unreadable { file, reason },
+        ReadError::Row { line, reason, .. } => ReplayError::Corrupt {
+            file,
+            line: line as usize,
+            reason,
+        },
+    }
 }
 
-fn parse_row(line: &str) -> Result<Row<'_>, String> {
-    let mut f = line.split(',');
-    let tick = num(f.next(), "tick")?;
-    let t = num(f.next(), "t")?;
-    let kind = f.next().ok_or("missing kind")?;
-    let index = num(f.next(), "index")?;
-    let x: f64 = num(f.next(), "x_m")?;
-    let y: f64 = num(f.next(), "y_m")?;
-    let theta = match f.next() {
-        None | Some("") => None,
-        Some(s) => Some(num(Some(s), "theta_rad")?),
-    };
-    if !(x.is_finite() && y.is_finite()) {
+/// A checked position row: a finite point in the plane.
+fn checked(r: &PositionRow) -> Result<(f64, f64), String> {
+    let y = r.y_m.ok_or("y_m is empty (not a 2-D recording)")?;
+    if !(r.x_m.is_finite() && y.is_finite()) {
         return Err("position is not finite".into());
     }
-    Ok(Row {
-        tick,
-        t,
-        kind,
-        index,
-        x,
-        y,
-        theta,
-    })
+    Ok((r.x_m, y))
 }
 
 /// Scenario units of a point in metres.
@@ -245,20 +157,21 @@ fn scenario(arena: &Arena, x: f64, y: f64) -> [f64; 2] {
 }
 
 impl ReplayFrame {
-    fn add(&mut self, arena: &Arena, r: &Row<'_>) -> Result<(), String> {
-        let [x, y] = scenario(arena, r.x, r.y);
-        match r.kind {
-            "agent" => self.agents.push([x, y]),
-            "ref" => self.references.push(Reference {
+    fn add(&mut self, arena: &Arena, r: &PositionRow) -> Result<(), String> {
+        let (xm, ym) = checked(r)?;
+        let [x, y] = scenario(arena, xm, ym);
+        match r.kind.as_str() {
+            kind::AGENT => self.agents.push([x, y]),
+            kind::REFERENCE => self.references.push(Reference {
                 id: r.index.to_string(),
                 x,
                 y,
             }),
-            "robot" => self.robots.push(RobotPose {
+            kind::ROBOT => self.robots.push(RobotPose {
                 id: r.index.to_string(),
                 x,
                 y,
-                theta: round4(r.theta.unwrap_or(0.0)),
+                theta: round4(r.theta_rad.unwrap_or(0.0)),
             }),
             other => return Err(format!("unknown kind {other:?}")),
         }
@@ -277,8 +190,10 @@ pub fn parse_positions<R: BufRead>(
     max_frames: usize,
 ) -> Result<(Vec<ReplayFrame>, usize, usize, bool), ReplayError> {
     let arena = Arena::new(arena);
-    let mut lines = Lines::new(r, "positions.csv");
-    lines.header("tick,t,kind,index,x_m,y_m")?;
+    let file = schema::POSITIONS;
+    let mut rows: Rows<PositionRow, R> =
+        Rows::new(r, file, &["tick", "t", "kind", "index", "x_m", "y_m"])
+            .map_err(|e| replay_error(file, e))?;
     let mut cur: Option<ReplayFrame> = None;
     let mut first: Option<(usize, usize)> = None; // agents, references of a complete frame
     let mut thin: Option<Thinner<ReplayFrame>> = None;
@@ -287,24 +202,24 @@ pub fn parse_positions<R: BufRead>(
         let cap = max_frames.min((MAX_VALUES / f.values()).max(2));
         thin.get_or_insert_with(|| Thinner::new(cap)).push(f);
     };
-    while lines.advance()? {
-        let line = lines.current();
-        if line.is_empty() {
-            continue;
-        }
-        let row = parse_row(line).map_err(|e| lines.corrupt(e))?;
+    let corrupt = |rows: &Rows<PositionRow, R>, reason: String| {
+        replay_error(file, rows.error(reason))
+    };
+    while let Some(row) = rows.next_row().map_err(|e| replay_error(file, e))? {
         if cur.as_ref().is_some_and(|c| c.tick != row.tick) {
             let done = cur.take().unwrap_or_default();
             if done.tick > row.tick {
-                return Err(lines.corrupt(format!("tick {} after tick {}", row.tick, done.tick)));
+                let why = format!("tick {} after tick {}", row.tick, done.tick);
+                return Err(corrupt(&rows, why));
             }
             let shape = (done.agents.len(), done.references.len());
             if *first.get_or_insert(shape) != shape {
                 let want = first.unwrap_or_default();
-                return Err(lines.corrupt(format!(
+                let why = format!(
                     "tick {} has {} agents and {} references, the first tick had {} and {}",
                     done.tick, shape.0, shape.1, want.0, want.1
-                )));
+                );
+                return Err(corrupt(&rows, why));
             }
             recorded += 1;
             complete(done, &mut thin);
@@ -314,16 +229,17 @@ pub fn parse_positions<R: BufRead>(
             t: row.t,
             ..ReplayFrame::default()
         });
-        f.add(&arena, &row).map_err(|e| lines.corrupt(e))?;
+        f.add(&arena, &row).map_err(|e| corrupt(&rows, e))?;
     }
-    let mut partial = lines.cut;
+    let cut = rows.torn();
+    let mut partial = cut;
     if let Some(last) = cur {
         // the last frame is complete only if it has the first frame's shape (or the file
         // ends cleanly with a single frame)
         let shape = (last.agents.len(), last.references.len());
         match first {
             Some(s) if s != shape => partial = true,
-            None if lines.cut => {}
+            None if cut => {}
             _ => {
                 recorded += 1;
                 complete(last, &mut thin);
@@ -343,35 +259,25 @@ pub fn parse_metrics<R: BufRead>(
     r: R,
     frames: &mut [ReplayFrame],
 ) -> Result<(ReplaySeries, bool), ReplayError> {
-    let mut lines = Lines::new(r, "metrics.csv");
-    lines.header("tick,t,l2_error_sq,ebar_pct,kl")?;
+    let file = schema::METRICS;
+    let mut rows: Rows<MetricsRow, R> =
+        Rows::new(r, file, &["tick", "t", "l2_error_sq", "ebar_pct", "kl"])
+            .map_err(|e| replay_error(file, e))?;
     let mut thin = Thinner::new(MAX_SERIES);
     let mut k = 0usize;
-    while lines.advance()? {
-        let line = lines.current();
-        if line.is_empty() {
-            continue;
-        }
-        let mut f = line.split(',');
-        let row = (|| -> Result<(u64, f64, FrameMetrics), String> {
-            let tick = num(f.next(), "tick")?;
-            let t = num(f.next(), "t")?;
-            let m = FrameMetrics {
-                l2_error_sq: num(f.next(), "l2_error_sq")?,
-                ebar_pct: num(f.next(), "ebar_pct")?,
-                kl: num(f.next(), "kl")?,
-            };
-            Ok((tick, t, m))
-        })()
-        .map_err(|e| lines.corrupt(e))?;
-        let (tick, t, m) = row;
-        while k < frames.len() && frames[k].tick < tick {
+    while let Some(row) = rows.next_row().map_err(|e| replay_error(file, e))? {
+        let m = FrameMetrics {
+            l2_error_sq: row.l2_error_sq,
+            ebar_pct: row.ebar_pct,
+            kl: row.kl,
+        };
+        while k < frames.len() && frames[k].tick < row.tick {
             k += 1;
         }
-        if let Some(fr) = frames.get_mut(k).filter(|fr| fr.tick == tick) {
+        if let Some(fr) = frames.get_mut(k).filter(|fr| fr.tick == row.tick) {
             fr.metrics = m;
         }
-        thin.push((t, m.ebar_pct, m.kl));
+        thin.push((row.t, m.ebar_pct, m.kl));
     }
     let (pts, _) = thin.finish();
     let mut s = ReplaySeries::default();
@@ -380,7 +286,7 @@ pub fn parse_metrics<R: BufRead>(
         s.ebar_pct.push(e);
         s.kl.push(kl);
     }
-    Ok((s, lines.cut))
+    Ok((s, rows.torn()))
 }
 
 /// What a replay needs from a recording's `config.toml`.

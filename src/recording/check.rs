@@ -1,0 +1,198 @@
+//! `swarmlab trial check DIR`: reads a recording back with [`super::reader`] and checks it —
+//! every file parses (a torn last line is dropped and reported), the metrics and timings ticks
+//! are contiguous from 0, tick latency, compute and missed-period figures, event counts.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::reader::{read_csv, read_jsonl, read_rows, Csv, ReadError};
+use super::schema::{self, TimingRow};
+
+/// Percentiles of a sample (nearest rank).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Spread {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    pub fn of(mut v: Vec<f64>) -> Self {
+        if v.is_empty() {
+            return Self::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Self {
+            p50: at(0.5),
+            p99: at(0.99),
+            max: v[v.len() - 1],
+        }
+    }
+}
+
+/// Ticks of one file's `tick` column: how many, and the first place they are not 0, 1, 2, ...
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct TickRun {
+    pub ticks: u64,
+    /// First row whose tick is not the previous plus one (`None`: contiguous from 0).
+    pub gap_at_row: Option<usize>,
+}
+
+fn tick_run(csv: &Csv, path: &Path) -> Result<TickRun, ReadError> {
+    let col = csv.column("tick").ok_or_else(|| ReadError::Row {
+        path: path.into(),
+        line: 1,
+        reason: "no tick column".into(),
+    })?;
+    let mut gap = None;
+    for (i, r) in csv.rows.iter().enumerate() {
+        let tick: u64 = r[col].parse().map_err(|e| ReadError::Row {
+            path: path.into(),
+            line: i as u64 + 2,
+            reason: format!("tick {:?}: {e}", r[col]),
+        })?;
+        if gap.is_none() && tick != i as u64 {
+            gap = Some(i);
+        }
+    }
+    Ok(TickRun {
+        ticks: csv.rows.len() as u64,
+        gap_at_row: gap,
+    })
+}
+
+/// What `check` found.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RecordingCheck {
+    pub dir: PathBuf,
+    pub metrics: TickRun,
+    pub timings: TickRun,
+    /// Files whose last line was torn (dropped).
+    pub torn: Vec<String>,
+    /// Station: a tick's deadline to its last robot command handed to the links, us.
+    pub latency_us: Spread,
+    pub compute_us: Spread,
+    /// Real time: periods without a tick (the periods skipped before each tick).
+    pub missed_ticks: u64,
+    /// events.jsonl and links.jsonl entries by kind.
+    pub events: BTreeMap<String, u64>,
+    /// Present when the trial finished (a killed process leaves none).
+    pub summary: Option<serde_json::Value>,
+}
+
+impl RecordingCheck {
+    /// Nothing missing: metrics and timings contiguous from 0, at most one tick apart (a kill
+    /// can land between the two files' flushes).
+    pub fn contiguous(&self) -> bool {
+        self.metrics.gap_at_row.is_none()
+            && self.timings.gap_at_row.is_none()
+            && self.metrics.ticks.abs_diff(self.timings.ticks) <= 1
+    }
+}
+
+/// Reads and checks the recording in `dir` (a station's or a headless trial's); an unreadable
+/// file is an error, a file the recording's kind does not have is skipped.
+pub fn check(dir: &Path) -> Result<RecordingCheck, ReadError> {
+    let mut out = RecordingCheck {
+        dir: dir.into(),
+        ..RecordingCheck::default()
+    };
+    let cfg_path = dir.join(schema::CONFIG);
+    let cfg_text = std::fs::read_to_string(&cfg_path).map_err(|e| ReadError::Io {
+        path: cfg_path.clone(),
+        reason: e.to_string(),
+    })?;
+    toml::from_str::<toml::Value>(&cfg_text).map_err(|e| ReadError::Row {
+        path: cfg_path,
+        line: 0,
+        reason: e.to_string(),
+    })?;
+    for name in [schema::POSITIONS, schema::COMMANDS, schema::TELEMETRY] {
+        let p = dir.join(name);
+        if (name == schema::POSITIONS || p.exists()) && read_csv(&p)?.torn {
+            out.torn.push(name.into());
+        }
+    }
+    let p = dir.join(schema::METRICS);
+    let metrics = read_csv(&p)?;
+    out.metrics = tick_run(&metrics, &p)?;
+    if metrics.torn {
+        out.torn.push(schema::METRICS.into());
+    }
+    let p = dir.join(schema::TIMINGS);
+    let timings = read_csv(&p)?;
+    out.timings = tick_run(&timings, &p)?;
+    if timings.torn {
+        out.torn.push(schema::TIMINGS.into());
+    }
+    let (rows, _) = read_rows::<TimingRow>(&p, &["tick", "compute_us"])?;
+    out.latency_us = Spread::of(rows.iter().filter_map(|r| r.latency_us).collect());
+    out.compute_us = Spread::of(rows.iter().map(|r| r.compute_us).collect());
+    out.missed_ticks = rows.iter().filter_map(|r| r.skipped_periods).sum();
+    for name in [schema::EVENTS, schema::LINKS] {
+        let p = dir.join(name);
+        if !p.exists() {
+            continue;
+        }
+        let (values, torn) = read_jsonl(&p)?;
+        if torn {
+            out.torn.push(name.into());
+        }
+        for v in values {
+            let kind = v["event"].as_str().unwrap_or("?").to_string();
+            *out.events.entry(kind).or_default() += 1;
+        }
+    }
+    let s = dir.join(schema::SUMMARY);
+    if s.exists() {
+        let text = std::fs::read_to_string(&s).map_err(|e| ReadError::Io {
+            path: s.clone(),
+            reason: e.to_string(),
+        })?;
+        out.summary = Some(serde_json::from_str(&text).map_err(|e| ReadError::Row {
+            path: s,
+            line: 0,
+            reason: e.to_string(),
+        })?);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_and_missed_ticks_are_found() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        std::fs::write(d.join("config.toml"), "[station]\nmode = \"realtime\"\n").unwrap();
+        std::fs::write(d.join("metrics.csv"), "tick,t\n0,0\n1,0.01\n3,0.03\n").unwrap();
+        // one tick after 1 skipped period, one after 2
+        std::fs::write(
+            d.join("timings.csv"),
+            "tick,compute_us,latency_us,interval_us,skipped_periods\n0,1,10,,0\n1,1,20,100000,1\n2,1,30,155000,2\n3,1,40,50000,0\n",
+        )
+        .unwrap();
+        for f in ["positions.csv", "commands.csv", "telemetry.csv"] {
+            std::fs::write(d.join(f), "tick\n").unwrap();
+        }
+        std::fs::write(
+            d.join("events.jsonl"),
+            "{\"tick\":0,\"event\":\"start\"}\n{\"tick\":3,\"ev",
+        )
+        .unwrap();
+        std::fs::write(d.join("links.jsonl"), "").unwrap();
+        let c = check(d).unwrap();
+        assert_eq!(c.metrics.gap_at_row, Some(2));
+        assert_eq!(c.timings.gap_at_row, None);
+        assert!(!c.contiguous());
+        assert_eq!(c.missed_ticks, 3);
+        assert_eq!(c.latency_us.max, 40.0);
+        assert_eq!(c.events.get("start"), Some(&1));
+        assert_eq!(c.torn, ["events.jsonl"]);
+    }
+}

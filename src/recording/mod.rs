@@ -1,0 +1,17 @@
+//! Trial recordings, below both the station and headless trials: the schema of every file
+//! ([`schema`], documented column by column in the README), the one writer and the one reader
+//! (both through the `csv` crate), `summary.json` ([`summary`]), `trial check` ([`check`]),
+//! the dashboard's replay ([`replay`]) and the PNG plots ([`plots`]).
+
+pub mod check;
+pub mod plots;
+pub mod reader;
+pub mod replay;
+pub mod schema;
+pub mod summary;
+pub mod writer;
+
+pub use check::{check, RecordingCheck, Spread, TickRun};
+pub use reader::{read_csv, read_jsonl, read_rows, Csv, ReadError, Rows};
+pub use summary::{Extremes, Percentiles, Summary};
+pub use writer::{Layout, RecordingWriter, WriteError};

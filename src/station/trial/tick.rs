@@ -1,0 +1,309 @@
+//! The trial's per-tick wiring: camera -> estimator -> controller (continuification) ->
+//! the pure stepper (tracking, CBF safety QP, wheel saturation, leash) -> robot links ->
+//! virtual swarm -> recorder and the operator API's frame, after the commands are out.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::time::{Duration, Instant};
+
+use actix::prelude::*;
+use tokio::sync::oneshot;
+
+use crate::station::camera::Capture;
+use crate::station::clock::{Tick, TickDone};
+use crate::station::controller::{Compute, ControlOutput};
+use crate::station::estimator::RobotEstimate;
+use crate::station::faults;
+use crate::station::recorder::RecordTick;
+use crate::recording::schema::{kind, CommandRow, MetricsRow, PositionRow, TimingRow};
+use crate::station::robot_link::{SendDrive, SendStop};
+use crate::station::swarm::Integrate;
+use super::{Trial, TrialState};
+use crate::config::ClockMode;
+use super::stepper::{RobotIn, RobotOut};
+
+impl Trial {
+    /// Stage 2: the roster from this tick's estimates, then density and sample positions for
+    /// the controller (the density uses the active robots' measured positions).
+    fn plan_compute(&mut self, seq: u64, t: f64, estimates: Vec<RobotEstimate>) -> Compute {
+        self.update_roster(seq, estimates);
+        let mut density = self.positions[..2 * self.n_virtual].to_vec();
+        for s in &self.slots {
+            let r = s.ref_index;
+            match s.estimate.filter(|_| s.active) {
+                Some(e) => density.extend_from_slice(&self.arena.to_core([e.pose.x, e.pose.y])),
+                None => density.extend_from_slice(&self.positions[2 * r..2 * r + 2]),
+            }
+        }
+        Compute {
+            seq,
+            t,
+            density_positions: density,
+            sample_positions: self.positions.clone(),
+        }
+    }
+
+    /// Stage 3: robot commands from the pure stepper (every configured robot; the inactive
+    /// ones are stopped and stay obstacles at their last pose) handed to the links, then the
+    /// swarm step's message with the active robots' references leashed to them.
+    fn drive_robots(
+        &mut self,
+        seq: u64,
+        deadline: Instant,
+        periods: u64,
+        out: &ControlOutput,
+    ) -> (Integrate, Vec<CommandRow>, f64) {
+        let robots: Vec<RobotIn> = self
+            .slots
+            .iter()
+            .map(|s| {
+                let est = s.estimate.filter(|e| s.active && e.pose.is_finite());
+                RobotIn {
+                    id: s.id,
+                    ref_index: s.ref_index,
+                    pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
+                    // a robot stopped by the operator is inactive (stopped, avoided)
+                    active: est.is_some()
+                        && self.links.contains_key(&s.id)
+                        && !self.api.held(s.id),
+                }
+            })
+            .collect();
+        let step = self.stepper.step(
+            &self.arena,
+            self.time_unit_s,
+            seq,
+            &robots,
+            &self.positions,
+            &out.control,
+        );
+        let mut waiting = BTreeSet::new();
+        for (i, r) in step.robots.iter().enumerate() {
+            let s = &mut self.slots[i];
+            let Some(link) = self.links.get(&s.id) else {
+                continue;
+            };
+            match r {
+                RobotOut::Stop => link.addr.do_send(SendStop),
+                RobotOut::Drive(d) => {
+                    link.addr.do_send(SendDrive(*d));
+                    waiting.insert(s.id);
+                }
+            }
+            if let Some(e) = step.tracking_error_m[i] {
+                s.tracking_error_m = e;
+            }
+        }
+        // from the period's deadline to the last command handed to the links
+        let latency = deadline.elapsed().as_secs_f64() * 1e6;
+        self.latencies.push(latency);
+        let (st, safety_event) = (step.stats, step.safety_event.clone());
+        let (leash, rows) = (step.leash.clone(), step.rows.clone());
+        let c = &mut self.counters;
+        c.safety_clamps += st.safety_clamps;
+        c.safety_stops += st.safety_stops;
+        c.outside += st.outside;
+        c.min_dist = c.min_dist.min(st.min_dist);
+        c.track_err_sum += st.track_err_sum;
+        c.track_err_n += st.track_err_n;
+        if let Some(detail) = safety_event {
+            // QP fallback: robots stopped by the safety layer, logged with the tick
+            self.counters.qp_fallback_ticks += 1;
+            self.event("safety_stop", detail, true);
+        }
+        if self.cfg.station.mode == ClockMode::Lockstep && !waiting.is_empty() {
+            let (tx, rx) = oneshot::channel();
+            self.ack_wait = Some((waiting, (seq + 1) as u32, tx));
+            self.pending_ack = Some(rx);
+        }
+        (
+            Integrate {
+                seq,
+                periods,
+                control: out.control.clone(),
+                leash,
+            },
+            rows,
+            latency,
+        )
+    }
+
+    /// Stage 4: the tick's metrics, positions and commands to the recorder.
+    fn record(
+        &mut self,
+        seq: u64,
+        t: f64,
+        out: &ControlOutput,
+        commands: Vec<CommandRow>,
+        latency_us: f64,
+        interval_us: f64,
+        skipped: u64,
+    ) {
+        let Some(rec) = &self.recorder else { return };
+        let mut positions = Vec::new();
+        if seq % self.cfg.recording.positions_every as u64 == 0 {
+            positions.reserve(self.positions.len() / 2 + self.slots.len());
+            let row = |kind, index, p: [f64; 2], theta_rad| PositionRow {
+                tick: seq,
+                t,
+                kind,
+                index,
+                x_m: p[0],
+                y_m: Some(p[1]),
+                z_m: None,
+                theta_rad,
+            };
+            for (i, p) in self
+                .positions
+                .chunks_exact(2)
+                .enumerate()
+                .take(self.n_virtual)
+            {
+                let m = self.arena.to_m([p[0], p[1]]);
+                positions.push(row(kind::AGENT, i as u32, m, None));
+            }
+            for s in &self.slots {
+                let r = s.ref_index;
+                let m = self
+                    .arena
+                    .to_m([self.positions[2 * r], self.positions[2 * r + 1]]);
+                positions.push(row(kind::REFERENCE, u32::from(s.id), m, None));
+                if let Some(e) = s.estimate {
+                    let p = [e.pose.x, e.pose.y];
+                    positions.push(row(kind::ROBOT, u32::from(s.id), p, Some(e.pose.theta)));
+                }
+            }
+        }
+        let min_d = self.counters.min_dist;
+        rec.do_send(RecordTick {
+            metrics: MetricsRow {
+                tick: seq,
+                t,
+                l2_error_sq: out.l2_error_sq,
+                ebar_pct: out.ebar_pct,
+                kl: out.kl,
+                min_robot_distance_m: min_d.is_finite().then_some(min_d),
+            },
+            positions,
+            commands,
+            timing: TimingRow {
+                tick: seq,
+                compute_us: out.compute_us,
+                latency_us: Some(latency_us),
+                interval_us: (seq > 0).then_some(interval_us),
+                skipped_periods: Some(skipped),
+            },
+        });
+    }
+}
+
+impl Trial {
+    /// Wall time since the previous tick fired, microseconds (0 for the first); the periods
+    /// skipped before this one count as missed.
+    fn tick_interval(&mut self, tick: &Tick) -> f64 {
+        self.counters.missed_ticks += tick.skipped();
+        let Some(prev) = self.last_fired.replace(tick.fired_at) else {
+            return 0.0;
+        };
+        tick.fired_at.saturating_duration_since(prev).as_secs_f64() * 1e6
+    }
+}
+
+impl Handler<Tick> for Trial {
+    type Result = ();
+    fn handle(&mut self, tick: Tick, ctx: &mut Context<Self>) {
+        if self.state != TrialState::Running {
+            self.clock.do_send(TickDone { seq: tick.seq });
+            return;
+        }
+        if self.in_flight.is_some() {
+            self.counters.dropped_ticks += 1;
+            return;
+        }
+        self.in_flight = Some(tick.seq);
+        let interval_us = self.tick_interval(&tick);
+        self.tick = tick.seq;
+        self.t = tick.t;
+        self.api_tick_boundary(tick.seq, tick.t); // operator API: live changes apply here
+        let (seq, t, deadline, periods) = (tick.seq, tick.t, tick.deadline, tick.periods);
+        let (period, skipped) = (tick.period, tick.skipped());
+        let camera = self.camera.clone();
+        let expect = if self.cfg.station.mode == ClockMode::Lockstep {
+            self.expect.clone()
+        } else {
+            BTreeMap::new()
+        };
+        let observe = async move { camera.send(Capture { seq, t, expect }).await };
+        let fut = observe
+            .into_actor(self)
+            .then(move |res, act, _| {
+                let controller = act.controller.clone();
+                let msg = match res {
+                    Ok(items) => {
+                        // the estimator is pure and fast: run inline, no actor round trip
+                        let est = act.estimator.update(t, &items);
+                        let mut m = act.plan_compute(seq, t, est);
+                        act.apply_fault(&mut m); // tests only (faults::InjectFault)
+                                                 // numeric guard: no NaN reaches the controller
+                        faults::check_input(&m)
+                            .map(|_| m)
+                            .map_err(|e| e.to_string())
+                    }
+                    Err(_) => Err("camera unavailable".to_string()),
+                };
+                async move { controller.send(msg?).await.map_err(|e| e.to_string()) }
+                    .into_actor(act)
+            })
+            .then(move |res, act, _| {
+                let swarm = act.swarm.clone();
+                let ack_timeout = Duration::from_millis(act.cfg.station.ack_timeout_ms);
+                // numeric guard: a non-finite output fails the trial before any command is sent
+                let planned = res.and_then(|out| {
+                    faults::check_output(&out).map_err(|e| e.to_string())?;
+                    let (integrate, rows, latency) = act.drive_robots(seq, deadline, periods, &out);
+                    Ok((out, integrate, rows, latency))
+                });
+                let ack = act.pending_ack.take();
+                async move {
+                    let (out, integrate, rows, latency) = planned?;
+                    let positions = swarm.send(integrate).await.map_err(|e| e.to_string())?;
+                    let acked = match ack {
+                        Some(rx) => tokio::time::timeout(ack_timeout, rx)
+                            .await
+                            .map(|r| r.is_ok())
+                            .unwrap_or(false),
+                        None => true,
+                    };
+                    Ok::<_, String>((out, positions, rows, latency, acked))
+                }
+                .into_actor(act)
+            })
+            .map(move |res, act, ctx| {
+                act.in_flight = None;
+                act.ack_wait = None;
+                match res {
+                    Ok((out, positions, rows, latency, acked)) => {
+                        if !acked {
+                            act.counters.ack_timeouts += 1;
+                        }
+                        act.positions = positions;
+                        act.run.extremes.update(out.ebar_pct, out.kl);
+                        act.run.compute_us.push(out.compute_us);
+                        act.metrics.tick(latency, out.compute_us); // /metrics
+                        act.record(seq, t, &out, rows, latency, interval_us, skipped);
+                        act.api_publish(seq, t, &out, ctx); // operator API: the frame
+                        act.last = out;
+                        // the trial ends when its time is up (skipped periods count)
+                        if period + 1 >= act.max_ticks {
+                            act.tick = seq + 1;
+                            act.t = (period + 1) as f64 * act.cfg.sim.dt;
+                            act.run.completed = true;
+                            act.finish(TrialState::Stopped, ctx);
+                        }
+                        act.clock.do_send(TickDone { seq });
+                    }
+                    Err(e) => act.fail(e, ctx),
+                }
+            });
+        ctx.spawn(fut);
+    }
+}
