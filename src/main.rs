@@ -11,8 +11,8 @@ mod calibrate;
 mod calibrate_motors;
 use swarmlab::config::log::LogConfig;
 use swarmlab::config::{Config, ConfigError};
-use swarmlab::obs::logging::{self, LogOptions};
 use swarmlab::headless::{run_headless, HeadlessOptions};
+use swarmlab::obs::logging::{self, LogOptions};
 use swarmlab::recording::Summary;
 
 fn main() -> ExitCode {

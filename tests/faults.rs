@@ -12,9 +12,9 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use actix::Addr;
+use swarmlab::recording;
 use swarmlab::robot_sim::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use swarmlab::station::faults::{Fault, InjectFault};
-use swarmlab::recording;
 use swarmlab::station::trial::{
     GetStatus, StartTrial, StopTrial, Trial, TrialState, TrialStatus, WaitFinished,
 };

@@ -212,6 +212,10 @@ fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
     // the robots were tracked where they are, not predicted far away
     for r in &s.robots {
         let p = r.pose.unwrap();
-        assert!(p.x.abs() < 1.0 && p.y.abs() < 1.0, "robot {} at {p:?}", r.robot_id);
+        assert!(
+            p.x.abs() < 1.0 && p.y.abs() < 1.0,
+            "robot {} at {p:?}",
+            r.robot_id
+        );
     }
 }

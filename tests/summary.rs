@@ -2,9 +2,9 @@
 //! the station's `trial run --robots K` (lockstep, simulated robots over loopback TCP), and a
 //! trial started through the operator API of `serve`.
 
-mod common;
 #[path = "common/api.rs"]
 mod api_common;
+mod common;
 
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -39,7 +39,11 @@ async fn summary_keys_are_the_same_for_headless_station_and_serve() {
     // headless `trial run`
     let cfg = swarmlab::config::Config::from_layers(
         None,
-        &["grid.mesh=32".into(), "sim.duration=0.2".into(), "output.plots=false".into()],
+        &[
+            "grid.mesh=32".into(),
+            "sim.duration=0.2".into(),
+            "output.plots=false".into(),
+        ],
     )
     .unwrap();
     let out = dir.path().join("headless");
@@ -62,7 +66,9 @@ async fn summary_keys_are_the_same_for_headless_station_and_serve() {
 
     // `serve`: a short trial through the API, to its end
     let s = api_common::Server::start().await;
-    let id = s.start_small(&["sim.duration=0.3", "output.plots=false"]).await;
+    let id = s
+        .start_small(&["sim.duration=0.3", "output.plots=false"])
+        .await;
     let t0 = Instant::now();
     let served = loop {
         let v: serde_json::Value = s.get(&format!("/trials/{id}")).await.json().await.unwrap();
@@ -73,17 +79,31 @@ async fn summary_keys_are_the_same_for_headless_station_and_serve() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
 
-    for (what, v) in [("headless", &headless), ("station", &station), ("serve", &served)] {
+    for (what, v) in [
+        ("headless", &headless),
+        ("station", &station),
+        ("serve", &served),
+    ] {
         for k in COMMON {
             assert!(!v[k].is_null(), "{what}: {k} missing in {v}");
         }
-        assert!(v["tick_compute_us"]["p99"].as_f64().unwrap() > 0.0, "{what}: {v}");
+        assert!(
+            v["tick_compute_us"]["p99"].as_f64().unwrap() > 0.0,
+            "{what}: {v}"
+        );
     }
-    assert_eq!(keys(&headless), keys(&station), "headless vs trial run --robots");
+    assert_eq!(
+        keys(&headless),
+        keys(&station),
+        "headless vs trial run --robots"
+    );
     assert_eq!(keys(&station), keys(&served), "trial run --robots vs serve");
     assert_eq!(station["ticks"], 20);
     assert_eq!(station["reason"], "completed");
     assert_eq!(served["reason"], "completed", "{served}");
-    assert!(headless["state"].is_null(), "no station fields headless: {headless}");
+    assert!(
+        headless["state"].is_null(),
+        "no station fields headless: {headless}"
+    );
     assert_eq!(station["state"], "stopped");
 }

@@ -7,10 +7,10 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 
 use crate::config::{AgentInit, Config};
-use crate::recording::schema::{kind, MetricsRow, PositionRow, TimingRow};
-use crate::recording::{plots, Layout, Percentiles, RecordingWriter, Summary, WriteError};
 use crate::continuum::swarm::lattice;
 use crate::continuum::{ClosedLoop, LoopSetup};
+use crate::recording::schema::{kind, MetricsRow, PositionRow, TimingRow};
+use crate::recording::{plots, Layout, Percentiles, RecordingWriter, Summary, WriteError};
 
 /// Failures of a trial run after its configuration was accepted.
 #[derive(Debug, thiserror::Error)]

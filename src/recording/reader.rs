@@ -301,13 +301,21 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("metrics.csv");
         let head = "tick,t,l2_error_sq,ebar_pct,kl,min_robot_distance_m\n";
-        std::fs::write(&p, format!("{head}0,0.0,1e-3,100,0.5,\n1,0.01,x,99,0.4,0.3\n")).unwrap();
+        std::fs::write(
+            &p,
+            format!("{head}0,0.0,1e-3,100,0.5,\n1,0.01,x,99,0.4,0.3\n"),
+        )
+        .unwrap();
         let e = read_rows::<MetricsRow>(&p, &["tick"]).unwrap_err();
         assert!(
             matches!(&e, ReadError::Row { line: 3, reason, .. } if reason.starts_with("l2_error_sq:")),
             "{e}"
         );
-        std::fs::write(&p, format!("{head}0,0.0,1e-3,100,0.5,\n1,0.01,2e-3,99,0.4,0.3\n1,0.0")).unwrap();
+        std::fs::write(
+            &p,
+            format!("{head}0,0.0,1e-3,100,0.5,\n1,0.01,2e-3,99,0.4,0.3\n1,0.0"),
+        )
+        .unwrap();
         let (rows, torn) = read_rows::<MetricsRow>(&p, &["tick"]).unwrap();
         assert!(torn);
         assert_eq!(rows[0].min_robot_distance_m, None);

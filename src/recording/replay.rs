@@ -202,9 +202,8 @@ pub fn parse_positions<R: BufRead>(
         let cap = max_frames.min((MAX_VALUES / f.values()).max(2));
         thin.get_or_insert_with(|| Thinner::new(cap)).push(f);
     };
-    let corrupt = |rows: &Rows<PositionRow, R>, reason: String| {
-        replay_error(file, rows.error(reason))
-    };
+    let corrupt =
+        |rows: &Rows<PositionRow, R>, reason: String| replay_error(file, rows.error(reason));
     while let Some(row) = rows.next_row().map_err(|e| replay_error(file, e))? {
         if cur.as_ref().is_some_and(|c| c.tick != row.tick) {
             let done = cur.take().unwrap_or_default();

@@ -347,7 +347,10 @@ mod tests {
     fn rounding_prints_short() {
         assert_eq!(decimals(0.123_456_789, 6).to_string(), "0.123457");
         assert_eq!(decimals(-1.25e-7, 6), -0.0);
-        assert_eq!(significant(1.234_567_890_123e-5, 9).to_string(), "0.0000123456789");
+        assert_eq!(
+            significant(1.234_567_890_123e-5, 9).to_string(),
+            "0.0000123456789"
+        );
         assert!(decimals(f64::NAN, 3).is_nan());
         assert_eq!(significant(0.0, 9), 0.0);
     }

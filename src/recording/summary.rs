@@ -167,7 +167,8 @@ mod tests {
         };
         let headless = s.to_json(None);
         let station = s.to_json(Some(serde_json::json!({"state": "stopped", "name": "y"})));
-        let keys = |v: &serde_json::Value| v.as_object().unwrap().keys().cloned().collect::<Vec<_>>();
+        let keys =
+            |v: &serde_json::Value| v.as_object().unwrap().keys().cloned().collect::<Vec<_>>();
         assert_eq!(keys(&headless), keys(&station));
         assert_eq!(station["state"], "stopped");
         assert_eq!(station["name"], "x");

@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::schema::{self, CommandRow, EventLine, MetricsRow, PositionRow, TelemetryRow, TimingRow};
+use super::schema::{
+    self, CommandRow, EventLine, MetricsRow, PositionRow, TelemetryRow, TimingRow,
+};
 
 /// A write that failed, with the file it failed on.
 #[derive(Debug, thiserror::Error)]
@@ -45,7 +47,9 @@ impl CsvFile {
             source,
         };
         let file = File::create(&path).map_err(err)?;
-        let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(file);
+        let mut w = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(file);
         // buffered: the header reaches the disk with the first flush
         w.write_record(header).map_err(|e| err(e.into()))?;
         Ok(Self { name, w })
@@ -162,13 +166,8 @@ impl RecordingWriter {
             _ => &mut self.events,
         };
         let name = f.name;
-        let r = writeln!(f.w, "{line}").and_then(|_| {
-            if deterministic {
-                f.w.flush()
-            } else {
-                Ok(())
-            }
-        });
+        let r =
+            writeln!(f.w, "{line}").and_then(|_| if deterministic { f.w.flush() } else { Ok(()) });
         r.map_err(|e| self.err(name, e))
     }
 
@@ -177,7 +176,11 @@ impl RecordingWriter {
         let dir = self.dir.clone();
         let csv_err = |name: &'static str| {
             let path = dir.join(name);
-            move |source| WriteError { file: name, path, source }
+            move |source| WriteError {
+                file: name,
+                path,
+                source,
+            }
         };
         for f in [
             Some(&mut self.metrics),

@@ -247,7 +247,10 @@ impl Clock {
     }
 
     fn schedule_next(&mut self, ctx: &mut Context<Self>) {
-        let wait = self.schedule.deadline().saturating_duration_since(Instant::now());
+        let wait = self
+            .schedule
+            .deadline()
+            .saturating_duration_since(Instant::now());
         ctx.run_later(wait, |act, ctx| act.on_deadline(ctx));
     }
 
@@ -360,14 +363,28 @@ mod tests {
     fn a_skipped_period_makes_the_next_tick_cover_two() {
         let t0 = Instant::now();
         let mut s = Schedule::new(P, t0, Some(10));
-        assert_eq!(s.due(t0, false).0, Due::Fire { period: 0, periods: 1 });
+        assert_eq!(
+            s.due(t0, false).0,
+            Due::Fire {
+                period: 0,
+                periods: 1
+            }
+        );
         // the tick of period 0 is still running at period 1's deadline
         assert_eq!(s.due(t0 + P, true).0, Due::Skip);
         let (due, deadline) = s.due(t0 + 2 * P + Duration::from_millis(1), false);
-        assert_eq!(due, Due::Fire { period: 2, periods: 2 });
+        assert_eq!(
+            due,
+            Due::Fire {
+                period: 2,
+                periods: 2
+            }
+        );
         assert_eq!(deadline, t0 + 2 * P, "latency counts from the deadline");
         let dt = 0.01;
-        let Due::Fire { period, periods } = due else { unreachable!() };
+        let Due::Fire { period, periods } = due else {
+            unreachable!()
+        };
         // virtual time advanced by 2 dt since the previous tick, and the step covers both
         assert!((period as f64 * dt - 2.0 * dt).abs() < 1e-15);
         assert_eq!(periods as f64 * dt, 2.0 * dt);
@@ -381,11 +398,23 @@ mod tests {
         s.due(t0, false);
         // woke 3.4 periods after period 1's deadline: periods 1..=3 passed, period 4 is served
         let (due, deadline) = s.due(t0 + P + P * 3 + Duration::from_millis(20), false);
-        assert_eq!(due, Due::Fire { period: 4, periods: 4 });
+        assert_eq!(
+            due,
+            Due::Fire {
+                period: 4,
+                periods: 4
+            }
+        );
         assert_eq!(deadline, t0 + 4 * P);
         assert_eq!(s.deadline(), t0 + 5 * P, "back on the grid, no burst");
         assert_eq!(s.skipped(), 3);
-        assert_eq!(s.due(t0 + 5 * P, false).0, Due::Fire { period: 5, periods: 1 });
+        assert_eq!(
+            s.due(t0 + 5 * P, false).0,
+            Due::Fire {
+                period: 5,
+                periods: 1
+            }
+        );
     }
 
     #[test]
@@ -394,7 +423,10 @@ mod tests {
         let mut s = Schedule::new(P, t0, Some(3));
         s.due(t0, false);
         s.due(t0 + P, true);
-        assert!(matches!(s.due(t0 + 2 * P, false).0, Due::Fire { period: 2, .. }));
+        assert!(matches!(
+            s.due(t0 + 2 * P, false).0,
+            Due::Fire { period: 2, .. }
+        ));
         assert_eq!(s.due(t0 + 3 * P, false).0, Due::Finished);
     }
 }

@@ -75,7 +75,11 @@ impl Estimator {
         let seen: BTreeMap<u16, &Detection> = items.iter().map(|d| (d.robot_id, d)).collect();
         for (id, d) in &seen {
             // a capture older than the track (time restarted) starts the track afresh
-            if self.tracks.get(id).is_some_and(|tr| d.t_capture < tr.last_t) {
+            if self
+                .tracks
+                .get(id)
+                .is_some_and(|tr| d.t_capture < tr.last_t)
+            {
                 self.tracks.remove(id);
             }
             match self.tracks.get_mut(id) {

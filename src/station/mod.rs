@@ -34,9 +34,9 @@ pub mod robot_link;
 pub mod shutdown;
 pub mod swarm;
 pub mod trial;
-pub use trial::GetCameraView;
 /// The operator-API messages of the trial supervisor (`src/station/trial/api.rs`).
 pub use trial::api as trial_api;
+pub use trial::GetCameraView;
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;

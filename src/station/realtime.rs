@@ -136,7 +136,10 @@ mod tests {
 
     #[test]
     fn nothing_asked_nothing_refused() {
-        assert_eq!(apply(&RealtimeConfig::default(), Role::Station), Refused::default());
+        assert_eq!(
+            apply(&RealtimeConfig::default(), Role::Station),
+            Refused::default()
+        );
     }
 
     #[test]

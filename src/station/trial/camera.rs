@@ -7,12 +7,12 @@
 
 use actix::prelude::*;
 
+use super::Trial;
+use crate::config::StallPolicy;
 use crate::station::camera_events::CameraEvent;
 use crate::station::camera_view::CameraView;
 use crate::station::recorder::RecordEvent;
 use crate::station::robot_link::SendStop;
-use super::Trial;
-use crate::config::StallPolicy;
 
 /// Ask for the camera view slot.
 #[derive(Debug, Clone, Copy, Message)]

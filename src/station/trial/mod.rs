@@ -22,11 +22,11 @@ use super::estimator::{Estimator, TrackStatus};
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::robot_link::SendStop;
 use super::swarm::{Dynamics, VirtualSwarm};
-use robots::{LinkEntry, Slot};
 use super::{initial_robot_poses, StationError};
 use crate::config::{ClockMode, Config};
 use crate::continuum::{ControlParams, DesiredSpec, Grid};
 use crate::robotics::{Pose, RobotController};
+use robots::{LinkEntry, Slot};
 
 /// The operator API's handlers and the per-tick frame.
 pub mod api;

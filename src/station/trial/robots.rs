@@ -7,14 +7,14 @@ use std::collections::BTreeMap;
 use actix::prelude::*;
 use swarmlab_protocol::{Hello, RejectReason};
 
+use super::{Trial, TrialState};
+use crate::robotics::Pose;
 use crate::station::estimator::{RobotEstimate, TrackStatus};
 use crate::station::recorder::RecordTelemetry;
 use crate::station::robot_link::{
     LinkRejected, LinkRxError, Replaced, RobotConnected, RobotDisconnected, RobotLink,
     RobotTelemetry,
 };
-use super::{Trial, TrialState};
-use crate::robotics::Pose;
 
 /// One live robot connection.
 #[derive(Debug)]

@@ -172,34 +172,33 @@ impl Stepper {
         let ids = robots.iter().map(|r| r.id);
         self.commands.clear();
         match self.ctl.step(&self.poses, &mut self.refs, &self.active) {
-                Ok(rep) => {
-                    if rep.outcome != FilterOutcome::Solved {
-                        let stopped: Vec<serde_json::Value> = rep
-                            .commands
-                            .iter()
-                            .zip(ids)
-                            .filter_map(|(c, id)| match c.stop {
-                                Some(StopReason::Inactive) | None => None,
-                                Some(r) => {
-                                    Some(serde_json::json!({"robot": id, "why": stop_detail(&r)}))
-                                }
-                            })
-                            .collect();
-                        out.safety_event = Some(
-                            serde_json::json!({"outcome": format!("{:?}", rep.outcome), "stopped": stopped}),
-                        );
-                    }
-                    self.commands.extend_from_slice(rep.commands);
-                }
-                Err(e) => {
-                    // inputs were unusable (non-finite): stop everyone this tick
-                    self.active.iter_mut().for_each(|a| *a = false);
+            Ok(rep) => {
+                if rep.outcome != FilterOutcome::Solved {
+                    let stopped: Vec<serde_json::Value> = rep
+                        .commands
+                        .iter()
+                        .zip(ids)
+                        .filter_map(|(c, id)| match c.stop {
+                            Some(StopReason::Inactive) | None => None,
+                            Some(r) => {
+                                Some(serde_json::json!({"robot": id, "why": stop_detail(&r)}))
+                            }
+                        })
+                        .collect();
                     out.safety_event = Some(
-                        serde_json::json!({"outcome": "input_error", "error": e.to_string()}),
+                        serde_json::json!({"outcome": format!("{:?}", rep.outcome), "stopped": stopped}),
                     );
-                    self.commands.resize(n, RobotCommand::default());
                 }
+                self.commands.extend_from_slice(rep.commands);
             }
+            Err(e) => {
+                // inputs were unusable (non-finite): stop everyone this tick
+                self.active.iter_mut().for_each(|a| *a = false);
+                out.safety_event =
+                    Some(serde_json::json!({"outcome": "input_error", "error": e.to_string()}));
+                self.commands.resize(n, RobotCommand::default());
+            }
+        }
         out.stats.qp_fallback = out.safety_event.is_some();
         // metrics over the robots in the swarm, measured on the estimates
         for i in (0..n).filter(|&i| self.active[i]) {
@@ -261,12 +260,14 @@ impl Stepper {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::ArenaConfig;
-    use crate::robotics::ControllerConfig;
 
+    /// A stepper as the station builds it for the default configuration (the arena centred
+    /// at the origin).
     fn stepper(n: usize) -> (Stepper, Arena) {
-        let ctl = RobotController::new(ControllerConfig::default(), n).unwrap();
-        (Stepper::new(ctl), Arena::new(&ArenaConfig::default()))
+        let cfg = crate::config::Config::from_layers(None, &[]).unwrap();
+        let rc = crate::config::station::controller_config(&cfg).unwrap();
+        let ctl = RobotController::new(rc, n).unwrap();
+        (Stepper::new(ctl), Arena::new(&cfg.arena))
     }
 
     /// Two robots side by side facing +x, references ahead of them moving at +x.
@@ -319,7 +320,10 @@ mod tests {
         assert_eq!(out.stats.outside, 0);
         assert_eq!(out.stats.track_err_n, 2);
         // the references are leashed to the robots' point B
-        assert_eq!(out.leash.iter().map(|l| l.index).collect::<Vec<_>>(), [1, 2]);
+        assert_eq!(
+            out.leash.iter().map(|l| l.index).collect::<Vec<_>>(),
+            [1, 2]
+        );
     }
 
     #[test]
@@ -354,7 +358,7 @@ mod tests {
         let out = s.step(&arena, 1.0, 3, &robots, &positions, &control);
         assert_eq!(out.robots, [RobotOut::Stop, RobotOut::Stop]);
         assert!(out.rows.is_empty());
-        let ev = out.safety_event.unwrap();
+        let ev = out.safety_event.clone().unwrap();
         assert_eq!(ev["outcome"], "input_error", "{ev}");
         assert!(out.stats.qp_fallback);
     }

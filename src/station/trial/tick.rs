@@ -8,18 +8,18 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 use tokio::sync::oneshot;
 
+use super::stepper::{RobotIn, RobotOut};
+use super::{Trial, TrialState};
+use crate::config::ClockMode;
+use crate::recording::schema::{kind, CommandRow, MetricsRow, PositionRow, TimingRow};
 use crate::station::camera::Capture;
 use crate::station::clock::{Tick, TickDone};
 use crate::station::controller::{Compute, ControlOutput};
 use crate::station::estimator::RobotEstimate;
 use crate::station::faults;
 use crate::station::recorder::RecordTick;
-use crate::recording::schema::{kind, CommandRow, MetricsRow, PositionRow, TimingRow};
 use crate::station::robot_link::{SendDrive, SendStop};
 use crate::station::swarm::Integrate;
-use super::{Trial, TrialState};
-use crate::config::ClockMode;
-use super::stepper::{RobotIn, RobotOut};
 
 impl Trial {
     /// Stage 2: the roster from this tick's estimates, then density and sample positions for
@@ -62,9 +62,7 @@ impl Trial {
                     ref_index: s.ref_index,
                     pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
                     // a robot stopped by the operator is inactive (stopped, avoided)
-                    active: est.is_some()
-                        && self.links.contains_key(&s.id)
-                        && !self.api.held(s.id),
+                    active: est.is_some() && self.links.contains_key(&s.id) && !self.api.held(s.id),
                 }
             })
             .collect();
@@ -134,9 +132,7 @@ impl Trial {
         t: f64,
         out: &ControlOutput,
         commands: Vec<CommandRow>,
-        latency_us: f64,
-        interval_us: f64,
-        skipped: u64,
+        timing: TimingRow,
     ) {
         let Some(rec) = &self.recorder else { return };
         let mut positions = Vec::new();
@@ -185,13 +181,7 @@ impl Trial {
             },
             positions,
             commands,
-            timing: TimingRow {
-                tick: seq,
-                compute_us: out.compute_us,
-                latency_us: Some(latency_us),
-                interval_us: (seq > 0).then_some(interval_us),
-                skipped_periods: Some(skipped),
-            },
+            timing,
         });
     }
 }
@@ -289,7 +279,14 @@ impl Handler<Tick> for Trial {
                         act.run.extremes.update(out.ebar_pct, out.kl);
                         act.run.compute_us.push(out.compute_us);
                         act.metrics.tick(latency, out.compute_us); // /metrics
-                        act.record(seq, t, &out, rows, latency, interval_us, skipped);
+                        let timing = TimingRow {
+                            tick: seq,
+                            compute_us: out.compute_us,
+                            latency_us: Some(latency),
+                            interval_us: (seq > 0).then_some(interval_us),
+                            skipped_periods: Some(skipped),
+                        };
+                        act.record(seq, t, &out, rows, timing);
                         act.api_publish(seq, t, &out, ctx); // operator API: the frame
                         act.last = out;
                         // the trial ends when its time is up (skipped periods count)
