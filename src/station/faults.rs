@@ -2,7 +2,7 @@
 //! field or output is not finite (instead of sending garbage to the robots), and the
 //! fault-injection message tests use to put a NaN into the controller's input.
 //!
-//! The guard runs every tick in `trial_tick`: on the density and sample positions before the
+//! The guard runs every tick in the trial (`trial/tick.rs`): on the density and sample positions before the
 //! compute, and on the controller's output after it (the inputs it returns and the metrics,
 //! which integrate the estimated and desired density fields over the arena and the whole
 //! domain). A failure fails the trial (state `failed`, the reason in `summary.json` and in the

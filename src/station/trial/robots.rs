@@ -57,7 +57,7 @@ impl Trial {
             let est = by_id.get(&id).copied();
             let was = self.slots[i].active;
             let connected = self.links.contains_key(&id);
-            // trial_camera: a continue-virtual camera stall takes the robots out of the swarm
+            // a continue-virtual camera stall takes the robots out of the swarm
             let active = connected
                 && !self.camera_excludes_robots()
                 && est.is_some_and(|e| e.status != TrackStatus::Lost);
@@ -192,7 +192,7 @@ impl Handler<RobotTelemetry> for Trial {
         l.telemetry += 1;
         l.last_ack = m.telemetry.ack_seq;
         l.rtt_us = m.rtt_us;
-        self.api.battery(m.robot_id, m.telemetry.battery_v); // trial_api hook
+        self.api.battery(m.robot_id, m.telemetry.battery_v); // for the operator API
         if let Some(r) = &self.recorder {
             r.do_send(RecordTelemetry {
                 tick: self.tick,

@@ -270,8 +270,9 @@ mod tests {
         (Stepper::new(ctl), Arena::new(&cfg.arena))
     }
 
-    /// Two robots side by side facing +x, references ahead of them moving at +x.
-    fn inputs(arena: &Arena) -> (Vec<RobotIn>, Vec<f64>, Vec<f64>) {
+    /// Two robots side by side facing +x, references 1 cm ahead of their point B (`b` ahead
+    /// of the axle) moving at +x.
+    fn inputs(arena: &Arena, b: f64) -> (Vec<RobotIn>, Vec<f64>, Vec<f64>) {
         let robots = vec![
             RobotIn {
                 id: 3,
@@ -287,7 +288,7 @@ mod tests {
             },
         ];
         let mut positions = vec![0.0, 0.0];
-        for p in [[-0.4, 0.3], [-0.4, -0.3]] {
+        for p in [[-0.5 + b + 0.01, 0.3], [-0.5 + b + 0.01, -0.3]] {
             positions.extend_from_slice(&arena.to_core(p));
         }
         // +0.05 m/s along x at every agent
@@ -299,7 +300,7 @@ mod tests {
     #[test]
     fn robots_following_references_ahead_drive_forward_unclamped() {
         let (mut s, arena) = stepper(2);
-        let (robots, positions, control) = inputs(&arena);
+        let (robots, positions, control) = inputs(&arena, s.config().tracking.b);
         let out = s.step(&arena, 1.0, 41, &robots, &positions, &control);
         assert_eq!(out.robots.len(), 2);
         for (o, row) in out.robots.iter().zip(&out.rows) {
@@ -329,7 +330,7 @@ mod tests {
     #[test]
     fn an_inactive_robot_is_stopped_and_robots_too_close_are_clamped() {
         let (mut s, arena) = stepper(2);
-        let (mut robots, positions, control) = inputs(&arena);
+        let (mut robots, positions, control) = inputs(&arena, s.config().tracking.b);
         robots[1].active = false;
         let out = s.step(&arena, 1.0, 0, &robots, &positions, &control);
         assert!(matches!(out.robots[0], RobotOut::Drive(_)));
@@ -353,7 +354,7 @@ mod tests {
     #[test]
     fn a_non_finite_pose_stops_every_robot_this_tick() {
         let (mut s, arena) = stepper(2);
-        let (mut robots, positions, control) = inputs(&arena);
+        let (mut robots, positions, control) = inputs(&arena, s.config().tracking.b);
         robots[0].pose.x = f64::NAN;
         let out = s.step(&arena, 1.0, 3, &robots, &positions, &control);
         assert_eq!(out.robots, [RobotOut::Stop, RobotOut::Stop]);
