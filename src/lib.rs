@@ -28,12 +28,13 @@ pub mod api;
 pub mod bench;
 pub mod config;
 pub mod continuum;
+pub mod headless;
 pub mod jitter;
 pub mod obs;
+pub mod recording;
 pub mod robot_sim;
 pub mod robotics;
 pub mod snapshot;
 pub mod station;
-pub mod trial;
 #[cfg(feature = "vision")]
 pub mod vision;

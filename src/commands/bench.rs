@@ -6,7 +6,12 @@ use super::cli::BenchCmd;
 /// Runs the benchmark or the host probe and prints its report.
 pub fn run(a: &BenchCmd) -> anyhow::Result<()> {
     if let Some(seconds) = a.host_jitter {
-        let r = swarmlab::jitter::run(seconds, a.work_ms);
+        let policy = swarmlab::config::station::RealtimeConfig {
+            priority: a.realtime_priority,
+            lock_memory: a.realtime_priority.is_some(),
+            ..Default::default()
+        };
+        let r = swarmlab::jitter::run_with(seconds, a.work_ms, &policy);
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());
     }

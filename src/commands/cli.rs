@@ -209,6 +209,10 @@ pub struct BenchCmd {
     /// Milliseconds of fixed work per period for `--host-jitter`.
     #[arg(long, default_value_t = 2.0, value_parser = positive_seconds)]
     pub work_ms: f64,
+    /// Run `--host-jitter` under SCHED_FIFO at this priority (1..=99) with memory locked,
+    /// as `[station.realtime]` runs the station (best effort: refusals are reported).
+    #[arg(long, value_name = "PRIORITY", value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub realtime_priority: Option<u8>,
 }
 
 /// Arguments of `serve`.

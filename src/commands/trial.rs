@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 
 use swarmlab::config::Config;
 use swarmlab::obs::logging::LogOptions;
-use swarmlab::trial::{run_headless, HeadlessOptions, Summary};
+use swarmlab::headless::{run_headless, HeadlessOptions};
+use swarmlab::recording::Summary;
 
 use super::cli::TrialAction;
 
@@ -48,7 +49,7 @@ pub fn run(action: TrialAction, log: &LogOptions) -> anyhow::Result<()> {
 
 /// `trial check DIR`: one JSON line (for scripts and jq); fails if ticks are missing.
 fn check(dir: &Path) -> anyhow::Result<()> {
-    let c = swarmlab::station::recording::check(dir)?;
+    let c = swarmlab::recording::check(dir)?;
     println!("{}", serde_json::to_string(&c)?);
     if !c.contiguous() {
         anyhow::bail!("{}: ticks missing from the recording", dir.display());

@@ -1,4 +1,4 @@
-//! The mixed-reality station (issue 3): an actix actor tree on a clocked tick steering one
+//! The mixed-reality station: an actix actor tree on a clocked tick steering one
 //! swarm of robots (over TCP) and virtual agents with the continuification controller.
 //!
 //! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::sim::SimCamera`] (or,
@@ -18,18 +18,15 @@ pub mod controller;
 pub mod estimator;
 pub mod faults;
 pub mod link;
-pub mod metrics; // h1: the metrics registry for /metrics
+pub mod metrics; // the metrics registry for /metrics
+pub mod realtime;
 pub mod recorder;
-pub mod recording;
 pub mod shutdown;
 pub mod swarm;
 pub mod trial;
-mod trial_camera;
-mod trial_robots;
-pub use trial_camera::GetCameraView;
-mod trial_tick;
-/// The operator-API messages of the trial supervisor (`src/station/trial_api.rs`).
+/// The operator-API messages of the trial supervisor (`src/station/trial/api.rs`).
 pub use trial::api as trial_api;
+pub use trial::GetCameraView;
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -144,6 +141,7 @@ impl StationHandle {
         let thread = std::thread::Builder::new()
             .name("station".into())
             .spawn(move || {
+                realtime::apply(&cfg2.station.realtime, realtime::Role::Station);
                 let sys = System::new();
                 let res = sys.block_on(async move {
                     let trial = Trial::build(cfg2.clone(), world2)?;

@@ -1,7 +1,9 @@
 //! Trial actor (supervisor): its messages, state and lifecycle (idle, starting, running,
-//! stopped, failed) and the live parameters. The per-tick pipeline is in `trial_tick`, the
-//! robot roster and link bookkeeping in `trial_robots`; every actor stays reachable by `Addr`
-//! and the fields are `pub(super)` so other `station` files can add `Handler`s for `Trial`.
+//! stopped, failed) and the live parameters — a shell around owned parts: the pure
+//! [`stepper`] (references, safety-filtered commands, rows), the per-tick wiring in `tick`,
+//! the robot roster and link bookkeeping in `robots`, the camera's stall policy in `camera`
+//! and the operator API's handlers in [`api`]. Fields are `pub(super)` so other `station`
+//! files can add `Handler`s for `Trial`.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
@@ -11,24 +13,32 @@ use actix::prelude::*;
 use tokio::sync::oneshot;
 
 use super::arena::Arena;
-use super::camera::{Capture, SimWorld}; // integ-vision: camera source chosen by config
-use super::clock::{Clock, StartClock, StopClock};
+use super::camera::{Capture, SimWorld}; // camera source chosen by config
+use super::clock::{Clock, StartClock, StopClock, TimeUp};
 use super::controller::{
     start_controller, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec,
 };
-use super::estimator::{Estimator, TrackStatus};
+use super::estimator::Estimator;
 use super::link::SendStop;
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::swarm::{Dynamics, VirtualSwarm};
-use super::trial_robots::{LinkEntry, Slot};
 use super::{initial_robot_poses, StationError};
 use crate::config::{ClockMode, Config};
 use crate::continuum::{ControlParams, DesiredSpec, Grid};
-use crate::robotics::{Pose, RobotController};
+use crate::robotics::RobotController;
+use robots::{LinkEntry, Slot};
 
-// operator-API hooks (issue 6): handlers and the per-tick frame live in trial_api.rs
-#[path = "trial_api.rs"]
+/// The operator API's handlers and the per-tick frame.
 pub mod api;
+mod camera;
+mod robots;
+pub mod stepper;
+mod tick;
+
+mod status;
+
+pub use camera::GetCameraView;
+pub use status::{RobotStatus, TrialStatus};
 
 /// Lifecycle of a trial.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -74,67 +84,6 @@ pub struct GetStatus;
 #[rtype(result = "TrialStatus")]
 pub struct WaitFinished;
 
-/// Per-robot status.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct RobotStatus {
-    pub robot_id: u16,
-    pub connected: bool,
-    pub conn_id: Option<u64>,
-    /// Firmware version from the robot's `hello`, while connected.
-    pub firmware: Option<String>,
-    pub track: Option<TrackStatus>,
-    pub pose: Option<Pose>,
-    pub tracking_error_m: f64,
-    pub rtt_us: Option<f64>,
-    pub telemetry: u64,
-    pub last_ack: u32,
-    pub connects: u32,
-    /// Times the robot left the swarm (disconnected or lost; its reference went virtual).
-    pub losses: u32,
-}
-
-/// Status of the trial (also its summary when it finished).
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct TrialStatus {
-    pub name: String,
-    pub state: TrialState,
-    pub tick: u64,
-    pub t: f64,
-    pub ebar_pct: f64,
-    pub l2_error_sq: f64,
-    pub kl: f64,
-    pub robots: Vec<RobotStatus>,
-    /// Lines from robots rejected (malformed, oversized, out of order).
-    pub rx_errors: u64,
-    pub rejected_unknown: u64,
-    pub rejected_other: u64,
-    pub replaced: u64,
-    /// Ticks the pipeline skipped because the previous one was still in flight.
-    pub dropped_ticks: u64,
-    /// Drive commands changed by the safety QP.
-    pub safety_clamps: u64,
-    /// Drive commands replaced by a stop because the safety QP fell back (infeasible/failed).
-    pub safety_stops: u64,
-    /// Ticks on which the safety QP fell back to stopping robots.
-    pub qp_fallback_ticks: u64,
-    pub min_robot_distance_m: f64,
-    pub robot_ticks_outside_arena: u64,
-    pub mean_tracking_error_m: f64,
-    pub lockstep_ack_timeouts: u64,
-    /// Camera stalls during the trial, and whether one is going on.
-    pub camera_stalls: u64,
-    pub camera_stalled: bool,
-    pub tick_latency_p99_us: f64,
-    /// Real time: periods without a tick (a tick fired over half a period late or skipped).
-    pub missed_ticks: u64,
-    pub out_dir: Option<PathBuf>,
-    pub error: Option<String>,
-    /// The first recording write that failed (the trial went on without a recording).
-    pub recording_error: Option<String>,
-    /// The signal that interrupted the trial (SIGINT, SIGTERM), if one did.
-    pub interrupted: Option<String>,
-}
-
 /// The trial supervisor.
 #[derive(Debug)]
 pub struct Trial {
@@ -143,8 +92,9 @@ pub struct Trial {
     pub(super) time_unit_s: f64,
     pub(super) state: TrialState,
     pub(super) clock: Addr<Clock>,
-    pub(super) camera: Recipient<Capture>, // integ-vision: any camera source
-    pub(super) estimator: Addr<Estimator>,
+    pub(super) camera: Recipient<Capture>, // any camera source
+    /// Detections to robot poses (pure; run inline at each tick).
+    pub(super) estimator: Estimator,
     pub(super) controller: Addr<ControllerActor>,
     pub(super) _controller_arbiter: Arbiter,
     pub(super) swarm: Addr<VirtualSwarm>,
@@ -167,12 +117,12 @@ pub struct Trial {
     pub(super) error: Option<String>,
     pub(super) latencies: Vec<f64>,
     /// Tracking -> CBF safety QP -> wheel saturation for the configured robots (slot order).
-    pub(super) robot_ctl: RobotController,
-    /// operator-API state (trial_api.rs)
+    pub(super) stepper: stepper::Stepper,
+    /// operator-API state (api.rs)
     pub(super) api: api::ApiState,
-    /// h1: process-wide metrics (`/metrics`), shared lock-free with the API.
+    /// process-wide metrics (`/metrics`), shared lock-free with the API.
     pub(super) metrics: std::sync::Arc<crate::obs::StationMetrics>,
-    /// The camera's annotated view, and whether the camera is stalled (trial_camera.rs).
+    /// The camera's annotated view, and whether the camera is stalled (camera.rs).
     pub(super) camera_view: super::camera_view::CameraView,
     pub(super) camera_stalled: bool,
     /// A fault injected by a test (faults.rs), applied to the next tick.
@@ -183,6 +133,18 @@ pub struct Trial {
     pub(super) interrupted: Option<String>,
     /// The robot whose motors are being calibrated (calibration.rs); no trial starts meanwhile.
     pub(super) calibrating: Option<u16>,
+    /// Figures over the running trial for its summary (reset when a trial begins).
+    pub(super) run: RunFigures,
+}
+
+/// What a trial's summary needs beyond its status: wall time, E and KL extremes, compute.
+#[derive(Debug, Default)]
+pub(super) struct RunFigures {
+    pub(super) started: Option<Instant>,
+    pub(super) extremes: crate::recording::Extremes,
+    pub(super) compute_us: Vec<f64>,
+    /// The trial ran its full time.
+    pub(super) completed: bool,
 }
 
 /// Running totals over a trial.
@@ -256,7 +218,7 @@ impl Trial {
         } else {
             Duration::ZERO
         };
-        // integ-vision: simulated tracker or vision camera per camera.source
+        // simulated tracker or vision camera per camera.source
         let camera_view = super::camera_view::CameraView::for_config(&cfg);
         let (events, camera_events) = super::camera_events::channel();
         let hooks = super::camera_events::CameraHooks {
@@ -264,18 +226,19 @@ impl Trial {
             view: camera_view.clone(),
         };
         let camera = super::camera::source::start_camera(&cfg, world, wait, time_unit_s, hooks)?;
-        let estimator = Estimator::new(cfg.camera.clone(), time_unit_s).start();
+        let estimator = Estimator::new(cfg.camera.clone(), time_unit_s);
         let max_ticks = cfg.ticks() as u64;
-        let metrics = std::sync::Arc::new(crate::obs::StationMetrics::default()); // h1
+        let metrics = std::sync::Arc::new(crate::obs::StationMetrics::default());
         Ok(Trial::create(move |ctx| {
-            ctx.add_stream(camera_events); // stalls and recoveries (trial_camera.rs)
+            ctx.add_stream(camera_events); // stalls and recoveries (camera.rs)
             let clock = Clock::new(
                 cfg.station.mode,
                 cfg.station.tick_hz,
                 cfg.sim.dt,
                 ctx.address().recipient(),
             )
-            .with_metrics(metrics.clone()) // h1: overruns into /metrics
+            .with_metrics(metrics.clone()) // overruns into /metrics
+            .with_time_up(ctx.address().recipient())
             .start();
             Trial {
                 arena,
@@ -308,7 +271,7 @@ impl Trial {
                 out_dir: None,
                 error: None,
                 latencies: Vec::new(),
-                robot_ctl,
+                stepper: stepper::Stepper::new(robot_ctl),
                 api: api::ApiState::default(),
                 metrics,
                 camera_view,
@@ -318,6 +281,7 @@ impl Trial {
                 recording_error: None,
                 interrupted: None,
                 calibrating: None,
+                run: RunFigures::default(),
                 cfg,
             }
         }))
@@ -334,74 +298,6 @@ impl Trial {
         }
     }
 
-    pub(super) fn status(&self) -> TrialStatus {
-        let mut lat = self.latencies.clone();
-        lat.sort_by(f64::total_cmp);
-        let p99 = if lat.is_empty() {
-            0.0
-        } else {
-            lat[((lat.len() - 1) as f64 * 0.99).round() as usize]
-        };
-        TrialStatus {
-            name: self.cfg.name.clone(),
-            state: self.state,
-            tick: self.tick,
-            t: self.t,
-            ebar_pct: self.last.ebar_pct,
-            l2_error_sq: self.last.l2_error_sq,
-            kl: self.last.kl,
-            robots: self
-                .slots
-                .iter()
-                .map(|s| {
-                    let l = self.links.get(&s.id);
-                    RobotStatus {
-                        robot_id: s.id,
-                        connected: l.is_some(),
-                        conn_id: l.map(|l| l.conn_id),
-                        firmware: l.map(|l| l.hello.firmware.as_str().to_string()),
-                        track: s.estimate.map(|e| e.status),
-                        pose: s.estimate.map(|e| e.pose),
-                        tracking_error_m: s.tracking_error_m,
-                        rtt_us: l.and_then(|l| l.rtt_us),
-                        telemetry: l.map(|l| l.telemetry).unwrap_or(0),
-                        last_ack: l.map(|l| l.last_ack).unwrap_or(0),
-                        connects: s.connects,
-                        losses: s.losses,
-                    }
-                })
-                .collect(),
-            rx_errors: self.counters.rx_errors,
-            rejected_unknown: self.counters.rejected_unknown,
-            rejected_other: self.counters.rejected_other,
-            replaced: self.counters.replaced,
-            dropped_ticks: self.counters.dropped_ticks,
-            safety_clamps: self.counters.safety_clamps,
-            safety_stops: self.counters.safety_stops,
-            qp_fallback_ticks: self.counters.qp_fallback_ticks,
-            min_robot_distance_m: if self.counters.min_dist.is_finite() {
-                self.counters.min_dist
-            } else {
-                0.0
-            },
-            robot_ticks_outside_arena: self.counters.outside,
-            mean_tracking_error_m: if self.counters.track_err_n > 0 {
-                self.counters.track_err_sum / self.counters.track_err_n as f64
-            } else {
-                0.0
-            },
-            lockstep_ack_timeouts: self.counters.ack_timeouts,
-            camera_stalls: self.counters.camera_stalls,
-            camera_stalled: self.camera_stalled,
-            tick_latency_p99_us: p99,
-            missed_ticks: self.counters.missed_ticks,
-            out_dir: self.out_dir.clone(),
-            error: self.error.clone(),
-            recording_error: self.recording_error.clone(),
-            interrupted: self.interrupted.clone(),
-        }
-    }
-
     pub(super) fn finish(&mut self, state: TrialState, ctx: &mut Context<Self>) {
         if matches!(self.state, TrialState::Stopped | TrialState::Failed) {
             return;
@@ -413,10 +309,10 @@ impl Trial {
         }
         let detail = serde_json::json!({"ebar_pct": self.last.ebar_pct, "error": self.error});
         if state == TrialState::Failed {
-            self.metrics.trials_failed.inc(); // h1
+            self.metrics.trials_failed.inc();
             tracing::error!(trial = %self.cfg.name, tick = self.tick, error = ?self.error, "trial failed");
         } else {
-            self.metrics.trials_stopped.inc(); // h1
+            self.metrics.trials_stopped.inc();
             tracing::info!(trial = %self.cfg.name, tick = self.tick, ebar_pct = self.last.ebar_pct, "trial stopped");
         }
         self.event(
@@ -433,12 +329,9 @@ impl Trial {
         }
         let st = self.status();
         if let Some(dir) = &self.out_dir {
-            let _ = std::fs::write(
-                dir.join("summary.json"),
-                serde_json::to_string_pretty(&st).unwrap_or_default(),
-            );
+            let _ = crate::recording::RecordingWriter::write_summary(dir, &self.summary_json());
         }
-        self.api_finished(); // trial_api hook: summary extras, plots
+        self.api_finished(); // operator API: summary extras, plots
         for w in self.waiters.drain(..) {
             let _ = w.send(st.clone());
         }
@@ -463,8 +356,15 @@ impl Trial {
     pub(super) fn begin(&mut self) {
         self.state = TrialState::Running;
         self.last_fired = None;
+        self.run = RunFigures {
+            started: Some(Instant::now()),
+            ..RunFigures::default()
+        };
+        // tracks of the previous trial (its later times) would make the estimator predict
+        // robots kilometres away at this trial's first ticks
+        self.estimator = Estimator::new(self.cfg.camera.clone(), self.time_unit_s);
         let ids: Vec<u16> = self.links.keys().copied().collect();
-        self.metrics.trials_started.inc(); // h1
+        self.metrics.trials_started.inc();
         tracing::info!(trial = %self.cfg.name, ticks = self.max_ticks, robots_connected = ?ids, "trial started");
         self.event("start", serde_json::json!({"name": self.cfg.name, "robots": self.slots.iter().map(|s| s.id).collect::<Vec<_>>(), "ticks": self.max_ticks}), true);
         self.event(
@@ -532,6 +432,18 @@ impl Handler<RecordingFailed> for Trial {
         if self.recording_error.is_none() {
             tracing::error!(error = %m.error, "station: recording failed, the trial goes on");
             self.recording_error = Some(m.error);
+        }
+    }
+}
+
+impl Handler<TimeUp> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: TimeUp, ctx: &mut Context<Self>) {
+        // the last periods were skipped: the trial's time is up all the same
+        if self.state == TrialState::Running && self.in_flight.is_none() {
+            self.t = m.periods as f64 * self.cfg.sim.dt;
+            self.run.completed = true;
+            self.finish(TrialState::Stopped, ctx);
         }
     }
 }

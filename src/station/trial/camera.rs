@@ -7,12 +7,12 @@
 
 use actix::prelude::*;
 
-use super::camera_events::CameraEvent;
-use super::camera_view::CameraView;
-use super::link::SendStop;
-use super::recorder::RecordEvent;
-use super::trial::Trial;
+use super::Trial;
 use crate::config::StallPolicy;
+use crate::station::camera_events::CameraEvent;
+use crate::station::camera_view::CameraView;
+use crate::station::recorder::RecordEvent;
+use crate::station::link::SendStop;
 
 /// Ask for the camera view slot.
 #[derive(Debug, Clone, Copy, Message)]
