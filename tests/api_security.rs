@@ -22,6 +22,7 @@ async fn with_token() -> Server {
         ApiOptions {
             token: Some(TOKEN.into()),
             protect_stream: true,
+            ..ApiOptions::default()
         },
         &[],
     )
@@ -125,7 +126,7 @@ async fn token_guards_mutating_endpoints_and_the_stream() {
         assert!(!p["detail"].as_str().unwrap().contains(TOKEN));
     }
     for (m, path) in [
-        (Method::POST, "/estop"),
+        (Method::POST, "/estop/reset"),
         (Method::PATCH, "/trials/current/params"),
         (Method::PUT, "/trials/current/desired-density"),
         (Method::POST, "/robots/1/stop"),
@@ -191,13 +192,112 @@ async fn stream_can_stay_open_with_a_token() {
         ApiOptions {
             token: Some(TOKEN.into()),
             protect_stream: false,
+            ..ApiOptions::default()
         },
         &[],
     )
     .await;
     ws(&s.ws, &[]).await.unwrap();
+    // an e-stop only makes things safer: no token needed, and it latches
     let r = s.client.post(s.url("/estop")).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let v: Value = r.json().await.unwrap();
+    assert_eq!(v["latched"], true);
+    // but the reset needs the token
+    let r = s.client.post(s.url("/estop/reset")).send().await.unwrap();
     assert_eq!(problem(r).await.0, 401);
+    let r = s
+        .client
+        .post(s.url("/estop/reset"))
+        .bearer_auth(TOKEN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    // a foreign origin is still refused, token or not
+    let r = s
+        .client
+        .post(s.url("/estop"))
+        .header("origin", "http://evil.example")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(problem(r).await.0, 403);
+}
+
+#[tokio::test]
+async fn hosts_outside_the_allow_list_are_refused() {
+    let s = Server::start_with(
+        0,
+        ApiOptions {
+            allowed_hosts: vec!["lab-pc.example".into()],
+            ..ApiOptions::default()
+        },
+        &[],
+    )
+    .await;
+    let port = s
+        .base
+        .rsplit(':')
+        .next()
+        .unwrap()
+        .split('/')
+        .next()
+        .unwrap()
+        .to_string();
+    // DNS rebinding: a page on evil.example whose name now resolves to the station is
+    // same-origin with itself, so only the Host tells
+    let evil = format!("evil.example:{port}");
+    for (m, path) in [
+        (Method::PATCH, "/trials/current/params"),
+        (Method::GET, "/status"),
+        (Method::POST, "/estop"),
+        (Method::GET, "/trials"),
+    ] {
+        let r = s
+            .client
+            .request(m.clone(), s.url(path))
+            .header("host", &evil)
+            .header("origin", format!("http://{evil}"))
+            .json(&json!({"kp": 3.0}))
+            .send()
+            .await
+            .unwrap();
+        let (code, p) = problem(r).await;
+        assert_eq!(code, 403, "{m} {path}");
+        assert!(
+            p["detail"].as_str().unwrap().contains("allowed_hosts"),
+            "{p}"
+        );
+    }
+    let r = s
+        .client
+        .get(s.url("/"))
+        .header("host", &evil)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 403, "the dashboard too");
+    // the loopback names and the configured host are answered
+    for host in [
+        format!("localhost:{port}"),
+        format!("127.0.0.1:{port}"),
+        format!("LAB-PC.example:{port}"),
+    ] {
+        let r = s
+            .client
+            .get(s.url("/status"))
+            .header("host", &host)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 200, "{host}");
+    }
+    assert_eq!(
+        ws(&s.ws, &[("host", evil.as_str())]).await,
+        Err(403),
+        "the stream"
+    );
 }
 
 #[tokio::test]

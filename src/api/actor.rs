@@ -16,11 +16,12 @@ use super::handle::*;
 use crate::config::{positive, validate_bandwidth, Config, ConfigError};
 use crate::continuum::DesiredSpec;
 use crate::station::estimator::TrackStatus;
+use crate::station::live_check;
 use crate::station::metrics::GetMetrics;
 use crate::station::trial::{StartTrial as StartRecording, Trial};
 use crate::station::trial_api::{
-    ApiDesired, ApiPatch, ApiSnapshot, ApiStatus, ApiStop, Estop, InstallFrames, PrepareTrial,
-    StopRobot,
+    ApiDesired, ApiPatch, ApiSnapshot, ApiStatus, ApiStop, Estop, GetScratch, InstallFrames,
+    PrepareTrial, ResumeRobot, StopRobot,
 };
 use crate::station::GetCameraView;
 
@@ -40,13 +41,17 @@ struct TrialMeta {
 /// The operator API's view of a running actix station; cheap to clone.
 #[derive(Debug, Clone)]
 pub struct ActorStation {
-    trial: Addr<Trial>,
-    base: Arc<Config>,
-    scenarios_dir: PathBuf,
-    data_root: PathBuf,
+    pub(super) trial: Addr<Trial>,
+    pub(super) base: Arc<Config>,
+    pub(super) scenarios_dir: PathBuf,
+    pub(super) data_root: PathBuf,
     frames: watch::Receiver<Arc<Frame>>,
     metrics: Arc<crate::obs::StationMetrics>,
     start_lock: Arc<tokio::sync::Mutex<()>>,
+    /// Live changes one at a time: each is checked and applied before the next is checked.
+    live_lock: Arc<tokio::sync::Mutex<()>>,
+    /// The e-stop latch.
+    pub(super) estop: Arc<std::sync::Mutex<EstopState>>,
     camera: crate::station::camera_view::CameraView,
 }
 
@@ -133,13 +138,38 @@ impl ActorStation {
             scenarios_dir: scenarios_dir.into(),
             frames,
             start_lock: Arc::new(tokio::sync::Mutex::new(())),
+            live_lock: Arc::new(tokio::sync::Mutex::new(())),
+            estop: Default::default(),
             camera,
         };
         me.ask(InstallFrames(tx)).await?;
         Ok(me)
     }
 
-    async fn ask<M>(&self, msg: M) -> Result<M::Result, StationError>
+    pub(super) fn estop_state(&self) -> EstopState {
+        self.estop.lock().map(|e| e.clone()).unwrap_or_default()
+    }
+
+    /// Tries a live change on a scratch copy of the running controller (off the runtime),
+    /// then hands it to the trial; one change at a time.
+    async fn live_change<M>(
+        &self,
+        change: live_check::Change,
+        msg: M,
+    ) -> Result<Applied, StationError>
+    where
+        M: Message<Result = Result<Applied, StationError>> + Send + 'static,
+        Trial: Handler<M>,
+    {
+        let _one = self.live_lock.lock().await;
+        let scratch = self.ask::<GetScratch>(GetScratch).await??;
+        tokio::task::spawn_blocking(move || live_check::check(&scratch, &change))
+            .await
+            .map_err(internal)??;
+        self.ask(msg).await?
+    }
+
+    pub(super) async fn ask<M>(&self, msg: M) -> Result<M::Result, StationError>
     where
         M: Message + Send + 'static,
         M::Result: Send,
@@ -235,6 +265,11 @@ impl ActorStation {
     pub async fn start_config(&self, cfg: Config) -> Result<TrialStarted, StationError> {
         let cfg = self.fit(cfg)?;
         let _guard = self.start_lock.lock().await;
+        if self.estop_state().latched {
+            return Err(StationError::Conflict(
+                "the emergency stop is latched: POST /api/v1/estop/reset first".into(),
+            ));
+        }
         if self.running_id().await.is_some() {
             return Err(StationError::Conflict("a trial is already running".into()));
         }
@@ -359,6 +394,7 @@ fn robot_infos(s: &ApiSnapshot) -> Vec<RobotInfo> {
         .robots
         .iter()
         .map(|r| RobotInfo {
+            held: s.held.contains(&r.robot_id),
             id: r.robot_id.to_string(),
             connected: r.connected,
             rtt_ms: r.rtt_us.map(|us| us / 1000.0),
@@ -392,6 +428,9 @@ impl StationApi for ActorStation {
                         s.status.camera_stalled,
                         s.status.camera_stalls,
                     ),
+                    params: live.then_some(s.params),
+                    desired: s.desired.filter(|_| live).map(|d| (*d).clone()),
+                    estop: self.estop_state(),
                 }
             }
             Err(_) => StationStatus {
@@ -406,6 +445,9 @@ impl StationApi for ActorStation {
                 clients: 0,
                 auth_required: false,
                 camera: CameraInfo::of(&self.camera, false, 0),
+                params: None,
+                desired: None,
+                estop: self.estop_state(),
             },
         }
     }
@@ -468,17 +510,14 @@ impl StationApi for ActorStation {
 
     async fn patch_params(&self, patch: ParamsPatch) -> Result<Applied, StationError> {
         validate_patch(&patch)?;
-        self.ask(ApiPatch(patch)).await?
+        self.live_change(live_check::Change::Params(patch), ApiPatch(patch))
+            .await
     }
 
     async fn put_desired(&self, spec: DesiredSpec) -> Result<Applied, StationError> {
-        if spec.modes.len() > 64 {
-            return Err(StationError::invalid("modes", "at most 64 modes"));
-        }
-        if spec.modes.is_empty() {
-            return Err(StationError::invalid("modes", "needs at least one mode"));
-        }
-        self.ask(ApiDesired(spec)).await?
+        crate::config::params::check_desired(&spec).map_err(config_error)?;
+        let change = live_check::Change::Desired(spec.clone());
+        self.live_change(change, ApiDesired(spec)).await
     }
 
     async fn robots(&self) -> Vec<RobotInfo> {
@@ -510,8 +549,71 @@ impl StationApi for ActorStation {
         serde_json::to_value(&r).map_err(|e| StationError::Internal(e.to_string()))
     }
 
-    async fn estop(&self) -> Result<EstopReport, StationError> {
-        self.ask(Estop).await
+    async fn estop(&self, peer: Option<String>) -> Result<EstopReport, StationError> {
+        // the latch first: no trial may start while the stop is on its way
+        if let Ok(mut e) = self.estop.lock() {
+            if !e.latched {
+                *e = EstopState {
+                    latched: true,
+                    since_ms: Some(now_ms()),
+                    peer: peer.clone(),
+                };
+            }
+        }
+        self.ask(Estop { peer }).await
+    }
+
+    async fn estop_reset(&self) -> Result<EstopState, StationError> {
+        let mut e = self.estop.lock().map_err(internal)?;
+        if !e.latched {
+            return Err(StationError::Conflict(
+                "the emergency stop is not latched".into(),
+            ));
+        }
+        tracing::warn!(since_ms = ?e.since_ms, peer = ?e.peer, "emergency stop reset");
+        *e = EstopState::default();
+        Ok(e.clone())
+    }
+
+    async fn resume_robot(&self, id: &str) -> Result<RobotResumed, StationError> {
+        if self.estop_state().latched {
+            return Err(StationError::Conflict(
+                "the emergency stop is latched: POST /api/v1/estop/reset first".into(),
+            ));
+        }
+        self.ask(ResumeRobot(robot_id(id)?)).await??;
+        Ok(RobotResumed {
+            id: id.into(),
+            held: false,
+        })
+    }
+
+    async fn params(&self) -> Result<ParamsReport, StationError> {
+        let snap = self.snapshot().await?;
+        let live = matches!(
+            snap.status.state,
+            crate::station::trial::TrialState::Starting
+                | crate::station::trial::TrialState::Running
+        );
+        let (values, mesh) = if live {
+            (snap.params, snap.mesh)
+        } else {
+            let p = crate::config::params::LiveParams::of(&self.base);
+            (p, self.base.grid.mesh)
+        };
+        Ok(super::params::report(
+            snap.id.filter(|_| live),
+            values,
+            mesh,
+        ))
+    }
+
+    async fn trial_params(&self, id: &str) -> Result<ParamHistory, StationError> {
+        let dir = self.trial_dir(id)?;
+        let id = id.to_string();
+        tokio::task::spawn_blocking(move || super::params::history(&id, &dir))
+            .await
+            .map_err(internal)?
     }
 
     async fn trials(&self) -> Result<Vec<TrialInfo>, StationError> {

@@ -6,12 +6,19 @@
 //! `Authorization: Bearer <token>`; browsers cannot set headers on a WebSocket, so the stream
 //! also takes `?token=<token>`). Tokens are compared in constant time, as SHA-256 digests.
 //!
+//! Before either, every request's `Host` must be on the allow-list (the loopback names, the
+//! bound address and `http.allowed_hosts`), or it is refused with 403: a page on a foreign
+//! name that resolves to this station (DNS rebinding) is then same-origin with itself but
+//! names the wrong host. `POST /api/v1/estop` needs no token (an e-stop only makes things
+//! safer) but passes the host and origin checks and is logged with its peer.
+//!
 //! No CORS headers are ever sent: the dashboard is served from the station's own origin.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
+use std::net::SocketAddr;
 use std::sync::Arc;
 
-use axum::extract::{Query, Request, State};
+use axum::extract::{ConnectInfo, Query, Request, State};
 use axum::http::{header, HeaderMap, Method, Uri};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
@@ -23,12 +30,18 @@ use crate::obs::StationMetrics;
 
 /// The API prefix the guards apply to.
 const API: &str = "/api/v1/";
+/// The e-stop, which needs no token.
+const ESTOP: &str = "/api/v1/estop";
+/// Host names every station answers to.
+pub const LOOPBACK_HOSTS: [&str; 3] = ["localhost", "127.0.0.1", "::1"];
 
 /// What the guards enforce.
 #[derive(Clone)]
 pub struct Guard {
     token: Option<[u8; 32]>,
     protect_stream: bool,
+    /// Lower-case host names without port; `None`: any host.
+    hosts: Option<BTreeSet<String>>,
     metrics: Arc<StationMetrics>,
 }
 
@@ -37,6 +50,7 @@ impl std::fmt::Debug for Guard {
         f.debug_struct("Guard")
             .field("token", &self.token.map(|_| "<set>"))
             .field("protect_stream", &self.protect_stream)
+            .field("hosts", &self.hosts)
             .finish()
     }
 }
@@ -53,7 +67,31 @@ impl Guard {
                 .filter(|t| !t.is_empty())
                 .map(|t| digest(t.as_bytes())),
             protect_stream,
+            hosts: Some(LOOPBACK_HOSTS.iter().map(|h| h.to_string()).collect()),
             metrics,
+        }
+    }
+
+    /// Also answers to `hosts` (names or addresses, with or without port; `"*"`: any host).
+    pub fn allow_hosts<'a>(mut self, hosts: impl IntoIterator<Item = &'a str>) -> Self {
+        for h in hosts {
+            if h.trim() == "*" {
+                self.hosts = None;
+            }
+            if let Some(set) = &mut self.hosts {
+                set.insert(host_name(h));
+            }
+        }
+        self
+    }
+
+    /// Whether a request with this `Host` header is answered.
+    pub fn host_allowed(&self, headers: &HeaderMap) -> bool {
+        let Some(set) = &self.hosts else { return true };
+        match headers.get(header::HOST).map(|h| h.to_str()) {
+            None => true, // HTTP/1.0 without Host: not a browser
+            Some(Ok(h)) => set.contains(&host_name(h)),
+            Some(Err(_)) => false,
         }
     }
 
@@ -90,6 +128,20 @@ fn query_token(uri: &Uri) -> Option<String> {
         .and_then(|Query(mut q)| q.remove("token"))
 }
 
+/// The host part of a `Host` value (`name`, `name:port`, `[v6]:port`, `v6`), lower-case,
+/// without a trailing dot.
+pub fn host_name(h: &str) -> String {
+    let h = h.trim();
+    let name = if let Some(rest) = h.strip_prefix('[') {
+        rest.split(']').next().unwrap_or(rest)
+    } else if h.matches(':').count() == 1 {
+        h.split(':').next().unwrap_or(h)
+    } else {
+        h
+    };
+    name.trim_end_matches('.').to_ascii_lowercase()
+}
+
 /// Whether the request's `Origin` (if any) is the station's own: `http://<Host>`.
 pub fn same_origin(headers: &HeaderMap) -> bool {
     let Some(origin) = headers.get(header::ORIGIN) else {
@@ -112,6 +164,21 @@ pub async fn check(State(g): State<Guard>, req: Request, next: Next) -> Response
     let api = path.starts_with(API);
     let stream = path == "/api/v1/stream";
     let write = api && mutating(req.method());
+    if !g.host_allowed(req.headers()) {
+        g.metrics.http_origin_refused.inc();
+        let host = req.headers().get(header::HOST);
+        tracing::warn!(method = %req.method(), path, ?host, "refused a request for a host not on the allow-list");
+        let shown: String = host
+            .and_then(|h| h.to_str().ok())
+            .unwrap_or("")
+            .chars()
+            .take(100)
+            .collect();
+        return ApiError::Forbidden(format!(
+            "host {shown:?} is not allowed: add it to http.allowed_hosts"
+        ))
+        .into_response();
+    }
     if (write || stream) && !same_origin(req.headers()) {
         g.metrics.http_origin_refused.inc();
         tracing::warn!(method = %req.method(), path, origin = ?req.headers().get(header::ORIGIN), "refused a cross-origin request");
@@ -120,7 +187,27 @@ pub async fn check(State(g): State<Guard>, req: Request, next: Next) -> Response
         )
         .into_response();
     }
-    if g.token.is_some() && (write || (stream && g.protect_stream)) {
+    let estop = path == ESTOP && req.method() == Method::POST;
+    if estop {
+        let peer = req
+            .extensions()
+            .get::<ConnectInfo<SocketAddr>>()
+            .map(|c| c.0.to_string())
+            .unwrap_or_else(|| "unknown".into());
+        let token = match bearer(req.headers()) {
+            Some(t) if g.token.is_some() => {
+                if g.matches(t) {
+                    "valid"
+                } else {
+                    "wrong"
+                }
+            }
+            Some(_) => "not needed",
+            None => "none",
+        };
+        tracing::warn!(peer, token, "emergency stop requested");
+    }
+    if g.token.is_some() && !estop && (write || (stream && g.protect_stream)) {
         let ok = match bearer(req.headers()) {
             Some(t) => g.matches(t),
             None if stream => query_token(req.uri()).is_some_and(|t| g.matches(&t)),
@@ -172,6 +259,30 @@ mod tests {
             );
         }
         assert!(!same_origin(&headers(&[("origin", "http://x")])));
+    }
+
+    #[test]
+    fn hosts_are_checked_without_their_port() {
+        assert_eq!(host_name("LocalHost.:8080"), "localhost");
+        assert_eq!(host_name("[::1]:8080"), "::1");
+        assert_eq!(host_name("::1"), "::1");
+        assert_eq!(host_name("10.0.0.5"), "10.0.0.5");
+        let g = Guard::new(None, true, Default::default()).allow_hosts(["lab-pc:8080"]);
+        let h = |v: &str| headers(&[("host", v)]);
+        for ok in ["127.0.0.1:9", "localhost", "[::1]:80", "LAB-PC", "lab-pc:1"] {
+            assert!(g.host_allowed(&h(ok)), "{ok}");
+        }
+        for bad in [
+            "evil.example",
+            "evil.example:8080",
+            "127.0.0.2",
+            "lab-pc.evil",
+        ] {
+            assert!(!g.host_allowed(&h(bad)), "{bad}");
+        }
+        assert!(g.host_allowed(&HeaderMap::new()));
+        let any = g.allow_hosts(["*"]);
+        assert!(any.host_allowed(&h("evil.example")));
     }
 
     #[test]

@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 use utoipa::ToSchema;
 
+use crate::config::params::{LiveParams, ParamSpec};
 use crate::continuum::{DesiredSpec, Law};
 
 /// Why a station operation was refused; the API maps each case to one HTTP status.
@@ -48,18 +49,55 @@ impl StationError {
     }
 }
 
-/// What a running trial is doing.
+/// What a trial in the history is doing or how it ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TrialState {
     Running,
+    Paused,
+    /// Ran for its whole duration.
+    Completed,
+    /// Stopped by an operator.
+    Stopped,
+    /// Ended by the emergency stop.
+    Estopped,
+    /// Ended by an error (its summary says which).
+    Failed,
+    /// Ended by a shutdown, or its process ended without a summary.
+    Interrupted,
+    /// Ended for a reason this version does not name.
     Finished,
+}
+
+impl TrialState {
+    /// The state of a finished trial from summary.json's `reason` (`None`: no summary).
+    pub fn from_reason(reason: Option<&str>) -> Self {
+        match reason {
+            Some("completed") => Self::Completed,
+            Some("operator") => Self::Stopped,
+            Some("estop") => Self::Estopped,
+            Some("failed") => Self::Failed,
+            Some("shutdown") | None => Self::Interrupted,
+            Some(_) => Self::Finished,
+        }
+    }
+}
+
+/// The emergency-stop latch: after an e-stop no trial starts and no robot resumes until
+/// `POST /estop/reset`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct EstopState {
+    pub latched: bool,
+    /// Unix time in milliseconds of the e-stop that latched.
+    pub since_ms: Option<u64>,
+    /// Who sent it (peer address).
+    pub peer: Option<String>,
 }
 
 /// `GET /status`.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct StationStatus {
-    /// "idle" or "running".
+    /// "idle", "running" or "paused" ("unavailable" if the station does not answer).
     pub state: String,
     /// The running trial, if any.
     pub trial: Option<String>,
@@ -80,6 +118,12 @@ pub struct StationStatus {
     pub auth_required: bool,
     /// The camera: its annotated view (or why there is none) and stalls.
     pub camera: super::camera::CameraInfo,
+    /// The running trial's live parameters (after every change); `null` when idle.
+    pub params: Option<LiveParams>,
+    /// The running trial's desired density, trajectories included; `null` when idle.
+    #[schema(value_type = Option<Object>)]
+    pub desired: Option<DesiredSpec>,
+    pub estop: EstopState,
 }
 
 /// One preset of `config/scenarios`.
@@ -185,6 +229,56 @@ pub struct EstopReport {
     pub robots_stopped: usize,
     /// The trial that was ended, if one was running.
     pub trial_stopped: Option<String>,
+    /// The latch is set (always true after an e-stop).
+    #[serde(default)]
+    pub latched: bool,
+}
+
+/// Acknowledgement of `POST /robots/{id}/resume`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RobotResumed {
+    pub id: String,
+    pub held: bool,
+}
+
+/// A parameter with its running value (`GET /params`).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ParamValue {
+    #[serde(flatten)]
+    pub spec: ParamSpec,
+    /// The running value (the station's default when idle; `null` for per-mode rows).
+    #[schema(value_type = Object)]
+    pub value: serde_json::Value,
+    /// Changeable while a trial runs.
+    pub live: bool,
+}
+
+/// `GET /params`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ParamsReport {
+    /// The running trial the values are of, if any.
+    pub trial: Option<String>,
+    pub params: Vec<ParamValue>,
+}
+
+/// One entry of a trial's parameter history.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct ParamChange {
+    pub tick: u64,
+    /// "start", "set_params" or "set_desired".
+    pub event: String,
+    /// The full parameter set after the change.
+    pub params: Option<LiveParams>,
+    /// The desired density after the change (at the start and on `set_desired`).
+    #[schema(value_type = Option<Object>)]
+    pub desired: Option<DesiredSpec>,
+}
+
+/// `GET /trials/{id}/params`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ParamHistory {
+    pub id: String,
+    pub changes: Vec<ParamChange>,
 }
 
 /// A robot as the station sees it.
@@ -197,6 +291,9 @@ pub struct RobotInfo {
     pub tracking_error: Option<f64>,
     /// Seen by the camera recently.
     pub found: bool,
+    /// Stopped by an operator or the e-stop and kept stopped (`POST /robots/{id}/resume`).
+    #[serde(default)]
+    pub held: bool,
 }
 
 /// Acknowledgement of `POST /robots/{id}/stop`.
@@ -286,6 +383,34 @@ pub struct Frame {
     /// The latest density grid (2-D trials); shared between frames until refreshed.
     #[serde(skip)]
     pub density: Option<Arc<DensityGrid>>,
+    /// The live parameters this tick ran with.
+    #[serde(default)]
+    pub params: Option<LiveParams>,
+    /// The running desired density, trajectories included (shared until it changes).
+    #[serde(default, with = "shared_spec")]
+    #[schema(value_type = Option<Object>)]
+    pub desired: Option<Arc<DesiredSpec>>,
+    /// The trial is paused (robots held, swarm still).
+    #[serde(default)]
+    pub paused: bool,
+}
+
+/// (De)serialises an `Option<Arc<DesiredSpec>>` as the spec.
+mod shared_spec {
+    use super::*;
+
+    pub fn serialize<S: serde::Serializer>(
+        v: &Option<Arc<DesiredSpec>>,
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        v.as_deref().serialize(s)
+    }
+
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<Arc<DesiredSpec>>, D::Error> {
+        Ok(Option::<DesiredSpec>::deserialize(d)?.map(Arc::new))
+    }
 }
 
 /// Everything the operator API needs from a station.
@@ -310,8 +435,34 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn robots(&self) -> Vec<RobotInfo>;
     /// Stops one robot.
     async fn stop_robot(&self, id: &str) -> Result<RobotStopped, StationError>;
-    /// Stops every robot at once and ends the running trial.
-    async fn estop(&self) -> Result<EstopReport, StationError>;
+    /// Stops every robot at once, ends the running trial and latches; `peer` sent it.
+    async fn estop(&self, peer: Option<String>) -> Result<EstopReport, StationError>;
+    /// Clears the e-stop latch (`Conflict` if it is not set).
+    async fn estop_reset(&self) -> Result<EstopState, StationError> {
+        Err(StationError::Unavailable(
+            "this station has no e-stop latch".into(),
+        ))
+    }
+    /// Lets a held robot drive again (`Conflict` while the e-stop is latched).
+    async fn resume_robot(&self, id: &str) -> Result<RobotResumed, StationError> {
+        Err(StationError::NotFound {
+            what: "robot",
+            id: id.into(),
+        })
+    }
+    /// Every live parameter with its range, unit, description and running value.
+    async fn params(&self) -> Result<ParamsReport, StationError> {
+        Err(StationError::Unavailable(
+            "this station has no parameters".into(),
+        ))
+    }
+    /// The parameter history of a trial (its start values and every live change).
+    async fn trial_params(&self, id: &str) -> Result<ParamHistory, StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: id.into(),
+        })
+    }
     /// The trial history, newest first.
     async fn trials(&self) -> Result<Vec<TrialInfo>, StationError>;
     /// One trial with its summary.

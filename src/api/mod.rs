@@ -10,6 +10,7 @@ pub mod error;
 pub mod handle;
 pub mod metrics;
 pub mod openapi;
+pub mod params;
 pub mod rejection;
 pub mod replay;
 pub mod routes;
@@ -31,6 +32,8 @@ pub struct ApiOptions {
     pub token: Option<String>,
     /// With a token: the WebSocket stream needs it too.
     pub protect_stream: bool,
+    /// Hosts answered besides the loopback names and the bound address (`http.allowed_hosts`).
+    pub allowed_hosts: Vec<String>,
 }
 
 impl std::fmt::Debug for ApiOptions {
@@ -38,6 +41,7 @@ impl std::fmt::Debug for ApiOptions {
         f.debug_struct("ApiOptions")
             .field("token", &self.token.as_ref().map(|_| "<set>"))
             .field("protect_stream", &self.protect_stream)
+            .field("allowed_hosts", &self.allowed_hosts)
             .finish()
     }
 }
@@ -47,6 +51,7 @@ impl ApiOptions {
         Self {
             token: http.token.clone().filter(|t| !t.is_empty()),
             protect_stream: http.protect_stream,
+            allowed_hosts: http.allowed_hosts.clone(),
         }
     }
 }
@@ -60,13 +65,18 @@ pub async fn serve(
     serve_with(listener, station, ApiOptions::default(), shutdown).await
 }
 
-/// Serves `app_with(station, options)` on `listener` until `shutdown` resolves.
+/// Serves `app_with(station, options)` on `listener` until `shutdown` resolves; the
+/// listener's own address is added to the allowed hosts.
 pub async fn serve_with(
     listener: tokio::net::TcpListener,
     station: Arc<dyn StationApi>,
-    options: ApiOptions,
+    mut options: ApiOptions,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    let ip = listener.local_addr()?.ip();
+    if !ip.is_unspecified() {
+        options.allowed_hosts.push(ip.to_string());
+    }
     axum::serve(
         listener,
         app_with(station, options).into_make_service_with_connect_info::<SocketAddr>(),

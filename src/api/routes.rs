@@ -58,6 +58,22 @@ pub fn parse_json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
     Ok(v)
 }
 
+/// As [`parse_json`] for a body that must be a JSON object (serde would otherwise take a
+/// struct from a positional array).
+pub fn parse_object<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    let first = body.iter().find(|b| !b.is_ascii_whitespace());
+    if first.is_some_and(|b| *b != b'{') {
+        // still a 400 for what is not JSON at all
+        serde_json::from_slice::<serde::de::IgnoredAny>(body)
+            .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+        return Err(ApiError::Invalid {
+            field: "body".into(),
+            message: "must be a JSON object".into(),
+        });
+    }
+    parse_json(body)
+}
+
 #[utoipa::path(get, path = "/api/v1/health", responses((status = 200, body = Health)))]
 pub async fn health() -> Json<Health> {
     Json(Health {
@@ -86,7 +102,7 @@ pub async fn start_trial(
     State(s): State<AppState>,
     body: Bytes,
 ) -> Result<(StatusCode, Json<TrialStarted>), ApiError> {
-    let req: StartTrial = parse_json(&body)?;
+    let req: StartTrial = parse_object(&body)?;
     Ok((StatusCode::CREATED, Json(s.station.start_trial(req).await?)))
 }
 
@@ -155,7 +171,7 @@ pub async fn trial_file(
 #[utoipa::path(patch, path = "/api/v1/trials/current/params", request_body = ParamsPatch, responses(
     (status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn patch_params(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
-    let p: ParamsPatch = parse_json(&body)?;
+    let p: ParamsPatch = parse_object(&body)?;
     Ok(Json(s.station.patch_params(p).await?))
 }
 
@@ -163,7 +179,7 @@ pub async fn patch_params(State(s): State<AppState>, body: Bytes) -> ApiResult<A
     request_body = DesiredDensityBody,
     responses((status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn put_desired(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
-    let spec: DesiredSpec = parse_json(&body)?;
+    let spec: DesiredSpec = parse_object(&body)?;
     Ok(Json(s.station.put_desired(spec).await?))
 }
 
@@ -181,9 +197,34 @@ pub async fn stop_robot(
     Ok(Json(s.station.stop_robot(&id).await?))
 }
 
-#[utoipa::path(post, path = "/api/v1/estop", responses((status = 200, body = EstopReport)))]
-pub async fn estop(State(s): State<AppState>) -> ApiResult<EstopReport> {
-    Ok(Json(s.station.estop().await?))
+#[utoipa::path(post, path = "/api/v1/robots/{id}/resume", params(("id" = String, Path)), responses(
+    (status = 200, body = RobotResumed), (status = 404, body = Problem),
+    (status = 409, body = Problem, description = "the robot is not held, or the e-stop is latched")))]
+pub async fn resume_robot(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<RobotResumed> {
+    Ok(Json(s.station.resume_robot(&id).await?))
+}
+
+#[utoipa::path(post, path = "/api/v1/estop", security((), ("bearer" = [])),
+    description = "Stops every robot at once, ends the running trial and latches (no trial starts, no robot resumes until `POST /estop/reset`). Needs no token (it only makes things safer); the Host and Origin checks still apply and the peer is logged.",
+    responses((status = 200, body = EstopReport)))]
+pub async fn estop(
+    State(s): State<AppState>,
+    req: axum::extract::Request,
+) -> ApiResult<EstopReport> {
+    let peer = req
+        .extensions()
+        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+        .map(|c| c.0.to_string());
+    Ok(Json(s.station.estop(peer).await?))
+}
+
+#[utoipa::path(post, path = "/api/v1/estop/reset", responses(
+    (status = 200, body = EstopState), (status = 409, body = Problem, description = "not latched")))]
+pub async fn estop_reset(State(s): State<AppState>) -> ApiResult<EstopState> {
+    Ok(Json(s.station.estop_reset().await?))
 }
 
 async fn api_not_found(uri: Uri) -> ApiError {
@@ -204,11 +245,15 @@ pub fn api_router() -> Router<AppState> {
         .route("/trials/{id}/files/{name}", get(trial_file))
         .route("/robots", get(robots))
         .route("/robots/{id}/stop", post(stop_robot))
+        .route("/robots/{id}/resume", post(resume_robot))
+        .route("/params", get(super::params::params))
+        .route("/trials/{id}/params", get(super::params::trial_params))
         .route(
             "/robots/{id}/calibrate",
             post(super::calibration::calibrate_robot),
         )
         .route("/estop", post(estop))
+        .route("/estop/reset", post(estop_reset))
         .route("/stream", get(super::stream::stream))
         .route("/openapi.json", get(super::openapi::openapi_json))
         .merge(super::replay::router())
@@ -231,7 +276,8 @@ pub fn app_with(station: Arc<dyn StationApi>, options: super::ApiOptions) -> Rou
         options.token.as_deref(),
         options.protect_stream,
         metrics.clone(),
-    );
+    )
+    .allow_hosts(options.allowed_hosts.iter().map(String::as_str));
     let state = AppState {
         station,
         clients: Arc::new(AtomicUsize::new(0)),

@@ -26,6 +26,10 @@ pub struct HttpConfig {
     pub token: Option<String>,
     /// With a token: the WebSocket `/api/v1/stream` needs it too (`?token=` or the header).
     pub protect_stream: bool,
+    /// Host names (or IP addresses) the API answers to, besides the loopback names and the
+    /// bound address; a request with any other `Host` is refused (DNS rebinding). `"*"`
+    /// allows every host.
+    pub allowed_hosts: Vec<String>,
 }
 
 impl Default for HttpConfig {
@@ -34,6 +38,7 @@ impl Default for HttpConfig {
             listen: "127.0.0.1:8080".into(),
             token: None,
             protect_stream: true,
+            allowed_hosts: Vec::new(),
         }
     }
 }
@@ -113,6 +118,14 @@ pub fn validate(c: &Config) -> Vec<ConfigError> {
             ))
         }
         _ => {}
+    }
+    for (i, h) in c.http.allowed_hosts.iter().enumerate() {
+        if h.is_empty() || h.len() > 253 || h.contains(['/', ' ', '@']) {
+            out.push(ConfigError::invalid(
+                format!("http.allowed_hosts[{i}]"),
+                format!("not a host name: {h:?}"),
+            ));
+        }
     }
     if let Some(t) = &c.http.token {
         if t.len() < 16 {

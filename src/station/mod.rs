@@ -27,6 +27,7 @@ pub mod estimator;
 pub mod faults;
 pub mod limits; // ops: robot connection admission
 pub mod listener;
+pub mod live_check;
 pub mod metrics; // h1: the metrics registry for /metrics
 pub mod recorder;
 pub mod recording;

@@ -1,6 +1,8 @@
-//! Operator-API side of the [`Trial`] supervisor (issue 6): preparing a new trial for a new
+//! Operator-API side of the [`Trial`] supervisor: preparing a new trial for a new
 //! configuration, live changes applied at a tick boundary and acknowledged with that tick,
-//! stop / e-stop / stop-one-robot, the status snapshot, and the latest-wins per-tick frame.
+//! stop / e-stop / stop-one-robot / resume-one-robot, the status snapshot with the live
+//! parameters and desired density, the scratch state a live change is checked against
+//! (`station::live_check`), and the latest-wins per-tick frame.
 //!
 //! A child module of `trial` (declared there with `#[path]`), so the handlers see the
 //! supervisor's state without widening its fields; `trial.rs` only calls the hooks
@@ -19,6 +21,7 @@ use crate::api::handle::{
     Applied, DensityGrid, EstopReport, Frame, FrameMetrics, ParamsPatch, Reference, RobotPose,
     StationError, TrialStopped,
 };
+use crate::config::params::LiveParams;
 use crate::config::Config;
 use crate::continuum::{Desired, DesiredSpec, Grid};
 use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired, SCALE};
@@ -26,6 +29,7 @@ use crate::station::clock::GetClockStats;
 use crate::station::controller::{
     start_controller, GetArenaDensity, SetBandwidth, SetControlParams, SetDesiredSpec,
 };
+use crate::station::live_check::Scratch;
 use crate::station::recorder::CloseRecording;
 use crate::station::robot_link::SendStop;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
@@ -52,6 +56,8 @@ pub struct ApiState {
     held: BTreeSet<u16>,
     battery: BTreeMap<u16, f64>,
     desired: Option<Desired>,
+    /// The running desired specification (shared with every frame until it changes).
+    desired_spec: Option<Arc<DesiredSpec>>,
     density: Option<Arc<DensityGrid>>,
     density_seq: u64,
     density_busy: bool,
@@ -105,10 +111,22 @@ pub struct ApiStop {
     pub reason: String,
 }
 
-/// Stop every robot at once and end the running trial, if any.
-#[derive(Debug, Clone, Copy, Message)]
+/// Stop every robot at once and end the running trial, if any; `peer` sent it.
+#[derive(Debug, Clone, Message)]
 #[rtype(result = "EstopReport")]
-pub struct Estop;
+pub struct Estop {
+    pub peer: Option<String>,
+}
+
+/// Let a robot stopped by `StopRobot` or the e-stop drive again.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "Result<(), StationError>")]
+pub struct ResumeRobot(pub u16);
+
+/// The running configuration, positions and time a live change is tried against.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "Result<Scratch, StationError>")]
+pub struct GetScratch;
 
 /// Stop one robot for the rest of the trial (its reference goes on as a virtual agent).
 #[derive(Debug, Clone, Copy, Message)]
@@ -130,6 +148,10 @@ pub struct ApiSnapshot {
     pub overruns: u64,
     pub battery: BTreeMap<u16, f64>,
     pub held: BTreeSet<u16>,
+    pub params: LiveParams,
+    pub desired: Option<Arc<DesiredSpec>>,
+    /// The running grid's nodes per axis (the bandwidth's range depends on it).
+    pub mesh: usize,
 }
 
 fn ended() -> StationError {
@@ -171,6 +193,7 @@ impl Trial {
                 Pending::Desired(spec, reply) => {
                     self.controller.do_send(SetDesiredSpec(spec.clone()));
                     self.api.desired = Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
+                    self.api.desired_spec = Some(Arc::new(spec.clone()));
                     let detail = serde_json::json!({ "desired": spec });
                     self.cfg.desired = spec;
                     (detail, "set_desired", reply)
@@ -279,6 +302,9 @@ impl Trial {
             kp: self.cfg.control.kp,
             tick_rate_hz: self.api.rate_hz,
             density: self.api.density.clone(),
+            params: Some(LiveParams::of(&self.cfg)),
+            desired: self.api.desired_spec.clone(),
+            paused: false,
         };
         tx.send_replace(Arc::new(frame));
     }
@@ -302,6 +328,11 @@ impl Trial {
         };
         let mut v = serde_json::to_value(self.status()).unwrap_or_default();
         if let Some(o) = v.as_object_mut() {
+            // the recording's own name, never the server's absolute path
+            let name = dir.file_name().map(|n| n.to_string_lossy().into_owned());
+            o.insert("out_dir".into(), name.into());
+            o.insert("bandwidth".into(), self.cfg.density.bandwidth.into());
+            o.insert("speed_limit".into(), self.cfg.control.speed_limit.into());
             o.insert("id".into(), self.api.id.clone().into());
             o.insert("reason".into(), reason.into());
             o.insert("ticks".into(), self.tick.into());
@@ -416,6 +447,7 @@ impl Handler<PrepareTrial> for Trial {
             battery,
             id: Some(m.id),
             desired: Some(desired),
+            desired_spec: Some(Arc::new(self.cfg.desired.clone())),
             ..ApiState::default()
         };
         Ok(())
@@ -502,7 +534,7 @@ impl Handler<ApiStop> for Trial {
 
 impl Handler<Estop> for Trial {
     type Result = ResponseFuture<EstopReport>;
-    fn handle(&mut self, _: Estop, ctx: &mut Context<Self>) -> Self::Result {
+    fn handle(&mut self, m: Estop, ctx: &mut Context<Self>) -> Self::Result {
         // every robot first, in one go, before anything else happens
         for l in self.links.values() {
             l.addr.do_send(SendStop);
@@ -514,19 +546,21 @@ impl Handler<Estop> for Trial {
                 EstopReport {
                     robots_stopped,
                     trial_stopped: None,
+                    latched: true,
                 }
             });
         }
         self.event(
             "estop",
-            serde_json::json!({ "robots_stopped": robots_stopped }),
-            true,
+            serde_json::json!({ "robots_stopped": robots_stopped, "peer": m.peer }),
+            false,
         );
         let done = self.api_stop("estop", ctx);
         Box::pin(async move {
             EstopReport {
                 robots_stopped,
                 trial_stopped: Some(done.await.id),
+                latched: true,
             }
         })
     }
@@ -551,6 +585,38 @@ impl Handler<StopRobot> for Trial {
     }
 }
 
+impl Handler<ResumeRobot> for Trial {
+    type Result = Result<(), StationError>;
+    fn handle(&mut self, m: ResumeRobot, _: &mut Context<Self>) -> Self::Result {
+        if !self.slots.iter().any(|s| s.id == m.0) {
+            return Err(StationError::NotFound {
+                what: "robot",
+                id: m.0.to_string(),
+            });
+        }
+        if !self.api.held.remove(&m.0) {
+            return Err(StationError::Conflict(format!("robot {} is not held", m.0)));
+        }
+        // it rejoins the swarm at its next tick (trial_tick.rs checks `held`)
+        self.event("robot_resumed", serde_json::json!({ "robot": m.0 }), true);
+        Ok(())
+    }
+}
+
+impl Handler<GetScratch> for Trial {
+    type Result = Result<Scratch, StationError>;
+    fn handle(&mut self, _: GetScratch, _: &mut Context<Self>) -> Self::Result {
+        if !self.live() {
+            return Err(ended());
+        }
+        Ok(Scratch {
+            cfg: Box::new(self.cfg.clone()),
+            positions: self.positions.clone(),
+            t: self.t,
+        })
+    }
+}
+
 impl Handler<ApiStatus> for Trial {
     type Result = ResponseActFuture<Self, ApiSnapshot>;
     fn handle(&mut self, _: ApiStatus, _: &mut Context<Self>) -> Self::Result {
@@ -570,6 +636,9 @@ impl Handler<ApiStatus> for Trial {
                     overruns: stats.overruns,
                     battery: act.api.battery.clone(),
                     held: act.api.held.clone(),
+                    params: LiveParams::of(&act.cfg),
+                    desired: act.api.desired_spec.clone(),
+                    mesh: act.cfg.grid.mesh,
                 }),
         )
     }

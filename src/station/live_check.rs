@@ -1,0 +1,214 @@
+//! The safety check of a live change: before a change of Kp, law, bandwidth, speed limit or
+//! desired density is acknowledged, it is checked against the documented ranges
+//! (`config::params`) and then tried on a scratch controller built from the running
+//! configuration with the change applied, at the trial's current positions and time and one
+//! tick later. A change that makes the desired density, the estimated density, the flux or
+//! the commands non-finite is refused, naming the field; the running controller is never
+//! touched by the check.
+
+use crate::api::handle::{ParamsPatch, StationError};
+use crate::config::params::{check_desired, check_params, LiveParams};
+use crate::config::{Config, ConfigError};
+use crate::continuum::{Controller, DesiredSpec, Grid, Kernel};
+use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired};
+
+/// What a live change is tried against: the running configuration, the positions the
+/// density is estimated from and sampled at (core units, stride 2), and the time.
+#[derive(Debug, Clone)]
+pub struct Scratch {
+    pub cfg: Box<Config>,
+    pub positions: Vec<f64>,
+    pub t: f64,
+}
+
+/// A change to try.
+#[derive(Debug, Clone)]
+pub enum Change {
+    Params(ParamsPatch),
+    Desired(DesiredSpec),
+}
+
+fn invalid(e: ConfigError) -> StationError {
+    match e {
+        ConfigError::Invalid { key, reason } => StationError::invalid(key, reason),
+        other => StationError::invalid("body", other.to_string()),
+    }
+}
+
+/// The configuration with `patch` applied.
+pub fn patched(cfg: &Config, patch: &ParamsPatch) -> Config {
+    let mut c = cfg.clone();
+    if let Some(kp) = patch.kp {
+        c.control.kp = kp;
+    }
+    if let Some(law) = patch.law {
+        c.control.law = law;
+    }
+    if let Some(s) = patch.speed_limit {
+        c.control.speed_limit = s;
+    }
+    if let Some(b) = patch.bandwidth {
+        c.density.bandwidth = b;
+    }
+    c
+}
+
+/// The field a non-finite result is blamed on: the one changed field of a patch, or the
+/// first of several.
+fn blame(change: &Change) -> &'static str {
+    match change {
+        Change::Desired(_) => "modes",
+        Change::Params(p) => {
+            if p.kp.is_some() {
+                "kp"
+            } else if p.bandwidth.is_some() {
+                "bandwidth"
+            } else if p.speed_limit.is_some() {
+                "speed_limit"
+            } else {
+                "law"
+            }
+        }
+    }
+}
+
+/// Checks `change` against the ranges, then on a scratch controller; `Ok` means it may be
+/// applied. Costs one controller plan and two ticks of compute; run it off the tick thread.
+pub fn check(s: &Scratch, change: &Change) -> Result<(), StationError> {
+    let mesh = s.cfg.grid.mesh;
+    let cfg = match change {
+        Change::Params(p) => {
+            let c = patched(&s.cfg, p);
+            check_params(&LiveParams::of(&c), mesh).map_err(invalid)?;
+            c
+        }
+        Change::Desired(spec) => {
+            check_desired(spec).map_err(invalid)?;
+            let mut c = (*s.cfg).clone();
+            c.desired = spec.clone();
+            c
+        }
+    };
+    let field = blame(change);
+    let bad = |what: &str| {
+        StationError::invalid(
+            field,
+            format!("refused: with this value the {what} would not be finite (tried on a scratch copy; the trial runs on unchanged)"),
+        )
+    };
+    let grid = Grid::new(2, mesh);
+    let total = cfg.agents.count as f64;
+    let kernel = Kernel::new(core_kernel(&cfg.kernel), 2);
+    let mut ctl = Controller::new(grid, &kernel, core_bandwidth(&cfg), cfg.control, total);
+    let mut desired = ArenaDesired::new(&cfg.desired, grid, total, &cfg.arena)
+        .map_err(|e| StationError::invalid(field, e))?;
+    let mut u = vec![0.0; s.positions.len()];
+    for t in [s.t, s.t + cfg.sim.dt] {
+        {
+            let (rd, rdt) = ctl.desired_buffers();
+            desired.evaluate(t, rd, rdt);
+            if !rd.iter().chain(rdt.iter()).all(|x| x.is_finite()) {
+                return Err(bad("desired density"));
+            }
+        }
+        ctl.estimate(&s.positions);
+        if !ctl.rho().iter().all(|x| x.is_finite()) {
+            return Err(bad("estimated density"));
+        }
+        ctl.compute();
+        if !ctl.flux().iter().flatten().all(|x| x.is_finite()) {
+            return Err(bad("control field"));
+        }
+        ctl.sample(&s.positions, &mut u);
+        if !u.iter().all(|x| x.is_finite()) {
+            return Err(bad("commands"));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch() -> Scratch {
+        let cfg = Config::load(None, &["grid.mesh=64".into(), "agents.count=40".into()]).unwrap();
+        let n = cfg.agents.count;
+        let positions = crate::station::initial_virtual(&cfg, n);
+        Scratch {
+            cfg: Box::new(cfg),
+            positions,
+            t: 0.5,
+        }
+    }
+
+    fn field(r: Result<(), StationError>) -> String {
+        match r {
+            Err(StationError::Invalid { field, .. }) => field,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    fn desired(json: serde_json::Value) -> Change {
+        Change::Desired(serde_json::from_value(json).unwrap())
+    }
+
+    #[test]
+    fn safe_changes_pass_and_unsafe_ones_name_the_field() {
+        let s = scratch();
+        let p = |kp: Option<f64>, bandwidth: Option<f64>| {
+            Change::Params(ParamsPatch {
+                kp,
+                bandwidth,
+                ..ParamsPatch::default()
+            })
+        };
+        check(&s, &p(Some(30.0), None)).unwrap();
+        check(&s, &p(None, Some(0.5))).unwrap();
+        check(
+            &s,
+            &desired(
+                serde_json::json!({"modes": [{"mean": [1.0, 0.0], "kappa": [3.0, 3.0],
+            "trajectory": [{"kind": "orbit", "center": [0.0, 0.0], "angular_speed": 0.5}]}]}),
+            ),
+        )
+        .unwrap();
+        assert_eq!(field(check(&s, &p(Some(1e308), None))), "kp");
+        assert_eq!(field(check(&s, &p(None, Some(0.001)))), "bandwidth");
+        assert_eq!(
+            field(check(
+                &s,
+                &desired(
+                    serde_json::json!({"modes": [{"mean": [100.0, 0.0], "kappa": [2.0, 2.0]}]})
+                )
+            )),
+            "modes[0].mean"
+        );
+        assert_eq!(
+            field(check(
+                &s,
+                &desired(
+                    serde_json::json!({"modes": [{"mean": [0.0, 0.0], "kappa": [700.0, 700.0]}]})
+                )
+            )),
+            "modes[0].kappa"
+        );
+    }
+
+    #[test]
+    fn the_ends_of_the_ranges_are_safe_and_a_broken_state_is_refused() {
+        // every value in range, but Kp at its maximum with a tiny floor on a crowded grid
+        // stays finite: the scratch run agrees with the ranges for the documented ends
+        let s = scratch();
+        let c = Change::Params(ParamsPatch {
+            kp: Some(crate::config::params::KP_MAX),
+            speed_limit: Some(Some(crate::config::params::SPEED_LIMIT_MAX)),
+            ..ParamsPatch::default()
+        });
+        check(&s, &c).unwrap();
+        // a scratch copy with a non-finite position (never from a live trial) is refused
+        let mut broken = s.clone();
+        broken.positions[0] = f64::NAN;
+        assert!(check(&broken, &c).is_err());
+    }
+}
