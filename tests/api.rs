@@ -119,7 +119,7 @@ async fn trial_lifecycle_live_changes_and_downloads() {
 
     // The metrics of the ticks after the change were computed with it (summary has the new Kp).
     let detail: Value = s.get(&format!("/trials/{id}")).await.json().await.unwrap();
-    assert_eq!(detail["state"], "finished");
+    assert_eq!(detail["state"], "stopped");
     assert_eq!(detail["summary"]["kp"].as_f64(), Some(5.5));
     assert!(detail["summary"]["ticks"].as_u64().unwrap() > desired_tick);
 
@@ -305,6 +305,11 @@ async fn estop_ends_the_trial() {
     let s = Server::start().await;
     let v: Value = s.post("/estop", json!({})).await.json().await.unwrap();
     assert_eq!(v["trial_stopped"], Value::Null);
+    // the e-stop latches until it is reset
+    assert_eq!(
+        s.post("/estop/reset", json!({})).await.status().as_u16(),
+        200
+    );
     let id = s.start_small(&[]).await;
     s.wait_tick(2).await;
     let r = s.post("/estop", json!({})).await;
@@ -324,6 +329,8 @@ async fn estop_ends_the_trial() {
         .await
         .unwrap();
     assert_eq!(v["reason"], "estop");
+    let d: Value = s.get(&format!("/trials/{id}")).await.json().await.unwrap();
+    assert_eq!(d["state"], "estopped");
     let robots: Value = s.get("/robots").await.json().await.unwrap();
     assert_eq!(robots, json!([]));
 }

@@ -117,7 +117,8 @@ fn calibration_recovers_the_true_servo_trim_and_gain() {
 mod api_common;
 
 /// The HTTP entry point: problem JSON for an unknown robot (404), a bad plan (422, naming the
-/// field) and a running trial (409); a short calibration answers 200 with the fit.
+/// field) and a running trial (409); a short calibration runs as a job (202) whose result has
+/// the fit.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn calibrate_endpoint_answers_with_the_fit_and_refuses_during_a_trial() {
     use reqwest::Method;
@@ -159,10 +160,33 @@ async fn calibrate_endpoint_answers_with_the_fit_and_refuses_during_a_trial() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let plan = json!({"pulses_us": [1300, 1450, 1550, 1700], "duration_ms": 700, "settle_ms": 100});
+    let (code, job) = s
+        .json(Method::POST, "/robots/1/calibrate", plan.clone())
+        .await;
+    assert_eq!(code, 202, "{job}");
+    assert_eq!(job["state"], "running");
+    assert!(job["expected_s"].as_f64().unwrap() > 6.0, "{job}");
+    // a second one while it runs is a conflict
     let (code, v) = s
         .json(Method::POST, "/robots/1/calibrate", plan.clone())
         .await;
-    assert_eq!(code, 200, "{v}");
+    assert_eq!(code, 409, "{v}");
+    let url = format!("/jobs/{}", job["job"].as_str().unwrap());
+    let t0 = Instant::now();
+    let mut progress = 0.0;
+    let v = loop {
+        let j: serde_json::Value = s.get(&url).await.json().await.unwrap();
+        let p = j["progress"].as_f64().unwrap();
+        assert!(p >= progress && p <= 1.0, "{j}");
+        progress = p;
+        if j["state"] != "running" {
+            assert_eq!(j["state"], "done", "{j}");
+            assert_eq!(p, 1.0);
+            break j["result"].clone();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "{j}");
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    };
     assert!(
         (v["fit"]["left"]["trim_us"].as_f64().unwrap() - 10.0).abs() < 8.0,
         "{v}"
@@ -172,7 +196,12 @@ async fn calibrate_endpoint_answers_with_the_fit_and_refuses_during_a_trial() {
         "{v}"
     );
     assert_eq!(v["stored"]["ok"], true);
-    assert!(std::path::Path::new(v["file"].as_str().unwrap()).exists());
+    // the file is named under the data root, not by the server's absolute path
+    let file = v["file"].as_str().unwrap();
+    assert!(file.starts_with("calibration/"), "{file}");
+    assert!(s.data.path().join(file).exists());
+    let list: serde_json::Value = s.get("/jobs").await.json().await.unwrap();
+    assert_eq!(list[0]["job"], job["job"]);
     let _id = s.start_small(&[]).await;
     let (code, v) = s.json(Method::POST, "/robots/1/calibrate", plan).await;
     assert_eq!(code, 409, "{v}");

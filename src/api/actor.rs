@@ -13,6 +13,7 @@ use tokio::sync::watch;
 
 use super::camera::CameraInfo;
 use super::handle::*;
+use super::scenarios;
 use crate::config::{positive, validate_bandwidth, Config, ConfigError};
 use crate::continuum::DesiredSpec;
 use crate::station::estimator::TrackStatus;
@@ -20,8 +21,8 @@ use crate::station::live_check;
 use crate::station::metrics::GetMetrics;
 use crate::station::trial::{StartTrial as StartRecording, Trial};
 use crate::station::trial_api::{
-    ApiDesired, ApiPatch, ApiSnapshot, ApiStatus, ApiStop, Estop, GetScratch, InstallFrames,
-    PrepareTrial, ResumeRobot, StopRobot,
+    ApiDesired, ApiPatch, ApiPause, ApiSnapshot, ApiStatus, ApiStop, Estop, GetScratch,
+    InstallFrames, PrepareTrial, ResumeRobot, StopRobot,
 };
 use crate::station::GetCameraView;
 
@@ -52,21 +53,23 @@ pub struct ActorStation {
     live_lock: Arc<tokio::sync::Mutex<()>>,
     /// The e-stop latch.
     pub(super) estop: Arc<std::sync::Mutex<EstopState>>,
+    /// Motor calibrations running or done.
+    pub(super) jobs: Arc<super::jobs::Jobs>,
     camera: crate::station::camera_view::CameraView,
 }
 
-fn now_ms() -> u64 {
+pub(super) fn now_ms() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map(|d| d.as_millis() as u64)
         .unwrap_or(0)
 }
 
-fn internal(e: impl std::fmt::Display) -> StationError {
+pub(super) fn internal(e: impl std::fmt::Display) -> StationError {
     StationError::Internal(e.to_string())
 }
 
-fn config_error(e: ConfigError) -> StationError {
+pub(super) fn config_error(e: ConfigError) -> StationError {
     match e {
         ConfigError::Invalid { key, reason } => StationError::invalid(key, reason),
         ConfigError::Syntax { reason, .. } => StationError::invalid("inline", reason),
@@ -99,12 +102,6 @@ pub fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
     Ok(())
 }
 
-fn first_comment(text: &str) -> String {
-    text.lines()
-        .find_map(|l| l.trim().strip_prefix('#').map(|c| c.trim().to_string()))
-        .unwrap_or_default()
-}
-
 impl ActorStation {
     /// Connects to the supervisor `trial` of a station started with `base`; trials are
     /// recorded under `base.station.data_root`, presets come from `scenarios_dir`.
@@ -130,16 +127,21 @@ impl ActorStation {
                 ))
             }
         };
+        let scenarios_dir: PathBuf = scenarios_dir.into();
+        if !scenarios_dir.is_dir() {
+            tracing::warn!(dir = %scenarios_dir.display(), "no scenario directory: only the built-in and uploaded scenarios are offered");
+        }
         let me = Self {
             metrics,
             trial,
             data_root: PathBuf::from(&base.station.data_root),
             base: Arc::new(base),
-            scenarios_dir: scenarios_dir.into(),
+            scenarios_dir,
             frames,
             start_lock: Arc::new(tokio::sync::Mutex::new(())),
             live_lock: Arc::new(tokio::sync::Mutex::new(())),
             estop: Default::default(),
+            jobs: Default::default(),
             camera,
         };
         me.ask(InstallFrames(tx)).await?;
@@ -184,12 +186,12 @@ impl ActorStation {
         }
     }
 
-    async fn snapshot(&self) -> Result<ApiSnapshot, StationError> {
+    pub(super) async fn snapshot(&self) -> Result<ApiSnapshot, StationError> {
         self.ask(ApiStatus).await
     }
 
     /// The id of the live trial, if one is starting or running.
-    async fn running_id(&self) -> Option<String> {
+    pub(super) async fn running_id(&self) -> Option<String> {
         let s = self.snapshot().await.ok()?;
         let live = matches!(
             s.status.state,
@@ -200,17 +202,11 @@ impl ActorStation {
     }
 
     /// Layers a request's scenario over the defaults, keeping what the station fixes.
-    fn load_config(&self, req: &StartTrial) -> Result<Config, StationError> {
+    pub(super) fn load_config(&self, req: &StartTrial) -> Result<Config, StationError> {
+        refuse_station_keys(req)?;
         let cfg = match (&req.scenario, &req.inline) {
             (Some(name), None) => {
-                let path = self.scenarios_dir.join(format!("{name}.toml"));
-                if !safe_name(name) || !path.is_file() {
-                    return Err(StationError::NotFound {
-                        what: "scenario",
-                        id: name.clone(),
-                    });
-                }
-                let text = std::fs::read_to_string(&path).map_err(internal)?;
+                let text = self.scenario_text(name)?;
                 Config::from_layers(Some((name, &text)), &req.overrides).map_err(config_error)?
             }
             (None, Some(InlineScenario::Toml(text))) => {
@@ -236,7 +232,7 @@ impl ActorStation {
 
     /// Keeps the station's own sections (clock, robots, arena, camera, tracking, safety,
     /// recording) and checks what the station needs of the rest.
-    fn fit(&self, mut cfg: Config) -> Result<Config, StationError> {
+    pub(super) fn fit(&self, mut cfg: Config) -> Result<Config, StationError> {
         let b = &self.base;
         if (cfg.sim.dt - b.sim.dt).abs() > 1e-12 {
             return Err(StationError::invalid(
@@ -335,7 +331,7 @@ impl ActorStation {
         Ok(started)
     }
 
-    fn trial_dir(&self, id: &str) -> Result<PathBuf, StationError> {
+    pub(super) fn trial_dir(&self, id: &str) -> Result<PathBuf, StationError> {
         let dir = self.data_root.join(id);
         if safe_name(id) && dir.join("trial.json").is_file() {
             Ok(dir)
@@ -347,7 +343,7 @@ impl ActorStation {
         }
     }
 
-    fn info(dir: &Path, running: Option<&str>) -> Option<TrialInfo> {
+    pub(super) fn info(dir: &Path, running: Option<&str>) -> Option<TrialInfo> {
         let meta: TrialMeta =
             serde_json::from_str(&std::fs::read_to_string(dir.join("trial.json")).ok()?).ok()?;
         let mut files: Vec<String> = std::fs::read_dir(dir)
@@ -356,11 +352,18 @@ impl ActorStation {
             .filter(|n| downloadable(n))
             .collect();
         files.sort();
+        let reason = std::fs::read_to_string(dir.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .map(|v| v["reason"].as_str().unwrap_or("").to_string());
+        let note = super::recordings::Annotation::read(dir);
         Some(TrialInfo {
+            note: note.note,
+            tags: note.tags,
             state: if running == Some(meta.id.as_str()) {
                 TrialState::Running
             } else {
-                TrialState::Finished
+                TrialState::from_reason(reason.as_deref())
             },
             id: meta.id,
             name: meta.name,
@@ -382,7 +385,51 @@ impl ActorStation {
     }
 }
 
-fn robot_id(id: &str) -> Result<u16, StationError> {
+/// The sections a trial cannot change: they describe the station (its robots, arena,
+/// camera, clock, safety, recording and operations), fixed when it started.
+pub const STATION_SECTIONS: [&str; 10] = [
+    "station",
+    "robots",
+    "arena",
+    "camera",
+    "tracking",
+    "safety",
+    "recording",
+    "http",
+    "link",
+    "log",
+];
+
+/// Refuses an override or inline key of a section the station fixes, naming the key.
+pub fn refuse_station_keys(req: &StartTrial) -> Result<(), StationError> {
+    let refuse = |key: &str| {
+        StationError::invalid(
+            key,
+            "a station setting: fixed when the station started, a trial cannot change it",
+        )
+    };
+    for o in &req.overrides {
+        let key = o.split('=').next().unwrap_or("").trim();
+        let section = key.split('.').next().unwrap_or("");
+        if STATION_SECTIONS.contains(&section) {
+            return Err(refuse(key));
+        }
+    }
+    let keys: Vec<String> = match &req.inline {
+        Some(InlineScenario::Toml(text)) => text
+            .parse::<toml::Table>()
+            .map(|t| t.keys().cloned().collect())
+            .unwrap_or_default(), // a syntax error is reported by the config loader
+        Some(InlineScenario::Json(map)) => map.keys().cloned().collect(),
+        None => Vec::new(),
+    };
+    match keys.iter().find(|k| STATION_SECTIONS.contains(&k.as_str())) {
+        Some(k) => Err(refuse(k)),
+        None => Ok(()),
+    }
+}
+
+pub(super) fn robot_id(id: &str) -> Result<u16, StationError> {
     id.parse().map_err(|_| StationError::NotFound {
         what: "robot",
         id: id.into(),
@@ -413,7 +460,12 @@ impl StationApi for ActorStation {
             Ok(s) => {
                 let live = matches!(s.status.state, S::Starting | S::Running);
                 StationStatus {
-                    state: if live { "running" } else { "idle" }.into(),
+                    state: match (live, s.paused) {
+                        (true, true) => "paused",
+                        (true, false) => "running",
+                        _ => "idle",
+                    }
+                    .into(),
                     trial: s.id.clone().filter(|_| live),
                     tick: s.status.tick,
                     t: s.status.t,
@@ -453,38 +505,42 @@ impl StationApi for ActorStation {
     }
 
     async fn scenarios(&self) -> Result<Vec<ScenarioInfo>, StationError> {
-        let dir = self.scenarios_dir.clone();
+        let me = self.clone();
         tokio::task::spawn_blocking(move || {
-            let mut out = Vec::new();
-            for e in std::fs::read_dir(&dir).map_err(internal)?.flatten() {
-                let path = e.path();
-                let Some(name) = path
-                    .file_name()
-                    .and_then(|n| n.to_str())
-                    .and_then(|n| n.strip_suffix(".toml"))
-                    .map(str::to_string)
-                else {
-                    continue;
-                };
-                let Ok(text) = std::fs::read_to_string(&path) else {
-                    continue;
-                };
-                let Ok(cfg) = Config::from_layers(Some((&name, &text)), &[]) else {
-                    continue;
-                };
-                out.push(ScenarioInfo {
-                    name,
-                    description: first_comment(&text),
-                    agents: cfg.agents.count,
-                    dim: cfg.grid.dim,
-                    duration: cfg.sim.duration,
-                });
-            }
-            out.sort_by(|a, b| a.name.cmp(&b.name));
-            Ok(out)
+            Ok(me
+                .scenario_entries()
+                .iter()
+                .filter_map(scenarios::info)
+                .collect())
         })
         .await
         .map_err(internal)?
+    }
+
+    async fn scenario(&self, name: &str) -> Result<scenarios::ScenarioDetail, StationError> {
+        let me = self.clone();
+        let name = name.to_string();
+        tokio::task::spawn_blocking(move || me.scenario_detail(&name))
+            .await
+            .map_err(internal)?
+    }
+
+    async fn upload_scenario(
+        &self,
+        req: scenarios::UploadScenario,
+    ) -> Result<ScenarioInfo, StationError> {
+        let me = self.clone();
+        tokio::task::spawn_blocking(move || me.store_scenario(&req))
+            .await
+            .map_err(internal)?
+    }
+
+    async fn delete_scenario(&self, name: &str) -> Result<(), StationError> {
+        let me = self.clone();
+        let name = name.to_string();
+        tokio::task::spawn_blocking(move || me.remove_scenario(&name))
+            .await
+            .map_err(internal)?
     }
 
     async fn start_trial(&self, req: StartTrial) -> Result<TrialStarted, StationError> {
@@ -537,16 +593,26 @@ impl StationApi for ActorStation {
         id: &str,
         plan: crate::station::calibration::CalibrationPlan,
     ) -> Result<serde_json::Value, StationError> {
-        let robot_id = robot_id(id)?;
-        // no reply timeout: the routine takes as long as its plan
-        let msg = crate::station::calibration::CalibrateMotors { robot_id, plan };
-        let r = self
-            .trial
-            .send(msg)
-            .await
-            .map_err(|e| StationError::Unavailable(format!("station: {e}")))?
-            .map_err(super::calibration::calibration_error)?;
-        serde_json::to_value(&r).map_err(|e| StationError::Internal(e.to_string()))
+        self.calibrate_now(id, plan).await
+    }
+
+    async fn start_calibration(
+        &self,
+        id: &str,
+        plan: crate::station::calibration::CalibrationPlan,
+    ) -> Result<super::jobs::Job, StationError> {
+        self.calibration_job(id, plan).await
+    }
+
+    async fn job(&self, id: &str) -> Result<super::jobs::Job, StationError> {
+        self.jobs.get(id).ok_or_else(|| StationError::NotFound {
+            what: "job",
+            id: id.into(),
+        })
+    }
+
+    async fn jobs(&self) -> Vec<super::jobs::Job> {
+        self.jobs.all()
     }
 
     async fn estop(&self, peer: Option<String>) -> Result<EstopReport, StationError> {
@@ -561,6 +627,20 @@ impl StationApi for ActorStation {
             }
         }
         self.ask(Estop { peer }).await
+    }
+
+    async fn pause_trial(&self, id: &str, pause: bool) -> Result<TrialPaused, StationError> {
+        let running = self.running_id().await;
+        if running.as_deref() != Some(id) {
+            self.trial_dir(id)?;
+            return Err(StationError::Conflict(format!("trial {id} is not running")));
+        }
+        let tick = self.ask(ApiPause(pause)).await??;
+        Ok(TrialPaused {
+            id: id.into(),
+            tick,
+            paused: pause,
+        })
     }
 
     async fn estop_reset(&self) -> Result<EstopState, StationError> {
@@ -663,6 +743,37 @@ impl StationApi for ActorStation {
                 id: name.into(),
             })
         }
+    }
+
+    async fn delete_trial(&self, id: &str) -> Result<(), StationError> {
+        self.remove_trial(id).await
+    }
+
+    async fn annotate_trial(
+        &self,
+        id: &str,
+        a: super::recordings::Annotation,
+    ) -> Result<super::recordings::Annotation, StationError> {
+        let dir = self.trial_dir(id)?;
+        tokio::task::spawn_blocking(move || {
+            let json = serde_json::to_string_pretty(&a).map_err(internal)?;
+            std::fs::write(dir.join("annotation.json"), json).map_err(internal)?;
+            Ok(a)
+        })
+        .await
+        .map_err(internal)?
+    }
+
+    async fn trial_archive(&self, id: &str) -> Result<Vec<u8>, StationError> {
+        let dir = self.trial_dir(id)?;
+        let id = id.to_string();
+        tokio::task::spawn_blocking(move || super::recordings::archive(&id, &dir))
+            .await
+            .map_err(internal)?
+    }
+
+    async fn compare(&self, ids: &[String]) -> Result<super::recordings::Comparison, StationError> {
+        self.compare_trials(ids).await
     }
 
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>> {

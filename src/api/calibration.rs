@@ -1,13 +1,15 @@
-//! `POST /api/v1/robots/{id}/calibrate`: the motor calibration of one robot, synchronous (the
-//! answer comes when the routine is done, about 2 x pulses x (duration + settle)), and the
-//! mapping of its failures to problem JSON.
+//! `POST /api/v1/robots/{id}/calibrate`: the motor calibration of one robot as a job (202 with
+//! the job at once; `GET /api/v1/jobs/{job}` follows it; the routine takes about
+//! 2 x pulses x (duration + settle)), and the mapping of its failures to problem JSON.
 
 use axum::body::Bytes;
 use axum::extract::{Path, State};
+use axum::http::{header, StatusCode};
 use axum::Json;
 
 use super::error::{ApiError, Problem};
 use super::handle::StationError;
+use super::jobs::Job;
 use super::routes::{parse_json, AppState};
 use crate::station::calibration::{CalibrationError, CalibrationPlan};
 
@@ -34,18 +36,24 @@ pub fn calibration_error(e: CalibrationError) -> StationError {
 #[utoipa::path(post, path = "/api/v1/robots/{id}/calibrate", params(("id" = String, Path)),
     request_body(content = CalibrationPlan, description = "optional; the defaults when empty"),
     responses(
-        (status = 200, description = "the fit (trim_us, gain, residuals per wheel), the spins, the robot's calibration_stored answer and the saved file (`<data_root>/calibration/robot-<id>-<stamp>.json`)"),
-        (status = 404, body = Problem), (status = 409, body = Problem),
-        (status = 422, body = Problem), (status = 502, body = Problem)))]
+        (status = 202, body = super::jobs::Job, description = "the calibration runs as this job (`Location: /api/v1/jobs/<job>`); when done its result has the fit (trim_us, gain, residuals per wheel), the spins, the robot's calibration_stored answer and the saved file (`calibration/robot-<id>-<stamp>.json` under the data root); a failure during the routine is the job's `error` (502 for the robot or the camera)"),
+        (status = 404, body = Problem), (status = 409, body = Problem, description = "a trial runs, another calibration runs, or the robot is not connected"),
+        (status = 422, body = Problem)))]
 pub async fn calibrate_robot(
     State(s): State<AppState>,
     Path(id): Path<String>,
     body: Bytes,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<(StatusCode, [(header::HeaderName, String); 1], Json<Job>), ApiError> {
     let plan: CalibrationPlan = if body.iter().all(u8::is_ascii_whitespace) {
         CalibrationPlan::default()
     } else {
         parse_json(&body)?
     };
-    Ok(Json(s.station.calibrate_motors(&id, plan).await?))
+    let job = s.station.start_calibration(&id, plan).await?;
+    let location = format!("/api/v1/jobs/{}", job.job);
+    Ok((
+        StatusCode::ACCEPTED,
+        [(header::LOCATION, location)],
+        Json(job),
+    ))
 }

@@ -135,6 +135,9 @@ pub struct ScenarioInfo {
     pub agents: usize,
     pub dim: usize,
     pub duration: f64,
+    /// "builtin", "directory" or "uploaded".
+    #[serde(default)]
+    pub source: Option<super::scenarios::Source>,
 }
 
 /// Where a trial's configuration comes from.
@@ -234,6 +237,15 @@ pub struct EstopReport {
     pub latched: bool,
 }
 
+/// Acknowledgement of `POST /trials/{id}/pause` and `.../resume`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TrialPaused {
+    pub id: String,
+    /// The tick the trial holds at (pause) or goes on from (resume).
+    pub tick: u64,
+    pub paused: bool,
+}
+
 /// Acknowledgement of `POST /robots/{id}/resume`.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct RobotResumed {
@@ -312,6 +324,11 @@ pub struct TrialInfo {
     pub started_ms: u64,
     /// Downloadable files.
     pub files: Vec<String>,
+    /// The operator's note (`PUT /trials/{id}/annotation`).
+    #[serde(default)]
+    pub note: String,
+    #[serde(default)]
+    pub tags: Vec<String>,
 }
 
 /// `GET /trials/{id}`: the history entry plus its summary.json once finished.
@@ -423,6 +440,29 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn status(&self) -> StationStatus;
     /// The scenario presets.
     async fn scenarios(&self) -> Result<Vec<ScenarioInfo>, StationError>;
+    /// One scenario's text and resolved configuration.
+    async fn scenario(&self, name: &str) -> Result<super::scenarios::ScenarioDetail, StationError> {
+        Err(StationError::NotFound {
+            what: "scenario",
+            id: name.into(),
+        })
+    }
+    /// Validates and stores an uploaded scenario.
+    async fn upload_scenario(
+        &self,
+        _req: super::scenarios::UploadScenario,
+    ) -> Result<ScenarioInfo, StationError> {
+        Err(StationError::Unavailable(
+            "this station stores no scenarios".into(),
+        ))
+    }
+    /// Deletes an uploaded scenario.
+    async fn delete_scenario(&self, name: &str) -> Result<(), StationError> {
+        Err(StationError::NotFound {
+            what: "scenario",
+            id: name.into(),
+        })
+    }
     /// Starts a trial; `Conflict` if one is running.
     async fn start_trial(&self, req: StartTrial) -> Result<TrialStarted, StationError>;
     /// Stops the running trial `id` (`NotFound` for an unknown id, `Conflict` if it is not running).
@@ -437,6 +477,13 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn stop_robot(&self, id: &str) -> Result<RobotStopped, StationError>;
     /// Stops every robot at once, ends the running trial and latches; `peer` sent it.
     async fn estop(&self, peer: Option<String>) -> Result<EstopReport, StationError>;
+    /// Pauses (`pause`) or resumes the running trial `id` (`Conflict` if it is not running
+    /// or already in that state).
+    async fn pause_trial(&self, id: &str, _pause: bool) -> Result<TrialPaused, StationError> {
+        Err(StationError::Conflict(format!(
+            "trial {id} cannot be paused"
+        )))
+    }
     /// Clears the e-stop latch (`Conflict` if it is not set).
     async fn estop_reset(&self) -> Result<EstopState, StationError> {
         Err(StationError::Unavailable(
@@ -469,6 +516,38 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn trial(&self, id: &str) -> Result<TrialDetail, StationError>;
     /// The path of a downloadable file of a trial; `name` is checked by the implementation too.
     async fn trial_file(&self, id: &str, name: &str) -> Result<PathBuf, StationError>;
+    /// Deletes a finished trial's recording.
+    async fn delete_trial(&self, id: &str) -> Result<(), StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: id.into(),
+        })
+    }
+    /// Replaces a trial's note and tags.
+    async fn annotate_trial(
+        &self,
+        id: &str,
+        _a: super::recordings::Annotation,
+    ) -> Result<super::recordings::Annotation, StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: id.into(),
+        })
+    }
+    /// The whole recording as one zip.
+    async fn trial_archive(&self, id: &str) -> Result<Vec<u8>, StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: id.into(),
+        })
+    }
+    /// The E and KL series and summary figures of several trials.
+    async fn compare(&self, ids: &[String]) -> Result<super::recordings::Comparison, StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: ids.join(","),
+        })
+    }
     /// Latest-wins per-tick frames.
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>>;
     /// The station's metrics registry (counters and histograms for `/metrics`).
@@ -484,6 +563,28 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
         Err(StationError::Unavailable(format!(
             "robot {id}: this station cannot calibrate motors"
         )))
+    }
+    /// Starts calibrating robot `id`'s motors as a job (checks what it can at once: the
+    /// robot, the plan, no trial running, no other calibration).
+    async fn start_calibration(
+        &self,
+        id: &str,
+        _plan: crate::station::calibration::CalibrationPlan,
+    ) -> Result<super::jobs::Job, StationError> {
+        Err(StationError::Unavailable(format!(
+            "robot {id}: this station cannot calibrate motors"
+        )))
+    }
+    /// One job.
+    async fn job(&self, id: &str) -> Result<super::jobs::Job, StationError> {
+        Err(StationError::NotFound {
+            what: "job",
+            id: id.into(),
+        })
+    }
+    /// The recent jobs, newest first.
+    async fn jobs(&self) -> Vec<super::jobs::Job> {
+        Vec::new()
     }
     fn camera_view(&self) -> crate::station::camera_view::CameraView {
         crate::station::camera_view::CameraView::unavailable("this station has no camera")
@@ -513,6 +614,7 @@ pub fn downloadable(name: &str) -> bool {
                 | "summary.json"
                 | "events.jsonl"
                 | "links.jsonl"
+                | "annotation.json"
                 | "config.toml"
         ) || name.ends_with(".png"))
 }

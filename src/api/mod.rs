@@ -3,17 +3,22 @@
 //! ([`ActorStation`], the actix station).
 
 pub mod actor;
+mod actor_jobs;
+mod actor_store;
 pub mod auth;
 pub mod calibration;
 pub mod camera;
 pub mod error;
 pub mod handle;
+pub mod jobs;
 pub mod metrics;
 pub mod openapi;
 pub mod params;
+pub mod recordings;
 pub mod rejection;
 pub mod replay;
 pub mod routes;
+pub mod scenarios;
 pub mod stream;
 pub mod web;
 

@@ -53,7 +53,19 @@ pub struct DesiredDensityBody {
 /// Parses a JSON body strictly, naming the field at fault.
 pub fn parse_json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
     let mut de = serde_json::Deserializer::from_slice(body);
-    let v = serde_path_to_error::deserialize(&mut de).map_err(ApiError::from_json)?;
+    let v = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        // serde_json calls a wrong type for an enum (`{"law": 5}`) a syntax error; in a body
+        // that is valid JSON it is a wrong value, named by its path
+        if serde_json::from_slice::<serde::de::IgnoredAny>(body).is_ok() {
+            let path = e.path().to_string();
+            ApiError::Invalid {
+                field: if path == "." { "body".into() } else { path },
+                message: e.into_inner().to_string(),
+            }
+        } else {
+            ApiError::from_json(e)
+        }
+    })?;
     de.end().map_err(|e| ApiError::BadRequest(e.to_string()))?;
     Ok(v)
 }
@@ -122,6 +134,41 @@ pub async fn stop_trial(
         id
     };
     Ok(Json(s.station.stop_trial(&id).await?))
+}
+
+/// The trial id of a path, with `current` for the running trial.
+async fn resolve(s: &AppState, id: String) -> Result<String, ApiError> {
+    if id != "current" {
+        return Ok(id);
+    }
+    s.station
+        .status()
+        .await
+        .trial
+        .ok_or_else(|| ApiError::Conflict("no trial is running".into()))
+}
+
+#[utoipa::path(post, path = "/api/v1/trials/{id}/pause", params(("id" = String, Path, description = "a trial id or `current`")),
+    description = "Holds the running trial: robots are stopped, the swarm and time stand still, nothing is recorded; live changes apply at once. `status.state` is `paused`.",
+    responses((status = 200, body = TrialPaused), (status = 404, body = Problem),
+        (status = 409, body = Problem, description = "not running, or already paused")))]
+pub async fn pause_trial(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<TrialPaused> {
+    let id = resolve(&s, id).await?;
+    Ok(Json(s.station.pause_trial(&id, true).await?))
+}
+
+#[utoipa::path(post, path = "/api/v1/trials/{id}/resume", params(("id" = String, Path, description = "a trial id or `current`")),
+    responses((status = 200, body = TrialPaused), (status = 404, body = Problem),
+        (status = 409, body = Problem, description = "not running, or not paused")))]
+pub async fn resume_trial(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<TrialPaused> {
+    let id = resolve(&s, id).await?;
+    Ok(Json(s.station.pause_trial(&id, false).await?))
 }
 
 #[utoipa::path(get, path = "/api/v1/trials", responses((status = 200, body = [TrialInfo])))]
@@ -236,12 +283,27 @@ pub fn api_router() -> Router<AppState> {
     Router::new()
         .route("/health", get(health))
         .route("/status", get(status))
-        .route("/scenarios", get(scenarios))
+        .route("/scenarios", get(scenarios).post(super::scenarios::upload))
+        .route(
+            "/scenarios/{name}",
+            get(super::scenarios::scenario).delete(super::scenarios::delete),
+        )
         .route("/trials", post(start_trial).get(trials))
         .route("/trials/current/params", patch(patch_params))
         .route("/trials/current/desired-density", put(put_desired))
-        .route("/trials/{id}", get(trial))
+        .route(
+            "/trials/{id}",
+            get(trial).delete(super::recordings::delete_trial),
+        )
+        .route("/trials/{id}/annotation", put(super::recordings::annotate))
+        .route(
+            "/trials/{id}/archive.zip",
+            get(super::recordings::archive_zip),
+        )
+        .route("/compare", get(super::recordings::compare))
         .route("/trials/{id}/stop", post(stop_trial))
+        .route("/trials/{id}/pause", post(pause_trial))
+        .route("/trials/{id}/resume", post(resume_trial))
         .route("/trials/{id}/files/{name}", get(trial_file))
         .route("/robots", get(robots))
         .route("/robots/{id}/stop", post(stop_robot))
@@ -252,6 +314,8 @@ pub fn api_router() -> Router<AppState> {
             "/robots/{id}/calibrate",
             post(super::calibration::calibrate_robot),
         )
+        .route("/jobs", get(super::jobs::jobs))
+        .route("/jobs/{id}", get(super::jobs::job))
         .route("/estop", post(estop))
         .route("/estop/reset", post(estop_reset))
         .route("/stream", get(super::stream::stream))

@@ -1,8 +1,11 @@
 //! `GET /api/v1/stream`: a WebSocket pushing the latest frame each tick as JSON.
 //!
 //! Each client has its own task reading a `watch` receiver, so it always gets the newest frame
-//! and silently skips the ones it was too slow for; nothing it does can slow the loop or the
-//! other clients. The density grid (every few ticks) is sent to a client once per refresh,
+//! and skips (and counts) the ones it was too slow for; nothing it does can slow the loop or
+//! the other clients. What sits in socket buffers is bounded too: at most [`WINDOW`] frames
+//! are unacknowledged (a ping follows each frame; its pong acknowledges it), so a client
+//! that stops reading and resumes gets the newest frame, not seconds-old ones. `?every=N`
+//! thins the frames, `?fields=density` sends density refreshes only. The density grid (every few ticks) is sent to a client once per refresh,
 //! with the first frame after it, even if the frame that carried the refresh was skipped.
 
 use std::sync::atomic::Ordering;
@@ -10,10 +13,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
-use axum::extract::State;
+use axum::extract::{RawQuery, State};
 use axum::response::Response;
 use serde::Serialize;
 
+use super::error::ApiError;
 use super::handle::{DensityGrid, Frame};
 use super::routes::AppState;
 
@@ -44,11 +48,121 @@ pub fn encode(frame: &Frame, last_seq: &mut u64) -> String {
     .unwrap_or_default()
 }
 
-#[utoipa::path(get, path = "/api/v1/stream", responses(
-    (status = 101, description = "WebSocket of per-tick JSON frames (see the Frame schema; plus `type: \"frame\"` and an optional `density` grid)")))]
-pub async fn stream(State(s): State<AppState>, ws: WebSocketUpgrade) -> Response {
-    ws.max_message_size(64 * 1024)
-        .on_upgrade(move |socket| client(s, socket))
+/// Most frames a client may have unacknowledged (sent, its pong not back): about 0.4 s at
+/// 20 Hz. Past it the client's next frame waits and newer frames replace it.
+pub const WINDOW: u64 = 8;
+/// A client whose window stays full this long (it stopped reading) is dropped.
+const STALL_TIMEOUT: Duration = Duration::from_secs(60);
+/// Largest thinning factor of `?every=`.
+pub const MAX_EVERY: u64 = 100;
+
+/// What a client asked for in the query: `every=N` (every N-th tick's frame) and
+/// `fields=density` (only density refreshes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamOptions {
+    pub every: u64,
+    pub density_only: bool,
+}
+
+impl Default for StreamOptions {
+    fn default() -> Self {
+        Self {
+            every: 1,
+            density_only: false,
+        }
+    }
+}
+
+impl StreamOptions {
+    /// Parses the query (`token` is the guard's and ignored here); a bad key or value is a
+    /// 422 naming it.
+    pub fn parse(query: Option<&str>) -> Result<Self, ApiError> {
+        let mut o = Self::default();
+        for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
+            let (k, v) = pair.split_once('=').unwrap_or((pair, ""));
+            let bad = |m: &str| ApiError::Invalid {
+                field: k.chars().take(64).collect(),
+                message: m.into(),
+            };
+            match k {
+                "token" => {}
+                "every" => {
+                    o.every = v
+                        .parse()
+                        .ok()
+                        .filter(|n| (1..=MAX_EVERY).contains(n))
+                        .ok_or_else(|| bad(&format!("must be an integer in 1..={MAX_EVERY}")))?;
+                }
+                "fields" => match v {
+                    "all" => o.density_only = false,
+                    "density" => o.density_only = true,
+                    _ => return Err(bad("must be `all` or `density`")),
+                },
+                _ => return Err(bad("unknown query parameter (every, fields, token)")),
+            }
+        }
+        Ok(o)
+    }
+
+    /// Whether a client with these options is sent `frame` (after `last_density` refresh).
+    fn wants(&self, frame: &Frame, last_density: u64) -> bool {
+        if self.density_only {
+            frame
+                .density
+                .as_ref()
+                .is_some_and(|d| d.seq != last_density)
+        } else {
+            frame.tick % self.every == 0
+        }
+    }
+}
+
+/// A density-only frame: `{"type": "density", "trial", "tick", "t", "density"}`.
+#[derive(Debug, Serialize)]
+struct DensityFrame<'a> {
+    #[serde(rename = "type")]
+    kind: &'static str,
+    trial: &'a Option<String>,
+    tick: u64,
+    t: f64,
+    density: &'a DensityGrid,
+}
+
+fn encode_for(o: &StreamOptions, frame: &Frame, last_seq: &mut u64) -> String {
+    match (o.density_only, frame.density.as_deref()) {
+        (true, Some(d)) => {
+            *last_seq = d.seq;
+            serde_json::to_string(&DensityFrame {
+                kind: "density",
+                trial: &frame.trial,
+                tick: frame.tick,
+                t: frame.t,
+                density: d,
+            })
+            .unwrap_or_default()
+        }
+        _ => encode(frame, last_seq),
+    }
+}
+
+#[utoipa::path(get, path = "/api/v1/stream",
+    params(
+        ("every" = Option<u64>, Query, description = "send every N-th tick's frame only (1..=100, default 1)"),
+        ("fields" = Option<String>, Query, description = "`all` (default) or `density`: only density refreshes, as `{type: \"density\", trial, tick, t, density}`"),
+        ("token" = Option<String>, Query, description = "the bearer token, for browsers (which cannot set headers on a WebSocket)")),
+    description = "Per-client flow control: at most 8 frames are in flight (each followed by a ping; the pong acknowledges it); while a client is behind, newer frames replace older ones, so after a pause a client gets the newest frame.",
+    responses(
+    (status = 101, description = "WebSocket of per-tick JSON frames (see the Frame schema; plus `type: \"frame\"` and an optional `density` grid)"),
+    (status = 422, body = super::error::Problem, description = "a bad query parameter")))]
+pub async fn stream(
+    State(s): State<AppState>,
+    RawQuery(query): RawQuery,
+    ws: WebSocketUpgrade,
+) -> Result<Response, ApiError> {
+    let options = StreamOptions::parse(query.as_deref())?;
+    Ok(ws
+        .max_message_size(64 * 1024)
+        .on_upgrade(move |socket| client(s, socket, options)))
 }
 
 struct Count(Arc<std::sync::atomic::AtomicUsize>);
@@ -67,38 +181,101 @@ fn skipped(prev: Option<(&Option<String>, u64)>, frame: &Frame) -> u64 {
     }
 }
 
-async fn client(s: AppState, mut socket: WebSocket) {
+/// The acknowledgement window of one client: frames are numbered as sent, each followed by
+/// a ping carrying its number; a pong acknowledges every frame up to its number.
+#[derive(Debug, Default)]
+struct Window {
+    sent: u64,
+    acked: u64,
+}
+
+impl Window {
+    fn open(&self) -> bool {
+        self.sent - self.acked < WINDOW
+    }
+
+    fn ack(&mut self, payload: &[u8]) {
+        if let Ok(b) = <[u8; 8]>::try_from(payload) {
+            let n = u64::from_be_bytes(b);
+            if n <= self.sent && n > self.acked {
+                self.acked = n;
+            }
+        }
+    }
+}
+
+async fn client(s: AppState, mut socket: WebSocket, options: StreamOptions) {
     let n = s.clients.fetch_add(1, Ordering::Relaxed) + 1;
     let _count = Count(s.clients.clone());
     s.metrics.ws_connects.inc();
-    tracing::info!(clients = n, "stream client connected");
+    tracing::info!(
+        clients = n,
+        every = options.every,
+        density_only = options.density_only,
+        "stream client connected"
+    );
     let mut rx = s.station.subscribe();
     let mut last_seq = 0u64;
+    let mut window = Window::default();
     // The current frame first, so a client sees the state at once.
     let first = rx.borrow_and_update().clone();
     let mut sent = (first.trial.clone(), first.tick);
+    let mut waiting: Option<Arc<Frame>> = None;
+    let mut full_since: Option<tokio::time::Instant> = None;
     let mut why = "send failed or timed out";
-    if send(&mut socket, encode(&first, &mut last_seq)).await {
+    if send(
+        &mut socket,
+        encode_for(&options, &first, &mut last_seq),
+        &mut window,
+    )
+    .await
+    {
         s.metrics.ws_frames_sent.inc();
         why = loop {
+            // a frame that waited for the window goes out as soon as it opens
+            if window.open() {
+                full_since = None;
+                if let Some(frame) = waiting.take() {
+                    s.metrics
+                        .ws_frames_dropped
+                        .add(skipped(Some((&sent.0, sent.1)), &frame));
+                    if !send(
+                        &mut socket,
+                        encode_for(&options, &frame, &mut last_seq),
+                        &mut window,
+                    )
+                    .await
+                    {
+                        break "send failed or timed out";
+                    }
+                    s.metrics.ws_frames_sent.inc();
+                    sent = (frame.trial.clone(), frame.tick);
+                }
+            } else if full_since
+                .get_or_insert_with(tokio::time::Instant::now)
+                .elapsed()
+                > STALL_TIMEOUT
+            {
+                break "stopped reading";
+            }
             tokio::select! {
                 changed = rx.changed() => {
                     if changed.is_err() {
                         break "station stopped";
                     }
                     let frame: Arc<Frame> = rx.borrow_and_update().clone();
-                    s.metrics.ws_frames_dropped.add(skipped(Some((&sent.0, sent.1)), &frame));
-                    if !send(&mut socket, encode(&frame, &mut last_seq)).await {
-                        break "send failed or timed out";
+                    if options.wants(&frame, last_seq) {
+                        // the newest replaces an older one still waiting
+                        waiting = Some(frame);
                     }
-                    s.metrics.ws_frames_sent.inc();
-                    sent = (frame.trial.clone(), frame.tick);
                 }
                 msg = socket.recv() => match msg {
                     Some(Ok(Message::Close(_))) | None => break "closed by the client",
                     Some(Err(_)) => break "connection error",
+                    Some(Ok(Message::Pong(p))) => window.ack(&p),
                     Some(Ok(_)) => {}
                 },
+                _ = tokio::time::sleep(Duration::from_secs(1)), if !window.open() => {}
             }
         };
     }
@@ -109,16 +286,65 @@ async fn client(s: AppState, mut socket: WebSocket) {
     );
 }
 
-async fn send(socket: &mut WebSocket, text: String) -> bool {
-    matches!(
-        tokio::time::timeout(SEND_TIMEOUT, socket.send(Message::Text(text.into()))).await,
+/// Sends one frame and the ping that acknowledges it.
+async fn send(socket: &mut WebSocket, text: String, window: &mut Window) -> bool {
+    let n = window.sent + 1;
+    let ok = matches!(
+        tokio::time::timeout(SEND_TIMEOUT, async {
+            socket.send(Message::Text(text.into())).await?;
+            socket
+                .send(Message::Ping(n.to_be_bytes().to_vec().into()))
+                .await
+        })
+        .await,
         Ok(Ok(()))
-    )
+    );
+    if ok {
+        window.sent = n;
+    }
+    ok
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn options_parse_and_name_bad_keys() {
+        assert_eq!(
+            StreamOptions::parse(None).unwrap(),
+            StreamOptions::default()
+        );
+        let o = StreamOptions::parse(Some("every=5&fields=density&token=x")).unwrap();
+        assert_eq!((o.every, o.density_only), (5, true));
+        for (q, field) in [
+            ("every=0", "every"),
+            ("every=101", "every"),
+            ("fields=x", "fields"),
+            ("bogus=1", "bogus"),
+        ] {
+            match StreamOptions::parse(Some(q)) {
+                Err(ApiError::Invalid { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("{q}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn the_window_closes_after_eight_unacknowledged_frames() {
+        let mut w = Window::default();
+        for _ in 0..WINDOW {
+            assert!(w.open());
+            w.sent += 1;
+        }
+        assert!(!w.open());
+        w.ack(&3u64.to_be_bytes());
+        assert!(w.open());
+        w.ack(&99u64.to_be_bytes()); // never more than was sent
+        assert_eq!(w.acked, 3);
+        w.ack(b"junk");
+        assert_eq!(w.acked, 3);
+    }
 
     #[test]
     fn skipped_frames_count_within_one_trial() {

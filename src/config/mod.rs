@@ -5,6 +5,7 @@ pub mod log; // h1: [log] tracing level and format
 pub mod ops; // ops: [http], [link], env overrides, config check
 mod overrides;
 pub mod params;
+pub mod presets;
 pub mod station;
 
 use std::path::Path;

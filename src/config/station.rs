@@ -27,7 +27,8 @@ pub struct StationConfig {
     pub tick_hz: f64,
     /// TCP address robots connect to (`127.0.0.1:0` picks a free port).
     pub listen: String,
-    /// Trial recordings go to `<data_root>/<name>-<stamp>`.
+    /// Trial recordings go to `<data_root>/<stamp>-<name>` when started by `serve` or the API
+    /// (`<stamp>`: Unix time in ms at the start), `<data_root>/<name>-<stamp>` otherwise.
     pub data_root: String,
     /// Spawn one in-process simulated robot (over loopback TCP) per `robots.ids` entry.
     pub spawn_sim_robots: bool,

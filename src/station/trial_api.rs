@@ -63,6 +63,9 @@ pub struct ApiState {
     density_busy: bool,
     last_frame: Option<Instant>,
     rate_hz: f64,
+    /// Paused: the tick the clock is waiting on (answered on resume or stop).
+    paused: bool,
+    held_tick: Option<crate::station::clock::Tick>,
     series: (Vec<f64>, Vec<f64>, Vec<f64>),
     stop_reason: Option<String>,
 }
@@ -123,6 +126,13 @@ pub struct Estop {
 #[rtype(result = "Result<(), StationError>")]
 pub struct ResumeRobot(pub u16);
 
+/// Pause (`true`) or resume (`false`) the running trial: while paused its tick is held, so
+/// the clock waits and time stands still; robots are stopped, the swarm does not move and
+/// nothing is recorded. Answered with the tick it paused or resumed at.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "Result<u64, StationError>")]
+pub struct ApiPause(pub bool);
+
 /// The running configuration, positions and time a live change is tried against.
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "Result<Scratch, StationError>")]
@@ -152,6 +162,7 @@ pub struct ApiSnapshot {
     pub desired: Option<Arc<DesiredSpec>>,
     /// The running grid's nodes per axis (the bandwidth's range depends on it).
     pub mesh: usize,
+    pub paused: bool,
 }
 
 fn ended() -> StationError {
@@ -159,6 +170,28 @@ fn ended() -> StationError {
 }
 
 impl Trial {
+    /// Hook at the arrival of a tick: a paused trial keeps it (unanswered, so the clock does
+    /// not advance) and `None` tells the caller to do nothing now.
+    pub(in crate::station) fn api_hold(
+        &mut self,
+        tick: crate::station::clock::Tick,
+    ) -> Option<crate::station::clock::Tick> {
+        if self.api.paused && self.in_flight.is_none() {
+            self.api.held_tick = Some(tick);
+            return None;
+        }
+        Some(tick)
+    }
+
+    /// Answers a held tick so the clock is free (on stop).
+    fn release_held(&mut self) {
+        self.api.paused = false;
+        if let Some(t) = self.api.held_tick.take() {
+            self.clock
+                .do_send(crate::station::clock::TickDone { seq: t.seq });
+        }
+    }
+
     pub(in crate::station) fn live(&self) -> bool {
         matches!(self.state, TrialState::Starting | TrialState::Running)
     }
@@ -304,7 +337,7 @@ impl Trial {
             density: self.api.density.clone(),
             params: Some(LiveParams::of(&self.cfg)),
             desired: self.api.desired_spec.clone(),
-            paused: false,
+            paused: self.api.paused,
         };
         tx.send_replace(Arc::new(frame));
     }
@@ -454,12 +487,22 @@ impl Handler<PrepareTrial> for Trial {
     }
 }
 
+impl Trial {
+    /// A paused trial has no tick boundary coming: its changes apply at once.
+    fn apply_if_paused(&mut self) {
+        if self.api.paused {
+            self.api_tick_boundary(self.tick, self.t);
+        }
+    }
+}
+
 impl Handler<ApiPatch> for Trial {
     type Result = ResponseFuture<Result<Applied, StationError>>;
     fn handle(&mut self, m: ApiPatch, _: &mut Context<Self>) -> Self::Result {
         let r = if self.live() {
             let (tx, rx) = oneshot::channel();
             self.api.pending.push(Pending::Params(m.0, tx));
+            self.apply_if_paused();
             Ok(rx)
         } else {
             Err(ended())
@@ -488,6 +531,7 @@ impl Handler<ApiDesired> for Trial {
                 .map(|_| {
                     let (tx, rx) = oneshot::channel();
                     self.api.pending.push(Pending::Desired(m.0, tx));
+                    self.apply_if_paused();
                     rx
                 })
         };
@@ -503,6 +547,7 @@ impl Trial {
         ctx: &mut Context<Self>,
     ) -> std::pin::Pin<Box<dyn std::future::Future<Output = TrialStopped>>> {
         self.api.stop_reason = Some(reason.to_string());
+        self.release_held();
         let rec = self.recorder.clone();
         self.finish(TrialState::Stopped, ctx);
         let stopped = TrialStopped {
@@ -585,6 +630,39 @@ impl Handler<StopRobot> for Trial {
     }
 }
 
+impl Handler<ApiPause> for Trial {
+    type Result = Result<u64, StationError>;
+    fn handle(&mut self, m: ApiPause, ctx: &mut Context<Self>) -> Self::Result {
+        if self.state != TrialState::Running {
+            return Err(ended());
+        }
+        if self.api.paused == m.0 {
+            let what = if m.0 { "already paused" } else { "not paused" };
+            return Err(StationError::Conflict(format!("the trial is {what}")));
+        }
+        self.api.paused = m.0;
+        if m.0 {
+            for l in self.links.values() {
+                l.addr.do_send(SendStop);
+            }
+            self.event("pause", serde_json::json!({}), true);
+        } else {
+            self.event("resume", serde_json::json!({}), true);
+            if let Some(mut t) = self.api.held_tick.take() {
+                // it runs now: latency counts from here, not from when it was held
+                t.fired_at = Instant::now();
+                ctx.notify(t);
+            }
+        }
+        if let Some(tx) = &self.api.frames {
+            let mut f = (**tx.borrow()).clone();
+            f.paused = m.0;
+            tx.send_replace(Arc::new(f));
+        }
+        Ok(self.tick)
+    }
+}
+
 impl Handler<ResumeRobot> for Trial {
     type Result = Result<(), StationError>;
     fn handle(&mut self, m: ResumeRobot, _: &mut Context<Self>) -> Self::Result {
@@ -627,7 +705,7 @@ impl Handler<ApiStatus> for Trial {
                 .map(|stats, act, _| ApiSnapshot {
                     status: act.status(),
                     id: act.api.id.clone(),
-                    tick_rate_hz: if act.state == TrialState::Running {
+                    tick_rate_hz: if act.state == TrialState::Running && !act.api.paused {
                         act.api.rate_hz
                     } else {
                         0.0
@@ -639,6 +717,7 @@ impl Handler<ApiStatus> for Trial {
                     params: LiveParams::of(&act.cfg),
                     desired: act.api.desired_spec.clone(),
                     mesh: act.cfg.grid.mesh,
+                    paused: act.api.paused,
                 }),
         )
     }

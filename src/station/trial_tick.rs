@@ -286,6 +286,9 @@ impl Handler<Tick> for Trial {
             self.clock.do_send(TickDone { seq: tick.seq });
             return;
         }
+        let Some(tick) = self.api_hold(tick) else {
+            return; // trial_api hook: a paused trial holds its tick (the clock waits)
+        };
         if self.in_flight.is_some() {
             self.counters.dropped_ticks += 1;
             return;

@@ -34,9 +34,19 @@ impl Server {
     /// As [`Server::start_with_robots`], with the API's token options and more `--set`
     /// overrides (e.g. the camera).
     pub async fn start_with(k: u16, options: swarmlab::api::ApiOptions, extra: &[&str]) -> Self {
+        let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/scenarios");
+        Self::start_full(k, options, extra, scenarios).await
+    }
+
+    /// As [`Server::start_with`], with presets from `scenarios` (which need not exist).
+    pub async fn start_full(
+        k: u16,
+        options: swarmlab::api::ApiOptions,
+        extra: &[&str],
+        scenarios: PathBuf,
+    ) -> Self {
         let ids: Vec<String> = (1..=k).map(|i| i.to_string()).collect();
         let data = tempfile::tempdir().unwrap();
-        let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/scenarios");
         let mut sets = vec![
             format!("robots.ids=[{}]", ids.join(",")),
             "robots.initial=[]".into(),
@@ -127,6 +137,11 @@ impl Server {
         );
         let v: serde_json::Value = r.json().await.unwrap();
         v["id"].as_str().unwrap().to_string()
+    }
+
+    /// The status as JSON.
+    pub async fn status(&self) -> serde_json::Value {
+        self.get("/status").await.json().await.unwrap()
     }
 
     /// Waits until the status reports at least `tick` ticks.
