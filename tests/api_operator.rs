@@ -432,3 +432,206 @@ async fn a_stream_client_that_stops_reading_resumes_on_the_newest_frame() {
         other => panic!("{:?}", other.map(|_| ())),
     }
 }
+
+#[tokio::test]
+async fn a_paused_trial_holds_its_tick_and_resumes_where_it_was() {
+    let s = Server::start_with_robots(1).await;
+    let id = s.start_small(&[]).await;
+    s.wait_tick(5).await;
+    let (code, v) = s
+        .json(Method::POST, "/trials/current/pause", json!({}))
+        .await;
+    assert_eq!((code, v["paused"].as_bool()), (200, Some(true)), "{v}");
+    let held = v["tick"].as_u64().unwrap();
+    let st = s.status().await;
+    assert_eq!(st["state"], "paused", "{st}");
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let st = s.status().await;
+    assert_eq!(
+        st["tick"].as_u64().unwrap(),
+        held,
+        "time stands still: {st}"
+    );
+    assert_eq!(st["tick_rate_hz"], 0.0);
+    let (code, _) = s
+        .json(Method::POST, &format!("/trials/{id}/pause"), json!({}))
+        .await;
+    assert_eq!(code, 409, "already paused");
+    // a change while paused applies at once, at the held tick
+    let (code, ack) = s
+        .json(
+            Method::PATCH,
+            "/trials/current/params",
+            json!({ "kp": 12.0 }),
+        )
+        .await;
+    assert_eq!((code, ack["tick"].as_u64()), (200, Some(held)), "{ack}");
+    let (mut ws, _) = tokio_tungstenite::connect_async(&s.ws).await.unwrap();
+    assert_eq!(next_frame(&mut ws).await["paused"], true);
+    drop(ws);
+    let (code, v) = s
+        .json(Method::POST, &format!("/trials/{id}/resume"), json!({}))
+        .await;
+    assert_eq!((code, v["paused"].as_bool()), (200, Some(false)), "{v}");
+    s.wait_tick(held + 5).await;
+    let st = s.status().await;
+    assert_eq!(st["state"], "running");
+    assert_eq!(st["params"]["kp"], 12.0);
+    let (code, _) = s
+        .json(Method::POST, "/trials/current/resume", json!({}))
+        .await;
+    assert_eq!(code, 409, "not paused");
+    // stopping a paused trial works too
+    let (code, _) = s
+        .json(Method::POST, "/trials/current/pause", json!({}))
+        .await;
+    assert_eq!(code, 200);
+    let (code, v) = s
+        .json(Method::POST, &format!("/trials/{id}/stop"), json!({}))
+        .await;
+    assert_eq!(code, 200, "{v}");
+    let events = std::fs::read_to_string(s.data.path().join(&id).join("events.jsonl")).unwrap();
+    let kinds: Vec<String> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .map(|e| e["event"].as_str().unwrap_or("").to_string())
+        .collect();
+    for k in ["pause", "resume", "stop"] {
+        assert!(kinds.iter().any(|x| x == k), "{k} in {kinds:?}");
+    }
+    // the metrics rows stay contiguous across the pause
+    let metrics = std::fs::read_to_string(s.data.path().join(&id).join("metrics.csv")).unwrap();
+    let ticks: Vec<u64> = metrics
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').next()?.parse().ok())
+        .collect();
+    assert!(ticks.windows(2).all(|w| w[1] == w[0] + 1), "{ticks:?}");
+    let (code, _) = s.json(Method::POST, "/trials/nope/pause", json!({})).await;
+    assert_eq!(code, 404);
+}
+
+#[tokio::test]
+async fn recordings_are_annotated_zipped_compared_and_deleted() {
+    let s = Server::start().await;
+    let mut ids = Vec::new();
+    for kp in ["control.kp=5", "control.kp=40"] {
+        let id = s.start_small(&[kp]).await;
+        s.wait_tick(15).await;
+        let (code, _) = s
+            .json(Method::POST, &format!("/trials/{id}/stop"), json!({}))
+            .await;
+        assert_eq!(code, 200);
+        ids.push(id);
+    }
+    let (a, b) = (&ids[0], &ids[1]);
+    let (code, v) = s
+        .json(
+            Method::PUT,
+            &format!("/trials/{a}/annotation"),
+            json!({ "note": "slow gain", "tags": ["kp-sweep", "low"] }),
+        )
+        .await;
+    assert_eq!(code, 200, "{v}");
+    let list: Value = s.get("/trials").await.json().await.unwrap();
+    let entry = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["id"] == a.as_str())
+        .unwrap();
+    assert_eq!(entry["note"], "slow gain");
+    assert_eq!(entry["tags"], json!(["kp-sweep", "low"]));
+    assert_eq!(entry["state"], "stopped");
+    let (code, p) = s
+        .json(
+            Method::PUT,
+            &format!("/trials/{a}/annotation"),
+            json!({ "tags": [""] }),
+        )
+        .await;
+    assert_eq!((code, p["field"].as_str()), (422, Some("tags[0]")), "{p}");
+    let (code, _) = s
+        .json(
+            Method::PUT,
+            "/trials/nope/annotation",
+            json!({ "note": "x" }),
+        )
+        .await;
+    assert_eq!(code, 404);
+
+    let r = s.get(&format!("/trials/{a}/archive.zip")).await;
+    assert_eq!(r.status().as_u16(), 200);
+    assert_eq!(r.headers()["content-type"], "application/zip");
+    let bytes = r.bytes().await.unwrap();
+    let mut z = zip::ZipArchive::new(std::io::Cursor::new(bytes.to_vec())).unwrap();
+    let names: Vec<String> = (0..z.len())
+        .map(|i| z.by_index(i).unwrap().name().to_string())
+        .collect();
+    for f in [
+        "metrics.csv",
+        "summary.json",
+        "events.jsonl",
+        "config.toml",
+        "annotation.json",
+    ] {
+        assert!(names.contains(&format!("{a}/{f}")), "{f} in {names:?}");
+    }
+    let mut metrics = String::new();
+    std::io::Read::read_to_string(
+        &mut z.by_name(&format!("{a}/metrics.csv")).unwrap(),
+        &mut metrics,
+    )
+    .unwrap();
+    assert_eq!(
+        metrics,
+        std::fs::read_to_string(s.data.path().join(a).join("metrics.csv")).unwrap()
+    );
+
+    let c: Value = s
+        .get(&format!("/compare?ids={a},{b}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    let t = c["trials"].as_array().unwrap();
+    assert_eq!(t.len(), 2, "{c}");
+    assert_eq!(
+        (t[0]["id"].as_str(), t[1]["id"].as_str()),
+        (Some(a.as_str()), Some(b.as_str()))
+    );
+    assert_eq!(t[0]["summary"]["kp"], 5.0);
+    assert_eq!(t[1]["summary"]["kp"], 40.0);
+    for e in t {
+        let n = e["series"]["t"].as_array().unwrap().len();
+        assert!(n >= 15, "{e}");
+        assert_eq!(e["series"]["ebar_pct"].as_array().unwrap().len(), n);
+        assert_eq!(e["series"]["kl"].as_array().unwrap().len(), n);
+        assert!(e["summary"]["ticks"].as_u64().unwrap() >= 15);
+        assert_eq!(
+            e["summary"]["final_ebar_pct"],
+            *e["series"]["ebar_pct"].as_array().unwrap().last().unwrap()
+        );
+    }
+    assert_eq!(s.get("/compare?ids=nope").await.status().as_u16(), 404);
+    assert_eq!(s.get("/compare").await.status().as_u16(), 422);
+
+    let r = s
+        .client
+        .delete(s.url(&format!("/trials/{a}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    assert!(!s.data.path().join(a).exists());
+    assert_eq!(s.get(&format!("/trials/{a}")).await.status().as_u16(), 404);
+    // a running trial is not deleted
+    let c = s.start_small(&[]).await;
+    let r = s
+        .client
+        .delete(s.url(&format!("/trials/{c}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 409);
+}

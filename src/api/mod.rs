@@ -3,6 +3,7 @@
 //! ([`ActorStation`], the actix station).
 
 pub mod actor;
+mod actor_checks;
 mod actor_jobs;
 mod actor_store;
 pub mod auth;

@@ -29,10 +29,13 @@ use crate::station::clock::GetClockStats;
 use crate::station::controller::{
     start_controller, GetArenaDensity, SetBandwidth, SetControlParams, SetDesiredSpec,
 };
-use crate::station::live_check::Scratch;
 use crate::station::recorder::CloseRecording;
 use crate::station::robot_link::SendStop;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
+
+#[path = "trial_api_ops.rs"]
+mod ops;
+pub use ops::{ApiPause, GetScratch, ResumeRobot};
 
 /// Side of the downsampled density grid in frames.
 pub const DENSITY_SIDE: usize = 50;
@@ -121,23 +124,6 @@ pub struct Estop {
     pub peer: Option<String>,
 }
 
-/// Let a robot stopped by `StopRobot` or the e-stop drive again.
-#[derive(Debug, Clone, Copy, Message)]
-#[rtype(result = "Result<(), StationError>")]
-pub struct ResumeRobot(pub u16);
-
-/// Pause (`true`) or resume (`false`) the running trial: while paused its tick is held, so
-/// the clock waits and time stands still; robots are stopped, the swarm does not move and
-/// nothing is recorded. Answered with the tick it paused or resumed at.
-#[derive(Debug, Clone, Copy, Message)]
-#[rtype(result = "Result<u64, StationError>")]
-pub struct ApiPause(pub bool);
-
-/// The running configuration, positions and time a live change is tried against.
-#[derive(Debug, Clone, Copy, Message)]
-#[rtype(result = "Result<Scratch, StationError>")]
-pub struct GetScratch;
-
 /// Stop one robot for the rest of the trial (its reference goes on as a virtual agent).
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "Result<(), StationError>")]
@@ -170,28 +156,6 @@ fn ended() -> StationError {
 }
 
 impl Trial {
-    /// Hook at the arrival of a tick: a paused trial keeps it (unanswered, so the clock does
-    /// not advance) and `None` tells the caller to do nothing now.
-    pub(in crate::station) fn api_hold(
-        &mut self,
-        tick: crate::station::clock::Tick,
-    ) -> Option<crate::station::clock::Tick> {
-        if self.api.paused && self.in_flight.is_none() {
-            self.api.held_tick = Some(tick);
-            return None;
-        }
-        Some(tick)
-    }
-
-    /// Answers a held tick so the clock is free (on stop).
-    fn release_held(&mut self) {
-        self.api.paused = false;
-        if let Some(t) = self.api.held_tick.take() {
-            self.clock
-                .do_send(crate::station::clock::TickDone { seq: t.seq });
-        }
-    }
-
     pub(in crate::station) fn live(&self) -> bool {
         matches!(self.state, TrialState::Starting | TrialState::Running)
     }
@@ -597,9 +561,11 @@ impl Handler<Estop> for Trial {
         }
         self.event(
             "estop",
-            serde_json::json!({ "robots_stopped": robots_stopped, "peer": m.peer }),
-            false,
+            serde_json::json!({ "robots_stopped": robots_stopped }),
+            true,
         );
+        // who sent it is not part of the repeatable record: links.jsonl
+        self.event("estop", serde_json::json!({ "peer": m.peer }), false);
         let done = self.api_stop("estop", ctx);
         Box::pin(async move {
             EstopReport {
@@ -627,71 +593,6 @@ impl Handler<StopRobot> for Trial {
             self.event("robot_stopped", serde_json::json!({ "robot": m.0 }), true);
         }
         Ok(())
-    }
-}
-
-impl Handler<ApiPause> for Trial {
-    type Result = Result<u64, StationError>;
-    fn handle(&mut self, m: ApiPause, ctx: &mut Context<Self>) -> Self::Result {
-        if self.state != TrialState::Running {
-            return Err(ended());
-        }
-        if self.api.paused == m.0 {
-            let what = if m.0 { "already paused" } else { "not paused" };
-            return Err(StationError::Conflict(format!("the trial is {what}")));
-        }
-        self.api.paused = m.0;
-        if m.0 {
-            for l in self.links.values() {
-                l.addr.do_send(SendStop);
-            }
-            self.event("pause", serde_json::json!({}), true);
-        } else {
-            self.event("resume", serde_json::json!({}), true);
-            if let Some(mut t) = self.api.held_tick.take() {
-                // it runs now: latency counts from here, not from when it was held
-                t.fired_at = Instant::now();
-                ctx.notify(t);
-            }
-        }
-        if let Some(tx) = &self.api.frames {
-            let mut f = (**tx.borrow()).clone();
-            f.paused = m.0;
-            tx.send_replace(Arc::new(f));
-        }
-        Ok(self.tick)
-    }
-}
-
-impl Handler<ResumeRobot> for Trial {
-    type Result = Result<(), StationError>;
-    fn handle(&mut self, m: ResumeRobot, _: &mut Context<Self>) -> Self::Result {
-        if !self.slots.iter().any(|s| s.id == m.0) {
-            return Err(StationError::NotFound {
-                what: "robot",
-                id: m.0.to_string(),
-            });
-        }
-        if !self.api.held.remove(&m.0) {
-            return Err(StationError::Conflict(format!("robot {} is not held", m.0)));
-        }
-        // it rejoins the swarm at its next tick (trial_tick.rs checks `held`)
-        self.event("robot_resumed", serde_json::json!({ "robot": m.0 }), true);
-        Ok(())
-    }
-}
-
-impl Handler<GetScratch> for Trial {
-    type Result = Result<Scratch, StationError>;
-    fn handle(&mut self, _: GetScratch, _: &mut Context<Self>) -> Self::Result {
-        if !self.live() {
-            return Err(ended());
-        }
-        Ok(Scratch {
-            cfg: Box::new(self.cfg.clone()),
-            positions: self.positions.clone(),
-            t: self.t,
-        })
     }
 }
 

@@ -1,0 +1,108 @@
+//! The checks [`super::ActorStation`] makes before it asks the station: a patch on its own,
+//! a trial request that would change the station's own sections, robot ids; and the mapping
+//! of configuration errors and status snapshots to the API's types.
+
+use super::handle::*;
+use crate::config::{positive, validate_bandwidth, ConfigError};
+use crate::station::estimator::TrackStatus;
+use crate::station::trial_api::ApiSnapshot;
+
+pub(super) fn config_error(e: ConfigError) -> StationError {
+    match e {
+        ConfigError::Invalid { key, reason } => StationError::invalid(key, reason),
+        ConfigError::Syntax { reason, .. } => StationError::invalid("inline", reason),
+        ConfigError::Override { arg, reason } => {
+            StationError::invalid("overrides", format!("{arg}: {reason}"))
+        }
+        ConfigError::Problems { mut problems, .. } if !problems.is_empty() => {
+            config_error(problems.remove(0))
+        }
+        ConfigError::Io { .. } | ConfigError::Env { .. } | ConfigError::Problems { .. } => {
+            StationError::Internal(e.to_string())
+        }
+    }
+}
+
+/// Checks a parameter patch on its own (Kp and speed limit finite and > 0, bandwidth in (0, pi]).
+pub fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
+    if let Some(kp) = p.kp {
+        positive("kp", kp).map_err(config_error)?;
+    }
+    if let Some(Some(s)) = p.speed_limit {
+        positive("speed_limit", s).map_err(config_error)?;
+    }
+    if let Some(b) = p.bandwidth {
+        validate_bandwidth("bandwidth", b).map_err(config_error)?;
+    }
+    if *p == ParamsPatch::default() {
+        return Err(StationError::invalid("params", "nothing to change"));
+    }
+    Ok(())
+}
+
+/// The sections a trial cannot change: they describe the station (its robots, arena,
+/// camera, clock, safety, recording and operations), fixed when it started.
+pub const STATION_SECTIONS: [&str; 10] = [
+    "station",
+    "robots",
+    "arena",
+    "camera",
+    "tracking",
+    "safety",
+    "recording",
+    "http",
+    "link",
+    "log",
+];
+
+/// Refuses an override or inline key of a section the station fixes, naming the key.
+pub fn refuse_station_keys(req: &StartTrial) -> Result<(), StationError> {
+    let refuse = |key: &str| {
+        StationError::invalid(
+            key,
+            "a station setting: fixed when the station started, a trial cannot change it",
+        )
+    };
+    for o in &req.overrides {
+        let key = o.split('=').next().unwrap_or("").trim();
+        let section = key.split('.').next().unwrap_or("");
+        if STATION_SECTIONS.contains(&section) {
+            return Err(refuse(key));
+        }
+    }
+    let keys: Vec<String> = match &req.inline {
+        Some(InlineScenario::Toml(text)) => text
+            .parse::<toml::Table>()
+            .map(|t| t.keys().cloned().collect())
+            .unwrap_or_default(), // a syntax error is reported by the config loader
+        Some(InlineScenario::Json(map)) => map.keys().cloned().collect(),
+        None => Vec::new(),
+    };
+    match keys.iter().find(|k| STATION_SECTIONS.contains(&k.as_str())) {
+        Some(k) => Err(refuse(k)),
+        None => Ok(()),
+    }
+}
+
+pub(super) fn robot_id(id: &str) -> Result<u16, StationError> {
+    id.parse().map_err(|_| StationError::NotFound {
+        what: "robot",
+        id: id.into(),
+    })
+}
+
+pub(super) fn robot_infos(s: &ApiSnapshot) -> Vec<RobotInfo> {
+    s.status
+        .robots
+        .iter()
+        .map(|r| RobotInfo {
+            held: s.held.contains(&r.robot_id),
+            id: r.robot_id.to_string(),
+            connected: r.connected,
+            rtt_ms: r.rtt_us.map(|us| us / 1000.0),
+            battery: s.battery.get(&r.robot_id).copied(),
+            tracking_error: r.pose.map(|_| r.tracking_error_m),
+            found: r.track.is_some_and(|t| t != TrackStatus::Lost),
+        })
+        .collect()
+}
