@@ -83,6 +83,7 @@ async fn live_changes_are_tried_before_they_apply_and_unsafe_ones_refused() {
         assert_eq!(st["params"]["bandwidth"], 0.4, "{body}");
     }
     // valid changes are accepted and shown everywhere
+    let mut last_ack = 0;
     for (m, path, body) in [
         (
             Method::PATCH,
@@ -98,6 +99,7 @@ async fn live_changes_are_tried_before_they_apply_and_unsafe_ones_refused() {
     ] {
         let (code, ack) = s.json(m, path, body.clone()).await;
         assert_eq!(code, 200, "{body} -> {ack}");
+        last_ack = ack["tick"].as_u64().unwrap();
     }
     let st = s.status().await;
     assert_eq!(
@@ -108,7 +110,13 @@ async fn live_changes_are_tried_before_they_apply_and_unsafe_ones_refused() {
     assert_eq!(traj["kind"], "orbit", "{st}");
     assert_eq!(traj["angular_speed"], 0.5);
     let (mut ws, _) = tokio_tungstenite::connect_async(&s.ws).await.unwrap();
-    let f = next_frame(&mut ws).await;
+    // the frame of the tick the last change applied at, or a later one
+    let f = loop {
+        let f = next_frame(&mut ws).await;
+        if f["tick"].as_u64().unwrap() >= last_ack {
+            break f;
+        }
+    };
     assert_eq!(f["params"]["kp"], 30.0, "{f}");
     assert_eq!(f["params"]["law"], "paper");
     assert_eq!(f["desired"]["modes"][0]["trajectory"][0]["kind"], "orbit");
