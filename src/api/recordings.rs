@@ -308,7 +308,7 @@ mod tests {
         let (s, sum) = series(&csv).unwrap();
         assert!(s.t.len() <= MAX_POINTS + 1, "{}", s.t.len());
         assert_eq!(s.t.len(), s.kl.len());
-        assert_eq!(*s.t.last().unwrap(), 24.99);
+        assert_eq!(*s.t.last().unwrap(), 2499.0 * 0.01);
         assert_eq!(sum.ticks, 2500);
         assert_eq!(sum.final_ebar_pct, 100.0 / 2500.0);
         assert_eq!(sum.min_ebar_pct, 100.0 / 2500.0);
