@@ -45,6 +45,31 @@ async fn health_status_scenarios_and_openapi() {
         assert!(v["paths"].get(p).is_some(), "missing {p}");
     }
     assert!(v["components"]["schemas"].get("Problem").is_some());
+    // the guards are documented: the bearer scheme, and what every operation may answer
+    assert_eq!(
+        v["components"]["securitySchemes"]["bearer"]["scheme"],
+        "bearer"
+    );
+    let patch = &v["paths"]["/api/v1/trials/current/params"]["patch"];
+    for code in ["401", "403", "413", "415", "422"] {
+        assert!(
+            patch["responses"].get(code).is_some(),
+            "PATCH params lacks {code}"
+        );
+    }
+    assert_eq!(patch["security"][0]["bearer"], json!([]));
+    // with the ranges of the one parameter table
+    let d = patch["description"].as_str().unwrap();
+    assert!(d.contains("`kp`") && d.contains("1000"), "{d}");
+    let estop = &v["paths"]["/api/v1/estop"]["post"];
+    assert!(
+        estop["responses"].get("401").is_none(),
+        "the e-stop needs no token"
+    );
+    assert!(estop["responses"].get("403").is_some());
+    assert!(v["paths"]["/api/v1/status"]["get"]["responses"]
+        .get("403")
+        .is_some());
 }
 
 #[tokio::test]

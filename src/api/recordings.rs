@@ -340,16 +340,8 @@ mod tests {
         assert_eq!(compare_ids(Some("ids=a,b")).unwrap(), ["a", "b"]);
         assert!(compare_ids(Some("ids=")).is_err());
         assert!(compare_ids(Some("x=1")).is_err());
-        assert!(compare_ids(Some(&format!(
-            "ids={}",
-            vec!["a"; 9]
-                .iter()
-                .enumerate()
-                .map(|(i, _)| i.to_string())
-                .collect::<Vec<_>>()
-                .join(",")
-        )))
-        .is_err());
+        let nine: Vec<String> = (0..9).map(|i| i.to_string()).collect();
+        assert!(compare_ids(Some(&format!("ids={}", nine.join(",")))).is_err());
     }
 
     #[test]
