@@ -53,8 +53,8 @@ impl StationError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TrialState {
+    /// Starting, running or paused (`GET /status` tells which).
     Running,
-    Paused,
     /// Ran for its whole duration.
     Completed,
     /// Stopped by an operator.
