@@ -45,6 +45,31 @@ async fn health_status_scenarios_and_openapi() {
         assert!(v["paths"].get(p).is_some(), "missing {p}");
     }
     assert!(v["components"]["schemas"].get("Problem").is_some());
+    // the guards are documented: the bearer scheme, and what every operation may answer
+    assert_eq!(
+        v["components"]["securitySchemes"]["bearer"]["scheme"],
+        "bearer"
+    );
+    let patch = &v["paths"]["/api/v1/trials/current/params"]["patch"];
+    for code in ["401", "403", "413", "415", "422"] {
+        assert!(
+            patch["responses"].get(code).is_some(),
+            "PATCH params lacks {code}"
+        );
+    }
+    assert_eq!(patch["security"][0]["bearer"], json!([]));
+    // with the ranges of the one parameter table
+    let d = patch["description"].as_str().unwrap();
+    assert!(d.contains("`kp`") && d.contains("1000"), "{d}");
+    let estop = &v["paths"]["/api/v1/estop"]["post"];
+    assert!(
+        estop["responses"].get("401").is_none(),
+        "the e-stop needs no token"
+    );
+    assert!(estop["responses"].get("403").is_some());
+    assert!(v["paths"]["/api/v1/status"]["get"]["responses"]
+        .get("403")
+        .is_some());
 }
 
 #[tokio::test]
@@ -119,7 +144,7 @@ async fn trial_lifecycle_live_changes_and_downloads() {
 
     // The metrics of the ticks after the change were computed with it (summary has the new Kp).
     let detail: Value = s.get(&format!("/trials/{id}")).await.json().await.unwrap();
-    assert_eq!(detail["state"], "finished");
+    assert_eq!(detail["state"], "stopped");
     assert_eq!(detail["summary"]["kp"].as_f64(), Some(5.5));
     assert!(detail["summary"]["ticks"].as_u64().unwrap() > desired_tick);
 
@@ -305,6 +330,11 @@ async fn estop_ends_the_trial() {
     let s = Server::start().await;
     let v: Value = s.post("/estop", json!({})).await.json().await.unwrap();
     assert_eq!(v["trial_stopped"], Value::Null);
+    // the e-stop latches until it is reset
+    assert_eq!(
+        s.post("/estop/reset", json!({})).await.status().as_u16(),
+        200
+    );
     let id = s.start_small(&[]).await;
     s.wait_tick(2).await;
     let r = s.post("/estop", json!({})).await;
@@ -324,6 +354,8 @@ async fn estop_ends_the_trial() {
         .await
         .unwrap();
     assert_eq!(v["reason"], "estop");
+    let d: Value = s.get(&format!("/trials/{id}")).await.json().await.unwrap();
+    assert_eq!(d["state"], "estopped");
     let robots: Value = s.get("/robots").await.json().await.unwrap();
     assert_eq!(robots, json!([]));
 }

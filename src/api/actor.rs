@@ -11,16 +11,20 @@ use actix::prelude::*;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
+use super::actor_checks::robot_infos;
+pub(super) use super::actor_checks::{config_error, robot_id};
+pub use super::actor_checks::{refuse_station_keys, validate_patch, STATION_SECTIONS};
 use super::camera::CameraInfo;
 use super::handle::*;
-use crate::config::{positive, validate_bandwidth, Config, ConfigError};
+use super::scenarios;
+use crate::config::Config;
 use crate::continuum::DesiredSpec;
-use crate::station::estimator::TrackStatus;
+use crate::station::live_check;
 use crate::station::metrics::GetMetrics;
 use crate::station::trial::{StartTrial as StartRecording, Trial};
 use crate::station::trial_api::{
-    ApiDesired, ApiPatch, ApiSnapshot, ApiStatus, ApiStop, Estop, InstallFrames, PrepareTrial,
-    StopRobot,
+    ApiDesired, ApiPatch, ApiPause, ApiSnapshot, ApiStatus, ApiStop, Estop, GetScratch,
+    InstallFrames, PrepareTrial, ResumeRobot, StopRobot,
 };
 use crate::station::GetCameraView;
 
@@ -40,64 +44,31 @@ struct TrialMeta {
 /// The operator API's view of a running actix station; cheap to clone.
 #[derive(Debug, Clone)]
 pub struct ActorStation {
-    trial: Addr<Trial>,
-    base: Arc<Config>,
-    scenarios_dir: PathBuf,
-    data_root: PathBuf,
+    pub(super) trial: Addr<Trial>,
+    pub(super) base: Arc<Config>,
+    pub(super) scenarios_dir: PathBuf,
+    pub(super) data_root: PathBuf,
     frames: watch::Receiver<Arc<Frame>>,
     metrics: Arc<crate::obs::StationMetrics>,
     start_lock: Arc<tokio::sync::Mutex<()>>,
+    /// Live changes one at a time: each is checked and applied before the next is checked.
+    live_lock: Arc<tokio::sync::Mutex<()>>,
+    /// The e-stop latch.
+    pub(super) estop: Arc<std::sync::Mutex<EstopState>>,
+    /// Motor calibrations running or done.
+    pub(super) jobs: Arc<super::jobs::Jobs>,
     camera: crate::station::camera_view::CameraView,
 }
 
-fn now_ms() -> u64 {
+pub(super) fn now_ms() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map(|d| d.as_millis() as u64)
         .unwrap_or(0)
 }
 
-fn internal(e: impl std::fmt::Display) -> StationError {
+pub(super) fn internal(e: impl std::fmt::Display) -> StationError {
     StationError::Internal(e.to_string())
-}
-
-fn config_error(e: ConfigError) -> StationError {
-    match e {
-        ConfigError::Invalid { key, reason } => StationError::invalid(key, reason),
-        ConfigError::Syntax { reason, .. } => StationError::invalid("inline", reason),
-        ConfigError::Override { arg, reason } => {
-            StationError::invalid("overrides", format!("{arg}: {reason}"))
-        }
-        ConfigError::Problems { mut problems, .. } if !problems.is_empty() => {
-            config_error(problems.remove(0))
-        }
-        ConfigError::Io { .. } | ConfigError::Env { .. } | ConfigError::Problems { .. } => {
-            StationError::Internal(e.to_string())
-        }
-    }
-}
-
-/// Checks a parameter patch on its own (Kp and speed limit finite and > 0, bandwidth in (0, pi]).
-pub fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
-    if let Some(kp) = p.kp {
-        positive("kp", kp).map_err(config_error)?;
-    }
-    if let Some(Some(s)) = p.speed_limit {
-        positive("speed_limit", s).map_err(config_error)?;
-    }
-    if let Some(b) = p.bandwidth {
-        validate_bandwidth("bandwidth", b).map_err(config_error)?;
-    }
-    if *p == ParamsPatch::default() {
-        return Err(StationError::invalid("params", "nothing to change"));
-    }
-    Ok(())
-}
-
-fn first_comment(text: &str) -> String {
-    text.lines()
-        .find_map(|l| l.trim().strip_prefix('#').map(|c| c.trim().to_string()))
-        .unwrap_or_default()
 }
 
 impl ActorStation {
@@ -125,21 +96,51 @@ impl ActorStation {
                 ))
             }
         };
+        let scenarios_dir: PathBuf = scenarios_dir.into();
+        if !scenarios_dir.is_dir() {
+            tracing::warn!(dir = %scenarios_dir.display(), "no scenario directory: only the built-in and uploaded scenarios are offered");
+        }
         let me = Self {
             metrics,
             trial,
             data_root: PathBuf::from(&base.station.data_root),
             base: Arc::new(base),
-            scenarios_dir: scenarios_dir.into(),
+            scenarios_dir,
             frames,
             start_lock: Arc::new(tokio::sync::Mutex::new(())),
+            live_lock: Arc::new(tokio::sync::Mutex::new(())),
+            estop: Default::default(),
+            jobs: Default::default(),
             camera,
         };
         me.ask(InstallFrames(tx)).await?;
         Ok(me)
     }
 
-    async fn ask<M>(&self, msg: M) -> Result<M::Result, StationError>
+    pub(super) fn estop_state(&self) -> EstopState {
+        self.estop.lock().map(|e| e.clone()).unwrap_or_default()
+    }
+
+    /// Tries a live change on a scratch copy of the running controller (off the runtime),
+    /// then hands it to the trial; one change at a time.
+    async fn live_change<M>(
+        &self,
+        change: live_check::Change,
+        msg: M,
+    ) -> Result<Applied, StationError>
+    where
+        M: Message<Result = Result<Applied, StationError>> + Send + 'static,
+        Trial: Handler<M>,
+    {
+        let _one = self.live_lock.lock().await;
+        let scratch = self.ask::<GetScratch>(GetScratch).await??;
+        tokio::task::spawn_blocking(move || live_check::check(&scratch, &change))
+            .await
+            .map_err(internal)??;
+        self.ask(msg).await?
+    }
+
+    pub(super) async fn ask<M>(&self, msg: M) -> Result<M::Result, StationError>
     where
         M: Message + Send + 'static,
         M::Result: Send,
@@ -154,12 +155,12 @@ impl ActorStation {
         }
     }
 
-    async fn snapshot(&self) -> Result<ApiSnapshot, StationError> {
+    pub(super) async fn snapshot(&self) -> Result<ApiSnapshot, StationError> {
         self.ask(ApiStatus).await
     }
 
     /// The id of the live trial, if one is starting or running.
-    async fn running_id(&self) -> Option<String> {
+    pub(super) async fn running_id(&self) -> Option<String> {
         let s = self.snapshot().await.ok()?;
         let live = matches!(
             s.status.state,
@@ -170,17 +171,11 @@ impl ActorStation {
     }
 
     /// Layers a request's scenario over the defaults, keeping what the station fixes.
-    fn load_config(&self, req: &StartTrial) -> Result<Config, StationError> {
+    pub(super) fn load_config(&self, req: &StartTrial) -> Result<Config, StationError> {
+        refuse_station_keys(req)?;
         let cfg = match (&req.scenario, &req.inline) {
             (Some(name), None) => {
-                let path = self.scenarios_dir.join(format!("{name}.toml"));
-                if !safe_name(name) || !path.is_file() {
-                    return Err(StationError::NotFound {
-                        what: "scenario",
-                        id: name.clone(),
-                    });
-                }
-                let text = std::fs::read_to_string(&path).map_err(internal)?;
+                let text = self.scenario_text(name)?;
                 Config::from_layers(Some((name, &text)), &req.overrides).map_err(config_error)?
             }
             (None, Some(InlineScenario::Toml(text))) => {
@@ -206,7 +201,7 @@ impl ActorStation {
 
     /// Keeps the station's own sections (clock, robots, arena, camera, tracking, safety,
     /// recording) and checks what the station needs of the rest.
-    fn fit(&self, mut cfg: Config) -> Result<Config, StationError> {
+    pub(super) fn fit(&self, mut cfg: Config) -> Result<Config, StationError> {
         let b = &self.base;
         if (cfg.sim.dt - b.sim.dt).abs() > 1e-12 {
             return Err(StationError::invalid(
@@ -235,6 +230,11 @@ impl ActorStation {
     pub async fn start_config(&self, cfg: Config) -> Result<TrialStarted, StationError> {
         let cfg = self.fit(cfg)?;
         let _guard = self.start_lock.lock().await;
+        if self.estop_state().latched {
+            return Err(StationError::Conflict(
+                "the emergency stop is latched: POST /api/v1/estop/reset first".into(),
+            ));
+        }
         if self.running_id().await.is_some() {
             return Err(StationError::Conflict("a trial is already running".into()));
         }
@@ -300,7 +300,7 @@ impl ActorStation {
         Ok(started)
     }
 
-    fn trial_dir(&self, id: &str) -> Result<PathBuf, StationError> {
+    pub(super) fn trial_dir(&self, id: &str) -> Result<PathBuf, StationError> {
         let dir = self.data_root.join(id);
         if safe_name(id) && dir.join("trial.json").is_file() {
             Ok(dir)
@@ -312,7 +312,7 @@ impl ActorStation {
         }
     }
 
-    fn info(dir: &Path, running: Option<&str>) -> Option<TrialInfo> {
+    pub(super) fn info(dir: &Path, running: Option<&str>) -> Option<TrialInfo> {
         let meta: TrialMeta =
             serde_json::from_str(&std::fs::read_to_string(dir.join("trial.json")).ok()?).ok()?;
         let mut files: Vec<String> = std::fs::read_dir(dir)
@@ -321,11 +321,18 @@ impl ActorStation {
             .filter(|n| downloadable(n))
             .collect();
         files.sort();
+        let reason = std::fs::read_to_string(dir.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .map(|v| v["reason"].as_str().unwrap_or("").to_string());
+        let note = super::recordings::Annotation::read(dir);
         Some(TrialInfo {
+            note: note.note,
+            tags: note.tags,
             state: if running == Some(meta.id.as_str()) {
                 TrialState::Running
             } else {
-                TrialState::Finished
+                TrialState::from_reason(reason.as_deref())
             },
             id: meta.id,
             name: meta.name,
@@ -347,28 +354,6 @@ impl ActorStation {
     }
 }
 
-fn robot_id(id: &str) -> Result<u16, StationError> {
-    id.parse().map_err(|_| StationError::NotFound {
-        what: "robot",
-        id: id.into(),
-    })
-}
-
-fn robot_infos(s: &ApiSnapshot) -> Vec<RobotInfo> {
-    s.status
-        .robots
-        .iter()
-        .map(|r| RobotInfo {
-            id: r.robot_id.to_string(),
-            connected: r.connected,
-            rtt_ms: r.rtt_us.map(|us| us / 1000.0),
-            battery: s.battery.get(&r.robot_id).copied(),
-            tracking_error: r.pose.map(|_| r.tracking_error_m),
-            found: r.track.is_some_and(|t| t != TrackStatus::Lost),
-        })
-        .collect()
-}
-
 #[async_trait::async_trait]
 impl StationApi for ActorStation {
     async fn status(&self) -> StationStatus {
@@ -377,7 +362,12 @@ impl StationApi for ActorStation {
             Ok(s) => {
                 let live = matches!(s.status.state, S::Starting | S::Running);
                 StationStatus {
-                    state: if live { "running" } else { "idle" }.into(),
+                    state: match (live, s.paused) {
+                        (true, true) => "paused",
+                        (true, false) => "running",
+                        _ => "idle",
+                    }
+                    .into(),
                     trial: s.id.clone().filter(|_| live),
                     tick: s.status.tick,
                     t: s.status.t,
@@ -392,6 +382,9 @@ impl StationApi for ActorStation {
                         s.status.camera_stalled,
                         s.status.camera_stalls,
                     ),
+                    params: live.then_some(s.params),
+                    desired: s.desired.filter(|_| live).map(|d| (*d).clone()),
+                    estop: self.estop_state(),
                 }
             }
             Err(_) => StationStatus {
@@ -406,43 +399,50 @@ impl StationApi for ActorStation {
                 clients: 0,
                 auth_required: false,
                 camera: CameraInfo::of(&self.camera, false, 0),
+                params: None,
+                desired: None,
+                estop: self.estop_state(),
             },
         }
     }
 
     async fn scenarios(&self) -> Result<Vec<ScenarioInfo>, StationError> {
-        let dir = self.scenarios_dir.clone();
+        let me = self.clone();
         tokio::task::spawn_blocking(move || {
-            let mut out = Vec::new();
-            for e in std::fs::read_dir(&dir).map_err(internal)?.flatten() {
-                let path = e.path();
-                let Some(name) = path
-                    .file_name()
-                    .and_then(|n| n.to_str())
-                    .and_then(|n| n.strip_suffix(".toml"))
-                    .map(str::to_string)
-                else {
-                    continue;
-                };
-                let Ok(text) = std::fs::read_to_string(&path) else {
-                    continue;
-                };
-                let Ok(cfg) = Config::from_layers(Some((&name, &text)), &[]) else {
-                    continue;
-                };
-                out.push(ScenarioInfo {
-                    name,
-                    description: first_comment(&text),
-                    agents: cfg.agents.count,
-                    dim: cfg.grid.dim,
-                    duration: cfg.sim.duration,
-                });
-            }
-            out.sort_by(|a, b| a.name.cmp(&b.name));
-            Ok(out)
+            Ok(me
+                .scenario_entries()
+                .iter()
+                .filter_map(scenarios::info)
+                .collect())
         })
         .await
         .map_err(internal)?
+    }
+
+    async fn scenario(&self, name: &str) -> Result<scenarios::ScenarioDetail, StationError> {
+        let me = self.clone();
+        let name = name.to_string();
+        tokio::task::spawn_blocking(move || me.scenario_detail(&name))
+            .await
+            .map_err(internal)?
+    }
+
+    async fn upload_scenario(
+        &self,
+        req: scenarios::UploadScenario,
+    ) -> Result<ScenarioInfo, StationError> {
+        let me = self.clone();
+        tokio::task::spawn_blocking(move || me.store_scenario(&req))
+            .await
+            .map_err(internal)?
+    }
+
+    async fn delete_scenario(&self, name: &str) -> Result<(), StationError> {
+        let me = self.clone();
+        let name = name.to_string();
+        tokio::task::spawn_blocking(move || me.remove_scenario(&name))
+            .await
+            .map_err(internal)?
     }
 
     async fn start_trial(&self, req: StartTrial) -> Result<TrialStarted, StationError> {
@@ -468,17 +468,14 @@ impl StationApi for ActorStation {
 
     async fn patch_params(&self, patch: ParamsPatch) -> Result<Applied, StationError> {
         validate_patch(&patch)?;
-        self.ask(ApiPatch(patch)).await?
+        self.live_change(live_check::Change::Params(patch), ApiPatch(patch))
+            .await
     }
 
     async fn put_desired(&self, spec: DesiredSpec) -> Result<Applied, StationError> {
-        if spec.modes.len() > 64 {
-            return Err(StationError::invalid("modes", "at most 64 modes"));
-        }
-        if spec.modes.is_empty() {
-            return Err(StationError::invalid("modes", "needs at least one mode"));
-        }
-        self.ask(ApiDesired(spec)).await?
+        crate::config::params::check_desired(&spec).map_err(config_error)?;
+        let change = live_check::Change::Desired(spec.clone());
+        self.live_change(change, ApiDesired(spec)).await
     }
 
     async fn robots(&self) -> Vec<RobotInfo> {
@@ -498,20 +495,107 @@ impl StationApi for ActorStation {
         id: &str,
         plan: crate::station::calibration::CalibrationPlan,
     ) -> Result<serde_json::Value, StationError> {
-        let robot_id = robot_id(id)?;
-        // no reply timeout: the routine takes as long as its plan
-        let msg = crate::station::calibration::CalibrateMotors { robot_id, plan };
-        let r = self
-            .trial
-            .send(msg)
-            .await
-            .map_err(|e| StationError::Unavailable(format!("station: {e}")))?
-            .map_err(super::calibration::calibration_error)?;
-        serde_json::to_value(&r).map_err(|e| StationError::Internal(e.to_string()))
+        self.calibrate_now(id, plan).await
     }
 
-    async fn estop(&self) -> Result<EstopReport, StationError> {
-        self.ask(Estop).await
+    async fn start_calibration(
+        &self,
+        id: &str,
+        plan: crate::station::calibration::CalibrationPlan,
+    ) -> Result<super::jobs::Job, StationError> {
+        self.calibration_job(id, plan).await
+    }
+
+    async fn job(&self, id: &str) -> Result<super::jobs::Job, StationError> {
+        self.jobs.get(id).ok_or_else(|| StationError::NotFound {
+            what: "job",
+            id: id.into(),
+        })
+    }
+
+    async fn jobs(&self) -> Vec<super::jobs::Job> {
+        self.jobs.all()
+    }
+
+    async fn estop(&self, peer: Option<String>) -> Result<EstopReport, StationError> {
+        // the latch first: no trial may start while the stop is on its way
+        if let Ok(mut e) = self.estop.lock() {
+            if !e.latched {
+                *e = EstopState {
+                    latched: true,
+                    since_ms: Some(now_ms()),
+                    peer: peer.clone(),
+                };
+            }
+        }
+        self.ask(Estop { peer }).await
+    }
+
+    async fn pause_trial(&self, id: &str, pause: bool) -> Result<TrialPaused, StationError> {
+        let running = self.running_id().await;
+        if running.as_deref() != Some(id) {
+            self.trial_dir(id)?;
+            return Err(StationError::Conflict(format!("trial {id} is not running")));
+        }
+        let tick = self.ask(ApiPause(pause)).await??;
+        Ok(TrialPaused {
+            id: id.into(),
+            tick,
+            paused: pause,
+        })
+    }
+
+    async fn estop_reset(&self) -> Result<EstopState, StationError> {
+        let mut e = self.estop.lock().map_err(internal)?;
+        if !e.latched {
+            return Err(StationError::Conflict(
+                "the emergency stop is not latched".into(),
+            ));
+        }
+        tracing::warn!(since_ms = ?e.since_ms, peer = ?e.peer, "emergency stop reset");
+        *e = EstopState::default();
+        Ok(e.clone())
+    }
+
+    async fn resume_robot(&self, id: &str) -> Result<RobotResumed, StationError> {
+        if self.estop_state().latched {
+            return Err(StationError::Conflict(
+                "the emergency stop is latched: POST /api/v1/estop/reset first".into(),
+            ));
+        }
+        self.ask(ResumeRobot(robot_id(id)?)).await??;
+        Ok(RobotResumed {
+            id: id.into(),
+            held: false,
+        })
+    }
+
+    async fn params(&self) -> Result<ParamsReport, StationError> {
+        let snap = self.snapshot().await?;
+        let live = matches!(
+            snap.status.state,
+            crate::station::trial::TrialState::Starting
+                | crate::station::trial::TrialState::Running
+        );
+        let (values, mesh) = if live {
+            (snap.params, snap.mesh)
+        } else {
+            let p = crate::config::params::LiveParams::of(&self.base);
+            (p, self.base.grid.mesh)
+        };
+        Ok(super::params::report(
+            snap.id.filter(|_| live),
+            values,
+            mesh,
+        ))
+    }
+
+    async fn trial_params(&self, id: &str) -> Result<ParamHistory, StationError> {
+        let dir = self.trial_dir(id)?;
+        let id = id.to_string();
+        tokio::task::spawn_blocking(move || super::params::history(&id, &dir))
+            .await
+            .map_err(internal)?
     }
 
     async fn trials(&self) -> Result<Vec<TrialInfo>, StationError> {
@@ -561,6 +645,37 @@ impl StationApi for ActorStation {
                 id: name.into(),
             })
         }
+    }
+
+    async fn delete_trial(&self, id: &str) -> Result<(), StationError> {
+        self.remove_trial(id).await
+    }
+
+    async fn annotate_trial(
+        &self,
+        id: &str,
+        a: super::recordings::Annotation,
+    ) -> Result<super::recordings::Annotation, StationError> {
+        let dir = self.trial_dir(id)?;
+        tokio::task::spawn_blocking(move || {
+            let json = serde_json::to_string_pretty(&a).map_err(internal)?;
+            std::fs::write(dir.join("annotation.json"), json).map_err(internal)?;
+            Ok(a)
+        })
+        .await
+        .map_err(internal)?
+    }
+
+    async fn trial_archive(&self, id: &str) -> Result<Vec<u8>, StationError> {
+        let dir = self.trial_dir(id)?;
+        let id = id.to_string();
+        tokio::task::spawn_blocking(move || super::recordings::archive(&id, &dir))
+            .await
+            .map_err(internal)?
+    }
+
+    async fn compare(&self, ids: &[String]) -> Result<super::recordings::Comparison, StationError> {
+        self.compare_trials(ids).await
     }
 
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>> {

@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 use utoipa::ToSchema;
 
+use crate::config::params::{LiveParams, ParamSpec};
 use crate::continuum::{DesiredSpec, Law};
 
 /// Why a station operation was refused; the API maps each case to one HTTP status.
@@ -48,18 +49,55 @@ impl StationError {
     }
 }
 
-/// What a running trial is doing.
+/// What a trial in the history is doing or how it ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TrialState {
+    /// Starting, running or paused (`GET /status` tells which).
     Running,
+    /// Ran for its whole duration.
+    Completed,
+    /// Stopped by an operator.
+    Stopped,
+    /// Ended by the emergency stop.
+    Estopped,
+    /// Ended by an error (its summary says which).
+    Failed,
+    /// Ended by a shutdown, or its process ended without a summary.
+    Interrupted,
+    /// Ended for a reason this version does not name.
     Finished,
+}
+
+impl TrialState {
+    /// The state of a finished trial from summary.json's `reason` (`None`: no summary).
+    pub fn from_reason(reason: Option<&str>) -> Self {
+        match reason {
+            Some("completed") => Self::Completed,
+            Some("operator") => Self::Stopped,
+            Some("estop") => Self::Estopped,
+            Some("failed") => Self::Failed,
+            Some("shutdown") | None => Self::Interrupted,
+            Some(_) => Self::Finished,
+        }
+    }
+}
+
+/// The emergency-stop latch: after an e-stop no trial starts and no robot resumes until
+/// `POST /estop/reset`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct EstopState {
+    pub latched: bool,
+    /// Unix time in milliseconds of the e-stop that latched.
+    pub since_ms: Option<u64>,
+    /// Who sent it (peer address).
+    pub peer: Option<String>,
 }
 
 /// `GET /status`.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct StationStatus {
-    /// "idle" or "running".
+    /// "idle", "running" or "paused" ("unavailable" if the station does not answer).
     pub state: String,
     /// The running trial, if any.
     pub trial: Option<String>,
@@ -80,6 +118,12 @@ pub struct StationStatus {
     pub auth_required: bool,
     /// The camera: its annotated view (or why there is none) and stalls.
     pub camera: super::camera::CameraInfo,
+    /// The running trial's live parameters (after every change); `null` when idle.
+    pub params: Option<LiveParams>,
+    /// The running trial's desired density, trajectories included; `null` when idle.
+    #[schema(value_type = Option<Object>)]
+    pub desired: Option<DesiredSpec>,
+    pub estop: EstopState,
 }
 
 /// One preset of `config/scenarios`.
@@ -91,6 +135,9 @@ pub struct ScenarioInfo {
     pub agents: usize,
     pub dim: usize,
     pub duration: f64,
+    /// "builtin", "directory" or "uploaded".
+    #[serde(default)]
+    pub source: Option<super::scenarios::Source>,
 }
 
 /// Where a trial's configuration comes from.
@@ -185,6 +232,65 @@ pub struct EstopReport {
     pub robots_stopped: usize,
     /// The trial that was ended, if one was running.
     pub trial_stopped: Option<String>,
+    /// The latch is set (always true after an e-stop).
+    #[serde(default)]
+    pub latched: bool,
+}
+
+/// Acknowledgement of `POST /trials/{id}/pause` and `.../resume`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TrialPaused {
+    pub id: String,
+    /// The tick the trial holds at (pause) or goes on from (resume).
+    pub tick: u64,
+    pub paused: bool,
+}
+
+/// Acknowledgement of `POST /robots/{id}/resume`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RobotResumed {
+    pub id: String,
+    pub held: bool,
+}
+
+/// A parameter with its running value (`GET /params`).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ParamValue {
+    #[serde(flatten)]
+    pub spec: ParamSpec,
+    /// The running value (the station's default when idle; `null` for per-mode rows).
+    #[schema(value_type = Object)]
+    pub value: serde_json::Value,
+    /// Changeable while a trial runs.
+    pub live: bool,
+}
+
+/// `GET /params`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ParamsReport {
+    /// The running trial the values are of, if any.
+    pub trial: Option<String>,
+    pub params: Vec<ParamValue>,
+}
+
+/// One entry of a trial's parameter history.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct ParamChange {
+    pub tick: u64,
+    /// "start", "set_params" or "set_desired".
+    pub event: String,
+    /// The full parameter set after the change.
+    pub params: Option<LiveParams>,
+    /// The desired density after the change (at the start and on `set_desired`).
+    #[schema(value_type = Option<Object>)]
+    pub desired: Option<DesiredSpec>,
+}
+
+/// `GET /trials/{id}/params`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ParamHistory {
+    pub id: String,
+    pub changes: Vec<ParamChange>,
 }
 
 /// A robot as the station sees it.
@@ -197,6 +303,9 @@ pub struct RobotInfo {
     pub tracking_error: Option<f64>,
     /// Seen by the camera recently.
     pub found: bool,
+    /// Stopped by an operator or the e-stop and kept stopped (`POST /robots/{id}/resume`).
+    #[serde(default)]
+    pub held: bool,
 }
 
 /// Acknowledgement of `POST /robots/{id}/stop`.
@@ -215,6 +324,11 @@ pub struct TrialInfo {
     pub started_ms: u64,
     /// Downloadable files.
     pub files: Vec<String>,
+    /// The operator's note (`PUT /trials/{id}/annotation`).
+    #[serde(default)]
+    pub note: String,
+    #[serde(default)]
+    pub tags: Vec<String>,
 }
 
 /// `GET /trials/{id}`: the history entry plus its summary.json once finished.
@@ -286,6 +400,34 @@ pub struct Frame {
     /// The latest density grid (2-D trials); shared between frames until refreshed.
     #[serde(skip)]
     pub density: Option<Arc<DensityGrid>>,
+    /// The live parameters this tick ran with.
+    #[serde(default)]
+    pub params: Option<LiveParams>,
+    /// The running desired density, trajectories included (shared until it changes).
+    #[serde(default, with = "shared_spec")]
+    #[schema(value_type = Option<Object>)]
+    pub desired: Option<Arc<DesiredSpec>>,
+    /// The trial is paused (robots held, swarm still).
+    #[serde(default)]
+    pub paused: bool,
+}
+
+/// (De)serialises an `Option<Arc<DesiredSpec>>` as the spec.
+mod shared_spec {
+    use super::*;
+
+    pub fn serialize<S: serde::Serializer>(
+        v: &Option<Arc<DesiredSpec>>,
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        v.as_deref().serialize(s)
+    }
+
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<Arc<DesiredSpec>>, D::Error> {
+        Ok(Option::<DesiredSpec>::deserialize(d)?.map(Arc::new))
+    }
 }
 
 /// Everything the operator API needs from a station.
@@ -298,6 +440,29 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn status(&self) -> StationStatus;
     /// The scenario presets.
     async fn scenarios(&self) -> Result<Vec<ScenarioInfo>, StationError>;
+    /// One scenario's text and resolved configuration.
+    async fn scenario(&self, name: &str) -> Result<super::scenarios::ScenarioDetail, StationError> {
+        Err(StationError::NotFound {
+            what: "scenario",
+            id: name.into(),
+        })
+    }
+    /// Validates and stores an uploaded scenario.
+    async fn upload_scenario(
+        &self,
+        _req: super::scenarios::UploadScenario,
+    ) -> Result<ScenarioInfo, StationError> {
+        Err(StationError::Unavailable(
+            "this station stores no scenarios".into(),
+        ))
+    }
+    /// Deletes an uploaded scenario.
+    async fn delete_scenario(&self, name: &str) -> Result<(), StationError> {
+        Err(StationError::NotFound {
+            what: "scenario",
+            id: name.into(),
+        })
+    }
     /// Starts a trial; `Conflict` if one is running.
     async fn start_trial(&self, req: StartTrial) -> Result<TrialStarted, StationError>;
     /// Stops the running trial `id` (`NotFound` for an unknown id, `Conflict` if it is not running).
@@ -310,14 +475,79 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn robots(&self) -> Vec<RobotInfo>;
     /// Stops one robot.
     async fn stop_robot(&self, id: &str) -> Result<RobotStopped, StationError>;
-    /// Stops every robot at once and ends the running trial.
-    async fn estop(&self) -> Result<EstopReport, StationError>;
+    /// Stops every robot at once, ends the running trial and latches; `peer` sent it.
+    async fn estop(&self, peer: Option<String>) -> Result<EstopReport, StationError>;
+    /// Pauses (`pause`) or resumes the running trial `id` (`Conflict` if it is not running
+    /// or already in that state).
+    async fn pause_trial(&self, id: &str, _pause: bool) -> Result<TrialPaused, StationError> {
+        Err(StationError::Conflict(format!(
+            "trial {id} cannot be paused"
+        )))
+    }
+    /// Clears the e-stop latch (`Conflict` if it is not set).
+    async fn estop_reset(&self) -> Result<EstopState, StationError> {
+        Err(StationError::Unavailable(
+            "this station has no e-stop latch".into(),
+        ))
+    }
+    /// Lets a held robot drive again (`Conflict` while the e-stop is latched).
+    async fn resume_robot(&self, id: &str) -> Result<RobotResumed, StationError> {
+        Err(StationError::NotFound {
+            what: "robot",
+            id: id.into(),
+        })
+    }
+    /// Every live parameter with its range, unit, description and running value.
+    async fn params(&self) -> Result<ParamsReport, StationError> {
+        Err(StationError::Unavailable(
+            "this station has no parameters".into(),
+        ))
+    }
+    /// The parameter history of a trial (its start values and every live change).
+    async fn trial_params(&self, id: &str) -> Result<ParamHistory, StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: id.into(),
+        })
+    }
     /// The trial history, newest first.
     async fn trials(&self) -> Result<Vec<TrialInfo>, StationError>;
     /// One trial with its summary.
     async fn trial(&self, id: &str) -> Result<TrialDetail, StationError>;
     /// The path of a downloadable file of a trial; `name` is checked by the implementation too.
     async fn trial_file(&self, id: &str, name: &str) -> Result<PathBuf, StationError>;
+    /// Deletes a finished trial's recording.
+    async fn delete_trial(&self, id: &str) -> Result<(), StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: id.into(),
+        })
+    }
+    /// Replaces a trial's note and tags.
+    async fn annotate_trial(
+        &self,
+        id: &str,
+        _a: super::recordings::Annotation,
+    ) -> Result<super::recordings::Annotation, StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: id.into(),
+        })
+    }
+    /// The whole recording as one zip.
+    async fn trial_archive(&self, id: &str) -> Result<Vec<u8>, StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: id.into(),
+        })
+    }
+    /// The E and KL series and summary figures of several trials.
+    async fn compare(&self, ids: &[String]) -> Result<super::recordings::Comparison, StationError> {
+        Err(StationError::NotFound {
+            what: "trial",
+            id: ids.join(","),
+        })
+    }
     /// Latest-wins per-tick frames.
     fn subscribe(&self) -> watch::Receiver<Arc<Frame>>;
     /// The station's metrics registry (counters and histograms for `/metrics`).
@@ -333,6 +563,28 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
         Err(StationError::Unavailable(format!(
             "robot {id}: this station cannot calibrate motors"
         )))
+    }
+    /// Starts calibrating robot `id`'s motors as a job (checks what it can at once: the
+    /// robot, the plan, no trial running, no other calibration).
+    async fn start_calibration(
+        &self,
+        id: &str,
+        _plan: crate::station::calibration::CalibrationPlan,
+    ) -> Result<super::jobs::Job, StationError> {
+        Err(StationError::Unavailable(format!(
+            "robot {id}: this station cannot calibrate motors"
+        )))
+    }
+    /// One job.
+    async fn job(&self, id: &str) -> Result<super::jobs::Job, StationError> {
+        Err(StationError::NotFound {
+            what: "job",
+            id: id.into(),
+        })
+    }
+    /// The recent jobs, newest first.
+    async fn jobs(&self) -> Vec<super::jobs::Job> {
+        Vec::new()
     }
     fn camera_view(&self) -> crate::station::camera_view::CameraView {
         crate::station::camera_view::CameraView::unavailable("this station has no camera")
@@ -362,6 +614,7 @@ pub fn downloadable(name: &str) -> bool {
                 | "summary.json"
                 | "events.jsonl"
                 | "links.jsonl"
+                | "annotation.json"
                 | "config.toml"
         ) || name.ends_with(".png"))
 }

@@ -84,6 +84,12 @@ impl Schedule {
         self.skipped_total
     }
 
+    /// Moves every future deadline later by `by` (a paused trial: the time it stood still is
+    /// neither skipped nor counted towards the trial's periods).
+    pub fn shift(&mut self, by: Duration) {
+        self.deadline += by;
+    }
+
     /// The next deadline to sleep to.
     pub fn deadline(&self) -> Instant {
         self.deadline
@@ -183,6 +189,10 @@ pub struct Clock {
     jitter_sum: f64,
     /// Process-wide overrun counter (`/metrics`).
     metrics: Option<std::sync::Arc<StationMetrics>>,
+    /// Real time: when the trial was paused (no deadlines fire until it resumes).
+    paused_at: Option<Instant>,
+    /// Generation of the pending deadline timer; a timer of an older one is ignored.
+    timer: u64,
 }
 
 impl Clock {
@@ -203,6 +213,8 @@ impl Clock {
             stats: ClockStats::default(),
             jitter_sum: 0.0,
             metrics: None,
+            paused_at: None,
+            timer: 0,
         }
     }
 
@@ -251,11 +263,17 @@ impl Clock {
             .schedule
             .deadline()
             .saturating_duration_since(Instant::now());
-        ctx.run_later(wait, |act, ctx| act.on_deadline(ctx));
+        self.timer += 1;
+        let timer = self.timer;
+        ctx.run_later(wait, move |act, ctx| {
+            if act.timer == timer {
+                act.on_deadline(ctx);
+            }
+        });
     }
 
     fn on_deadline(&mut self, ctx: &mut Context<Self>) {
-        if !self.running {
+        if !self.running || self.paused_at.is_some() {
             return;
         }
         let now = Instant::now();
@@ -305,6 +323,7 @@ impl Handler<StartClock> for Clock {
         self.in_flight = None;
         self.stats = ClockStats::default();
         self.jitter_sum = 0.0;
+        self.paused_at = None;
         match self.mode {
             ClockMode::Lockstep => {
                 if !self.lockstep_finished() {
@@ -316,6 +335,31 @@ impl Handler<StartClock> for Clock {
                 self.schedule = Schedule::new(self.period, Instant::now(), msg.max_ticks);
                 self.schedule_next(ctx);
             }
+        }
+    }
+}
+
+/// Pause (`true`) or resume (`false`) the real-time schedule: while paused no deadline fires
+/// or counts as skipped, and on resume the grid moves later by the paused time. Lockstep
+/// needs nothing: its next tick waits for the held one anyway.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "()")]
+pub struct PauseClock(pub bool);
+
+impl Handler<PauseClock> for Clock {
+    type Result = ();
+    fn handle(&mut self, m: PauseClock, ctx: &mut Context<Self>) {
+        if self.mode != ClockMode::Realtime || !self.running {
+            return;
+        }
+        match (m.0, self.paused_at) {
+            (true, None) => self.paused_at = Some(Instant::now()),
+            (false, Some(at)) => {
+                self.paused_at = None;
+                self.schedule.shift(at.elapsed());
+                self.schedule_next(ctx);
+            }
+            _ => {}
         }
     }
 }

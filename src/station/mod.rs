@@ -18,6 +18,7 @@ pub mod controller;
 pub mod estimator;
 pub mod faults;
 pub mod link;
+pub mod live_check;
 pub mod metrics; // the metrics registry for /metrics
 pub mod realtime;
 pub mod recorder;

@@ -1,8 +1,10 @@
-//! Operator-API side of the [`Trial`] supervisor (issue 6): preparing a new trial for a new
+//! Operator-API side of the [`Trial`] supervisor: preparing a new trial for a new
 //! configuration, live changes applied at a tick boundary and acknowledged with that tick,
-//! stop / e-stop / stop-one-robot, the status snapshot, and the latest-wins per-tick frame.
+//! stop / e-stop / stop-one-robot / resume-one-robot, the status snapshot with the live
+//! parameters and desired density, the scratch state a live change is checked against
+//! (`station::live_check`), and the latest-wins per-tick frame.
 //!
-//! A child module of `trial` (declared there with `#[path]`), so the handlers see the
+//! A child module of `trial`, so the handlers see the
 //! supervisor's state without widening its fields; `trial.rs` only calls the hooks
 //! [`Trial::api_tick_boundary`], [`Trial::api_publish`], [`Trial::api_finished`],
 //! [`ApiState::held`] and [`ApiState::battery`].
@@ -19,6 +21,7 @@ use crate::api::handle::{
     Applied, DensityGrid, EstopReport, Frame, FrameMetrics, ParamsPatch, Reference, RobotPose,
     StationError, TrialStopped,
 };
+use crate::config::params::LiveParams;
 use crate::config::Config;
 use crate::continuum::{Desired, DesiredSpec, Grid};
 use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired, SCALE};
@@ -29,6 +32,9 @@ use crate::station::controller::{
 use crate::station::link::SendStop;
 use crate::station::recorder::CloseRecording;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
+
+mod ops;
+pub use ops::{ApiPause, GetScratch, ResumeRobot};
 
 /// Side of the downsampled density grid in frames.
 pub const DENSITY_SIDE: usize = 50;
@@ -52,11 +58,16 @@ pub struct ApiState {
     held: BTreeSet<u16>,
     battery: BTreeMap<u16, f64>,
     desired: Option<Desired>,
+    /// The running desired specification (shared with every frame until it changes).
+    desired_spec: Option<Arc<DesiredSpec>>,
     density: Option<Arc<DensityGrid>>,
     density_seq: u64,
     density_busy: bool,
     last_frame: Option<Instant>,
     rate_hz: f64,
+    /// Paused: the tick the clock is waiting on (answered on resume or stop).
+    paused: bool,
+    held_tick: Option<crate::station::clock::Tick>,
     series: (Vec<f64>, Vec<f64>, Vec<f64>),
     stop_reason: Option<String>,
 }
@@ -105,10 +116,12 @@ pub struct ApiStop {
     pub reason: String,
 }
 
-/// Stop every robot at once and end the running trial, if any.
-#[derive(Debug, Clone, Copy, Message)]
+/// Stop every robot at once and end the running trial, if any; `peer` sent it.
+#[derive(Debug, Clone, Message)]
 #[rtype(result = "EstopReport")]
-pub struct Estop;
+pub struct Estop {
+    pub peer: Option<String>,
+}
 
 /// Stop one robot for the rest of the trial (its reference goes on as a virtual agent).
 #[derive(Debug, Clone, Copy, Message)]
@@ -130,6 +143,11 @@ pub struct ApiSnapshot {
     pub overruns: u64,
     pub battery: BTreeMap<u16, f64>,
     pub held: BTreeSet<u16>,
+    pub params: LiveParams,
+    pub desired: Option<Arc<DesiredSpec>>,
+    /// The running grid's nodes per axis (the bandwidth's range depends on it).
+    pub mesh: usize,
+    pub paused: bool,
 }
 
 fn ended() -> StationError {
@@ -171,6 +189,7 @@ impl Trial {
                 Pending::Desired(spec, reply) => {
                     self.controller.do_send(SetDesiredSpec(spec.clone()));
                     self.api.desired = Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
+                    self.api.desired_spec = Some(Arc::new(spec.clone()));
                     let detail = serde_json::json!({ "desired": spec });
                     self.cfg.desired = spec;
                     (detail, "set_desired", reply)
@@ -279,6 +298,9 @@ impl Trial {
             kp: self.cfg.control.kp,
             tick_rate_hz: self.api.rate_hz,
             density: self.api.density.clone(),
+            params: Some(LiveParams::of(&self.cfg)),
+            desired: self.api.desired_spec.clone(),
+            paused: self.api.paused,
         };
         tx.send_replace(Arc::new(frame));
     }
@@ -302,6 +324,11 @@ impl Trial {
         };
         let mut v = self.summary_json();
         if let Some(o) = v.as_object_mut() {
+            // the recording's own name, never the server's absolute path
+            let name = dir.file_name().map(|n| n.to_string_lossy().into_owned());
+            o.insert("out_dir".into(), name.into());
+            o.insert("bandwidth".into(), self.cfg.density.bandwidth.into());
+            o.insert("speed_limit".into(), self.cfg.control.speed_limit.into());
             o.insert("id".into(), self.api.id.clone().into());
             o.insert("reason".into(), reason.into());
             o.insert("ticks".into(), self.tick.into());
@@ -416,9 +443,19 @@ impl Handler<PrepareTrial> for Trial {
             battery,
             id: Some(m.id),
             desired: Some(desired),
+            desired_spec: Some(Arc::new(self.cfg.desired.clone())),
             ..ApiState::default()
         };
         Ok(())
+    }
+}
+
+impl Trial {
+    /// A paused trial has no tick boundary coming: its changes apply at once.
+    fn apply_if_paused(&mut self) {
+        if self.api.paused {
+            self.api_tick_boundary(self.tick, self.t);
+        }
     }
 }
 
@@ -428,6 +465,7 @@ impl Handler<ApiPatch> for Trial {
         let r = if self.live() {
             let (tx, rx) = oneshot::channel();
             self.api.pending.push(Pending::Params(m.0, tx));
+            self.apply_if_paused();
             Ok(rx)
         } else {
             Err(ended())
@@ -456,6 +494,7 @@ impl Handler<ApiDesired> for Trial {
                 .map(|_| {
                     let (tx, rx) = oneshot::channel();
                     self.api.pending.push(Pending::Desired(m.0, tx));
+                    self.apply_if_paused();
                     rx
                 })
         };
@@ -471,6 +510,7 @@ impl Trial {
         ctx: &mut Context<Self>,
     ) -> std::pin::Pin<Box<dyn std::future::Future<Output = TrialStopped>>> {
         self.api.stop_reason = Some(reason.to_string());
+        self.release_held();
         let rec = self.recorder.clone();
         self.finish(TrialState::Stopped, ctx);
         let stopped = TrialStopped {
@@ -502,7 +542,7 @@ impl Handler<ApiStop> for Trial {
 
 impl Handler<Estop> for Trial {
     type Result = ResponseFuture<EstopReport>;
-    fn handle(&mut self, _: Estop, ctx: &mut Context<Self>) -> Self::Result {
+    fn handle(&mut self, m: Estop, ctx: &mut Context<Self>) -> Self::Result {
         // every robot first, in one go, before anything else happens
         for l in self.links.values() {
             l.addr.do_send(SendStop);
@@ -514,6 +554,7 @@ impl Handler<Estop> for Trial {
                 EstopReport {
                     robots_stopped,
                     trial_stopped: None,
+                    latched: true,
                 }
             });
         }
@@ -522,11 +563,14 @@ impl Handler<Estop> for Trial {
             serde_json::json!({ "robots_stopped": robots_stopped }),
             true,
         );
+        // who sent it is not part of the repeatable record: links.jsonl
+        self.event("estop", serde_json::json!({ "peer": m.peer }), false);
         let done = self.api_stop("estop", ctx);
         Box::pin(async move {
             EstopReport {
                 robots_stopped,
                 trial_stopped: Some(done.await.id),
+                latched: true,
             }
         })
     }
@@ -561,7 +605,7 @@ impl Handler<ApiStatus> for Trial {
                 .map(|stats, act, _| ApiSnapshot {
                     status: act.status(),
                     id: act.api.id.clone(),
-                    tick_rate_hz: if act.state == TrialState::Running {
+                    tick_rate_hz: if act.state == TrialState::Running && !act.api.paused {
                         act.api.rate_hz
                     } else {
                         0.0
@@ -570,6 +614,10 @@ impl Handler<ApiStatus> for Trial {
                     overruns: stats.overruns,
                     battery: act.api.battery.clone(),
                     held: act.api.held.clone(),
+                    params: LiveParams::of(&act.cfg),
+                    desired: act.api.desired_spec.clone(),
+                    mesh: act.cfg.grid.mesh,
+                    paused: act.api.paused,
                 }),
         )
     }
