@@ -8,7 +8,7 @@
 const arena = $('arena');
 const ctx = arena.getContext('2d');
 const VIEW = { arena: PI, margin: 1.5 * PI, extended: 2 * PI };
-const PAD = 22; // px of axis labels around the plotted square
+const PAD = 34; // px of axis labels around the plotted square
 let half = VIEW.margin;
 
 function plotSize() { return arena.width - 2 * PAD; }
@@ -64,7 +64,7 @@ function axes() {
     const v = k * PI / 2; if (Math.abs(v) > half + 1e-9) continue;
     const [px] = toPx(v, 0); const [, py] = toPx(0, v);
     ctx.fillText(names[k], px, PAD + s + 14);
-    ctx.textAlign = 'right'; ctx.fillText(names[k], PAD - 3, py + 3); ctx.textAlign = 'center';
+    ctx.textAlign = 'right'; ctx.fillText(names[k], PAD - 6, py + 3); ctx.textAlign = 'center';
     ctx.strokeStyle = '#3a4654'; ctx.beginPath(); ctx.moveTo(px, PAD + s); ctx.lineTo(px, PAD + s + 4); ctx.moveTo(PAD - 0, py); ctx.lineTo(PAD - 4, py); ctx.stroke();
   }
   ctx.textAlign = 'left';

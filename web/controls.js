@@ -31,7 +31,7 @@ window.controlsFromStatus = (st) => {
   if (st.state === 'idle' || !st.trial) return;
   if (st.params) showParams(st.params, 'status');
   if (st.desired !== undefined) showSpec(st.desired);
-  else if (!CTRL.specKnown) specUnknown();
+  else if (!CTRL.specKnown && !(CTRL.started && CTRL.started.id === st.trial)) specUnknown();
 };
 
 // ---- the running specification -> editor ----
@@ -61,7 +61,12 @@ window.loadRunningSpec = async () => {
   try {
     const st = await api('GET', '/status');
     if (st.desired) showSpec(st.desired);
-    else if (st.desired === undefined) specUnknown();
+    else if (st.desired === undefined && CTRL.started && CTRL.started.id === st.trial) {
+      // this page started the trial: its initial spec (a station without status.desired)
+      showSpec(CTRL.started.desired);
+      $('desired-ack').className = 'ack warn'; $('desired-ack').dataset.source = 'start';
+      $('desired-ack').textContent = 'as started from this page (this station does not report later changes)';
+    } else if (st.desired === undefined) specUnknown();
     if (st.params) showParams(st.params, 'status');
   } catch (e) { fail('reading the running specification', e); }
 };

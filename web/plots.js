@@ -10,10 +10,10 @@
   const MAX_POINTS = 20000;
   let cursorT = null; let shown = null; // which series the plots hold: 'live' or a replay id
 
-  function nice(v) { // 1, 2, 5 x 10^k at or above v
+  function nice(v) { // the first of 1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8, 10 x 10^k at or above v
     if (!(v > 0)) return 1;
     const p = 10 ** Math.floor(Math.log10(v)); const m = v / p;
-    return (m <= 1 ? 1 : m <= 2 ? 2 : m <= 5 ? 5 : 10) * p;
+    return [1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8, 10].find((s) => s >= m - 1e-9) * p;
   }
   function yRange(select, floor) {
     return (u, min, max) => {

@@ -18,6 +18,7 @@
       S.endedAs = null;
       if (S.status) { S.status.state = 'running'; S.status.trial = r.id; } // until /status says more
       if (r.desired && r.desired.modes) { // the spec this trial starts from (status confirms it)
+        CTRL.started = { id: r.id, desired: r.desired };
         S.modes = r.desired.modes.map(cloneMode); CTRL.specKnown = true; CTRL.specKey = JSON.stringify(r.desired.modes);
         $('desired-ack').dataset.source = 'start'; $('desired-ack').className = 'ack'; $('desired-ack').textContent = r.desired.modes.length + ' mode(s) at start';
       }

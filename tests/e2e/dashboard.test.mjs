@@ -194,7 +194,7 @@ test('pause and resume, stop, e-stop latch and reset, distinct history states', 
 
   // the history names each end differently, on one line, with few controls per row
   await page.click('.tabs button[data-tab=trials]');
-  await waitFn(page, () => document.querySelectorAll('#history tbody tr').length >= 4, null, 20000);
+  await waitFn(page, () => document.querySelectorAll('#history tbody tr').length >= 3, null, 20000);
   const want = ['completed', 'stopped', 'estopped'];
   const states = await page.$$eval('#history tbody tr', (trs) => trs.map((tr) => tr.dataset.state));
   if (states.includes('finished')) {
@@ -255,7 +255,7 @@ test('params, scenarios and a failed action are shown', async () => {
   } else {
     await waitFn(page, () => /not available/.test(document.getElementById('params-note').textContent));
   }
-  await page.click('.tabs button[data-tab=trials]');
+  await page.click('.tabs button[data-tab=control]');
   await page.selectOption('#scenario', 'multimodal-tracking');
   await page.click('#scenario-view');
   if (need('scenarioView', 'GET /scenarios/{name}')) {

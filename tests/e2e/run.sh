@@ -28,7 +28,7 @@ mkdir -p "$here/artifacts"
 "$bin" serve --idle --bind "127.0.0.1:$port" --scenarios "$root/config/scenarios" \
   --set "station.data_root=\"$data\"" --set 'station.listen="127.0.0.1:0"' >"$here/artifacts/server.log" 2>&1 &
 pid=$!
-SWARMLAB__HTTP__TOKEN=e2e-secret SWARMLAB__HTTP__PROTECT_STREAM=true \
+SWARMLAB__HTTP__TOKEN=e2e-secret-token-0123 SWARMLAB__HTTP__PROTECT_STREAM=true \
   "$bin" serve --idle --bind "127.0.0.1:$tport" --scenarios "$root/config/scenarios" \
   --set "station.data_root=\"$tdata\"" --set 'station.listen="127.0.0.1:0"' >"$here/artifacts/server-token.log" 2>&1 &
 tpid=$!
@@ -50,6 +50,6 @@ for p in "$port" "$tport"; do
 done
 
 cd "$here"
-SWARMLAB_URL="http://127.0.0.1:$port" SWARMLAB_TOKEN_URL="http://127.0.0.1:$tport" SWARMLAB_TOKEN=e2e-secret \
+SWARMLAB_URL="http://127.0.0.1:$port" SWARMLAB_TOKEN_URL="http://127.0.0.1:$tport" SWARMLAB_TOKEN=e2e-secret-token-0123 \
   SWARMLAB_TOKEN_LOG="$here/artifacts/server-token.log" node --test --test-concurrency=1 dashboard.test.mjs
 echo "screenshots: $here/artifacts/*.png"
