@@ -175,7 +175,7 @@ async function refreshStatus() {
   try { st = await api('GET', '/status'); } catch (e) { setConn('bad', 'station unreachable'); return; }
   const was = S.status && S.status.state !== 'idle' ? S.status.trial : null;
   S.status = st;
-  S.streamProtected = !!st.stream_protected; // reported by stations that know it
+  S.streamProtected = S.streamProtected || !!st.stream_protected; // or learnt from a refused stream
   if (st.auth_required) needToken();
   if (st.auth_required && !S.token && !S.asked) { S.asked = true; askToken(); }
   if (st.state === 'running') S.endedAs = null;

@@ -102,7 +102,7 @@ $('speed-none').onclick = () => { $('speed-limit').value = ''; patch({ speed_lim
 // ---- the editor ----
 function motion(m) {
   if (!m.trajectory || !m.trajectory.length) return 'static';
-  return m.trajectory.map((s) => s.kind === 'orbit' ? `orbit ${num(s.angular_speed, 2)} rad/u` : s.kind === 'line' ? `line ${num(s.duration, 1)}` : `hold ${num(s.duration, 1)}`).join(' → ');
+  return m.trajectory.map((s) => (s.kind === 'orbit' ? `orbit ${num(s.angular_speed, 2)}` : s.kind)).join('→');
 }
 function parseKappa(text) {
   const k = text.split(/[\s,]+/).filter(Boolean).map(Number);
@@ -117,7 +117,7 @@ function renderModes() {
     tr.innerHTML = `<td>${i + 1}</td><td class="nowrap">${m.mean[0].toFixed(2)}, ${m.mean[1].toFixed(2)}</td>` +
       `<td><input type="text" value="${esc(k)}" class="kappa" size="5" title="kappa, or kx, ky" aria-label="kappa of mode ${i + 1}"></td>` +
       `<td><input type="number" min="0.01" step="0.1" value="${m.weight}" class="weight" aria-label="weight of mode ${i + 1}"></td>` +
-      `<td class="motion"><button class="link traj" title="edit the trajectory">${esc(motion(m))}</button></td>` +
+      `<td class="motion nowrap"><button class="link traj" title="edit the trajectory: ${esc(JSON.stringify(m.trajectory || []))}">${esc(motion(m))}</button></td>` +
       `<td><button class="remove small" title="remove mode ${i + 1}">✕</button></td>`;
     tr.dataset.trajectory = JSON.stringify(m.trajectory || []);
     tr.onclick = (ev) => { if (ev.target.tagName !== 'INPUT' && ev.target.tagName !== 'BUTTON') { S.selected = i; renderModes(); } };

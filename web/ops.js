@@ -86,7 +86,10 @@
       const res = j.result || {}; const w = res.fit || res.wheels || res;
       el.textContent = `robot ${j.robot}: calibrated` + (w ? ' — ' + JSON.stringify(w).slice(0, 240) : '');
       ok(`robot ${j.robot} calibrated`);
-    } else { el.className = 'bad'; el.textContent = `robot ${j.robot}: calibration ${j.state}: ${j.error || ''}`; toast('bad', `calibration of robot ${j.robot} failed: ${j.error || j.state}`); }
+    } else {
+      const why = j.error ? (j.error.detail || j.error.title || JSON.stringify(j.error)) : j.state;
+      el.className = 'bad'; el.textContent = `robot ${j.robot}: calibration ${j.state}: ${why}`; toast('bad', `calibration of robot ${j.robot} failed: ${why}`);
+    }
   }
   window.calibFromStatus = () => {};
 

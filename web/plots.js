@@ -8,6 +8,7 @@
   const AXIS = { stroke: '#9fb3c8', grid: { stroke: '#1f2730', width: 1 }, ticks: { stroke: '#2f3a46', width: 1 }, font: '11px system-ui, sans-serif', labelFont: '12px system-ui, sans-serif' };
   const live = { id: null, t: [], e: [], kl: [], dirty: false, loading: null };
   const MAX_POINTS = 20000;
+  const LEGEND = 24; // px under each plot for uPlot's legend (values under the cursor)
   let cursorT = null; let shown = null; // which series the plots hold: 'live' or a replay id
 
   function nice(v) { // the first of 1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8, 10 x 10^k at or above v
@@ -33,7 +34,7 @@
   function makePlot(el, yLabel, series, range) {
     const r = el.getBoundingClientRect();
     const opts = {
-      width: Math.max(200, Math.floor(r.width)), height: Math.max(120, Math.floor(r.height)),
+      width: Math.max(200, Math.floor(r.width)), height: Math.max(100, Math.floor(r.height) - LEGEND),
       pxAlign: 0, legend: { show: true, live: true },
       cursor: { drag: { x: true, y: false }, points: { size: 5 } },
       scales: { x: { time: false, range: (u, min, max) => [0, Math.max(1, max || 0)] }, y: { range } },
@@ -46,7 +47,7 @@
       plugins: [cursorPlugin],
     };
     const u = new uPlot(opts, [[]].concat(series.map(() => [])), el);
-    new ResizeObserver(() => { const b = el.getBoundingClientRect(); u.setSize({ width: Math.max(200, Math.floor(b.width)), height: Math.max(120, Math.floor(b.height) - 2) }); }).observe(el);
+    new ResizeObserver(() => { const b = el.getBoundingClientRect(); u.setSize({ width: Math.max(200, Math.floor(b.width)), height: Math.max(100, Math.floor(b.height) - LEGEND) }); }).observe(el);
     return u;
   }
   window.makePlot = makePlot;

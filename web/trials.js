@@ -120,10 +120,12 @@
     const ids = [...picked];
     let c;
     try { c = await fetchCompare(ids); } catch (e) { fail('comparing ' + ids.length + ' trials', e); return; }
+    const REASON = { completed: 'completed', operator: 'stopped', estop: 'estopped', failed: 'failed', shutdown: 'interrupted' };
+    for (const t of c.trials) if (!t.state) t.state = (lastList.find((x) => x.id === t.id) || {}).state || REASON[t.summary.reason] || t.summary.reason || 'running';
     const rows = [['state', (t) => stateLabel(t.state)], ['final E (%)', (t) => num(t.summary.final_ebar_pct, 3)], ['min E (%)', (t) => num(t.summary.min_ebar_pct, 3)],
       ['final KL', (t) => num(t.summary.final_kl, 4)], ['max KL', (t) => num(t.summary.max_kl, 4)], ['ticks', (t) => t.summary.ticks ?? '-'],
       ['sim time', (t) => num(t.summary.sim_time, 2)], ['Kp', (t) => t.summary.kp ?? '-'], ['law', (t) => t.summary.law ?? '-'], ['agents', (t) => t.summary.agents ?? '-']];
-    const head = c.trials.map((t, i) => `<th title="${esc(t.id)}"><i class="sw" style="background:${COLORS[i % 8]}"></i>${esc(t.name || t.id)}<br><span class="hint">${esc(t.id.slice(0, 15))}</span></th>`).join('');
+    const head = c.trials.map((t, i) => `<th title="${esc(t.id)}"><i class="sw" style="background:${COLORS[i % 8]}"></i>${esc(t.name || t.id)}<br><span class="hint">${esc(when((lastList.find((x) => x.id === t.id) || {}).started_ms))}</span></th>`).join('');
     const body = rows.map(([k, f]) => `<tr><th>${k}</th>${c.trials.map((t) => `<td>${esc(f(t))}</td>`).join('')}</tr>`).join('');
     dialog(`Compare ${c.trials.length} trials`, `<div class="cmp-plots"><div><b>E(t) %</b><div id="cmp-e" class="plot"></div></div><div><b>KL(t)</b><div id="cmp-kl" class="plot"></div></div></div>
       <table id="cmp-table" class="cmp"><thead><tr><th></th>${head}</tr></thead><tbody>${body}</tbody></table>
