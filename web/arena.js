@@ -105,12 +105,13 @@ function drawPath(m) {
 
 function stateMark(rect) {
   const st = S.replay ? 'replay' : trialState();
-  const text = { paused: 'PAUSED', stopped: 'STOPPED', estopped: 'E-STOPPED', completed: 'COMPLETED', failed: 'FAILED', ended: 'ENDED' }[st];
+  let text = { paused: 'PAUSED', stopped: 'STOPPED', estopped: 'E-STOPPED', completed: 'COMPLETED', failed: 'FAILED', ended: 'ENDED' }[st];
+  if (!S.replay && !S.connected && S.streamProtected && !S.token) text = 'NO LIVE VIEW: TOKEN NEEDED';
   if (!text) return;
   const [x, y, w, h] = rect;
   ctx.fillStyle = st === 'estopped' || st === 'failed' ? 'rgba(160,0,0,0.55)' : 'rgba(0,0,0,0.55)';
   ctx.fillRect(x, y + h / 2 - 28, w, 56);
-  ctx.fillStyle = st === 'estopped' ? '#ffd0d0' : '#fff'; ctx.font = 'bold 30px sans-serif'; ctx.textAlign = 'center';
+  ctx.fillStyle = st === 'estopped' ? '#ffd0d0' : '#fff'; ctx.font = 'bold ' + (text.length > 12 ? 18 : 30) + 'px sans-serif'; ctx.textAlign = 'center';
   ctx.fillText(text, x + w / 2, y + h / 2 + 11); ctx.textAlign = 'left';
 }
 

@@ -367,6 +367,15 @@ test('dashboard starts a trial, changes Kp and the desired density, stops, downl
   const csv = readFileSync(await download.path(), 'utf8');
   assert.ok(csv.startsWith('tick,t,l2_error_sq,ebar_pct,kl'), csv.slice(0, 80));
   assert.ok(csv.trim().split('\n').length > 10);
+  // the whole recording as one zip
+  const [zip] = await Promise.all([page.waitForEvent('download'), page.click('#t-zip')]);
+  const bytes = readFileSync(await zip.path());
+  assert.equal(bytes.subarray(0, 2).toString(), 'PK', 'a zip archive');
+  assert.ok(bytes.includes(Buffer.from('metrics.csv')), 'the zip holds metrics.csv');
+  // a note, shown in the history
+  await page.fill('#t-note', 'e2e note'); await page.fill('#t-tags', 'e2e, replay');
+  await page.click('#t-save');
+  await waitFn(page, () => /e2e note/.test(document.querySelector('#history tbody tr:first-child').textContent));
   await page.click('#dlg-close');
 
   // Replay the stopped trial: the scrubber moves the recorded frame on the canvas.
@@ -388,6 +397,29 @@ test('dashboard starts a trial, changes Kp and the desired density, stops, downl
   await waitFn(page, () => window.swarmlab.replay.index > 0, null, 5000);
   await page.click('#replay-live');
   await waitFn(page, () => window.swarmlab.replay === null && document.getElementById('replay-panel').hidden);
+  // delete the recording
+  const id = await page.$eval('#history tbody tr:first-child', (tr) => tr.dataset.id);
+  await page.locator('#history tbody tr:first-child button.more').click();
+  await page.click('#t-delete');
+  await waitFn(page, (i) => ![...document.querySelectorAll('#history tbody tr')].some((tr) => tr.dataset.id === i), id);
+  assert.equal((await call(URL, 'GET', '/trials/' + id)).status, 404);
+  assert.ok(!page.errors, 'no page errors');
+  await page.close();
+});
+
+test('motor calibration runs as a job with progress', async () => {
+  await stopAny();
+  const page = await open();
+  await page.click('.tabs button[data-tab=robots]');
+  await waitFn(page, () => document.querySelectorAll('#robots tbody tr').length === 4);
+  await page.click('#robots tbody tr:first-child .calib');
+  await waitFn(page, () => document.getElementById('calib').dataset.state === 'running' && /%/.test(document.getElementById('calib').textContent));
+  assert.equal(await page.isVisible('#calib-progress'), true);
+  await waitFn(page, () => ['done', 'failed'].includes(document.getElementById('calib').dataset.state), null, 90000);
+  await page.screenshot({ path: join(artifacts, 'calibration.png') });
+  const text = await page.textContent('#calib');
+  assert.match(text, /calibrated|failed/);
+  console.log('calibration:', text.slice(0, 200));
   assert.ok(!page.errors, 'no page errors');
   await page.close();
 });
