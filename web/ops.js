@@ -83,8 +83,10 @@
     job = null;
     if (j.state === 'done') {
       el.className = 'ack'; p.value = 1;
-      const res = j.result || {}; const w = res.fit || res.wheels || res;
-      el.textContent = `robot ${j.robot}: calibrated` + (w ? ' — ' + JSON.stringify(w).slice(0, 240) : '');
+      const fit = (j.result && j.result.fit) || {};
+      const wheel = (k) => (fit[k] ? `${k}: gain ${num(fit[k].gain, 4)}` + (fit[k].trim_us !== undefined ? `, trim ${num(fit[k].trim_us, 1)} µs` : '') + (fit[k].residual_rms_rad_s !== undefined ? `, rms ${num(fit[k].residual_rms_rad_s, 3)} rad/s` : '') : '');
+      const parts = Object.keys(fit).filter((k) => fit[k] && typeof fit[k] === 'object').map(wheel);
+      el.textContent = `robot ${j.robot}: calibrated` + (parts.length ? ' — ' + parts.join('; ') : '') + (j.result && j.result.file ? ` (saved as ${j.result.file})` : '');
       ok(`robot ${j.robot} calibrated`);
     } else {
       const why = j.error ? (j.error.detail || j.error.title || JSON.stringify(j.error)) : j.state;

@@ -83,6 +83,7 @@
     live.history = k; live.dirty = true; trim();
   }
   window.plotPush = (f) => {
+    if (S.status && S.status.state === 'idle') return; // the last frame of an ended trial
     if (f.trial !== live.id) window.plotReset(f.trial);
     const n = live.t.length;
     if (n && f.t <= live.t[n - 1]) return;

@@ -72,7 +72,10 @@ fn serve(path: &str) -> Response {
 pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
     Router::new()
         .route("/", get(|| async { serve("") }))
-        .route("/{file}", get(|Path(f): Path<String>| async move { serve(&f) }))
+        .route(
+            "/{file}",
+            get(|Path(f): Path<String>| async move { serve(&f) }),
+        )
         .route(
             "/vendor/{file}",
             get(|Path(f): Path<String>| async move { serve(&format!("vendor/{f}")) }),
@@ -90,7 +93,10 @@ mod tests {
         for attr in ["src=\"/", "href=\"/"] {
             for part in page.split(attr).skip(1) {
                 let name = part.split('"').next().unwrap();
-                assert!(asset(name).is_some(), "{name} is named by index.html but not embedded");
+                assert!(
+                    asset(name).is_some(),
+                    "{name} is named by index.html but not embedded"
+                );
                 named += 1;
             }
         }
