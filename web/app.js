@@ -48,7 +48,7 @@ async function api(method, path, body, opts) {
   if (S.token) o.headers.authorization = 'Bearer ' + S.token;
   let r;
   try { r = await fetch(API + path, o); } catch (e) { throw new ApiError('the station is unreachable (' + e.message + ')'); }
-  if (r.status === 401) needToken();
+  if (r.status === 401) { needToken(); if (S.token) { $('token-btn').textContent = 'token rejected'; $('token-btn').className = 'small warn'; } }
   if (opts && opts.raw && r.ok) return r;
   const text = await r.text();
   let data = null;
