@@ -44,7 +44,7 @@
     for (const r of list) {
       const tr = document.createElement('tr'); tr.dataset.id = r.id; tr.dataset.held = r.held ? '1' : '0';
       const state = r.held ? '<span class="badge b-held">held</span>' : (r.connected ? '<span class="badge b-running">driving</span>' : '<span class="badge b-unknown">offline</span>');
-      tr.innerHTML = `<td>${esc(r.id)}</td><td>${r.connected ? 'up' : 'down'}</td><td>${fmt(r.rtt_ms, 1)}</td><td>${fmt(r.battery, 2)}</td>` +
+      tr.innerHTML = `<td>${esc(r.id)}</td><td>${fmt(r.rtt_ms, 1)}</td><td>${fmt(r.battery, 2)}</td>` +
         `<td>${fmt(r.tracking_error, 3)}</td><td>${r.found ? 'seen' : 'lost'}</td><td>${state}</td>` +
         `<td class="nowrap">${r.held ? '<button class="small resume">resume</button>' : '<button class="small stop">stop</button>'} <button class="small calib" title="motor calibration (no trial may run)">calibrate</button></td>`;
       const b = tr.querySelector('.stop, .resume');

@@ -132,8 +132,9 @@
       ${c.built ? '<div class="hint">built in the browser from each recording (this station has no /compare)</div>' : ''}`);
     const ser = (unit, d) => c.trials.map((t, i) => ({ label: t.name || t.id, stroke: COLORS[i % 8], unit, digits: d }));
     const fit = (floor) => (u, min, max) => [0, window.plotNice(Math.max(floor, (max || 0) * 1.1))];
-    window.makePlot($('cmp-e'), 'E (%)', ser('%', 3), fit(1)).setData(align(c.trials, 'ebar_pct'));
-    window.makePlot($('cmp-kl'), 'KL (nats)', ser('', 4), fit(0.01)).setData(align(c.trials, 'kl'));
+    const pe = window.makePlot($('cmp-e'), 'E (%)', ser('%', 3), fit(1)); pe.setData(align(c.trials, 'ebar_pct'));
+    const pk = window.makePlot($('cmp-kl'), 'KL (nats)', ser('', 4), fit(0.01)); pk.setData(align(c.trials, 'kl'));
+    window.swarmlabCompare = [pe, pk]; // the table's header is the legend
     $('cmp-table').dataset.trials = c.trials.length;
   };
 

@@ -228,8 +228,8 @@ test('trial comparison renders E and KL overlaid and a summary table', async () 
   await page.click('#compare');
   await waitFn(page, () => document.getElementById('cmp-table') && document.getElementById('cmp-table').dataset.trials === '2');
   assert.equal(await page.locator('#dlg-body .uplot').count(), 2, 'E and KL plots');
-  const legend = await page.$$eval('#cmp-e .u-legend .u-series', (s) => s.length);
-  assert.equal(legend, 3, 't and one series per trial');
+  const series = await page.evaluate(() => window.swarmlabCompare.map((u) => [u.series.length, u.data[1].filter((v) => v !== null).length, u.data[2].filter((v) => v !== null).length]));
+  for (const [n, a, b] of series) { assert.equal(n, 3, 't and one series per trial'); assert.ok(a > 1 && b > 1, 'both trials plotted: ' + series); }
   const cells = await page.$$eval('#cmp-table tbody tr:nth-child(2) td', (td) => td.map((t) => t.textContent));
   assert.equal(cells.length, 2);
   for (const c of cells) assert.ok(Number.isFinite(Number(c)), 'final E is a number: ' + c);
