@@ -176,7 +176,7 @@ test('pause and resume, stop, e-stop latch and reset, distinct history states', 
   // e-stop during a running trial
   await page.fill('#overrides', 'grid.mesh=64 sim.duration=1000');
   await page.click('#start');
-  await waitFn(page, () => document.getElementById('state').dataset.state === 'running');
+  await waitFn(page, () => document.getElementById('state').dataset.state === 'running' && window.swarmlab.frame.trial && window.swarmlab.frame.tick > 5);
   await page.click('#estop');
   await waitFn(page, () => document.getElementById('state').dataset.state === 'estopped');
   assert.equal(await page.textContent('#state'), 'E-STOPPED');
