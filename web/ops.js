@@ -38,12 +38,13 @@
   window.robotsFrom = (list) => {
     $('no-robots').style.display = list.length ? 'none' : '';
     $('robots-count').textContent = list.length ? '(' + list.filter((r) => r.connected).length + '/' + list.length + ')' : '';
-    const key = JSON.stringify(list);
+    const key = JSON.stringify(list) + trialState();
     if (key === robotsKey) return; robotsKey = key;
     const tb = $('robots').querySelector('tbody'); tb.innerHTML = '';
     for (const r of list) {
       const tr = document.createElement('tr'); tr.dataset.id = r.id; tr.dataset.held = r.held ? '1' : '0';
-      const state = r.held ? '<span class="badge b-held">held</span>' : (r.connected ? '<span class="badge b-running">driving</span>' : '<span class="badge b-unknown">offline</span>');
+      const live = ['running', 'paused'].includes(trialState());
+      const state = r.held ? '<span class="badge b-held">held</span>' : (r.connected ? (live ? '<span class="badge b-running">driving</span>' : '<span class="badge">ready</span>') : '<span class="badge b-unknown">offline</span>');
       tr.innerHTML = `<td>${esc(r.id)}</td><td>${fmt(r.rtt_ms, 1)}</td><td>${fmt(r.battery, 2)}</td>` +
         `<td>${fmt(r.tracking_error, 3)}</td><td>${r.found ? 'seen' : 'lost'}</td><td>${state}</td>` +
         `<td class="nowrap">${r.held ? '<button class="small resume">resume</button>' : '<button class="small stop">stop</button>'} <button class="small calib" title="motor calibration (no trial may run)">calibrate</button></td>`;
