@@ -356,6 +356,15 @@ test('dashboard starts a trial, changes Kp and the desired density, stops, downl
   await page.waitForTimeout(1200); // a density grid with the new mode
   await page.screenshot({ path: join(artifacts, 'dashboard.png') });
 
+  // Hold one robot and resume it from the Robots tab.
+  await page.click('.tabs button[data-tab=robots]');
+  await page.click('#robots tbody tr[data-id="1"] .stop');
+  await waitFn(page, () => document.querySelector('#robots tbody tr[data-id="1"]').dataset.held === '1');
+  assert.match(await page.textContent('#robots tbody tr[data-id="1"]'), /held/);
+  await page.click('#robots tbody tr[data-id="1"] .resume');
+  await waitFn(page, () => document.querySelector('#robots tbody tr[data-id="1"]').dataset.held === '0');
+  await page.click('.tabs button[data-tab=control]');
+
   // Stop, then download the metrics CSV from the trial's files.
   await page.click('#stop');
   await waitFn(page, () => document.getElementById('state').dataset.state === 'stopped');
