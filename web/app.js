@@ -171,8 +171,9 @@ function header() {
 }
 
 async function refreshStatus() {
-  let st;
+  let st; const seq = S.actionSeq || 0;
   try { st = await api('GET', '/status'); } catch (e) { setConn('bad', 'station unreachable'); return; }
+  if ((S.actionSeq || 0) !== seq) return; // asked before a start / stop / e-stop of this page: stale
   const was = S.status && S.status.state !== 'idle' ? S.status.trial : null;
   S.status = st;
   S.streamProtected = S.streamProtected || !!st.stream_protected; // or learnt from a refused stream
@@ -181,7 +182,10 @@ async function refreshStatus() {
   if (st.state === 'running') S.endedAs = null;
   else if (was && !S.endedAs) { // ended while we watched: how (completed, stopped, e-stopped, failed)
     S.endedAs = 'ended';
-    api('GET', '/trials/' + encodeURIComponent(was)).then((d) => { if (S.endedAs === 'ended') { S.endedAs = d.state === 'finished' ? 'stopped' : d.state; header(); } })
+    api('GET', '/trials/' + encodeURIComponent(was)).then((d) => {
+      if (S.endedAs !== 'ended') return;
+      S.endedAs = d.state === 'running' || d.state === 'paused' ? null : d.state === 'finished' ? 'stopped' : d.state; header();
+    })
       .catch(() => { if (S.endedAs === 'ended') S.endedAs = 'stopped'; });
   }
   if (st.state !== 'running' && S.frame) S.frame.trial = null;

@@ -6,6 +6,7 @@
 (() => {
   // ---- e-stop ----
   $('estop').onclick = async () => {
+    S.actionSeq = (S.actionSeq || 0) + 1;
     try {
       const r = await api('POST', '/estop');
       S.endedAs = 'estopped';
@@ -15,6 +16,7 @@
     } catch (e) { fail('EMERGENCY STOP', e); }
   };
   $('estop-reset').onclick = async () => {
+    S.actionSeq = (S.actionSeq || 0) + 1;
     if (!confirm('Reset the e-stop? Trials may start and robots may move again.')) return;
     try { await api('POST', '/estop/reset'); S.endedAs = null; ok('e-stop reset'); refreshAll(); } catch (e) { fail('resetting the e-stop', e); }
   };

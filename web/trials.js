@@ -11,6 +11,7 @@
 
   // ---- start / stop ----
   $('start').onclick = async () => {
+    S.actionSeq = (S.actionSeq || 0) + 1;
     const overrides = $('overrides').value.split(/\s+/).filter(Boolean);
     try {
       const r = await api('POST', '/trials', { scenario: $('scenario').value, overrides });
@@ -26,6 +27,7 @@
     } catch (e) { fail('starting ' + $('scenario').value, e); }
   };
   $('stop').onclick = async () => {
+    S.actionSeq = (S.actionSeq || 0) + 1;
     try {
       const r = await api('POST', '/trials/current/stop');
       S.endedAs = 'stopped'; ok('stopped ' + r.id + ' at tick ' + r.tick); refreshAll();
