@@ -171,7 +171,7 @@ test('pause and resume, stop, e-stop latch and reset, distinct history states', 
   await page.click('#start');
   await waitFn(page, () => /^started/.test(document.getElementById('toast').textContent));
   // (a station without distinct end states reports it as finished, shown as stopped)
-  await waitFn(page, () => ['completed', 'stopped'].includes(document.getElementById('state').dataset.state) && !document.getElementById('pause').textContent.includes('Resume') && document.getElementById('rate').textContent === '-', null, 30000);
+  await waitFn(page, (strict) => (strict ? ['completed'] : ['completed', 'stopped']).includes(document.getElementById('state').dataset.state) && !document.getElementById('pause').textContent.includes('Resume') && document.getElementById('rate').textContent === '-', STRICT, 30000);
 
   // e-stop during a running trial
   await page.fill('#overrides', 'grid.mesh=64 sim.duration=1000');
