@@ -120,6 +120,9 @@ pub enum Command {
         #[arg(long, default_value_t = 1.0)]
         right_gain: f64,
     },
+    /// Parameter sweeps: the Cartesian product of --vary lists x seeds as headless trials,
+    /// locally N at a time or as a Slurm array job (`sweep run-one`, `sweep collect`).
+    Sweep(crate::sweep::command::SweepCmd),
     /// Configuration files.
     Config {
         #[command(subcommand)]

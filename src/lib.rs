@@ -10,6 +10,7 @@ pub mod robot_sim;
 pub mod robotics;
 pub mod snapshot;
 pub mod station;
+pub mod sweep;
 pub mod trial;
 #[cfg(feature = "vision")]
 pub mod vision;

@@ -20,7 +20,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            if e.downcast_ref::<ConfigError>().is_some() {
+            let bad_sweep = e
+                .downcast_ref::<swarmlab::sweep::SweepError>()
+                .is_some_and(|s| s.is_bad_input());
+            if e.downcast_ref::<ConfigError>().is_some() || bad_sweep {
                 ExitCode::from(2)
             } else {
                 ExitCode::FAILURE
@@ -387,6 +390,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     r.dim, r.mesh, r.agents, r.threads, r.interaction, r.tick_us.p50, r.tick_us.p99, r.control_us.p50
                 );
             }
+        }
+        Some(Command::Sweep(cmd)) => {
+            init_logging(&log, &env_log_config())?;
+            swarmlab::sweep::command::run(cmd, progress)?;
         }
         Some(Command::Config {
             action: ConfigAction::Check { file },

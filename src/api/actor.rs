@@ -574,4 +574,8 @@ impl StationApi for ActorStation {
     fn camera_view(&self) -> crate::station::camera_view::CameraView {
         self.camera.clone()
     }
+
+    fn data_root(&self) -> Option<PathBuf> {
+        Some(self.data_root.clone())
+    }
 }

@@ -337,6 +337,10 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     fn camera_view(&self) -> crate::station::camera_view::CameraView {
         crate::station::camera_view::CameraView::unavailable("this station has no camera")
     }
+    /// The directory the recordings (and parameter sweeps) are kept under, if any.
+    fn data_root(&self) -> Option<PathBuf> {
+        None
+    }
 }
 
 /// A trial id or file name that is safe to join under a directory: `[A-Za-z0-9._-]`,

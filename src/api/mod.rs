@@ -14,6 +14,7 @@ pub mod rejection;
 pub mod replay;
 pub mod routes;
 pub mod stream;
+pub mod sweeps;
 pub mod web;
 
 use std::net::SocketAddr;

@@ -7,7 +7,7 @@ use utoipa::OpenApi;
 use super::error::Problem;
 use super::handle::*;
 use super::routes::{self, DesiredDensityBody, Health};
-use super::{camera, replay, stream};
+use super::{camera, replay, stream, sweeps};
 
 #[derive(Debug, OpenApi)]
 #[openapi(
@@ -32,6 +32,10 @@ use super::{camera, replay, stream};
         routes::estop,
         stream::stream,
         replay::trial_replay,
+        sweeps::sweeps,
+        sweeps::sweep,
+        sweeps::sweep_file_get,
+        sweeps::trial_file,
         camera::frame_jpg,
         camera::stream
     ),
@@ -58,6 +62,10 @@ use super::{camera, replay, stream};
         RobotPose,
         Reference,
         replay::TrialReplay,
+        sweeps::SweepInfo,
+        sweeps::SweepDetail,
+        crate::sweep::Axis,
+        crate::sweep::Row,
         camera::CameraInfo,
         crate::trial::replay::Replay,
         crate::trial::replay::ReplayFrame,

@@ -212,6 +212,7 @@ pub fn api_router() -> Router<AppState> {
         .route("/stream", get(super::stream::stream))
         .route("/openapi.json", get(super::openapi::openapi_json))
         .merge(super::replay::router())
+        .merge(super::sweeps::router())
         .merge(super::camera::router())
         .fallback(api_not_found)
         .layer(DefaultBodyLimit::max(BODY_LIMIT))

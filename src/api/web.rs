@@ -10,6 +10,7 @@ const APP_JS: &str = include_str!("../../web/app.js");
 const STYLE: &str = include_str!("../../web/style.css");
 const REPLAY_JS: &str = include_str!("../../web/replay.js");
 const CAMERA_JS: &str = include_str!("../../web/camera.js");
+const SWEEPS_JS: &str = include_str!("../../web/sweeps.js");
 
 fn asset(ctype: &'static str, body: &'static str) -> impl IntoResponse {
     (
@@ -21,7 +22,7 @@ fn asset(ctype: &'static str, body: &'static str) -> impl IntoResponse {
     )
 }
 
-/// `/`, `/app.js`, `/replay.js`, `/camera.js`, `/style.css`.
+/// `/`, `/app.js`, `/replay.js`, `/camera.js`, `/sweeps.js`, `/style.css`.
 pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
     Router::new()
         .route(
@@ -43,6 +44,10 @@ pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
         .route(
             "/camera.js",
             get(|| async { asset("text/javascript; charset=utf-8", CAMERA_JS) }),
+        )
+        .route(
+            "/sweeps.js",
+            get(|| async { asset("text/javascript; charset=utf-8", SWEEPS_JS) }),
         )
         .route(
             "/style.css",
