@@ -276,8 +276,12 @@ fn robots_sweep_runs_lockstep_station_trials() {
         assert_eq!(r[col(&head, "ticks")], "30");
         assert!(r[col(&head, "final_ebar_pct")].parse::<f64>().is_ok());
         let dir = out.join(&r[col(&head, "dir")]);
-        let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
-        assert!(cfg.contains("ids = [1, 2]"), "{cfg}");
+        let cfg: toml::Value = std::fs::read_to_string(dir.join("config.toml"))
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert_eq!(cfg["robots"]["ids"].as_array().map(|a| a.len()), Some(2));
+        assert_eq!(cfg["station"]["mode"].as_str(), Some("lockstep"));
     }
 }
 

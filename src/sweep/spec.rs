@@ -251,7 +251,10 @@ impl SweepSpec {
         })?;
         let seeds: Vec<u64> = (0..req.seeds as u64).map(|i| base.seed + i).collect();
         let spec = Self {
-            scenario: req.scenario.display().to_string(),
+            scenario: std::fs::canonicalize(&req.scenario)
+                .unwrap_or_else(|_| req.scenario.clone())
+                .display()
+                .to_string(),
             trials: plan_trials(&vary, &seeds),
             vary,
             seeds,
