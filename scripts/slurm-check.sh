@@ -5,9 +5,9 @@
 # submits a 2 x 2 sweep as an array job, waits for it (bounded), runs `sweep collect`, checks
 # the 4 rows and prints one JSON line. Stops only the daemons it started, also on failure.
 #
-# Needs root (apt, and slurmd runs jobs as SlurmdUser root). Uses target/release/swarmlab when
-# SWARMLAB_BIN is unset and the release binary is newer than the debug one, else builds and
-# uses the debug binary (what `cargo test` has already built in CI).
+# Needs root (apt, and slurmd runs jobs as SlurmdUser root). Uses $SWARMLAB_BIN if set (e.g.
+# target/release/swarmlab), else the debug binary that `cargo test` builds (already built when
+# .ci/run gets here).
 # Environment: SLURM_CHECK_TIMEOUT (s, default 240) bounds the wait for the array;
 # SLURM_CHECK_KEEP=1 keeps the temp dir.
 set -euo pipefail
@@ -71,10 +71,10 @@ INSTALL_S=$(elapsed "$T_INSTALL")
 STAGE="build"
 if [[ -n "${SWARMLAB_BIN:-}" ]]; then
   BIN=$SWARMLAB_BIN
-elif [[ -x target/release/swarmlab && target/release/swarmlab -nt target/debug/swarmlab ]]; then
-  BIN=target/release/swarmlab
 else
-  cargo build --quiet --bin swarmlab >&2
+  # the binary `cargo test` builds (same features, so after the tests this is a no-op; a plain
+  # `cargo build` would compile the dependencies again without the dev-dependencies' features)
+  cargo test --quiet --no-run --test sweep >&2
   BIN=target/debug/swarmlab
 fi
 BIN=$(readlink -f "$BIN")

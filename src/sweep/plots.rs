@@ -175,10 +175,19 @@ fn against(
         ))?
         .label("mean over seeds")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+    // a bar from the lowest to the highest seed, with caps
+    let cap = (hi - lo + 2.0 * pad) * 0.008;
     chart
-        .draw_series(pts.iter().map(|(x, s)| {
-            PathElement::new(vec![(*x, s.min), (*x, s.max)], BLUE.stroke_width(1))
-        }))?;
+        .draw_series(pts.iter().flat_map(|(x, s)| {
+            [
+                vec![(*x, s.min), (*x, s.max)],
+                vec![(*x - cap, s.min), (*x + cap, s.min)],
+                vec![(*x - cap, s.max), (*x + cap, s.max)],
+            ]
+            .map(|p| PathElement::new(p, BLUE.stroke_width(1)))
+        }))?
+        .label("lowest to highest seed")
+        .legend(|(x, y)| PathElement::new(vec![(x + 10, y - 6), (x + 10, y + 6)], BLUE));
     chart.draw_series(
         pts.iter()
             .map(|(x, s)| Circle::new((*x, s.mean), 4, BLUE.filled())),
@@ -234,11 +243,14 @@ fn heatmap(path: &Path, spec: &SweepSpec, cells: &[Vec<Option<Spread>>]) -> Plot
             let rect = [(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)];
             let (fill, text) = match cell {
                 Some(s) => {
-                    let v = if hi > lo {
-                        (s.mean - lo) / (hi - lo)
-                    } else {
-                        0.5
-                    };
+                    // the lowest value still shows against the white background
+                    let v = 0.15
+                        + 0.85
+                            * if hi > lo {
+                                (s.mean - lo) / (hi - lo)
+                            } else {
+                                0.5
+                            };
                     let c = RGBColor(
                         255,
                         (255.0 * (1.0 - 0.8 * v)) as u8,
