@@ -112,16 +112,13 @@ pub fn run(cmd: SweepCmd, progress: bool) -> Result<(), SweepError> {
         None => {
             let a = cmd.run;
             let (Some(scenario), Some(dir)) = (a.scenario, a.out) else {
-                return Err(SweepError::Vary {
-                    key: "sweep".into(),
+                return Err(SweepError::Arg {
+                    arg: "sweep".into(),
                     reason: "needs a SCENARIO and --out DIR".into(),
                 });
             };
             if a.jobs == Some(0) {
-                return Err(SweepError::Vary {
-                    key: "--jobs".into(),
-                    reason: "must be at least 1".into(),
-                });
+                return Err(SweepError::at_least_one("--jobs"));
             }
             if !a.slurm && !a.slurm_opt.is_empty() {
                 return Err(SweepError::SlurmOpt(format!(

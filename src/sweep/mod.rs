@@ -20,6 +20,8 @@ pub use table::{collect, Collected, Row};
 pub enum SweepError {
     #[error("--vary {key}: {reason}")]
     Vary { key: String, reason: String },
+    #[error("{arg}: {reason}")]
+    Arg { arg: String, reason: String },
     #[error("trial {trial}: {source}")]
     Config {
         trial: String,
@@ -52,12 +54,21 @@ impl SweepError {
         matches!(
             self,
             Self::Vary { .. }
+                | Self::Arg { .. }
                 | Self::Config { .. }
                 | Self::NotASweep { .. }
                 | Self::Mismatch { .. }
                 | Self::Index { .. }
                 | Self::SlurmOpt(_)
         )
+    }
+
+    /// A count argument (`--jobs`, `--seeds`, `--robots`) that was 0.
+    pub(crate) fn at_least_one(arg: &str) -> Self {
+        Self::Arg {
+            arg: arg.to_string(),
+            reason: "must be at least 1".into(),
+        }
     }
 
     pub(crate) fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {

@@ -209,16 +209,10 @@ impl SweepSpec {
     /// Resolves a request and checks every trial's configuration before anything runs.
     pub fn resolve(req: &SweepRequest) -> Result<Self, SweepError> {
         if req.seeds == 0 {
-            return Err(SweepError::Vary {
-                key: "--seeds".into(),
-                reason: "must be at least 1".into(),
-            });
+            return Err(SweepError::at_least_one("--seeds"));
         }
         if req.robots == Some(0) {
-            return Err(SweepError::Vary {
-                key: "--robots".into(),
-                reason: "must be at least 1".into(),
-            });
+            return Err(SweepError::at_least_one("--robots"));
         }
         let vary = req
             .vary
@@ -239,8 +233,8 @@ impl SweepSpec {
         match combos.and_then(|c| c.checked_mul(req.seeds)) {
             Some(n) if n <= MAX_TRIALS => {}
             _ => {
-                return Err(SweepError::Vary {
-                    key: "--vary".into(),
+                return Err(SweepError::Arg {
+                    arg: "--vary".into(),
                     reason: format!("more than {MAX_TRIALS} trials"),
                 })
             }
