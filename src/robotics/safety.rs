@@ -44,7 +44,7 @@ use nalgebra::Vector2;
 
 use super::arena::Arena;
 use super::cbf_qp::{CbfQp, CbfQpParams, QpFailure, QpStats};
-use super::error::{non_negative, positive, ConfigError, SetupError, TickError};
+use super::error::{non_negative, positive, RobotConfigError, SetupError, TickError};
 
 /// Safety filter configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -82,7 +82,7 @@ impl Default for SafetyConfig {
 
 impl SafetyConfig {
     /// Checks the parameters for a robot whose point B is `b` ahead of the axle.
-    pub fn validate(&self, b: f64) -> Result<(), ConfigError> {
+    pub fn validate(&self, b: f64) -> Result<(), RobotConfigError> {
         positive("min_center_distance", self.min_center_distance)?;
         non_negative("arena_margin", self.arena_margin)?;
         non_negative("b", b)?;
@@ -90,7 +90,7 @@ impl SafetyConfig {
         positive("max_speed", self.max_speed)?;
         positive("dt", self.dt)?;
         if self.gamma * self.dt > 1.0 {
-            return Err(ConfigError::BarrierTooAggressive {
+            return Err(RobotConfigError::BarrierTooAggressive {
                 product: self.gamma * self.dt,
             });
         }
@@ -101,7 +101,7 @@ impl SafetyConfig {
             .iter()
             .all(|v| v.is_finite());
         if !finite || s.x_min >= s.x_max || s.y_min >= s.y_max {
-            return Err(ConfigError::EmptyArena {
+            return Err(RobotConfigError::EmptyArena {
                 x_min: a.x_min,
                 x_max: a.x_max,
                 y_min: a.y_min,
@@ -481,45 +481,19 @@ mod tests {
         };
         assert!(matches!(
             c.validate(B),
-            Err(ConfigError::BarrierTooAggressive { .. })
+            Err(RobotConfigError::BarrierTooAggressive { .. })
         ));
         let c = SafetyConfig {
             arena_margin: 1.0,
             ..SafetyConfig::default()
         };
-        assert!(matches!(c.validate(B), Err(ConfigError::EmptyArena { .. })));
+        assert!(matches!(
+            c.validate(B),
+            Err(RobotConfigError::EmptyArena { .. })
+        ));
         let c = SafetyConfig::default();
         assert!((c.point_b_distance(B) - 0.27).abs() < 1e-12);
         assert!(SafetyFilter::new(&c, B, 0).is_ok());
-    }
-
-    #[test]
-    fn qp_solve_time_for_four_robots() {
-        // Wall time of the whole filter call (fill + solve) on a clustered, constrained state.
-        // Print only; run with `cargo test --release --lib qp_solve_time -- --nocapture`.
-        let mut f = filter(4);
-        let p = [
-            Vector2::new(0.9, 0.9),
-            Vector2::new(1.18, 0.9),
-            Vector2::new(1.18, 1.18),
-            Vector2::new(0.9, 1.18),
-        ];
-        let nom: Vec<Vector2<f64>> = p.iter().map(|q| Vector2::new(1.04, 1.04) - q).collect();
-        let n = 500;
-        let mut iters = 0;
-        let mut times = Vec::with_capacity(n);
-        for _ in 0..n {
-            let t = std::time::Instant::now();
-            iters += f.filter(&p, &nom, &[true; 4]).unwrap().iterations;
-            times.push(t.elapsed().as_secs_f64() * 1e6);
-        }
-        times.sort_by(f64::total_cmp);
-        println!(
-            "CBF QP, 4 robots (6 pair rows active): median {:.1} us, p99 {:.1} us per tick, {:.1} iterations",
-            times[n / 2],
-            times[n * 99 / 100],
-            iters as f64 / n as f64
-        );
     }
 
     proptest! {

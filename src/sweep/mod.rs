@@ -2,7 +2,6 @@
 //! lockstep station) trials, one folder each under the sweep directory, locally N at a time
 //! or as a Slurm array job; `sweep.csv`, `sweep.json` and plots collected from what finished.
 
-pub mod command;
 pub mod plots;
 pub mod runner;
 pub mod slurm;
@@ -64,14 +63,15 @@ impl SweepError {
     }
 
     /// A count argument (`--jobs`, `--seeds`, `--robots`) that was 0.
-    pub(crate) fn at_least_one(arg: &str) -> Self {
+    pub fn at_least_one(arg: &str) -> Self {
         Self::Arg {
             arg: arg.to_string(),
             reason: "must be at least 1".into(),
         }
     }
 
-    pub(crate) fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
+    /// An I/O error on `path`, for `map_err`.
+    pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
         let path = path.into();
         move |source| Self::Io { path, source }
     }

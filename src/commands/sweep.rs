@@ -7,9 +7,9 @@ use std::sync::Arc;
 
 use clap::Subcommand;
 
-use super::runner::{self, RunOptions, RunStatus};
-use super::spec::SweepRequest;
-use super::{slurm, table, SweepError};
+use swarmlab::obs::logging::LogOptions;
+use swarmlab::sweep::runner::{self, RunOptions, RunStatus};
+use swarmlab::sweep::{slurm, table, SweepError, SweepRequest};
 
 /// `swarmlab sweep SCENARIO --vary ... --out DIR`, `sweep run-one`, `sweep collect`.
 #[derive(Debug, clap::Args)]
@@ -86,8 +86,15 @@ fn print_collected(dir: &std::path::Path, c: &table::Collected) {
     );
 }
 
-/// Runs the command; `progress`: stderr is a terminal.
-pub fn run(cmd: SweepCmd, progress: bool) -> Result<(), SweepError> {
+/// Runs one `sweep` command.
+pub fn run(cmd: SweepCmd, log: &LogOptions) -> anyhow::Result<()> {
+    super::logging::init_from_env(log)?;
+    let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    Ok(sweep(cmd, progress)?)
+}
+
+/// The command's work; `progress`: stderr is a terminal.
+fn sweep(cmd: SweepCmd, progress: bool) -> Result<(), SweepError> {
     match cmd.action {
         Some(SweepAction::RunOne { dir, index }) => match runner::run_one(&dir, index)? {
             None => println!("trial {index}: finished before, skipped"),
