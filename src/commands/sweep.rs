@@ -90,7 +90,7 @@ fn print_collected(dir: &std::path::Path, c: &table::Collected) {
 pub fn run(cmd: SweepCmd, log: &LogOptions) -> anyhow::Result<()> {
     super::logging::init_from_env(log)?;
     let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    Ok(sweep(cmd, progress)?)
+    sweep(cmd, progress).map_err(anyhow::Error::from)
 }
 
 /// The command's work; `progress`: stderr is a terminal.
