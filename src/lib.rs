@@ -21,6 +21,9 @@
 //!   their messages), the trial supervisor and its per-tick pipeline, robot links, recorder,
 //!   shutdown. [`robot_sim`] runs the firmware's robot core over TCP for simulated robots;
 //!   [`jitter`] probes the host's real-time headroom.
+//! - [`sweep`]: parameter sweeps (the Cartesian product of `--vary` lists x seeds as headless
+//!   or lockstep station trials, locally or as a Slurm array job; `sweep.csv` and plots).
+//!   Imports `config`, `trial` and `station`.
 //! - [`api`]: the axum HTTP and WebSocket API and the embedded dashboard, over the station.
 //!
 //! The binary's `commands/` (one file per subcommand) sits on top and `main.rs` dispatches.
@@ -36,5 +39,6 @@ pub mod robot_sim;
 pub mod robotics;
 pub mod snapshot;
 pub mod station;
+pub mod sweep;
 #[cfg(feature = "vision")]
 pub mod vision;

@@ -17,7 +17,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            if e.downcast_ref::<ConfigError>().is_some() {
+            let bad_sweep = e
+                .downcast_ref::<swarmlab::sweep::SweepError>()
+                .is_some_and(|s| s.is_bad_input());
+            if e.downcast_ref::<ConfigError>().is_some() || bad_sweep {
                 ExitCode::from(2)
             } else {
                 ExitCode::FAILURE
@@ -53,6 +56,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Calibrate {
             action: CalibrateAction::Motors(args),
         }) => commands::calibrate_motors::run(&args, &log),
+        Some(Command::Sweep(cmd)) => commands::sweep::run(cmd, &log),
         Some(Command::Config {
             action: ConfigAction::Check { file },
         }) => {

@@ -21,6 +21,7 @@ pub mod replay;
 pub mod routes;
 pub mod scenarios;
 pub mod stream;
+pub mod sweeps;
 pub mod web;
 
 use std::net::SocketAddr;

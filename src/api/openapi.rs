@@ -11,7 +11,7 @@ use utoipa::{Modify, OpenApi};
 use super::error::Problem;
 use super::handle::*;
 use super::routes::{self, DesiredDensityBody, Health};
-use super::{camera, replay, stream};
+use super::{camera, replay, stream, sweeps};
 
 #[derive(Debug, OpenApi)]
 #[openapi(
@@ -52,6 +52,10 @@ use super::{camera, replay, stream};
         super::params::trial_params,
         stream::stream,
         replay::trial_replay,
+        sweeps::sweeps,
+        sweeps::sweep,
+        sweeps::sweep_file_get,
+        sweeps::trial_file,
         camera::frame_jpg,
         camera::stream
     ),
@@ -98,6 +102,10 @@ use super::{camera, replay, stream};
         RobotPose,
         Reference,
         replay::TrialReplay,
+        sweeps::SweepInfo,
+        sweeps::SweepDetail,
+        crate::sweep::Axis,
+        crate::sweep::Row,
         camera::CameraInfo,
         crate::recording::replay::Replay,
         crate::recording::replay::ReplayFrame,

@@ -23,6 +23,7 @@ pub const ASSETS: &[(&str, &str, &str)] = &[
     ("trials.js", JS, include_str!("../../web/trials.js")),
     ("ops.js", JS, include_str!("../../web/ops.js")),
     ("replay.js", JS, include_str!("../../web/replay.js")),
+    ("sweeps.js", JS, include_str!("../../web/sweeps.js")),
     ("camera.js", JS, include_str!("../../web/camera.js")),
     ("style.css", CSS, include_str!("../../web/style.css")),
     ("favicon.svg", SVG, include_str!("../../web/favicon.svg")),

@@ -48,6 +48,9 @@ pub enum Command {
     },
     /// A simulated robot running the firmware core over TCP.
     RobotSim(RobotSimArgs),
+    /// Parameter sweeps: the Cartesian product of --vary lists x seeds as headless trials,
+    /// locally N at a time or as a Slurm array job (`sweep run-one`, `sweep collect`).
+    Sweep(super::sweep::SweepCmd),
     /// Configuration files.
     Config {
         #[command(subcommand)]

@@ -11,4 +11,5 @@ pub mod control;
 pub mod logging;
 pub mod robot_sim;
 pub mod serve;
+pub mod sweep;
 pub mod trial;
