@@ -88,6 +88,10 @@ impl Kernel {
         &self.params
     }
 
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
     #[inline]
     fn radial(&self, r: f64) -> f64 {
         let p = &self.params;

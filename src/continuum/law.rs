@@ -12,11 +12,14 @@
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
-use super::density::{interpolate_with, DensityEstimator};
+use super::density::DensityEstimator;
 use super::fft::Spectral;
 use super::grid::Grid;
 use super::kernel::Kernel;
 use super::metrics::{kl_divergence, kl_divergence_where, l2_error_sq};
+use super::sampling::{
+    bspline_prefilter, sample_cubic, sample_linear, spline_node_values, Sampling,
+};
 
 /// Which macroscopic control law to apply.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -52,6 +55,9 @@ pub struct ControlParams {
     /// Optional bound on |u_i|.
     #[serde(default)]
     pub speed_limit: Option<f64>,
+    /// How U is sampled at the agents.
+    #[serde(default)]
+    pub sampling: Sampling,
 }
 
 fn default_floor() -> f64 {
@@ -65,6 +71,7 @@ impl Default for ControlParams {
             kp: 20.0,
             rho_floor: default_floor(),
             speed_limit: None,
+            sampling: Sampling::default(),
         }
     }
 }
@@ -93,10 +100,17 @@ pub struct Controller {
     pub(crate) rho_d: Vec<f64>,
     pub(crate) rho_d_t: Vec<f64>,
     source: Vec<f64>,
+    /// 1 / B(k) of the cubic B-spline, per spectral index.
+    prefilter: Vec<f64>,
+    /// Cubic B-spline coefficients of rho (cubic sampling only).
+    rho_coef: Vec<f64>,
+    /// The sampling the last [`Self::compute`] prepared `w` (and `rho_coef`) for.
+    prepared: Sampling,
     spec: Vec<Complex64>,
     spec2: Vec<Complex64>,
     v: Vec<Vec<f64>>,
     v2: Vec<Vec<f64>>,
+    /// Flux w per axis: node values (linear sampling) or cubic B-spline coefficients.
     pub(crate) w: Vec<Vec<f64>>,
 }
 
@@ -149,6 +163,9 @@ impl Controller {
             rho_d: field(),
             rho_d_t: field(),
             source: field(),
+            prefilter: bspline_prefilter(&spectral),
+            rho_coef: field(),
+            prepared: params.sampling,
             spec: spectral.make_spectrum(),
             spec2: spectral.make_spectrum(),
             v: fields(),
@@ -191,7 +208,7 @@ impl Controller {
     /// sample positions ([`Self::sample`]).
     pub fn velocity_field(&self) -> Vec<Vec<f64>> {
         let floor = self.floor();
-        self.w
+        self.flux()
             .iter()
             .map(|w| {
                 w.iter()
@@ -203,13 +220,21 @@ impl Controller {
     }
 
     /// The density floor of U = w / rho, in agents per unit volume.
-    fn floor(&self) -> f64 {
+    pub(crate) fn floor(&self) -> f64 {
         self.params.rho_floor * self.total / self.grid.volume()
     }
 
-    /// Flux w = rho U = -grad phi, one grid field per axis.
-    pub fn flux(&self) -> &[Vec<f64>] {
-        &self.w
+    /// Flux w = rho U = -grad phi at the nodes, one grid field per axis (a diagnostic: it
+    /// allocates).
+    pub fn flux(&self) -> Vec<Vec<f64>> {
+        match self.prepared {
+            Sampling::Linear => self.w.clone(),
+            Sampling::Cubic => self
+                .w
+                .iter()
+                .map(|c| spline_node_values(&self.grid, c))
+                .collect(),
+        }
     }
 
     /// Interaction field V = f * rho on the grid (valid after [`Self::compute`]).
@@ -317,31 +342,49 @@ impl Controller {
                 }
             }
         }
+        self.prepared = self.params.sampling;
+        if self.prepared == Sampling::Cubic {
+            self.spec
+                .iter_mut()
+                .zip(&self.rho_hat)
+                .zip(&self.prefilter)
+                .for_each(|((s, r), p)| *s = r * *p);
+            self.spectral.inverse(&mut self.spec, &mut self.rho_coef);
+        }
         self.solve_flux();
     }
 
-    /// Solves lap(phi) = q (q in `source`, mean dropped) and writes w = -grad phi.
+    /// Solves lap(phi) = q (q in `source`, mean dropped) and writes w = -grad phi (as node
+    /// values, or as cubic B-spline coefficients when prepared for cubic sampling).
     fn solve_flux(&mut self) {
         self.spectral.forward(&self.source, &mut self.spec2);
         for a in 0..self.grid.dim() {
             // phi_hat = -q_hat / |k|^2, w_hat_a = -i k_a phi_hat = i k_a q_hat / |k|^2
-            for ((w, q), s) in self
+            let pairs = self
                 .spec
                 .iter_mut()
                 .zip(&self.spec2)
-                .zip(&self.k_over_k2[a])
-            {
-                *w = Complex64::new(-s * q.im, s * q.re);
+                .zip(&self.k_over_k2[a]);
+            if self.prepared == Sampling::Cubic {
+                for (((w, q), s), p) in pairs.zip(&self.prefilter) {
+                    let s = s * p;
+                    *w = Complex64::new(-s * q.im, s * q.re);
+                }
+            } else {
+                for ((w, q), s) in pairs {
+                    *w = Complex64::new(-s * q.im, s * q.re);
+                }
             }
             self.spectral.inverse(&mut self.spec, &mut self.w[a]);
         }
     }
 
-    /// Solves the Poisson problem for a given q (test and snapshot hook); returns w.
-    pub fn flux_for_source(&mut self, q: &[f64]) -> &[Vec<f64>] {
+    /// Solves the Poisson problem for a given q (test and snapshot hook); returns w at the
+    /// nodes.
+    pub fn flux_for_source(&mut self, q: &[f64]) -> Vec<Vec<f64>> {
         self.source.copy_from_slice(q);
         self.solve_flux();
-        &self.w
+        self.flux()
     }
 
     /// Samples U at `positions` into `out` (both flat, stride d), applying the speed limit.
@@ -349,9 +392,9 @@ impl Controller {
         let d = self.grid.dim();
         let floor = self.floor();
         for (p, o) in positions.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-            for a in 0..d {
-                let w = &self.w[a];
-                o[a] = interpolate_with(&self.grid, p, |i| w[i] / self.rho[i].max(floor));
+            match self.prepared {
+                Sampling::Cubic => sample_cubic(&self.grid, &self.w, &self.rho_coef, floor, p, o),
+                Sampling::Linear => sample_linear(&self.grid, &self.w, &self.rho, floor, p, o),
             }
             if let Some(limit) = self.params.speed_limit {
                 let s = o.iter().map(|v| v * v).sum::<f64>().sqrt();

@@ -6,11 +6,14 @@
 pub mod closed_loop;
 pub mod density;
 pub mod desired;
+pub mod fastmath;
 pub mod fft;
 pub mod grid;
 pub mod kernel;
 pub mod law;
 pub mod metrics;
+pub mod pairwise;
+pub mod sampling;
 pub mod swarm;
 
 pub use closed_loop::{ClosedLoop, LoopSetup, TickReport};
@@ -19,6 +22,7 @@ pub use grid::Grid;
 pub use kernel::{Kernel, KernelKind, KernelParams};
 pub use law::{ControlParams, Controller, Law};
 pub use metrics::{ErrorTracker, Metrics};
+pub use sampling::Sampling;
 pub use swarm::{Interaction, InteractionMethod};
 
 #[cfg(test)]

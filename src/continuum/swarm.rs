@@ -8,6 +8,7 @@ use super::density::{deposit, gather_tsc, tsc_transfer};
 use super::fft::Spectral;
 use super::grid::{wrap, Grid};
 use super::kernel::Kernel;
+use super::pairwise::{PairwiseSum, DEFAULT_TOLERANCE};
 
 /// Swarms at or above this size use particle-mesh interaction under `auto`.
 pub const AUTO_MESH_MIN_AGENTS: usize = 2000;
@@ -44,6 +45,7 @@ pub struct Interaction {
     kernel: Kernel,
     method: InteractionMethod,
     mesh: Option<MeshInteraction>,
+    pairwise: Option<PairwiseSum>,
 }
 
 #[derive(Debug)]
@@ -85,10 +87,13 @@ impl Interaction {
                 spectral,
             }
         });
+        let pairwise = (method == InteractionMethod::Pairwise)
+            .then(|| PairwiseSum::new(&kernel, kernel.dim(), agents, DEFAULT_TOLERANCE));
         Self {
             kernel,
             method,
             mesh,
+            pairwise,
         }
     }
 
@@ -105,7 +110,10 @@ impl Interaction {
         match (self.method, self.mesh.as_mut()) {
             (InteractionMethod::Mesh, Some(pm)) => pm.compute(positions, out),
             (InteractionMethod::None, _) => out.iter_mut().for_each(|v| *v = 0.0),
-            _ => self.kernel.pairwise(positions, out),
+            _ => match self.pairwise.as_mut() {
+                Some(p) => p.compute(positions, out),
+                None => self.kernel.pairwise(positions, out),
+            },
         }
     }
 }
