@@ -8,6 +8,7 @@ use serde::Serialize;
 use crate::config::{validate_grid, ConfigError};
 use crate::continuum::{
     ClosedLoop, ControlParams, DesiredSpec, InteractionMethod, KernelParams, LoopSetup, Mode,
+    Sampling,
 };
 use crate::trial::headless::Percentiles;
 
@@ -21,6 +22,7 @@ pub struct BenchArgs {
     pub interaction: InteractionMethod,
     pub threads: usize,
     pub bandwidth: f64,
+    pub sampling: Sampling,
 }
 
 #[derive(Debug, Serialize)]
@@ -41,11 +43,22 @@ pub struct BenchReport {
     pub threads: usize,
     pub ticks: usize,
     pub interaction: String,
+    /// How U was sampled (`control.sampling`).
+    pub sampling: Sampling,
     /// Whole tick: desired density, estimate, field, sampling, interaction, Euler step.
     pub tick_us: Percentiles,
     /// The controller alone (desired + estimate + field + sampling), without the interaction sum.
     pub control_us: Percentiles,
+    /// Stages. With particle-mesh interaction the density's deposit is shared, `interaction`
+    /// is the interaction field's transforms and `sample` the one gather of U and the
+    /// interaction velocity.
     pub stages_us: StagePercentiles,
+    /// Tick p50 per agent, in nanoseconds of wall time.
+    pub ns_per_agent: f64,
+    /// Tick p50 per agent times the threads: nanoseconds of core time per agent.
+    pub core_ns_per_agent: f64,
+    /// /proc/loadavg (1, 5, 15 minutes) when the run ended, where available.
+    pub load_average: Option<[f64; 3]>,
     /// Real FFTs of M^d fields per control tick (tracking law).
     pub transforms_per_tick: usize,
     pub target_cpu: &'static str,
@@ -102,7 +115,10 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         mesh: a.mesh,
         bandwidth: a.bandwidth,
         kernel: KernelParams::default(),
-        control: ControlParams::default(),
+        control: ControlParams {
+            sampling: a.sampling,
+            ..ControlParams::default()
+        },
         dt: 0.01,
         interaction: a.interaction,
         desired: DesiredSpec {
@@ -142,6 +158,8 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
     }
     let [mut d, mut e, mut f, mut s, mut i] = st;
     let mesh_pm = lp.interaction_method() == InteractionMethod::Mesh;
+    let tick_us = Percentiles::of(&mut tick);
+    let ns_per_agent = tick_us.p50 * 1e3 / a.agents as f64;
     BenchReport {
         dim: a.dim,
         mesh: a.mesh,
@@ -149,7 +167,11 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         threads: a.threads,
         ticks: a.ticks,
         interaction: format!("{:?}", lp.interaction_method()).to_lowercase(),
-        tick_us: Percentiles::of(&mut tick),
+        sampling: a.sampling,
+        tick_us,
+        ns_per_agent,
+        core_ns_per_agent: ns_per_agent * a.threads as f64,
+        load_average: load_average(),
         control_us: Percentiles::of(&mut control),
         stages_us: StagePercentiles {
             desired: Percentiles::of(&mut d),
@@ -160,11 +182,23 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         },
         // estimate: 1 forward + 1 inverse; field: d inverse (V), 1 forward (q), d inverse (w);
         // particle-mesh interaction: 1 forward + d inverse on its own grid.
-        transforms_per_tick: 3 + 2 * a.dim + if mesh_pm { 1 + a.dim } else { 0 },
+        // cubic sampling: 1 inverse for the spline coefficients of rho; particle-mesh on the
+        // controller's grid shares the density's forward transform.
+        transforms_per_tick: 3
+            + 2 * a.dim
+            + usize::from(a.sampling == Sampling::Cubic)
+            + if mesh_pm { a.dim } else { 0 },
         target_cpu: if cfg!(target_feature = "avx2") {
             "avx2"
         } else {
             "baseline"
         },
     }
+}
+
+/// The 1, 5 and 15 minute load averages from /proc/loadavg (None where it does not exist).
+fn load_average() -> Option<[f64; 3]> {
+    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
+    let mut it = text.split_whitespace().map(|v| v.parse::<f64>().ok());
+    Some([it.next()??, it.next()??, it.next()??])
 }

@@ -51,6 +51,9 @@ pub enum Command {
         threads: usize,
         #[arg(long, default_value_t = 0.3)]
         bandwidth: f64,
+        /// How U is sampled at the agents (`control.sampling`).
+        #[arg(long, value_enum, default_value_t = SamplingArg::Cubic)]
+        sampling: SamplingArg,
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -205,6 +208,21 @@ pub enum InteractionArg {
     Pairwise,
     Mesh,
     None,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum SamplingArg {
+    Cubic,
+    Linear,
+}
+
+impl From<SamplingArg> for crate::continuum::Sampling {
+    fn from(a: SamplingArg) -> Self {
+        match a {
+            SamplingArg::Cubic => Self::Cubic,
+            SamplingArg::Linear => Self::Linear,
+        }
+    }
 }
 
 impl From<InteractionArg> for crate::continuum::InteractionMethod {

@@ -359,6 +359,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             interaction,
             threads,
             bandwidth,
+            sampling,
             json,
             host_jitter,
             work_ms,
@@ -377,6 +378,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 interaction: interaction.into(),
                 threads,
                 bandwidth,
+                sampling: sampling.into(),
             };
             let r = swarmlab::bench::run(&args)?;
             if json {

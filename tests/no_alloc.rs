@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use swarmlab::continuum::{
     ClosedLoop, ControlParams, DesiredSpec, InteractionMethod, KernelParams, Law, LoopSetup, Mode,
-    Segment,
+    Sampling, Segment,
 };
 
 struct Counting;
@@ -35,6 +35,7 @@ fn closed_loop(
     agents: usize,
     interaction: InteractionMethod,
     law: Law,
+    sampling: Sampling,
 ) -> ClosedLoop {
     let mut trajectory = vec![Segment::Hold { duration: 0.02 }];
     if dim > 1 {
@@ -54,6 +55,7 @@ fn closed_loop(
         control: ControlParams {
             law,
             speed_limit: Some(3.0),
+            sampling,
             ..ControlParams::default()
         },
         dt: 0.01,
@@ -71,21 +73,14 @@ fn closed_loop(
     .expect("valid setup")
 }
 
-#[test]
-fn steady_state_ticks_do_not_allocate() {
-    // one thread: no rayon job allocations, and grids stay below the parallel threshold
+fn check_ticks(threads: usize, cases: &[(usize, usize, usize, InteractionMethod, Law, Sampling)]) {
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
+        .num_threads(threads)
         .build()
         .unwrap();
     pool.install(|| {
-        for (dim, mesh, agents, inter, law) in [
-            (1, 64, 50, InteractionMethod::Pairwise, Law::Tracking),
-            (2, 64, 100, InteractionMethod::Pairwise, Law::Tracking),
-            (2, 64, 100, InteractionMethod::Mesh, Law::Paper),
-            (3, 16, 64, InteractionMethod::Mesh, Law::Tracking),
-        ] {
-            let mut lp = closed_loop(dim, mesh, agents, inter, law);
+        for &(dim, mesh, agents, inter, law, sampling) in cases {
+            let mut lp = closed_loop(dim, mesh, agents, inter, law, sampling);
             for _ in 0..3 {
                 lp.step();
             }
@@ -96,8 +91,39 @@ fn steady_state_ticks_do_not_allocate() {
             let n = ALLOCS.load(Ordering::Relaxed) - before;
             assert_eq!(
                 n, 0,
-                "dim {dim} {inter:?} {law:?}: {n} allocations in 10 ticks"
+                "{threads} threads, dim {dim} {agents} agents {inter:?} {law:?} {sampling:?}: \
+                 {n} allocations in 10 ticks"
             );
         }
     });
+}
+
+// One test function: the allocation counter is global, so cases must not run concurrently.
+#[test]
+fn steady_state_ticks_do_not_allocate() {
+    use InteractionMethod::{Mesh, Pairwise};
+    use Sampling::{Cubic, Linear};
+    // one thread: the serial paths (direct sum with pair symmetry, serial deposit and gathers)
+    check_ticks(
+        1,
+        &[
+            (1, 64, 50, Pairwise, Law::Tracking, Cubic),
+            (2, 64, 100, Pairwise, Law::Tracking, Cubic),
+            (2, 64, 100, Pairwise, Law::Tracking, Linear),
+            (2, 64, 100, Mesh, Law::Paper, Cubic),
+            (3, 16, 64, Mesh, Law::Tracking, Cubic),
+            (3, 16, 64, Mesh, Law::Tracking, Linear),
+        ],
+    );
+    // two threads and swarms above the parallel thresholds: parallel deposit with partial
+    // grids, the fused parallel gather, the parallel Euler step and the parallel direct sum
+    check_ticks(
+        2,
+        &[
+            (2, 64, 40_000, Mesh, Law::Tracking, Cubic),
+            (2, 64, 40_000, Mesh, Law::Tracking, Linear),
+            (3, 16, 40_000, Mesh, Law::Tracking, Cubic),
+            (2, 32, 600, Pairwise, Law::Tracking, Cubic),
+        ],
+    );
 }

@@ -131,6 +131,27 @@ impl ClosedLoop {
         self.desired.means(self.time())
     }
 
+    /// U and the particle-mesh interaction velocity of every agent in one pass.
+    fn fused_gather(&mut self) {
+        use rayon::prelude::*;
+        let d = self.grid.dim();
+        let (c, it) = (&self.controller, &self.interaction);
+        let run = |p: &[f64], u: &mut [f64], v: &mut [f64]| {
+            c.sample_serial(p, u);
+            it.gather_mesh(p, v);
+        };
+        if super::swarm::parallel_agents(self.positions.len() / d) {
+            let chunk = super::swarm::AGENT_CHUNK * d;
+            self.positions
+                .par_chunks(chunk)
+                .zip(self.control.par_chunks_mut(chunk))
+                .zip(self.drift.par_chunks_mut(chunk))
+                .for_each(|((p, u), v)| run(p, u, v));
+        } else {
+            run(&self.positions, &mut self.control, &mut self.drift);
+        }
+    }
+
     /// Runs one tick and advances time by dt.
     pub fn step(&mut self) -> TickReport {
         let t = self.time();
@@ -145,10 +166,21 @@ impl ClosedLoop {
         let t2 = Instant::now();
         self.controller.compute();
         let t3 = Instant::now();
-        self.controller.sample(&self.positions, &mut self.control);
-        let t4 = Instant::now();
-        self.interaction.compute(&self.positions, &mut self.drift);
-        let t5 = Instant::now();
+        let (t4, t5) = if self
+            .interaction
+            .mesh_fields_from(&self.grid, self.controller.counts_hat())
+        {
+            // particle-mesh on the controller's grid: the density's deposit is reused and U
+            // and the interaction velocity are gathered in one pass over the agents
+            let t4 = Instant::now();
+            self.fused_gather();
+            (t4, Instant::now())
+        } else {
+            self.controller.sample(&self.positions, &mut self.control);
+            let t4 = Instant::now();
+            self.interaction.compute(&self.positions, &mut self.drift);
+            (t4, Instant::now())
+        };
         let l2 = self.controller.l2_error_sq();
         let metrics = Metrics {
             l2_error_sq: l2,
@@ -160,13 +192,15 @@ impl ClosedLoop {
         stages.desired_us = us(t0, t1);
         stages.density_us = us(t1, t2);
         stages.field_us = us(t2, t3);
-        stages.sample_us = us(t3, t4);
+        let fused = self.interaction_method() == InteractionMethod::Mesh;
+        // fused: the interaction field's transforms are timed before the shared gather
+        stages.sample_us = if fused { us(t4, t5) } else { us(t3, t4) };
         let report = TickReport {
             tick: self.tick,
             t,
             metrics,
             stages,
-            interaction_us: us(t4, t5),
+            interaction_us: if fused { us(t3, t4) } else { us(t4, t5) },
         };
         self.tick += 1;
         report

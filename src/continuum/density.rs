@@ -1,10 +1,22 @@
 //! Density estimation: periodic Gaussian kernel density estimates of agent positions
 //! (TSC deposit, deconvolution and Gaussian smoothing in Fourier space), and grid sampling.
 
+use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 
 use super::fft::Spectral;
 use super::grid::{Grid, PERIOD};
+
+/// Swarms at or above this size deposit on several threads (one partial grid per extra
+/// thread, summed in a fixed order, so the result does not depend on scheduling).
+pub const PARALLEL_DEPOSIT_MIN: usize = 32_768;
+
+/// Wraps a node index in [-m, 2m) into [0, m) without a division.
+#[inline(always)]
+pub(crate) fn wrap_index(v: i64, m: i64) -> usize {
+    let v = if v < 0 { v + m } else { v };
+    (if v >= m { v - m } else { v }) as usize
+}
 
 /// Quadratic B-spline (TSC) weights of a coordinate in node units: (first node, weights).
 #[inline]
@@ -19,9 +31,9 @@ pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
     let mi = m as i64;
     let c = n as i64;
     let idx = [
-        (c - 1).rem_euclid(mi) as usize,
-        c.rem_euclid(mi) as usize,
-        (c + 1).rem_euclid(mi) as usize,
+        wrap_index(c - 1, mi),
+        wrap_index(c, mi),
+        wrap_index(c + 1, mi),
     ];
     (idx, w)
 }
@@ -48,9 +60,61 @@ fn tsc_stencil(grid: &Grid, p: &[f64]) -> ([[usize; 3]; 3], [[f64; 3]; 3]) {
 
 /// Adds each agent's unit mass to the grid with TSC weights (`out` is cleared first).
 pub fn deposit(grid: &Grid, positions: &[f64], out: &mut [f64]) {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    deposit_add(grid, positions, out);
+}
+
+/// TSC deposit on several threads: the agents are split into `1 + partials` fixed chunks, the
+/// first deposited into `out`, the others into their own partial grids, then summed.
+#[derive(Debug)]
+pub struct Depositor {
+    partials: Vec<Vec<f64>>,
+}
+
+impl Depositor {
+    /// One partial grid per rayon thread beyond the first (none on one thread).
+    pub fn new(grid: &Grid) -> Self {
+        let extra = rayon::current_num_threads().saturating_sub(1);
+        Self {
+            partials: (0..extra).map(|_| vec![0.0; grid.len()]).collect(),
+        }
+    }
+
+    /// Deposits `positions` into `out` (cleared first).
+    pub fn run(&mut self, grid: &Grid, positions: &[f64], out: &mut [f64]) {
+        let d = grid.dim();
+        let n = positions.len() / d;
+        if n < PARALLEL_DEPOSIT_MIN || self.partials.is_empty() {
+            deposit(grid, positions, out);
+            return;
+        }
+        let chunks = self.partials.len() + 1;
+        let per = n.div_ceil(chunks) * d;
+        let chunk = |j: usize| positions.chunks(per).nth(j).unwrap_or(&[]);
+        rayon::join(
+            || deposit(grid, chunk(0), out),
+            || {
+                self.partials
+                    .par_iter_mut()
+                    .enumerate()
+                    .for_each(|(j, g)| deposit(grid, chunk(j + 1), g))
+            },
+        );
+        const BLOCK: usize = 4096;
+        let partials = &self.partials;
+        out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, o)| {
+            for g in partials {
+                for (x, y) in o.iter_mut().zip(&g[b * BLOCK..]) {
+                    *x += y;
+                }
+            }
+        });
+    }
+}
+
+fn deposit_add(grid: &Grid, positions: &[f64], out: &mut [f64]) {
     let d = grid.dim();
     let m = grid.mesh();
-    out.iter_mut().for_each(|v| *v = 0.0);
     for p in positions.chunks_exact(d) {
         let (ix, wx) = tsc_stencil(grid, p);
         match d {
@@ -78,20 +142,30 @@ pub fn deposit(grid: &Grid, positions: &[f64], out: &mut [f64]) {
     }
 }
 
-/// Gathers a grid field at a point with the same TSC weights as [`deposit`].
+/// Gathers the grid fields `fields` (one per output component) at a point with the same TSC
+/// weights as [`deposit`], computing the stencil once.
 #[inline]
-pub fn gather_tsc(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
-    let d = grid.dim();
+pub fn gather_tsc(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out: &mut [f64]) {
     let m = grid.mesh();
     let (ix, wx) = tsc_stencil(grid, p);
-    let mut acc = 0.0;
-    match d {
-        1 => (0..3).for_each(|a| acc += field[ix[0][a]] * wx[0][a]),
+    let mut acc = [0.0f64; 3];
+    let k = fields.len().min(3);
+    match grid.dim() {
+        1 => {
+            for a in 0..3 {
+                for c in 0..k {
+                    acc[c] += fields[c][ix[0][a]] * wx[0][a];
+                }
+            }
+        }
         2 => {
             for a in 0..3 {
                 let row = ix[0][a] * m;
                 for b in 0..3 {
-                    acc += field[row + ix[1][b]] * wx[0][a] * wx[1][b];
+                    let wt = wx[0][a] * wx[1][b];
+                    for c in 0..k {
+                        acc[c] += fields[c][row + ix[1][b]] * wt;
+                    }
                 }
             }
         }
@@ -99,14 +173,18 @@ pub fn gather_tsc(grid: &Grid, field: &[f64], p: &[f64]) -> f64 {
             for a in 0..3 {
                 for b in 0..3 {
                     let row = (ix[0][a] * m + ix[1][b]) * m;
-                    for c in 0..3 {
-                        acc += field[row + ix[2][c]] * wx[0][a] * wx[1][b] * wx[2][c];
+                    let wab = wx[0][a] * wx[1][b];
+                    for e in 0..3 {
+                        let wt = wab * wx[2][e];
+                        for c in 0..k {
+                            acc[c] += fields[c][row + ix[2][e]] * wt;
+                        }
                     }
                 }
             }
         }
     }
-    acc
+    out[..k].copy_from_slice(&acc[..k]);
 }
 
 /// Multilinear interpolation of a periodic grid field at a point.
@@ -127,9 +205,9 @@ pub fn interpolate_with(grid: &Grid, p: &[f64], node: impl Fn(usize) -> f64) -> 
         let u = node_units(p[a], m);
         let f = u.floor();
         t[a] = u - f;
-        let base = (f as i64).rem_euclid(m as i64) as usize;
+        let base = wrap_index(f as i64, m as i64);
         i0[a] = base;
-        i1[a] = (base + 1) % m;
+        i1[a] = if base + 1 == m { 0 } else { base + 1 };
     }
     match d {
         1 => node(i0[0]) * (1.0 - t[0]) + node(i1[0]) * t[0],
@@ -185,6 +263,9 @@ pub struct DensityEstimator {
     grid: Grid,
     multiplier: Vec<f64>,
     counts: Vec<f64>,
+    /// Spectrum of the raw TSC counts of the last estimate (shared with particle-mesh).
+    counts_hat: Vec<Complex64>,
+    depositor: Depositor,
     work: Vec<Complex64>,
 }
 
@@ -213,8 +294,15 @@ impl DensityEstimator {
             grid,
             multiplier,
             counts: vec![0.0; grid.len()],
+            counts_hat: spectral.make_spectrum(),
+            depositor: Depositor::new(&grid),
             work: spectral.make_spectrum(),
         }
+    }
+
+    /// Spectrum of the TSC counts of the last [`Self::estimate`].
+    pub fn counts_hat(&self) -> &[Complex64] {
+        &self.counts_hat
     }
 
     /// Estimates the density of `positions`, writing its spectrum and its grid values.
@@ -225,12 +313,13 @@ impl DensityEstimator {
         rho_hat: &mut [Complex64],
         rho: &mut [f64],
     ) {
-        deposit(&self.grid, positions, &mut self.counts);
-        spectral.forward(&self.counts, rho_hat);
+        self.depositor.run(&self.grid, positions, &mut self.counts);
+        spectral.forward(&self.counts, &mut self.counts_hat);
         rho_hat
             .iter_mut()
+            .zip(&self.counts_hat)
             .zip(&self.multiplier)
-            .for_each(|(c, m)| *c *= *m);
+            .for_each(|((r, c), m)| *r = c * *m);
         self.work.copy_from_slice(rho_hat);
         spectral.inverse(&mut self.work, rho);
     }
@@ -302,6 +391,30 @@ mod tests {
         check_kde(2, 64, 0.3, 100);
         check_kde(2, 200, 0.3, 100);
         check_kde(3, 32, 0.5, 40);
+    }
+
+    #[test]
+    fn parallel_and_serial_deposits_agree() {
+        for (dim, mesh) in [(1, 64), (2, 48), (3, 16)] {
+            let grid = Grid::new(dim, mesh);
+            let n = PARALLEL_DEPOSIT_MIN + 1001;
+            let pos = random_positions(n, dim, 9);
+            let mut serial = vec![0.0; grid.len()];
+            deposit(&grid, &pos, &mut serial);
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(3)
+                .build()
+                .unwrap();
+            let mut par = vec![1.0; grid.len()];
+            pool.install(|| Depositor::new(&grid).run(&grid, &pos, &mut par));
+            let worst = serial
+                .iter()
+                .zip(&par)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-9, "dim {dim}: worst node difference {worst:e}");
+            assert!((par.iter().sum::<f64>() - n as f64).abs() < 1e-6);
+        }
     }
 
     #[test]

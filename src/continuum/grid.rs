@@ -8,11 +8,17 @@ pub const PERIOD: f64 = 2.0 * PI;
 /// Smallest and largest supported mesh size per axis.
 pub const MESH_RANGE: (usize, usize) = (8, 1024);
 
-/// Wraps a coordinate into [-pi, pi).
+/// Wraps a coordinate into [-pi, pi) (by a floor, not a division remainder: no libm call, so
+/// loops over agents vectorise).
 #[inline]
 pub fn wrap(x: f64) -> f64 {
-    let y = (x + PI).rem_euclid(PERIOD) - PI;
-    // rem_euclid can round up to exactly PERIOD for tiny negative inputs.
+    // (x + pi) mod 2 pi: for x in [-3 pi, 3 pi) the subtraction is exact, so this equals the
+    // division remainder there
+    let s = x + PI;
+    let t = s - PERIOD * (s * (1.0 / PERIOD)).floor();
+    let t = if t < 0.0 { t + PERIOD } else { t };
+    let y = t - PI;
+    // rounding can leave y at exactly pi
     if y >= PI {
         y - PERIOD
     } else {

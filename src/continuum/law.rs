@@ -242,6 +242,11 @@ impl Controller {
         &self.v
     }
 
+    /// Spectrum of the TSC counts of the last [`Self::estimate`] (before smoothing).
+    pub fn counts_hat(&self) -> &[Complex64] {
+        self.estimator.counts_hat()
+    }
+
     /// Kernel density estimate of `positions` (flat, stride d).
     pub fn estimate(&mut self, positions: &[f64]) {
         self.estimator.estimate(
@@ -388,7 +393,23 @@ impl Controller {
     }
 
     /// Samples U at `positions` into `out` (both flat, stride d), applying the speed limit.
+    /// Large swarms split across threads.
     pub fn sample(&self, positions: &[f64], out: &mut [f64]) {
+        use rayon::prelude::*;
+        let d = self.grid.dim();
+        if super::swarm::parallel_agents(positions.len() / d) {
+            let chunk = super::swarm::AGENT_CHUNK * d;
+            positions
+                .par_chunks(chunk)
+                .zip(out.par_chunks_mut(chunk))
+                .for_each(|(p, o)| self.sample_serial(p, o));
+        } else {
+            self.sample_serial(positions, out);
+        }
+    }
+
+    /// [`Self::sample`] on the calling thread.
+    pub fn sample_serial(&self, positions: &[f64], out: &mut [f64]) {
         let d = self.grid.dim();
         let floor = self.floor();
         for (p, o) in positions.chunks_exact(d).zip(out.chunks_exact_mut(d)) {

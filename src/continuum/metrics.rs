@@ -2,6 +2,7 @@
 
 use serde::Serialize;
 
+use super::fastmath::ln;
 use super::grid::Grid;
 
 /// Metrics of one tick.
@@ -17,17 +18,38 @@ pub struct Metrics {
 
 /// ||e||^2 by grid quadrature.
 pub fn l2_error_sq(grid: &Grid, rho_d: &[f64], rho: &[f64]) -> f64 {
-    rho_d
-        .iter()
-        .zip(rho)
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum::<f64>()
-        * grid.cell_volume()
+    lane_sum(rho_d, rho, |a, b| (a - b) * (a - b)) * grid.cell_volume()
 }
 
 /// D_KL(rho_d/N || rho/N) = (1/N) int rho_d ln(rho_d / rho), with rho floored at `floor`.
 pub fn kl_divergence(grid: &Grid, rho_d: &[f64], rho: &[f64], total: f64, floor: f64) -> f64 {
-    kl_divergence_where(grid, rho_d, rho, total, floor, |_| true)
+    // branch-free in lanes, so the loop vectorises: nodes with rho_d <= 0 add 0
+    let term = |p: f64, q: f64| {
+        let v = p * ln(p.max(floor) / q.max(floor));
+        if p > 0.0 {
+            v
+        } else {
+            0.0
+        }
+    };
+    let s = lane_sum(rho_d, rho, term);
+    s * grid.cell_volume() / total
+}
+
+/// sum_i term(a_i, b_i), accumulated in 8 independent lanes (a fixed order: deterministic).
+#[inline]
+fn lane_sum(a: &[f64], b: &[f64], term: impl Fn(f64, f64) -> f64) -> f64 {
+    const L: usize = 8;
+    let mut acc = [0.0f64; L];
+    let (ca, cb) = (a.chunks_exact(L), b.chunks_exact(L));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..L {
+            acc[l] += term(x[l], y[l]);
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| term(*x, *y)).sum();
+    acc.iter().sum::<f64>() + tail
 }
 
 /// [`kl_divergence`] with the integral restricted to the nodes where `keep(node)` holds (the
@@ -45,7 +67,7 @@ pub fn kl_divergence_where(
         .zip(rho)
         .enumerate()
         .filter(|(i, (p, _))| **p > 0.0 && keep(*i))
-        .map(|(_, (p, q))| p * (p.max(floor) / q.max(floor)).ln())
+        .map(|(_, (p, q))| p * ln(p.max(floor) / q.max(floor)))
         .sum();
     s * grid.cell_volume() / total
 }

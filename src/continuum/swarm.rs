@@ -1,10 +1,11 @@
 //! Agent dynamics on Omega: x_i' = sum_k f({x_i, x_k}) + u_i, forward Euler, with the
 //! interaction sum computed directly (pairwise) or by particle-mesh (deposit, FFT, gather).
 
+use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
-use super::density::{deposit, gather_tsc, tsc_transfer};
+use super::density::{gather_tsc, tsc_transfer, Depositor};
 use super::fft::Spectral;
 use super::grid::{wrap, Grid};
 use super::kernel::Kernel;
@@ -12,6 +13,18 @@ use super::pairwise::{PairwiseSum, DEFAULT_TOLERANCE};
 
 /// Swarms at or above this size use particle-mesh interaction under `auto`.
 pub const AUTO_MESH_MIN_AGENTS: usize = 2000;
+
+/// Agents per parallel task in the per-agent loops (gathers, Euler step).
+pub const AGENT_CHUNK: usize = 2048;
+
+/// Swarms at or above this size run the per-agent loops on several threads.
+pub const PARALLEL_AGENTS_MIN: usize = 8192;
+
+/// Whether a per-agent loop over `n` agents should split across threads.
+#[inline]
+pub fn parallel_agents(n: usize) -> bool {
+    n >= PARALLEL_AGENTS_MIN && rayon::current_num_threads() > 1
+}
 
 /// How the interaction sum is computed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -56,6 +69,7 @@ struct MeshInteraction {
     influence: Vec<Vec<Complex64>>,
     counts: Vec<f64>,
     counts_hat: Vec<Complex64>,
+    depositor: Depositor,
     work: Vec<Complex64>,
     field: Vec<Vec<f64>>,
 }
@@ -81,6 +95,7 @@ impl Interaction {
                 grid,
                 counts: vec![0.0; grid.len()],
                 counts_hat: spectral.make_spectrum(),
+                depositor: Depositor::new(&grid),
                 work: spectral.make_spectrum(),
                 field: vec![vec![0.0; grid.len()]; grid.dim()],
                 influence,
@@ -108,7 +123,11 @@ impl Interaction {
     /// Writes the interaction velocity of every agent into `out` (flat, stride d).
     pub fn compute(&mut self, positions: &[f64], out: &mut [f64]) {
         match (self.method, self.mesh.as_mut()) {
-            (InteractionMethod::Mesh, Some(pm)) => pm.compute(positions, out),
+            (InteractionMethod::Mesh, Some(pm)) => {
+                pm.deposit(positions);
+                pm.fields();
+                pm.gather(positions, out);
+            }
             (InteractionMethod::None, _) => out.iter_mut().for_each(|v| *v = 0.0),
             _ => match self.pairwise.as_mut() {
                 Some(p) => p.compute(positions, out),
@@ -116,14 +135,42 @@ impl Interaction {
             },
         }
     }
+
+    /// Particle-mesh only: computes the interaction field on the mesh from the spectrum of
+    /// TSC counts already deposited on the same grid (the density estimate's), so the agents
+    /// are deposited once per tick. Returns false (and does nothing) for other methods or
+    /// another grid; then use [`Self::compute`].
+    pub fn mesh_fields_from(&mut self, grid: &Grid, counts_hat: &[Complex64]) -> bool {
+        match (self.method, self.mesh.as_mut()) {
+            (InteractionMethod::Mesh, Some(pm)) if pm.grid == *grid => {
+                pm.counts_hat.copy_from_slice(counts_hat);
+                pm.fields();
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Particle-mesh only: gathers the field of the last [`Self::mesh_fields_from`] at
+    /// `positions` into `out` (one thread; callers split the agents).
+    pub fn gather_mesh(&self, positions: &[f64], out: &mut [f64]) {
+        if let Some(pm) = &self.mesh {
+            let d = pm.grid.dim();
+            for (p, o) in positions.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+                gather_tsc(&pm.grid, &pm.field, p, o);
+            }
+        }
+    }
 }
 
 impl MeshInteraction {
-    fn compute(&mut self, positions: &[f64], out: &mut [f64]) {
-        use rayon::prelude::*;
-        let d = self.grid.dim();
-        deposit(&self.grid, positions, &mut self.counts);
+    fn deposit(&mut self, positions: &[f64]) {
+        self.depositor.run(&self.grid, positions, &mut self.counts);
         self.spectral.forward(&self.counts, &mut self.counts_hat);
+    }
+
+    /// field_a = IFFT(influence_a counts_hat).
+    fn fields(&mut self) {
         for (inf, f) in self.influence.iter().zip(self.field.iter_mut()) {
             self.work
                 .iter_mut()
@@ -132,31 +179,43 @@ impl MeshInteraction {
                 .for_each(|((w, i), c)| *w = i * c);
             self.spectral.inverse(&mut self.work, f);
         }
-        let grid = self.grid;
-        let field = &self.field;
-        let gather = |(p, o): (&[f64], &mut [f64])| {
-            for a in 0..d {
-                o[a] = gather_tsc(&grid, &field[a], p);
+    }
+
+    fn gather(&self, positions: &[f64], out: &mut [f64]) {
+        let d = self.grid.dim();
+        let (grid, field) = (&self.grid, &self.field);
+        let run = |p: &[f64], o: &mut [f64]| {
+            for (p, o) in p.chunks_exact(d).zip(o.chunks_exact_mut(d)) {
+                gather_tsc(grid, field, p, o);
             }
         };
-        if positions.len() / d >= 4096 {
+        if parallel_agents(positions.len() / d) {
             positions
-                .par_chunks_exact(d)
-                .zip(out.par_chunks_exact_mut(d))
-                .for_each(gather);
+                .par_chunks(AGENT_CHUNK * d)
+                .zip(out.par_chunks_mut(AGENT_CHUNK * d))
+                .for_each(|(p, o)| run(p, o));
         } else {
-            positions
-                .chunks_exact(d)
-                .zip(out.chunks_exact_mut(d))
-                .for_each(gather);
+            run(positions, out);
         }
     }
 }
 
 /// Forward Euler step x <- wrap(x + dt (v + u)).
 pub fn euler_step(positions: &mut [f64], interaction: &[f64], control: &[f64], dt: f64) {
-    for ((x, v), u) in positions.iter_mut().zip(interaction).zip(control) {
-        *x = wrap(*x + dt * (v + u));
+    let run = |x: &mut [f64], v: &[f64], u: &[f64]| {
+        for ((x, v), u) in x.iter_mut().zip(v).zip(u) {
+            *x = wrap(*x + dt * (v + u));
+        }
+    };
+    if parallel_agents(positions.len()) {
+        const CHUNK: usize = 4 * AGENT_CHUNK;
+        positions
+            .par_chunks_mut(CHUNK)
+            .zip(interaction.par_chunks(CHUNK))
+            .zip(control.par_chunks(CHUNK))
+            .for_each(|((x, v), u)| run(x, v, u));
+    } else {
+        run(positions, interaction, control);
     }
 }
 
