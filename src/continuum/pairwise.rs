@@ -149,7 +149,17 @@ impl PairwiseSum {
         }
         if n >= PARALLEL_MIN && rayon::current_num_threads() > 1 {
             let this = &*self;
-            out.par_chunks_mut(D).enumerate().for_each(|(i, oi)| {
+            // blocks of rows per task: few, coarse jobs keep rayon's queues from growing
+            const ROWS: usize = 32;
+            let rows = out
+                .par_chunks_mut(D * ROWS)
+                .enumerate()
+                .flat_map_iter(|(b, o)| {
+                    o.chunks_mut(D)
+                        .enumerate()
+                        .map(move |(r, oi)| (b * ROWS + r, oi))
+                });
+            rows.for_each(|(i, oi)| {
                 let xi = std::array::from_fn(|a| if a < D { this.pos[a][i] } else { 0.0 });
                 let mut acc = [[0.0; LANES]; 3];
                 for k0 in (0..n).step_by(LANES) {
