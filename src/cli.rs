@@ -52,7 +52,7 @@ pub enum Command {
         #[arg(long, default_value_t = 0.3)]
         bandwidth: f64,
         /// How U is sampled at the agents (`control.sampling`).
-        #[arg(long, value_enum, default_value_t = SamplingArg::Cubic)]
+        #[arg(long, value_enum, default_value_t = SamplingArg::Linear)]
         sampling: SamplingArg,
         /// Print JSON instead of a table.
         #[arg(long)]

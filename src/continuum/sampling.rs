@@ -14,10 +14,11 @@ use super::grid::Grid;
 #[serde(rename_all = "snake_case")]
 pub enum Sampling {
     /// Cubic B-splines of w and rho, then w / max(rho, floor): fourth-order accurate; one more
-    /// inverse transform per tick and 4^d nodes per agent.
-    #[default]
+    /// inverse transform per tick and 4^d nodes per agent. Use it in 3-D or on coarse meshes.
     Cubic,
-    /// Multilinear interpolation of U at the 2^d surrounding nodes: second-order accurate.
+    /// Multilinear interpolation of U at the 2^d surrounding nodes: second-order accurate, and
+    /// at the default d = 2, M = 200 already within about 0.3 % of exact (see README, "Speed").
+    #[default]
     Linear,
 }
 
