@@ -5,6 +5,7 @@ import json
 import sys
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -33,6 +34,12 @@ def main():
         rs = by(s)
         if rs:
             b.loglog([r["mesh"] for r in rs], [r["tick_us"]["p50"] / 1e3 for r in rs], "o-", label=f"{lab}, N = {rs[0]['agents']}")
+    ms = sorted({r["mesh"] for r in rows if r["series"] in ("mesh2", "mesh3")})
+    if ms:
+        b.set_xticks(ms)
+        b.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+        b.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        b.tick_params(axis="x", labelsize=7)
     b.set_xlabel("mesh M (nodes per axis)")
     b.set_ylabel("tick p50, ms")
     b.set_title("particle-mesh interaction")
