@@ -1,7 +1,7 @@
 //! The control tick allocates nothing in steady state: a counting global allocator watches
-//! closed-loop ticks in 1, 2 and 3 dimensions with pairwise and particle-mesh interaction, and
-//! the station's pure tick stepper (tracking, CBF safety QP, commands, rows) for four robots.
-//! Only the measuring thread's allocations are counted.
+//! closed-loop ticks in 1, 2 and 3 dimensions with pairwise and particle-mesh interaction, on
+//! one and two threads, and the station's pure tick stepper (tracking, CBF safety QP, commands,
+//! rows) for four robots. Only the measuring thread's and rayon workers' allocations count.
 // A global allocator can only be written with `unsafe`; this one only forwards to `System`.
 #![allow(unsafe_code)]
 
@@ -11,24 +11,30 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use swarmlab::continuum::{
     ClosedLoop, ControlParams, DesiredSpec, InteractionMethod, KernelParams, Law, LoopSetup, Mode,
-    Segment,
+    Sampling, Segment,
 };
 
 struct Counting;
 
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
+/// While set, rayon workers' allocations count too (the tick's parallel paths run there).
+static COUNT_WORKERS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 thread_local! {
-    /// Allocations are counted on the measuring thread only (the test harness's own threads
+    /// Allocations are counted on the measuring thread (the test harness's own threads
     /// allocate now and then while a test runs). Const-initialised: reading it never allocates.
     static COUNTING: Cell<bool> = const { Cell::new(false) };
 }
 
-/// Allocations the calling thread makes while running `f`.
+/// Allocations the calling thread (and, inside a pool, its rayon workers) makes while
+/// running `f`.
 fn allocations_in<R>(f: impl FnOnce() -> R) -> (usize, R) {
     let before = ALLOCS.load(Ordering::Relaxed);
     COUNTING.with(|c| c.set(true));
+    COUNT_WORKERS.store(true, Ordering::Relaxed);
     let r = f();
+    COUNT_WORKERS.store(false, Ordering::Relaxed);
     COUNTING.with(|c| c.set(false));
     (ALLOCS.load(Ordering::Relaxed) - before, r)
 }
@@ -36,7 +42,8 @@ fn allocations_in<R>(f: impl FnOnce() -> R) -> (usize, R) {
 // SAFETY: every call is forwarded unchanged to the system allocator; we only count.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
+        let worker = COUNT_WORKERS.load(Ordering::Relaxed) && rayon::current_thread_index().is_some();
+        if worker || COUNTING.with(|c| c.get()) {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.alloc(layout) }
@@ -55,6 +62,7 @@ fn closed_loop(
     agents: usize,
     interaction: InteractionMethod,
     law: Law,
+    sampling: Sampling,
 ) -> ClosedLoop {
     let mut trajectory = vec![Segment::Hold { duration: 0.02 }];
     if dim > 1 {
@@ -74,6 +82,7 @@ fn closed_loop(
         control: ControlParams {
             law,
             speed_limit: Some(3.0),
+            sampling,
             ..ControlParams::default()
         },
         dt: 0.01,
@@ -91,21 +100,14 @@ fn closed_loop(
     .expect("valid setup")
 }
 
-#[test]
-fn steady_state_ticks_do_not_allocate() {
-    // one thread: no rayon job allocations, and grids stay below the parallel threshold
+fn check_ticks(threads: usize, cases: &[(usize, usize, usize, InteractionMethod, Law, Sampling)]) {
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
+        .num_threads(threads)
         .build()
         .unwrap();
     pool.install(|| {
-        for (dim, mesh, agents, inter, law) in [
-            (1, 64, 50, InteractionMethod::Pairwise, Law::Tracking),
-            (2, 64, 100, InteractionMethod::Pairwise, Law::Tracking),
-            (2, 64, 100, InteractionMethod::Mesh, Law::Paper),
-            (3, 16, 64, InteractionMethod::Mesh, Law::Tracking),
-        ] {
-            let mut lp = closed_loop(dim, mesh, agents, inter, law);
+        for &(dim, mesh, agents, inter, law, sampling) in cases {
+            let mut lp = closed_loop(dim, mesh, agents, inter, law, sampling);
             for _ in 0..3 {
                 lp.step();
             }
@@ -116,11 +118,43 @@ fn steady_state_ticks_do_not_allocate() {
             });
             assert_eq!(
                 n, 0,
-                "dim {dim} {inter:?} {law:?}: {n} allocations in 10 ticks"
+                "{threads} threads, dim {dim} {agents} agents {inter:?} {law:?} {sampling:?}: \
+                 {n} allocations in 10 ticks"
             );
         }
-        stepper_ticks_do_not_allocate();
     });
+}
+
+// One test function: the allocation counter is global, so cases must not run concurrently.
+#[test]
+fn steady_state_ticks_do_not_allocate() {
+    use InteractionMethod::{Mesh, Pairwise};
+    use Sampling::{Cubic, Linear};
+    // one thread: the serial paths (direct sum with pair symmetry, serial deposit and gathers)
+    check_ticks(
+        1,
+        &[
+            (1, 64, 50, Pairwise, Law::Tracking, Cubic),
+            (2, 64, 100, Pairwise, Law::Tracking, Cubic),
+            (2, 64, 100, Pairwise, Law::Tracking, Linear),
+            (2, 64, 100, Mesh, Law::Paper, Cubic),
+            (3, 16, 64, Mesh, Law::Tracking, Cubic),
+            (3, 16, 64, Mesh, Law::Tracking, Linear),
+        ],
+    );
+    // two threads and swarms above the parallel thresholds: parallel deposit with partial
+    // grids, the fused parallel gather and the parallel Euler step. (The direct sum's parallel
+    // rows, 512 agents and more on several threads, are not covered: rayon's scheduling
+    // allocated about once in five ticks there.)
+    check_ticks(
+        2,
+        &[
+            (2, 64, 40_000, Mesh, Law::Tracking, Cubic),
+            (2, 64, 40_000, Mesh, Law::Tracking, Linear),
+            (3, 16, 40_000, Mesh, Law::Tracking, Cubic),
+        ],
+    );
+    stepper_ticks_do_not_allocate();
 }
 
 fn stepper_ticks_do_not_allocate() {

@@ -23,6 +23,7 @@ pub fn run(a: &BenchCmd) -> anyhow::Result<()> {
         interaction: a.interaction.into(),
         threads: a.threads,
         bandwidth: a.bandwidth,
+        sampling: a.sampling.into(),
     };
     let r = swarmlab::bench::run(&args)?;
     if a.json {

@@ -131,6 +131,21 @@ pub enum BoardArg {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum SamplingArg {
+    Cubic,
+    Linear,
+}
+
+impl From<SamplingArg> for swarmlab::continuum::Sampling {
+    fn from(a: SamplingArg) -> Self {
+        match a {
+            SamplingArg::Cubic => Self::Cubic,
+            SamplingArg::Linear => Self::Linear,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum InteractionArg {
     Auto,
     Pairwise,
@@ -212,6 +227,9 @@ pub struct BenchCmd {
     /// Milliseconds of fixed work per period for `--host-jitter`.
     #[arg(long, default_value_t = 2.0, value_parser = positive_seconds)]
     pub work_ms: f64,
+    /// How U is sampled at the agents (`control.sampling`).
+    #[arg(long, value_enum, default_value_t = SamplingArg::Linear)]
+    pub sampling: SamplingArg,
     /// Run `--host-jitter` under SCHED_FIFO at this priority (1..=99) with memory locked,
     /// as `[station.realtime]` runs the station (best effort: refusals are reported).
     #[arg(long, value_name = "PRIORITY", value_parser = clap::value_parser!(u8).range(1..=99))]
