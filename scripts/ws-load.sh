@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# WebSocket load benchmark (issue 6 target: 50 concurrent stream clients while the loop holds
+# WebSocket load benchmark (target: 50 concurrent stream clients while the loop holds
 # 20 Hz with no missed ticks). Builds the release binary and the load tool, starts
 # `swarmlab serve` in real time on a free loopback port with its own data root, connects
 # CLIENTS clients to /api/v1/stream for SECONDS, stops the station with SIGTERM and prints, as

@@ -6,24 +6,28 @@
 //! firmware's `swarmlab-protocol` crate, which every layer shares with the robots):
 //!
 //! - [`continuum`]: pure numerics of the controller (grids, FFT plans, kernels, the density
-//!   estimate, desired densities, control laws, metrics, a steppable closed loop). No actors,
-//!   clocks or I/O.
+//!   estimate, sampling, desired densities, control laws, metrics, a steppable closed loop).
+//!   No actors, clocks or I/O.
 //! - [`robotics`]: pure robot-side control (unicycle, feedback linearisation, the CBF safety
-//!   QP, motor calibration fits). Imports `continuum` only for shared geometry.
+//!   QP, motor calibration fits).
 //! - [`config`]: the one validated configuration tree (embedded `config/default.toml`, a
-//!   scenario file, `--set` overrides, `SWARMLAB__*` environment), its ranges and checks.
+//!   scenario file, `--set` overrides, `SWARMLAB__*` environment), live-parameter ranges,
+//!   embedded scenario presets.
 //! - [`obs`]: tracing set-up and the lock-free metrics registry.
 //! - [`vision`] (feature `vision`): OpenCV capture, ArUco detection, calibration, a synthetic
-//!   camera. Imports `config` and `robotics`.
-//! - [`trial`]: headless trials (`trial run`), recordings and their replay, plots; [`bench`],
-//!   [`snapshot`]: the numerics benchmark and one-shot controller evaluation.
+//!   camera.
+//! - [`recording`]: the recording schema, its one writer and reader, `summary.json`, `trial
+//!   check`, replay frames and plots. [`headless`]: trials of the virtual swarm as fast as the
+//!   machine allows. [`bench`], [`snapshot`]: the numerics benchmark and a one-shot controller
+//!   evaluation; [`jitter`]: the host's real-time probe.
+//! - [`model`]: the data the station reports and the API serves (status, frames, live
+//!   parameter patches, the station's errors), so neither layer imports the other for it.
 //! - [`station`]: the running system, actix actors on a clocked tick: `camera/` (sources and
-//!   their messages), the trial supervisor and its per-tick pipeline, robot links, recorder,
-//!   shutdown. [`robot_sim`] runs the firmware's robot core over TCP for simulated robots;
-//!   [`jitter`] probes the host's real-time headroom.
-//! - [`sweep`]: parameter sweeps (the Cartesian product of `--vary` lists x seeds as headless
-//!   or lockstep station trials, locally or as a Slurm array job; `sweep.csv` and plots).
-//!   Imports `config`, `trial` and `station`.
+//!   their messages), `trial/` (the supervisor over a pure tick stepper), `link/` (robot
+//!   connections), the recorder, shutdown, and `sim_robot` (the firmware's robot core over TCP
+//!   for simulated robots).
+//! - [`sweep`]: parameter sweeps (the product of `--vary` lists x seeds as headless or
+//!   lockstep station trials, locally or as a Slurm array job; `sweep.csv` and plots).
 //! - [`api`]: the axum HTTP and WebSocket API and the embedded dashboard, over the station.
 //!
 //! The binary's `commands/` (one file per subcommand) sits on top and `main.rs` dispatches.
@@ -33,9 +37,9 @@ pub mod config;
 pub mod continuum;
 pub mod headless;
 pub mod jitter;
+pub mod model;
 pub mod obs;
 pub mod recording;
-pub mod robot_sim;
 pub mod robotics;
 pub mod snapshot;
 pub mod station;

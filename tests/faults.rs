@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 
 use actix::Addr;
 use swarmlab::recording;
-use swarmlab::robot_sim::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use swarmlab::station::faults::{Fault, InjectFault};
+use swarmlab::station::sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use swarmlab::station::trial::{
     GetStatus, StartTrial, StopTrial, Trial, TrialState, TrialStatus, WaitFinished,
 };

@@ -42,7 +42,8 @@ fn allocations_in<R>(f: impl FnOnce() -> R) -> (usize, R) {
 // SAFETY: every call is forwarded unchanged to the system allocator; we only count.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let worker = COUNT_WORKERS.load(Ordering::Relaxed) && rayon::current_thread_index().is_some();
+        let worker =
+            COUNT_WORKERS.load(Ordering::Relaxed) && rayon::current_thread_index().is_some();
         if worker || COUNTING.with(|c| c.get()) {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }

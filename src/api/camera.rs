@@ -13,8 +13,6 @@ use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::Router;
-use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use super::error::{ApiError, Problem};
 use super::routes::AppState;
@@ -23,24 +21,7 @@ use crate::station::camera_view::{CameraView, ViewFrame};
 /// MJPEG part boundary.
 const BOUNDARY: &str = "swarmlab-frame";
 
-/// The camera in `GET /status`.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema, PartialEq)]
-pub struct CameraInfo {
-    /// The camera makes an annotated view (`/camera/frame.jpg`, `/camera/stream`).
-    pub view: bool,
-    /// Why there is no view.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub detail: Option<String>,
-    pub view_fps: f64,
-    pub view_width: u32,
-    /// View frames published, and replaced before they were drawn (the view thread was busy).
-    pub frames: u64,
-    pub dropped: u64,
-    /// The camera is stalled now.
-    pub stalled: bool,
-    /// Stalls in the current (or last) trial.
-    pub stalls: u64,
-}
+pub use crate::model::CameraInfo;
 
 impl CameraInfo {
     pub fn of(view: &CameraView, stalled: bool, stalls: u64) -> Self {

@@ -27,14 +27,7 @@ pub const MAX_NAME: usize = 64;
 /// Most uploaded scenarios kept.
 pub const MAX_UPLOADED: usize = 256;
 
-/// Where a scenario comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum Source {
-    Builtin,
-    Directory,
-    Uploaded,
-}
+pub use crate::model::Source;
 
 /// One scenario's text and where it is from.
 #[derive(Debug, Clone)]

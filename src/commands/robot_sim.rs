@@ -7,7 +7,7 @@ use super::cli::RobotSimArgs;
 
 /// Connects to `--station` and runs until the process is stopped.
 pub fn run(a: &RobotSimArgs, log: &LogOptions) -> anyhow::Result<()> {
-    let truth = swarmlab::robot_sim::servo_truth_from_args(
+    let truth = swarmlab::station::sim_robot::servo_truth_from_args(
         [a.left_trim_us, a.right_trim_us],
         [a.left_gain, a.right_gain],
     )?;
@@ -17,7 +17,7 @@ pub fn run(a: &RobotSimArgs, log: &LogOptions) -> anyhow::Result<()> {
     // the defaults with SWARMLAB__* applied: the link secrets reach the robot this way
     let cfg = Config::load(None, &[])?;
     super::logging::init(log, &cfg.log)?;
-    let mut opts = swarmlab::robot_sim::SimOptions::from_config(
+    let mut opts = swarmlab::station::sim_robot::SimOptions::from_config(
         &cfg,
         a.id,
         addr,
@@ -33,6 +33,6 @@ pub fn run(a: &RobotSimArgs, log: &LogOptions) -> anyhow::Result<()> {
     opts.latency_ms = a.latency_ms;
     opts.servo_truth = truth;
     let stop = std::sync::atomic::AtomicBool::new(false);
-    swarmlab::robot_sim::run_sim_robot(opts, &stop);
+    swarmlab::station::sim_robot::run_sim_robot(opts, &stop);
     Ok(())
 }

@@ -5,8 +5,8 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use swarmlab::config::Config;
-use swarmlab::obs::logging::LogOptions;
 use swarmlab::headless::{run_headless, HeadlessOptions};
+use swarmlab::obs::logging::LogOptions;
 use swarmlab::recording::Summary;
 
 use super::cli::TrialAction;

@@ -1,8 +1,8 @@
 //! The one validated configuration tree: embedded defaults, a scenario file and dotted
 //! `--set key=value` overrides are merged, deserialised strictly and checked for ranges.
 
-pub mod log; // h1: [log] tracing level and format
-pub mod ops; // ops: [http], [link], env overrides, config check
+pub mod log; // [log]: tracing level and format
+pub mod ops; // [http], [link], environment overrides, `config check`
 mod overrides;
 pub mod params;
 pub mod presets;
@@ -137,7 +137,7 @@ pub struct Config {
     pub safety: SafetyConfig,
     #[serde(default)]
     pub recording: RecordingConfig,
-    // ops: operator API and robot-link security (src/config/ops.rs)
+    // operator API and robot-link security (src/config/ops.rs)
     #[serde(default)]
     pub http: HttpConfig,
     #[serde(default)]

@@ -202,6 +202,8 @@ pub fn run_headless(
         interaction: format!("{:?}", lp.interaction_method()).to_lowercase(),
         law: cfg.control.law.to_string(),
         kp: cfg.control.kp,
+        bandwidth: cfg.density.bandwidth,
+        speed_limit: cfg.control.speed_limit,
     };
     RecordingWriter::write_summary(out, &summary.to_json(None))?;
     if cfg.output.plots {

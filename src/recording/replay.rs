@@ -15,8 +15,8 @@ use utoipa::ToSchema;
 use super::reader::{ReadError, Rows};
 use super::schema::{self, kind, MetricsRow, PositionRow};
 
-use crate::api::handle::{FrameMetrics, Reference, RobotPose};
 use crate::config::ArenaConfig;
+use crate::model::{FrameMetrics, Reference, RobotPose};
 use crate::station::arena::{Arena, SCALE};
 
 /// At most this many frames are returned (plus the last one).

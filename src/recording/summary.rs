@@ -52,6 +52,10 @@ pub struct Summary {
     pub interaction: String,
     pub law: String,
     pub kp: f64,
+    /// KDE bandwidth at the end of the trial (scenario units).
+    pub bandwidth: f64,
+    /// Speed limit at the end of the trial, if any (scenario units per unit time).
+    pub speed_limit: Option<f64>,
 }
 
 /// The station's own fields (its trial status), in the order it writes them.
@@ -164,6 +168,8 @@ mod tests {
             interaction: "pairwise".into(),
             law: "tracking".into(),
             kp: 1.0,
+            bandwidth: 0.4,
+            speed_limit: None,
         };
         let headless = s.to_json(None);
         let station = s.to_json(Some(serde_json::json!({"state": "stopped", "name": "y"})));

@@ -1,8 +1,8 @@
-//! Arena mapping (issue 3): the arena in metres is the inner half of the extended periodic
+//! Arena mapping: the arena in metres is the inner half of the extended periodic
 //! domain the controller works on, and the desired density is the scenario's density inside
 //! the arena, tapered smoothly to almost zero outside.
 //!
-//! Length units (issue 3, note a): scenario lengths (kernel length, KDE bandwidth, desired
+//! Length units: scenario lengths (kernel length, KDE bandwidth, desired
 //! density) refer to the arena, i.e. the scenario's Omega = [-pi, pi)^2 *is* the arena, and
 //! the extended domain is [-2 pi, 2 pi)^2 in scenario units. The core always works on
 //! [-pi, pi)^2, so core coordinates are scenario coordinates / 2: the arena occupies

@@ -6,10 +6,10 @@
 //! the commands non-finite is refused, naming the field; the running controller is never
 //! touched by the check.
 
-use crate::api::handle::{ParamsPatch, StationError};
 use crate::config::params::{check_desired, check_params, LiveParams};
 use crate::config::{Config, ConfigError};
 use crate::continuum::{Controller, DesiredSpec, Grid, Kernel};
+use crate::model::{ParamsPatch, StationError};
 use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired};
 
 /// What a live change is tried against: the running configuration, the positions the

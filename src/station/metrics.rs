@@ -1,4 +1,4 @@
-//! h1: [`GetMetrics`], the message that hands out the trial supervisor's metrics registry
+//! [`GetMetrics`], the message that hands out the trial supervisor's metrics registry
 //! (counters and histograms the control path writes lock-free; served at `/metrics`).
 
 use std::sync::Arc;

@@ -23,6 +23,7 @@ pub mod metrics; // the metrics registry for /metrics
 pub mod realtime;
 pub mod recorder;
 pub mod shutdown;
+pub mod sim_robot;
 pub mod swarm;
 pub mod trial;
 /// The operator-API messages of the trial supervisor (`src/station/trial/api.rs`).
@@ -36,9 +37,9 @@ use std::path::PathBuf;
 use actix::prelude::*;
 
 use crate::config::{Config, ConfigError};
-use crate::robot_sim::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use crate::robotics::Pose;
 use camera::SimWorld;
+use sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use trial::{StartTrial, Trial, TrialStatus, WaitFinished};
 
 /// Station failures at module boundaries.

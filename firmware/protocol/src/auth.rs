@@ -1,4 +1,4 @@
-//! The handshake's challenge-response (mutual, protocol version 2) and the hex helpers it needs.
+//! The handshake's challenge-response (mutual, protocol version 2).
 //!
 //! The robot puts a fresh nonce `Nr` in `hello`; the station answers with `challenge {nonce: Ns,
 //! proof}` where `proof` shows it knows the secret (see [`crate::secure`] for the formulas); the
@@ -7,35 +7,10 @@
 //! under another id; fresh nonces on both sides stop replays across connections.
 
 use crate::common::NonceHex;
+pub use crate::crypto::{decode_hex, encode_hex, AuthError, MAC_BYTES, NONCE_BYTES};
 use crate::robot_to_station::Auth;
 use crate::secure::{ct_eq, robot_proof, station_proof, Role, Session};
 use crate::station_to_robot::Challenge;
-
-/// Number of random bytes in a nonce (each side draws its own per connection).
-pub const NONCE_BYTES: usize = 16;
-/// Number of bytes in an HMAC-SHA256 tag.
-pub const MAC_BYTES: usize = 32;
-
-/// Errors of the authentication helpers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum AuthError {
-    /// A hex string had the wrong length or a non-hex character.
-    BadHex,
-    /// The secret was rejected by the HMAC implementation (does not happen for HMAC; kept typed).
-    BadKey,
-    /// The station's proof in the challenge is wrong: it does not know the secret.
-    StationProof,
-}
-
-impl core::fmt::Display for AuthError {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        match self {
-            AuthError::BadHex => f.write_str("invalid hex string"),
-            AuthError::BadKey => f.write_str("invalid HMAC key"),
-            AuthError::StationProof => f.write_str("the station's proof is wrong"),
-        }
-    }
-}
 
 /// Station side: the `challenge` answering a hello with `robot_nonce`.
 pub fn challenge(
@@ -105,40 +80,4 @@ pub fn decode_nonce(hex: &NonceHex) -> Result<[u8; NONCE_BYTES], AuthError> {
     let mut out = [0u8; NONCE_BYTES];
     decode_hex(hex, &mut out)?;
     Ok(out)
-}
-
-const HEX: &[u8; 16] = b"0123456789abcdef";
-
-/// Lower-case hex encoding; truncates if `N < 2 * bytes.len()`.
-pub fn encode_hex<const N: usize>(bytes: &[u8]) -> heapless::String<N> {
-    let mut s = heapless::String::new();
-    for b in bytes {
-        let hi = HEX[usize::from(b >> 4)] as char;
-        let lo = HEX[usize::from(b & 0x0f)] as char;
-        if s.push(hi).is_err() || s.push(lo).is_err() {
-            break;
-        }
-    }
-    s
-}
-
-fn nibble(c: u8) -> Result<u8, AuthError> {
-    match c {
-        b'0'..=b'9' => Ok(c - b'0'),
-        b'a'..=b'f' => Ok(c - b'a' + 10),
-        b'A'..=b'F' => Ok(c - b'A' + 10),
-        _ => Err(AuthError::BadHex),
-    }
-}
-
-/// Decodes hex into `out`, which must be exactly half the string's length.
-pub fn decode_hex(hex: &str, out: &mut [u8]) -> Result<(), AuthError> {
-    let bytes = hex.as_bytes();
-    if bytes.len() != 2 * out.len() {
-        return Err(AuthError::BadHex);
-    }
-    for (o, pair) in out.iter_mut().zip(bytes.chunks_exact(2)) {
-        *o = (nibble(pair[0])? << 4) | nibble(pair[1])?;
-    }
-    Ok(())
 }

@@ -112,6 +112,7 @@
 pub mod auth;
 pub mod codec;
 mod common;
+pub mod crypto;
 pub mod plausible;
 mod robot_to_station;
 pub mod secure;

@@ -32,7 +32,7 @@
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 
-use crate::auth::{decode_hex, encode_hex, AuthError, MAC_BYTES, NONCE_BYTES};
+use crate::crypto::{decode_hex, encode_hex, AuthError, MAC_BYTES, NONCE_BYTES};
 
 type HmacSha256 = Hmac<Sha256>;
 

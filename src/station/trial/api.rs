@@ -17,13 +17,13 @@ use actix::prelude::*;
 use tokio::sync::{oneshot, watch};
 
 use super::{Trial, TrialState, TrialStatus};
-use crate::api::handle::{
-    Applied, DensityGrid, EstopReport, Frame, FrameMetrics, ParamsPatch, Reference, RobotPose,
-    StationError, TrialStopped,
-};
 use crate::config::params::LiveParams;
 use crate::config::Config;
 use crate::continuum::{Desired, DesiredSpec, Grid};
+use crate::model::{
+    Applied, DensityGrid, EstopReport, Frame, FrameMetrics, ParamsPatch, Reference, RobotPose,
+    StationError, TrialStopped,
+};
 use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired, SCALE};
 use crate::station::clock::GetClockStats;
 use crate::station::controller::{

@@ -11,8 +11,8 @@ use super::Trial;
 use crate::config::StallPolicy;
 use crate::station::camera_events::CameraEvent;
 use crate::station::camera_view::CameraView;
-use crate::station::recorder::RecordEvent;
 use crate::station::link::SendStop;
+use crate::station::recorder::RecordEvent;
 
 /// Ask for the camera view slot.
 #[derive(Debug, Clone, Copy, Message)]

@@ -166,6 +166,8 @@ impl Trial {
             interaction: format!("{:?}", c.sim.interaction).to_lowercase(),
             law: c.control.law.to_string(),
             kp: c.control.kp,
+            bandwidth: c.density.bandwidth,
+            speed_limit: c.control.speed_limit,
         };
         summary.to_json(serde_json::to_value(self.status()).ok())
     }

@@ -17,8 +17,8 @@ use crate::station::clock::{Tick, TickDone};
 use crate::station::controller::{Compute, ControlOutput};
 use crate::station::estimator::RobotEstimate;
 use crate::station::faults;
-use crate::station::recorder::RecordTick;
 use crate::station::link::{SendDrive, SendStop};
+use crate::station::recorder::RecordTick;
 use crate::station::swarm::Integrate;
 
 impl Trial {

@@ -8,9 +8,9 @@ use std::time::Instant;
 use actix::prelude::*;
 
 use super::{ended, Trial, TrialState};
-use crate::api::handle::StationError;
-use crate::station::live_check::Scratch;
+use crate::model::StationError;
 use crate::station::link::SendStop;
+use crate::station::live_check::Scratch;
 
 /// Let a robot stopped by `StopRobot` or the e-stop drive again.
 #[derive(Debug, Clone, Copy, Message)]

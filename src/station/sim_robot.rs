@@ -33,9 +33,9 @@ use swarmlab_robot_core::{
     Calibration, Geometry, Hardware, Robot, RobotConfig, ServoModel, WheelCalibration,
 };
 
+use super::camera::{SimWorld, TruePose};
 use crate::config::{ClockMode, Config};
 use crate::robotics::Pose;
-use crate::station::camera::{SimWorld, TruePose};
 
 /// Options of one simulated robot.
 #[derive(Debug, Clone)]
