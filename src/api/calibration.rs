@@ -10,7 +10,7 @@ use axum::Json;
 use super::error::{ApiError, Problem};
 use super::handle::StationError;
 use super::jobs::Job;
-use super::routes::{parse_json, AppState};
+use super::state::{parse_json, AppState};
 use crate::station::calibration::{CalibrationError, CalibrationPlan};
 
 /// What a calibration failure is for a client: 404 unknown robot, 409 a trial runs / another

@@ -15,7 +15,7 @@ use axum::routing::get;
 use axum::Router;
 
 use super::error::{ApiError, Problem};
-use super::routes::AppState;
+use super::state::AppState;
 use crate::station::camera_view::{CameraView, ViewFrame};
 
 /// MJPEG part boundary.

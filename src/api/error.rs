@@ -6,7 +6,7 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::handle::StationError;
+use crate::model::StationError;
 
 /// The `Content-Type` of every error body.
 pub const PROBLEM_JSON: &str = "application/problem+json";

@@ -26,7 +26,7 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     /// The scenario presets.
     async fn scenarios(&self) -> Result<Vec<ScenarioInfo>, StationError>;
     /// One scenario's text and resolved configuration.
-    async fn scenario(&self, name: &str) -> Result<super::scenarios::ScenarioDetail, StationError> {
+    async fn scenario(&self, name: &str) -> Result<super::types::ScenarioDetail, StationError> {
         Err(StationError::NotFound {
             what: "scenario",
             id: name.into(),
@@ -35,7 +35,7 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     /// Validates and stores an uploaded scenario.
     async fn upload_scenario(
         &self,
-        _req: super::scenarios::UploadScenario,
+        _req: super::types::UploadScenario,
     ) -> Result<ScenarioInfo, StationError> {
         Err(StationError::Unavailable(
             "this station stores no scenarios".into(),
@@ -112,8 +112,8 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn annotate_trial(
         &self,
         id: &str,
-        _a: super::recordings::Annotation,
-    ) -> Result<super::recordings::Annotation, StationError> {
+        _a: super::types::Annotation,
+    ) -> Result<super::types::Annotation, StationError> {
         Err(StationError::NotFound {
             what: "trial",
             id: id.into(),
@@ -127,7 +127,7 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
         })
     }
     /// The E and KL series and summary figures of several trials.
-    async fn compare(&self, ids: &[String]) -> Result<super::recordings::Comparison, StationError> {
+    async fn compare(&self, ids: &[String]) -> Result<super::types::Comparison, StationError> {
         Err(StationError::NotFound {
             what: "trial",
             id: ids.join(","),
@@ -155,20 +155,20 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
         &self,
         id: &str,
         _plan: crate::station::calibration::CalibrationPlan,
-    ) -> Result<super::jobs::Job, StationError> {
+    ) -> Result<super::types::Job, StationError> {
         Err(StationError::Unavailable(format!(
             "robot {id}: this station cannot calibrate motors"
         )))
     }
     /// One job.
-    async fn job(&self, id: &str) -> Result<super::jobs::Job, StationError> {
+    async fn job(&self, id: &str) -> Result<super::types::Job, StationError> {
         Err(StationError::NotFound {
             what: "job",
             id: id.into(),
         })
     }
     /// The recent jobs, newest first.
-    async fn jobs(&self) -> Vec<super::jobs::Job> {
+    async fn jobs(&self) -> Vec<super::types::Job> {
         Vec::new()
     }
     fn camera_view(&self) -> crate::station::camera_view::CameraView {

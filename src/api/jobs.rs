@@ -3,6 +3,7 @@
 //! elapsed share of the plan's expected duration, 1 when done) and its result or error;
 //! `GET /jobs` lists the recent ones (the last [`KEEP`]).
 
+pub use super::types::{Job, JobState};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
@@ -10,45 +11,13 @@ use std::time::Instant;
 
 use axum::extract::{Path, State};
 use axum::Json;
-use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use super::error::{ApiError, Problem};
 use super::handle::StationError;
-use super::routes::AppState;
+use super::state::AppState;
 
 /// Jobs kept for `GET /jobs`.
 pub const KEEP: usize = 32;
-
-/// Where a job is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum JobState {
-    Running,
-    Done,
-    Failed,
-}
-
-/// A job as reported.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct Job {
-    pub job: String,
-    /// "calibration".
-    pub kind: String,
-    pub robot: String,
-    pub state: JobState,
-    /// 0..=1: the elapsed share of `expected_s` while running (at most 0.99), 1 when done.
-    pub progress: f64,
-    pub started_ms: u64,
-    pub elapsed_s: f64,
-    /// How long the plan should take.
-    pub expected_s: f64,
-    /// The outcome when done (for a calibration: the fit, the spins, the stored answer).
-    #[schema(value_type = Option<Object>)]
-    pub result: Option<serde_json::Value>,
-    /// Why it failed, as the problem the synchronous call would have answered.
-    pub error: Option<Problem>,
-}
 
 #[derive(Debug)]
 struct Entry {

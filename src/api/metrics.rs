@@ -10,7 +10,7 @@ use axum::response::{IntoResponse, Response};
 
 use prometheus::{Encoder, Gauge, GaugeVec, Opts, Registry, TextEncoder};
 
-use super::routes::AppState;
+use super::state::AppState;
 
 /// Gauges of one scrape, read from the station's status.
 struct Scrape(Registry);

@@ -6,6 +6,7 @@ pub mod actor;
 mod actor_checks;
 mod actor_jobs;
 mod actor_store;
+pub mod app;
 pub mod auth;
 pub mod calibration;
 pub mod camera;
@@ -20,17 +21,19 @@ pub mod rejection;
 pub mod replay;
 pub mod routes;
 pub mod scenarios;
+pub mod state;
 pub mod stream;
 pub mod sweeps;
+pub mod types;
 pub mod web;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
 
 pub use actor::ActorStation;
+pub use app::{app, app_with};
 pub use error::{ApiError, Problem};
 pub use handle::{Frame, StationApi, StationError};
-pub use routes::{app, app_with};
 
 /// How the API protects itself (from `[http]`).
 #[derive(Clone, Default, PartialEq)]

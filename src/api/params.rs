@@ -10,7 +10,7 @@ use axum::Json;
 
 use super::error::{ApiError, Problem};
 use super::handle::{ParamChange, ParamHistory, ParamValue, ParamsReport, StationError};
-use super::routes::AppState;
+use super::state::AppState;
 use crate::config::params::{table, LiveParams};
 use crate::continuum::DesiredSpec;
 

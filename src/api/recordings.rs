@@ -4,6 +4,7 @@
 //! (`GET /compare?ids=a,b`: the E and KL series from each `metrics.csv`, downsampled, and a
 //! table of summary figures computed from the same series).
 
+pub use super::types::{Annotation, CompareEntry, CompareSummary, Comparison, Series};
 use std::io::Write;
 use std::path::Path;
 
@@ -12,12 +13,10 @@ use axum::extract::{Path as UrlPath, RawQuery, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use super::error::{ApiError, Problem};
 use super::handle::{downloadable, StationError};
-use super::routes::{parse_object, AppState};
+use super::state::{parse_object, AppState};
 
 /// Longest note.
 pub const MAX_NOTE: usize = 4096;
@@ -30,16 +29,6 @@ pub const MAX_COMPARE: usize = 8;
 pub const MAX_POINTS: usize = 1000;
 /// Largest recording served as one zip (bytes before compression).
 pub const MAX_ARCHIVE: u64 = 512 * 1024 * 1024;
-
-/// `PUT /trials/{id}/annotation`; also shown as `note` and `tags` in the history.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct Annotation {
-    #[serde(default)]
-    pub note: String,
-    #[serde(default)]
-    pub tags: Vec<String>,
-}
 
 impl Annotation {
     pub fn check(&self) -> Result<(), StationError> {
@@ -73,45 +62,6 @@ impl Annotation {
             .and_then(|t| serde_json::from_str(&t).ok())
             .unwrap_or_default()
     }
-}
-
-/// The summary figures of one trial in a comparison.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema, PartialEq)]
-pub struct CompareSummary {
-    pub final_ebar_pct: f64,
-    pub min_ebar_pct: f64,
-    pub final_kl: f64,
-    pub max_kl: f64,
-    pub ticks: u64,
-    pub sim_time: f64,
-    /// From summary.json, when there is one.
-    pub kp: Option<f64>,
-    pub law: Option<String>,
-    pub agents: Option<u64>,
-    pub reason: Option<String>,
-}
-
-/// Downsampled series of one trial.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema, PartialEq)]
-pub struct Series {
-    pub t: Vec<f64>,
-    pub ebar_pct: Vec<f64>,
-    pub kl: Vec<f64>,
-}
-
-/// One trial of a comparison.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct CompareEntry {
-    pub id: String,
-    pub name: String,
-    pub summary: CompareSummary,
-    pub series: Series,
-}
-
-/// `GET /compare`.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct Comparison {
-    pub trials: Vec<CompareEntry>,
 }
 
 /// Reads `t`, `ebar_pct` and `kl` of a metrics.csv, and the summary figures over all rows;

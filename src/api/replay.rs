@@ -17,7 +17,7 @@ use utoipa::ToSchema;
 
 use super::error::ApiError;
 use super::handle::StationError;
-use super::routes::AppState;
+use super::state::AppState;
 use crate::recording::replay::{self, Replay, ReplayError, MAX_FRAMES};
 
 /// The replay of one trial.

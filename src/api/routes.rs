@@ -1,37 +1,23 @@
-//! The `/api/v1` HTTP routes: thin handlers that parse and bound the request, call the
-//! [`StationApi`], and answer JSON (errors as problem details).
+//! The `/api/v1` handlers of trials, robots, parameters and the e-stop: thin functions that
+//! parse and bound the request, call the [`StationApi`], and answer JSON (errors as problem
+//! details). They are mounted in `app.rs`.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 
 use axum::body::Bytes;
-use axum::extract::{DefaultBodyLimit, Path, State};
-use axum::http::{header, StatusCode, Uri};
-use axum::middleware::{from_fn, from_fn_with_state};
+use axum::extract::{Path, State};
+use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, patch, post, put};
-use axum::{Json, Router};
-use serde::de::DeserializeOwned;
+use axum::Json;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::error::{ApiError, Problem};
 use super::handle::*;
+pub use super::state::{parse_json, parse_object, AppState};
 use crate::continuum::DesiredSpec;
 
 pub use super::rejection::BODY_LIMIT;
-
-/// What every handler shares.
-#[derive(Debug, Clone)]
-pub struct AppState {
-    pub station: Arc<dyn StationApi>,
-    /// Connected WebSocket clients.
-    pub clients: Arc<AtomicUsize>,
-    /// The station's metrics registry.
-    pub metrics: Arc<crate::obs::StationMetrics>,
-    /// Whether requests need a bearer token.
-    pub auth_required: bool,
-}
 
 type ApiResult<T> = Result<Json<T>, ApiError>;
 
@@ -48,42 +34,6 @@ pub struct DesiredDensityBody {
     /// `[{mean: [x, y], kappa: [kx, ky], weight: 1, trajectory: [{kind: "hold"|"line"|"orbit", ..}]}]`
     #[schema(value_type = Vec<Object>)]
     pub modes: Vec<serde_json::Value>,
-}
-
-/// Parses a JSON body strictly, naming the field at fault.
-pub fn parse_json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    let mut de = serde_json::Deserializer::from_slice(body);
-    let v = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        // serde_json calls a wrong type for an enum (`{"law": 5}`) a syntax error; in a body
-        // that is valid JSON it is a wrong value, named by its path
-        if serde_json::from_slice::<serde::de::IgnoredAny>(body).is_ok() {
-            let path = e.path().to_string();
-            ApiError::Invalid {
-                field: if path == "." { "body".into() } else { path },
-                message: e.into_inner().to_string(),
-            }
-        } else {
-            ApiError::from_json(e)
-        }
-    })?;
-    de.end().map_err(|e| ApiError::BadRequest(e.to_string()))?;
-    Ok(v)
-}
-
-/// As [`parse_json`] for a body that must be a JSON object (serde would otherwise take a
-/// struct from a positional array).
-pub fn parse_object<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    let first = body.iter().find(|b| !b.is_ascii_whitespace());
-    if first.is_some_and(|b| *b != b'{') {
-        // still a 400 for what is not JSON at all
-        serde_json::from_slice::<serde::de::IgnoredAny>(body)
-            .map_err(|e| ApiError::BadRequest(e.to_string()))?;
-        return Err(ApiError::Invalid {
-            field: "body".into(),
-            message: "must be a JSON object".into(),
-        });
-    }
-    parse_json(body)
 }
 
 #[utoipa::path(get, path = "/api/v1/health", responses((status = 200, body = Health)))]
@@ -272,88 +222,4 @@ pub async fn estop(
     (status = 200, body = EstopState), (status = 409, body = Problem, description = "not latched")))]
 pub async fn estop_reset(State(s): State<AppState>) -> ApiResult<EstopState> {
     Ok(Json(s.station.estop_reset().await?))
-}
-
-async fn api_not_found(uri: Uri) -> ApiError {
-    ApiError::NotFound(format!("no route {}", uri.path()))
-}
-
-/// The `/api/v1` router (without state).
-pub fn api_router() -> Router<AppState> {
-    Router::new()
-        .route("/health", get(health))
-        .route("/status", get(status))
-        .route("/scenarios", get(scenarios).post(super::scenarios::upload))
-        .route(
-            "/scenarios/{name}",
-            get(super::scenarios::scenario).delete(super::scenarios::delete),
-        )
-        .route("/trials", post(start_trial).get(trials))
-        .route("/trials/current/params", patch(patch_params))
-        .route("/trials/current/desired-density", put(put_desired))
-        .route(
-            "/trials/{id}",
-            get(trial).delete(super::recordings::delete_trial),
-        )
-        .route("/trials/{id}/annotation", put(super::recordings::annotate))
-        .route(
-            "/trials/{id}/archive.zip",
-            get(super::recordings::archive_zip),
-        )
-        .route("/compare", get(super::recordings::compare))
-        .route("/trials/{id}/stop", post(stop_trial))
-        .route("/trials/{id}/pause", post(pause_trial))
-        .route("/trials/{id}/resume", post(resume_trial))
-        .route("/trials/{id}/files/{name}", get(trial_file))
-        .route("/robots", get(robots))
-        .route("/robots/{id}/stop", post(stop_robot))
-        .route("/robots/{id}/resume", post(resume_robot))
-        .route("/params", get(super::params::params))
-        .route("/trials/{id}/params", get(super::params::trial_params))
-        .route(
-            "/robots/{id}/calibrate",
-            post(super::calibration::calibrate_robot),
-        )
-        .route("/jobs", get(super::jobs::jobs))
-        .route("/jobs/{id}", get(super::jobs::job))
-        .route("/estop", post(estop))
-        .route("/estop/reset", post(estop_reset))
-        .route("/stream", get(super::stream::stream))
-        .route("/openapi.json", get(super::openapi::openapi_json))
-        .merge(super::replay::router())
-        .merge(super::sweeps::router())
-        .merge(super::camera::router())
-        .fallback(api_not_found)
-        .layer(DefaultBodyLimit::max(BODY_LIMIT))
-}
-
-/// The whole application without a token (loopback): see [`app_with`].
-pub fn app(station: Arc<dyn StationApi>) -> Router {
-    app_with(station, super::ApiOptions::default())
-}
-
-/// The whole application: the API under `/api/v1`, the dashboard at `/`, `/metrics`; behind
-/// the same-origin and token guards (`auth.rs`) and the problem-details rewrite of the HTTP
-/// layer's refusals (`rejection.rs`).
-pub fn app_with(station: Arc<dyn StationApi>, options: super::ApiOptions) -> Router {
-    let metrics = station.metrics();
-    let guard = super::auth::Guard::new(
-        options.token.as_deref(),
-        options.protect_stream,
-        metrics.clone(),
-    )
-    .allow_hosts(options.allowed_hosts.iter().map(String::as_str));
-    let state = AppState {
-        station,
-        clients: Arc::new(AtomicUsize::new(0)),
-        metrics,
-        auth_required: guard.auth_required(),
-    };
-    Router::new()
-        .nest("/api/v1", api_router())
-        .merge(super::web::router())
-        .route("/metrics", get(super::metrics::metrics))
-        .with_state(state)
-        .layer(from_fn(super::rejection::problems))
-        .layer(from_fn_with_state(guard, super::auth::check))
 }

@@ -7,18 +7,17 @@
 //! configuration, `POST /scenarios` uploads (TOML text or a JSON tree), `DELETE
 //! /scenarios/{name}` removes an uploaded one.
 
+pub use super::types::{ScenarioDetail, UploadScenario};
 use std::path::{Path, PathBuf};
 
 use axum::body::Bytes;
 use axum::extract::{Path as UrlPath, State};
 use axum::http::StatusCode;
 use axum::Json;
-use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use super::error::{ApiError, Problem};
 use super::handle::{safe_name, InlineScenario, ScenarioInfo, StartTrial, StationError};
-use super::routes::{parse_object, AppState};
+use super::state::{parse_object, AppState};
 use crate::config::presets::PRESETS;
 use crate::config::Config;
 
@@ -35,34 +34,6 @@ pub struct Entry {
     pub name: String,
     pub source: Source,
     pub text: String,
-}
-
-/// `GET /scenarios/{name}`.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct ScenarioDetail {
-    #[serde(flatten)]
-    pub info: ScenarioInfo,
-    /// The scenario file as stored.
-    pub toml: String,
-    /// The configuration a trial of it runs with (defaults, the scenario, the station's own
-    /// sections left out), as JSON.
-    #[schema(value_type = Object)]
-    pub config: serde_json::Value,
-}
-
-/// `POST /scenarios`: a name and exactly one of `toml` and `scenario`.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct UploadScenario {
-    /// `[A-Za-z0-9_-]`, 1..=64 characters, not the name of an existing scenario.
-    pub name: String,
-    /// Scenario TOML text.
-    #[serde(default)]
-    pub toml: Option<String>,
-    /// The same tree as a JSON object.
-    #[serde(default)]
-    #[schema(value_type = Option<Object>)]
-    pub scenario: Option<serde_json::Map<String, serde_json::Value>>,
 }
 
 fn toml_files(dir: &Path) -> Vec<(String, PathBuf)> {

@@ -19,7 +19,7 @@ use serde::Serialize;
 
 use super::error::ApiError;
 use super::handle::{DensityGrid, Frame};
-use super::routes::AppState;
+use super::state::AppState;
 
 /// A client that cannot take a frame within this long is dropped.
 const SEND_TIMEOUT: Duration = Duration::from_secs(5);

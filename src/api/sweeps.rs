@@ -15,7 +15,7 @@ use utoipa::ToSchema;
 
 use super::error::ApiError;
 use super::handle::{downloadable, safe_name};
-use super::routes::AppState;
+use super::state::AppState;
 use crate::sweep::{table, Axis, Row, SweepSpec};
 
 /// A sweep in the list.

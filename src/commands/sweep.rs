@@ -9,7 +9,7 @@ use clap::Subcommand;
 
 use swarmlab::obs::logging::LogOptions;
 use swarmlab::sweep::runner::{self, RunOptions, RunStatus};
-use swarmlab::sweep::{slurm, table, SweepError, SweepRequest};
+use swarmlab::sweep::{slurm, SweepError, SweepRequest};
 
 /// `swarmlab sweep SCENARIO --vary ... --out DIR`, `sweep run-one`, `sweep collect`.
 #[derive(Debug, clap::Args)]
@@ -69,7 +69,7 @@ pub enum SweepAction {
     Collect { dir: PathBuf },
 }
 
-fn print_collected(dir: &std::path::Path, c: &table::Collected) {
+fn print_collected(dir: &std::path::Path, c: &swarmlab::sweep::Collected) {
     println!(
         "{}: {} trials ({} done, {} failed, {} running or interrupted, {} pending){}",
         dir.join("sweep.csv").display(),
@@ -113,7 +113,7 @@ fn sweep(cmd: SweepCmd, progress: bool) -> Result<(), SweepError> {
             }
         },
         Some(SweepAction::Collect { dir }) => {
-            let c = table::collect(&dir)?;
+            let c = swarmlab::sweep::collect(&dir)?;
             print_collected(&dir, &c);
         }
         None => {
@@ -176,7 +176,7 @@ fn sweep(cmd: SweepCmd, progress: bool) -> Result<(), SweepError> {
                 dir.display()
             );
             let report = runner::run_sweep(&dir, &spec, &opts)?;
-            let c = table::collect(&dir)?;
+            let c = swarmlab::sweep::collect(&dir)?;
             print_collected(&dir, &c);
             if !report.failed.is_empty() {
                 for (i, e) in &report.failed {

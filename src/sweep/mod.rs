@@ -2,6 +2,7 @@
 //! lockstep station) trials, one folder each under the sweep directory, locally N at a time
 //! or as a Slurm array job; `sweep.csv`, `sweep.json` and plots collected from what finished.
 
+pub mod collect;
 pub mod plots;
 pub mod runner;
 pub mod slurm;
@@ -10,9 +11,10 @@ pub mod table;
 
 use std::path::PathBuf;
 
+pub use collect::{collect, Collected};
 pub use runner::{run_one, run_sweep, RunOptions, RunReport, TrialOutcome};
 pub use spec::{Axis, SweepRequest, SweepSpec, TrialPlan};
-pub use table::{collect, Collected, Row};
+pub use table::Row;
 
 /// Failures of a sweep, each naming what is wrong.
 #[derive(Debug, thiserror::Error)]
