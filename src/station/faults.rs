@@ -12,7 +12,6 @@
 use actix::prelude::*;
 
 use super::controller::{Compute, ControlOutput};
-use super::trial::Trial;
 
 /// Why a tick's numbers are unusable.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -92,28 +91,6 @@ pub enum Fault {
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "()")]
 pub struct InjectFault(pub Fault);
-
-impl Handler<InjectFault> for Trial {
-    type Result = ();
-    fn handle(&mut self, m: InjectFault, _: &mut Context<Self>) {
-        self.fault = Some(m.0);
-    }
-}
-
-impl Trial {
-    /// Applies a pending injected fault to this tick's compute (once).
-    pub(super) fn apply_fault(&mut self, c: &mut Compute) {
-        let Some(Fault::NanRobotPosition { robot }) = self.fault.take() else {
-            return;
-        };
-        if let Some(s) = self.slots.iter().find(|s| s.id == robot) {
-            let r = s.ref_index;
-            if let Some(x) = c.density_positions.get_mut(2 * r) {
-                *x = f64::NAN;
-            }
-        }
-    }
-}
 
 #[cfg(test)]
 mod tests {

@@ -28,9 +28,10 @@ use crate::continuum::{ControlParams, DesiredSpec, Grid};
 use crate::robotics::RobotController;
 use robots::{LinkEntry, Slot};
 
-/// The operator API's handlers and the per-tick frame.
 pub mod api;
 mod camera;
+/// The operator API's handlers and the per-tick frame.
+mod fault_injection;
 mod robots;
 pub mod stepper;
 mod tick;

@@ -1,0 +1,30 @@
+//! Fault injection into the running trial (tests only): the handler of
+//! [`InjectFault`] and its application to the next tick's compute.
+
+use actix::prelude::*;
+
+use super::Trial;
+use crate::station::controller::Compute;
+use crate::station::faults::{Fault, InjectFault};
+
+impl Handler<InjectFault> for Trial {
+    type Result = ();
+    fn handle(&mut self, m: InjectFault, _: &mut Context<Self>) {
+        self.fault = Some(m.0);
+    }
+}
+
+impl Trial {
+    /// Applies a pending injected fault to this tick's compute (once).
+    pub(in crate::station) fn apply_fault(&mut self, c: &mut Compute) {
+        let Some(Fault::NanRobotPosition { robot }) = self.fault.take() else {
+            return;
+        };
+        if let Some(s) = self.slots.iter().find(|s| s.id == robot) {
+            let r = s.ref_index;
+            if let Some(x) = c.density_positions.get_mut(2 * r) {
+                *x = f64::NAN;
+            }
+        }
+    }
+}
