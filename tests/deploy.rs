@@ -306,6 +306,8 @@ fn dry_run(env: &[(&str, &str)], args: &[&str]) -> String {
         .arg(root().join("docker/build.sh"))
         .arg("--dry-run")
         .args(args)
+        // the steps name the default target directory whatever the caller's cargo uses
+        .env_remove("CARGO_TARGET_DIR")
         .envs(env.iter().copied())
         .output()
         .unwrap();
