@@ -509,6 +509,16 @@ impl Handler<ReaderEnded> for RobotLink {
     type Result = ();
     fn handle(&mut self, msg: ReaderEnded, ctx: &mut Context<Self>) {
         match msg {
+            // a peer that hangs up on the challenge failed to authenticate (a robot with another
+            // secret refuses the station's proof and leaves)
+            ReaderEnded::Closed if matches!(self.phase, Phase::Auth { .. }) => {
+                let detail =
+                    "closed during the challenge (the station's proof refused, or abandoned)";
+                let robot = self.claimed_id();
+                self.refusals
+                    .refused(RejectReason::AuthFailed, self.peer.ip(), robot, detail);
+                self.close(ctx, detail);
+            }
             ReaderEnded::Closed => self.close(ctx, "connection closed"),
             ReaderEnded::Flooded => self.reject(ctx, RejectReason::Flood, "sent too fast"),
         }
