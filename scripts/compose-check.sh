@@ -343,7 +343,7 @@ else
     state=""
     for _ in $(seq 1 180); do
         state=$(trial_state "$TRIAL")
-        [ "$state" = finished ] && break
+        case $state in finished | completed) break ;; esac
         sleep 1
     done
     files=$(onvol_raw ls "/data/$TRIAL" 2>/dev/null | tr '\n' ' ')
@@ -377,7 +377,7 @@ EOF
     ev3=$(lost_found 3)
     ev3_ok=$?
     reason=$(jcheck "$WORK/trial-check.json" | jget 'd["reason"]' 2>/dev/null)
-    if [ "$state" = finished ] && [ "$check_rc" -eq 0 ] && [ "$reason" = completed ] &&
+    if { [ "$state" = finished ] || [ "$state" = completed ]; } && [ "$check_rc" -eq 0 ] && [ "$reason" = completed ] &&
         [[ "$files" == *events.jsonl* ]]; then
         record trial true "{\"id\":\"$TRIAL\",\"volume\":\"$VOLUME\",\"files\":$(jstr "$files"),\"trial_check\":$(jcheck "$WORK/trial-check.json")}"
     else
