@@ -19,6 +19,14 @@ use swarmlab_protocol::{
     Pong, RejectReason, RobotState, RobotToStation, StationToRobot, Telemetry,
 };
 
+/// The tests of this file run one at a time: the fd test counts the whole process's open
+/// files, and the budget and timing tests must not share the cores with each other.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
     let t0 = Instant::now();
     while !ok() {
@@ -84,6 +92,7 @@ fn station_with_robot(id: u16) -> (StationHandle, String, RawRobot) {
 
 #[test]
 fn takeover_is_refused_on_a_default_station() {
+    let _serial = serial();
     // default configuration: no secret configured, simulated robots, real time
     let data = tempfile::tempdir().unwrap();
     let root = format!("station.data_root={:?}", data.path().display().to_string());
@@ -144,6 +153,7 @@ fn takeover_is_refused_on_a_default_station() {
 
 #[test]
 fn refused_peers_that_never_close_release_their_fds() {
+    let _serial = serial();
     let st =
         StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
     let base = open_fds();
@@ -192,6 +202,7 @@ fn refused_peers_that_never_close_release_their_fds() {
 
 #[test]
 fn unauthenticated_holders_do_not_keep_a_restarting_robot_out() {
+    let _serial = serial();
     let mut st = StationHandle::start(common::realtime(&[])).unwrap();
     wait_for("robot 1", Duration::from_secs(10), || {
         conn_of(&st, 1).is_some()
@@ -248,6 +259,7 @@ fn unauthenticated_holders_do_not_keep_a_restarting_robot_out() {
 
 #[test]
 fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
+    let _serial = serial();
     let (st, _, mut r) = station_with_robot(1);
     let sealed = r.seal(&telemetry(0));
     r.send_raw(sealed.as_bytes()).unwrap();
@@ -297,6 +309,7 @@ fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
 
 #[test]
 fn a_burst_of_1000_lines_is_processed_or_counted() {
+    let _serial = serial();
     let (st, _, mut r) = station_with_robot(1);
     let mut burst = String::new();
     for i in 0..1000 {
@@ -326,6 +339,7 @@ fn a_burst_of_1000_lines_is_processed_or_counted() {
 
 #[test]
 fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
+    let _serial = serial();
     let st =
         StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
     for bad in [
@@ -364,6 +378,7 @@ fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
 
 #[test]
 fn a_wrong_secret_never_displaces_and_a_right_one_replaces_with_a_count() {
+    let _serial = serial();
     let (st, key, mut first) = station_with_robot(2);
     let conn = conn_of(&st, 2);
     match RawRobot::connect(st.listen, 2, "not the secret") {
