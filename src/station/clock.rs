@@ -233,9 +233,7 @@ impl Clock {
     fn overrun(&mut self, n: u64) {
         self.stats.overruns += n;
         if let Some(m) = &self.metrics {
-            for _ in 0..n {
-                m.overruns.inc();
-            }
+            m.overruns.add(n);
         }
     }
 
