@@ -438,9 +438,18 @@ impl Handler<PrepareTrial> for Trial {
         self.cfg = cfg;
         let frames = self.api.frames.take();
         let battery = std::mem::take(&mut self.api.battery);
+        // the E/KL history grows by one entry a tick: reserved here, so the tick does not
+        // reallocate it (capped; a longer trial grows past the cap as usual)
+        let cap = self.cfg.ticks().min(1 << 20) + 1;
+        let series = (
+            Vec::with_capacity(cap),
+            Vec::with_capacity(cap),
+            Vec::with_capacity(cap),
+        );
         self.api = ApiState {
             frames,
             battery,
+            series,
             id: Some(m.id),
             desired: Some(desired),
             desired_spec: Some(Arc::new(self.cfg.desired.clone())),
