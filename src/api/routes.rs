@@ -146,14 +146,7 @@ pub async fn trial_file(
     let bytes = tokio::fs::read(&path)
         .await
         .map_err(|_| ApiError::NotFound(format!("file {name:?} not found")))?;
-    let ctype = match name.rsplit('.').next() {
-        Some("csv") => "text/csv; charset=utf-8",
-        Some("json") => "application/json",
-        Some("jsonl") => "application/x-ndjson",
-        Some("toml") => "text/plain; charset=utf-8",
-        Some("png") => "image/png",
-        _ => "application/octet-stream",
-    };
+    let ctype = file_type(&name).unwrap_or("application/octet-stream");
     let disposition = format!("attachment; filename=\"{id}-{name}\"");
     Ok((
         [
@@ -222,4 +215,16 @@ pub async fn estop(
     (status = 200, body = EstopState), (status = 409, body = Problem, description = "not latched")))]
 pub async fn estop_reset(State(s): State<AppState>) -> ApiResult<EstopState> {
     Ok(Json(s.station.estop_reset().await?))
+}
+
+/// The content type of a recording's or a sweep's file, by its extension.
+pub(crate) fn file_type(name: &str) -> Option<&'static str> {
+    match name.rsplit('.').next()? {
+        "csv" => Some("text/csv; charset=utf-8"),
+        "json" => Some("application/json"),
+        "jsonl" => Some("application/x-ndjson"),
+        "toml" => Some("text/plain; charset=utf-8"),
+        "png" => Some("image/png"),
+        _ => None,
+    }
 }

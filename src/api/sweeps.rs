@@ -163,12 +163,7 @@ async fn send_file(path: PathBuf, name: &str) -> Result<Response, ApiError> {
     let bytes = tokio::fs::read(&path)
         .await
         .map_err(|_| ApiError::NotFound(format!("file {name:?} not found")))?;
-    let ctype = match name.rsplit('.').next() {
-        Some("csv") => "text/csv; charset=utf-8",
-        Some("json") => "application/json",
-        Some("png") => "image/png",
-        _ => "text/plain; charset=utf-8",
-    };
+    let ctype = super::routes::file_type(name).unwrap_or("text/plain; charset=utf-8");
     Ok(([(header::CONTENT_TYPE, ctype)], bytes).into_response())
 }
 
