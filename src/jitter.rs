@@ -91,9 +91,8 @@ pub fn run_with(seconds: f64, work_ms: f64, policy: &RealtimeConfig) -> JitterRe
     let (mut over_5ms, mut over_period, mut missed) = (0, 0, 0u64);
     let mut schedule = Schedule::new(PERIOD, Instant::now() + PERIOD, Some(periods as u64));
     loop {
-        if let Some(d) = schedule.deadline().checked_duration_since(Instant::now()) {
-            std::thread::sleep(d);
-        }
+        // the same absolute sleep the station's deadline thread uses
+        crate::station::realtime::sleep_until(schedule.deadline());
         let woke = Instant::now();
         let (due, deadline) = schedule.due(woke, false);
         let Due::Fire { periods: k, .. } = due else {

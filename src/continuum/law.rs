@@ -437,6 +437,15 @@ impl Controller {
         kl_divergence(&self.grid, &self.rho_d, &self.rho, self.total, floor)
     }
 
+    /// ||e||^2 of the current fields over the nodes where `keep(node)` holds.
+    pub fn l2_error_sq_where(&self, keep: impl Fn(usize) -> bool) -> f64 {
+        let sum: f64 = (self.rho_d.iter().zip(&self.rho).enumerate())
+            .filter(|(i, _)| keep(*i))
+            .map(|(_, (a, b))| (a - b) * (a - b))
+            .sum();
+        sum * self.grid.cell_volume()
+    }
+
     /// KL divergence of the current fields over the nodes where `keep(node)` holds.
     pub fn kl_where(&self, keep: impl Fn(usize) -> bool) -> f64 {
         let floor = 1e-12 * self.total / self.grid.volume();

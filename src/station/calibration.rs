@@ -20,7 +20,7 @@ use tokio::sync::mpsc;
 
 use super::camera::Capture;
 use super::estimator::{Estimator, TrackStatus};
-use super::link::{CalibrationReply, RobotLink, SendCalibration};
+use super::link::{CalibrationReply, LinkAddr, SendCalibration};
 use super::trial::{Trial, TrialState};
 use crate::config::CameraConfig;
 use crate::robotics::motor_fit::{fit_motors, FitError, FitSettings, MotorFit, SpinSample};
@@ -293,7 +293,7 @@ impl Sampler {
 /// Everything a session needs, taken from the trial.
 struct Session {
     robot: u16,
-    link: Addr<RobotLink>,
+    link: LinkAddr,
     plan: CalibrationPlan,
     sampler: Sampler,
     wheel_radius_m: f64,
@@ -345,7 +345,7 @@ impl Session {
                     duration_ms: self.plan.duration_ms,
                 };
                 let sent_s = self.sampler.now_s();
-                self.link.do_send(SendCalibration {
+                self.link.calibration(SendCalibration {
                     msg: StationToRobot::Calibrate(cmd),
                     replies: tx.clone(),
                 });
@@ -411,7 +411,7 @@ impl Session {
             &FitSettings::firmware_defaults(self.wheel_radius_m),
         )?;
         let stored = if self.plan.store {
-            self.link.do_send(SendCalibration {
+            self.link.calibration(SendCalibration {
                 msg: StationToRobot::StoreCalibration(StoreCalibration {
                     left: fit.left.trim(),
                     right: fit.right.trim(),

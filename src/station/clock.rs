@@ -12,6 +12,8 @@ use std::time::{Duration, Instant};
 
 use actix::prelude::*;
 
+use super::deadline::{DeadlinePassed, DeadlineTimer};
+use crate::config::station::RealtimeConfig;
 use crate::config::ClockMode;
 use crate::obs::StationMetrics;
 
@@ -193,6 +195,9 @@ pub struct Clock {
     paused_at: Option<Instant>,
     /// Generation of the pending deadline timer; a timer of an older one is ignored.
     timer: u64,
+    /// Real time: the thread that wakes the clock at each deadline (absolute sleeps).
+    deadlines: Option<DeadlineTimer>,
+    realtime: RealtimeConfig,
 }
 
 impl Clock {
@@ -215,7 +220,15 @@ impl Clock {
             metrics: None,
             paused_at: None,
             timer: 0,
+            deadlines: None,
+            realtime: RealtimeConfig::default(),
         }
+    }
+
+    /// The deadline thread runs under `rt`'s priority.
+    pub fn with_realtime(mut self, rt: RealtimeConfig) -> Self {
+        self.realtime = rt;
+        self
     }
 
     /// Tells `trial` when the trial's time is up (real time).
@@ -263,6 +276,11 @@ impl Clock {
             .saturating_duration_since(Instant::now());
         self.timer += 1;
         let timer = self.timer;
+        if let Some(d) = &self.deadlines {
+            d.arm(self.schedule.deadline(), timer);
+            return;
+        }
+        // no deadline thread could be started: the runtime's timer
         ctx.run_later(wait, move |act, ctx| {
             if act.timer == timer {
                 act.on_deadline(ctx);
@@ -307,6 +325,26 @@ impl Clock {
 
 impl Actor for Clock {
     type Context = Context<Self>;
+
+    fn started(&mut self, ctx: &mut Context<Self>) {
+        if self.mode == ClockMode::Realtime {
+            match DeadlineTimer::start(ctx.address().recipient(), self.realtime.clone()) {
+                Ok(d) => self.deadlines = Some(d),
+                Err(e) => {
+                    tracing::warn!(error = %e, "clock: no deadline thread; using the runtime's timer")
+                }
+            }
+        }
+    }
+}
+
+impl Handler<DeadlinePassed> for Clock {
+    type Result = ();
+    fn handle(&mut self, m: DeadlinePassed, ctx: &mut Context<Self>) {
+        if m.0 == self.timer {
+            self.on_deadline(ctx);
+        }
+    }
 }
 
 impl Handler<StartClock> for Clock {
@@ -366,6 +404,9 @@ impl Handler<StopClock> for Clock {
     type Result = ();
     fn handle(&mut self, _: StopClock, _: &mut Context<Self>) {
         self.running = false;
+        if let Some(d) = &self.deadlines {
+            d.disarm();
+        }
     }
 }
 

@@ -1,12 +1,14 @@
 //! The mixed-reality station: an actix actor tree on a clocked tick steering one
 //! swarm of robots (over TCP) and virtual agents with the continuification controller.
 //!
-//! Actors (one file each, messages beside them): [`clock::Clock`], [`camera::sim::SimCamera`] (or,
-//! with feature `vision`, `camera::vision::VisionCamera`; chosen by `camera.source`),
-//! [`estimator::Estimator`], [`controller::ControllerActor`] (own arbiter),
-//! [`swarm::VirtualSwarm`], [`link::RobotLink`] and [`link::Listener`] (in [`link`]),
-//! [`recorder::Recorder`] and the supervisor [`trial::Trial`]. [`StationHandle`] runs the
-//! system on a background thread and gives blocking access to the trial's messages.
+//! Actors (one file each, messages beside them): [`clock::Clock`] (woken at each deadline by
+//! the [`deadline`] thread), [`camera::sim::SimCamera`] (or, with feature `vision`,
+//! `camera::vision::VisionCamera`; chosen by `camera.source`), [`swarm::VirtualSwarm`],
+//! [`link::RobotLink`] and [`link::Listener`] (in [`link`]), [`recorder::Recorder`] and the
+//! supervisor [`trial::Trial`], which runs the pure [`estimator::Estimator`] inline and hands
+//! the controller's work to its own thread ([`controller::ControllerHandle`]).
+//! [`StationHandle`] runs the system on a background thread and gives blocking access to the
+//! trial's messages.
 
 pub mod arena;
 pub mod calibration;
@@ -15,6 +17,7 @@ pub use camera::events as camera_events;
 pub use camera::view as camera_view;
 pub mod clock;
 pub mod controller;
+pub mod deadline;
 pub mod estimator;
 pub mod faults;
 pub mod link;

@@ -2,7 +2,8 @@
 //! memory locking, a CPU for a thread. Best effort: what the OS refuses (no privilege, not
 //! Linux) is reported once with one clear warning and the station runs on without it.
 //!
-//! The few calls into the C library live here, each with its SAFETY note.
+//! The few calls into the C library live here, each with its SAFETY note, and the absolute
+//! sleep the clock's deadline thread uses.
 #![allow(unsafe_code)]
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -79,6 +80,53 @@ pub fn pin_to_cpu(cpu: usize) -> Result<(), String> {
     }
 }
 
+/// Sleeps until `deadline` with an absolute CLOCK_MONOTONIC sleep (the clock `Instant` reads
+/// on Linux), so that the time spent computing the wait is never added to it; an interrupted
+/// sleep resumes to the same deadline.
+#[cfg(target_os = "linux")]
+pub fn sleep_until(deadline: std::time::Instant) {
+    let now = std::time::Instant::now();
+    let Some(wait) = deadline.checked_duration_since(now) else {
+        return;
+    };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec for the duration of the call.
+    if unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) } != 0 {
+        std::thread::sleep(wait);
+        return;
+    }
+    let nanos = ts.tv_nsec as u64 + u64::from(wait.subsec_nanos());
+    let target = libc::timespec {
+        tv_sec: ts.tv_sec
+            + wait.as_secs() as libc::time_t
+            + (nanos / 1_000_000_000) as libc::time_t,
+        tv_nsec: (nanos % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: `target` is a valid timespec that outlives the call; with TIMER_ABSTIME
+        // the remaining-time pointer is unused and may be null.
+        let r = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &target,
+                std::ptr::null_mut(),
+            )
+        };
+        if r != libc::EINTR {
+            return;
+        }
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+pub fn sleep_until(deadline: std::time::Instant) {
+    std::thread::sleep(deadline.saturating_duration_since(std::time::Instant::now()));
+}
+
 #[cfg(not(target_os = "linux"))]
 pub fn set_fifo(priority: i32) -> Result<(), String> {
     Err(format!("SCHED_FIFO priority {priority}: only on Linux"))
@@ -133,6 +181,16 @@ pub fn apply(cfg: &RealtimeConfig, role: Role) -> Refused {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sleep_until_wakes_at_the_deadline_not_before() {
+        let start = std::time::Instant::now();
+        let deadline = start + std::time::Duration::from_millis(20);
+        sleep_until(deadline);
+        assert!(std::time::Instant::now() >= deadline);
+        // a deadline in the past returns at once
+        sleep_until(start);
+    }
 
     #[test]
     fn nothing_asked_nothing_refused() {

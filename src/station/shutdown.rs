@@ -15,7 +15,6 @@ use std::time::Duration;
 use actix::prelude::*;
 use tokio::sync::{broadcast, mpsc};
 
-use super::link::SendStop;
 use super::trial::{Trial, TrialStatus};
 
 /// The process exits at most this long after the first signal.
@@ -230,14 +229,14 @@ impl Handler<Interrupt> for Trial {
         }
         self.interrupted = Some(m.signal.to_string());
         self.event("interrupted", serde_json::json!({"signal": m.signal}), true);
-        let links: Vec<_> = self.links.values().map(|l| l.addr.clone()).collect();
+        let links: Vec<_> = self.links.values().map(|l| l.addr.stop_queued()).collect();
         // finish: the clock stops, every link is sent `stop`, the recorder closes
         let closed = self.api_stop("shutdown", ctx);
         let st = self.status();
         Box::pin(async move {
             // a barrier per link: its `stop` is queued to the socket before we answer
             for l in links {
-                let _ = l.send(SendStop).await;
+                l.await;
             }
             closed.await;
             st

@@ -2,18 +2,19 @@
 //! connection replaced by a newer one of the same robot.
 
 use actix::prelude::*;
-use swarmlab_protocol::{
-    bounded, CalibrationReport, CalibrationStored, Drive, ErrorReport, Reject, RejectReason,
-    StationToRobot,
-};
+use swarmlab_protocol::{CalibrationReport, CalibrationStored, Drive, ErrorReport, StationToRobot};
 use tokio::sync::mpsc;
 
-use super::session::RobotLink;
+use super::receipt::WriteReceipt;
 
-/// Send a drive command. Its `seq` is the trial's (tick + 1); the link sets `epoch`.
-#[derive(Debug, Clone, Copy, Message)]
+/// Send a drive command. Its `seq` is the trial's (tick + 1); the link sets `epoch`. The
+/// receipt is settled when the line has been written to the socket (or dropped).
+#[derive(Debug, Message)]
 #[rtype(result = "()")]
-pub struct SendDrive(pub Drive);
+pub struct SendDrive {
+    pub drive: Drive,
+    pub receipt: Option<WriteReceipt>,
+}
 
 /// Stop the robot's wheels now.
 #[derive(Debug, Clone, Copy, Message)]
@@ -45,46 +46,55 @@ pub enum CalibrationReply {
 #[rtype(result = "()")]
 pub struct Replaced;
 
-impl Handler<SendDrive> for RobotLink {
-    type Result = ();
-    fn handle(&mut self, msg: SendDrive, _: &mut Context<Self>) {
-        if self.robot_id().is_some() {
-            let mut d = msg.0;
-            d.epoch = self.epoch.stamp(d.seq);
-            self.send(&StationToRobot::Drive(d));
-        }
-    }
+/// What the station holds of a robot link: a recipient per command (the trial never names
+/// the link's actor type).
+#[derive(Debug, Clone)]
+pub struct LinkAddr {
+    drive: Recipient<SendDrive>,
+    stop: Recipient<SendStop>,
+    calibration: Recipient<SendCalibration>,
+    replaced: Recipient<Replaced>,
 }
 
-impl Handler<SendStop> for RobotLink {
-    type Result = ();
-    fn handle(&mut self, _: SendStop, _: &mut Context<Self>) {
-        if self.robot_id().is_some() {
-            self.send(&StationToRobot::Stop);
+impl LinkAddr {
+    /// Every command to one actor.
+    pub fn to<A>(addr: &Addr<A>) -> Self
+    where
+        A: Actor<Context = Context<A>>
+            + Handler<SendDrive>
+            + Handler<SendStop>
+            + Handler<SendCalibration>
+            + Handler<Replaced>,
+    {
+        Self {
+            drive: addr.clone().recipient(),
+            stop: addr.clone().recipient(),
+            calibration: addr.clone().recipient(),
+            replaced: addr.clone().recipient(),
         }
     }
-}
 
-impl Handler<SendCalibration> for RobotLink {
-    type Result = ();
-    fn handle(&mut self, msg: SendCalibration, _: &mut Context<Self>) {
-        if self.robot_id().is_none() {
-            let _ = msg.replies.try_send(CalibrationReply::Disconnected);
-            return;
-        }
-        self.calibration = Some(msg.replies);
-        self.send(&msg.msg);
+    pub fn drive(&self, drive: Drive, receipt: Option<WriteReceipt>) {
+        self.drive.do_send(SendDrive { drive, receipt });
     }
-}
 
-impl Handler<Replaced> for RobotLink {
-    type Result = ();
-    fn handle(&mut self, _: Replaced, ctx: &mut Context<Self>) {
-        // the trial already knows (and counted it): no disconnect is reported
-        self.send(&StationToRobot::Reject(Reject {
-            reason: RejectReason::Replaced,
-            detail: bounded("replaced by a newer connection"),
-        }));
-        self.quiet_close(ctx);
+    pub fn stop(&self) {
+        self.stop.do_send(SendStop);
+    }
+
+    /// Resolves once the link has queued the `stop` for its socket.
+    pub fn stop_queued(&self) -> impl std::future::Future<Output = ()> + 'static {
+        let stop = self.stop.clone();
+        async move {
+            let _ = stop.send(SendStop).await;
+        }
+    }
+
+    pub fn calibration(&self, msg: SendCalibration) {
+        self.calibration.do_send(msg);
+    }
+
+    pub fn replaced(&self) {
+        self.replaced.do_send(Replaced);
     }
 }

@@ -4,7 +4,7 @@
 use actix::prelude::*;
 use swarmlab_protocol::{Hello, RejectReason, Telemetry};
 
-use super::session::RobotLink;
+use super::commands::LinkAddr;
 
 /// A robot finished its (authenticated) handshake.
 #[derive(Debug, Clone, Message)]
@@ -13,7 +13,7 @@ pub struct RobotConnected {
     pub robot_id: u16,
     pub conn_id: u64,
     pub hello: Hello,
-    pub link: Addr<RobotLink>,
+    pub link: LinkAddr,
 }
 
 /// A robot's connection ended.

@@ -62,15 +62,26 @@ impl LineBudget {
     }
 }
 
+/// A line for the writer, with the receipt of a drive command (settled once written).
+#[derive(Debug)]
+pub struct Outgoing {
+    pub line: String,
+    pub receipt: Option<super::receipt::WriteReceipt>,
+}
+
 /// Writes queued lines until the queue closes or the peer stalls, then shuts the socket.
 pub fn spawn_writer(
     mut wr: OwnedWriteHalf,
-    mut rx: mpsc::Receiver<String>,
+    mut rx: mpsc::Receiver<Outgoing>,
 ) -> tokio::task::JoinHandle<()> {
     actix_rt::spawn(async move {
-        while let Some(line) = rx.recv().await {
-            match tokio::time::timeout(WRITE_STALL, wr.write_all(line.as_bytes())).await {
-                Ok(Ok(())) => {}
+        while let Some(out) = rx.recv().await {
+            match tokio::time::timeout(WRITE_STALL, wr.write_all(out.line.as_bytes())).await {
+                Ok(Ok(())) => {
+                    if let Some(r) = out.receipt {
+                        r.written(Instant::now());
+                    }
+                }
                 _ => break,
             }
         }

@@ -6,7 +6,9 @@
 //! | [`server`] | [`Listener`]: accepts robot TCP connections |
 //! | [`admission`] | budgets for unauthenticated peers, eviction, refusal counters and logs |
 //! | [`session`] | [`RobotLink`]: handshake, sealed lines, drive epochs, plausibility |
-//! | [`commands`] | messages to a link: drive, stop, calibration, replaced |
+//! | [`commands`] | messages to a link: drive, stop, calibration, replaced; [`LinkAddr`] |
+//! | [`handlers`] | the link's handlers of those messages |
+//! | [`receipt`] | write receipts: a tick's commands counted until written to the sockets |
 //! | [`epoch`] | drive epochs: a new trial on the same connection restarts `seq` |
 //! | [`events`] | messages from links: [`LinkEvents`] (recipients, not the trial's type) |
 //! | [`io`] | reader / writer tasks: framing, backpressure, flood budget, release of the socket |
@@ -16,17 +18,20 @@ pub mod admission;
 pub mod commands;
 pub mod epoch;
 pub mod events;
+mod handlers;
 pub mod io;
+pub mod receipt;
 pub mod secret;
 pub mod server;
 pub mod session;
 
 use std::sync::Arc;
 
-pub use commands::{CalibrationReply, Replaced, SendCalibration, SendDrive, SendStop};
+pub use commands::{CalibrationReply, LinkAddr, Replaced, SendCalibration, SendDrive, SendStop};
 pub use events::{
     LinkEvents, LinkRejected, LinkRxError, RobotConnected, RobotDisconnected, RobotTelemetry,
 };
+pub use receipt::{WriteReceipt, WriteTally};
 pub use server::{GetListenAddr, Listener};
 pub use session::RobotLink;
 

@@ -20,7 +20,7 @@ use tokio::sync::mpsc;
 use super::admission::{Admitted, Refusals, Ticket};
 use super::epoch::DriveEpoch;
 use super::events::{LinkRejected, LinkRxError, RobotConnected, RobotDisconnected, RobotTelemetry};
-use super::io::{spawn_reader, spawn_writer, Incoming, ReaderEnded};
+use super::io::{spawn_reader, spawn_writer, Incoming, Outgoing, ReaderEnded};
 use super::LinkSettings;
 
 use super::commands::CalibrationReply;
@@ -54,7 +54,7 @@ pub struct RobotLink {
     pub(super) settings: Arc<LinkSettings>,
     refusals: Arc<Refusals>,
     ticket: Ticket,
-    out: mpsc::Sender<String>,
+    out: mpsc::Sender<Outgoing>,
     reader: Option<tokio::task::JoinHandle<()>>,
     phase: Phase,
     last_rx: Instant,
@@ -84,7 +84,7 @@ impl RobotLink {
     ) -> Addr<RobotLink> {
         let _ = stream.set_nodelay(true);
         let (rd, wr) = stream.into_split();
-        let (tx, rx) = mpsc::channel::<String>(settings.queue.max(4));
+        let (tx, rx) = mpsc::channel::<Outgoing>(settings.queue.max(4));
         spawn_writer(wr, rx);
         let rate = settings.link.max_lines_per_s;
         let link = RobotLink {
@@ -136,6 +136,15 @@ impl RobotLink {
 
     /// Queues a line (sealed once running); a full queue is counted.
     pub(super) fn send(&mut self, msg: &StationToRobot) {
+        self.send_with_receipt(msg, None);
+    }
+
+    /// [`Self::send`], settling `receipt` when the line is written (or dropped with it).
+    pub(super) fn send_with_receipt(
+        &mut self,
+        msg: &StationToRobot,
+        receipt: Option<super::receipt::WriteReceipt>,
+    ) {
         let Ok(line) = to_line(msg) else {
             return;
         };
@@ -146,7 +155,7 @@ impl RobotLink {
             }
             _ => line,
         };
-        if self.out.try_send(line).is_err() {
+        if self.out.try_send(Outgoing { line, receipt }).is_err() {
             self.settings.metrics.link_dropped("tx_full");
         }
     }
@@ -318,7 +327,7 @@ impl RobotLink {
             robot_id: hello.robot_id,
             conn_id: self.conn_id,
             hello,
-            link: ctx.address(),
+            link: super::commands::LinkAddr::to(&ctx.address()),
         });
     }
 

@@ -26,10 +26,7 @@ use crate::model::{
 };
 use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired, SCALE};
 use crate::station::clock::GetClockStats;
-use crate::station::controller::{
-    start_controller, GetArenaDensity, SetBandwidth, SetControlParams, SetDesiredSpec,
-};
-use crate::station::link::SendStop;
+use crate::station::controller::ControllerHandle;
 use crate::station::recorder::CloseRecording;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
 
@@ -175,11 +172,10 @@ impl Trial {
                     if let Some(s) = patch.speed_limit {
                         c.speed_limit = s; // `null` clears the limit
                     }
-                    self.controller.do_send(SetControlParams(*c));
+                    self.controller.set_params(*c);
                     if let Some(b) = patch.bandwidth {
                         self.cfg.density.bandwidth = b;
-                        self.controller
-                            .do_send(SetBandwidth(core_bandwidth(&self.cfg)));
+                        self.controller.set_bandwidth(core_bandwidth(&self.cfg));
                     }
                     let c = self.cfg.control;
                     let detail = serde_json::json!({"patch": patch, "kp": c.kp, "law": c.law,
@@ -187,7 +183,11 @@ impl Trial {
                     (detail, "set_params", reply)
                 }
                 Pending::Desired(spec, reply) => {
-                    self.controller.do_send(SetDesiredSpec(spec.clone()));
+                    // checked on a scratch copy before it was queued: this cannot fail
+                    if let Err(e) = self.controller.set_desired(&spec) {
+                        let _ = reply.send(Err(StationError::invalid("desired", e.to_string())));
+                        continue;
+                    }
                     self.api.desired = Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
                     self.api.desired_spec = Some(Arc::new(spec.clone()));
                     let detail = serde_json::json!({ "desired": spec });
@@ -202,13 +202,8 @@ impl Trial {
 
     /// Hook after tick `seq` completed: publishes its frame (latest wins) and refreshes the
     /// density grid every [`DENSITY_EVERY`] ticks without waiting for it.
-    pub(in crate::station) fn api_publish(
-        &mut self,
-        seq: u64,
-        t: f64,
-        out: &super::ControlOutput,
-        ctx: &mut Context<Self>,
-    ) {
+    pub(in crate::station) fn api_publish(&mut self, seq: u64, t: f64, ctx: &mut Context<Self>) {
+        let out = &self.last;
         let now = Instant::now();
         if let Some(prev) = self.api.last_frame.replace(now) {
             let dt = (now - prev).as_secs_f64();
@@ -227,25 +222,21 @@ impl Trial {
         kls.push(out.kl);
         if seq % DENSITY_EVERY == 0 && !self.api.density_busy {
             self.api.density_busy = true;
-            let controller = self.controller.clone();
             let n = DENSITY_SIDE.min(self.cfg.grid.mesh / 2);
-            ctx.spawn(
-                async move { controller.send(GetArenaDensity { n }).await }
-                    .into_actor(self)
-                    .map(move |res, act, _| {
-                        act.api.density_busy = false;
-                        if let Ok((desired, estimated)) = res {
-                            act.api.density_seq += 1;
-                            act.api.density = Some(Arc::new(DensityGrid {
-                                seq: act.api.density_seq,
-                                tick: seq,
-                                n: (desired.len() as f64).sqrt().round() as usize,
-                                desired,
-                                estimated,
-                            }));
-                        }
-                    }),
-            );
+            let reply = self.controller.arena_density(n);
+            ctx.spawn(reply.into_actor(self).map(move |res, act, _| {
+                act.api.density_busy = false;
+                if let Ok((desired, estimated)) = res {
+                    act.api.density_seq += 1;
+                    act.api.density = Some(Arc::new(DensityGrid {
+                        seq: act.api.density_seq,
+                        tick: seq,
+                        n: (desired.len() as f64).sqrt().round() as usize,
+                        desired,
+                        estimated,
+                    }));
+                }
+            }));
         }
         let Some(tx) = &self.api.frames else { return };
         // frames are in scenario units: the arena is [-pi, pi)^2
@@ -389,8 +380,8 @@ impl Handler<PrepareTrial> for Trial {
         }
         let desired = Desired::new(&cfg.desired, 2, cfg.agents.count as f64)
             .map_err(|e| StationError::invalid(e.field.clone(), e.message.clone()))?;
-        let (controller, arbiter) =
-            start_controller(&cfg).map_err(|e| StationError::invalid("desired", e))?;
+        let controller = ControllerHandle::start(&cfg, cfg.agents.count)
+            .map_err(|e| StationError::invalid("desired", e.to_string()))?;
         let n_virtual = cfg.agents.count - k;
         let mut positions = crate::station::initial_virtual(&cfg, n_virtual);
         let poses = crate::station::initial_robot_poses(&cfg);
@@ -415,8 +406,7 @@ impl Handler<PrepareTrial> for Trial {
             Dynamics::SingleIntegrator,
         )
         .start();
-        self.controller = controller;
-        std::mem::replace(&mut self._controller_arbiter, arbiter).stop();
+        self.controller = controller; // the previous trial's thread stops and is joined
         self.positions = positions;
         self.n_virtual = n_virtual;
         self.max_ticks = cfg.ticks() as u64;
@@ -554,7 +544,7 @@ impl Handler<Estop> for Trial {
     fn handle(&mut self, m: Estop, ctx: &mut Context<Self>) -> Self::Result {
         // every robot first, in one go, before anything else happens
         for l in self.links.values() {
-            l.addr.do_send(SendStop);
+            l.addr.stop();
         }
         let robots_stopped = self.links.len();
         self.api.held.extend(self.slots.iter().map(|s| s.id));
@@ -595,7 +585,7 @@ impl Handler<StopRobot> for Trial {
             });
         }
         if let Some(l) = self.links.get(&m.0) {
-            l.addr.do_send(SendStop);
+            l.addr.stop();
         }
         if self.api.held.insert(m.0) {
             self.event("robot_stopped", serde_json::json!({ "robot": m.0 }), true);

@@ -11,7 +11,6 @@ use super::Trial;
 use crate::config::StallPolicy;
 use crate::station::camera_events::CameraEvent;
 use crate::station::camera_view::CameraView;
-use crate::station::link::SendStop;
 use crate::station::recorder::RecordEvent;
 
 /// Ask for the camera view slot.
@@ -47,7 +46,7 @@ impl StreamHandler<CameraEvent> for Trial {
                     .links
                     .iter()
                     .map(|(id, l)| {
-                        l.addr.do_send(SendStop);
+                        l.addr.stop();
                         *id
                     })
                     .collect();

@@ -4,7 +4,6 @@
 use actix::prelude::*;
 
 use super::Trial;
-use crate::station::controller::Compute;
 use crate::station::faults::{Fault, InjectFault};
 
 impl Handler<InjectFault> for Trial {
@@ -16,7 +15,8 @@ impl Handler<InjectFault> for Trial {
 
 impl Trial {
     /// Applies a pending injected fault to this tick's compute (once).
-    pub(in crate::station) fn apply_fault(&mut self, c: &mut Compute) {
+    pub(in crate::station) fn apply_fault(&mut self) {
+        let c = &mut self.compute;
         let Some(Fault::NanRobotPosition { robot }) = self.fault.take() else {
             return;
         };

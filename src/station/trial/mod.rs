@@ -15,16 +15,13 @@ use tokio::sync::oneshot;
 use super::arena::Arena;
 use super::camera::{Capture, SimWorld}; // camera source chosen by config
 use super::clock::{Clock, StartClock, StopClock, TimeUp};
-use super::controller::{
-    start_controller, ControlOutput, ControllerActor, SetControlParams, SetDesiredSpec,
-};
+use super::controller::{Compute, ControlOutput, ControllerHandle};
 use super::estimator::Estimator;
-use super::link::SendStop;
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::swarm::{Dynamics, VirtualSwarm};
 use super::{initial_robot_poses, StationError};
 use crate::config::{ClockMode, Config};
-use crate::continuum::{ControlParams, DesiredSpec, Grid};
+use crate::continuum::Grid;
 use crate::robotics::RobotController;
 use robots::{LinkEntry, Slot};
 
@@ -65,16 +62,6 @@ pub struct StartTrial {
 #[rtype(result = "()")]
 pub struct StopTrial;
 
-/// Change the live control parameters; they apply from the next tick (logged with it).
-#[derive(Debug, Clone, Copy, Message)]
-#[rtype(result = "Result<(), StationError>")]
-pub struct SetParams(pub ControlParams);
-
-/// Change the desired density; applies from the next tick (logged with it).
-#[derive(Debug, Clone, Message)]
-#[rtype(result = "Result<(), StationError>")]
-pub struct SetDesired(pub DesiredSpec);
-
 /// Ask for the trial's status.
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "TrialStatus")]
@@ -96,8 +83,12 @@ pub struct Trial {
     pub(super) camera: Recipient<Capture>, // any camera source
     /// Detections to robot poses (pure; run inline at each tick).
     pub(super) estimator: Estimator,
-    pub(super) controller: Addr<ControllerActor>,
-    pub(super) _controller_arbiter: Arbiter,
+    /// The controller thread (dropping it stops the thread).
+    pub(super) controller: ControllerHandle,
+    /// This tick's controller inputs, refilled in place every tick.
+    pub(super) compute: Compute,
+    /// This tick's drive commands, counted until written to the sockets.
+    pub(super) writes: std::sync::Arc<super::link::WriteTally>,
     pub(super) swarm: Addr<VirtualSwarm>,
     pub(super) recorder: Option<Addr<Recorder>>,
     pub(super) links: BTreeMap<u16, LinkEntry>,
@@ -179,7 +170,8 @@ impl Trial {
         let robot_cfg = crate::config::station::controller_config(&cfg)?;
         let robot_ctl = RobotController::new(robot_cfg, cfg.robots.ids.len())
             .map_err(|e| StationError::Setup(e.to_string()))?;
-        let (controller, arbiter) = start_controller(&cfg).map_err(StationError::Setup)?;
+        let controller = ControllerHandle::start(&cfg, cfg.agents.count)
+            .map_err(|e| StationError::Setup(e.to_string()))?;
         let arena = Arena::new(&cfg.arena);
         let time_unit_s = 1.0 / (cfg.sim.dt * cfg.station.tick_hz);
         let grid = Grid::new(2, cfg.grid.mesh);
@@ -238,6 +230,7 @@ impl Trial {
                 cfg.sim.dt,
                 ctx.address().recipient(),
             )
+            .with_realtime(cfg.station.realtime.clone())
             .with_metrics(metrics.clone()) // overruns into /metrics
             .with_time_up(ctx.address().recipient())
             .start();
@@ -249,7 +242,8 @@ impl Trial {
                 camera,
                 estimator,
                 controller,
-                _controller_arbiter: arbiter,
+                compute: Compute::default(),
+                writes: Default::default(),
                 swarm,
                 recorder: None,
                 links: BTreeMap::new(),
@@ -306,7 +300,7 @@ impl Trial {
         self.state = state;
         self.clock.do_send(StopClock);
         for l in self.links.values() {
-            l.addr.do_send(SendStop);
+            l.addr.stop();
         }
         let detail = serde_json::json!({"ebar_pct": self.last.ebar_pct, "error": self.error});
         if state == TrialState::Failed {
@@ -453,63 +447,6 @@ impl Handler<StopTrial> for Trial {
     type Result = ();
     fn handle(&mut self, _: StopTrial, ctx: &mut Context<Self>) {
         self.finish(TrialState::Stopped, ctx);
-    }
-}
-
-impl Handler<SetParams> for Trial {
-    type Result = Result<(), StationError>;
-    fn handle(&mut self, msg: SetParams, _: &mut Context<Self>) -> Self::Result {
-        crate::config::validate_control("control", &msg.0)?;
-        self.cfg.control = msg.0;
-        self.controller.do_send(SetControlParams(msg.0));
-        let at = if self.in_flight.is_some() {
-            self.tick + 1
-        } else {
-            self.tick
-        };
-        if let Some(r) = &self.recorder {
-            r.do_send(RecordEvent {
-                tick: at,
-                kind: "set_params".into(),
-                detail: serde_json::to_value(msg.0).unwrap_or_default(),
-                deterministic: true,
-            });
-        }
-        Ok(())
-    }
-}
-
-impl Handler<SetDesired> for Trial {
-    type Result = ResponseActFuture<Self, Result<(), StationError>>;
-    fn handle(&mut self, msg: SetDesired, _: &mut Context<Self>) -> Self::Result {
-        let controller = self.controller.clone();
-        let spec = msg.0.clone();
-        Box::pin(
-            async move { controller.send(SetDesiredSpec(spec)).await }
-                .into_actor(self)
-                .map(move |res, act, _| {
-                    match res {
-                        Ok(Ok(())) => {}
-                        Ok(Err(e)) => return Err(StationError::Invalid(e)),
-                        Err(e) => return Err(StationError::Mailbox(e.to_string())),
-                    }
-                    act.cfg.desired = msg.0.clone();
-                    let at = if act.in_flight.is_some() {
-                        act.tick + 1
-                    } else {
-                        act.tick
-                    };
-                    if let Some(r) = &act.recorder {
-                        r.do_send(RecordEvent {
-                            tick: at,
-                            kind: "set_desired".into(),
-                            detail: serde_json::to_value(&msg.0).unwrap_or_default(),
-                            deterministic: true,
-                        });
-                    }
-                    Ok(())
-                }),
-        )
     }
 }
 

@@ -11,8 +11,7 @@ use super::{Trial, TrialState};
 use crate::robotics::Pose;
 use crate::station::estimator::{RobotEstimate, TrackStatus};
 use crate::station::link::{
-    LinkRejected, LinkRxError, Replaced, RobotConnected, RobotDisconnected, RobotLink,
-    RobotTelemetry,
+    LinkAddr, LinkRejected, LinkRxError, RobotConnected, RobotDisconnected, RobotTelemetry,
 };
 use crate::station::recorder::RecordTelemetry;
 
@@ -20,7 +19,7 @@ use crate::station::recorder::RecordTelemetry;
 #[derive(Debug)]
 pub(in crate::station) struct LinkEntry {
     pub(in crate::station) conn_id: u64,
-    pub(in crate::station) addr: Addr<RobotLink>,
+    pub(in crate::station) addr: LinkAddr,
     pub(in crate::station) hello: Hello,
     pub(in crate::station) rtt_us: Option<f64>,
     pub(in crate::station) telemetry: u64,
@@ -95,7 +94,7 @@ impl Handler<RobotConnected> for Trial {
     type Result = ();
     fn handle(&mut self, m: RobotConnected, _: &mut Context<Self>) {
         if let Some(old) = self.links.remove(&m.robot_id) {
-            old.addr.do_send(Replaced);
+            old.addr.replaced();
             self.counters.replaced += 1;
             self.metrics.robot_replaced.inc();
             tracing::warn!(

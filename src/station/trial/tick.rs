@@ -14,44 +14,44 @@ use crate::config::ClockMode;
 use crate::recording::schema::{kind, CommandRow, MetricsRow, PositionRow, TimingRow};
 use crate::station::camera::Capture;
 use crate::station::clock::{Tick, TickDone};
-use crate::station::controller::{Compute, ControlOutput};
 use crate::station::estimator::RobotEstimate;
 use crate::station::faults;
-use crate::station::link::{SendDrive, SendStop};
 use crate::station::recorder::RecordTick;
 use crate::station::swarm::Integrate;
 
 impl Trial {
-    /// Stage 2: the roster from this tick's estimates, then density and sample positions for
-    /// the controller (the density uses the active robots' measured positions).
-    fn plan_compute(&mut self, seq: u64, t: f64, estimates: Vec<RobotEstimate>) -> Compute {
+    /// Stage 2: the roster from this tick's estimates, then the controller's density and
+    /// sample positions, written in place (the density uses the active robots' measured
+    /// positions).
+    fn plan_compute(&mut self, seq: u64, t: f64, estimates: Vec<RobotEstimate>) {
         self.update_roster(seq, estimates);
-        let mut density = self.positions[..2 * self.n_virtual].to_vec();
+        let c = &mut self.compute;
+        c.seq = seq;
+        c.t = t;
+        c.density_positions.clear();
+        c.density_positions
+            .extend_from_slice(&self.positions[..2 * self.n_virtual]);
         for s in &self.slots {
             let r = s.ref_index;
             match s.estimate.filter(|_| s.active) {
-                Some(e) => density.extend_from_slice(&self.arena.to_core([e.pose.x, e.pose.y])),
-                None => density.extend_from_slice(&self.positions[2 * r..2 * r + 2]),
+                Some(e) => c
+                    .density_positions
+                    .extend_from_slice(&self.arena.to_core([e.pose.x, e.pose.y])),
+                None => c
+                    .density_positions
+                    .extend_from_slice(&self.positions[2 * r..2 * r + 2]),
             }
         }
-        Compute {
-            seq,
-            t,
-            density_positions: density,
-            sample_positions: self.positions.clone(),
-        }
+        c.sample_positions.clear();
+        c.sample_positions.extend_from_slice(&self.positions);
     }
 
     /// Stage 3: robot commands from the pure stepper (every configured robot; the inactive
-    /// ones are stopped and stay obstacles at their last pose) handed to the links, then the
-    /// swarm step's message with the active robots' references leashed to them.
-    fn drive_robots(
-        &mut self,
-        seq: u64,
-        deadline: Instant,
-        periods: u64,
-        out: &ControlOutput,
-    ) -> (Integrate, Vec<CommandRow>, f64) {
+    /// ones are stopped and stay obstacles at their last pose) handed to the links with a
+    /// write receipt each, then the swarm step's message with the active robots' references
+    /// leashed to them.
+    fn drive_robots(&mut self, seq: u64, periods: u64) -> (Integrate, Vec<CommandRow>) {
+        let out = &self.last;
         let robots: Vec<RobotIn> = self
             .slots
             .iter()
@@ -74,6 +74,13 @@ impl Trial {
             &self.positions,
             &out.control,
         );
+        let driven = step
+            .robots
+            .iter()
+            .zip(&self.slots)
+            .filter(|(r, s)| matches!(r, RobotOut::Drive(_)) && self.links.contains_key(&s.id))
+            .count();
+        self.writes.expect(seq, driven);
         let mut waiting = BTreeSet::new();
         for (i, r) in step.robots.iter().enumerate() {
             let s = &mut self.slots[i];
@@ -81,9 +88,9 @@ impl Trial {
                 continue;
             };
             match r {
-                RobotOut::Stop => link.addr.do_send(SendStop),
+                RobotOut::Stop => link.addr.stop(),
                 RobotOut::Drive(d) => {
-                    link.addr.do_send(SendDrive(*d));
+                    link.addr.drive(*d, Some(self.writes.receipt(seq)));
                     waiting.insert(s.id);
                 }
             }
@@ -91,9 +98,6 @@ impl Trial {
                 s.tracking_error_m = e;
             }
         }
-        // from the period's deadline to the last command handed to the links
-        let latency = deadline.elapsed().as_secs_f64() * 1e6;
-        self.latencies.push(latency);
         let (st, safety_event) = (step.stats, step.safety_event.clone());
         let (leash, rows) = (step.leash.clone(), step.rows.clone());
         let c = &mut self.counters;
@@ -117,23 +121,16 @@ impl Trial {
             Integrate {
                 seq,
                 periods,
-                control: out.control.clone(),
+                control: self.last.control.clone(),
                 leash,
             },
             rows,
-            latency,
         )
     }
 
     /// Stage 4: the tick's metrics, positions and commands to the recorder.
-    fn record(
-        &mut self,
-        seq: u64,
-        t: f64,
-        out: &ControlOutput,
-        commands: Vec<CommandRow>,
-        timing: TimingRow,
-    ) {
+    fn record(&mut self, seq: u64, t: f64, commands: Vec<CommandRow>, timing: TimingRow) {
+        let out = &self.last;
         let Some(rec) = &self.recorder else { return };
         let mut positions = Vec::new();
         if seq % self.cfg.recording.positions_every as u64 == 0 {
@@ -225,39 +222,62 @@ impl Handler<Tick> for Trial {
         } else {
             BTreeMap::new()
         };
+        let realtime = self.cfg.station.mode == ClockMode::Realtime;
+        // commands not written by then count as not written (the latency ends there)
+        let write_wait =
+            Duration::from_secs_f64(0.5 / self.cfg.station.tick_hz).min(Duration::from_millis(20));
         let observe = async move { camera.send(Capture { seq, t, expect }).await };
         let fut = observe
             .into_actor(self)
             .then(move |res, act, _| {
-                let controller = act.controller.clone();
-                let msg = match res {
+                let submitted = match res {
                     Ok(items) => {
                         // the estimator is pure and fast: run inline, no actor round trip
                         let est = act.estimator.update(t, &items);
-                        let mut m = act.plan_compute(seq, t, est);
-                        act.apply_fault(&mut m); // tests only (faults::InjectFault)
-                                                 // numeric guard: no NaN reaches the controller
-                        faults::check_input(&m)
-                            .map(|_| m)
-                            .map_err(|e| e.to_string())
+                        act.plan_compute(seq, t, est);
+                        act.apply_fault(); // tests only (faults::InjectFault)
+                                           // numeric guard: no NaN reaches the controller
+                        faults::check_input(&act.compute).map_err(|e| e.to_string())
                     }
                     Err(_) => Err("camera unavailable".to_string()),
                 };
-                async move { controller.send(msg?).await.map_err(|e| e.to_string()) }
-                    .into_actor(act)
+                let ready = submitted.map(|()| {
+                    act.controller
+                        .submit(&act.compute, realtime.then_some(deadline));
+                    act.controller.control(seq)
+                });
+                async move { ready?.await.map_err(|e| e.to_string()) }.into_actor(act)
             })
             .then(move |res, act, _| {
-                let swarm = act.swarm.clone();
-                let ack_timeout = Duration::from_millis(act.cfg.station.ack_timeout_ms);
-                // numeric guard: a non-finite output fails the trial before any command is sent
-                let planned = res.and_then(|out| {
-                    faults::check_output(&out).map_err(|e| e.to_string())?;
-                    let (integrate, rows, latency) = act.drive_robots(seq, deadline, periods, &out);
-                    Ok((out, integrate, rows, latency))
+                // numeric guard: a non-finite input fails the trial before any command is sent
+                let planned = res.and_then(|()| {
+                    act.controller.take_control(&mut act.last);
+                    faults::check_output(&act.last).map_err(|e| e.to_string())?;
+                    Ok(act.drive_robots(seq, periods))
                 });
+                let written = act.writes.clone().settled(seq);
+                async move {
+                    let (integrate, rows) = planned?;
+                    let last_write = tokio::time::timeout(write_wait, written).await;
+                    Ok::<_, String>((integrate, rows, last_write.ok().flatten()))
+                }
+                .into_actor(act)
+            })
+            .then(move |res, act, _| {
+                // the critical path ends here: from the period's deadline to the last command
+                // written to its socket (no robot driven: to the hand-off)
+                let res = res.map(|(integrate, rows, last_write)| {
+                    let end = last_write.unwrap_or_else(Instant::now);
+                    let latency = end.saturating_duration_since(deadline).as_secs_f64() * 1e6;
+                    act.latencies.push(latency);
+                    (integrate, rows, latency)
+                });
+                let swarm = act.swarm.clone();
+                let metrics = act.controller.metrics(seq);
+                let ack_timeout = Duration::from_millis(act.cfg.station.ack_timeout_ms);
                 let ack = act.pending_ack.take();
                 async move {
-                    let (out, integrate, rows, latency) = planned?;
+                    let (integrate, rows, latency) = res?;
                     let positions = swarm.send(integrate).await.map_err(|e| e.to_string())?;
                     let acked = match ack {
                         Some(rx) => tokio::time::timeout(ack_timeout, rx)
@@ -266,19 +286,28 @@ impl Handler<Tick> for Trial {
                             .unwrap_or(false),
                         None => true,
                     };
-                    Ok::<_, String>((out, positions, rows, latency, acked))
+                    let m = metrics.await.map_err(|e| e.to_string())?;
+                    Ok::<_, String>((positions, rows, latency, acked, m))
                 }
                 .into_actor(act)
             })
             .map(move |res, act, ctx| {
                 act.in_flight = None;
                 act.ack_wait = None;
+                let res = res.and_then(|(positions, rows, latency, acked, m)| {
+                    act.last.l2_error_sq = m.l2_error_sq;
+                    act.last.ebar_pct = m.ebar_pct;
+                    act.last.kl = m.kl;
+                    faults::check_output(&act.last).map_err(|e| e.to_string())?;
+                    Ok((positions, rows, latency, acked))
+                });
                 match res {
-                    Ok((out, positions, rows, latency, acked)) => {
+                    Ok((positions, rows, latency, acked)) => {
                         if !acked {
                             act.counters.ack_timeouts += 1;
                         }
                         act.positions = positions;
+                        let out = &act.last;
                         act.run.extremes.update(out.ebar_pct, out.kl);
                         act.run.compute_us.push(out.compute_us);
                         act.metrics.tick(latency, out.compute_us); // /metrics
@@ -289,10 +318,9 @@ impl Handler<Tick> for Trial {
                             interval_us: (seq > 0).then_some(interval_us),
                             skipped_periods: Some(skipped),
                         };
-                        act.record(seq, t, &out, rows, timing);
-                        act.api_publish(seq, t, &out, ctx); // operator API: the frame
-                        act.last = out;
-                        // the trial ends when its time is up (skipped periods count)
+                        act.record(seq, t, rows, timing);
+                        act.api_publish(seq, t, ctx); // operator API: the frame
+                                                      // the trial ends when its time is up (skipped periods count)
                         if period + 1 >= act.max_ticks {
                             act.tick = seq + 1;
                             act.t = (period + 1) as f64 * act.cfg.sim.dt;

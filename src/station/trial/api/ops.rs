@@ -9,7 +9,6 @@ use actix::prelude::*;
 
 use super::{ended, Trial, TrialState};
 use crate::model::StationError;
-use crate::station::link::SendStop;
 use crate::station::live_check::Scratch;
 
 /// Let a robot stopped by `StopRobot` or the e-stop drive again.
@@ -67,7 +66,7 @@ impl Handler<ApiPause> for Trial {
         self.clock.do_send(crate::station::clock::PauseClock(m.0));
         if m.0 {
             for l in self.links.values() {
-                l.addr.do_send(SendStop);
+                l.addr.stop();
             }
             self.event("pause", serde_json::json!({}), true);
         } else {

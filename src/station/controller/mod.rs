@@ -1,0 +1,367 @@
+//! The controller thread: the continuification core on a dedicated OS thread with a
+//! preallocated workspace. The trial hands it each tick's positions and takes back the inputs
+//! (the control action sampled at every agent) as soon as they are computed, then the tick's
+//! metrics (||e||^2, E and KL over the arena), which the thread computes after publishing the
+//! inputs so that they never delay the robots' commands.
+//!
+//! Exchange: one mutex-guarded slot with buffers sized at start. Inputs are copied in, outputs
+//! copied out; a condition variable wakes the thread, a [`tokio::sync::Notify`] wakes the
+//! trial's future. In steady state nothing on either side allocates (`tests/no_alloc.rs`).
+//!
+//! Warmth: in real time, the thread wakes `station.realtime.warm_us` before the next deadline,
+//! recomputes the last tick's fields from the same inputs (bit for bit the same result: the
+//! core keeps no state between ticks beyond its fields) so that grids and FFT plans are in the
+//! caches, then spins until the tick's inputs arrive (for at most [`SPIN_PAST_DEADLINE`]
+//! after the deadline) instead of sleeping through the wake-up latency.
+
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use tokio::sync::{oneshot, Notify};
+
+use super::arena::{core_bandwidth, core_kernel, ArenaDesired};
+use crate::config::{ClockMode, Config};
+use crate::continuum::{ControlParams, Controller, DesiredSpec, Grid, Kernel};
+
+mod worker;
+
+/// How long past the deadline the warm thread spins waiting for the tick's inputs before it
+/// falls back to sleeping on the condition variable.
+pub const SPIN_PAST_DEADLINE: Duration = Duration::from_millis(2);
+
+/// One tick's inputs, owned by the trial and refilled in place every tick.
+#[derive(Debug, Clone, Default)]
+pub struct Compute {
+    pub seq: u64,
+    pub t: f64,
+    /// Positions the density is estimated from (flat, stride 2, core units).
+    pub density_positions: Vec<f64>,
+    /// Positions the velocity field is sampled at.
+    pub sample_positions: Vec<f64>,
+}
+
+/// Inputs and metrics of one tick (the trial keeps one and refills it every tick).
+#[derive(Debug, Clone, Default)]
+pub struct ControlOutput {
+    pub seq: u64,
+    /// Inputs at the sample positions (core units per time unit).
+    pub control: Vec<f64>,
+    /// ||rho_d - rho||^2 over the arena.
+    pub l2_error_sq: f64,
+    /// E(t) over the arena, percent of the running maximum.
+    pub ebar_pct: f64,
+    /// KL divergence over the arena (the same nodes as the L2 error).
+    pub kl: f64,
+    /// The controller's compute for the inputs (desired density, estimate, field, sampling),
+    /// microseconds; the metrics after it are not included.
+    pub compute_us: f64,
+}
+
+/// The tick's metrics, published after its inputs.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TickMetrics {
+    pub l2_error_sq: f64,
+    pub ebar_pct: f64,
+    pub kl: f64,
+}
+
+/// Why the controller could not answer.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ControllerError {
+    #[error("the controller thread stopped")]
+    Stopped,
+    #[error("invalid desired density: {0}")]
+    Desired(String),
+    #[error("cannot start the controller thread: {0}")]
+    Spawn(String),
+}
+
+/// A live change, applied by the thread before the next tick's compute.
+#[derive(Debug)]
+enum Change {
+    Params(ControlParams),
+    Bandwidth(f64),
+    Desired(Box<ArenaDesired>),
+}
+
+type DensityReply = oneshot::Sender<(Vec<f32>, Vec<f32>)>;
+
+/// The slot both sides share.
+#[derive(Debug)]
+struct Slot {
+    input: Compute,
+    /// The period's deadline of the input (real time: the next one is a period later).
+    deadline: Option<Instant>,
+    has_input: bool,
+    control_seq: Option<u64>,
+    control: Vec<f64>,
+    compute_us: f64,
+    metrics_seq: Option<u64>,
+    metrics: TickMetrics,
+    changes: Vec<Change>,
+    density: Option<(usize, DensityReply)>,
+    stop: bool,
+    dead: bool,
+}
+
+#[derive(Debug)]
+struct Shared {
+    slot: Mutex<Slot>,
+    wake: Condvar,
+    /// Set with `has_input`, read without the lock by the spinning thread.
+    input_flag: std::sync::atomic::AtomicBool,
+    control_ready: Notify,
+    metrics_ready: Notify,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, Slot> {
+        // a panic on the other side leaves plain data behind: use it
+        self.slot.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// What the thread owns: the core, the desired density on the arena, the metrics' mask.
+#[derive(Debug)]
+struct Workspace {
+    grid: Grid,
+    controller: Controller,
+    desired: ArenaDesired,
+    mask: Vec<bool>,
+    tracker: crate::continuum::ErrorTracker,
+    input: Compute,
+    control: Vec<f64>,
+    /// Real time: how long before the next deadline to warm up (None: never).
+    warm: Option<Duration>,
+    period: Duration,
+}
+
+/// The trial's side of the controller thread. Dropping it stops and joins the thread.
+#[derive(Debug)]
+pub struct ControllerHandle {
+    shared: Arc<Shared>,
+    grid: Grid,
+    total: f64,
+    arena: crate::config::ArenaConfig,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl ControllerHandle {
+    /// Plans the controller for `cfg` (2-D, mesh divisible by 4, validated) with room for
+    /// `agents` positions, and starts its thread under `station.realtime`.
+    pub fn start(cfg: &Config, agents: usize) -> Result<Self, ControllerError> {
+        let grid = Grid::new(2, cfg.grid.mesh);
+        let total = cfg.agents.count as f64;
+        let kernel = Kernel::new(core_kernel(&cfg.kernel), 2);
+        let controller = Controller::new(grid, &kernel, core_bandwidth(cfg), cfg.control, total);
+        let desired = ArenaDesired::new(&cfg.desired, grid, total, &cfg.arena)
+            .map_err(ControllerError::Desired)?;
+        let period = Duration::from_secs_f64(1.0 / cfg.station.tick_hz);
+        let warm = Duration::from_micros(cfg.station.realtime.warm_us);
+        let warm = (cfg.station.mode == ClockMode::Realtime && !warm.is_zero())
+            .then(|| warm.min(period / 2));
+        let buffers = || Compute {
+            seq: 0,
+            t: 0.0,
+            density_positions: Vec::with_capacity(2 * agents),
+            sample_positions: Vec::with_capacity(2 * agents),
+        };
+        let ws = Workspace {
+            grid,
+            controller,
+            desired,
+            mask: ArenaDesired::inner_mask(&grid),
+            tracker: Default::default(),
+            input: buffers(),
+            control: Vec::with_capacity(2 * agents),
+            warm,
+            period,
+        };
+        let shared = Arc::new(Shared {
+            slot: Mutex::new(Slot {
+                input: buffers(),
+                deadline: None,
+                has_input: false,
+                control_seq: None,
+                control: Vec::with_capacity(2 * agents),
+                compute_us: 0.0,
+                metrics_seq: None,
+                metrics: TickMetrics::default(),
+                changes: Vec::with_capacity(4),
+                density: None,
+                stop: false,
+                dead: false,
+            }),
+            wake: Condvar::new(),
+            input_flag: Default::default(),
+            control_ready: Notify::new(),
+            metrics_ready: Notify::new(),
+        });
+        let rt = cfg.station.realtime.clone();
+        let s = shared.clone();
+        let thread = std::thread::Builder::new()
+            .name("swarmlab-controller".into())
+            .spawn(move || {
+                super::realtime::apply(&rt, super::realtime::Role::Controller);
+                worker::run(ws, &s);
+            })
+            .map_err(|e| ControllerError::Spawn(e.to_string()))?;
+        Ok(Self {
+            shared,
+            grid,
+            total,
+            arena: cfg.arena.clone(),
+            thread: Some(thread),
+        })
+    }
+
+    /// Hands tick `input.seq`'s positions to the thread (copied; no allocation once the
+    /// buffers have their size). `deadline` is the period's deadline in real time.
+    pub fn submit(&self, input: &Compute, deadline: Option<Instant>) {
+        let mut s = self.shared.lock();
+        s.input.seq = input.seq;
+        s.input.t = input.t;
+        copy_into(&mut s.input.density_positions, &input.density_positions);
+        copy_into(&mut s.input.sample_positions, &input.sample_positions);
+        s.deadline = deadline;
+        s.has_input = true;
+        self.shared
+            .input_flag
+            .store(true, std::sync::atomic::Ordering::Release);
+        drop(s);
+        self.shared.wake.notify_one();
+    }
+
+    /// Waits until tick `seq`'s inputs are ready and copies them into `out` (`control`,
+    /// `compute_us`, `seq`).
+    pub fn control(
+        &self,
+        seq: u64,
+    ) -> impl std::future::Future<Output = Result<(), ControllerError>> + 'static {
+        let shared = self.shared.clone();
+        async move {
+            loop {
+                let notified = shared.control_ready.notified();
+                {
+                    let s = shared.lock();
+                    if s.control_seq == Some(seq) {
+                        return Ok(());
+                    }
+                    if s.dead {
+                        return Err(ControllerError::Stopped);
+                    }
+                }
+                notified.await;
+            }
+        }
+    }
+
+    /// Copies the inputs of the last tick computed into `out` (call after [`Self::control`]).
+    pub fn take_control(&self, out: &mut ControlOutput) {
+        let s = self.shared.lock();
+        out.seq = s.control_seq.unwrap_or(0);
+        out.compute_us = s.compute_us;
+        copy_into(&mut out.control, &s.control);
+    }
+
+    /// Waits for tick `seq`'s metrics.
+    pub fn metrics(
+        &self,
+        seq: u64,
+    ) -> impl std::future::Future<Output = Result<TickMetrics, ControllerError>> + 'static {
+        let shared = self.shared.clone();
+        async move {
+            loop {
+                let notified = shared.metrics_ready.notified();
+                {
+                    let s = shared.lock();
+                    if s.metrics_seq == Some(seq) {
+                        return Ok(s.metrics);
+                    }
+                    if s.dead {
+                        return Err(ControllerError::Stopped);
+                    }
+                }
+                notified.await;
+            }
+        }
+    }
+
+    fn change(&self, c: Change) {
+        self.shared.lock().changes.push(c);
+    }
+
+    /// Replaces the live control parameters (law, Kp, floor, speed limit) from the next tick.
+    pub fn set_params(&self, p: ControlParams) {
+        self.change(Change::Params(p));
+    }
+
+    /// Changes the KDE bandwidth (core units) from the next tick on.
+    pub fn set_bandwidth(&self, sigma: f64) {
+        self.change(Change::Bandwidth(sigma));
+    }
+
+    /// Replaces the desired density from the next tick on (built here, so an invalid one is
+    /// refused now and the thread's stays).
+    pub fn set_desired(&self, spec: &DesiredSpec) -> Result<(), ControllerError> {
+        let d = ArenaDesired::new(spec, self.grid, self.total, &self.arena)
+            .map_err(ControllerError::Desired)?;
+        self.change(Change::Desired(Box::new(d)));
+        Ok(())
+    }
+
+    /// The arena's part of the desired and estimated densities, block-averaged to `n` x `n`
+    /// (row-major, axis 0 slowest), answered after the current tick's metrics.
+    pub fn arena_density(&self, n: usize) -> oneshot::Receiver<(Vec<f32>, Vec<f32>)> {
+        let (tx, rx) = oneshot::channel();
+        self.shared.lock().density = Some((n, tx));
+        self.shared.wake.notify_one();
+        rx
+    }
+}
+
+impl Drop for ControllerHandle {
+    fn drop(&mut self) {
+        self.shared.lock().stop = true;
+        self.shared
+            .input_flag
+            .store(true, std::sync::atomic::Ordering::Release);
+        self.shared.wake.notify_one();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// `dst = src` without reallocating once `dst` has the capacity.
+fn copy_into(dst: &mut Vec<f64>, src: &[f64]) {
+    dst.clear();
+    dst.extend_from_slice(src);
+}
+
+/// Block averages of the cells `[m/4, 3m/4)^2` of an `m` x `m` field onto `n` x `n`.
+fn downsample_inner(m: usize, field: &[f64], n: usize) -> Vec<f32> {
+    let (lo, side) = (m / 4, m / 2);
+    let mut out = vec![0f32; n * n];
+    let mut count = vec![0u32; n * n];
+    for i in 0..side {
+        let a = i * n / side;
+        for j in 0..side {
+            let b = j * n / side;
+            if let Some(v) = field.get((lo + i) * m + lo + j) {
+                out[a * n + b] += *v as f32;
+                count[a * n + b] += 1;
+            }
+        }
+    }
+    for (o, c) in out.iter_mut().zip(count) {
+        if c > 0 {
+            *o /= c as f32;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,167 @@
+//! The controller thread's loop: wait (warming up before a real-time deadline), take the
+//! tick's inputs, apply the live changes queued before them, compute and publish the inputs,
+//! then the metrics, then any density grid the operator API asked for.
+
+use std::sync::atomic::Ordering;
+use std::time::Instant;
+
+use super::{
+    copy_into, downsample_inner, Change, Shared, Slot, TickMetrics, Workspace, SPIN_PAST_DEADLINE,
+};
+
+/// Marks the exchange dead when the thread ends for any reason (a panic included), so that
+/// the trial's waits end with an error instead of hanging.
+struct DeadOnExit<'a>(&'a Shared);
+
+impl Drop for DeadOnExit<'_> {
+    fn drop(&mut self) {
+        self.0.lock().dead = true;
+        for n in [&self.0.control_ready, &self.0.metrics_ready] {
+            n.notify_waiters();
+            n.notify_one();
+        }
+    }
+}
+
+impl Workspace {
+    /// The control part of the tick: desired density, estimate, field, sampling.
+    fn compute(&mut self) {
+        let (rd, rdt) = self.controller.desired_buffers();
+        self.desired.evaluate(self.input.t, rd, rdt);
+        self.controller.estimate(&self.input.density_positions);
+        self.controller.compute();
+        let n = self.input.sample_positions.len();
+        self.control.clear();
+        self.control.resize(n, 0.0);
+        self.controller
+            .sample(&self.input.sample_positions, &mut self.control);
+    }
+
+    /// Recomputes the last tick's fields from the same inputs: the same result, warm caches.
+    fn warm_up(&mut self) {
+        self.controller.estimate(&self.input.density_positions);
+        self.controller.compute();
+    }
+
+    /// ||e||^2, E and KL over the arena's nodes.
+    fn metrics(&mut self) -> TickMetrics {
+        let mask = &self.mask;
+        let l2_error_sq = self.controller.l2_error_sq_where(|i| mask[i]);
+        TickMetrics {
+            l2_error_sq,
+            ebar_pct: self.tracker.update(l2_error_sq),
+            kl: self.controller.kl_where(|i| mask[i]),
+        }
+    }
+
+    fn apply(&mut self, c: Change) {
+        match c {
+            Change::Params(p) => self.controller.set_params(p),
+            Change::Bandwidth(s) => self.controller.set_bandwidth(s),
+            Change::Desired(d) => self.desired = *d,
+        }
+    }
+
+    fn answer_density(&self, n: usize, reply: super::DensityReply) {
+        let m = self.grid.mesh();
+        let n = n.clamp(1, (m / 2).max(1));
+        let _ = reply.send((
+            downsample_inner(m, self.controller.rho_d(), n),
+            downsample_inner(m, self.controller.rho(), n),
+        ));
+    }
+}
+
+/// Waits until the slot holds an input (returned locked) or the handle asks to stop (None).
+fn wait_for_input<'a>(
+    ws: &mut Workspace,
+    shared: &'a Shared,
+    next_deadline: Option<Instant>,
+    have_last: bool,
+) -> Option<std::sync::MutexGuard<'a, Slot>> {
+    let mut warmed = false;
+    let mut s = shared.lock();
+    loop {
+        if s.stop {
+            return None;
+        }
+        if let Some((n, reply)) = s.density.take() {
+            drop(s);
+            ws.answer_density(n, reply);
+            s = shared.lock();
+            continue;
+        }
+        if s.has_input {
+            return Some(s);
+        }
+        let warm_at = match (ws.warm, next_deadline) {
+            (Some(w), Some(d)) if have_last && !warmed => d.checked_sub(w).map(|at| (at, d)),
+            _ => None,
+        };
+        let Some((at, deadline)) = warm_at else {
+            s = shared.wake.wait(s).unwrap_or_else(|p| p.into_inner());
+            continue;
+        };
+        let now = Instant::now();
+        if now < at {
+            s = shared
+                .wake
+                .wait_timeout(s, at - now)
+                .map(|r| r.0)
+                .unwrap_or_else(|p| p.into_inner().0);
+            continue;
+        }
+        drop(s);
+        ws.warm_up();
+        warmed = true;
+        // stay on the core, caches hot, until the inputs come (or give up and sleep)
+        let spin_end = deadline + SPIN_PAST_DEADLINE;
+        while !shared.input_flag.load(Ordering::Acquire) && Instant::now() < spin_end {
+            std::hint::spin_loop();
+        }
+        s = shared.lock();
+    }
+}
+
+/// The thread's body; returns when the handle is dropped.
+pub(super) fn run(mut ws: Workspace, shared: &Shared) {
+    let _dead = DeadOnExit(shared);
+    let mut next_deadline = None;
+    let mut have_last = false;
+    while let Some(mut s) = wait_for_input(&mut ws, shared, next_deadline, have_last) {
+        s.has_input = false;
+        shared.input_flag.store(false, Ordering::Release);
+        let seq = s.input.seq;
+        ws.input.seq = seq;
+        ws.input.t = s.input.t;
+        copy_into(&mut ws.input.density_positions, &s.input.density_positions);
+        copy_into(&mut ws.input.sample_positions, &s.input.sample_positions);
+        next_deadline = s.deadline.map(|d| d + ws.period);
+        // live changes queued before this tick's input apply to it, in order
+        while !s.changes.is_empty() {
+            let c = s.changes.remove(0);
+            ws.apply(c);
+        }
+        drop(s);
+
+        let t0 = Instant::now();
+        ws.compute();
+        let compute_us = t0.elapsed().as_secs_f64() * 1e6;
+        {
+            let mut s = shared.lock();
+            copy_into(&mut s.control, &ws.control);
+            s.compute_us = compute_us;
+            s.control_seq = Some(seq);
+        }
+        shared.control_ready.notify_one();
+
+        let m = ws.metrics();
+        {
+            let mut s = shared.lock();
+            s.metrics = m;
+            s.metrics_seq = Some(seq);
+        }
+        shared.metrics_ready.notify_one();
+        have_last = true;
+    }
+}

@@ -1,0 +1,114 @@
+//! The station's controller thread and its exchange allocate nothing in steady state: a
+//! counting global allocator counts every thread of this process (this binary runs this one
+//! test alone, so the only threads at work are the test's and the controller's) while ticks go
+//! through `ControllerHandle` in lockstep and with real-time deadlines (the warm-up path).
+// A global allocator can only be written with `unsafe`; this one only forwards to `System`.
+#![allow(unsafe_code)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::future::Future;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::task::{Context, Poll, Waker};
+use std::time::{Duration, Instant};
+
+use swarmlab::config::{ClockMode, Config};
+use swarmlab::station::controller::{Compute, ControlOutput, ControllerHandle};
+
+struct Counting;
+
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+static COUNTING: AtomicBool = AtomicBool::new(false);
+
+// SAFETY: every call is forwarded unchanged to the system allocator; we only count.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Polls `f` to completion on this thread (no runtime, no allocation).
+fn block<T>(f: impl Future<Output = T>) -> T {
+    let mut f = std::pin::pin!(f);
+    let mut cx = Context::from_waker(Waker::noop());
+    loop {
+        if let Poll::Ready(v) = f.as_mut().poll(&mut cx) {
+            return v;
+        }
+        std::thread::yield_now();
+    }
+}
+
+fn tick(
+    h: &ControllerHandle,
+    input: &mut Compute,
+    out: &mut ControlOutput,
+    deadline: Option<Instant>,
+) {
+    if let Some(d) = deadline {
+        std::thread::sleep(d.saturating_duration_since(Instant::now()));
+    }
+    h.submit(input, deadline);
+    block(h.control(input.seq)).expect("control");
+    h.take_control(out);
+    let m = block(h.metrics(input.seq)).expect("metrics");
+    assert!(m.ebar_pct.is_finite());
+    // the agents move a little, as they would
+    for (p, u) in input.sample_positions.iter_mut().zip(&out.control) {
+        *p += 1e-3 * u;
+    }
+    input
+        .density_positions
+        .copy_from_slice(&input.sample_positions);
+    input.seq += 1;
+    input.t += 0.01;
+}
+
+fn run(mode: ClockMode) -> usize {
+    let mut cfg = Config::defaults().unwrap();
+    cfg.station.mode = mode;
+    cfg.station.tick_hz = 100.0;
+    cfg.station.realtime.warm_us = 3000;
+    let n = cfg.agents.count;
+    let h = ControllerHandle::start(&cfg, n).unwrap();
+    let p = swarmlab::continuum::swarm::lattice(n, 2);
+    let mut input = Compute {
+        seq: 0,
+        t: 0.0,
+        density_positions: p.clone(),
+        sample_positions: p,
+    };
+    let mut out = ControlOutput {
+        control: Vec::with_capacity(2 * n),
+        ..ControlOutput::default()
+    };
+    let period = Duration::from_millis(10);
+    let start = Instant::now() + period;
+    let deadline = |k: u64| (mode == ClockMode::Realtime).then(|| start + period * k as u32);
+    for k in 0..3 {
+        tick(&h, &mut input, &mut out, deadline(k));
+    }
+    let before = ALLOCS.load(Ordering::Relaxed);
+    COUNTING.store(true, Ordering::Relaxed);
+    for k in 3..13 {
+        tick(&h, &mut input, &mut out, deadline(k));
+    }
+    COUNTING.store(false, Ordering::Relaxed);
+    ALLOCS.load(Ordering::Relaxed) - before
+}
+
+#[test]
+fn controller_thread_ticks_do_not_allocate() {
+    let n = run(ClockMode::Lockstep);
+    assert_eq!(n, 0, "lockstep: {n} allocations in 10 ticks");
+    let n = run(ClockMode::Realtime);
+    assert_eq!(n, 0, "real time with warm-up: {n} allocations in 10 ticks");
+}
