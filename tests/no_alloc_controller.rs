@@ -8,7 +8,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::future::Future;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::task::{Context, Poll, Waker};
+use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
 use swarmlab::config::{ClockMode, Config};
@@ -38,7 +38,8 @@ static GLOBAL: Counting = Counting;
 /// Polls `f` to completion on this thread (no runtime, no allocation).
 fn block<T>(f: impl Future<Output = T>) -> T {
     let mut f = std::pin::pin!(f);
-    let mut cx = Context::from_waker(Waker::noop());
+    let waker = futures_util::task::noop_waker();
+    let mut cx = Context::from_waker(&waker);
     loop {
         if let Poll::Ready(v) = f.as_mut().poll(&mut cx) {
             return v;
