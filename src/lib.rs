@@ -44,5 +44,6 @@ pub mod robotics;
 pub mod snapshot;
 pub mod station;
 pub mod sweep;
+pub mod units;
 #[cfg(feature = "vision")]
 pub mod vision;

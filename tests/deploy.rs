@@ -138,7 +138,7 @@ fn compose_station_and_robots_share_the_fleet_secret_and_the_config_loads() {
         .iter()
         .map(|(k, v)| (k.clone(), resolve(v)))
         .collect();
-    let env = swarmlab::config::ops::env_overrides(vars);
+    let env = swarmlab::config::env_overrides(vars);
     let mut tree = swarmlab::config::Config::load_tree(None, &env).unwrap();
     let cmd = strings(&service(&c, "station")["command"]);
     for w in cmd.windows(2).filter(|w| w[0] == "--set") {

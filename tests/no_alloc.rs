@@ -160,10 +160,10 @@ fn steady_state_ticks_do_not_allocate() {
 
 fn stepper_ticks_do_not_allocate() {
     use swarmlab::robotics::{Pose, RobotController};
-    use swarmlab::station::arena::Arena;
     use swarmlab::station::trial::stepper::{RobotIn, RobotOut, Stepper};
+    use swarmlab::units::ArenaMap;
     let cfg = swarmlab::config::Config::from_layers(None, &[]).unwrap();
-    let arena = Arena::new(&cfg.arena);
+    let arena = ArenaMap::new(&cfg.arena);
     let rc = swarmlab::config::station::controller_config(&cfg).unwrap();
     let ctl = RobotController::new(rc, 4).unwrap();
     let mut stepper = Stepper::new(ctl);

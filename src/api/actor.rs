@@ -222,7 +222,7 @@ impl ActorStation {
         cfg.tracking = b.tracking.clone();
         cfg.safety = b.safety.clone();
         cfg.recording = b.recording.clone();
-        crate::config::station::validate_for_station(&cfg).map_err(config_error)?;
+        cfg.validate_for_station().map_err(config_error)?;
         Ok(cfg)
     }
 

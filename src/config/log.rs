@@ -17,7 +17,7 @@ pub enum LogFormat {
 
 /// `[log]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct LogConfig {
     /// A level or `RUST_LOG`-style filter, e.g. `info` or `swarmlab=debug,warn`.
     /// `RUST_LOG` overrides it, `--log-level` overrides both.
@@ -27,11 +27,9 @@ pub struct LogConfig {
 }
 
 impl Default for LogConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            level: "info".into(),
-            format: LogFormat::Text,
-        }
+        super::embedded().log.clone()
     }
 }
 

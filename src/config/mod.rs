@@ -1,8 +1,9 @@
 //! The one validated configuration tree: embedded defaults, a scenario file and dotted
 //! `--set key=value` overrides are merged, deserialised strictly and checked for ranges.
 
-pub mod log; // [log]: tracing level and format
-pub mod ops; // [http], [link], environment overrides, `config check`
+mod check;
+pub mod log;
+pub mod network;
 mod overrides;
 pub mod params;
 pub mod presets;
@@ -15,15 +16,28 @@ use serde::{Deserialize, Serialize};
 use crate::continuum::grid::MESH_RANGE;
 use crate::continuum::{ControlParams, Desired, DesiredSpec, InteractionMethod, KernelParams};
 
-pub use ops::{HttpConfig, LinkConfig};
-pub use overrides::apply_override;
+pub use network::{HttpConfig, LinkConfig};
+pub use overrides::{apply_override, env_overrides, ENV_PREFIX};
 pub use station::{
     ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig, RobotsConfig,
     SafetyConfig, StallPolicy, StationConfig, TrackingConfig,
 };
 
-/// The defaults every configuration is layered on.
+/// The defaults every configuration is layered on: the one place default values live. The
+/// sections' `Default` impls return this file's values ([`embedded`]), serde fills nothing in.
 pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+
+/// The embedded defaults, parsed and checked once.
+///
+/// `config/default.toml` is compiled in and checked by this module's tests, so parsing it
+/// cannot fail in a build whose tests pass; if it does, the panic names the key at fault.
+pub(crate) fn embedded() -> &'static Config {
+    static DEFAULTS: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
+    DEFAULTS.get_or_init(|| match Config::defaults() {
+        Ok(c) => c,
+        Err(e) => panic!("config/default.toml: {e}"),
+    })
+}
 
 /// A range check of one section.
 type SectionCheck = fn(&Config) -> Result<(), ConfigError>;
@@ -123,26 +137,16 @@ pub struct Config {
     pub agents: AgentsConfig,
     pub output: OutputConfig,
     pub desired: DesiredSpec,
-    #[serde(default)]
     pub station: StationConfig,
-    #[serde(default)]
     pub arena: ArenaConfig,
-    #[serde(default)]
     pub robots: RobotsConfig,
-    #[serde(default)]
     pub camera: CameraConfig,
-    #[serde(default)]
     pub tracking: TrackingConfig,
-    #[serde(default)]
     pub safety: SafetyConfig,
-    #[serde(default)]
     pub recording: RecordingConfig,
-    // operator API and robot-link security (src/config/ops.rs)
-    #[serde(default)]
+    // the operator API and the robot link (src/config/network.rs)
     pub http: HttpConfig,
-    #[serde(default)]
     pub link: LinkConfig,
-    #[serde(default)]
     pub log: log::LogConfig,
 }
 
@@ -244,7 +248,7 @@ impl Config {
     /// Loads a scenario file over the defaults and applies `SWARMLAB__*` environment overrides,
     /// then `--set` overrides (which win).
     pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
-        let tree = Self::load_tree(path, &ops::process_env())?;
+        let tree = Self::load_tree(path, &overrides::process_env())?;
         let mut tree = tree;
         for o in overrides {
             apply_override(&mut tree, o)?;
@@ -254,14 +258,14 @@ impl Config {
 
     /// Every problem of a file (with the environment's overrides), each naming its key.
     pub fn check_file(path: &Path) -> Result<Self, ConfigError> {
-        let tree = Self::load_tree(Some(path), &ops::process_env())?;
+        let tree = Self::load_tree(Some(path), &overrides::process_env())?;
         Self::check_tree(&path.display().to_string(), tree)
     }
 
     /// Every problem of a merged tree, as one [`ConfigError::Problems`].
     pub fn check_tree(name: &str, tree: toml::Value) -> Result<Self, ConfigError> {
         let defaults = parse("config/default.toml", DEFAULT_TOML)?;
-        let problems = ops::check_tree(tree.clone(), &defaults);
+        let problems = check::check_tree(tree.clone(), &defaults);
         if problems.is_empty() {
             Self::from_tree(tree)
         } else {
@@ -291,7 +295,7 @@ impl Config {
         if let Some((name, text)) = layer {
             merge(&mut tree, parse(&name, &text)?);
         }
-        ops::apply_env(&mut tree, env)?;
+        overrides::apply_env(&mut tree, env)?;
         Ok(tree)
     }
 
@@ -344,7 +348,7 @@ impl Config {
             log::validate,
         ];
         let mut out: Vec<ConfigError> = sections.iter().filter_map(|f| f(self).err()).collect();
-        out.extend(ops::validate(self));
+        out.extend(network::validate(self));
         out
     }
 
@@ -430,6 +434,54 @@ mod tests {
         let c = Config::defaults().unwrap();
         assert_eq!(c.grid.dim, 2);
         assert_eq!(c.ticks(), 1000);
+    }
+
+    /// Paths (dotted) where two trees differ.
+    fn differences(a: &toml::Value, b: &toml::Value, at: &str, out: &mut Vec<String>) {
+        match (a, b) {
+            (toml::Value::Table(x), toml::Value::Table(y)) => {
+                for k in x.keys().chain(y.keys().filter(|k| !x.contains_key(*k))) {
+                    let path = format!("{at}{k}");
+                    match (x.get(k), y.get(k)) {
+                        (Some(u), Some(v)) => differences(u, v, &format!("{path}."), out),
+                        _ => out.push(path),
+                    }
+                }
+            }
+            (toml::Value::Array(x), toml::Value::Array(y)) if x.len() == y.len() => {
+                for (i, (u, v)) in x.iter().zip(y).enumerate() {
+                    differences(u, v, &format!("{at}[{i}]."), out);
+                }
+            }
+            _ if a != b => out.push(at.trim_end_matches('.').to_string()),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn default_toml_is_the_only_source_of_defaults() {
+        // every field the configuration serialises is written out in default.toml with the
+        // value the structs end up with, and default.toml holds nothing else: a field added
+        // without its line (which would need a default from elsewhere) fails here
+        let file = parse("config/default.toml", DEFAULT_TOML).unwrap();
+        let resolved: toml::Value = toml::from_str(&Config::defaults().unwrap().to_toml()).unwrap();
+        let mut diff = Vec::new();
+        differences(&resolved, &file, "", &mut diff);
+        assert!(
+            diff.is_empty(),
+            "default.toml differs from the defaults at {diff:?}"
+        );
+        // sections without a serde default: a file missing a key of one is an error
+        let mut bare = file.clone();
+        bare["camera"].as_table_mut().unwrap().remove("alpha");
+        let e = Config::from_tree(bare).unwrap_err().to_string();
+        assert!(e.starts_with("camera: missing field `alpha`"), "{e}");
+        // the sections' Default is the file's value; the numerics' own defaults agree with it
+        let d = Config::defaults().unwrap();
+        assert_eq!(CameraConfig::default(), d.camera);
+        assert_eq!(HttpConfig::default(), d.http);
+        assert_eq!(KernelParams::default(), d.kernel);
+        assert_eq!(ControlParams::default(), d.control);
     }
 
     #[test]

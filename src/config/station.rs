@@ -20,7 +20,7 @@ pub enum ClockMode {
 
 /// `[station]`: the running system.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct StationConfig {
     pub mode: ClockMode,
     /// Real-time tick rate (one nondimensional time unit is `1 / (sim.dt * tick_hz)` seconds).
@@ -45,7 +45,7 @@ pub struct StationConfig {
 /// `[station.realtime]`: real-time options, best effort (what the OS refuses is warned about
 /// once and the station runs on without it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RealtimeConfig {
     /// SCHED_FIFO priority (1..=99) of the station's actor thread; the controller's thread
     /// runs one below. Unset: the normal scheduler.
@@ -60,13 +60,9 @@ pub struct RealtimeConfig {
 }
 
 impl Default for RealtimeConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            priority: None,
-            lock_memory: false,
-            controller_cpu: None,
-            warm_us: 3000,
-        }
+        super::embedded().station.realtime.clone()
     }
 }
 
@@ -92,24 +88,15 @@ impl RealtimeConfig {
 }
 
 impl Default for StationConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            mode: ClockMode::Realtime,
-            tick_hz: 20.0,
-            listen: "127.0.0.1:7400".into(),
-            data_root: "data/trials".into(),
-            spawn_sim_robots: true,
-            connect_timeout_s: 5.0,
-            ack_timeout_ms: 500,
-            link_queue: 64,
-            realtime: RealtimeConfig::default(),
-        }
+        super::embedded().station.clone()
     }
 }
 
 /// `[arena]`: the rectangle the robots drive in, metres, centred at the origin.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct ArenaConfig {
     pub width_m: f64,
     pub height_m: f64,
@@ -121,19 +108,15 @@ pub struct ArenaConfig {
 }
 
 impl Default for ArenaConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            width_m: 2.0,
-            height_m: 2.0,
-            taper: 0.35,
-            floor: 1e-3,
-        }
+        super::embedded().arena.clone()
     }
 }
 
 /// `[robots]`: the configured robot list and their geometry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RobotsConfig {
     /// Robot ids the station accepts; each one replaces a virtual agent.
     pub ids: Vec<u16>,
@@ -154,24 +137,15 @@ pub struct RobotsConfig {
 }
 
 impl Default for RobotsConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            ids: vec![1, 2, 3, 4],
-            wheel_radius_m: 0.028,
-            axle_length_m: 0.085,
-            max_wheel_speed_rad_s: 14.0,
-            initial: Vec::new(),
-            sim_wheel_noise: 0.0,
-            sim_latency_ms: 0,
-            sim_trim_us: Vec::new(),
-            sim_gain: Vec::new(),
-        }
+        super::embedded().robots.clone()
     }
 }
 
 /// `[camera]`: the (simulated) tracker and the estimator behind it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     /// Position noise (standard deviation), metres.
     pub noise_m: f64,
@@ -256,32 +230,15 @@ pub enum StallPolicy {
 }
 
 impl Default for CameraConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            noise_m: 0.002,
-            noise_rad: 0.01,
-            latency_ticks: 0,
-            drop_prob: 0.0,
-            lost_timeout_s: 0.5,
-            alpha: 0.7,
-            beta: 0.3,
-            source: CameraSource::Simulated,
-            device: 0,
-            path: None,
-            vision_config: None,
-            synthetic_resolution: [1600, 1200],
-            synthetic_noise: 0.0,
-            stall_timeout_ms: 250,
-            stall_policy: StallPolicy::StopAndPause,
-            view_fps: 5.0,
-            view_width: 800,
-        }
+        super::embedded().camera.clone()
     }
 }
 
 /// `[tracking]`: feedback linearisation of the robots onto their references.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct TrackingConfig {
     /// Distance of the controlled point ahead of the wheel axle, metres.
     pub b_m: f64,
@@ -292,18 +249,15 @@ pub struct TrackingConfig {
 }
 
 impl Default for TrackingConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            b_m: 0.04,
-            gain: 4.0,
-            leash_m: 0.15,
-        }
+        super::embedded().tracking.clone()
     }
 }
 
 /// `[safety]`: what the CBF safety QP keeps (see `robotics::safety`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
     /// Minimum distance between robot centres, metres.
     pub min_distance_m: f64,
@@ -318,14 +272,9 @@ pub struct SafetyConfig {
 }
 
 impl Default for SafetyConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            min_distance_m: 0.15,
-            arena_margin_m: 0.06,
-            gamma: 4.0,
-            max_speed_m_s: 0.25,
-            max_iterations: 50,
-        }
+        super::embedded().safety.clone()
     }
 }
 
@@ -396,7 +345,7 @@ pub fn controller_config(c: &super::Config) -> Result<ControllerConfig, ConfigEr
 
 /// `[recording]`: what the station writes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RecordingConfig {
     pub enabled: bool,
     /// Write positions every k-th tick.
@@ -404,11 +353,9 @@ pub struct RecordingConfig {
 }
 
 impl Default for RecordingConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            enabled: true,
-            positions_every: 1,
-        }
+        super::embedded().recording.clone()
     }
 }
 
@@ -597,19 +544,26 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
     Ok(())
 }
 
-/// Checks what only the station needs (2-D grid, mesh divisible by 4).
-pub fn validate_for_station(c: &super::Config) -> Result<(), ConfigError> {
-    if c.grid.dim != 2 {
-        return Err(ConfigError::invalid(
-            "grid.dim",
-            "the station needs dim = 2",
-        ));
+impl super::Config {
+    /// The one check a configuration passes before the station runs it (`serve`, a `trial`
+    /// with robots, a sweep's station trials, a trial started from the API): every range check
+    /// of [`Config::validate`](super::Config::validate), then what only the station needs (a
+    /// 2-D grid, a mesh divisible by 4). Returns the robot controller's configuration built
+    /// from the checked sections.
+    pub fn validate_for_station(&self) -> Result<ControllerConfig, ConfigError> {
+        self.validate()?;
+        if self.grid.dim != 2 {
+            return Err(ConfigError::invalid(
+                "grid.dim",
+                "the station needs dim = 2",
+            ));
+        }
+        if self.grid.mesh % 4 != 0 {
+            return Err(ConfigError::invalid(
+                "grid.mesh",
+                "the station needs a mesh divisible by 4",
+            ));
+        }
+        controller_config(self)
     }
-    if c.grid.mesh % 4 != 0 {
-        return Err(ConfigError::invalid(
-            "grid.mesh",
-            "the station needs a mesh divisible by 4",
-        ));
-    }
-    Ok(())
 }

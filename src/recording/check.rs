@@ -9,26 +9,23 @@ use serde::Serialize;
 
 use super::reader::{read_csv, read_jsonl, read_rows, Csv, ReadError};
 use super::schema::{self, TimingRow};
+use super::summary::Percentiles;
 
-/// Percentiles of a sample (nearest rank).
+/// p50, p99 (nearest rank, as [`Percentiles`]) and the largest value of a timing column.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct Spread {
+pub struct TimingSpread {
     pub p50: f64,
     pub p99: f64,
     pub max: f64,
 }
 
-impl Spread {
+impl TimingSpread {
     pub fn of(mut v: Vec<f64>) -> Self {
-        if v.is_empty() {
-            return Self::default();
-        }
-        v.sort_by(f64::total_cmp);
-        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        let Percentiles { p50, p99 } = Percentiles::of(&mut v);
         Self {
-            p50: at(0.5),
-            p99: at(0.99),
-            max: v[v.len() - 1],
+            p50,
+            p99,
+            max: v.last().copied().unwrap_or_default(),
         }
     }
 }
@@ -73,8 +70,8 @@ pub struct RecordingCheck {
     /// Files whose last line was torn (dropped).
     pub torn: Vec<String>,
     /// Station: a tick's deadline to its last robot command handed to the links, us.
-    pub latency_us: Spread,
-    pub compute_us: Spread,
+    pub latency_us: TimingSpread,
+    pub compute_us: TimingSpread,
     /// Real time: periods without a tick (the periods skipped before each tick).
     pub missed_ticks: u64,
     /// events.jsonl and links.jsonl entries by kind.
@@ -129,8 +126,8 @@ pub fn check(dir: &Path) -> Result<RecordingCheck, ReadError> {
         out.torn.push(schema::TIMINGS.into());
     }
     let (rows, _) = read_rows::<TimingRow>(&p, &["tick", "compute_us"])?;
-    out.latency_us = Spread::of(rows.iter().filter_map(|r| r.latency_us).collect());
-    out.compute_us = Spread::of(rows.iter().map(|r| r.compute_us).collect());
+    out.latency_us = TimingSpread::of(rows.iter().filter_map(|r| r.latency_us).collect());
+    out.compute_us = TimingSpread::of(rows.iter().map(|r| r.compute_us).collect());
     out.missed_ticks = rows.iter().filter_map(|r| r.skipped_periods).sum();
     for name in [schema::EVENTS, schema::LINKS] {
         let p = dir.join(name);

@@ -11,7 +11,7 @@ pub mod schema;
 pub mod summary;
 pub mod writer;
 
-pub use check::{check, RecordingCheck, Spread, TickRun};
+pub use check::{check, RecordingCheck, TickRun, TimingSpread};
 pub use reader::{read_csv, read_jsonl, read_rows, Csv, ReadError, Rows};
 pub use summary::{Extremes, Percentiles, Summary};
 pub use writer::{Layout, RecordingWriter, WriteError};

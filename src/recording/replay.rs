@@ -17,7 +17,7 @@ use super::schema::{self, kind, MetricsRow, PositionRow};
 
 use crate::config::ArenaConfig;
 use crate::model::{FrameMetrics, Reference, RobotPose};
-use crate::station::arena::{Arena, SCALE};
+use crate::units::{ArenaMap, SCALE};
 
 /// At most this many frames are returned (plus the last one).
 pub const MAX_FRAMES: usize = 600;
@@ -151,13 +151,13 @@ fn checked(r: &PositionRow) -> Result<(f64, f64), String> {
 }
 
 /// Scenario units of a point in metres.
-fn scenario(arena: &Arena, x: f64, y: f64) -> [f64; 2] {
+fn scenario(arena: &ArenaMap, x: f64, y: f64) -> [f64; 2] {
     let q = arena.to_core([x, y]);
     [round4(q[0] / SCALE), round4(q[1] / SCALE)]
 }
 
 impl ReplayFrame {
-    fn add(&mut self, arena: &Arena, r: &PositionRow) -> Result<(), String> {
+    fn add(&mut self, arena: &ArenaMap, r: &PositionRow) -> Result<(), String> {
         let (xm, ym) = checked(r)?;
         let [x, y] = scenario(arena, xm, ym);
         match r.kind.as_str() {
@@ -189,7 +189,7 @@ pub fn parse_positions<R: BufRead>(
     arena: &ArenaConfig,
     max_frames: usize,
 ) -> Result<(Vec<ReplayFrame>, usize, usize, bool), ReplayError> {
-    let arena = Arena::new(arena);
+    let arena = ArenaMap::new(arena);
     let file = schema::POSITIONS;
     let mut rows: Rows<PositionRow, R> =
         Rows::new(r, file, &["tick", "t", "kind", "index", "x_m", "y_m"])

@@ -1,70 +1,13 @@
-//! Arena mapping: the arena in metres is the inner half of the extended periodic
-//! domain the controller works on, and the desired density is the scenario's density inside
-//! the arena, tapered smoothly to almost zero outside.
-//!
-//! Length units: scenario lengths (kernel length, KDE bandwidth, desired
-//! density) refer to the arena, i.e. the scenario's Omega = [-pi, pi)^2 *is* the arena, and
-//! the extended domain is [-2 pi, 2 pi)^2 in scenario units. The core always works on
-//! [-pi, pi)^2, so core coordinates are scenario coordinates / 2: the arena occupies
-//! [-pi/2, pi/2)^2 of the core grid. Metres map linearly: `core = x_m / (W/2) * pi/2`.
+//! The controller's view of the arena: kernel and bandwidth in core units, and the desired
+//! density, which is the scenario's density inside the arena tapered smoothly to almost zero
+//! in the extension around it. The unit maps themselves (metres, scenario and core
+//! coordinates) are in [`crate::units`].
 
 use std::f64::consts::{FRAC_PI_2, PI};
 
 use crate::config::{ArenaConfig, Config};
 use crate::continuum::{Desired, DesiredSpec, Grid, KernelParams};
-
-/// Scenario length to core length.
-pub const SCALE: f64 = 0.5;
-
-/// Metres <-> core coordinates.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Arena {
-    pub width_m: f64,
-    pub height_m: f64,
-}
-
-impl Arena {
-    pub fn new(cfg: &ArenaConfig) -> Self {
-        Self {
-            width_m: cfg.width_m,
-            height_m: cfg.height_m,
-        }
-    }
-
-    /// Core coordinates of a point in metres (arena centred at the origin).
-    pub fn to_core(&self, p: [f64; 2]) -> [f64; 2] {
-        [
-            p[0] / (self.width_m / 2.0) * FRAC_PI_2,
-            p[1] / (self.height_m / 2.0) * FRAC_PI_2,
-        ]
-    }
-
-    /// Metres of a point in core coordinates.
-    pub fn to_m(&self, q: [f64; 2]) -> [f64; 2] {
-        [
-            q[0] / FRAC_PI_2 * (self.width_m / 2.0),
-            q[1] / FRAC_PI_2 * (self.height_m / 2.0),
-        ]
-    }
-
-    /// A core velocity (core units per time unit) in m/s, for a time unit of `time_unit_s`.
-    pub fn vel_to_m_s(&self, u: [f64; 2], time_unit_s: f64) -> [f64; 2] {
-        let m = self.to_m(u);
-        [m[0] / time_unit_s, m[1] / time_unit_s]
-    }
-
-    /// True if a point in metres lies inside the arena shrunk by `margin`.
-    pub fn contains(&self, p: [f64; 2], margin: f64) -> bool {
-        p[0].abs() <= self.width_m / 2.0 - margin && p[1].abs() <= self.height_m / 2.0 - margin
-    }
-
-    /// Clamps a point in metres into the arena shrunk by `margin`.
-    pub fn clamp(&self, p: [f64; 2], margin: f64) -> [f64; 2] {
-        let hx = (self.width_m / 2.0 - margin).max(0.0);
-        let hy = (self.height_m / 2.0 - margin).max(0.0);
-        [p[0].clamp(-hx, hx), p[1].clamp(-hy, hy)]
-    }
-}
+use crate::units::SCALE;
 
 /// Kernel parameters in core units (lengths scaled by [`SCALE`]).
 pub fn core_kernel(k: &KernelParams) -> KernelParams {
@@ -172,17 +115,6 @@ impl ArenaDesired {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn metres_round_trip_and_arena_is_inner_half() {
-        let a = Arena {
-            width_m: 2.0,
-            height_m: 2.0,
-        };
-        assert!((a.to_core([1.0, -1.0])[0] - FRAC_PI_2).abs() < 1e-12);
-        let p = a.to_m(a.to_core([0.3, -0.7]));
-        assert!((p[0] - 0.3).abs() < 1e-12 && (p[1] + 0.7).abs() < 1e-12);
-    }
 
     #[test]
     fn tapered_density_is_small_outside_and_normalised() {

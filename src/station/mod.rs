@@ -42,9 +42,11 @@ use camera::SimWorld;
 use sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use trial::{StartTrial, Trial, TrialStatus, WaitFinished};
 
-/// Station failures at module boundaries.
+/// Why the station or a trial could not be set up, started or reached (the errors of
+/// [`StationHandle`] and the supervisor's lifecycle messages). A refused operator request is
+/// a [`crate::model::StationError`] instead.
 #[derive(Debug, Clone, thiserror::Error)]
-pub enum StationError {
+pub enum LifecycleError {
     #[error("{0}")]
     Config(String),
     #[error("station setup: {0}")]
@@ -59,9 +61,9 @@ pub enum StationError {
     Mailbox(String),
 }
 
-impl From<ConfigError> for StationError {
+impl From<ConfigError> for LifecycleError {
     fn from(e: ConfigError) -> Self {
-        StationError::Config(e.to_string())
+        LifecycleError::Config(e.to_string())
     }
 }
 
@@ -76,7 +78,7 @@ pub fn initial_virtual(cfg: &Config, n: usize) -> Vec<f64> {
             (0..2 * n).map(|_| rng.gen_range(-pi..pi)).collect()
         }
     };
-    p.iter_mut().for_each(|x| *x *= arena::SCALE);
+    p.iter_mut().for_each(|x| *x *= crate::units::SCALE);
     p
 }
 
@@ -127,16 +129,16 @@ pub struct StationHandle {
 
 impl StationHandle {
     /// Builds the actor tree and binds the listener; spawns the simulated robots if configured.
-    pub fn start(mut cfg: Config) -> Result<Self, StationError> {
-        crate::config::station::validate_for_station(&cfg)?;
+    pub fn start(mut cfg: Config) -> Result<Self, LifecycleError> {
+        cfg.validate_for_station()?;
         // the link always authenticates: without a configured secret, the generated one
-        link::secret::ensure(&mut cfg).map_err(|e| StationError::Setup(e.to_string()))?;
+        link::secret::ensure(&mut cfg).map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let std_listener = std::net::TcpListener::bind(&cfg.station.listen).map_err(|e| {
-            StationError::Setup(format!("station.listen {}: {e}", cfg.station.listen))
+            LifecycleError::Setup(format!("station.listen {}: {e}", cfg.station.listen))
         })?;
         let listen = std_listener
             .local_addr()
-            .map_err(|e| StationError::Setup(e.to_string()))?;
+            .map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let world = SimWorld::default();
         let (tx, rx) = std::sync::mpsc::channel();
         let (cfg2, world2) = (cfg.clone(), world.clone());
@@ -150,7 +152,7 @@ impl StationHandle {
                     let metrics = trial
                         .send(metrics::GetMetrics)
                         .await
-                        .map_err(|e| StationError::Setup(e.to_string()))?;
+                        .map_err(|e| LifecycleError::Setup(e.to_string()))?;
                     let settings = link::LinkSettings {
                         allowed: cfg2.robots.ids.clone(),
                         tick_hz: cfg2.station.tick_hz.round() as u16,
@@ -160,8 +162,8 @@ impl StationHandle {
                         events: link::LinkEvents::to(&trial),
                     };
                     link::Listener::start_on(std_listener, settings)
-                        .map_err(|e| StationError::Setup(e.to_string()))?;
-                    Ok::<_, StationError>(trial)
+                        .map_err(|e| LifecycleError::Setup(e.to_string()))?;
+                    Ok::<_, LifecycleError>(trial)
                 });
                 let ok = res.is_ok();
                 let _ = tx.send(res.map(|t| (t, System::current())));
@@ -169,10 +171,10 @@ impl StationHandle {
                     let _ = sys.run();
                 }
             })
-            .map_err(|e| StationError::Setup(e.to_string()))?;
+            .map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let (trial, system) = rx
             .recv()
-            .map_err(|e| StationError::Setup(e.to_string()))??;
+            .map_err(|e| LifecycleError::Setup(e.to_string()))??;
         let mut h = StationHandle {
             trial,
             listen,
@@ -221,17 +223,17 @@ impl StationHandle {
     }
 
     /// Sends a message to the trial and waits for the answer.
-    pub fn call<M>(&self, msg: M) -> Result<M::Result, StationError>
+    pub fn call<M>(&self, msg: M) -> Result<M::Result, LifecycleError>
     where
         M: Message + Send + 'static,
         M::Result: Send,
         Trial: Handler<M>,
     {
-        block_on(self.trial.send(msg)).map_err(|e| StationError::Mailbox(e.to_string()))
+        block_on(self.trial.send(msg)).map_err(|e| LifecycleError::Mailbox(e.to_string()))
     }
 
     /// Starts the trial and waits until it finishes.
-    pub fn run_trial(&self, out_dir: Option<PathBuf>) -> Result<TrialStatus, StationError> {
+    pub fn run_trial(&self, out_dir: Option<PathBuf>) -> Result<TrialStatus, LifecycleError> {
         self.call(StartTrial { out_dir })??;
         self.call(WaitFinished)
     }

@@ -2,10 +2,10 @@
 //! completion guard that tells the caller when they all have (the mini-redis pattern).
 //!
 //! SIGINT or SIGTERM ([`on_signals`]) or [`Trigger::fire`] sends the cause to every
-//! [`Listener`]. The trial task ([`Shutdown::interrupt_trial`]) then interrupts the trial: an
+//! [`ShutdownListener`]. The trial task ([`Shutdown::interrupt_trial`]) then interrupts the trial: an
 //! `interrupted` event with the signal, every robot commanded to stop, the trial stopped with
 //! reason `shutdown` (summary `interrupted`), its recording flushed and closed. Each task holds
-//! a [`Guard`] (a listener holds one) and drops it when done; [`Shutdown::complete`] waits for
+//! a [`DoneGuard`] (a listener holds one) and drops it when done; [`Shutdown::complete`] waits for
 //! every guard, at most the time given ([`EXIT_WITHIN`] in `serve`). A second signal exits at
 //! once.
 
@@ -62,17 +62,17 @@ impl Trigger {
 
 /// Held by a task until it has finished shutting down.
 #[derive(Debug, Clone)]
-pub struct Guard(#[allow(dead_code)] mpsc::Sender<()>);
+pub struct DoneGuard(#[allow(dead_code)] mpsc::Sender<()>);
 
 /// A task's end of the broadcast, with its completion guard.
 #[derive(Debug)]
-pub struct Listener {
+pub struct ShutdownListener {
     rx: broadcast::Receiver<&'static str>,
     trigger: Trigger,
-    _guard: Guard,
+    _guard: DoneGuard,
 }
 
-impl Listener {
+impl ShutdownListener {
     /// Resolves with the cause once the shutdown has started (at once if it already had).
     pub async fn recv(&mut self) -> &'static str {
         loop {
@@ -123,8 +123,8 @@ impl Shutdown {
     }
 
     /// A new listener (holding a completion guard).
-    pub fn listener(&self) -> Listener {
-        Listener {
+    pub fn listener(&self) -> ShutdownListener {
+        ShutdownListener {
             rx: self.trigger.notify.subscribe(),
             trigger: self.trigger.clone(),
             _guard: self.guard(),
@@ -132,8 +132,8 @@ impl Shutdown {
     }
 
     /// A completion guard for a task that learns of the shutdown another way.
-    pub fn guard(&self) -> Guard {
-        Guard(self.done_tx.clone())
+    pub fn guard(&self) -> DoneGuard {
+        DoneGuard(self.done_tx.clone())
     }
 
     /// Resolves with the cause once the shutdown has started.

@@ -292,12 +292,11 @@ impl SweepSpec {
             source,
         })?;
         if self.robots.is_some() {
-            crate::config::station::validate_for_station(&cfg).map_err(|source| {
-                SweepError::Config {
+            cfg.validate_for_station()
+                .map_err(|source| SweepError::Config {
                     trial: context(),
                     source,
-                }
-            })?;
+                })?;
         }
         Ok(cfg)
     }

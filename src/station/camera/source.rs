@@ -17,7 +17,7 @@ pub fn start_camera(
     wait: Duration,
     time_unit_s: f64,
     hooks: super::events::CameraHooks,
-) -> Result<Recipient<Capture>, crate::station::StationError> {
+) -> Result<Recipient<Capture>, crate::station::LifecycleError> {
     use crate::config::CameraSource;
     match cfg.camera.source {
         CameraSource::Simulated => {
@@ -30,7 +30,7 @@ pub fn start_camera(
         _ => super::vision::start(cfg, world, wait, time_unit_s, hooks)
             .map(|(addr, _stats)| addr.recipient()),
         #[cfg(not(feature = "vision"))]
-        other => Err(crate::station::StationError::Config(format!(
+        other => Err(crate::station::LifecycleError::Config(format!(
             "camera.source = \"{}\" needs swarmlab built with `--features vision` \
              (system OpenCV: scripts/install-vision-deps.sh); this binary has only the \
              simulated camera",

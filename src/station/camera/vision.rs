@@ -25,7 +25,7 @@ use super::events::{CameraEvent, CameraEvents, CameraHooks};
 use super::vision_worker::{run_capture_worker, run_synthetic_worker, Job, Latest, SyntheticSetup};
 use super::{Capture, Detection, SimWorld};
 use crate::config::{CameraSource, Config, StallPolicy};
-use crate::station::StationError;
+use crate::station::LifecycleError;
 
 pub use super::vision_config::{synthetic_camera_for, vision_config_for, VisionSourceError};
 pub use super::vision_worker::{StatsHandle, VisionCameraStats};
@@ -285,7 +285,7 @@ pub fn start(
     wait: Duration,
     time_unit_s: f64,
     hooks: CameraHooks,
-) -> Result<(Addr<VisionCamera>, StatsHandle), StationError> {
+) -> Result<(Addr<VisionCamera>, StatsHandle), LifecycleError> {
     let vcfg = vision_config_for(cfg)?;
     let stats = StatsHandle::default();
     let stall_timeout = Duration::from_millis(cfg.camera.stall_timeout_ms);
@@ -294,7 +294,7 @@ pub fn start(
         std::thread::Builder::new()
             .name(name.into())
             .spawn(f)
-            .map_err(|e| StationError::Setup(format!("camera worker: {e}")))
+            .map_err(|e| LifecycleError::Setup(format!("camera worker: {e}")))
     };
     let (cfg2, st, view) = (cfg.clone(), stats.clone(), hooks.view.clone());
     let (mode, stall) = match cfg.camera.source {

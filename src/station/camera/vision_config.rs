@@ -5,7 +5,7 @@
 
 use super::Detection;
 use crate::config::{CameraSource, Config};
-use crate::station::StationError;
+use crate::station::LifecycleError;
 use crate::vision::pose::wrap_angle;
 use crate::vision::{
     CaptureSource, CornerMarker, RobotMarker, RobotPose, SyntheticCamera, VisionConfig,
@@ -34,13 +34,13 @@ pub enum VisionSourceError {
     Worker(String),
 }
 
-impl From<VisionSourceError> for StationError {
+impl From<VisionSourceError> for LifecycleError {
     fn from(e: VisionSourceError) -> Self {
         match e {
             VisionSourceError::ConfigFile { .. } | VisionSourceError::Config(_) => {
-                StationError::Config(e.to_string())
+                LifecycleError::Config(e.to_string())
             }
-            _ => StationError::Setup(e.to_string()),
+            _ => LifecycleError::Setup(e.to_string()),
         }
     }
 }

@@ -24,7 +24,7 @@ use crate::model::{
     Applied, DensityGrid, EstopReport, Frame, FrameMetrics, ParamsPatch, Reference, RobotPose,
     StationError, TrialStopped,
 };
-use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired, SCALE};
+use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired};
 use crate::station::clock::GetClockStats;
 use crate::station::controller::{
     start_controller, GetArenaDensity, SetBandwidth, SetControlParams, SetDesiredSpec,
@@ -32,6 +32,7 @@ use crate::station::controller::{
 use crate::station::link::SendStop;
 use crate::station::recorder::CloseRecording;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
+use crate::units::SCALE;
 
 mod ops;
 pub use ops::{ApiPause, GetScratch, ResumeRobot};

@@ -12,7 +12,6 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 use tokio::sync::oneshot;
 
-use super::arena::Arena;
 use super::camera::{Capture, SimWorld}; // camera source chosen by config
 use super::clock::{Clock, StartClock, StopClock, TimeUp};
 use super::controller::{
@@ -22,10 +21,11 @@ use super::estimator::Estimator;
 use super::link::SendStop;
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::swarm::{Dynamics, VirtualSwarm};
-use super::{initial_robot_poses, StationError};
+use super::{initial_robot_poses, LifecycleError};
 use crate::config::{ClockMode, Config};
 use crate::continuum::{ControlParams, DesiredSpec, Grid};
 use crate::robotics::RobotController;
+use crate::units::ArenaMap;
 use robots::{LinkEntry, Slot};
 
 pub mod api;
@@ -55,7 +55,7 @@ pub enum TrialState {
 
 /// Start the trial; its recording goes to `out_dir` (or under `station.data_root`).
 #[derive(Debug, Clone, Message)]
-#[rtype(result = "Result<PathBuf, StationError>")]
+#[rtype(result = "Result<PathBuf, LifecycleError>")]
 pub struct StartTrial {
     pub out_dir: Option<PathBuf>,
 }
@@ -67,12 +67,12 @@ pub struct StopTrial;
 
 /// Change the live control parameters; they apply from the next tick (logged with it).
 #[derive(Debug, Clone, Copy, Message)]
-#[rtype(result = "Result<(), StationError>")]
+#[rtype(result = "Result<(), LifecycleError>")]
 pub struct SetParams(pub ControlParams);
 
 /// Change the desired density; applies from the next tick (logged with it).
 #[derive(Debug, Clone, Message)]
-#[rtype(result = "Result<(), StationError>")]
+#[rtype(result = "Result<(), LifecycleError>")]
 pub struct SetDesired(pub DesiredSpec);
 
 /// Ask for the trial's status.
@@ -89,7 +89,7 @@ pub struct WaitFinished;
 #[derive(Debug)]
 pub struct Trial {
     pub(super) cfg: Config,
-    pub(super) arena: Arena,
+    pub(super) arena: ArenaMap,
     pub(super) time_unit_s: f64,
     pub(super) state: TrialState,
     pub(super) clock: Addr<Clock>,
@@ -174,13 +174,12 @@ pub(super) struct Counters {
 impl Trial {
     /// Builds the actor tree for `cfg` inside the current actix system. The controller gets
     /// its own arbiter. `world` is the simulated robots' ground truth the camera observes.
-    pub fn build(cfg: Config, world: SimWorld) -> Result<Addr<Trial>, StationError> {
-        crate::config::station::validate_for_station(&cfg)?;
-        let robot_cfg = crate::config::station::controller_config(&cfg)?;
+    pub fn build(cfg: Config, world: SimWorld) -> Result<Addr<Trial>, LifecycleError> {
+        let robot_cfg = cfg.validate_for_station()?;
         let robot_ctl = RobotController::new(robot_cfg, cfg.robots.ids.len())
-            .map_err(|e| StationError::Setup(e.to_string()))?;
-        let (controller, arbiter) = start_controller(&cfg).map_err(StationError::Setup)?;
-        let arena = Arena::new(&cfg.arena);
+            .map_err(|e| LifecycleError::Setup(e.to_string()))?;
+        let (controller, arbiter) = start_controller(&cfg).map_err(LifecycleError::Setup)?;
+        let arena = ArenaMap::new(&cfg.arena);
         let time_unit_s = 1.0 / (cfg.sim.dt * cfg.station.tick_hz);
         let grid = Grid::new(2, cfg.grid.mesh);
         let k = cfg.robots.ids.len();
@@ -380,13 +379,13 @@ impl Trial {
 }
 
 impl Handler<StartTrial> for Trial {
-    type Result = Result<PathBuf, StationError>;
+    type Result = Result<PathBuf, LifecycleError>;
     fn handle(&mut self, msg: StartTrial, ctx: &mut Context<Self>) -> Self::Result {
         if self.state != TrialState::Idle {
-            return Err(StationError::State(format!("trial is {:?}", self.state)));
+            return Err(LifecycleError::State(format!("trial is {:?}", self.state)));
         }
         if let Some(id) = self.calibrating {
-            return Err(StationError::State(format!(
+            return Err(LifecycleError::State(format!(
                 "the motors of robot {id} are being calibrated"
             )));
         }
@@ -403,7 +402,7 @@ impl Handler<StartTrial> for Trial {
                 &self.cfg.to_toml(),
                 self.cfg.recording.positions_every,
             )
-            .map_err(|e| StationError::Io {
+            .map_err(|e| LifecycleError::Io {
                 path: dir.clone(),
                 reason: e.to_string(),
             })?
@@ -457,7 +456,7 @@ impl Handler<StopTrial> for Trial {
 }
 
 impl Handler<SetParams> for Trial {
-    type Result = Result<(), StationError>;
+    type Result = Result<(), LifecycleError>;
     fn handle(&mut self, msg: SetParams, _: &mut Context<Self>) -> Self::Result {
         crate::config::validate_control("control", &msg.0)?;
         self.cfg.control = msg.0;
@@ -480,7 +479,7 @@ impl Handler<SetParams> for Trial {
 }
 
 impl Handler<SetDesired> for Trial {
-    type Result = ResponseActFuture<Self, Result<(), StationError>>;
+    type Result = ResponseActFuture<Self, Result<(), LifecycleError>>;
     fn handle(&mut self, msg: SetDesired, _: &mut Context<Self>) -> Self::Result {
         let controller = self.controller.clone();
         let spec = msg.0.clone();
@@ -490,8 +489,8 @@ impl Handler<SetDesired> for Trial {
                 .map(move |res, act, _| {
                     match res {
                         Ok(Ok(())) => {}
-                        Ok(Err(e)) => return Err(StationError::Invalid(e)),
-                        Err(e) => return Err(StationError::Mailbox(e.to_string())),
+                        Ok(Err(e)) => return Err(LifecycleError::Invalid(e)),
+                        Err(e) => return Err(LifecycleError::Mailbox(e.to_string())),
                     }
                     act.cfg.desired = msg.0.clone();
                     let at = if act.in_flight.is_some() {

@@ -6,12 +6,12 @@
 use nalgebra::Vector2;
 use swarmlab_protocol::Drive;
 
-use super::super::arena::Arena;
 use super::super::swarm::Leash;
 use crate::recording::schema::CommandRow;
 use crate::robotics::{
     FilterOutcome, Pose, RobotCommand, RobotController, RobotReference, StopReason,
 };
+use crate::units::ArenaMap;
 
 /// A command counts as clamped by the safety layer when the QP moved it by more than this
 /// (1 mm/s): the interior-point solver returns the nominal command only to about its
@@ -127,7 +127,7 @@ impl Stepper {
     /// unit. Every robot in `robots` gets a command or a stop.
     pub fn step(
         &mut self,
-        arena: &Arena,
+        arena: &ArenaMap,
         time_unit_s: f64,
         seq: u64,
         robots: &[RobotIn],
@@ -264,16 +264,16 @@ mod tests {
 
     /// A stepper as the station builds it for the default configuration (the arena centred
     /// at the origin).
-    fn stepper(n: usize) -> (Stepper, Arena) {
+    fn stepper(n: usize) -> (Stepper, ArenaMap) {
         let cfg = crate::config::Config::from_layers(None, &[]).unwrap();
         let rc = crate::config::station::controller_config(&cfg).unwrap();
         let ctl = RobotController::new(rc, n).unwrap();
-        (Stepper::new(ctl), Arena::new(&cfg.arena))
+        (Stepper::new(ctl), ArenaMap::new(&cfg.arena))
     }
 
     /// Two robots side by side facing +x, references 1 cm ahead of their point B (`b` ahead
     /// of the axle) moving at +x.
-    fn inputs(arena: &Arena, b: f64) -> (Vec<RobotIn>, Vec<f64>, Vec<f64>) {
+    fn inputs(arena: &ArenaMap, b: f64) -> (Vec<RobotIn>, Vec<f64>, Vec<f64>) {
         let robots = vec![
             RobotIn {
                 id: 3,

@@ -1,5 +1,6 @@
-//! Operations sections (`[http]`, `[link]`), `SWARMLAB__SECTION__KEY` environment overrides, and
-//! `config check`: every problem of a file, each with its key.
+//! `[http]` and `[link]`: the station's two network endpoints (the operator API and the
+//! robot link), who may use them (bearer token, allowed hosts, robot secrets) and their
+//! connection limits, with the checks that collect every problem of both sections.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -8,15 +9,9 @@ use serde::{Deserialize, Serialize};
 
 use super::{Config, ConfigError};
 
-/// Prefix of environment overrides: `SWARMLAB__CONTROL__KP=10` sets `control.kp`.
-pub const ENV_PREFIX: &str = "SWARMLAB__";
-
-/// Most problems `config check` reports for one file.
-const MAX_PROBLEMS: usize = 64;
-
 /// `[http]`: the operator API.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct HttpConfig {
     /// Bind address; anything but loopback needs `token`.
     pub listen: String,
@@ -33,26 +28,23 @@ pub struct HttpConfig {
 }
 
 impl Default for HttpConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            listen: "127.0.0.1:8080".into(),
-            token: None,
-            protect_stream: true,
-            allowed_hosts: Vec::new(),
-        }
+        super::embedded().http.clone()
     }
 }
 
 /// `[link]`: robot authentication and connection limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct LinkConfig {
     /// HMAC secret every robot answers the challenge with (unless it has its own in `secrets`).
     /// Never serialised, like every secret.
     #[serde(skip_serializing)]
     pub fleet_secret: Option<String>,
-    /// Per-robot secrets, keyed by robot id (`[link.secrets]` `"3" = "..."`).
-    #[serde(skip_serializing)]
+    /// Per-robot secrets, keyed by robot id (`[link.secrets]` `"3" = "..."`); none unless
+    /// configured (never serialised, so not in `config/default.toml` either).
+    #[serde(skip_serializing, default)]
     pub secrets: BTreeMap<String, String>,
     /// Connections that have not authenticated yet, at once. When full, the oldest such
     /// connection is evicted (`busy`) for a new one, so robots that authenticate always get in.
@@ -76,19 +68,9 @@ pub struct LinkConfig {
 }
 
 impl Default for LinkConfig {
+    /// The value in `config/default.toml`.
     fn default() -> Self {
-        Self {
-            fleet_secret: None,
-            secrets: BTreeMap::new(),
-            max_connections: 64,
-            preauth_per_ip: 8,
-            connects_per_ip: 20,
-            rate_window_s: 10.0,
-            auth_timeout_ms: 2000,
-            handshake_timeout_ms: 1000,
-            max_lines_per_s: 500,
-            secret_file: None,
-        }
+        super::embedded().link.clone()
     }
 }
 
@@ -221,229 +203,10 @@ pub fn validate(c: &Config) -> Vec<ConfigError> {
     out
 }
 
-/// The `--set` form of every `SWARMLAB__A__B=value` variable in `vars`, as (variable, override).
-pub fn env_overrides<I>(vars: I) -> Vec<(String, String)>
-where
-    I: IntoIterator<Item = (String, String)>,
-{
-    let mut out: Vec<(String, String)> = vars
-        .into_iter()
-        .filter_map(|(k, v)| {
-            let rest = k.strip_prefix(ENV_PREFIX)?;
-            let key = rest
-                .split("__")
-                .map(str::to_ascii_lowercase)
-                .collect::<Vec<_>>()
-                .join(".");
-            Some((k, format!("{key}={v}")))
-        })
-        .collect();
-    out.sort();
-    out
-}
-
-/// Applies environment overrides to a tree; errors name the variable, never its value.
-pub fn apply_env(tree: &mut toml::Value, vars: &[(String, String)]) -> Result<(), ConfigError> {
-    for (var, set) in vars {
-        super::apply_override(tree, set).map_err(|e| ConfigError::Env {
-            var: var.clone(),
-            reason: match e {
-                ConfigError::Override { reason, .. } => reason,
-                other => other.to_string(),
-            },
-        })?;
-    }
-    Ok(())
-}
-
-/// The process environment's overrides.
-pub fn process_env() -> Vec<(String, String)> {
-    env_overrides(
-        std::env::vars_os()
-            .filter_map(|(k, v)| Some((k.into_string().ok()?, v.into_string().ok()?))),
-    )
-}
-
-/// One step of a dotted path with optional indices: `modes[0]`.
-fn steps(path: &str) -> Vec<Result<String, usize>> {
-    let mut out = Vec::new();
-    for part in path.split('.') {
-        let mut it = part.split('[');
-        if let Some(name) = it.next() {
-            if !name.is_empty() {
-                out.push(Ok(name.to_string()));
-            }
-        }
-        for idx in it {
-            match idx.trim_end_matches(']').parse::<usize>() {
-                Ok(i) => out.push(Err(i)),
-                Err(_) => out.push(Ok(idx.to_string())),
-            }
-        }
-    }
-    out
-}
-
-fn get<'a>(v: &'a toml::Value, path: &[Result<String, usize>]) -> Option<&'a toml::Value> {
-    path.iter().try_fold(v, |v, s| match s {
-        Ok(k) => v.get(k.as_str()),
-        Err(i) => v.get(*i),
-    })
-}
-
-/// Replaces the value at `path` by the defaults' (or removes it); false if nothing changed.
-fn repair(tree: &mut toml::Value, defaults: &toml::Value, path: &str) -> bool {
-    let steps = steps(path);
-    let Some((last, parent)) = steps.split_last() else {
-        return false;
-    };
-    let replacement = get(defaults, &steps).cloned();
-    let mut node = tree;
-    for s in parent {
-        let next = match s {
-            Ok(k) => node.get_mut(k.as_str()),
-            Err(i) => node.get_mut(*i),
-        };
-        match next {
-            Some(n) => node = n,
-            None => return false,
-        }
-    }
-    match (last, node) {
-        (Ok(k), toml::Value::Table(t)) => match replacement {
-            Some(r) if t.get(k.as_str()) != Some(&r) => {
-                t.insert(k.clone(), r);
-                true
-            }
-            Some(_) => false,
-            None => t.remove(k.as_str()).is_some(),
-        },
-        (Err(i), toml::Value::Array(a)) if *i < a.len() => match replacement {
-            Some(r) if a[*i] != r => {
-                a[*i] = r;
-                true
-            }
-            _ => false,
-        },
-        _ => false,
-    }
-}
-
-fn key_of(e: &ConfigError) -> Option<&str> {
-    match e {
-        ConfigError::Invalid { key, .. } => Some(key),
-        _ => None,
-    }
-}
-
-/// Every problem of a merged configuration tree (empty if it is valid): each failing key is
-/// reported, then reset to its default so that the rest of the file is checked too.
-pub fn check_tree(mut tree: toml::Value, defaults: &toml::Value) -> Vec<ConfigError> {
-    let mut problems: Vec<ConfigError> = Vec::new();
-    while problems.len() < MAX_PROBLEMS {
-        let cfg: Config = match serde_path_to_error::deserialize(tree.clone()) {
-            Ok(c) => c,
-            Err(e) => {
-                let err = super::de_error(e);
-                let fixed = key_of(&err).is_some_and(|k| repair(&mut tree, defaults, k));
-                problems.push(err);
-                if fixed {
-                    continue;
-                }
-                break;
-            }
-        };
-        let found = cfg.problems();
-        if found.is_empty() {
-            break;
-        }
-        let mut fixed = false;
-        for err in found {
-            if problems.iter().any(|p| p.to_string() == err.to_string()) {
-                continue;
-            }
-            fixed |= key_of(&err).is_some_and(|k| repair(&mut tree, defaults, k));
-            problems.push(err);
-        }
-        if !fixed {
-            break;
-        }
-    }
-    problems
-}
-
 #[cfg(test)]
 mod tests {
+    use super::super::check::tests::{problems, tree};
     use super::*;
-
-    fn tree(text: &str) -> toml::Value {
-        let mut t = super::super::parse("config/default.toml", super::super::DEFAULT_TOML).unwrap();
-        super::super::merge(&mut t, super::super::parse("test.toml", text).unwrap());
-        t
-    }
-
-    fn problems(text: &str) -> Vec<String> {
-        match Config::check_tree("test.toml", tree(text)) {
-            Ok(_) => Vec::new(),
-            Err(ConfigError::Problems { problems, .. }) => {
-                problems.iter().map(ToString::to_string).collect()
-            }
-            Err(e) => vec![e.to_string()],
-        }
-    }
-
-    #[test]
-    fn env_variables_become_dotted_overrides() {
-        let vars = [
-            ("SWARMLAB__CONTROL__KP", "10"),
-            ("SWARMLAB__STATION__DATA_ROOT", "/data"),
-            ("SWARMLAB_API_TOKEN", "ignored"),
-            ("PATH", "/bin"),
-        ]
-        .map(|(k, v)| (k.to_string(), v.to_string()));
-        let o = env_overrides(vars);
-        assert_eq!(
-            o.iter().map(|(_, s)| s.as_str()).collect::<Vec<_>>(),
-            ["control.kp=10", "station.data_root=/data"]
-        );
-        let mut t = tree("");
-        apply_env(&mut t, &o).unwrap();
-        let c = Config::from_tree(t).unwrap();
-        assert_eq!(c.control.kp, 10.0);
-        assert_eq!(c.station.data_root, "/data");
-    }
-
-    #[test]
-    fn env_errors_name_the_variable_not_the_value() {
-        let o = env_overrides([("SWARMLAB__".to_string(), "s3cret".to_string())]);
-        let e = apply_env(&mut tree(""), &o).unwrap_err().to_string();
-        assert!(e.starts_with("environment SWARMLAB__:"), "{e}");
-        assert!(!e.contains("s3cret"), "{e}");
-    }
-
-    #[test]
-    fn check_reports_every_problem_with_its_key() {
-        let p = problems(
-            "[control]\nkp = -1\nkpp = 2\n[grid]\nmesh = 4\n[sim]\ndt = 0\n[station]\nlisten = \"nope\"\n[camera]\nalpha = 2\n[link]\nmax_connections = 0\n",
-        );
-        for key in [
-            "control.kpp:",
-            "control.kp:",
-            "grid.mesh:",
-            "sim.dt:",
-            "station.listen:",
-            "link.max_connections:",
-        ] {
-            assert!(
-                p.iter().any(|l| l.starts_with(key)),
-                "{key} missing in {p:#?}"
-            );
-        }
-        assert!(problems("").is_empty());
-        // type errors and unknown fields in several sections
-        let p = problems("[grid]\ndim = \"two\"\n[kernel]\nkind = \"sticky\"\n[nosuch]\nx = 1\n");
-        assert_eq!(p.len(), 3, "{p:#?}");
-    }
 
     #[test]
     fn http_off_loopback_needs_a_token_and_robots_a_secret() {
@@ -491,7 +254,7 @@ mod tests {
             e.contains("http.token") && e.contains("link.fleet_secret"),
             "{e}"
         );
-        let env = env_overrides(
+        let env = super::super::env_overrides(
             [
                 ("SWARMLAB__HTTP__TOKEN", "0123456789abcdef0123"),
                 ("SWARMLAB__LINK__FLEET_SECRET", "lab fleet secret"),
