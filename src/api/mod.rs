@@ -3,9 +3,6 @@
 //! ([`ActorStation`], the actix station).
 
 pub mod actor;
-mod actor_checks;
-mod actor_jobs;
-mod actor_store;
 pub mod app;
 pub mod auth;
 pub mod calibration;

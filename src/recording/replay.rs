@@ -15,7 +15,7 @@ use utoipa::ToSchema;
 use super::reader::{ReadError, Rows};
 use super::schema::{self, kind, MetricsRow, PositionRow};
 
-use crate::config::ArenaConfig;
+use crate::config::{ArenaConfig, StationConfig};
 use crate::model::{FrameMetrics, Reference, RobotPose};
 use crate::units::{ArenaMap, SCALE};
 
@@ -321,7 +321,7 @@ pub fn setup_of(config_toml: &str) -> Result<RecordedSetup, ReplayError> {
         height_m: get("arena", "height_m", d.height_m)?,
         ..d
     };
-    let tick_hz = get("station", "tick_hz", 20.0)?;
+    let tick_hz = get("station", "tick_hz", StationConfig::default().tick_hz)?;
     Ok(RecordedSetup { arena, tick_hz })
 }
 

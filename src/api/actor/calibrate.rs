@@ -3,9 +3,10 @@
 //! on a task and its outcome lands in the job). Results and errors name files relative to
 //! the data root, never by the server's absolute path.
 
-use super::actor::{internal, now_ms, robot_id, ActorStation};
-use super::handle::StationError;
-use super::jobs::Job;
+use super::checks::robot_id;
+use super::{internal, now_ms, ActorStation};
+use crate::api::handle::StationError;
+use crate::api::jobs::Job;
 use crate::station::calibration::{CalibrateMotors, CalibrationPlan};
 
 impl ActorStation {
@@ -32,7 +33,7 @@ impl ActorStation {
             .send(msg)
             .await
             .map_err(|e| StationError::Unavailable(format!("station: {e}")))?
-            .map_err(super::calibration::calibration_error)
+            .map_err(crate::api::calibration::calibration_error)
             .map_err(|e| match e {
                 StationError::Failed(m) => StationError::Failed(self.relative(&m)),
                 StationError::Internal(m) => StationError::Internal(self.relative(&m)),
@@ -61,7 +62,7 @@ impl ActorStation {
             });
         };
         plan.validate()
-            .map_err(super::calibration::calibration_error)?;
+            .map_err(crate::api::calibration::calibration_error)?;
         use crate::station::trial::TrialState as S;
         if matches!(snap.status.state, S::Starting | S::Running) {
             return Err(StationError::Conflict(format!(

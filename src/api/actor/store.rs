@@ -4,10 +4,11 @@
 
 use std::path::PathBuf;
 
-use super::actor::{config_error, internal, refuse_station_keys, ActorStation};
-use super::handle::{ScenarioInfo, StationError};
-use super::recordings::{self, CompareEntry, Comparison};
-use super::scenarios::{self, Entry, ScenarioDetail, Source, UploadScenario};
+use super::checks::{config_error, refuse_station_keys, STATION_SECTIONS};
+use super::{internal, ActorStation};
+use crate::api::handle::{ScenarioInfo, StationError};
+use crate::api::recordings::{self, CompareEntry, Comparison};
+use crate::api::scenarios::{self, Entry, ScenarioDetail, Source, UploadScenario};
 use crate::config::Config;
 
 fn not_found(name: &str) -> StationError {
@@ -28,7 +29,7 @@ impl ActorStation {
     }
 
     fn entry(&self, name: &str) -> Result<Entry, StationError> {
-        if !super::handle::safe_name(name) {
+        if !crate::api::handle::safe_name(name) {
             return Err(not_found(name));
         }
         self.scenario_entries()
@@ -50,7 +51,7 @@ impl ActorStation {
         let cfg = Config::from_layers(Some((&e.name, &e.text)), &[]).map_err(config_error)?;
         let mut config = serde_json::to_value(&cfg).map_err(internal)?;
         if let Some(o) = config.as_object_mut() {
-            for k in super::actor::STATION_SECTIONS {
+            for k in STATION_SECTIONS {
                 o.remove(k);
             }
         }

@@ -2,7 +2,7 @@
 //! a trial request that would change the station's own sections, robot ids; and the mapping
 //! of configuration errors and status snapshots to the API's types.
 
-use super::handle::*;
+use crate::api::handle::*;
 use crate::config::{positive, validate_bandwidth, ConfigError};
 use crate::station::estimator::TrackStatus;
 use crate::station::trial_api::ApiSnapshot;
