@@ -164,7 +164,7 @@ fn stepper_ticks_do_not_allocate() {
     use swarmlab::units::ArenaMap;
     let cfg = swarmlab::config::Config::from_layers(None, &[]).unwrap();
     let arena = ArenaMap::new(&cfg.arena);
-    let rc = swarmlab::config::station::controller_config(&cfg).unwrap();
+    let rc = swarmlab::config::robot_control::controller_config(&cfg).unwrap();
     let ctl = RobotController::new(rc, 4).unwrap();
     let mut stepper = Stepper::new(ctl);
     let starts = [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)];
@@ -189,7 +189,7 @@ fn stepper_ticks_do_not_allocate() {
         stepper.step(&arena, 5.0, seq, &robots, &positions, &control);
     }
     // the robot controller alone, for comparison
-    let rc = swarmlab::config::station::controller_config(&cfg).unwrap();
+    let rc = swarmlab::config::robot_control::controller_config(&cfg).unwrap();
     let mut alone = RobotController::new(rc, 4).unwrap();
     let poses: Vec<Pose> = robots.iter().map(|r| r.pose).collect();
     let mut refs: Vec<swarmlab::robotics::RobotReference> = robots

@@ -7,6 +7,7 @@ pub mod network;
 mod overrides;
 pub mod params;
 pub mod presets;
+pub mod robot_control;
 pub mod station;
 
 use std::path::Path;
@@ -18,9 +19,10 @@ use crate::continuum::{ControlParams, Desired, DesiredSpec, InteractionMethod, K
 
 pub use network::{HttpConfig, LinkConfig};
 pub use overrides::{apply_override, env_overrides, ENV_PREFIX};
+pub use robot_control::{SafetyConfig, TrackingConfig};
 pub use station::{
-    ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig, RobotsConfig,
-    SafetyConfig, StallPolicy, StationConfig, TrackingConfig,
+    ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig, RobotsConfig, StallPolicy,
+    StationConfig,
 };
 
 /// The defaults every configuration is layered on: the one place default values live. The

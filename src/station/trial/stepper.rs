@@ -266,7 +266,7 @@ mod tests {
     /// at the origin).
     fn stepper(n: usize) -> (Stepper, ArenaMap) {
         let cfg = crate::config::Config::from_layers(None, &[]).unwrap();
-        let rc = crate::config::station::controller_config(&cfg).unwrap();
+        let rc = crate::config::robot_control::controller_config(&cfg).unwrap();
         let ctl = RobotController::new(rc, n).unwrap();
         (Stepper::new(ctl), ArenaMap::new(&cfg.arena))
     }

@@ -1,0 +1,118 @@
+//! `[tracking]` and `[safety]`: the robot control chain's sections (feedback linearisation
+//! onto the references, the CBF safety QP), and the chain's configuration built from them with
+//! `[robots]` and `[arena]`, its errors named by configuration key.
+
+use serde::{Deserialize, Serialize};
+
+use super::ConfigError;
+use crate::robotics::{
+    Arena as RoboticsArena, ControllerConfig, DriveGeometry, SafetyConfig as RoboticsSafety,
+    TrackingConfig as RoboticsTracking, TrackingGains,
+};
+
+/// `[tracking]`: feedback linearisation of the robots onto their references.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackingConfig {
+    /// Distance of the controlled point ahead of the wheel axle, metres.
+    pub b_m: f64,
+    /// Proportional gain on the position error, 1/s.
+    pub gain: f64,
+    /// A reference further than this from its robot is pulled back towards it, metres.
+    pub leash_m: f64,
+}
+
+impl Default for TrackingConfig {
+    /// The value in `config/default.toml`.
+    fn default() -> Self {
+        super::embedded().tracking.clone()
+    }
+}
+
+/// `[safety]`: what the CBF safety QP keeps (see `robotics::safety`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Minimum distance between robot centres, metres.
+    pub min_distance_m: f64,
+    /// Robot centres stay this far inside the arena, metres.
+    pub arena_margin_m: f64,
+    /// Class-K gain of the barrier conditions, 1/s (`gamma / station.tick_hz <= 1`).
+    pub gamma: f64,
+    /// Bound on each component of a robot's point-B velocity, m/s.
+    pub max_speed_m_s: f64,
+    /// Interior-point iteration cap per QP solve.
+    pub max_iterations: u32,
+}
+
+impl Default for SafetyConfig {
+    /// The value in `config/default.toml`.
+    fn default() -> Self {
+        super::embedded().safety.clone()
+    }
+}
+
+/// The robot control chain's configuration (`robotics::ControllerConfig`) from the `[tracking]`,
+/// `[safety]`, `[robots]` and `[arena]` sections (metres, arena centred at the origin),
+/// validated; errors name the configuration keys.
+pub fn controller_config(c: &super::Config) -> Result<ControllerConfig, ConfigError> {
+    let (hw, hh) = (c.arena.width_m / 2.0, c.arena.height_m / 2.0);
+    let cfg = ControllerConfig {
+        tracking: RoboticsTracking {
+            gains: TrackingGains {
+                k1: c.tracking.gain,
+                k2: c.tracking.gain,
+            },
+            b: c.tracking.b_m,
+            drive: DriveGeometry {
+                wheel_radius: c.robots.wheel_radius_m,
+                axle_length: c.robots.axle_length_m,
+                max_wheel_speed: c.robots.max_wheel_speed_rad_s,
+            },
+            leash_distance: c.tracking.leash_m,
+        },
+        safety: RoboticsSafety {
+            arena: RoboticsArena {
+                x_min: -hw,
+                x_max: hw,
+                y_min: -hh,
+                y_max: hh,
+            },
+            min_center_distance: c.safety.min_distance_m,
+            arena_margin: c.safety.arena_margin_m,
+            gamma: c.safety.gamma,
+            max_speed: c.safety.max_speed_m_s,
+            dt: 1.0 / c.station.tick_hz,
+            max_iterations: c.safety.max_iterations,
+        },
+    };
+    cfg.validate().map_err(|e| {
+        use crate::robotics::RobotConfigError as E;
+        let key = match &e {
+            E::NotPositive { name, .. } | E::Negative { name, .. } => match *name {
+                "gains.k1" | "gains.k2" => "tracking.gain",
+                "b" => "tracking.b_m",
+                "leash_distance" => "tracking.leash_m",
+                "wheel_radius" => "robots.wheel_radius_m",
+                "axle_length" => "robots.axle_length_m",
+                "max_wheel_speed" => "robots.max_wheel_speed_rad_s",
+                "min_center_distance" => "safety.min_distance_m",
+                "arena_margin" => "safety.arena_margin_m",
+                "gamma" => "safety.gamma",
+                "max_speed" => "safety.max_speed_m_s",
+                "dt" => "station.tick_hz",
+                _ => "safety",
+            },
+            E::EmptyArena { .. } => "safety.arena_margin_m",
+            E::BarrierTooAggressive { .. } => "safety.gamma",
+        };
+        ConfigError::invalid(key, e.to_string())
+    })?;
+    if c.safety.max_iterations == 0 {
+        return Err(ConfigError::invalid(
+            "safety.max_iterations",
+            "must be >= 1",
+        ));
+    }
+    Ok(cfg)
+}
