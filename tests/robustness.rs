@@ -117,7 +117,10 @@ proptest! {
             if let Ok(line) = ev {
                 lines += 1;
                 assert!(!line.contains('\n'), "a framed line holds no newline");
-                let _ = from_line::<RobotToStation>(line);
+                // a framed line the robot's decoder takes, the station's takes too
+                if decode::<RobotToStation>(line.as_bytes()).is_ok() {
+                    assert!(from_line::<RobotToStation>(line).is_ok(), "station refuses {line:?}");
+                }
             }
         });
         // a complete line ends at a newline: never more lines than newlines

@@ -65,6 +65,11 @@ fn missing_device_is_a_clear_error_at_start() {
             "camera.path=\"/nonexistent/video.mp4\"",
         ],
     );
+    // a real source needs the camera's intrinsics before it opens the source, so the start
+    // stops at the missing intrinsics file, not at the missing video
     let e = StationHandle::start(cfg).unwrap_err().to_string();
-    assert!(e.contains("intrinsics") || e.contains("nonexistent"), "{e}");
+    assert!(
+        e.contains("no intrinsics_file configured: run `swarmlab calibrate intrinsics` first"),
+        "{e}"
+    );
 }
