@@ -34,7 +34,7 @@ impl Default for LogConfig {
 }
 
 /// Checks that `filter` is a valid level filter, naming `key` otherwise.
-pub fn validate_filter(key: &str, filter: &str) -> Result<(), ConfigError> {
+pub(crate) fn validate_filter(key: &str, filter: &str) -> Result<(), ConfigError> {
     if filter.trim().is_empty() {
         return Err(ConfigError::invalid(key, "must not be empty"));
     }

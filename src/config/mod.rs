@@ -27,7 +27,7 @@ pub use station::{
 
 /// The defaults every configuration is layered on: the one place default values live. The
 /// sections' `Default` impls return this file's values ([`embedded`]), serde fills nothing in.
-pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+pub(crate) const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
 
 /// The embedded defaults, parsed and checked once.
 ///
@@ -45,7 +45,7 @@ pub(crate) fn embedded() -> &'static Config {
 type SectionCheck = fn(&Config) -> Result<(), ConfigError>;
 
 /// Largest grid, in nodes, the controller will plan.
-pub const MAX_NODES: usize = 1 << 24;
+pub(crate) const MAX_NODES: usize = 1 << 24;
 
 /// A configuration problem, always naming the key at fault.
 #[derive(Debug, thiserror::Error)]
@@ -176,7 +176,7 @@ fn in_range(key: &str, x: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
 }
 
 /// Checks the grid: d in 1..=3, M in 8..=1024 and M^d at most [`MAX_NODES`].
-pub fn validate_grid(key: &str, dim: usize, mesh: usize) -> Result<(), ConfigError> {
+pub(crate) fn validate_grid(key: &str, dim: usize, mesh: usize) -> Result<(), ConfigError> {
     if !(1..=3).contains(&dim) {
         return Err(ConfigError::invalid(
             format!("{key}.dim"),
@@ -200,7 +200,7 @@ pub fn validate_grid(key: &str, dim: usize, mesh: usize) -> Result<(), ConfigErr
 }
 
 /// Checks the kernel parameters.
-pub fn validate_kernel(key: &str, k: &KernelParams) -> Result<(), ConfigError> {
+pub(crate) fn validate_kernel(key: &str, k: &KernelParams) -> Result<(), ConfigError> {
     positive(&format!("{key}.length"), k.length)?;
     if !k.strength.is_finite() {
         return Err(ConfigError::invalid(
@@ -227,7 +227,7 @@ pub fn validate_kernel(key: &str, k: &KernelParams) -> Result<(), ConfigError> {
 }
 
 /// Checks live control parameters (also used for live changes from the API).
-pub fn validate_control(key: &str, c: &ControlParams) -> Result<(), ConfigError> {
+pub(crate) fn validate_control(key: &str, c: &ControlParams) -> Result<(), ConfigError> {
     positive(&format!("{key}.kp"), c.kp)?;
     in_range(&format!("{key}.rho_floor"), c.rho_floor, 0.0, 1.0)?;
     if let Some(s) = c.speed_limit {
@@ -237,7 +237,7 @@ pub fn validate_control(key: &str, c: &ControlParams) -> Result<(), ConfigError>
 }
 
 /// Checks the KDE bandwidth.
-pub fn validate_bandwidth(key: &str, sigma: f64) -> Result<(), ConfigError> {
+pub(crate) fn validate_bandwidth(key: &str, sigma: f64) -> Result<(), ConfigError> {
     in_range(key, sigma, 0.0, std::f64::consts::PI)
 }
 
@@ -318,7 +318,7 @@ impl Config {
     }
 
     /// Deserialises a merged tree strictly and validates it.
-    pub fn from_tree(tree: toml::Value) -> Result<Self, ConfigError> {
+    pub(crate) fn from_tree(tree: toml::Value) -> Result<Self, ConfigError> {
         let cfg: Config = serde_path_to_error::deserialize(tree).map_err(de_error)?;
         cfg.validate()?;
         Ok(cfg)
@@ -381,7 +381,7 @@ impl Config {
     }
 
     /// The resolved configuration as TOML.
-    pub fn to_toml(&self) -> String {
+    pub(crate) fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_default()
     }
 }
@@ -404,7 +404,7 @@ fn parse(name: &str, text: &str) -> Result<toml::Value, ConfigError> {
 }
 
 /// Deep-merges `top` into `base`: tables merge key by key, everything else replaces.
-pub fn merge(base: &mut toml::Value, top: toml::Value) {
+pub(crate) fn merge(base: &mut toml::Value, top: toml::Value) {
     match (base, top) {
         (toml::Value::Table(b), toml::Value::Table(t)) => {
             for (k, v) in t {

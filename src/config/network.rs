@@ -76,7 +76,7 @@ impl Default for LinkConfig {
 
 impl LinkConfig {
     /// The secret robot `id` must prove, if the station authenticates it.
-    pub fn secret_for(&self, id: u16) -> Option<&str> {
+    pub(crate) fn secret_for(&self, id: u16) -> Option<&str> {
         self.secrets
             .get(&id.to_string())
             .or(self.fleet_secret.as_ref())

@@ -66,7 +66,7 @@ where
 }
 
 /// Applies environment overrides to a tree; errors name the variable, never its value.
-pub fn apply_env(tree: &mut toml::Value, vars: &[(String, String)]) -> Result<(), ConfigError> {
+pub(crate) fn apply_env(tree: &mut toml::Value, vars: &[(String, String)]) -> Result<(), ConfigError> {
     for (var, set) in vars {
         apply_override(tree, set).map_err(|e| ConfigError::Env {
             var: var.clone(),
@@ -80,7 +80,7 @@ pub fn apply_env(tree: &mut toml::Value, vars: &[(String, String)]) -> Result<()
 }
 
 /// The process environment's overrides.
-pub fn process_env() -> Vec<(String, String)> {
+pub(crate) fn process_env() -> Vec<(String, String)> {
     env_overrides(
         std::env::vars_os()
             .filter_map(|(k, v)| Some((k.into_string().ok()?, v.into_string().ok()?))),

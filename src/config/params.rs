@@ -9,24 +9,24 @@ use super::{Config, ConfigError};
 use crate::continuum::{DesiredSpec, Law, Segment};
 
 /// Largest proportional gain a live change may set (1 / time unit).
-pub const KP_MAX: f64 = 1000.0;
+pub(crate) const KP_MAX: f64 = 1000.0;
 /// Largest speed limit (scenario units per time unit).
-pub const SPEED_LIMIT_MAX: f64 = 1000.0;
+pub(crate) const SPEED_LIMIT_MAX: f64 = 1000.0;
 /// Largest von Mises concentration of a desired mode: at 500 a mode's width 1/sqrt(kappa)
 /// is 0.045, below one cell of a 200-node grid (0.063); sharper modes are not resolved.
-pub const KAPPA_MAX: f64 = 500.0;
+pub(crate) const KAPPA_MAX: f64 = 500.0;
 /// Largest relative weight of a mode.
-pub const WEIGHT_MAX: f64 = 1e6;
+pub(crate) const WEIGHT_MAX: f64 = 1e6;
 /// Largest angular speed of an orbit (rad per time unit).
-pub const ANGULAR_SPEED_MAX: f64 = 100.0;
+pub(crate) const ANGULAR_SPEED_MAX: f64 = 100.0;
 /// Longest trajectory segment (time units).
-pub const DURATION_MAX: f64 = 1e6;
+pub(crate) const DURATION_MAX: f64 = 1e6;
 /// Largest speed of a mode's mean along a line or orbit (scenario units per time unit).
-pub const MODE_SPEED_MAX: f64 = 1000.0;
+pub(crate) const MODE_SPEED_MAX: f64 = 1000.0;
 /// Most modes of a desired density.
-pub const MAX_MODES: usize = 64;
+pub(crate) const MAX_MODES: usize = 64;
 /// Most segments of one mode's trajectory.
-pub const MAX_SEGMENTS: usize = 256;
+pub(crate) const MAX_SEGMENTS: usize = 256;
 
 const PI: f64 = std::f64::consts::PI;
 
@@ -145,7 +145,7 @@ fn row(name: &str, unit: &str, description: &str, range: Range, nullable: bool) 
 }
 
 /// One grid spacing of a `mesh`-node grid in scenario units (the grid spans 4 pi).
-pub fn grid_spacing(mesh: usize) -> f64 {
+pub(crate) fn grid_spacing(mesh: usize) -> f64 {
     4.0 * PI / mesh.max(1) as f64
 }
 
@@ -278,7 +278,7 @@ fn check(field: String, name: &str, x: f64, mesh: usize) -> Result<(), ConfigErr
 }
 
 /// Checks the live control parameters against the table (grid of `mesh` nodes).
-pub fn check_params(p: &LiveParams, mesh: usize) -> Result<(), ConfigError> {
+pub(crate) fn check_params(p: &LiveParams, mesh: usize) -> Result<(), ConfigError> {
     check("kp".into(), "kp", p.kp, mesh)?;
     check("bandwidth".into(), "bandwidth", p.bandwidth, mesh)?;
     if let Some(s) = p.speed_limit {
@@ -289,7 +289,7 @@ pub fn check_params(p: &LiveParams, mesh: usize) -> Result<(), ConfigError> {
 
 /// Checks a desired density against the table (2-D); fields are named as in the request
 /// (`modes[1].trajectory[0].angular_speed`).
-pub fn check_desired(spec: &DesiredSpec) -> Result<(), ConfigError> {
+pub(crate) fn check_desired(spec: &DesiredSpec) -> Result<(), ConfigError> {
     let m = 200; // no grid-dependent row is used here
     if spec.modes.is_empty() {
         return Err(ConfigError::invalid("modes", "needs at least one mode"));

@@ -2,7 +2,7 @@
 //! started anywhere can list and run them; a `--scenarios` directory adds to them.
 
 /// `(name, TOML text)` of every embedded preset.
-pub const PRESETS: [(&str, &str); 4] = [
+pub(crate) const PRESETS: [(&str, &str); 4] = [
     (
         "monomodal-regulation",
         include_str!("../../config/scenarios/monomodal-regulation.toml"),

@@ -443,7 +443,7 @@ impl super::Config {
     /// of [`Config::validate`](super::Config::validate), then what only the station needs (a
     /// 2-D grid, a mesh divisible by 4). Returns the robot controller's configuration built
     /// from the checked sections.
-    pub fn validate_for_station(&self) -> Result<ControllerConfig, ConfigError> {
+    pub(crate) fn validate_for_station(&self) -> Result<ControllerConfig, ConfigError> {
         self.validate()?;
         if self.grid.dim != 2 {
             return Err(ConfigError::invalid(
