@@ -65,7 +65,7 @@ pub enum TrialState {
 
 impl TrialState {
     /// The state of a finished trial from summary.json's `reason` (`None`: no summary).
-    pub fn from_reason(reason: Option<&str>) -> Self {
+    pub(crate) fn from_reason(reason: Option<&str>) -> Self {
         match reason {
             Some("completed") => Self::Completed,
             Some("operator") => Self::Stopped,
@@ -410,14 +410,14 @@ pub struct Frame {
 mod shared_spec {
     use super::*;
 
-    pub fn serialize<S: serde::Serializer>(
+    pub(crate) fn serialize<S: serde::Serializer>(
         v: &Option<Arc<DesiredSpec>>,
         s: S,
     ) -> Result<S::Ok, S::Error> {
         v.as_deref().serialize(s)
     }
 
-    pub fn deserialize<'de, D: serde::Deserializer<'de>>(
+    pub(crate) fn deserialize<'de, D: serde::Deserializer<'de>>(
         d: D,
     ) -> Result<Option<Arc<DesiredSpec>>, D::Error> {
         Ok(Option::<DesiredSpec>::deserialize(d)?.map(Arc::new))

@@ -12,7 +12,7 @@ use std::f64::consts::FRAC_PI_2;
 use crate::config::ArenaConfig;
 
 /// Scenario length to core length.
-pub const SCALE: f64 = 0.5;
+pub(crate) const SCALE: f64 = 0.5;
 
 /// Metres <-> core coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -38,7 +38,7 @@ impl ArenaMap {
     }
 
     /// Metres of a point in core coordinates.
-    pub fn to_m(&self, q: [f64; 2]) -> [f64; 2] {
+    pub(crate) fn to_m(&self, q: [f64; 2]) -> [f64; 2] {
         [
             q[0] / FRAC_PI_2 * (self.width_m / 2.0),
             q[1] / FRAC_PI_2 * (self.height_m / 2.0),
@@ -46,7 +46,7 @@ impl ArenaMap {
     }
 
     /// A core velocity (core units per time unit) in m/s, for a time unit of `time_unit_s`.
-    pub fn vel_to_m_s(&self, u: [f64; 2], time_unit_s: f64) -> [f64; 2] {
+    pub(crate) fn vel_to_m_s(&self, u: [f64; 2], time_unit_s: f64) -> [f64; 2] {
         let m = self.to_m(u);
         [m[0] / time_unit_s, m[1] / time_unit_s]
     }

@@ -17,11 +17,11 @@ use swarmlab_protocol::RejectReason;
 pub struct Counter(IntCounter);
 
 impl Counter {
-    pub fn inc(&self) {
+    pub(crate) fn inc(&self) {
         self.0.inc();
     }
 
-    pub fn add(&self, n: u64) {
+    pub(crate) fn add(&self, n: u64) {
         self.0.inc_by(n);
     }
 
@@ -31,7 +31,7 @@ impl Counter {
 }
 
 /// Upper bounds (seconds) of the tick histograms: 0.25 ms to 2 s.
-pub const TICK_BUCKETS_S: [f64; 13] = [
+pub(crate) const TICK_BUCKETS_S: [f64; 13] = [
     0.00025, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0,
 ];
 
@@ -41,7 +41,7 @@ pub struct Histogram(prometheus::Histogram);
 
 impl Histogram {
     /// Records a duration in microseconds (negative or non-finite values are ignored).
-    pub fn observe_us(&self, us: f64) {
+    pub(crate) fn observe_us(&self, us: f64) {
         if us.is_finite() && us >= 0.0 {
             self.0.observe(us * 1e-6);
         }
@@ -68,7 +68,7 @@ const REJECT_REASONS: [(RejectReason, &str); 10] = [
 ];
 
 /// Lines the robot link dropped, by reason, in label order.
-pub const LINK_DROP_REASONS: [&str; 5] =
+pub(crate) const LINK_DROP_REASONS: [&str; 5] =
     ["bad_tag", "replay", "unsealed", "implausible", "tx_full"];
 
 /// The station's counters and histograms (names prefixed `swarmlab_`).
@@ -261,7 +261,7 @@ impl StationMetrics {
     }
 
     /// A line the robot link dropped; `label` is one of [`LINK_DROP_REASONS`].
-    pub fn link_dropped(&self, label: &str) {
+    pub(crate) fn link_dropped(&self, label: &str) {
         if let Some((_, c)) = self.link_dropped.iter().find(|(l, _)| *l == label) {
             c.inc();
         }

@@ -55,7 +55,7 @@ pub fn series(path: &Path, title: &str, y_label: &str, t: &[f64], y: &[f64]) -> 
 }
 
 /// Final agent positions over a heatmap of the desired density (2-D only).
-pub fn positions_over_density(
+pub(crate) fn positions_over_density(
     path: &Path,
     grid: &Grid,
     rho_d: &[f64],

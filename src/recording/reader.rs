@@ -24,7 +24,7 @@ pub enum ReadError {
 /// Passes on only complete (newline-terminated) lines of `R`; a partial last line is dropped
 /// and remembered ([`CompleteLines::torn`]).
 #[derive(Debug)]
-pub struct CompleteLines<R> {
+pub(crate) struct CompleteLines<R> {
     inner: R,
     buf: Vec<u8>,
     /// `buf[pos..ready]` is complete lines not yet handed out.
@@ -179,7 +179,7 @@ impl<T: DeserializeOwned, R: BufRead> Rows<T, R> {
     }
 
     /// The next row, `None` at the end.
-    pub fn next_row(&mut self) -> Result<Option<T>, ReadError> {
+    pub(crate) fn next_row(&mut self) -> Result<Option<T>, ReadError> {
         match self.reader.read_record(&mut self.record) {
             Ok(false) => Ok(None),
             Ok(true) => self

@@ -20,11 +20,11 @@ use crate::model::{FrameMetrics, Reference, RobotPose};
 use crate::units::{ArenaMap, SCALE};
 
 /// At most this many frames are returned (plus the last one).
-pub const MAX_FRAMES: usize = 600;
+pub(crate) const MAX_FRAMES: usize = 600;
 /// At most this many points of the E / KL series are returned (plus the last one).
-pub const MAX_SERIES: usize = 2000;
+pub(crate) const MAX_SERIES: usize = 2000;
 /// Frames are thinned further so that they hold at most about this many numbers.
-pub const MAX_VALUES: usize = 1_000_000;
+pub(crate) const MAX_VALUES: usize = 1_000_000;
 
 /// Why a recording cannot be replayed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -184,7 +184,7 @@ impl ReplayFrame {
 }
 
 /// Parses positions.csv into at most `max_frames` (+1) frames.
-pub fn parse_positions<R: BufRead>(
+pub(crate) fn parse_positions<R: BufRead>(
     r: R,
     arena: &ArenaConfig,
     max_frames: usize,
@@ -254,7 +254,7 @@ pub fn parse_positions<R: BufRead>(
 
 /// Parses metrics.csv: the downsampled series, and each frame's metrics by tick. Returns
 /// whether a cut-off last line was dropped.
-pub fn parse_metrics<R: BufRead>(
+pub(crate) fn parse_metrics<R: BufRead>(
     r: R,
     frames: &mut [ReplayFrame],
 ) -> Result<(ReplaySeries, bool), ReplayError> {
@@ -298,7 +298,7 @@ pub struct RecordedSetup {
 
 /// The arena and tick rate of a recording from its `config.toml` (the defaults where it says
 /// nothing).
-pub fn setup_of(config_toml: &str) -> Result<RecordedSetup, ReplayError> {
+pub(crate) fn setup_of(config_toml: &str) -> Result<RecordedSetup, ReplayError> {
     let v: toml::Value = toml::from_str(config_toml).map_err(|e| ReplayError::Unreadable {
         file: "config.toml",
         reason: e.message().to_string(),

@@ -9,26 +9,26 @@
 use serde::{Deserialize, Serialize};
 
 /// `metrics.csv`, one row per tick.
-pub const METRICS: &str = "metrics.csv";
+pub(crate) const METRICS: &str = "metrics.csv";
 /// `positions.csv`, one row per agent, robot and reference every `positions_every` ticks.
-pub const POSITIONS: &str = "positions.csv";
+pub(crate) const POSITIONS: &str = "positions.csv";
 /// `commands.csv` (station only), one row per driven robot and tick.
-pub const COMMANDS: &str = "commands.csv";
+pub(crate) const COMMANDS: &str = "commands.csv";
 /// `timings.csv`, one row per tick (wall-clock figures, not deterministic).
-pub const TIMINGS: &str = "timings.csv";
+pub(crate) const TIMINGS: &str = "timings.csv";
 /// `telemetry.csv` (station only), one row per telemetry line received.
-pub const TELEMETRY: &str = "telemetry.csv";
+pub(crate) const TELEMETRY: &str = "telemetry.csv";
 /// `events.jsonl`: deterministic events (start, stop, live changes, safety stops, ...).
-pub const EVENTS: &str = "events.jsonl";
+pub(crate) const EVENTS: &str = "events.jsonl";
 /// `links.jsonl` (station only): connection events, wall-clock dependent.
-pub const LINKS: &str = "links.jsonl";
+pub(crate) const LINKS: &str = "links.jsonl";
 /// `config.toml`: the resolved configuration of the trial.
-pub const CONFIG: &str = "config.toml";
+pub(crate) const CONFIG: &str = "config.toml";
 /// `summary.json`: written when the trial ends.
-pub const SUMMARY: &str = "summary.json";
+pub(crate) const SUMMARY: &str = "summary.json";
 
 /// Header of [`MetricsRow`].
-pub const METRICS_HEADER: [&str; 6] = [
+pub(crate) const METRICS_HEADER: [&str; 6] = [
     "tick",
     "t",
     "l2_error_sq",
@@ -37,7 +37,7 @@ pub const METRICS_HEADER: [&str; 6] = [
     "min_robot_distance_m",
 ];
 /// Header of [`PositionRow`].
-pub const POSITIONS_HEADER: [&str; 8] = [
+pub(crate) const POSITIONS_HEADER: [&str; 8] = [
     "tick",
     "t",
     "kind",
@@ -48,7 +48,7 @@ pub const POSITIONS_HEADER: [&str; 8] = [
     "theta_rad",
 ];
 /// Header of [`CommandRow`].
-pub const COMMANDS_HEADER: [&str; 8] = [
+pub(crate) const COMMANDS_HEADER: [&str; 8] = [
     "tick",
     "robot",
     "v_m_s",
@@ -59,7 +59,7 @@ pub const COMMANDS_HEADER: [&str; 8] = [
     "clamped",
 ];
 /// Header of [`TimingRow`].
-pub const TIMINGS_HEADER: [&str; 5] = [
+pub(crate) const TIMINGS_HEADER: [&str; 5] = [
     "tick",
     "compute_us",
     "latency_us",
@@ -67,7 +67,7 @@ pub const TIMINGS_HEADER: [&str; 5] = [
     "skipped_periods",
 ];
 /// Header of [`TelemetryRow`].
-pub const TELEMETRY_HEADER: [&str; 10] = [
+pub(crate) const TELEMETRY_HEADER: [&str; 10] = [
     "tick",
     "robot",
     "ack_seq",
@@ -98,7 +98,7 @@ pub struct MetricsRow {
 
 impl MetricsRow {
     /// The row as written (rounded).
-    pub fn rounded(self) -> Self {
+    pub(crate) fn rounded(self) -> Self {
         Self {
             t: decimals(self.t, 4),
             l2_error_sq: significant(self.l2_error_sq, 9),
@@ -113,11 +113,11 @@ impl MetricsRow {
 /// What a position row is.
 pub mod kind {
     /// A virtual agent (`index`: its number).
-    pub const AGENT: &str = "agent";
+    pub(crate) const AGENT: &str = "agent";
     /// A robot as estimated (`index`: robot id; with its heading).
-    pub const ROBOT: &str = "robot";
+    pub(crate) const ROBOT: &str = "robot";
     /// A robot's reference point (`index`: robot id).
-    pub const REFERENCE: &str = "ref";
+    pub(crate) const REFERENCE: &str = "ref";
 }
 
 /// One point at a tick, in metres in the arena frame (headless trials map their domain
@@ -141,7 +141,7 @@ pub struct PositionRow<K = String> {
 
 impl<K> PositionRow<K> {
     /// The row as written (rounded).
-    pub fn rounded(self) -> Self {
+    pub(crate) fn rounded(self) -> Self {
         Self {
             t: decimals(self.t, 4),
             x_m: decimals(self.x_m, 6),
@@ -170,7 +170,7 @@ pub struct CommandRow {
 
 impl CommandRow {
     /// The row as written (rounded).
-    pub fn rounded(self) -> Self {
+    pub(crate) fn rounded(self) -> Self {
         Self {
             v_m_s: decimals(self.v_m_s, 6),
             omega_rad_s: decimals(self.omega_rad_s, 6),
@@ -201,7 +201,7 @@ pub struct TimingRow {
 
 impl TimingRow {
     /// The row as written (rounded).
-    pub fn rounded(self) -> Self {
+    pub(crate) fn rounded(self) -> Self {
         Self {
             compute_us: decimals(self.compute_us, 1),
             latency_us: self.latency_us.map(|v| decimals(v, 1)),
@@ -233,7 +233,7 @@ pub struct TelemetryRow {
 
 impl TelemetryRow {
     /// The row as written (rounded).
-    pub fn rounded(self) -> Self {
+    pub(crate) fn rounded(self) -> Self {
         Self {
             wheel_l: decimals(self.wheel_l, 4),
             wheel_r: decimals(self.wheel_r, 4),
@@ -254,7 +254,7 @@ pub struct EventLine {
 }
 
 /// `x` rounded to `n` decimals (the nearest f64, which prints with at most `n` decimals).
-pub fn decimals(x: f64, n: i32) -> f64 {
+pub(crate) fn decimals(x: f64, n: i32) -> f64 {
     if !x.is_finite() {
         return x;
     }
@@ -268,7 +268,7 @@ pub fn decimals(x: f64, n: i32) -> f64 {
 }
 
 /// `x` rounded to `n` significant digits.
-pub fn significant(x: f64, n: usize) -> f64 {
+pub(crate) fn significant(x: f64, n: usize) -> f64 {
     if !x.is_finite() || x == 0.0 {
         return x;
     }

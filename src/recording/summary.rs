@@ -59,7 +59,7 @@ pub struct Summary {
 }
 
 /// The station's own fields (its trial status), in the order it writes them.
-pub const STATION_KEYS: &[&str] = &[
+pub(crate) const STATION_KEYS: &[&str] = &[
     "state",
     "tick",
     "t",
@@ -106,13 +106,13 @@ impl Default for Extremes {
 }
 
 impl Extremes {
-    pub fn update(&mut self, ebar_pct: f64, kl: f64) {
+    pub(crate) fn update(&mut self, ebar_pct: f64, kl: f64) {
         self.min_ebar_pct = self.min_ebar_pct.min(ebar_pct);
         self.max_kl = self.max_kl.max(kl);
     }
 
     /// The minimum E, 0 before any tick.
-    pub fn min_ebar(&self) -> f64 {
+    pub(crate) fn min_ebar(&self) -> f64 {
         if self.min_ebar_pct.is_finite() {
             self.min_ebar_pct
         } else {
@@ -125,7 +125,7 @@ impl Summary {
     /// The JSON of `summary.json`: these figures, then `station` (the station's status, an
     /// object with [`STATION_KEYS`]) or `null` for each station key. The figures win where a
     /// key is in both (`name`).
-    pub fn to_json(&self, station: Option<serde_json::Value>) -> serde_json::Value {
+    pub(crate) fn to_json(&self, station: Option<serde_json::Value>) -> serde_json::Value {
         let mut out = serde_json::Map::new();
         let common = serde_json::to_value(self).unwrap_or_default();
         let station = station.and_then(|s| s.as_object().cloned());

@@ -172,7 +172,7 @@ impl RecordingWriter {
     }
 
     /// Flushes every file (the end of a tick).
-    pub fn flush(&mut self) -> Result<(), WriteError> {
+    pub(crate) fn flush(&mut self) -> Result<(), WriteError> {
         let dir = self.dir.clone();
         let csv_err = |name: &'static str| {
             let path = dir.join(name);
@@ -204,7 +204,7 @@ impl RecordingWriter {
     }
 
     /// Writes `summary.json` (pretty-printed).
-    pub fn write_summary(dir: &Path, summary: &serde_json::Value) -> Result<(), WriteError> {
+    pub(crate) fn write_summary(dir: &Path, summary: &serde_json::Value) -> Result<(), WriteError> {
         let path = dir.join(schema::SUMMARY);
         let text = serde_json::to_string_pretty(summary).unwrap_or_default();
         std::fs::write(&path, text).map_err(|source| WriteError {
