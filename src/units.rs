@@ -38,7 +38,7 @@ impl ArenaMap {
     }
 
     /// Metres of a point in core coordinates.
-    pub(crate) fn to_m(&self, q: [f64; 2]) -> [f64; 2] {
+    pub(crate) fn to_m(self, q: [f64; 2]) -> [f64; 2] {
         [
             q[0] / FRAC_PI_2 * (self.width_m / 2.0),
             q[1] / FRAC_PI_2 * (self.height_m / 2.0),

@@ -21,7 +21,7 @@ async fn api_not_found(uri: Uri) -> ApiError {
 }
 
 /// The `/api/v1` router (without state).
-pub fn api_router() -> Router<AppState> {
+pub(crate) fn api_router() -> Router<AppState> {
     Router::new()
         .route("/health", get(health))
         .route("/status", get(status))

@@ -33,7 +33,7 @@ const API: &str = "/api/v1/";
 /// The e-stop, which needs no token.
 const ESTOP: &str = "/api/v1/estop";
 /// Host names every station answers to.
-pub const LOOPBACK_HOSTS: [&str; 3] = ["localhost", "127.0.0.1", "::1"];
+pub(crate) const LOOPBACK_HOSTS: [&str; 3] = ["localhost", "127.0.0.1", "::1"];
 
 /// What the guards enforce.
 #[derive(Clone)]
@@ -73,7 +73,7 @@ impl Guard {
     }
 
     /// Also answers to `hosts` (names or addresses, with or without port; `"*"`: any host).
-    pub fn allow_hosts<'a>(mut self, hosts: impl IntoIterator<Item = &'a str>) -> Self {
+    pub(crate) fn allow_hosts<'a>(mut self, hosts: impl IntoIterator<Item = &'a str>) -> Self {
         for h in hosts {
             if h.trim() == "*" {
                 self.hosts = None;
@@ -86,7 +86,7 @@ impl Guard {
     }
 
     /// Whether a request with this `Host` header is answered.
-    pub fn host_allowed(&self, headers: &HeaderMap) -> bool {
+    pub(crate) fn host_allowed(&self, headers: &HeaderMap) -> bool {
         let Some(set) = &self.hosts else { return true };
         match headers.get(header::HOST).map(|h| h.to_str()) {
             None => true, // HTTP/1.0 without Host: not a browser
@@ -130,7 +130,7 @@ fn query_token(uri: &Uri) -> Option<String> {
 
 /// The host part of a `Host` value (`name`, `name:port`, `[v6]:port`, `v6`), lower-case,
 /// without a trailing dot.
-pub fn host_name(h: &str) -> String {
+pub(crate) fn host_name(h: &str) -> String {
     let h = h.trim();
     let name = if let Some(rest) = h.strip_prefix('[') {
         rest.split(']').next().unwrap_or(rest)
@@ -143,7 +143,7 @@ pub fn host_name(h: &str) -> String {
 }
 
 /// Whether the request's `Origin` (if any) is the station's own: `http://<Host>`.
-pub fn same_origin(headers: &HeaderMap) -> bool {
+pub(crate) fn same_origin(headers: &HeaderMap) -> bool {
     let Some(origin) = headers.get(header::ORIGIN) else {
         return true; // not from a browser page
     };

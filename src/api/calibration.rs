@@ -16,7 +16,7 @@ use crate::station::calibration::{CalibrationError, CalibrationPlan};
 /// What a calibration failure is for a client: 404 unknown robot, 409 a trial runs / another
 /// calibration runs / not connected, 422 a bad plan, 502 the robot or the camera failed the
 /// routine (timeouts, refusals, a fit that does not hold), 500 (logged) a file not written.
-pub fn calibration_error(e: CalibrationError) -> StationError {
+pub(crate) fn calibration_error(e: CalibrationError) -> StationError {
     use CalibrationError as C;
     match e {
         C::UnknownRobot(id) => StationError::NotFound {
@@ -39,7 +39,7 @@ pub fn calibration_error(e: CalibrationError) -> StationError {
         (status = 202, body = super::jobs::Job, description = "the calibration runs as this job (`Location: /api/v1/jobs/<job>`); when done its result has the fit (trim_us, gain, residuals per wheel), the spins, the robot's calibration_stored answer and the saved file (`calibration/robot-<id>-<stamp>.json` under the data root); a failure during the routine is the job's `error` (502 for the robot or the camera)"),
         (status = 404, body = Problem), (status = 409, body = Problem, description = "a trial runs, another calibration runs, or the robot is not connected"),
         (status = 422, body = Problem)))]
-pub async fn calibrate_robot(
+pub(crate) async fn calibrate_robot(
     State(s): State<AppState>,
     Path(id): Path<String>,
     body: Bytes,

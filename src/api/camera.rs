@@ -49,7 +49,7 @@ fn no_view(view: &CameraView) -> Option<ApiError> {
     (status = 200, description = "the newest annotated camera frame (image/jpeg)"),
     (status = 404, body = Problem, description = "no camera view, and why"),
     (status = 503, body = Problem, description = "no frame yet")))]
-pub async fn frame_jpg(State(s): State<AppState>) -> Result<Response, ApiError> {
+pub(crate) async fn frame_jpg(State(s): State<AppState>) -> Result<Response, ApiError> {
     let view = s.station.camera_view();
     if let Some(e) = no_view(&view) {
         return Err(e);
@@ -124,7 +124,7 @@ pub async fn stream(State(s): State<AppState>) -> Result<Response, ApiError> {
 }
 
 /// The camera routes (merged into the `/api/v1` router).
-pub fn router() -> Router<AppState> {
+pub(crate) fn router() -> Router<AppState> {
     Router::new()
         .route("/camera/frame.jpg", get(frame_jpg))
         .route("/camera/stream", get(stream))

@@ -9,7 +9,7 @@ use utoipa::ToSchema;
 use crate::model::StationError;
 
 /// The `Content-Type` of every error body.
-pub const PROBLEM_JSON: &str = "application/problem+json";
+pub(crate) const PROBLEM_JSON: &str = "application/problem+json";
 
 /// A problem details body.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
@@ -123,7 +123,7 @@ impl ApiError {
     }
 
     /// Maps a JSON body error: syntax is 400, a wrong value is 422 naming its path.
-    pub fn from_json(e: serde_path_to_error::Error<serde_json::Error>) -> Self {
+    pub(crate) fn from_json(e: serde_path_to_error::Error<serde_json::Error>) -> Self {
         let path = e.path().to_string();
         let inner = e.into_inner();
         match inner.classify() {

@@ -182,7 +182,7 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
 
 /// A trial id or file name that is safe to join under a directory: `[A-Za-z0-9._-]`,
 /// not starting with a dot, at most 128 bytes.
-pub fn safe_name(s: &str) -> bool {
+pub(crate) fn safe_name(s: &str) -> bool {
     !s.is_empty()
         && s.len() <= 128
         && !s.starts_with('.')
@@ -191,7 +191,7 @@ pub fn safe_name(s: &str) -> bool {
 }
 
 /// The files of a trial that may be downloaded.
-pub fn downloadable(name: &str) -> bool {
+pub(crate) fn downloadable(name: &str) -> bool {
     safe_name(name)
         && (matches!(
             name,

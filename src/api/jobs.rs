@@ -17,7 +17,7 @@ use super::handle::StationError;
 use super::state::AppState;
 
 /// Jobs kept for `GET /jobs`.
-pub const KEEP: usize = 32;
+pub(crate) const KEEP: usize = 32;
 
 #[derive(Debug)]
 struct Entry {
@@ -27,7 +27,7 @@ struct Entry {
 
 /// The station's jobs.
 #[derive(Debug, Default)]
-pub struct Jobs {
+pub(crate) struct Jobs {
     next: AtomicU64,
     list: Mutex<VecDeque<Entry>>,
 }

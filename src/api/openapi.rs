@@ -112,7 +112,7 @@ use super::{camera, replay, stream, sweeps};
         crate::recording::replay::ReplaySeries
     ))
 )]
-pub struct ApiDoc;
+pub(crate) struct ApiDoc;
 
 /// Adds the guards' security scheme and refusals, and the parameter ranges.
 #[derive(Debug)]
@@ -133,7 +133,7 @@ fn problem(description: &str) -> RefOr<utoipa::openapi::Response> {
 }
 
 /// The ranges of the live parameters as a Markdown list.
-pub fn ranges_text() -> String {
+pub(crate) fn ranges_text() -> String {
     let mut out = String::from(
         "Ranges (checked before the change is tried on a scratch copy of the controller; a          value outside, or one that would make the density, the field or the commands          non-finite, is refused with 422 naming the field and the trial runs on unchanged;          the bandwidth's lower end is one grid spacing, 4 pi / grid.mesh, shown for mesh 200;          `GET /api/v1/params` has the running grid's):\n",
     );
@@ -203,6 +203,6 @@ impl Modify for Guards {
 }
 
 /// The document as JSON.
-pub async fn openapi_json() -> Json<utoipa::openapi::OpenApi> {
+pub(crate) async fn openapi_json() -> Json<utoipa::openapi::OpenApi> {
     Json(ApiDoc::openapi())
 }

@@ -112,7 +112,7 @@ pub async fn params(State(s): State<AppState>) -> Result<Json<ParamsReport>, Api
 #[utoipa::path(get, path = "/api/v1/trials/{id}/params", params(("id" = String, Path)), responses(
     (status = 200, body = ParamHistory, description = "the start values and every live change, with its tick"),
     (status = 404, body = Problem)))]
-pub async fn trial_params(
+pub(crate) async fn trial_params(
     State(s): State<AppState>,
     UrlPath(id): UrlPath<String>,
 ) -> Result<Json<ParamHistory>, ApiError> {

@@ -19,16 +19,16 @@ use super::handle::{downloadable, StationError};
 use super::state::{parse_object, AppState};
 
 /// Longest note.
-pub const MAX_NOTE: usize = 4096;
+pub(crate) const MAX_NOTE: usize = 4096;
 /// Most tags, and the longest tag.
-pub const MAX_TAGS: usize = 32;
-pub const MAX_TAG: usize = 64;
+pub(crate) const MAX_TAGS: usize = 32;
+pub(crate) const MAX_TAG: usize = 64;
 /// Trials in one comparison.
-pub const MAX_COMPARE: usize = 8;
+pub(crate) const MAX_COMPARE: usize = 8;
 /// Points per series in a comparison.
-pub const MAX_POINTS: usize = 1000;
+pub(crate) const MAX_POINTS: usize = 1000;
 /// Largest recording served as one zip (bytes before compression).
-pub const MAX_ARCHIVE: u64 = 512 * 1024 * 1024;
+pub(crate) const MAX_ARCHIVE: u64 = 512 * 1024 * 1024;
 
 impl Annotation {
     pub fn check(&self) -> Result<(), StationError> {
@@ -161,7 +161,7 @@ pub fn archive(id: &str, dir: &Path) -> Result<Vec<u8>, StationError> {
 }
 
 /// The ids of `ids=a,b,...` (2..=MAX_COMPARE, distinct).
-pub fn compare_ids(query: Option<&str>) -> Result<Vec<String>, ApiError> {
+pub(crate) fn compare_ids(query: Option<&str>) -> Result<Vec<String>, ApiError> {
     let mut ids = None;
     for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
         let (k, v) = pair.split_once('=').unwrap_or((pair, ""));
@@ -192,7 +192,7 @@ pub fn compare_ids(query: Option<&str>) -> Result<Vec<String>, ApiError> {
 #[utoipa::path(delete, path = "/api/v1/trials/{id}", params(("id" = String, Path)), responses(
     (status = 204, description = "the recording is deleted"), (status = 404, body = Problem),
     (status = 409, body = Problem, description = "the trial is running")))]
-pub async fn delete_trial(
+pub(crate) async fn delete_trial(
     State(s): State<AppState>,
     UrlPath(id): UrlPath<String>,
 ) -> Result<StatusCode, ApiError> {
@@ -203,7 +203,7 @@ pub async fn delete_trial(
 #[utoipa::path(put, path = "/api/v1/trials/{id}/annotation", params(("id" = String, Path)),
     request_body = Annotation, responses(
     (status = 200, body = Annotation), (status = 404, body = Problem), (status = 422, body = Problem)))]
-pub async fn annotate(
+pub(crate) async fn annotate(
     State(s): State<AppState>,
     UrlPath(id): UrlPath<String>,
     body: Bytes,
@@ -216,7 +216,7 @@ pub async fn annotate(
 #[utoipa::path(get, path = "/api/v1/trials/{id}/archive.zip", params(("id" = String, Path)), responses(
     (status = 200, description = "every file of the recording in one zip (`application/zip`)"),
     (status = 404, body = Problem), (status = 422, body = Problem, description = "too large for one archive")))]
-pub async fn archive_zip(
+pub(crate) async fn archive_zip(
     State(s): State<AppState>,
     UrlPath(id): UrlPath<String>,
 ) -> Result<Response, ApiError> {

@@ -35,7 +35,7 @@ fn declared_length(h: &HeaderMap) -> Option<u64> {
 }
 
 /// `application/json` or `application/<something>+json`, with any parameters.
-pub fn is_json(h: &HeaderMap) -> bool {
+pub(crate) fn is_json(h: &HeaderMap) -> bool {
     let Some(ct) = h.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()) else {
         return false;
     };

@@ -22,7 +22,7 @@ use crate::recording::replay::{self, Replay, ReplayError, MAX_FRAMES};
 
 /// The replay of one trial.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct TrialReplay {
+pub(crate) struct TrialReplay {
     pub id: String,
     pub name: String,
     /// The trial has finished (its summary.json exists).
@@ -103,7 +103,7 @@ fn load(
     params(("id" = String, Path), ("max_frames" = Option<usize>, Query, description = "at most this many frames (1..=600, default 600), plus the last")),
     responses((status = 200, body = TrialReplay), (status = 404, body = super::error::Problem),
         (status = 422, body = super::error::Problem)))]
-pub async fn trial_replay(
+pub(crate) async fn trial_replay(
     State(s): State<AppState>,
     Path(id): Path<String>,
     RawQuery(query): RawQuery,
@@ -126,7 +126,7 @@ pub async fn trial_replay(
 }
 
 /// The replay route (merged into the `/api/v1` router).
-pub fn router() -> Router<AppState> {
+pub(crate) fn router() -> Router<AppState> {
     Router::new().route("/trials/{id}/replay", get(trial_replay))
 }
 

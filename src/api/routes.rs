@@ -30,7 +30,7 @@ pub struct Health {
 
 /// `PUT /trials/current/desired-density` (a `DesiredSpec`; documented shape only).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct DesiredDensityBody {
+pub(crate) struct DesiredDensityBody {
     /// `[{mean: [x, y], kappa: [kx, ky], weight: 1, trajectory: [{kind: "hold"|"line"|"orbit", ..}]}]`
     #[schema(value_type = Vec<Object>)]
     pub modes: Vec<serde_json::Value>,
@@ -60,7 +60,7 @@ pub async fn scenarios(State(s): State<AppState>) -> ApiResult<Vec<ScenarioInfo>
 #[utoipa::path(post, path = "/api/v1/trials", request_body = StartTrial, responses(
     (status = 201, body = TrialStarted), (status = 404, body = Problem),
     (status = 409, body = Problem), (status = 422, body = Problem)))]
-pub async fn start_trial(
+pub(crate) async fn start_trial(
     State(s): State<AppState>,
     body: Bytes,
 ) -> Result<(StatusCode, Json<TrialStarted>), ApiError> {
@@ -70,7 +70,7 @@ pub async fn start_trial(
 
 #[utoipa::path(post, path = "/api/v1/trials/{id}/stop", params(("id" = String, Path)), responses(
     (status = 200, body = TrialStopped), (status = 404, body = Problem), (status = 409, body = Problem)))]
-pub async fn stop_trial(
+pub(crate) async fn stop_trial(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> ApiResult<TrialStopped> {
@@ -102,7 +102,7 @@ async fn resolve(s: &AppState, id: String) -> Result<String, ApiError> {
     description = "Holds the running trial: robots are stopped, the swarm and time stand still, nothing is recorded; live changes apply at once. `status.state` is `paused`.",
     responses((status = 200, body = TrialPaused), (status = 404, body = Problem),
         (status = 409, body = Problem, description = "not running, or already paused")))]
-pub async fn pause_trial(
+pub(crate) async fn pause_trial(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> ApiResult<TrialPaused> {
@@ -113,7 +113,7 @@ pub async fn pause_trial(
 #[utoipa::path(post, path = "/api/v1/trials/{id}/resume", params(("id" = String, Path, description = "a trial id or `current`")),
     responses((status = 200, body = TrialPaused), (status = 404, body = Problem),
         (status = 409, body = Problem, description = "not running, or not paused")))]
-pub async fn resume_trial(
+pub(crate) async fn resume_trial(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> ApiResult<TrialPaused> {
@@ -135,7 +135,7 @@ pub async fn trial(State(s): State<AppState>, Path(id): Path<String>) -> ApiResu
 #[utoipa::path(get, path = "/api/v1/trials/{id}/files/{name}",
     params(("id" = String, Path), ("name" = String, Path, description = "metrics.csv, positions.csv, summary.json, events.jsonl, config.toml or a .png")),
     responses((status = 200, description = "the file"), (status = 404, body = Problem)))]
-pub async fn trial_file(
+pub(crate) async fn trial_file(
     State(s): State<AppState>,
     Path((id, name)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
@@ -160,7 +160,7 @@ pub async fn trial_file(
 
 #[utoipa::path(patch, path = "/api/v1/trials/current/params", request_body = ParamsPatch, responses(
     (status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
-pub async fn patch_params(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
+pub(crate) async fn patch_params(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
     let p: ParamsPatch = parse_object(&body)?;
     Ok(Json(s.station.patch_params(p).await?))
 }
@@ -168,7 +168,7 @@ pub async fn patch_params(State(s): State<AppState>, body: Bytes) -> ApiResult<A
 #[utoipa::path(put, path = "/api/v1/trials/current/desired-density",
     request_body = DesiredDensityBody,
     responses((status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
-pub async fn put_desired(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
+pub(crate) async fn put_desired(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
     let spec: DesiredSpec = parse_object(&body)?;
     Ok(Json(s.station.put_desired(spec).await?))
 }
@@ -180,7 +180,7 @@ pub async fn robots(State(s): State<AppState>) -> Json<Vec<RobotInfo>> {
 
 #[utoipa::path(post, path = "/api/v1/robots/{id}/stop", params(("id" = String, Path)), responses(
     (status = 200, body = RobotStopped), (status = 404, body = Problem)))]
-pub async fn stop_robot(
+pub(crate) async fn stop_robot(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> ApiResult<RobotStopped> {
@@ -190,7 +190,7 @@ pub async fn stop_robot(
 #[utoipa::path(post, path = "/api/v1/robots/{id}/resume", params(("id" = String, Path)), responses(
     (status = 200, body = RobotResumed), (status = 404, body = Problem),
     (status = 409, body = Problem, description = "the robot is not held, or the e-stop is latched")))]
-pub async fn resume_robot(
+pub(crate) async fn resume_robot(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> ApiResult<RobotResumed> {
@@ -213,7 +213,7 @@ pub async fn estop(
 
 #[utoipa::path(post, path = "/api/v1/estop/reset", responses(
     (status = 200, body = EstopState), (status = 409, body = Problem, description = "not latched")))]
-pub async fn estop_reset(State(s): State<AppState>) -> ApiResult<EstopState> {
+pub(crate) async fn estop_reset(State(s): State<AppState>) -> ApiResult<EstopState> {
     Ok(Json(s.station.estop_reset().await?))
 }
 

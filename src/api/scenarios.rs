@@ -22,9 +22,9 @@ use crate::config::presets::PRESETS;
 use crate::config::Config;
 
 /// Longest scenario name.
-pub const MAX_NAME: usize = 64;
+pub(crate) const MAX_NAME: usize = 64;
 /// Most uploaded scenarios kept.
-pub const MAX_UPLOADED: usize = 256;
+pub(crate) const MAX_UPLOADED: usize = 256;
 
 pub use crate::model::Source;
 
@@ -58,7 +58,7 @@ fn toml_files(dir: &Path) -> Vec<(String, PathBuf)> {
 
 /// Every scenario: built-in ones, replaced by a directory file of the same name, then the
 /// directory's others and the uploaded ones; sorted by name.
-pub fn entries(dir: Option<&Path>, uploaded: &Path) -> Vec<Entry> {
+pub(crate) fn entries(dir: Option<&Path>, uploaded: &Path) -> Vec<Entry> {
     let mut out: Vec<Entry> = PRESETS
         .iter()
         .map(|(n, t)| Entry {
@@ -109,7 +109,7 @@ pub fn info(e: &Entry) -> Option<ScenarioInfo> {
 }
 
 /// The TOML text of an upload (a JSON tree is converted), checked for size and syntax.
-pub fn upload_text(req: &UploadScenario) -> Result<String, StationError> {
+pub(crate) fn upload_text(req: &UploadScenario) -> Result<String, StationError> {
     if req.name.is_empty()
         || req.name.len() > MAX_NAME
         || !safe_name(&req.name)
@@ -135,7 +135,7 @@ pub fn upload_text(req: &UploadScenario) -> Result<String, StationError> {
 }
 
 /// The request a trial of this upload would be started with (for the station's checks).
-pub fn as_start(text: &str) -> StartTrial {
+pub(crate) fn as_start(text: &str) -> StartTrial {
     StartTrial {
         scenario: None,
         inline: Some(InlineScenario::Toml(text.to_string())),
@@ -155,7 +155,7 @@ pub async fn scenario(
 #[utoipa::path(post, path = "/api/v1/scenarios", request_body = UploadScenario, responses(
     (status = 201, body = ScenarioInfo), (status = 409, body = Problem, description = "a scenario of that name exists"),
     (status = 422, body = Problem)))]
-pub async fn upload(
+pub(crate) async fn upload(
     State(s): State<AppState>,
     body: Bytes,
 ) -> Result<(StatusCode, Json<ScenarioInfo>), ApiError> {

@@ -26,7 +26,7 @@ const SEND_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// The JSON of one frame on the wire: `{"type": "frame", ...Frame, "density": DensityGrid|null}`.
 #[derive(Debug, Serialize)]
-pub struct WireFrame<'a> {
+pub(crate) struct WireFrame<'a> {
     #[serde(rename = "type")]
     pub kind: &'static str,
     #[serde(flatten)]
@@ -35,7 +35,7 @@ pub struct WireFrame<'a> {
 }
 
 /// Encodes `frame` for a client that last saw density refresh `last_seq`.
-pub fn encode(frame: &Frame, last_seq: &mut u64) -> String {
+pub(crate) fn encode(frame: &Frame, last_seq: &mut u64) -> String {
     let density = frame.density.as_deref().filter(|d| d.seq != *last_seq);
     if let Some(d) = density {
         *last_seq = d.seq;
@@ -50,16 +50,16 @@ pub fn encode(frame: &Frame, last_seq: &mut u64) -> String {
 
 /// Most frames a client may have unacknowledged (sent, its pong not back): about 0.4 s at
 /// 20 Hz. Past it the client's next frame waits and newer frames replace it.
-pub const WINDOW: u64 = 8;
+pub(crate) const WINDOW: u64 = 8;
 /// A client whose window stays full this long (it stopped reading) is dropped.
 const STALL_TIMEOUT: Duration = Duration::from_secs(60);
 /// Largest thinning factor of `?every=`.
-pub const MAX_EVERY: u64 = 100;
+pub(crate) const MAX_EVERY: u64 = 100;
 
 /// What a client asked for in the query: `every=N` (every N-th tick's frame) and
 /// `fields=density` (only density refreshes).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct StreamOptions {
+pub(crate) struct StreamOptions {
     pub every: u64,
     pub density_only: bool,
 }

@@ -170,7 +170,7 @@ async fn send_file(path: PathBuf, name: &str) -> Result<Response, ApiError> {
 #[utoipa::path(get, path = "/api/v1/sweeps/{id}/files/{name}",
     params(("id" = String, Path), ("name" = String, Path, description = "sweep.csv, sweep.json, scenario.toml, sweep.sbatch or a .png")),
     responses((status = 200, description = "the file"), (status = 404, body = super::error::Problem)))]
-pub async fn sweep_file_get(
+pub(crate) async fn sweep_file_get(
     State(s): State<AppState>,
     Path((id, name)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
@@ -184,7 +184,7 @@ pub async fn sweep_file_get(
 #[utoipa::path(get, path = "/api/v1/sweeps/{id}/trials/{index}/files/{name}",
     params(("id" = String, Path), ("index" = usize, Path), ("name" = String, Path, description = "a trial file: summary.json, metrics.csv, config.toml, sweep-trial.json, a .png, ...")),
     responses((status = 200, description = "the file"), (status = 404, body = super::error::Problem)))]
-pub async fn trial_file(
+pub(crate) async fn trial_file(
     State(s): State<AppState>,
     Path((id, index, name)): Path<(String, usize, String)>,
 ) -> Result<Response, ApiError> {
@@ -204,7 +204,7 @@ pub async fn trial_file(
 }
 
 /// The sweep routes (merged into the `/api/v1` router).
-pub fn router() -> Router<AppState> {
+pub(crate) fn router() -> Router<AppState> {
     Router::new()
         .route("/sweeps", get(sweeps))
         .route("/sweeps/{id}", get(sweep))

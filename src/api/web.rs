@@ -14,7 +14,7 @@ const SVG: &str = "image/svg+xml";
 const TEXT: &str = "text/plain; charset=utf-8";
 
 /// Every asset: its path under `/`, content type and bytes.
-pub const ASSETS: &[(&str, &str, &str)] = &[
+pub(crate) const ASSETS: &[(&str, &str, &str)] = &[
     ("index.html", HTML, include_str!("../../web/index.html")),
     ("app.js", JS, include_str!("../../web/app.js")),
     ("arena.js", JS, include_str!("../../web/arena.js")),
@@ -47,7 +47,7 @@ pub const ASSETS: &[(&str, &str, &str)] = &[
 ];
 
 /// The asset at `path` (without the leading `/`; empty is the page), if there is one.
-pub fn asset(path: &str) -> Option<(&'static str, &'static str)> {
+pub(crate) fn asset(path: &str) -> Option<(&'static str, &'static str)> {
     let path = if path.is_empty() { "index.html" } else { path };
     ASSETS
         .iter()
@@ -70,7 +70,7 @@ fn serve(path: &str) -> Response {
 }
 
 /// `/` and every asset of [`ASSETS`].
-pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
+pub(crate) fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
     Router::new()
         .route("/", get(|| async { serve("") }))
         .route(

@@ -66,7 +66,10 @@ where
 }
 
 /// Applies environment overrides to a tree; errors name the variable, never its value.
-pub(crate) fn apply_env(tree: &mut toml::Value, vars: &[(String, String)]) -> Result<(), ConfigError> {
+pub(crate) fn apply_env(
+    tree: &mut toml::Value,
+    vars: &[(String, String)],
+) -> Result<(), ConfigError> {
     for (var, set) in vars {
         apply_override(tree, set).map_err(|e| ConfigError::Env {
             var: var.clone(),

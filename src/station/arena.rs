@@ -10,7 +10,7 @@ use crate::continuum::{Desired, DesiredSpec, Grid, KernelParams};
 use crate::units::SCALE;
 
 /// Kernel parameters in core units (lengths scaled by [`SCALE`]).
-pub fn core_kernel(k: &KernelParams) -> KernelParams {
+pub(crate) fn core_kernel(k: &KernelParams) -> KernelParams {
     KernelParams {
         length: k.length * SCALE,
         repulsion_length: k.repulsion_length * SCALE,
@@ -20,13 +20,13 @@ pub fn core_kernel(k: &KernelParams) -> KernelParams {
 }
 
 /// KDE bandwidth in core units.
-pub fn core_bandwidth(cfg: &Config) -> f64 {
+pub(crate) fn core_bandwidth(cfg: &Config) -> f64 {
     cfg.density.bandwidth * SCALE
 }
 
 /// The scenario's desired density on the arena, extended with a smooth taper.
 #[derive(Debug)]
-pub struct ArenaDesired {
+pub(crate) struct ArenaDesired {
     inner: Desired,
     inner_grid: Grid,
     grid: Grid,
@@ -102,7 +102,7 @@ impl ArenaDesired {
     }
 
     /// Mask of the grid nodes inside the arena (metrics are measured there).
-    pub fn inner_mask(grid: &Grid) -> Vec<bool> {
+    pub(crate) fn inner_mask(grid: &Grid) -> Vec<bool> {
         (0..grid.len())
             .map(|j| {
                 let [a, b, _] = grid.unflatten(j);

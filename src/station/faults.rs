@@ -15,7 +15,7 @@ use super::controller::{Compute, ControlOutput};
 
 /// Why a tick's numbers are unusable.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum NumericFault {
+pub(crate) enum NumericFault {
     #[error(
         "numeric failure at tick {tick}: non-finite controller input ({what} {index} = {value})"
     )]
@@ -37,7 +37,7 @@ fn first_non_finite(v: &[f64]) -> Option<(usize, f64)> {
 }
 
 /// Checks the positions a tick's compute is fed (`index` is the agent, robots come last).
-pub fn check_input(c: &Compute) -> Result<(), NumericFault> {
+pub(crate) fn check_input(c: &Compute) -> Result<(), NumericFault> {
     for (what, v) in [
         ("density position of agent", &c.density_positions),
         ("sample position of agent", &c.sample_positions),
@@ -55,7 +55,7 @@ pub fn check_input(c: &Compute) -> Result<(), NumericFault> {
 }
 
 /// Checks the controller's answer: every input and the field metrics.
-pub fn check_output(o: &ControlOutput) -> Result<(), NumericFault> {
+pub(crate) fn check_output(o: &ControlOutput) -> Result<(), NumericFault> {
     if let Some((i, value)) = first_non_finite(&o.control) {
         return Err(NumericFault::Output {
             tick: o.seq,

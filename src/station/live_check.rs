@@ -36,7 +36,7 @@ fn invalid(e: ConfigError) -> StationError {
 }
 
 /// The configuration with `patch` applied.
-pub fn patched(cfg: &Config, patch: &ParamsPatch) -> Config {
+pub(crate) fn patched(cfg: &Config, patch: &ParamsPatch) -> Config {
     let mut c = cfg.clone();
     if let Some(kp) = patch.kp {
         c.control.kp = kp;

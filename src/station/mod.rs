@@ -68,7 +68,7 @@ impl From<ConfigError> for LifecycleError {
 }
 
 /// Virtual agents' initial positions (core units): the lattice over the arena.
-pub fn initial_virtual(cfg: &Config, n: usize) -> Vec<f64> {
+pub(crate) fn initial_virtual(cfg: &Config, n: usize) -> Vec<f64> {
     let mut p = match cfg.agents.init {
         crate::config::AgentInit::Lattice => crate::continuum::swarm::lattice(n, 2),
         crate::config::AgentInit::Random => {

@@ -39,7 +39,7 @@ pub struct Trigger {
 
 impl Trigger {
     /// Starts the shutdown with `cause` (a signal name); false if it had already started.
-    pub fn fire(&self, cause: &'static str) -> bool {
+    pub(crate) fn fire(&self, cause: &'static str) -> bool {
         {
             let Ok(mut c) = self.cause.lock() else {
                 return false;
@@ -217,7 +217,7 @@ pub fn exit_after(limit: Duration) {
 /// status once its recording is closed. A trial that is not running is left as it is.
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "TrialStatus")]
-pub struct Interrupt {
+pub(crate) struct Interrupt {
     pub signal: &'static str,
 }
 

@@ -24,7 +24,7 @@ pub(super) fn config_error(e: ConfigError) -> StationError {
 }
 
 /// Checks a parameter patch on its own (Kp and speed limit finite and > 0, bandwidth in (0, pi]).
-pub fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
+pub(crate) fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
     if let Some(kp) = p.kp {
         positive("kp", kp).map_err(config_error)?;
     }
@@ -42,7 +42,7 @@ pub fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
 
 /// The sections a trial cannot change: they describe the station (its robots, arena,
 /// camera, clock, safety, recording and operations), fixed when it started.
-pub const STATION_SECTIONS: [&str; 10] = [
+pub(crate) const STATION_SECTIONS: [&str; 10] = [
     "station",
     "robots",
     "arena",
@@ -56,7 +56,7 @@ pub const STATION_SECTIONS: [&str; 10] = [
 ];
 
 /// Refuses an override or inline key of a section the station fixes, naming the key.
-pub fn refuse_station_keys(req: &StartTrial) -> Result<(), StationError> {
+pub(crate) fn refuse_station_keys(req: &StartTrial) -> Result<(), StationError> {
     let refuse = |key: &str| {
         StationError::invalid(
             key,

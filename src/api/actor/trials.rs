@@ -15,7 +15,7 @@ use crate::station::trial::StartTrial as StartRecording;
 use crate::station::trial_api::PrepareTrial;
 
 /// The largest swarm a live trial accepts.
-pub const MAX_LIVE_AGENTS: usize = 100_000;
+pub(crate) const MAX_LIVE_AGENTS: usize = 100_000;
 
 /// Metadata written as `trial.json` when a trial starts (marks a trial directory).
 #[derive(Debug, Clone, Serialize, Deserialize)]
