@@ -3,7 +3,7 @@
 //! ([`ActorStation`], the actix station).
 
 pub mod actor;
-pub mod app;
+pub(crate) mod app;
 pub mod auth;
 pub mod calibration;
 pub mod camera;
@@ -16,13 +16,13 @@ pub mod params;
 pub mod recordings;
 pub mod rejection;
 pub mod replay;
-pub mod routes;
+pub(crate) mod routes;
 pub mod scenarios;
 pub mod state;
 pub mod stream;
 pub mod sweeps;
 pub mod types;
-pub mod web;
+pub(crate) mod web;
 
 use std::net::SocketAddr;
 use std::sync::Arc;

@@ -14,10 +14,8 @@ use utoipa::ToSchema;
 
 use super::error::{ApiError, Problem};
 use super::handle::*;
-pub use super::state::{parse_json, parse_object, AppState};
+use super::state::{parse_object, AppState};
 use crate::continuum::DesiredSpec;
-
-pub use super::rejection::BODY_LIMIT;
 
 type ApiResult<T> = Result<Json<T>, ApiError>;
 

@@ -2,6 +2,6 @@
 //! ([`registry`], served in the Prometheus text format at `/metrics`).
 
 pub mod logging;
-pub mod registry;
+pub(crate) mod registry;
 
 pub use registry::{Counter, Histogram, StationMetrics};

@@ -7,9 +7,9 @@ pub mod check;
 pub mod plots;
 pub mod reader;
 pub mod replay;
-pub mod schema;
+pub(crate) mod schema;
 pub mod summary;
-pub mod writer;
+pub(crate) mod writer;
 
 pub use check::{check, RecordingCheck, TickRun, TimingSpread};
 pub use reader::{read_csv, read_jsonl, read_rows, Csv, ReadError, Rows};
