@@ -8,8 +8,8 @@ mod common;
 use std::time::{Duration, Instant};
 
 use swarmlab::api::StationError;
+use swarmlab::station::trial::api::PrepareTrial;
 use swarmlab::station::trial::{GetStatus, StartTrial, StopTrial, TrialState};
-use swarmlab::station::trial_api::PrepareTrial;
 use swarmlab::station::StationHandle;
 
 #[test]

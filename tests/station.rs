@@ -196,7 +196,7 @@ fn safety_keeps_robots_apart_and_inside_the_arena_at_every_tick() {
 
 #[test]
 fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
-    use swarmlab::station::trial_api::PrepareTrial;
+    use swarmlab::station::trial::api::PrepareTrial;
     let cfg = common::lockstep(40, &[]);
     let st = StationHandle::start(cfg.clone()).unwrap();
     let dir = tempfile::tempdir().unwrap();

@@ -16,7 +16,7 @@ use axum::Router;
 
 use super::error::{ApiError, Problem};
 use super::state::AppState;
-use crate::station::camera_view::{CameraView, ViewFrame};
+use crate::station::camera::view::{CameraView, ViewFrame};
 
 /// MJPEG part boundary.
 const BOUNDARY: &str = "swarmlab-frame";

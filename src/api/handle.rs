@@ -171,8 +171,8 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn jobs(&self) -> Vec<super::types::Job> {
         Vec::new()
     }
-    fn camera_view(&self) -> crate::station::camera_view::CameraView {
-        crate::station::camera_view::CameraView::unavailable("this station has no camera")
+    fn camera_view(&self) -> crate::station::camera::view::CameraView {
+        crate::station::camera::view::CameraView::unavailable("this station has no camera")
     }
     /// The directory the recordings (and parameter sweeps) are kept under, if any.
     fn data_root(&self) -> Option<PathBuf> {

@@ -1,5 +1,8 @@
-//! The one validated configuration tree: embedded defaults, a scenario file and dotted
-//! `--set key=value` overrides are merged, deserialised strictly and checked for ranges.
+//! The one validated configuration tree: the embedded defaults (`config/default.toml`, the one
+//! place default values live), a scenario file, `SWARMLAB__*` environment and dotted
+//! `--set key=value` overrides are merged, deserialised strictly (an unknown key is an error)
+//! and checked for ranges. [`Config::validate_for_station`] is the one check before the
+//! station runs a configuration.
 
 mod check;
 pub mod log;

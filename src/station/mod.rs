@@ -26,8 +26,6 @@ pub mod shutdown;
 pub mod sim_robot;
 pub mod swarm;
 pub mod trial;
-/// The operator-API messages of the trial supervisor (`src/station/trial/api.rs`).
-pub use trial::api as trial_api;
 pub use trial::GetCameraView;
 
 use std::collections::BTreeMap;

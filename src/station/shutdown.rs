@@ -1,5 +1,6 @@
 //! The one shutdown path of `serve`: a broadcast that tells every long-lived task to stop and a
-//! completion guard that tells the caller when they all have (the mini-redis pattern).
+//! completion guard that tells the caller when they all have (every task holds a sender of one
+//! channel; the caller's receive ends when the last is dropped).
 //!
 //! SIGINT or SIGTERM ([`on_signals`]) or [`Trigger::fire`] sends the cause to every
 //! [`ShutdownListener`]. The trial task ([`Shutdown::interrupt_trial`]) then interrupts the trial: an

@@ -5,7 +5,7 @@
 use crate::api::handle::*;
 use crate::config::{positive, validate_bandwidth, ConfigError};
 use crate::station::estimator::TrackStatus;
-use crate::station::trial_api::ApiSnapshot;
+use crate::station::trial::api::ApiSnapshot;
 
 pub(super) fn config_error(e: ConfigError) -> StationError {
     match e {

@@ -25,8 +25,8 @@ use super::handle::*;
 use crate::config::Config;
 use crate::station::live_check;
 use crate::station::metrics::GetMetrics;
+use crate::station::trial::api::{ApiSnapshot, ApiStatus, ApiStop, GetScratch, InstallFrames};
 use crate::station::trial::Trial;
-use crate::station::trial_api::{ApiSnapshot, ApiStatus, ApiStop, GetScratch, InstallFrames};
 use crate::station::GetCameraView;
 
 /// How long a message to the supervisor may take.
@@ -48,7 +48,7 @@ pub struct ActorStation {
     pub(super) estop: Arc<std::sync::Mutex<EstopState>>,
     /// Motor calibrations running or done.
     pub(super) jobs: Arc<super::jobs::Jobs>,
-    camera: crate::station::camera_view::CameraView,
+    camera: crate::station::camera::view::CameraView,
 }
 
 pub(super) fn now_ms() -> u64 {

@@ -14,7 +14,7 @@ use crate::api::handle::*;
 use crate::api::scenarios;
 use crate::continuum::DesiredSpec;
 use crate::station::live_check;
-use crate::station::trial_api::{
+use crate::station::trial::api::{
     ApiDesired, ApiPatch, ApiPause, ApiStop, Estop, ResumeRobot, StopRobot,
 };
 
@@ -353,7 +353,7 @@ impl StationApi for ActorStation {
         self.metrics.clone()
     }
 
-    fn camera_view(&self) -> crate::station::camera_view::CameraView {
+    fn camera_view(&self) -> crate::station::camera::view::CameraView {
         self.camera.clone()
     }
 

@@ -11,8 +11,8 @@ use super::checks::{config_error, refuse_station_keys};
 use super::{internal, now_ms, ActorStation};
 use crate::api::handle::*;
 use crate::config::Config;
+use crate::station::trial::api::PrepareTrial;
 use crate::station::trial::StartTrial as StartRecording;
-use crate::station::trial_api::PrepareTrial;
 
 /// The largest swarm a live trial accepts.
 pub(crate) const MAX_LIVE_AGENTS: usize = 100_000;
