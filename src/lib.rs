@@ -10,18 +10,22 @@
 //!   No actors, clocks or I/O.
 //! - [`robotics`]: pure robot-side control (unicycle, feedback linearisation, the CBF safety
 //!   QP, motor calibration fits).
-//! - [`config`]: the one validated configuration tree (embedded `config/default.toml`, a
-//!   scenario file, `--set` overrides, `SWARMLAB__*` environment), live-parameter ranges,
-//!   embedded scenario presets.
+//! - [`config`]: the one validated configuration tree (embedded `config/default.toml`, the one
+//!   place defaults live; a scenario file, `--set` overrides, `SWARMLAB__*` environment), its
+//!   one station check (`Config::validate_for_station`), live-parameter ranges, embedded
+//!   scenario presets.
 //! - [`obs`]: tracing set-up and the lock-free metrics registry.
+//! - [`model`]: the data the station reports and the API serves (status, frames, live
+//!   parameter patches, the station's errors), so neither layer imports the other for it.
+//!   [`units`]: metres, scenario and core coordinates and the maps between them (the
+//!   recording's replay and the station both convert with it). Both import only [`config`]
+//!   and [`continuum`].
 //! - [`vision`] (feature `vision`): OpenCV capture, ArUco detection, calibration, a synthetic
 //!   camera.
 //! - [`recording`]: the recording schema, its one writer and reader, `summary.json`, `trial
 //!   check`, replay frames and plots. [`headless`]: trials of the virtual swarm as fast as the
 //!   machine allows. [`bench`], [`snapshot`]: the numerics benchmark and a one-shot controller
 //!   evaluation; [`jitter`]: the host's real-time probe.
-//! - [`model`]: the data the station reports and the API serves (status, frames, live
-//!   parameter patches, the station's errors), so neither layer imports the other for it.
 //! - [`station`]: the running system, actix actors on a clocked tick: `camera/` (sources and
 //!   their messages), `trial/` (the supervisor over a pure tick stepper), `link/` (robot
 //!   connections), the recorder, shutdown, and `sim_robot` (the firmware's robot core over TCP
