@@ -207,3 +207,14 @@ pub(crate) fn downloadable(name: &str) -> bool {
                 | "config.toml"
         ) || name.ends_with(".png"))
 }
+
+/// The names of the files in `dir` that `keep` accepts, sorted (`None`: `dir` cannot be read).
+pub(crate) fn files_in(dir: &std::path::Path, keep: fn(&str) -> bool) -> Option<Vec<String>> {
+    let mut files: Vec<String> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| keep(n))
+        .collect();
+    files.sort();
+    Some(files)
+}

@@ -72,12 +72,7 @@ fn detail(id: &str, dir: &FsPath) -> Option<SweepDetail> {
     let spec = SweepSpec::read(dir).ok()?;
     let rows = table::rows(dir, &spec);
     let count = |s: &str| rows.iter().filter(|r| r.status == s).count();
-    let mut files: Vec<String> = std::fs::read_dir(dir)
-        .ok()?
-        .filter_map(|e| e.ok()?.file_name().into_string().ok())
-        .filter(|n| sweep_file(n))
-        .collect();
-    files.sort();
+    let files = super::handle::files_in(dir, sweep_file)?;
     let info = SweepInfo {
         id: id.to_string(),
         scenario: spec.scenario.clone(),

@@ -26,13 +26,6 @@ pub struct LogConfig {
     pub format: LogFormat,
 }
 
-impl Default for LogConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().log.clone()
-    }
-}
-
 /// Checks that `filter` is a valid level filter, naming `key` otherwise.
 pub(crate) fn validate_filter(key: &str, filter: &str) -> Result<(), ConfigError> {
     if filter.trim().is_empty() {

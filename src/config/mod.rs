@@ -44,6 +44,31 @@ pub(crate) fn embedded() -> &'static Config {
     })
 }
 
+/// `Default` of each configuration section: its value in `config/default.toml`.
+macro_rules! default_from_file {
+    ($($ty:ty => $($field:ident).+;)*) => {
+        $(impl Default for $ty {
+            fn default() -> Self {
+                embedded().$($field).+.clone()
+            }
+        })*
+    };
+}
+
+default_from_file! {
+    StationConfig => station;
+    station::RealtimeConfig => station.realtime;
+    ArenaConfig => arena;
+    RobotsConfig => robots;
+    CameraConfig => camera;
+    TrackingConfig => tracking;
+    SafetyConfig => safety;
+    RecordingConfig => recording;
+    HttpConfig => http;
+    LinkConfig => link;
+    log::LogConfig => log;
+}
+
 /// A range check of one section.
 type SectionCheck = fn(&Config) -> Result<(), ConfigError>;
 

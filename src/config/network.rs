@@ -27,13 +27,6 @@ pub struct HttpConfig {
     pub allowed_hosts: Vec<String>,
 }
 
-impl Default for HttpConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().http.clone()
-    }
-}
-
 /// `[link]`: robot authentication and connection limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -65,13 +58,6 @@ pub struct LinkConfig {
     /// Where the generated fleet secret lives when no secret is configured (default
     /// `<station.data_root>/fleet_secret`).
     pub secret_file: Option<String>,
-}
-
-impl Default for LinkConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().link.clone()
-    }
 }
 
 impl LinkConfig {

@@ -22,13 +22,6 @@ pub struct TrackingConfig {
     pub leash_m: f64,
 }
 
-impl Default for TrackingConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().tracking.clone()
-    }
-}
-
 /// `[safety]`: what the CBF safety QP keeps (see `robotics::safety`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -43,13 +36,6 @@ pub struct SafetyConfig {
     pub max_speed_m_s: f64,
     /// Interior-point iteration cap per QP solve.
     pub max_iterations: u32,
-}
-
-impl Default for SafetyConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().safety.clone()
-    }
 }
 
 /// The robot control chain's configuration (`robotics::ControllerConfig`) from the `[tracking]`,

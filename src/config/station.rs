@@ -59,13 +59,6 @@ pub struct RealtimeConfig {
     pub warm_us: u64,
 }
 
-impl Default for RealtimeConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().station.realtime.clone()
-    }
-}
-
 impl RealtimeConfig {
     /// Checks the ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -87,13 +80,6 @@ impl RealtimeConfig {
     }
 }
 
-impl Default for StationConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().station.clone()
-    }
-}
-
 /// `[arena]`: the rectangle the robots drive in, metres, centred at the origin.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -105,13 +91,6 @@ pub struct ArenaConfig {
     pub taper: f64,
     /// Desired density in the extension, relative to the density at the arena's edge.
     pub floor: f64,
-}
-
-impl Default for ArenaConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().arena.clone()
-    }
 }
 
 /// `[robots]`: the configured robot list and their geometry.
@@ -134,13 +113,6 @@ pub struct RobotsConfig {
     /// the motor calibration to recover.
     pub sim_trim_us: Vec<[f64; 2]>,
     pub sim_gain: Vec<[f64; 2]>,
-}
-
-impl Default for RobotsConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().robots.clone()
-    }
 }
 
 /// `[camera]`: the (simulated) tracker and the estimator behind it.
@@ -229,13 +201,6 @@ pub enum StallPolicy {
     ContinueVirtual,
 }
 
-impl Default for CameraConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().camera.clone()
-    }
-}
-
 /// `[recording]`: what the station writes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -243,13 +208,6 @@ pub struct RecordingConfig {
     pub enabled: bool,
     /// Write positions every k-th tick.
     pub positions_every: usize,
-}
-
-impl Default for RecordingConfig {
-    /// The value in `config/default.toml`.
-    fn default() -> Self {
-        super::embedded().recording.clone()
-    }
 }
 
 fn unit(key: &str, x: f64, lo_open: bool) -> Result<(), ConfigError> {

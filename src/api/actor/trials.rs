@@ -171,12 +171,7 @@ impl ActorStation {
     pub(super) fn info(dir: &Path, running: Option<&str>) -> Option<TrialInfo> {
         let meta: TrialMeta =
             serde_json::from_str(&std::fs::read_to_string(dir.join("trial.json")).ok()?).ok()?;
-        let mut files: Vec<String> = std::fs::read_dir(dir)
-            .ok()?
-            .filter_map(|e| e.ok()?.file_name().into_string().ok())
-            .filter(|n| downloadable(n))
-            .collect();
-        files.sort();
+        let files = files_in(dir, downloadable)?;
         let reason = std::fs::read_to_string(dir.join("summary.json"))
             .ok()
             .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
