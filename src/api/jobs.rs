@@ -20,7 +20,7 @@ use super::state::AppState;
 pub(crate) const KEEP: usize = 32;
 
 #[derive(Debug)]
-struct Entry {
+struct JobEntry {
     job: Job,
     t0: Instant,
 }
@@ -29,7 +29,7 @@ struct Entry {
 #[derive(Debug, Default)]
 pub(crate) struct Jobs {
     next: AtomicU64,
-    list: Mutex<VecDeque<Entry>>,
+    list: Mutex<VecDeque<JobEntry>>,
 }
 
 impl Jobs {
@@ -49,7 +49,7 @@ impl Jobs {
             error: None,
         };
         if let Ok(mut l) = self.list.lock() {
-            l.push_front(Entry {
+            l.push_front(JobEntry {
                 job: job.clone(),
                 t0: Instant::now(),
             });
@@ -88,7 +88,7 @@ impl Jobs {
         }
     }
 
-    fn view(e: &Entry) -> Job {
+    fn view(e: &JobEntry) -> Job {
         let mut j = e.job.clone();
         if j.state == JobState::Running {
             j.elapsed_s = e.t0.elapsed().as_secs_f64();

@@ -22,7 +22,7 @@ use crate::continuum::{ControlParams, Desired, DesiredSpec, InteractionMethod, K
 
 pub use network::{HttpConfig, LinkConfig};
 pub use overrides::{apply_override, env_overrides, ENV_PREFIX};
-pub use robot_control::{SafetyConfig, TrackingConfig};
+pub use robot_control::{RobotSafetyConfig, RobotTrackingConfig};
 pub use station::{
     ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig, RobotsConfig, StallPolicy,
     StationConfig,
@@ -61,8 +61,8 @@ default_from_file! {
     ArenaConfig => arena;
     RobotsConfig => robots;
     CameraConfig => camera;
-    TrackingConfig => tracking;
-    SafetyConfig => safety;
+    RobotTrackingConfig => tracking;
+    RobotSafetyConfig => safety;
     RecordingConfig => recording;
     HttpConfig => http;
     LinkConfig => link;
@@ -171,8 +171,8 @@ pub struct Config {
     pub arena: ArenaConfig,
     pub robots: RobotsConfig,
     pub camera: CameraConfig,
-    pub tracking: TrackingConfig,
-    pub safety: SafetyConfig,
+    pub tracking: RobotTrackingConfig,
+    pub safety: RobotSafetyConfig,
     pub recording: RecordingConfig,
     // the operator API and the robot link (src/config/network.rs)
     pub http: HttpConfig,

@@ -6,14 +6,13 @@ use serde::{Deserialize, Serialize};
 
 use super::ConfigError;
 use crate::robotics::{
-    Arena as RoboticsArena, ControllerConfig, DriveGeometry, SafetyConfig as RoboticsSafety,
-    TrackingConfig as RoboticsTracking, TrackingGains,
+    Arena, ControllerConfig, DriveGeometry, SafetyConfig, TrackingConfig, TrackingGains,
 };
 
 /// `[tracking]`: feedback linearisation of the robots onto their references.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct TrackingConfig {
+pub struct RobotTrackingConfig {
     /// Distance of the controlled point ahead of the wheel axle, metres.
     pub b_m: f64,
     /// Proportional gain on the position error, 1/s.
@@ -25,7 +24,7 @@ pub struct TrackingConfig {
 /// `[safety]`: what the CBF safety QP keeps (see `robotics::safety`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct SafetyConfig {
+pub struct RobotSafetyConfig {
     /// Minimum distance between robot centres, metres.
     pub min_distance_m: f64,
     /// Robot centres stay this far inside the arena, metres.
@@ -44,7 +43,7 @@ pub struct SafetyConfig {
 pub fn controller_config(c: &super::Config) -> Result<ControllerConfig, ConfigError> {
     let (hw, hh) = (c.arena.width_m / 2.0, c.arena.height_m / 2.0);
     let cfg = ControllerConfig {
-        tracking: RoboticsTracking {
+        tracking: TrackingConfig {
             gains: TrackingGains {
                 k1: c.tracking.gain,
                 k2: c.tracking.gain,
@@ -57,8 +56,8 @@ pub fn controller_config(c: &super::Config) -> Result<ControllerConfig, ConfigEr
             },
             leash_distance: c.tracking.leash_m,
         },
-        safety: RoboticsSafety {
-            arena: RoboticsArena {
+        safety: SafetyConfig {
+            arena: Arena {
                 x_min: -hw,
                 x_max: hw,
                 y_min: -hh,

@@ -20,7 +20,8 @@ pub(crate) fn register_font() {
     });
 }
 
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
+/// The outcome of drawing one plot (plotters reports its errors boxed).
+pub(crate) type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
 /// A time series plot into `path`.
 pub fn series(path: &Path, title: &str, y_label: &str, t: &[f64], y: &[f64]) -> PlotResult {

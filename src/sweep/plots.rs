@@ -10,7 +10,7 @@ use super::spec::SweepSpec;
 use super::table::Row;
 use crate::recording::plots::register_font;
 
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
+use crate::recording::plots::PlotResult;
 
 /// Mean, lowest and highest of the finished trials' figure, per value of an axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
