@@ -8,7 +8,7 @@
 //! [`recorder::Recorder`] and the supervisor [`trial::Trial`]. [`StationHandle`] runs the
 //! system on a background thread and gives blocking access to the trial's messages.
 
-pub mod arena;
+pub(crate) mod arena;
 pub mod calibration;
 pub mod camera;
 pub use camera::events as camera_events;
@@ -18,7 +18,7 @@ pub mod controller;
 pub mod estimator;
 pub mod faults;
 pub mod link;
-pub mod live_check;
+pub(crate) mod live_check;
 pub mod metrics; // the metrics registry for /metrics
 pub mod realtime;
 pub mod recorder;
