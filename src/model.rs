@@ -100,9 +100,9 @@ pub struct StationStatus {
     /// Measured control-loop rate over the last ticks (Hz).
     pub tick_rate_hz: f64,
     /// The nominal rate (Hz).
-    pub target_rate_hz: f64,
+    pub(crate) target_rate_hz: f64,
     /// Ticks that missed their deadline in the running trial.
-    pub overruns: u64,
+    pub(crate) overruns: u64,
     pub robots: Vec<RobotInfo>,
     /// Connected WebSocket clients (filled in by the API layer).
     pub clients: usize,
@@ -315,7 +315,7 @@ pub struct TrialInfo {
     pub name: String,
     pub state: TrialState,
     /// Unix time in milliseconds at the start.
-    pub started_ms: u64,
+    pub(crate) started_ms: u64,
     /// Downloadable files.
     pub files: Vec<String>,
     /// The operator's note (`PUT /trials/{id}/annotation`).

@@ -61,7 +61,7 @@ pub(crate) const MAX_EVERY: u64 = 100;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct StreamOptions {
     pub every: u64,
-    pub density_only: bool,
+    pub(crate) density_only: bool,
 }
 
 impl Default for StreamOptions {

@@ -37,7 +37,7 @@ pub struct SweepInfo {
     /// Its files: sweep.csv, sweep.json, plots.
     pub files: Vec<String>,
     /// Last change of sweep.json or sweep.csv, ms since the epoch.
-    pub modified_ms: u64,
+    pub(crate) modified_ms: u64,
 }
 
 /// One sweep with its specification and its table.

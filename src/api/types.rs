@@ -29,8 +29,8 @@ pub struct Job {
     pub state: JobState,
     /// 0..=1: the elapsed share of `expected_s` while running (at most 0.99), 1 when done.
     pub progress: f64,
-    pub started_ms: u64,
-    pub elapsed_s: f64,
+    pub(crate) started_ms: u64,
+    pub(crate) elapsed_s: f64,
     /// How long the plan should take.
     pub expected_s: f64,
     /// The outcome when done (for a calibration: the fit, the spins, the stored answer).

@@ -148,7 +148,7 @@ pub struct AgentsConfig {
 #[serde(deny_unknown_fields)]
 pub struct OutputConfig {
     /// Write agent positions every k-th tick.
-    pub positions_every: usize,
+    pub(crate) positions_every: usize,
     /// Draw PNG plots at the end of a trial.
     pub plots: bool,
 }

@@ -43,18 +43,18 @@ pub struct LinkConfig {
     /// connection is evicted (`busy`) for a new one, so robots that authenticate always get in.
     pub max_connections: usize,
     /// Unauthenticated connections one IP address may hold at once (its oldest is evicted).
-    pub preauth_per_ip: usize,
+    pub(crate) preauth_per_ip: usize,
     /// Failed handshakes from one IP address per `rate_window_s` before it is on probation
     /// (one unauthenticated connection at a time).
     pub connects_per_ip: u32,
     pub rate_window_s: f64,
     /// How long a robot has to answer the challenge, ms.
-    pub auth_timeout_ms: u64,
+    pub(crate) auth_timeout_ms: u64,
     /// Time from TCP accept to an authenticated handshake, ms.
-    pub handshake_timeout_ms: u64,
+    pub(crate) handshake_timeout_ms: u64,
     /// Lines an authenticated robot may send per second (sustained; bursts up to 4 s worth);
     /// a peer sending faster is closed (`flood`).
-    pub max_lines_per_s: u32,
+    pub(crate) max_lines_per_s: u32,
     /// Where the generated fleet secret lives when no secret is configured (default
     /// `<station.data_root>/fleet_secret`).
     pub secret_file: Option<String>,

@@ -131,7 +131,7 @@ pub struct ParamSpec {
     pub description: String,
     pub range: Range,
     /// `null` is accepted (and means "none").
-    pub nullable: bool,
+    pub(crate) nullable: bool,
 }
 
 fn row(name: &str, unit: &str, description: &str, range: Range, nullable: bool) -> ParamSpec {

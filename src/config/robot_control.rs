@@ -14,11 +14,11 @@ use crate::robotics::{
 #[serde(deny_unknown_fields)]
 pub struct RobotTrackingConfig {
     /// Distance of the controlled point ahead of the wheel axle, metres.
-    pub b_m: f64,
+    pub(crate) b_m: f64,
     /// Proportional gain on the position error, 1/s.
     pub gain: f64,
     /// A reference further than this from its robot is pulled back towards it, metres.
-    pub leash_m: f64,
+    pub(crate) leash_m: f64,
 }
 
 /// `[safety]`: what the CBF safety QP keeps (see `robotics::safety`).
@@ -28,13 +28,13 @@ pub struct RobotSafetyConfig {
     /// Minimum distance between robot centres, metres.
     pub min_distance_m: f64,
     /// Robot centres stay this far inside the arena, metres.
-    pub arena_margin_m: f64,
+    pub(crate) arena_margin_m: f64,
     /// Class-K gain of the barrier conditions, 1/s (`gamma / station.tick_hz <= 1`).
-    pub gamma: f64,
+    pub(crate) gamma: f64,
     /// Bound on each component of a robot's point-B velocity, m/s.
-    pub max_speed_m_s: f64,
+    pub(crate) max_speed_m_s: f64,
     /// Interior-point iteration cap per QP solve.
-    pub max_iterations: u32,
+    pub(crate) max_iterations: u32,
 }
 
 /// The robot control chain's configuration (`robotics::ControllerConfig`) from the `[tracking]`,

@@ -37,7 +37,7 @@ pub struct StationConfig {
     /// Lockstep: how long a tick waits for every driven robot's telemetry, ms.
     pub ack_timeout_ms: u64,
     /// Capacity of each robot link's outgoing queue; commands beyond it are dropped and counted.
-    pub link_queue: usize,
+    pub(crate) link_queue: usize,
     /// `[station.realtime]`: scheduling policy of the station's threads (best effort).
     pub realtime: RealtimeConfig,
 }
@@ -88,7 +88,7 @@ pub struct ArenaConfig {
     pub height_m: f64,
     /// Width of the band outside the arena over which the desired density is tapered to
     /// `floor`, as a fraction of the extension (0 < taper <= 1).
-    pub taper: f64,
+    pub(crate) taper: f64,
     /// Desired density in the extension, relative to the density at the arena's edge.
     pub floor: f64,
 }
@@ -105,9 +105,9 @@ pub struct RobotsConfig {
     /// Initial poses `[x_m, y_m, theta]` of simulated robots; empty spreads them on a circle.
     pub initial: Vec<[f64; 3]>,
     /// Simulated robots: standard deviation of multiplicative wheel speed noise.
-    pub sim_wheel_noise: f64,
+    pub(crate) sim_wheel_noise: f64,
     /// Simulated robots: command latency, ms (real-time mode only).
-    pub sim_latency_ms: u64,
+    pub(crate) sim_latency_ms: u64,
     /// Simulated robots: the servos' true imperfection per robot (in `ids` order; empty:
     /// nominal servos), `[left, right]` trim (us) and gain as the firmware defines them, for
     /// the motor calibration to recover.
@@ -122,13 +122,13 @@ pub struct CameraConfig {
     /// Position noise (standard deviation), metres.
     pub noise_m: f64,
     /// Heading noise (standard deviation), rad.
-    pub noise_rad: f64,
+    pub(crate) noise_rad: f64,
     /// Frames arrive this many ticks late.
-    pub latency_ticks: usize,
+    pub(crate) latency_ticks: usize,
     /// Probability that a robot is missing from a frame.
     pub drop_prob: f64,
     /// Estimator: a robot unseen for this long (seconds) is reported lost.
-    pub lost_timeout_s: f64,
+    pub(crate) lost_timeout_s: f64,
     /// Estimator: weight of a new measurement in the position filter (0 < alpha <= 1).
     pub alpha: f64,
     /// Estimator: weight of a new measurement in the velocity filter (0 <= beta <= 1).
@@ -146,7 +146,7 @@ pub struct CameraConfig {
     /// Frame size of the synthetic camera, pixels (width, height).
     pub synthetic_resolution: [u32; 2],
     /// Sensor noise of the synthetic camera (grey levels, standard deviation).
-    pub synthetic_noise: f64,
+    pub(crate) synthetic_noise: f64,
     /// No frame for this long (milliseconds) is a camera stall.
     pub stall_timeout_ms: u64,
     /// What a stall does to the trial.
@@ -207,7 +207,7 @@ pub enum StallPolicy {
 pub struct RecordingConfig {
     pub enabled: bool,
     /// Write positions every k-th tick.
-    pub positions_every: usize,
+    pub(crate) positions_every: usize,
 }
 
 fn unit(key: &str, x: f64, lo_open: bool) -> Result<(), ConfigError> {

@@ -78,38 +78,38 @@ pub struct StationMetrics {
     /// Ticks the pipeline completed.
     pub ticks: Counter,
     /// Real-time ticks that fired late or while the previous was in flight (missed ticks).
-    pub overruns: Counter,
+    pub(crate) overruns: Counter,
     /// Clock tick to the last robot command of the tick (what `timings.csv` calls latency).
-    pub tick_latency: Histogram,
+    pub(crate) tick_latency: Histogram,
     /// The controller's compute time per tick.
-    pub tick_compute: Histogram,
-    pub trials_started: Counter,
-    pub trials_stopped: Counter,
-    pub trials_failed: Counter,
+    pub(crate) tick_compute: Histogram,
+    pub(crate) trials_started: Counter,
+    pub(crate) trials_stopped: Counter,
+    pub(crate) trials_failed: Counter,
     /// Robot handshakes completed.
-    pub robot_connects: Counter,
+    pub(crate) robot_connects: Counter,
     /// Robot connections that ended.
-    pub robot_disconnects: Counter,
+    pub(crate) robot_disconnects: Counter,
     /// Robot connections replaced by a newer one with the same id.
     pub robot_replaced: Counter,
     /// Robots that dropped out of the swarm during a trial (disconnected or lost by the camera).
-    pub robots_lost: Counter,
+    pub(crate) robots_lost: Counter,
     /// Lines from robots rejected (malformed, oversized, unexpected).
-    pub bad_lines: Counter,
+    pub(crate) bad_lines: Counter,
     /// One child of `swarmlab_protocol_rejected_total` per reason, resolved once.
     rejected: Vec<(RejectReason, Counter)>,
     /// One child of `swarmlab_link_dropped_total` per [`LINK_DROP_REASONS`] label.
     link_dropped: Vec<(&'static str, Counter)>,
     /// HTTP requests refused for a missing or wrong bearer token.
-    pub http_auth_failures: Counter,
+    pub(crate) http_auth_failures: Counter,
     /// HTTP requests refused for a foreign `Origin`.
-    pub http_origin_refused: Counter,
+    pub(crate) http_origin_refused: Counter,
     /// WebSocket clients that connected.
-    pub ws_connects: Counter,
+    pub(crate) ws_connects: Counter,
     /// Frames sent to WebSocket clients.
-    pub ws_frames_sent: Counter,
+    pub(crate) ws_frames_sent: Counter,
     /// Frames a slow WebSocket client skipped (latest wins).
-    pub ws_frames_dropped: Counter,
+    pub(crate) ws_frames_dropped: Counter,
 }
 
 /// Registers `c` in `r`. The names are fixed and distinct, so registration cannot fail.

@@ -35,7 +35,7 @@ impl TimingSpread {
 pub struct TickRun {
     pub ticks: u64,
     /// First row whose tick is not the previous plus one (`None`: contiguous from 0).
-    pub gap_at_row: Option<usize>,
+    pub(crate) gap_at_row: Option<usize>,
 }
 
 fn tick_run(csv: &Csv, path: &Path) -> Result<TickRun, ReadError> {
@@ -70,10 +70,10 @@ pub struct RecordingCheck {
     /// Files whose last line was torn (dropped).
     pub torn: Vec<String>,
     /// Station: a tick's deadline to its last robot command handed to the links, us.
-    pub latency_us: TimingSpread,
-    pub compute_us: TimingSpread,
+    pub(crate) latency_us: TimingSpread,
+    pub(crate) compute_us: TimingSpread,
     /// Real time: periods without a tick (the periods skipped before each tick).
-    pub missed_ticks: u64,
+    pub(crate) missed_ticks: u64,
     /// events.jsonl and links.jsonl entries by kind.
     pub events: BTreeMap<String, u64>,
     /// Present when the trial finished (a killed process leaves none).

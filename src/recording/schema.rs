@@ -133,10 +133,10 @@ pub struct PositionRow<K = String> {
     #[serde(default)]
     pub y_m: Option<f64>,
     #[serde(default)]
-    pub z_m: Option<f64>,
+    pub(crate) z_m: Option<f64>,
     /// Robots only: heading, rad (unwrapped).
     #[serde(default)]
-    pub theta_rad: Option<f64>,
+    pub(crate) theta_rad: Option<f64>,
 }
 
 impl<K> PositionRow<K> {
@@ -159,13 +159,13 @@ pub struct CommandRow {
     pub tick: u64,
     pub robot: u16,
     pub v_m_s: f64,
-    pub omega_rad_s: f64,
+    pub(crate) omega_rad_s: f64,
     /// Wheel speed set-points, rad/s.
-    pub wheel_l: f64,
-    pub wheel_r: f64,
-    pub tracking_error_m: f64,
+    pub(crate) wheel_l: f64,
+    pub(crate) wheel_r: f64,
+    pub(crate) tracking_error_m: f64,
     /// 1 when the safety layer changed or replaced the nominal command.
-    pub clamped: u8,
+    pub(crate) clamped: u8,
 }
 
 impl CommandRow {
@@ -187,16 +187,16 @@ impl CommandRow {
 pub struct TimingRow {
     pub tick: u64,
     /// Controller compute (headless: the whole closed-loop step), microseconds.
-    pub compute_us: f64,
+    pub(crate) compute_us: f64,
     /// Station: the tick's deadline to its last robot command handed to the links, us.
     #[serde(default)]
-    pub latency_us: Option<f64>,
+    pub(crate) latency_us: Option<f64>,
     /// Station: wall time since the previous tick's deadline (empty for the first), us.
     #[serde(default)]
-    pub interval_us: Option<f64>,
+    pub(crate) interval_us: Option<f64>,
     /// Station, real time: periods skipped just before this tick (its step covered them).
     #[serde(default)]
-    pub skipped_periods: Option<u64>,
+    pub(crate) skipped_periods: Option<u64>,
 }
 
 impl TimingRow {
@@ -221,14 +221,14 @@ pub struct TelemetryRow {
     /// The robot's clock, ms.
     pub t_ms: u64,
     /// Measured wheel speeds, rad/s.
-    pub wheel_l: f64,
-    pub wheel_r: f64,
+    pub(crate) wheel_l: f64,
+    pub(crate) wheel_r: f64,
     pub battery_v: f64,
     pub link_quality: u8,
     pub rx_errors: u32,
     /// Round trip of the last drive command, us (empty until measured).
     #[serde(default)]
-    pub rtt_us: Option<f64>,
+    pub(crate) rtt_us: Option<f64>,
 }
 
 impl TelemetryRow {

@@ -39,7 +39,7 @@ pub struct Summary {
     pub reason: String,
     pub final_ebar_pct: f64,
     pub min_ebar_pct: f64,
-    pub final_l2_error_sq: f64,
+    pub(crate) final_l2_error_sq: f64,
     pub final_kl: f64,
     pub max_kl: f64,
     pub ticks: u64,
