@@ -65,7 +65,7 @@ pub enum TrialState {
 
 impl TrialState {
     /// The state of a finished trial from summary.json's `reason` (`None`: no summary).
-    pub fn from_reason(reason: Option<&str>) -> Self {
+    pub(crate) fn from_reason(reason: Option<&str>) -> Self {
         match reason {
             Some("completed") => Self::Completed,
             Some("operator") => Self::Stopped,
@@ -100,9 +100,9 @@ pub struct StationStatus {
     /// Measured control-loop rate over the last ticks (Hz).
     pub tick_rate_hz: f64,
     /// The nominal rate (Hz).
-    pub target_rate_hz: f64,
+    pub(crate) target_rate_hz: f64,
     /// Ticks that missed their deadline in the running trial.
-    pub overruns: u64,
+    pub(crate) overruns: u64,
     pub robots: Vec<RobotInfo>,
     /// Connected WebSocket clients (filled in by the API layer).
     pub clients: usize,
@@ -315,7 +315,7 @@ pub struct TrialInfo {
     pub name: String,
     pub state: TrialState,
     /// Unix time in milliseconds at the start.
-    pub started_ms: u64,
+    pub(crate) started_ms: u64,
     /// Downloadable files.
     pub files: Vec<String>,
     /// The operator's note (`PUT /trials/{id}/annotation`).
@@ -410,14 +410,14 @@ pub struct Frame {
 mod shared_spec {
     use super::*;
 
-    pub fn serialize<S: serde::Serializer>(
+    pub(crate) fn serialize<S: serde::Serializer>(
         v: &Option<Arc<DesiredSpec>>,
         s: S,
     ) -> Result<S::Ok, S::Error> {
         v.as_deref().serialize(s)
     }
 
-    pub fn deserialize<'de, D: serde::Deserializer<'de>>(
+    pub(crate) fn deserialize<'de, D: serde::Deserializer<'de>>(
         d: D,
     ) -> Result<Option<Arc<DesiredSpec>>, D::Error> {
         Ok(Option::<DesiredSpec>::deserialize(d)?.map(Arc::new))

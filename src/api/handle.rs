@@ -171,8 +171,8 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
     async fn jobs(&self) -> Vec<super::types::Job> {
         Vec::new()
     }
-    fn camera_view(&self) -> crate::station::camera_view::CameraView {
-        crate::station::camera_view::CameraView::unavailable("this station has no camera")
+    fn camera_view(&self) -> crate::station::camera::view::CameraView {
+        crate::station::camera::view::CameraView::unavailable("this station has no camera")
     }
     /// The directory the recordings (and parameter sweeps) are kept under, if any.
     fn data_root(&self) -> Option<PathBuf> {
@@ -182,7 +182,7 @@ pub trait StationApi: Send + Sync + std::fmt::Debug + 'static {
 
 /// A trial id or file name that is safe to join under a directory: `[A-Za-z0-9._-]`,
 /// not starting with a dot, at most 128 bytes.
-pub fn safe_name(s: &str) -> bool {
+pub(crate) fn safe_name(s: &str) -> bool {
     !s.is_empty()
         && s.len() <= 128
         && !s.starts_with('.')
@@ -191,7 +191,7 @@ pub fn safe_name(s: &str) -> bool {
 }
 
 /// The files of a trial that may be downloaded.
-pub fn downloadable(name: &str) -> bool {
+pub(crate) fn downloadable(name: &str) -> bool {
     safe_name(name)
         && (matches!(
             name,
@@ -206,4 +206,15 @@ pub fn downloadable(name: &str) -> bool {
                 | "annotation.json"
                 | "config.toml"
         ) || name.ends_with(".png"))
+}
+
+/// The names of the files in `dir` that `keep` accepts, sorted (`None`: `dir` cannot be read).
+pub(crate) fn files_in(dir: &std::path::Path, keep: fn(&str) -> bool) -> Option<Vec<String>> {
+    let mut files: Vec<String> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| keep(n))
+        .collect();
+    files.sort();
+    Some(files)
 }

@@ -37,7 +37,7 @@ pub struct SweepInfo {
     /// Its files: sweep.csv, sweep.json, plots.
     pub files: Vec<String>,
     /// Last change of sweep.json or sweep.csv, ms since the epoch.
-    pub modified_ms: u64,
+    pub(crate) modified_ms: u64,
 }
 
 /// One sweep with its specification and its table.
@@ -72,12 +72,7 @@ fn detail(id: &str, dir: &FsPath) -> Option<SweepDetail> {
     let spec = SweepSpec::read(dir).ok()?;
     let rows = table::rows(dir, &spec);
     let count = |s: &str| rows.iter().filter(|r| r.status == s).count();
-    let mut files: Vec<String> = std::fs::read_dir(dir)
-        .ok()?
-        .filter_map(|e| e.ok()?.file_name().into_string().ok())
-        .filter(|n| sweep_file(n))
-        .collect();
-    files.sort();
+    let files = super::handle::files_in(dir, sweep_file)?;
     let info = SweepInfo {
         id: id.to_string(),
         scenario: spec.scenario.clone(),
@@ -170,7 +165,7 @@ async fn send_file(path: PathBuf, name: &str) -> Result<Response, ApiError> {
 #[utoipa::path(get, path = "/api/v1/sweeps/{id}/files/{name}",
     params(("id" = String, Path), ("name" = String, Path, description = "sweep.csv, sweep.json, scenario.toml, sweep.sbatch or a .png")),
     responses((status = 200, description = "the file"), (status = 404, body = super::error::Problem)))]
-pub async fn sweep_file_get(
+pub(crate) async fn sweep_file_get(
     State(s): State<AppState>,
     Path((id, name)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
@@ -184,7 +179,7 @@ pub async fn sweep_file_get(
 #[utoipa::path(get, path = "/api/v1/sweeps/{id}/trials/{index}/files/{name}",
     params(("id" = String, Path), ("index" = usize, Path), ("name" = String, Path, description = "a trial file: summary.json, metrics.csv, config.toml, sweep-trial.json, a .png, ...")),
     responses((status = 200, description = "the file"), (status = 404, body = super::error::Problem)))]
-pub async fn trial_file(
+pub(crate) async fn trial_file(
     State(s): State<AppState>,
     Path((id, index, name)): Path<(String, usize, String)>,
 ) -> Result<Response, ApiError> {
@@ -204,7 +199,7 @@ pub async fn trial_file(
 }
 
 /// The sweep routes (merged into the `/api/v1` router).
-pub fn router() -> Router<AppState> {
+pub(crate) fn router() -> Router<AppState> {
     Router::new()
         .route("/sweeps", get(sweeps))
         .route("/sweeps/{id}", get(sweep))

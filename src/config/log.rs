@@ -17,7 +17,7 @@ pub enum LogFormat {
 
 /// `[log]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct LogConfig {
     /// A level or `RUST_LOG`-style filter, e.g. `info` or `swarmlab=debug,warn`.
     /// `RUST_LOG` overrides it, `--log-level` overrides both.
@@ -26,17 +26,8 @@ pub struct LogConfig {
     pub format: LogFormat,
 }
 
-impl Default for LogConfig {
-    fn default() -> Self {
-        Self {
-            level: "info".into(),
-            format: LogFormat::Text,
-        }
-    }
-}
-
 /// Checks that `filter` is a valid level filter, naming `key` otherwise.
-pub fn validate_filter(key: &str, filter: &str) -> Result<(), ConfigError> {
+pub(crate) fn validate_filter(key: &str, filter: &str) -> Result<(), ConfigError> {
     if filter.trim().is_empty() {
         return Err(ConfigError::invalid(key, "must not be empty"));
     }

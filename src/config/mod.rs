@@ -1,35 +1,82 @@
-//! The one validated configuration tree: embedded defaults, a scenario file and dotted
-//! `--set key=value` overrides are merged, deserialised strictly and checked for ranges.
+//! The one validated configuration tree: the embedded defaults (`config/default.toml`, the one
+//! place default values live), a scenario file, `SWARMLAB__*` environment and dotted
+//! `--set key=value` overrides are merged, deserialised strictly (an unknown key is an error)
+//! and checked for ranges. [`Config::validate_for_station`] is the one check before the
+//! station runs a configuration.
 
-pub mod log; // [log]: tracing level and format
-pub mod ops; // [http], [link], environment overrides, `config check`
+mod check;
+pub mod log;
+pub mod network;
 mod overrides;
 pub mod params;
 pub mod presets;
+mod ranges;
+pub mod robot_control;
 pub mod station;
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::continuum::grid::MESH_RANGE;
 use crate::continuum::{ControlParams, Desired, DesiredSpec, InteractionMethod, KernelParams};
 
-pub use ops::{HttpConfig, LinkConfig};
-pub use overrides::apply_override;
+pub use network::{HttpConfig, LinkConfig};
+pub use overrides::{apply_override, env_overrides, ENV_PREFIX};
+use ranges::in_range;
+pub use ranges::positive;
+pub(crate) use ranges::{validate_bandwidth, validate_control, validate_grid, validate_kernel};
+pub use robot_control::{RobotSafetyConfig, RobotTrackingConfig};
 pub use station::{
-    ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig, RobotsConfig,
-    SafetyConfig, StallPolicy, StationConfig, TrackingConfig,
+    ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig, RobotsConfig, StallPolicy,
+    StationConfig,
 };
 
-/// The defaults every configuration is layered on.
-pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+/// The defaults every configuration is layered on: the one place default values live. The
+/// sections' `Default` impls return this file's values ([`embedded`]), serde fills nothing in.
+pub(crate) const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+
+/// The embedded defaults, parsed and checked once.
+///
+/// `config/default.toml` is compiled in and checked by this module's tests, so parsing it
+/// cannot fail in a build whose tests pass; if it does, the panic names the key at fault.
+pub(crate) fn embedded() -> &'static Config {
+    static DEFAULTS: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
+    DEFAULTS.get_or_init(|| match Config::defaults() {
+        Ok(c) => c,
+        Err(e) => panic!("config/default.toml: {e}"),
+    })
+}
+
+/// `Default` of each configuration section: its value in `config/default.toml`.
+macro_rules! default_from_file {
+    ($($ty:ty => $($field:ident).+;)*) => {
+        $(impl Default for $ty {
+            fn default() -> Self {
+                embedded().$($field).+.clone()
+            }
+        })*
+    };
+}
+
+default_from_file! {
+    StationConfig => station;
+    station::RealtimeConfig => station.realtime;
+    ArenaConfig => arena;
+    RobotsConfig => robots;
+    CameraConfig => camera;
+    RobotTrackingConfig => tracking;
+    RobotSafetyConfig => safety;
+    RecordingConfig => recording;
+    HttpConfig => http;
+    LinkConfig => link;
+    log::LogConfig => log;
+}
 
 /// A range check of one section.
 type SectionCheck = fn(&Config) -> Result<(), ConfigError>;
 
 /// Largest grid, in nodes, the controller will plan.
-pub const MAX_NODES: usize = 1 << 24;
+pub(crate) const MAX_NODES: usize = 1 << 24;
 
 /// A configuration problem, always naming the key at fault.
 #[derive(Debug, thiserror::Error)]
@@ -104,7 +151,7 @@ pub struct AgentsConfig {
 #[serde(deny_unknown_fields)]
 pub struct OutputConfig {
     /// Write agent positions every k-th tick.
-    pub positions_every: usize,
+    pub(crate) positions_every: usize,
     /// Draw PNG plots at the end of a trial.
     pub plots: bool,
 }
@@ -123,116 +170,17 @@ pub struct Config {
     pub agents: AgentsConfig,
     pub output: OutputConfig,
     pub desired: DesiredSpec,
-    #[serde(default)]
     pub station: StationConfig,
-    #[serde(default)]
     pub arena: ArenaConfig,
-    #[serde(default)]
     pub robots: RobotsConfig,
-    #[serde(default)]
     pub camera: CameraConfig,
-    #[serde(default)]
-    pub tracking: TrackingConfig,
-    #[serde(default)]
-    pub safety: SafetyConfig,
-    #[serde(default)]
+    pub tracking: RobotTrackingConfig,
+    pub safety: RobotSafetyConfig,
     pub recording: RecordingConfig,
-    // operator API and robot-link security (src/config/ops.rs)
-    #[serde(default)]
+    // the operator API and the robot link (src/config/network.rs)
     pub http: HttpConfig,
-    #[serde(default)]
     pub link: LinkConfig,
-    #[serde(default)]
     pub log: log::LogConfig,
-}
-
-/// Checks that `x` is finite and > 0, naming `key` otherwise.
-pub fn positive(key: &str, x: f64) -> Result<(), ConfigError> {
-    if x.is_finite() && x > 0.0 {
-        Ok(())
-    } else {
-        Err(ConfigError::invalid(
-            key,
-            format!("must be a finite number > 0, got {x}"),
-        ))
-    }
-}
-
-fn in_range(key: &str, x: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
-    if x.is_finite() && x > lo && x <= hi {
-        Ok(())
-    } else {
-        Err(ConfigError::invalid(
-            key,
-            format!("must be in ({lo}, {hi}], got {x}"),
-        ))
-    }
-}
-
-/// Checks the grid: d in 1..=3, M in 8..=1024 and M^d at most [`MAX_NODES`].
-pub fn validate_grid(key: &str, dim: usize, mesh: usize) -> Result<(), ConfigError> {
-    if !(1..=3).contains(&dim) {
-        return Err(ConfigError::invalid(
-            format!("{key}.dim"),
-            format!("must be 1, 2 or 3, got {dim}"),
-        ));
-    }
-    let max_mesh = (MESH_RANGE.0..=MESH_RANGE.1)
-        .take_while(|m| m.pow(dim as u32) <= MAX_NODES)
-        .last()
-        .unwrap_or(MESH_RANGE.0);
-    if mesh < MESH_RANGE.0 || mesh > max_mesh {
-        return Err(ConfigError::invalid(
-            format!("{key}.mesh"),
-            format!(
-                "must be in {}..={max_mesh} for dim {dim}, got {mesh}",
-                MESH_RANGE.0
-            ),
-        ));
-    }
-    Ok(())
-}
-
-/// Checks the kernel parameters.
-pub fn validate_kernel(key: &str, k: &KernelParams) -> Result<(), ConfigError> {
-    positive(&format!("{key}.length"), k.length)?;
-    if !k.strength.is_finite() {
-        return Err(ConfigError::invalid(
-            format!("{key}.strength"),
-            "must be finite",
-        ));
-    }
-    if k.images > 8 {
-        return Err(ConfigError::invalid(
-            format!("{key}.images"),
-            format!("must be in 0..=8, got {}", k.images),
-        ));
-    }
-    for (name, v) in [("repulsion", k.repulsion), ("attraction", k.attraction)] {
-        if !v.is_finite() || v < 0.0 {
-            return Err(ConfigError::invalid(
-                format!("{key}.{name}"),
-                format!("must be finite and >= 0, got {v}"),
-            ));
-        }
-    }
-    positive(&format!("{key}.repulsion_length"), k.repulsion_length)?;
-    positive(&format!("{key}.attraction_length"), k.attraction_length)
-}
-
-/// Checks live control parameters (also used for live changes from the API).
-pub fn validate_control(key: &str, c: &ControlParams) -> Result<(), ConfigError> {
-    positive(&format!("{key}.kp"), c.kp)?;
-    in_range(&format!("{key}.rho_floor"), c.rho_floor, 0.0, 1.0)?;
-    if let Some(s) = c.speed_limit {
-        positive(&format!("{key}.speed_limit"), s)?;
-    }
-    Ok(())
-}
-
-/// Checks the KDE bandwidth.
-pub fn validate_bandwidth(key: &str, sigma: f64) -> Result<(), ConfigError> {
-    in_range(key, sigma, 0.0, std::f64::consts::PI)
 }
 
 impl Config {
@@ -244,7 +192,7 @@ impl Config {
     /// Loads a scenario file over the defaults and applies `SWARMLAB__*` environment overrides,
     /// then `--set` overrides (which win).
     pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
-        let tree = Self::load_tree(path, &ops::process_env())?;
+        let tree = Self::load_tree(path, &overrides::process_env())?;
         let mut tree = tree;
         for o in overrides {
             apply_override(&mut tree, o)?;
@@ -254,14 +202,14 @@ impl Config {
 
     /// Every problem of a file (with the environment's overrides), each naming its key.
     pub fn check_file(path: &Path) -> Result<Self, ConfigError> {
-        let tree = Self::load_tree(Some(path), &ops::process_env())?;
+        let tree = Self::load_tree(Some(path), &overrides::process_env())?;
         Self::check_tree(&path.display().to_string(), tree)
     }
 
     /// Every problem of a merged tree, as one [`ConfigError::Problems`].
     pub fn check_tree(name: &str, tree: toml::Value) -> Result<Self, ConfigError> {
         let defaults = parse("config/default.toml", DEFAULT_TOML)?;
-        let problems = ops::check_tree(tree.clone(), &defaults);
+        let problems = check::check_tree(tree.clone(), &defaults);
         if problems.is_empty() {
             Self::from_tree(tree)
         } else {
@@ -291,7 +239,7 @@ impl Config {
         if let Some((name, text)) = layer {
             merge(&mut tree, parse(&name, &text)?);
         }
-        ops::apply_env(&mut tree, env)?;
+        overrides::apply_env(&mut tree, env)?;
         Ok(tree)
     }
 
@@ -312,7 +260,7 @@ impl Config {
     }
 
     /// Deserialises a merged tree strictly and validates it.
-    pub fn from_tree(tree: toml::Value) -> Result<Self, ConfigError> {
+    pub(crate) fn from_tree(tree: toml::Value) -> Result<Self, ConfigError> {
         let cfg: Config = serde_path_to_error::deserialize(tree).map_err(de_error)?;
         cfg.validate()?;
         Ok(cfg)
@@ -344,7 +292,7 @@ impl Config {
             log::validate,
         ];
         let mut out: Vec<ConfigError> = sections.iter().filter_map(|f| f(self).err()).collect();
-        out.extend(ops::validate(self));
+        out.extend(network::validate(self));
         out
     }
 
@@ -375,7 +323,7 @@ impl Config {
     }
 
     /// The resolved configuration as TOML.
-    pub fn to_toml(&self) -> String {
+    pub(crate) fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_default()
     }
 }
@@ -398,7 +346,7 @@ fn parse(name: &str, text: &str) -> Result<toml::Value, ConfigError> {
 }
 
 /// Deep-merges `top` into `base`: tables merge key by key, everything else replaces.
-pub fn merge(base: &mut toml::Value, top: toml::Value) {
+pub(crate) fn merge(base: &mut toml::Value, top: toml::Value) {
     match (base, top) {
         (toml::Value::Table(b), toml::Value::Table(t)) => {
             for (k, v) in t {
@@ -430,6 +378,54 @@ mod tests {
         let c = Config::defaults().unwrap();
         assert_eq!(c.grid.dim, 2);
         assert_eq!(c.ticks(), 1000);
+    }
+
+    /// Paths (dotted) where two trees differ.
+    fn differences(a: &toml::Value, b: &toml::Value, at: &str, out: &mut Vec<String>) {
+        match (a, b) {
+            (toml::Value::Table(x), toml::Value::Table(y)) => {
+                for k in x.keys().chain(y.keys().filter(|k| !x.contains_key(*k))) {
+                    let path = format!("{at}{k}");
+                    match (x.get(k), y.get(k)) {
+                        (Some(u), Some(v)) => differences(u, v, &format!("{path}."), out),
+                        _ => out.push(path),
+                    }
+                }
+            }
+            (toml::Value::Array(x), toml::Value::Array(y)) if x.len() == y.len() => {
+                for (i, (u, v)) in x.iter().zip(y).enumerate() {
+                    differences(u, v, &format!("{at}[{i}]."), out);
+                }
+            }
+            _ if a != b => out.push(at.trim_end_matches('.').to_string()),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn default_toml_is_the_only_source_of_defaults() {
+        // every field the configuration serialises is written out in default.toml with the
+        // value the structs end up with, and default.toml holds nothing else: a field added
+        // without its line (which would need a default from elsewhere) fails here
+        let file = parse("config/default.toml", DEFAULT_TOML).unwrap();
+        let resolved: toml::Value = toml::from_str(&Config::defaults().unwrap().to_toml()).unwrap();
+        let mut diff = Vec::new();
+        differences(&resolved, &file, "", &mut diff);
+        assert!(
+            diff.is_empty(),
+            "default.toml differs from the defaults at {diff:?}"
+        );
+        // sections without a serde default: a file missing a key of one is an error
+        let mut bare = file.clone();
+        bare["camera"].as_table_mut().unwrap().remove("alpha");
+        let e = Config::from_tree(bare).unwrap_err().to_string();
+        assert!(e.starts_with("camera: missing field `alpha`"), "{e}");
+        // the sections' Default is the file's value; the numerics' own defaults agree with it
+        let d = Config::defaults().unwrap();
+        assert_eq!(CameraConfig::default(), d.camera);
+        assert_eq!(HttpConfig::default(), d.http);
+        assert_eq!(KernelParams::default(), d.kernel);
+        assert_eq!(ControlParams::default(), d.control);
     }
 
     #[test]

@@ -1,12 +1,12 @@
-//! Station sections of the configuration: tick, arena, robots, camera, tracking, safety, recording.
+//! Station sections of the configuration: tick, arena, robots, camera, recording, and the
+//! checks of every station section (the robot control sections' types are in
+//! [`super::robot_control`]).
 
 use serde::{Deserialize, Serialize};
 
+use super::robot_control::controller_config;
 use super::{positive, ConfigError};
-use crate::robotics::{
-    Arena as RoboticsArena, ControllerConfig, DriveGeometry, SafetyConfig as RoboticsSafety,
-    TrackingConfig as RoboticsTracking, TrackingGains,
-};
+use crate::robotics::ControllerConfig;
 
 /// How the clock fires ticks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -20,7 +20,7 @@ pub enum ClockMode {
 
 /// `[station]`: the running system.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct StationConfig {
     pub mode: ClockMode,
     /// Real-time tick rate (one nondimensional time unit is `1 / (sim.dt * tick_hz)` seconds).
@@ -37,7 +37,7 @@ pub struct StationConfig {
     /// Lockstep: how long a tick waits for every driven robot's telemetry, ms.
     pub ack_timeout_ms: u64,
     /// Capacity of each robot link's outgoing queue; commands beyond it are dropped and counted.
-    pub link_queue: usize,
+    pub(crate) link_queue: usize,
     /// `[station.realtime]`: scheduling policy of the station's threads (best effort).
     pub realtime: RealtimeConfig,
 }
@@ -45,7 +45,7 @@ pub struct StationConfig {
 /// `[station.realtime]`: real-time options, best effort (what the OS refuses is warned about
 /// once and the station runs on without it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RealtimeConfig {
     /// SCHED_FIFO priority (1..=99) of the station's actor thread; the controller's thread
     /// runs one below. Unset: the normal scheduler.
@@ -57,17 +57,6 @@ pub struct RealtimeConfig {
     /// Wake the controller this many microseconds before each real-time deadline to bring
     /// its working set back into the caches (it recomputes the last tick; 0: off).
     pub warm_us: u64,
-}
-
-impl Default for RealtimeConfig {
-    fn default() -> Self {
-        Self {
-            priority: None,
-            lock_memory: false,
-            controller_cpu: None,
-            warm_us: 3000,
-        }
-    }
 }
 
 impl RealtimeConfig {
@@ -91,49 +80,22 @@ impl RealtimeConfig {
     }
 }
 
-impl Default for StationConfig {
-    fn default() -> Self {
-        Self {
-            mode: ClockMode::Realtime,
-            tick_hz: 20.0,
-            listen: "127.0.0.1:7400".into(),
-            data_root: "data/trials".into(),
-            spawn_sim_robots: true,
-            connect_timeout_s: 5.0,
-            ack_timeout_ms: 500,
-            link_queue: 64,
-            realtime: RealtimeConfig::default(),
-        }
-    }
-}
-
 /// `[arena]`: the rectangle the robots drive in, metres, centred at the origin.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct ArenaConfig {
     pub width_m: f64,
     pub height_m: f64,
     /// Width of the band outside the arena over which the desired density is tapered to
     /// `floor`, as a fraction of the extension (0 < taper <= 1).
-    pub taper: f64,
+    pub(crate) taper: f64,
     /// Desired density in the extension, relative to the density at the arena's edge.
     pub floor: f64,
 }
 
-impl Default for ArenaConfig {
-    fn default() -> Self {
-        Self {
-            width_m: 2.0,
-            height_m: 2.0,
-            taper: 0.35,
-            floor: 1e-3,
-        }
-    }
-}
-
 /// `[robots]`: the configured robot list and their geometry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RobotsConfig {
     /// Robot ids the station accepts; each one replaces a virtual agent.
     pub ids: Vec<u16>,
@@ -143,9 +105,9 @@ pub struct RobotsConfig {
     /// Initial poses `[x_m, y_m, theta]` of simulated robots; empty spreads them on a circle.
     pub initial: Vec<[f64; 3]>,
     /// Simulated robots: standard deviation of multiplicative wheel speed noise.
-    pub sim_wheel_noise: f64,
+    pub(crate) sim_wheel_noise: f64,
     /// Simulated robots: command latency, ms (real-time mode only).
-    pub sim_latency_ms: u64,
+    pub(crate) sim_latency_ms: u64,
     /// Simulated robots: the servos' true imperfection per robot (in `ids` order; empty:
     /// nominal servos), `[left, right]` trim (us) and gain as the firmware defines them, for
     /// the motor calibration to recover.
@@ -153,36 +115,20 @@ pub struct RobotsConfig {
     pub sim_gain: Vec<[f64; 2]>,
 }
 
-impl Default for RobotsConfig {
-    fn default() -> Self {
-        Self {
-            ids: vec![1, 2, 3, 4],
-            wheel_radius_m: 0.028,
-            axle_length_m: 0.085,
-            max_wheel_speed_rad_s: 14.0,
-            initial: Vec::new(),
-            sim_wheel_noise: 0.0,
-            sim_latency_ms: 0,
-            sim_trim_us: Vec::new(),
-            sim_gain: Vec::new(),
-        }
-    }
-}
-
 /// `[camera]`: the (simulated) tracker and the estimator behind it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     /// Position noise (standard deviation), metres.
     pub noise_m: f64,
     /// Heading noise (standard deviation), rad.
-    pub noise_rad: f64,
+    pub(crate) noise_rad: f64,
     /// Frames arrive this many ticks late.
-    pub latency_ticks: usize,
+    pub(crate) latency_ticks: usize,
     /// Probability that a robot is missing from a frame.
     pub drop_prob: f64,
     /// Estimator: a robot unseen for this long (seconds) is reported lost.
-    pub lost_timeout_s: f64,
+    pub(crate) lost_timeout_s: f64,
     /// Estimator: weight of a new measurement in the position filter (0 < alpha <= 1).
     pub alpha: f64,
     /// Estimator: weight of a new measurement in the velocity filter (0 <= beta <= 1).
@@ -200,7 +146,7 @@ pub struct CameraConfig {
     /// Frame size of the synthetic camera, pixels (width, height).
     pub synthetic_resolution: [u32; 2],
     /// Sensor noise of the synthetic camera (grey levels, standard deviation).
-    pub synthetic_noise: f64,
+    pub(crate) synthetic_noise: f64,
     /// No frame for this long (milliseconds) is a camera stall.
     pub stall_timeout_ms: u64,
     /// What a stall does to the trial.
@@ -255,161 +201,13 @@ pub enum StallPolicy {
     ContinueVirtual,
 }
 
-impl Default for CameraConfig {
-    fn default() -> Self {
-        Self {
-            noise_m: 0.002,
-            noise_rad: 0.01,
-            latency_ticks: 0,
-            drop_prob: 0.0,
-            lost_timeout_s: 0.5,
-            alpha: 0.7,
-            beta: 0.3,
-            source: CameraSource::Simulated,
-            device: 0,
-            path: None,
-            vision_config: None,
-            synthetic_resolution: [1600, 1200],
-            synthetic_noise: 0.0,
-            stall_timeout_ms: 250,
-            stall_policy: StallPolicy::StopAndPause,
-            view_fps: 5.0,
-            view_width: 800,
-        }
-    }
-}
-
-/// `[tracking]`: feedback linearisation of the robots onto their references.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrackingConfig {
-    /// Distance of the controlled point ahead of the wheel axle, metres.
-    pub b_m: f64,
-    /// Proportional gain on the position error, 1/s.
-    pub gain: f64,
-    /// A reference further than this from its robot is pulled back towards it, metres.
-    pub leash_m: f64,
-}
-
-impl Default for TrackingConfig {
-    fn default() -> Self {
-        Self {
-            b_m: 0.04,
-            gain: 4.0,
-            leash_m: 0.15,
-        }
-    }
-}
-
-/// `[safety]`: what the CBF safety QP keeps (see `robotics::safety`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SafetyConfig {
-    /// Minimum distance between robot centres, metres.
-    pub min_distance_m: f64,
-    /// Robot centres stay this far inside the arena, metres.
-    pub arena_margin_m: f64,
-    /// Class-K gain of the barrier conditions, 1/s (`gamma / station.tick_hz <= 1`).
-    pub gamma: f64,
-    /// Bound on each component of a robot's point-B velocity, m/s.
-    pub max_speed_m_s: f64,
-    /// Interior-point iteration cap per QP solve.
-    pub max_iterations: u32,
-}
-
-impl Default for SafetyConfig {
-    fn default() -> Self {
-        Self {
-            min_distance_m: 0.15,
-            arena_margin_m: 0.06,
-            gamma: 4.0,
-            max_speed_m_s: 0.25,
-            max_iterations: 50,
-        }
-    }
-}
-
-/// The robot control chain's configuration (`robotics::ControllerConfig`) from the `[tracking]`,
-/// `[safety]`, `[robots]` and `[arena]` sections (metres, arena centred at the origin),
-/// validated; errors name the configuration keys.
-pub fn controller_config(c: &super::Config) -> Result<ControllerConfig, ConfigError> {
-    let (hw, hh) = (c.arena.width_m / 2.0, c.arena.height_m / 2.0);
-    let cfg = ControllerConfig {
-        tracking: RoboticsTracking {
-            gains: TrackingGains {
-                k1: c.tracking.gain,
-                k2: c.tracking.gain,
-            },
-            b: c.tracking.b_m,
-            drive: DriveGeometry {
-                wheel_radius: c.robots.wheel_radius_m,
-                axle_length: c.robots.axle_length_m,
-                max_wheel_speed: c.robots.max_wheel_speed_rad_s,
-            },
-            leash_distance: c.tracking.leash_m,
-        },
-        safety: RoboticsSafety {
-            arena: RoboticsArena {
-                x_min: -hw,
-                x_max: hw,
-                y_min: -hh,
-                y_max: hh,
-            },
-            min_center_distance: c.safety.min_distance_m,
-            arena_margin: c.safety.arena_margin_m,
-            gamma: c.safety.gamma,
-            max_speed: c.safety.max_speed_m_s,
-            dt: 1.0 / c.station.tick_hz,
-            max_iterations: c.safety.max_iterations,
-        },
-    };
-    cfg.validate().map_err(|e| {
-        use crate::robotics::RobotConfigError as E;
-        let key = match &e {
-            E::NotPositive { name, .. } | E::Negative { name, .. } => match *name {
-                "gains.k1" | "gains.k2" => "tracking.gain",
-                "b" => "tracking.b_m",
-                "leash_distance" => "tracking.leash_m",
-                "wheel_radius" => "robots.wheel_radius_m",
-                "axle_length" => "robots.axle_length_m",
-                "max_wheel_speed" => "robots.max_wheel_speed_rad_s",
-                "min_center_distance" => "safety.min_distance_m",
-                "arena_margin" => "safety.arena_margin_m",
-                "gamma" => "safety.gamma",
-                "max_speed" => "safety.max_speed_m_s",
-                "dt" => "station.tick_hz",
-                _ => "safety",
-            },
-            E::EmptyArena { .. } => "safety.arena_margin_m",
-            E::BarrierTooAggressive { .. } => "safety.gamma",
-        };
-        ConfigError::invalid(key, e.to_string())
-    })?;
-    if c.safety.max_iterations == 0 {
-        return Err(ConfigError::invalid(
-            "safety.max_iterations",
-            "must be >= 1",
-        ));
-    }
-    Ok(cfg)
-}
-
 /// `[recording]`: what the station writes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RecordingConfig {
     pub enabled: bool,
     /// Write positions every k-th tick.
-    pub positions_every: usize,
-}
-
-impl Default for RecordingConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            positions_every: 1,
-        }
-    }
+    pub(crate) positions_every: usize,
 }
 
 fn unit(key: &str, x: f64, lo_open: bool) -> Result<(), ConfigError> {
@@ -597,19 +395,26 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
     Ok(())
 }
 
-/// Checks what only the station needs (2-D grid, mesh divisible by 4).
-pub fn validate_for_station(c: &super::Config) -> Result<(), ConfigError> {
-    if c.grid.dim != 2 {
-        return Err(ConfigError::invalid(
-            "grid.dim",
-            "the station needs dim = 2",
-        ));
+impl super::Config {
+    /// The one check a configuration passes before the station runs it (`serve`, a `trial`
+    /// with robots, a sweep's station trials, a trial started from the API): every range check
+    /// of [`Config::validate`](super::Config::validate), then what only the station needs (a
+    /// 2-D grid, a mesh divisible by 4). Returns the robot controller's configuration built
+    /// from the checked sections.
+    pub(crate) fn validate_for_station(&self) -> Result<ControllerConfig, ConfigError> {
+        self.validate()?;
+        if self.grid.dim != 2 {
+            return Err(ConfigError::invalid(
+                "grid.dim",
+                "the station needs dim = 2",
+            ));
+        }
+        if self.grid.mesh % 4 != 0 {
+            return Err(ConfigError::invalid(
+                "grid.mesh",
+                "the station needs a mesh divisible by 4",
+            ));
+        }
+        controller_config(self)
     }
-    if c.grid.mesh % 4 != 0 {
-        return Err(ConfigError::invalid(
-            "grid.mesh",
-            "the station needs a mesh divisible by 4",
-        ));
-    }
-    Ok(())
 }

@@ -20,7 +20,8 @@ pub(crate) fn register_font() {
     });
 }
 
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
+/// The outcome of drawing one plot (plotters reports its errors boxed).
+pub(crate) type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
 /// A time series plot into `path`.
 pub fn series(path: &Path, title: &str, y_label: &str, t: &[f64], y: &[f64]) -> PlotResult {
@@ -55,7 +56,7 @@ pub fn series(path: &Path, title: &str, y_label: &str, t: &[f64], y: &[f64]) -> 
 }
 
 /// Final agent positions over a heatmap of the desired density (2-D only).
-pub fn positions_over_density(
+pub(crate) fn positions_over_density(
     path: &Path,
     grid: &Grid,
     rho_d: &[f64],

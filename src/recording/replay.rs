@@ -15,16 +15,16 @@ use utoipa::ToSchema;
 use super::reader::{ReadError, Rows};
 use super::schema::{self, kind, MetricsRow, PositionRow};
 
-use crate::config::ArenaConfig;
+use crate::config::{ArenaConfig, StationConfig};
 use crate::model::{FrameMetrics, Reference, RobotPose};
-use crate::station::arena::{Arena, SCALE};
+use crate::units::{ArenaMap, SCALE};
 
 /// At most this many frames are returned (plus the last one).
-pub const MAX_FRAMES: usize = 600;
+pub(crate) const MAX_FRAMES: usize = 600;
 /// At most this many points of the E / KL series are returned (plus the last one).
-pub const MAX_SERIES: usize = 2000;
+pub(crate) const MAX_SERIES: usize = 2000;
 /// Frames are thinned further so that they hold at most about this many numbers.
-pub const MAX_VALUES: usize = 1_000_000;
+pub(crate) const MAX_VALUES: usize = 1_000_000;
 
 /// Why a recording cannot be replayed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -151,13 +151,13 @@ fn checked(r: &PositionRow) -> Result<(f64, f64), String> {
 }
 
 /// Scenario units of a point in metres.
-fn scenario(arena: &Arena, x: f64, y: f64) -> [f64; 2] {
+fn scenario(arena: &ArenaMap, x: f64, y: f64) -> [f64; 2] {
     let q = arena.to_core([x, y]);
     [round4(q[0] / SCALE), round4(q[1] / SCALE)]
 }
 
 impl ReplayFrame {
-    fn add(&mut self, arena: &Arena, r: &PositionRow) -> Result<(), String> {
+    fn add(&mut self, arena: &ArenaMap, r: &PositionRow) -> Result<(), String> {
         let (xm, ym) = checked(r)?;
         let [x, y] = scenario(arena, xm, ym);
         match r.kind.as_str() {
@@ -184,12 +184,12 @@ impl ReplayFrame {
 }
 
 /// Parses positions.csv into at most `max_frames` (+1) frames.
-pub fn parse_positions<R: BufRead>(
+pub(crate) fn parse_positions<R: BufRead>(
     r: R,
     arena: &ArenaConfig,
     max_frames: usize,
 ) -> Result<(Vec<ReplayFrame>, usize, usize, bool), ReplayError> {
-    let arena = Arena::new(arena);
+    let arena = ArenaMap::new(arena);
     let file = schema::POSITIONS;
     let mut rows: Rows<PositionRow, R> =
         Rows::new(r, file, &["tick", "t", "kind", "index", "x_m", "y_m"])
@@ -254,7 +254,7 @@ pub fn parse_positions<R: BufRead>(
 
 /// Parses metrics.csv: the downsampled series, and each frame's metrics by tick. Returns
 /// whether a cut-off last line was dropped.
-pub fn parse_metrics<R: BufRead>(
+pub(crate) fn parse_metrics<R: BufRead>(
     r: R,
     frames: &mut [ReplayFrame],
 ) -> Result<(ReplaySeries, bool), ReplayError> {
@@ -298,7 +298,7 @@ pub struct RecordedSetup {
 
 /// The arena and tick rate of a recording from its `config.toml` (the defaults where it says
 /// nothing).
-pub fn setup_of(config_toml: &str) -> Result<RecordedSetup, ReplayError> {
+pub(crate) fn setup_of(config_toml: &str) -> Result<RecordedSetup, ReplayError> {
     let v: toml::Value = toml::from_str(config_toml).map_err(|e| ReplayError::Unreadable {
         file: "config.toml",
         reason: e.message().to_string(),
@@ -321,7 +321,7 @@ pub fn setup_of(config_toml: &str) -> Result<RecordedSetup, ReplayError> {
         height_m: get("arena", "height_m", d.height_m)?,
         ..d
     };
-    let tick_hz = get("station", "tick_hz", 20.0)?;
+    let tick_hz = get("station", "tick_hz", StationConfig::default().tick_hz)?;
     Ok(RecordedSetup { arena, tick_hz })
 }
 

@@ -1,11 +1,12 @@
 //! The one shutdown path of `serve`: a broadcast that tells every long-lived task to stop and a
-//! completion guard that tells the caller when they all have (the mini-redis pattern).
+//! completion guard that tells the caller when they all have (every task holds a sender of one
+//! channel; the caller's receive ends when the last is dropped).
 //!
 //! SIGINT or SIGTERM ([`on_signals`]) or [`Trigger::fire`] sends the cause to every
-//! [`Listener`]. The trial task ([`Shutdown::interrupt_trial`]) then interrupts the trial: an
+//! [`ShutdownListener`]. The trial task ([`Shutdown::interrupt_trial`]) then interrupts the trial: an
 //! `interrupted` event with the signal, every robot commanded to stop, the trial stopped with
 //! reason `shutdown` (summary `interrupted`), its recording flushed and closed. Each task holds
-//! a [`Guard`] (a listener holds one) and drops it when done; [`Shutdown::complete`] waits for
+//! a [`DoneGuard`] (a listener holds one) and drops it when done; [`Shutdown::complete`] waits for
 //! every guard, at most the time given ([`EXIT_WITHIN`] in `serve`). A second signal exits at
 //! once.
 
@@ -38,7 +39,7 @@ pub struct Trigger {
 
 impl Trigger {
     /// Starts the shutdown with `cause` (a signal name); false if it had already started.
-    pub fn fire(&self, cause: &'static str) -> bool {
+    pub(crate) fn fire(&self, cause: &'static str) -> bool {
         {
             let Ok(mut c) = self.cause.lock() else {
                 return false;
@@ -61,17 +62,17 @@ impl Trigger {
 
 /// Held by a task until it has finished shutting down.
 #[derive(Debug, Clone)]
-pub struct Guard(#[allow(dead_code)] mpsc::Sender<()>);
+pub struct DoneGuard(#[allow(dead_code)] mpsc::Sender<()>);
 
 /// A task's end of the broadcast, with its completion guard.
 #[derive(Debug)]
-pub struct Listener {
+pub struct ShutdownListener {
     rx: broadcast::Receiver<&'static str>,
     trigger: Trigger,
-    _guard: Guard,
+    _guard: DoneGuard,
 }
 
-impl Listener {
+impl ShutdownListener {
     /// Resolves with the cause once the shutdown has started (at once if it already had).
     pub async fn recv(&mut self) -> &'static str {
         loop {
@@ -122,8 +123,8 @@ impl Shutdown {
     }
 
     /// A new listener (holding a completion guard).
-    pub fn listener(&self) -> Listener {
-        Listener {
+    pub fn listener(&self) -> ShutdownListener {
+        ShutdownListener {
             rx: self.trigger.notify.subscribe(),
             trigger: self.trigger.clone(),
             _guard: self.guard(),
@@ -131,8 +132,8 @@ impl Shutdown {
     }
 
     /// A completion guard for a task that learns of the shutdown another way.
-    pub fn guard(&self) -> Guard {
-        Guard(self.done_tx.clone())
+    pub fn guard(&self) -> DoneGuard {
+        DoneGuard(self.done_tx.clone())
     }
 
     /// Resolves with the cause once the shutdown has started.
@@ -216,7 +217,7 @@ pub fn exit_after(limit: Duration) {
 /// status once its recording is closed. A trial that is not running is left as it is.
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "TrialStatus")]
-pub struct Interrupt {
+pub(crate) struct Interrupt {
     pub signal: &'static str,
 }
 

@@ -24,11 +24,12 @@ use crate::model::{
     Applied, DensityGrid, EstopReport, Frame, FrameMetrics, ParamsPatch, Reference, RobotPose,
     StationError, TrialStopped,
 };
-use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired, SCALE};
+use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired};
 use crate::station::clock::GetClockStats;
 use crate::station::controller::ControllerHandle;
 use crate::station::recorder::CloseRecording;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
+use crate::units::SCALE;
 
 mod ops;
 pub use ops::{ApiPause, GetScratch, ResumeRobot};

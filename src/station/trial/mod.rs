@@ -12,17 +12,17 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 use tokio::sync::oneshot;
 
-use super::arena::Arena;
 use super::camera::{Capture, SimWorld}; // camera source chosen by config
 use super::clock::{Clock, StartClock, StopClock, TimeUp};
 use super::controller::{Compute, ControlOutput, ControllerHandle};
 use super::estimator::Estimator;
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::swarm::{Dynamics, VirtualSwarm};
-use super::{initial_robot_poses, StationError};
+use super::{initial_robot_poses, LifecycleError};
 use crate::config::{ClockMode, Config};
 use crate::continuum::Grid;
 use crate::robotics::RobotController;
+use crate::units::ArenaMap;
 use robots::{LinkEntry, Slot};
 
 pub mod api;
@@ -52,7 +52,7 @@ pub enum TrialState {
 
 /// Start the trial; its recording goes to `out_dir` (or under `station.data_root`).
 #[derive(Debug, Clone, Message)]
-#[rtype(result = "Result<PathBuf, StationError>")]
+#[rtype(result = "Result<PathBuf, LifecycleError>")]
 pub struct StartTrial {
     pub out_dir: Option<PathBuf>,
 }
@@ -76,7 +76,7 @@ pub struct WaitFinished;
 #[derive(Debug)]
 pub struct Trial {
     pub(super) cfg: Config,
-    pub(super) arena: Arena,
+    pub(super) arena: ArenaMap,
     pub(super) time_unit_s: f64,
     pub(super) state: TrialState,
     pub(super) clock: Addr<Clock>,
@@ -165,14 +165,13 @@ pub(super) struct Counters {
 impl Trial {
     /// Builds the actor tree for `cfg` inside the current actix system. The controller gets
     /// its own arbiter. `world` is the simulated robots' ground truth the camera observes.
-    pub fn build(cfg: Config, world: SimWorld) -> Result<Addr<Trial>, StationError> {
-        crate::config::station::validate_for_station(&cfg)?;
-        let robot_cfg = crate::config::station::controller_config(&cfg)?;
+    pub fn build(cfg: Config, world: SimWorld) -> Result<Addr<Trial>, LifecycleError> {
+        let robot_cfg = cfg.validate_for_station()?;
         let robot_ctl = RobotController::new(robot_cfg, cfg.robots.ids.len())
-            .map_err(|e| StationError::Setup(e.to_string()))?;
+            .map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let controller = ControllerHandle::start(&cfg, cfg.agents.count)
-            .map_err(|e| StationError::Setup(e.to_string()))?;
-        let arena = Arena::new(&cfg.arena);
+            .map_err(|e| LifecycleError::Setup(e.to_string()))?;
+        let arena = ArenaMap::new(&cfg.arena);
         let time_unit_s = 1.0 / (cfg.sim.dt * cfg.station.tick_hz);
         let grid = Grid::new(2, cfg.grid.mesh);
         let k = cfg.robots.ids.len();
@@ -374,13 +373,13 @@ impl Trial {
 }
 
 impl Handler<StartTrial> for Trial {
-    type Result = Result<PathBuf, StationError>;
+    type Result = Result<PathBuf, LifecycleError>;
     fn handle(&mut self, msg: StartTrial, ctx: &mut Context<Self>) -> Self::Result {
         if self.state != TrialState::Idle {
-            return Err(StationError::State(format!("trial is {:?}", self.state)));
+            return Err(LifecycleError::State(format!("trial is {:?}", self.state)));
         }
         if let Some(id) = self.calibrating {
-            return Err(StationError::State(format!(
+            return Err(LifecycleError::State(format!(
                 "the motors of robot {id} are being calibrated"
             )));
         }
@@ -397,7 +396,7 @@ impl Handler<StartTrial> for Trial {
                 &self.cfg.to_toml(),
                 self.cfg.recording.positions_every,
             )
-            .map_err(|e| StationError::Io {
+            .map_err(|e| LifecycleError::Io {
                 path: dir.clone(),
                 reason: e.to_string(),
             })?
