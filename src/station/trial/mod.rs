@@ -164,7 +164,7 @@ pub(super) struct Counters {
 
 impl Trial {
     /// Builds the actor tree for `cfg` inside the current actix system. The controller gets
-    /// its own arbiter. `world` is the simulated robots' ground truth the camera observes.
+    /// its own thread. `world` is the simulated robots' ground truth the camera observes.
     pub fn build(cfg: Config, world: SimWorld) -> Result<Addr<Trial>, LifecycleError> {
         let robot_cfg = cfg.validate_for_station()?;
         let robot_ctl = RobotController::new(robot_cfg, cfg.robots.ids.len())
