@@ -8,9 +8,12 @@
 #            controller compute (p50/p99/max, us), ticks, missed periods (from the recording,
 #            `swarmlab trial check`), the station's own missed_ticks;
 #   probe:   wake-up lateness and work (p50/p99/max, us), periods missed, periods over 5 ms;
+#   bench:   `swarmlab bench` of the same controller (M = 200, N = 100, the station's core
+#            bandwidth, no interaction) run right after, back to back, and the ratio of the
+#            station's controller compute p50 to the bench's control p50;
 #   load:    /proc/loadavg before and after (timings taken under load say little).
-# Targets on an idle machine, 40 s: latency p99 <= 3 ms and station missed <= probe missed +
-# 0.1 % of the periods.
+# Targets on an idle machine, 40 s: latency p99 <= 3 ms, station missed <= probe missed +
+# 0.1 % of the periods, and compute within 1.3x of the bench.
 #
 # Environment: SWARMLAB_BIN (default: build target/release/swarmlab), RTC_DIR (default: a new
 # /tmp directory; kept), RTC_SET (extra space-separated `--set` overrides for the station,
@@ -65,12 +68,24 @@ wait "$STATION" || true
 STATION=
 LOAD_AFTER=$(cut -d' ' -f1-3 /proc/loadavg)
 "$BIN" trial check "$REC" >"$WORK/check.json" 2>"$WORK/check.err" || true
+# the same controller in a benchmark loop: mesh, agents and the KDE bandwidth in core units
+# (the arena is the inner half of the domain: half the scenario's bandwidth) from the trial
+read -r MESH AGENTS BW < <(python3 - "$REC/config.toml" <<'PY'
+import sys, tomllib
+c = tomllib.load(open(sys.argv[1], "rb"))
+print(c["grid"]["mesh"], c["agents"]["count"], 0.5 * c["density"]["bandwidth"])
+PY
+)
+"$BIN" bench --dim 2 --mesh "$MESH" --agents "$AGENTS" --bandwidth "$BW" --interaction none \
+    --ticks 800 --json >"$WORK/bench.json" 2>"$WORK/bench.log"
 
 python3 - "$WORK" "$REC" "$SECS" "$LOAD_BEFORE" "$LOAD_AFTER" <<'PY'
 import json, os, sys
 work, rec, secs, before, after = sys.argv[1:]
 check = json.load(open(os.path.join(work, "check.json")))
 probe = json.load(open(os.path.join(work, "probe.json")))
+bench = json.load(open(os.path.join(work, "bench.json")))
+ratio = check["compute_us"]["p50"] / bench["control_us"]["p50"]
 summary = check.get("summary") or {}
 periods = probe["periods"]
 out = {
@@ -91,10 +106,17 @@ out = {
         "over_5ms": probe["over_5ms"],
         "policy_refused": probe["policy_refused"],
     },
+    "bench": {
+        "mesh": bench["mesh"],
+        "agents": bench["agents"],
+        "control_us": bench["control_us"],
+        "station_compute_ratio": round(ratio, 3),
+    },
     "targets": {
         "latency_p99_le_3ms": check["latency_us"]["p99"] <= 3000.0,
         "missed_le_probe_plus_0.1pct": check["missed_ticks"]
         <= probe["periods_missed"] + 0.001 * periods,
+        "compute_le_1.3x_bench": ratio <= 1.3,
     },
     "load": {"before": before, "after": after},
     "recording": rec,
