@@ -233,31 +233,19 @@ impl ControllerHandle {
         self.shared.wake.notify_one();
     }
 
-    /// Waits until tick `seq`'s inputs are ready and copies them into `out` (`control`,
-    /// `compute_us`, `seq`).
+    /// Waits until tick `seq`'s inputs are ready (then [`Self::take_control`] copies them).
     pub fn control(
         &self,
         seq: u64,
     ) -> impl std::future::Future<Output = Result<(), ControllerError>> + 'static {
-        let shared = self.shared.clone();
-        async move {
-            loop {
-                let notified = shared.control_ready.notified();
-                {
-                    let s = shared.lock();
-                    if s.control_seq == Some(seq) {
-                        return Ok(());
-                    }
-                    if s.dead {
-                        return Err(ControllerError::Stopped);
-                    }
-                }
-                notified.await;
-            }
-        }
+        wait_for(
+            self.shared.clone(),
+            |sh| &sh.control_ready,
+            move |s| (s.control_seq == Some(seq)).then_some(()),
+        )
     }
 
-    /// Copies the inputs of the last tick computed into `out` (call after [`Self::control`]).
+    /// Copies the inputs of the last tick computed into `out` (`seq`, `control`, `compute_us`).
     pub fn take_control(&self, out: &mut ControlOutput) {
         let s = self.shared.lock();
         out.seq = s.control_seq.unwrap_or(0);
@@ -270,22 +258,11 @@ impl ControllerHandle {
         &self,
         seq: u64,
     ) -> impl std::future::Future<Output = Result<TickMetrics, ControllerError>> + 'static {
-        let shared = self.shared.clone();
-        async move {
-            loop {
-                let notified = shared.metrics_ready.notified();
-                {
-                    let s = shared.lock();
-                    if s.metrics_seq == Some(seq) {
-                        return Ok(s.metrics);
-                    }
-                    if s.dead {
-                        return Err(ControllerError::Stopped);
-                    }
-                }
-                notified.await;
-            }
-        }
+        wait_for(
+            self.shared.clone(),
+            |sh| &sh.metrics_ready,
+            move |s| (s.metrics_seq == Some(seq)).then_some(s.metrics),
+        )
     }
 
     fn change(&self, c: Change) {
@@ -331,6 +308,29 @@ impl Drop for ControllerHandle {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+/// Resolves with `ready(slot)` once it is `Some`, re-checking whenever `notify` fires; an
+/// error once the thread has ended. (A notification sent before the wait began is kept by
+/// [`Notify`] as a permit, so none is lost.)
+async fn wait_for<T>(
+    shared: Arc<Shared>,
+    notify: fn(&Shared) -> &Notify,
+    ready: impl Fn(&Slot) -> Option<T>,
+) -> Result<T, ControllerError> {
+    loop {
+        let notified = notify(&shared).notified();
+        {
+            let s = shared.lock();
+            if let Some(v) = ready(&s) {
+                return Ok(v);
+            }
+            if s.dead {
+                return Err(ControllerError::Stopped);
+            }
+        }
+        notified.await;
     }
 }
 
