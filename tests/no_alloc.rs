@@ -195,7 +195,7 @@ fn stepper_ticks_do_not_allocate() {
     let mut refs: Vec<swarmlab::robotics::RobotReference> = robots
         .iter()
         .map(|r| swarmlab::robotics::RobotReference {
-            position: nalgebra::Vector2::new(r.pose.x + 0.1, r.pose.y),
+            position: nalgebra::Vector2::new(r.pose.x + 0.05, r.pose.y + 0.02),
             velocity: nalgebra::Vector2::new(0.02, 0.0),
         })
         .collect();
@@ -219,10 +219,12 @@ fn stepper_ticks_do_not_allocate() {
         }
     });
     assert_eq!(drives, 40, "every robot driven (moving) every tick");
-    // The stepper adds no allocation to the robot controller's own (which allocates once per
-    // tick in its safety QP at the time of writing, although its step is documented not to).
+    // Robots far apart and inside the arena: the nominal commands meet every constraint, so
+    // the safety QP answers with them without iterating and nothing allocates. (A tick whose QP
+    // must iterate allocates once inside clarabel, whose solve rebuilds a timer table.)
     assert_eq!(
-        n, n_ctl,
-        "stepper: {n} allocations in 10 ticks, the robot controller alone {n_ctl}"
+        n_ctl, 0,
+        "the robot controller alone: {n_ctl} allocations in 10 ticks"
     );
+    assert_eq!(n, 0, "stepper: {n} allocations in 10 ticks");
 }

@@ -57,6 +57,8 @@ impl QpFailure {
 pub struct QpStats {
     /// Interior-point iterations.
     pub iterations: u32,
+    /// Solves answered by the nominal command itself (it met every constraint).
+    pub nominal_feasible: u32,
 }
 
 /// Parameters of the QP (already converted to point-B quantities).
@@ -94,6 +96,11 @@ pub struct CbfQp {
     coord_nz: Vec<CoordNz>,
     solver: Option<DefaultSolver<f64>>,
     a_val: Vec<f64>,
+    /// The sparsity of `A` (column pointers, row indices), kept for the feasibility check.
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    /// `A u_nom`, one per row.
+    a_nominal: Vec<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
     u: Vec<Vector2<f64>>,
@@ -168,7 +175,7 @@ impl CbfQp {
             None
         } else {
             let p = CscMatrix::identity(nv);
-            let a = CscMatrix::new(m, nv, colptr, rowval, a_val.clone());
+            let a = CscMatrix::new(m, nv, colptr.clone(), rowval.clone(), a_val.clone());
             a.check_format()
                 .map_err(|e| SetupError::Solver(format!("{e:?}")))?;
             let settings = DefaultSettings {
@@ -195,6 +202,9 @@ impl CbfQp {
             coord_nz,
             solver,
             a_val,
+            colptr,
+            rowval,
+            a_nominal: vec![0.0; m],
             q,
             b,
             u: vec![Vector2::zeros(); n],
@@ -274,6 +284,19 @@ impl CbfQp {
                 gamma * h / (2.0 * dist)
             };
         }
+        // P = I is strictly convex: a nominal command that meets every constraint is the
+        // optimum itself (KKT with all multipliers zero), no iteration needed
+        if self.nominal_is_feasible() {
+            stats.nominal_feasible += 1;
+            for (i, u) in self.u.iter_mut().enumerate() {
+                *u = if stopped[i] {
+                    Vector2::zeros()
+                } else {
+                    nominal[i]
+                };
+            }
+            return Ok(());
+        }
         let result = self.run(stats);
         match result {
             Ok(()) => {
@@ -296,6 +319,18 @@ impl CbfQp {
             Err(_) => self.u.iter_mut().for_each(|u| *u = Vector2::zeros()),
         }
         result
+    }
+
+    /// Whether `A u_nom <= b` row by row, with `u_nom = -q` (a stopped robot's is 0).
+    fn nominal_is_feasible(&mut self) -> bool {
+        self.a_nominal.iter_mut().for_each(|v| *v = 0.0);
+        for (j, q) in self.q.iter().enumerate() {
+            let x = -q;
+            for k in self.colptr[j]..self.colptr[j + 1] {
+                self.a_nominal[self.rowval[k]] += self.a_val[k] * x;
+            }
+        }
+        self.a_nominal.iter().zip(&self.b).all(|(ax, b)| ax <= b)
     }
 
     fn run(&mut self, stats: &mut QpStats) -> Result<(), QpFailure> {
@@ -338,10 +373,65 @@ mod tests {
         let nom = [Vector2::new(0.1, 0.05), Vector2::new(-0.02, 0.1)];
         let mut st = QpStats::default();
         qp.solve(&p, &nom, &[false, false], &mut st).unwrap();
-        for (u, n) in qp.solution().iter().zip(nom) {
-            assert!((u - n).norm() < 1e-6, "{u} vs {n}");
+        assert_eq!(qp.solution(), &nom, "exactly the nominal");
+        assert_eq!((st.iterations, st.nominal_feasible), (0, 1), "no iteration");
+        // the interior-point solver agrees to its tolerance
+        qp.run(&mut st).unwrap();
+        let x = &qp.solver.as_ref().unwrap().solution.x;
+        for (i, n) in nom.iter().enumerate() {
+            assert!((x[2 * i] - n.x).abs() < 1e-6 && (x[2 * i + 1] - n.y).abs() < 1e-6);
         }
         assert!(st.iterations > 0);
+    }
+
+    #[test]
+    fn the_shortcut_is_taken_only_when_the_nominal_is_feasible() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut qp = CbfQp::new(4, params()).unwrap();
+        let (mut short, mut solved) = (0, 0);
+        for _ in 0..300 {
+            let p: Vec<_> = (0..4)
+                .map(|_| Vector2::new(rng.gen_range(0.05..1.95), rng.gen_range(0.05..1.95)))
+                .collect();
+            let nom: Vec<_> = (0..4)
+                .map(|_| Vector2::new(rng.gen_range(-0.3..0.3), rng.gen_range(-0.3..0.3)))
+                .collect();
+            let stopped = [false, rng.gen_bool(0.2), false, false];
+            let mut st = QpStats::default();
+            if qp.solve(&p, &nom, &stopped, &mut st).is_err() {
+                continue;
+            }
+            let fast = qp.solution().to_vec();
+            if st.nominal_feasible == 1 {
+                short += 1;
+                // the solver's optimum is the same command, to its tolerance (it stays a little
+                // inside a constraint that is nearly active)
+                qp.run(&mut st).unwrap();
+                let x = &qp.solver.as_ref().unwrap().solution.x;
+                for (i, u) in fast.iter().enumerate() {
+                    let close = (x[2 * i] - u.x).abs() < 1e-4 && (x[2 * i + 1] - u.y).abs() < 1e-4;
+                    assert!(
+                        close,
+                        "robot {i}: solver {:?}, nominal {u:?}",
+                        (x[2 * i], x[2 * i + 1])
+                    );
+                }
+            } else {
+                solved += 1;
+                // some constraint was violated by the nominal: the answer differs from it
+                let moved = fast
+                    .iter()
+                    .zip(&nom)
+                    .enumerate()
+                    .any(|(i, (u, n))| stopped[i] || (u - n).norm() > 1e-7);
+                assert!(moved, "solved although the nominal was feasible");
+            }
+        }
+        assert!(
+            short > 30 && solved > 30,
+            "both paths exercised: {short} / {solved}"
+        );
     }
 
     #[test]
