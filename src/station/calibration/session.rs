@@ -14,7 +14,7 @@ use crate::robotics::motor_fit::{fit_motors, FitSettings, SpinSample};
 use crate::robotics::wheel_odometry::{wheel_travel, window_speed, TrackPoint};
 use crate::station::camera::Capture;
 use crate::station::estimator::{Estimator, TrackStatus};
-use crate::station::link::{CalibrationReply, RobotLink, SendCalibration};
+use crate::station::link::{CalibrationReply, LinkAddr, SendCalibration};
 
 /// Frames skipped at each end of a spin (servo start-up, link latency, frame timing), seconds.
 const EDGE_S: f64 = 0.1;
@@ -119,7 +119,7 @@ impl Sampler {
 /// Everything a session needs, taken from the trial.
 pub(super) struct Session {
     pub(super) robot: u16,
-    pub(super) link: Addr<RobotLink>,
+    pub(super) link: LinkAddr,
     pub(super) plan: CalibrationPlan,
     pub(super) sampler: Sampler,
     pub(super) wheel_radius_m: f64,
@@ -171,7 +171,7 @@ impl Session {
                     duration_ms: self.plan.duration_ms,
                 };
                 let sent_s = self.sampler.now_s();
-                self.link.do_send(SendCalibration {
+                self.link.calibration(SendCalibration {
                     msg: StationToRobot::Calibrate(cmd),
                     replies: tx.clone(),
                 });
@@ -237,7 +237,7 @@ impl Session {
             &FitSettings::firmware_defaults(self.wheel_radius_m),
         )?;
         let stored = if self.plan.store {
-            self.link.do_send(SendCalibration {
+            self.link.calibration(SendCalibration {
                 msg: StationToRobot::StoreCalibration(StoreCalibration {
                     left: fit.left.trim(),
                     right: fit.right.trim(),
