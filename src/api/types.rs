@@ -1,8 +1,7 @@
 //! The operator API's own request and reply bodies (jobs, recordings' annotations and
-//! comparisons, scenario uploads and views): shared by the handlers and the [`StationApi`]
-//! seam, which imports them from here rather than from the handlers.
-//!
-//! [`StationApi`]: super::handle::StationApi
+//! comparisons, scenario uploads and views): shared by the handlers and the `StationApi`
+//! seam (`handle.rs`), which imports them from here rather than from the handlers; nothing
+//! here imports the seam.
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
