@@ -26,10 +26,11 @@
 //!   check`, replay frames and plots. [`headless`]: trials of the virtual swarm as fast as the
 //!   machine allows. [`bench`], [`snapshot`]: the numerics benchmark and a one-shot controller
 //!   evaluation; [`jitter`]: the host's real-time probe.
-//! - [`station`]: the running system, actix actors on a clocked tick: `camera/` (sources and
-//!   their messages), `trial/` (the supervisor over a pure tick stepper), `link/` (robot
-//!   connections), the recorder, shutdown, and `sim_robot` (the firmware's robot core over TCP
-//!   for simulated robots).
+//! - [`station`]: the running system, actix actors on a clocked tick: the clock and its
+//!   deadline thread, `camera/` (sources and their messages), `controller/` (the controller's
+//!   own thread and its allocation-free exchange), `trial/` (the supervisor over a pure tick
+//!   stepper), `link/` (robot connections, write receipts), the recorder, shutdown, and
+//!   `sim_robot` (the firmware's robot core over TCP for simulated robots).
 //! - [`sweep`]: parameter sweeps (the product of `--vary` lists x seeds as headless or
 //!   lockstep station trials, locally or as a Slurm array job; `sweep.csv` and plots).
 //! - [`api`]: the axum HTTP and WebSocket API and the embedded dashboard, over the station.

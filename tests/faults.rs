@@ -16,7 +16,7 @@ use swarmlab::recording;
 use swarmlab::station::faults::{Fault, InjectFault};
 use swarmlab::station::sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use swarmlab::station::trial::{
-    GetStatus, StartTrial, StopTrial, Trial, TrialState, TrialStatus, WaitFinished,
+    BeginTrial, GetStatus, Lifecycle, StopTrial, Trial, TrialStatus, WaitFinished,
 };
 use swarmlab::station::{block_on, initial_robot_poses, StationHandle};
 use swarmlab_protocol::RobotState;
@@ -85,7 +85,7 @@ fn cut_and_restore(
                 let p = robot.probe();
                 let st = status(&trial);
                 assert!(
-                    matches!(st.state, TrialState::Starting | TrialState::Running),
+                    matches!(st.state, Lifecycle::Starting | Lifecycle::Running),
                     "{:?}: {:?}",
                     st.state,
                     st.error
@@ -161,7 +161,7 @@ fn robot_links_cut_and_restored_100_times_during_a_trial() {
             SimOptions::from_config(&cfg, id, proxy.addr(), poses[&id], Some(st.world.clone()));
         robots.push((id, proxy, spawn_sim_robot(opts)));
     }
-    st.call(StartTrial {
+    st.call(BeginTrial {
         out_dir: Some(out.clone()),
     })
     .unwrap()
@@ -181,7 +181,7 @@ fn robot_links_cut_and_restored_100_times_during_a_trial() {
     let before_stop = st.call(GetStatus).unwrap();
     assert_eq!(
         before_stop.state,
-        TrialState::Running,
+        Lifecycle::Running,
         "the station stayed up"
     );
     st.call(StopTrial).unwrap();
@@ -190,7 +190,7 @@ fn robot_links_cut_and_restored_100_times_during_a_trial() {
         robot.kill();
     }
     st.shutdown();
-    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
 
     let all = |f: fn(&CutReport) -> &Vec<Stop>| -> Vec<Stop> {
         reports
@@ -251,7 +251,7 @@ fn nan_position_stops_the_robots_and_fails_the_trial() {
     let mut st = StationHandle::start(common::lockstep(100_000, &[])).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("nan");
-    st.call(StartTrial {
+    st.call(BeginTrial {
         out_dir: Some(out.clone()),
     })
     .unwrap()
@@ -262,7 +262,7 @@ fn nan_position_stops_the_robots_and_fails_the_trial() {
     st.call(InjectFault(Fault::NanRobotPosition { robot: 3 }))
         .unwrap();
     let s = st.call(WaitFinished).unwrap();
-    assert_eq!(s.state, TrialState::Failed);
+    assert_eq!(s.state, Lifecycle::Failed);
     let err = s.error.clone().unwrap();
     assert!(
         err.contains("non-finite controller input") && err.contains("= NaN"),
@@ -305,7 +305,7 @@ fn non_finite_controller_output_fails_the_trial_before_any_command() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("kp"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, TrialState::Failed);
+    assert_eq!(s.state, Lifecycle::Failed);
     let err = s.error.unwrap();
     assert!(err.contains("non-finite controller output"), "{err}");
     let cmds = recording::read_csv(&dir.path().join("kp/commands.csv")).unwrap();
@@ -332,7 +332,7 @@ fn a_full_disk_is_reported_once_and_the_trial_goes_on() {
     }
     let s = st.run_trial(Some(out.clone())).unwrap();
     st.shutdown();
-    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
     assert_eq!(s.tick, 60, "the trial ran to its end");
     let e = s.recording_error.unwrap();
     assert!(e.contains("No space left on device"), "{e}");

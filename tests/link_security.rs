@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use common::link::{open_fds, secret, Handshake, RawRobot};
 use swarmlab::station::metrics::GetMetrics;
-use swarmlab::station::trial::{GetStatus, StartTrial, TrialState};
+use swarmlab::station::trial::{BeginTrial, GetStatus, Lifecycle};
 use swarmlab::station::StationHandle;
 use swarmlab_protocol::{
     Pong, RejectReason, RobotState, RobotToStation, StationToRobot, Telemetry,
@@ -104,13 +104,13 @@ fn takeover_is_refused_on_a_default_station() {
     wait_for("robot 1", Duration::from_secs(10), || {
         conn_of(&st, 1).is_some()
     });
-    st.call(StartTrial {
+    st.call(BeginTrial {
         out_dir: Some(data.path().join("t")),
     })
     .unwrap()
     .unwrap();
     wait_for("running", Duration::from_secs(10), || {
-        st.call(GetStatus).unwrap().state == TrialState::Running
+        st.call(GetStatus).unwrap().state == Lifecycle::Running
     });
     wait_for("drives", Duration::from_secs(5), || {
         st.robots[&1].probe().last_drive.is_some()

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use swarmlab::api::StationError;
 use swarmlab::station::trial::api::PrepareTrial;
-use swarmlab::station::trial::{GetStatus, StartTrial, StopTrial, TrialState};
+use swarmlab::station::trial::{BeginTrial, GetStatus, Lifecycle, StopTrial};
 use swarmlab::station::StationHandle;
 
 #[test]
@@ -49,7 +49,7 @@ fn three_trials_back_to_back_drive_every_robot_from_their_first_ticks() {
                 }
             }
         }
-        st.call(StartTrial {
+        st.call(BeginTrial {
             out_dir: Some(data.path().join(format!("trial-{trial}"))),
         })
         .unwrap()
@@ -72,7 +72,7 @@ fn three_trials_back_to_back_drive_every_robot_from_their_first_ticks() {
                 s.state,
                 s.tick
             );
-            if s.state != TrialState::Running {
+            if s.state != Lifecycle::Running {
                 std::thread::sleep(Duration::from_millis(2));
                 continue;
             }
@@ -111,7 +111,7 @@ fn three_trials_back_to_back_drive_every_robot_from_their_first_ticks() {
         }
         st.call(StopTrial).unwrap();
         let t = Instant::now();
-        while st.call(GetStatus).unwrap().state == TrialState::Running {
+        while st.call(GetStatus).unwrap().state == Lifecycle::Running {
             assert!(
                 t.elapsed() < Duration::from_secs(5),
                 "trial {trial} did not stop"

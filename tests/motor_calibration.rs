@@ -8,7 +8,7 @@ mod common;
 use std::time::{Duration, Instant};
 
 use swarmlab::station::calibration::{CalibrateMotors, CalibrationError, CalibrationPlan};
-use swarmlab::station::trial::{GetStatus, StartTrial, StopTrial};
+use swarmlab::station::trial::{BeginTrial, GetStatus, StopTrial};
 use swarmlab::station::StationHandle;
 
 const TRUE_TRIM: [f64; 2] = [22.0, -15.0];
@@ -99,7 +99,7 @@ fn calibration_recovers_the_true_servo_trim_and_gain() {
     assert!(saved["track"].as_array().unwrap().len() > 100);
 
     // no calibration while a trial starts or runs, and no trial while ... (checked in unit code)
-    st.call(StartTrial {
+    st.call(BeginTrial {
         out_dir: Some(data.path().join("trial")),
     })
     .unwrap()

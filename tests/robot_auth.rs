@@ -10,7 +10,7 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use common::link::{secret, Handshake, RawRobot};
-use swarmlab::station::trial::TrialState;
+use swarmlab::station::trial::Lifecycle;
 use swarmlab::station::StationHandle;
 use swarmlab_protocol::codec::std_json::{from_line, to_line};
 use swarmlab_protocol::{auth, secure, Auth, RobotToStation, StationToRobot, NONCE_BYTES};
@@ -45,7 +45,7 @@ fn robots_with_the_fleet_secret_run_the_trial() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("t"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
     assert_eq!(s.tick, 40);
     assert_eq!(s.robots.len(), 4);
     for r in &s.robots {

@@ -8,7 +8,7 @@ mod common;
 use std::time::{Duration, Instant};
 
 use swarmlab::station::shutdown::{on_signals, Shutdown, EXIT_WITHIN};
-use swarmlab::station::trial::{GetStatus, StartTrial, TrialState};
+use swarmlab::station::trial::{BeginTrial, GetStatus, Lifecycle};
 use swarmlab::station::StationHandle;
 use swarmlab_protocol::RobotState;
 
@@ -27,7 +27,7 @@ fn sigterm_interrupts_the_trial_stops_the_robots_and_closes_the_recording() {
         on_signals(sd.trigger()).unwrap();
         let interrupted = sd.interrupt_trial(st.trial.clone());
         st.trial
-            .send(StartTrial {
+            .send(BeginTrial {
                 out_dir: Some(out.clone()),
             })
             .await
@@ -36,7 +36,7 @@ fn sigterm_interrupts_the_trial_stops_the_robots_and_closes_the_recording() {
         let t0 = Instant::now();
         loop {
             let s = st.trial.send(GetStatus).await.unwrap();
-            if s.state == TrialState::Running && s.tick > 20 {
+            if s.state == Lifecycle::Running && s.tick > 20 {
                 break;
             }
             assert!(t0.elapsed() < Duration::from_secs(20), "not running: {s:?}");
@@ -60,7 +60,7 @@ fn sigterm_interrupts_the_trial_stops_the_robots_and_closes_the_recording() {
         "shut down {:?} after the signal",
         stopped.duration_since(signalled)
     );
-    assert_eq!(status.state, TrialState::Stopped, "{:?}", status.error);
+    assert_eq!(status.state, Lifecycle::Stopped, "{:?}", status.error);
     assert_eq!(status.interrupted.as_deref(), Some("SIGTERM"));
     // every robot got `stop` from the station (its own state says so; not its watchdog)
     let t0 = Instant::now();

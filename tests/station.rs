@@ -6,7 +6,7 @@ mod common;
 use std::io::Write;
 use std::time::{Duration, Instant};
 
-use swarmlab::station::trial::{GetStatus, StartTrial, TrialState, WaitFinished};
+use swarmlab::station::trial::{BeginTrial, GetStatus, Lifecycle, WaitFinished};
 use swarmlab::station::StationHandle;
 
 #[test]
@@ -16,7 +16,7 @@ fn robots_connect_and_drive() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("t"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
     assert_eq!(s.tick, 60);
     for r in &s.robots {
         assert!(
@@ -70,7 +70,7 @@ fn killed_robot_becomes_virtual_and_gets_its_reference_back() {
     let cfg = common::lockstep(100_000, &["station.ack_timeout_ms=50"]);
     let mut st = StationHandle::start(cfg).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    st.call(StartTrial {
+    st.call(BeginTrial {
         out_dir: Some(dir.path().join("k")),
     })
     .unwrap()
@@ -95,12 +95,12 @@ fn killed_robot_becomes_virtual_and_gets_its_reference_back() {
     let s = wait(&st, &|s| {
         s.robots[1].connected && s.robots[1].connects == 2 && s.robots[1].last_ack > 0
     });
-    assert_eq!(s.state, TrialState::Running);
+    assert_eq!(s.state, Lifecycle::Running);
     wait(&st, &|s| s.tick > 0 && s.robots[1].telemetry > 5);
     st.call(swarmlab::station::trial::StopTrial).unwrap();
     let s = st.call(WaitFinished).unwrap();
     st.shutdown();
-    assert_eq!(s.state, TrialState::Stopped);
+    assert_eq!(s.state, Lifecycle::Stopped);
     let ev = std::fs::read_to_string(dir.path().join("k/events.jsonl")).unwrap();
     assert!(
         ev.contains("\"robot_lost\"") && ev.contains("\"robot_found\""),
@@ -117,7 +117,7 @@ fn lockstep_runs_are_byte_identical() {
             .run_trial(Some(dir.path().join(format!("r{k}"))))
             .unwrap();
         st.shutdown();
-        assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+        assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
         assert_eq!(s.lockstep_ack_timeouts, 0);
     }
     for f in [
@@ -164,7 +164,7 @@ fn safety_keeps_robots_apart_and_inside_the_arena_at_every_tick() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("s"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
     let ticks = robot_positions_by_tick(&dir.path().join("s"));
     assert!(ticks.len() >= 150, "only {} ticks recorded", ticks.len());
     let mut closest = f64::INFINITY;
@@ -201,7 +201,7 @@ fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
     let st = StationHandle::start(cfg.clone()).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("first"))).unwrap();
-    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
     st.call(PrepareTrial {
         id: "second".into(),
         cfg: Box::new(cfg),
@@ -210,7 +210,7 @@ fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
     .unwrap();
     let s = st.run_trial(Some(dir.path().join("second"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
     assert_eq!(s.safety_stops, 0, "{s:?}");
     let ev = std::fs::read_to_string(dir.path().join("second/events.jsonl")).unwrap();
     assert!(!ev.contains("safety_stop"), "{ev}");

@@ -10,7 +10,7 @@ use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
 use swarmlab::headless::{run_headless, HeadlessOptions};
-use swarmlab::station::trial::TrialState;
+use swarmlab::station::trial::Lifecycle;
 use swarmlab::station::StationHandle;
 
 fn keys(v: &serde_json::Value) -> BTreeSet<String> {
@@ -61,7 +61,7 @@ async fn summary_keys_are_the_same_for_headless_station_and_serve() {
     })
     .await
     .unwrap();
-    assert_eq!(st.state, TrialState::Stopped, "{:?}", st.error);
+    assert_eq!(st.state, Lifecycle::Stopped, "{:?}", st.error);
     let station = common::read_json(&out.join("summary.json"));
 
     // `serve`: a short trial through the API, to its end

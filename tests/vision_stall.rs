@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 use swarmlab::config::Config;
 use swarmlab::station::estimator::TrackStatus;
-use swarmlab::station::trial::{GetStatus, StartTrial, StopTrial, TrialStatus};
+use swarmlab::station::trial::{BeginTrial, GetStatus, StopTrial, TrialStatus};
 use swarmlab::station::StationHandle;
 
 fn station(policy: &str) -> StationHandle {
@@ -81,7 +81,7 @@ fn block(st: &StationHandle) -> u64 {
 
 /// Starts a trial and waits until both robots are tracked by the camera.
 fn running(st: &StationHandle, dir: &Path) {
-    st.call(StartTrial {
+    st.call(BeginTrial {
         out_dir: Some(dir.to_path_buf()),
     })
     .unwrap()

@@ -3,7 +3,7 @@
 
 mod common;
 
-use swarmlab::station::trial::TrialState;
+use swarmlab::station::trial::Lifecycle;
 use swarmlab::station::StationHandle;
 
 /// 12 lockstep ticks at 1600 x 1200 (the expensive part: one render + detection per tick).
@@ -26,7 +26,7 @@ fn synthetic_camera_lockstep_trial_tracks_two_robots_within_millimetres() {
     let s = st.run_trial(Some(dir.path().join("v"))).unwrap();
     let errors = st.world.truth_errors();
     st.shutdown();
-    assert_eq!(s.state, TrialState::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
     assert_eq!(s.lockstep_ack_timeouts, 0);
     assert!(errors.frames >= 12, "{errors:?}");
     assert_eq!(errors.robots_seen, errors.robots_truth, "{errors:?}");

@@ -13,8 +13,6 @@
 pub(crate) mod arena;
 pub mod calibration;
 pub mod camera;
-pub use camera::events as camera_events;
-pub use camera::view as camera_view;
 pub mod clock;
 pub mod controller;
 pub mod deadline;
@@ -41,7 +39,7 @@ use crate::config::{Config, ConfigError};
 use crate::robotics::Pose;
 use camera::SimWorld;
 use sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
-use trial::{StartTrial, Trial, TrialStatus, WaitFinished};
+use trial::{BeginTrial, Trial, TrialStatus, WaitFinished};
 
 /// Why the station or a trial could not be set up, started or reached (the errors of
 /// [`StationHandle`] and the supervisor's lifecycle messages). A refused operator request is
@@ -235,7 +233,7 @@ impl StationHandle {
 
     /// Starts the trial and waits until it finishes.
     pub fn run_trial(&self, out_dir: Option<PathBuf>) -> Result<TrialStatus, LifecycleError> {
-        self.call(StartTrial { out_dir })??;
+        self.call(BeginTrial { out_dir })??;
         self.call(WaitFinished)
     }
 

@@ -10,7 +10,7 @@ use opencv::{aruco, imgcodecs, imgproc};
 use crate::vision::calibrate::{ArenaCalibration, Intrinsics};
 use crate::vision::config::VisionConfig;
 use crate::vision::detect::MarkerDetection;
-use crate::vision::pose::RobotPose;
+use crate::vision::pose::MarkerPose;
 
 /// Colour of the arena outline (BGR).
 pub const OUTLINE_BGR: [f64; 3] = [255.0, 200.0, 0.0];
@@ -63,7 +63,7 @@ impl ViewGeometry {
         frame: &Mat,
         width: i32,
         detections: &[MarkerDetection],
-        poses: &[RobotPose],
+        poses: &[MarkerPose],
     ) -> opencv::Result<Mat> {
         let width = width.clamp(1, frame.cols().max(1));
         let scale = f64::from(width) / f64::from(frame.cols().max(1));

@@ -2,7 +2,7 @@
 //!
 //! [`Capture::open`] fails at start with a clear [`CaptureError`] when the device is missing or
 //! the stream unreadable (it reads one probe frame). [`Capture::next_event`] returns the next
-//! timestamped [`Frame`], skipping (and counting) frames of the wrong size or corrupt frames,
+//! timestamped [`CameraFrame`], skipping (and counting) frames of the wrong size or corrupt frames,
 //! and reports [`CaptureEvent::Stalled`] once no frame has arrived for the stall timeout.
 //! [`StallMonitor`] is the same watchdog for a caller whose read blocks in another thread.
 
@@ -43,7 +43,7 @@ pub enum CaptureError {
 
 /// A captured frame.
 #[derive(Debug)]
-pub struct Frame {
+pub struct CameraFrame {
     /// The image (as delivered, normally 8-bit BGR).
     pub image: Mat,
     /// Sequence number of accepted frames, from 0.
@@ -72,7 +72,7 @@ pub enum SkipReason {
 #[derive(Debug)]
 pub enum CaptureEvent {
     /// A good frame.
-    Frame(Frame),
+    Frame(CameraFrame),
     /// A frame was skipped (and counted).
     Skipped(SkipReason),
     /// No frame for longer than the stall timeout (reported once per stall).
@@ -367,7 +367,7 @@ impl<S: FrameSource> Capture<S> {
         self.stats.frames += 1;
         let seq = self.seq;
         self.seq += 1;
-        Ok(CaptureEvent::Frame(Frame {
+        Ok(CaptureEvent::Frame(CameraFrame {
             image: img,
             seq,
             captured_at: at,
@@ -376,7 +376,7 @@ impl<S: FrameSource> Capture<S> {
     }
 
     /// Next good frame, skipping bad ones; `None` at end of stream or on a stall.
-    pub fn next_frame(&mut self) -> Result<Option<Frame>, CaptureError> {
+    pub fn next_frame(&mut self) -> Result<Option<CameraFrame>, CaptureError> {
         loop {
             match self.next_event()? {
                 CaptureEvent::Frame(f) => return Ok(Some(f)),

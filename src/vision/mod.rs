@@ -29,11 +29,11 @@ pub mod track;
 
 pub use annotate::ViewGeometry;
 pub use calibrate::{ArenaCalibration, CameraCalibrationError, Intrinsics, ReprojectionReport};
-pub use capture::{Capture, CaptureError, CaptureEvent, CaptureStats, Frame, StallMonitor};
+pub use capture::{CameraFrame, Capture, CaptureError, CaptureEvent, CaptureStats, StallMonitor};
 pub use config::{
     CaptureSource, CornerMarker, DetectorTuning, QualityGate, RobotMarker, VisionConfig,
 };
 pub use detect::{DetectError, Detector, MarkerDetection};
 pub use pipeline::{FrameOutput, FrameTimings, Pipeline, PipelineError};
-pub use pose::{PoseEstimator, RobotPose};
+pub use pose::{MarkerPose, PoseEstimator};
 pub use synthetic::{RenderOptions, Renderer, RobotTruth, SceneMarker, SyntheticCamera};

@@ -3,10 +3,10 @@
 
 use crate::vision::annotate::{self, ViewGeometry};
 use crate::vision::calibrate::{ArenaCalibration, CameraCalibrationError, Intrinsics};
-use crate::vision::capture::Frame;
+use crate::vision::capture::CameraFrame;
 use crate::vision::config::VisionConfig;
 use crate::vision::detect::{DetectError, Detector, MarkerDetection};
-use crate::vision::pose::{PoseEstimator, RobotPose};
+use crate::vision::pose::{MarkerPose, PoseEstimator};
 use crate::vision::track::RoiTracker;
 use opencv::core::Mat;
 use opencv::prelude::*;
@@ -57,7 +57,7 @@ pub struct FrameOutput {
     /// Known markers, raw pixel corners.
     pub detections: Vec<MarkerDetection>,
     /// Poses of the robots seen, arena metres / radians.
-    pub poses: Vec<RobotPose>,
+    pub poses: Vec<MarkerPose>,
     /// Configured robots not seen in this frame.
     pub missing_robots: Vec<u32>,
     /// Unknown marker ids seen (ignored).
@@ -232,7 +232,7 @@ impl Pipeline {
     }
 
     /// Processes a captured frame, adding its sequence number and the capture-to-poses latency.
-    pub fn process_frame(&mut self, frame: &Frame) -> Result<FrameOutput, PipelineError> {
+    pub fn process_frame(&mut self, frame: &CameraFrame) -> Result<FrameOutput, PipelineError> {
         let mut out = self.process(&frame.image)?;
         out.capture_seq = Some(frame.seq);
         out.latency_us = Some(frame.captured_at.elapsed().as_micros() as u64);

@@ -13,7 +13,7 @@ use std::f64::consts::PI;
 
 /// A robot's pose in the arena.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct RobotPose {
+pub struct MarkerPose {
     /// Robot id from the configuration.
     pub robot_id: u32,
     /// Marker id it was seen by.
@@ -72,7 +72,7 @@ impl PoseEstimator {
     }
 
     /// Pose of `robot` from the marker's undistorted corners (pixels).
-    pub fn pose_from_corners(&self, robot: &RobotMarker, corners: &[[f64; 2]; 4]) -> RobotPose {
+    pub fn pose_from_corners(&self, robot: &RobotMarker, corners: &[[f64; 2]; 4]) -> MarkerPose {
         let c = corners.map(|p| self.arena.image_to_arena(p, robot.height_m));
         let centre = [
             (c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0,
@@ -93,7 +93,7 @@ impl PoseEstimator {
         let side = (xe[0].hypot(xe[1]) + ye[0].hypot(ye[1])) / 4.0;
         let (s, co) = marker_heading.sin_cos();
         let [ox, oy] = robot.offset_m;
-        RobotPose {
+        MarkerPose {
             robot_id: robot.robot_id,
             marker_id: robot.marker_id,
             x_m: centre[0] + co * ox - s * oy,
@@ -106,15 +106,15 @@ impl PoseEstimator {
 
     /// Whether the marker's measured side matches the configured size (a wrong height, a
     /// misdetection or a marker on the floor shows up as a size error).
-    pub fn is_plausible(&self, pose: &RobotPose) -> bool {
+    pub fn is_plausible(&self, pose: &MarkerPose) -> bool {
         ((pose.marker_side_m - self.marker_size_m) / self.marker_size_m).abs()
             <= self.max_size_error
     }
 
     /// Poses of all configured robots among `undistorted` detections (others are skipped),
     /// in detection order, and the number rejected as implausible (size check).
-    pub fn estimate(&self, undistorted: &[MarkerDetection]) -> (Vec<RobotPose>, usize) {
-        let all: Vec<RobotPose> = undistorted
+    pub fn estimate(&self, undistorted: &[MarkerDetection]) -> (Vec<MarkerPose>, usize) {
+        let all: Vec<MarkerPose> = undistorted
             .iter()
             .filter_map(|d| {
                 let r = self.robots.iter().find(|r| r.marker_id == d.id)?;
@@ -122,7 +122,7 @@ impl PoseEstimator {
             })
             .collect();
         let n = all.len();
-        let good: Vec<RobotPose> = all.into_iter().filter(|p| self.is_plausible(p)).collect();
+        let good: Vec<MarkerPose> = all.into_iter().filter(|p| self.is_plausible(p)).collect();
         let rejected = n - good.len();
         (good, rejected)
     }

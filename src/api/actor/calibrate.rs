@@ -63,7 +63,7 @@ impl ActorStation {
         };
         plan.validate()
             .map_err(crate::api::calibration::calibration_error)?;
-        use crate::station::trial::TrialState as S;
+        use crate::station::trial::Lifecycle as S;
         if matches!(snap.status.state, S::Starting | S::Running) {
             return Err(StationError::Conflict(format!(
                 "robot {robot}: a trial is running; stop it first"

@@ -155,8 +155,7 @@ impl ActorStation {
         let s = self.snapshot().await.ok()?;
         let live = matches!(
             s.status.state,
-            crate::station::trial::TrialState::Starting
-                | crate::station::trial::TrialState::Running
+            crate::station::trial::Lifecycle::Starting | crate::station::trial::Lifecycle::Running
         );
         s.id.filter(|_| live)
     }

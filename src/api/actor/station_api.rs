@@ -21,7 +21,7 @@ use crate::station::trial::api::{
 #[async_trait::async_trait]
 impl StationApi for ActorStation {
     async fn status(&self) -> StationStatus {
-        use crate::station::trial::TrialState as S;
+        use crate::station::trial::Lifecycle as S;
         match self.snapshot().await {
             Ok(s) => {
                 let live = matches!(s.status.state, S::Starting | S::Running);
@@ -238,8 +238,7 @@ impl StationApi for ActorStation {
         let snap = self.snapshot().await?;
         let live = matches!(
             snap.status.state,
-            crate::station::trial::TrialState::Starting
-                | crate::station::trial::TrialState::Running
+            crate::station::trial::Lifecycle::Starting | crate::station::trial::Lifecycle::Running
         );
         let (values, mesh) = if live {
             (snap.params, snap.mesh)

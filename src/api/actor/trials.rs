@@ -12,7 +12,7 @@ use super::{internal, now_ms, ActorStation};
 use crate::api::handle::*;
 use crate::config::Config;
 use crate::station::trial::api::PrepareTrial;
-use crate::station::trial::StartTrial as StartRecording;
+use crate::station::trial::BeginTrial;
 
 /// The largest swarm a live trial accepts.
 pub(crate) const MAX_LIVE_AGENTS: usize = 100_000;
@@ -150,7 +150,7 @@ impl ActorStation {
         .await
         .map_err(internal)?
         .map_err(internal)?;
-        self.ask(StartRecording { out_dir: Some(dir) })
+        self.ask(BeginTrial { out_dir: Some(dir) })
             .await?
             .map_err(|e| StationError::Internal(e.to_string()))?;
         Ok(started)

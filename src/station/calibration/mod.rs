@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use swarmlab_protocol::{Wheel, MAX_CALIBRATION_MS, PULSE_RANGE_US};
 
 use super::estimator::Estimator;
-use super::trial::{Trial, TrialState};
+use super::trial::{Lifecycle, Trial};
 use crate::config::CameraConfig;
 use crate::robotics::motor_fit::{FitError, MotorFit};
 use crate::robotics::wheel_odometry::{OdometryError, TrackPoint};
@@ -194,8 +194,8 @@ impl Handler<CalibrateMotors> for Trial {
         let id = msg.robot_id;
         let refuse = |e| Box::pin(fut::ready(Err(e))) as Self::Result;
         match self.state {
-            TrialState::Starting => return refuse(CalibrationError::TrialRunning("starting")),
-            TrialState::Running => return refuse(CalibrationError::TrialRunning("running")),
+            Lifecycle::Starting => return refuse(CalibrationError::TrialRunning("starting")),
+            Lifecycle::Running => return refuse(CalibrationError::TrialRunning("running")),
             _ => {}
         }
         if !self.slots.iter().any(|s| s.id == id) {

@@ -12,7 +12,7 @@ use tokio::sync::mpsc;
 use super::{CalibrationError, CalibrationPlan, MotorCalibration, SpinRecord, StoredAck};
 use crate::robotics::motor_fit::{fit_motors, FitSettings, SpinSample};
 use crate::robotics::wheel_odometry::{wheel_travel, window_speed, TrackPoint};
-use crate::station::camera::Capture;
+use crate::station::camera::Observe;
 use crate::station::estimator::{Estimator, TrackStatus};
 use crate::station::link::{CalibrationReply, LinkAddr, SendCalibration};
 
@@ -28,7 +28,7 @@ const FIND_TIMEOUT: Duration = Duration::from_secs(2);
 /// smoothing, so the track does not lag).
 pub(super) struct Sampler {
     pub(super) robot: u16,
-    pub(super) camera: Recipient<Capture>,
+    pub(super) camera: Recipient<Observe>,
     pub(super) estimator: Estimator,
     pub(super) time_unit_s: f64,
     pub(super) origin: Instant,
@@ -49,7 +49,7 @@ impl Sampler {
         let t = t_s / self.time_unit_s;
         let items = self
             .camera
-            .send(Capture {
+            .send(Observe {
                 seq: self.seq,
                 t,
                 expect: Default::default(),

@@ -1,6 +1,6 @@
 //! The camera: the source of robot observations, and the messages every camera source shares.
 //!
-//! This file owns the types all sources and their consumers share ([`Capture`], [`Detection`],
+//! This file owns the types all sources and their consumers share ([`Observe`], [`Detection`],
 //! the simulated robots' ground truth [`SimWorld`]); the sources live beside it and only import
 //! from here: [`sim::SimCamera`] (a simulated tracker with noise, latency and dropped frames)
 //! and, with feature `vision`, [`vision::VisionCamera`] (OpenCV on synthetic, device, file or
@@ -138,7 +138,7 @@ pub struct Detection {
 /// must be visible (lockstep: the camera waits briefly until the simulation applied it).
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "Vec<Detection>")]
-pub struct Capture {
+pub struct Observe {
     pub seq: u64,
     pub t: f64,
     pub expect: BTreeMap<u16, u32>,

@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::{Capture, Detection, SimWorld};
+use super::{Detection, Observe, SimWorld};
 use crate::config::CameraConfig;
 
 /// The simulated camera.
@@ -39,9 +39,9 @@ impl Actor for SimCamera {
     type Context = Context<Self>;
 }
 
-impl Handler<Capture> for SimCamera {
-    type Result = MessageResult<Capture>;
-    fn handle(&mut self, msg: Capture, _: &mut Context<Self>) -> Self::Result {
+impl Handler<Observe> for SimCamera {
+    type Result = MessageResult<Observe>;
+    fn handle(&mut self, msg: Observe, _: &mut Context<Self>) -> Self::Result {
         let deadline = Instant::now() + self.wait;
         let mut truth = self.world.snapshot();
         while msg

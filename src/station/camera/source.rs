@@ -5,7 +5,7 @@ use std::time::Duration;
 use actix::prelude::*;
 
 use super::sim::SimCamera;
-use super::{Capture, SimWorld};
+use super::{Observe, SimWorld};
 
 /// Starts the configured camera source: the simulated tracker, or (feature `vision`) the
 /// synthetic / device / file / url camera of [`super::vision`]. Without the feature a
@@ -17,7 +17,7 @@ pub fn start_camera(
     wait: Duration,
     time_unit_s: f64,
     hooks: super::events::CameraHooks,
-) -> Result<Recipient<Capture>, crate::station::LifecycleError> {
+) -> Result<Recipient<Observe>, crate::station::LifecycleError> {
     use crate::config::CameraSource;
     match cfg.camera.source {
         CameraSource::Simulated => {

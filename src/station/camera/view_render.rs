@@ -15,14 +15,14 @@ use opencv::prelude::*;
 
 use super::view::CameraView;
 use crate::vision::annotate::encode_jpeg;
-use crate::vision::{MarkerDetection, RobotPose, ViewGeometry};
+use crate::vision::{MarkerDetection, MarkerPose, ViewGeometry};
 
 /// A frame to draw.
 #[derive(Debug)]
 pub struct ViewJob {
     pub image: Mat,
     pub detections: Vec<MarkerDetection>,
-    pub poses: Vec<RobotPose>,
+    pub poses: Vec<MarkerPose>,
 }
 
 #[derive(Debug, Default)]

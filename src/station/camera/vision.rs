@@ -23,7 +23,7 @@ use tokio::sync::oneshot;
 
 use super::events::{CameraEvent, CameraEvents, CameraHooks};
 use super::vision_worker::{run_capture_worker, run_synthetic_worker, Job, Latest, SyntheticSetup};
-use super::{Capture, Detection, SimWorld};
+use super::{Detection, Observe, SimWorld};
 use crate::config::{CameraSource, Config, StallPolicy};
 use crate::station::LifecycleError;
 
@@ -44,7 +44,7 @@ struct Stall {
     pending: Option<oneshot::Receiver<Vec<Detection>>>,
 }
 
-/// The vision Camera actor (answers [`Capture`] like the simulated tracker).
+/// The vision Camera actor (answers [`Observe`] like the simulated tracker).
 #[derive(Debug)]
 pub struct VisionCamera {
     mode: Mode,
@@ -138,7 +138,7 @@ enum Outcome {
 }
 
 impl VisionCamera {
-    fn capture_synthetic(&mut self, msg: Capture) -> ResponseActFuture<Self, Vec<Detection>> {
+    fn capture_synthetic(&mut self, msg: Observe) -> ResponseActFuture<Self, Vec<Detection>> {
         let Mode::Synthetic(jobs) = &self.mode else {
             return Box::pin(fut::ready(Vec::new()));
         };
@@ -199,7 +199,7 @@ impl VisionCamera {
         }))
     }
 
-    fn capture_live(&mut self, msg: Capture) -> ResponseActFuture<Self, Vec<Detection>> {
+    fn capture_live(&mut self, msg: Observe) -> ResponseActFuture<Self, Vec<Detection>> {
         let Mode::Live(latest) = &self.mode else {
             return Box::pin(fut::ready(Vec::new()));
         };
@@ -263,10 +263,10 @@ impl VisionCamera {
     }
 }
 
-impl Handler<Capture> for VisionCamera {
+impl Handler<Observe> for VisionCamera {
     type Result = ResponseActFuture<Self, Vec<Detection>>;
 
-    fn handle(&mut self, msg: Capture, _: &mut Context<Self>) -> Self::Result {
+    fn handle(&mut self, msg: Observe, _: &mut Context<Self>) -> Self::Result {
         match self.mode {
             Mode::Synthetic(_) => self.capture_synthetic(msg),
             Mode::Live(_) => self.capture_live(msg),

@@ -8,7 +8,7 @@ use crate::config::{CameraSource, Config};
 use crate::station::LifecycleError;
 use crate::vision::pose::wrap_angle;
 use crate::vision::{
-    CaptureSource, CornerMarker, RobotMarker, RobotPose, SyntheticCamera, VisionConfig,
+    CaptureSource, CornerMarker, MarkerPose, RobotMarker, SyntheticCamera, VisionConfig,
 };
 
 /// Errors of the vision camera source.
@@ -151,7 +151,7 @@ pub fn synthetic_camera_for(cfg: &Config, v: &VisionConfig) -> SyntheticCamera {
 }
 
 /// Vision poses (corner-origin arena) to station detections (centred arena).
-pub(super) fn to_detections(poses: &[RobotPose], half: [f64; 2], t: f64) -> Vec<Detection> {
+pub(super) fn to_detections(poses: &[MarkerPose], half: [f64; 2], t: f64) -> Vec<Detection> {
     poses
         .iter()
         .filter_map(|p| {

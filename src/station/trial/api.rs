@@ -16,7 +16,7 @@ use std::time::Instant;
 use actix::prelude::*;
 use tokio::sync::{oneshot, watch};
 
-use super::{Trial, TrialState, TrialStatus};
+use super::{Lifecycle, Trial, TrialStatus};
 use crate::config::params::LiveParams;
 use crate::config::Config;
 use crate::continuum::{Desired, DesiredSpec, Grid};
@@ -31,8 +31,8 @@ use crate::station::recorder::CloseRecording;
 use crate::station::swarm::{Dynamics, VirtualSwarm};
 use crate::units::SCALE;
 
-mod ops;
-pub use ops::{ApiPause, GetScratch, ResumeRobot};
+mod interventions;
+pub use interventions::{ApiPause, GetScratch, ResumeRobot};
 
 /// Side of the downsampled density grid in frames.
 pub const DENSITY_SIDE: usize = 50;
@@ -88,7 +88,7 @@ impl ApiState {
 pub struct InstallFrames(pub watch::Sender<Arc<Frame>>);
 
 /// Re-plan the idle supervisor for a new trial `id` with `cfg` (same robots, clock and
-/// camera as the station; new controller and swarm). Follow with `StartTrial`.
+/// camera as the station; new controller and swarm). Follow with `BeginTrial`.
 #[derive(Debug, Message)]
 #[rtype(result = "Result<(), StationError>")]
 pub struct PrepareTrial {
@@ -154,7 +154,7 @@ fn ended() -> StationError {
 
 impl Trial {
     pub(in crate::station) fn live(&self) -> bool {
-        matches!(self.state, TrialState::Starting | TrialState::Running)
+        matches!(self.state, Lifecycle::Starting | Lifecycle::Running)
     }
 
     /// Hook at the start of tick `seq`: applies the queued live changes before the tick's
@@ -305,7 +305,7 @@ impl Trial {
             let _ = r.send(Err(ended()));
         }
         let reason = self.api.stop_reason.take().unwrap_or_else(|| {
-            if self.state == TrialState::Failed {
+            if self.state == Lifecycle::Failed {
                 "failed".into()
             } else {
                 "completed".into()
@@ -412,7 +412,7 @@ impl Handler<PrepareTrial> for Trial {
         self.n_virtual = n_virtual;
         self.max_ticks = cfg.ticks() as u64;
         self.time_unit_s = 1.0 / (cfg.sim.dt * cfg.station.tick_hz);
-        self.state = TrialState::Idle;
+        self.state = Lifecycle::Idle;
         self.tick = 0;
         self.t = 0.0;
         self.ack_wait = None;
@@ -512,7 +512,7 @@ impl Trial {
         self.api.stop_reason = Some(reason.to_string());
         self.release_held();
         let rec = self.recorder.clone();
-        self.finish(TrialState::Stopped, ctx);
+        self.finish(Lifecycle::Stopped, ctx);
         let stopped = TrialStopped {
             id: self.api.id.clone().unwrap_or_default(),
             tick: self.tick,
@@ -605,7 +605,7 @@ impl Handler<ApiStatus> for Trial {
                 .map(|stats, act, _| ApiSnapshot {
                     status: act.status(),
                     id: act.api.id.clone(),
-                    tick_rate_hz: if act.state == TrialState::Running && !act.api.paused {
+                    tick_rate_hz: if act.state == Lifecycle::Running && !act.api.paused {
                         act.api.rate_hz
                     } else {
                         0.0

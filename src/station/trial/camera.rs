@@ -9,8 +9,8 @@ use actix::prelude::*;
 
 use super::Trial;
 use crate::config::StallPolicy;
-use crate::station::camera_events::CameraEvent;
-use crate::station::camera_view::CameraView;
+use crate::station::camera::events::CameraEvent;
+use crate::station::camera::view::CameraView;
 use crate::station::recorder::RecordEvent;
 
 /// Ask for the camera view slot.

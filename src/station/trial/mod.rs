@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use actix::prelude::*;
 use tokio::sync::oneshot;
 
-use super::camera::{Capture, SimWorld}; // camera source chosen by config
+use super::camera::{Observe, SimWorld}; // camera source chosen by config
 use super::clock::{Clock, StartClock, StopClock, TimeUp};
 use super::controller::{Compute, ControlOutput, ControllerHandle};
 use super::estimator::Estimator;
@@ -41,7 +41,7 @@ pub use status::{RobotStatus, TrialStatus};
 /// Lifecycle of a trial.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum TrialState {
+pub enum Lifecycle {
     Idle,
     /// Waiting for the configured robots to connect.
     Starting,
@@ -53,7 +53,7 @@ pub enum TrialState {
 /// Start the trial; its recording goes to `out_dir` (or under `station.data_root`).
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "Result<PathBuf, LifecycleError>")]
-pub struct StartTrial {
+pub struct BeginTrial {
     pub out_dir: Option<PathBuf>,
 }
 
@@ -78,9 +78,9 @@ pub struct Trial {
     pub(super) cfg: Config,
     pub(super) arena: ArenaMap,
     pub(super) time_unit_s: f64,
-    pub(super) state: TrialState,
+    pub(super) state: Lifecycle,
     pub(super) clock: Addr<Clock>,
-    pub(super) camera: Recipient<Capture>, // any camera source
+    pub(super) camera: Recipient<Observe>, // any camera source
     /// Detections to robot poses (pure; run inline at each tick).
     pub(super) estimator: Estimator,
     /// The controller thread (dropping it stops the thread).
@@ -115,7 +115,7 @@ pub struct Trial {
     /// process-wide metrics (`/metrics`), shared lock-free with the API.
     pub(super) metrics: std::sync::Arc<crate::obs::StationMetrics>,
     /// The camera's annotated view, and whether the camera is stalled (camera.rs).
-    pub(super) camera_view: super::camera_view::CameraView,
+    pub(super) camera_view: super::camera::view::CameraView,
     pub(super) camera_stalled: bool,
     /// A fault injected by a test (faults.rs), applied to the next tick.
     pub(super) fault: Option<super::faults::Fault>,
@@ -211,9 +211,9 @@ impl Trial {
             Duration::ZERO
         };
         // simulated tracker or vision camera per camera.source
-        let camera_view = super::camera_view::CameraView::for_config(&cfg);
-        let (events, camera_events) = super::camera_events::channel();
-        let hooks = super::camera_events::CameraHooks {
+        let camera_view = super::camera::view::CameraView::for_config(&cfg);
+        let (events, camera_events) = super::camera::events::channel();
+        let hooks = super::camera::events::CameraHooks {
             events,
             view: camera_view.clone(),
         };
@@ -236,7 +236,7 @@ impl Trial {
             Trial {
                 arena,
                 time_unit_s,
-                state: TrialState::Idle,
+                state: Lifecycle::Idle,
                 clock,
                 camera,
                 estimator,
@@ -292,8 +292,8 @@ impl Trial {
         }
     }
 
-    pub(super) fn finish(&mut self, state: TrialState, ctx: &mut Context<Self>) {
-        if matches!(self.state, TrialState::Stopped | TrialState::Failed) {
+    pub(super) fn finish(&mut self, state: Lifecycle, ctx: &mut Context<Self>) {
+        if matches!(self.state, Lifecycle::Stopped | Lifecycle::Failed) {
             return;
         }
         self.state = state;
@@ -302,7 +302,7 @@ impl Trial {
             l.addr.stop();
         }
         let detail = serde_json::json!({"ebar_pct": self.last.ebar_pct, "error": self.error});
-        if state == TrialState::Failed {
+        if state == Lifecycle::Failed {
             self.metrics.trials_failed.inc();
             tracing::error!(trial = %self.cfg.name, tick = self.tick, error = ?self.error, "trial failed");
         } else {
@@ -310,7 +310,7 @@ impl Trial {
             tracing::info!(trial = %self.cfg.name, tick = self.tick, ebar_pct = self.last.ebar_pct, "trial stopped");
         }
         self.event(
-            if state == TrialState::Failed {
+            if state == Lifecycle::Failed {
                 "failed"
             } else {
                 "stop"
@@ -334,7 +334,7 @@ impl Trial {
 
     pub(super) fn fail(&mut self, e: String, ctx: &mut Context<Self>) {
         self.error = Some(e);
-        self.finish(TrialState::Failed, ctx);
+        self.finish(Lifecycle::Failed, ctx);
     }
 }
 
@@ -348,7 +348,7 @@ impl Trial {
     }
 
     pub(super) fn begin(&mut self) {
-        self.state = TrialState::Running;
+        self.state = Lifecycle::Running;
         self.last_fired = None;
         self.run = RunFigures {
             started: Some(Instant::now()),
@@ -372,10 +372,10 @@ impl Trial {
     }
 }
 
-impl Handler<StartTrial> for Trial {
+impl Handler<BeginTrial> for Trial {
     type Result = Result<PathBuf, LifecycleError>;
-    fn handle(&mut self, msg: StartTrial, ctx: &mut Context<Self>) -> Self::Result {
-        if self.state != TrialState::Idle {
+    fn handle(&mut self, msg: BeginTrial, ctx: &mut Context<Self>) -> Self::Result {
+        if self.state != Lifecycle::Idle {
             return Err(LifecycleError::State(format!("trial is {:?}", self.state)));
         }
         if let Some(id) = self.calibrating {
@@ -404,10 +404,10 @@ impl Handler<StartTrial> for Trial {
             self.recorder = Some(rec.start());
         }
         self.out_dir = Some(dir.clone());
-        self.state = TrialState::Starting;
+        self.state = Lifecycle::Starting;
         let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.station.connect_timeout_s);
         ctx.run_interval(Duration::from_millis(10), move |act, ctx| {
-            if act.state != TrialState::Starting {
+            if act.state != Lifecycle::Starting {
                 return;
             }
             if act.all_connected() || Instant::now() >= deadline {
@@ -434,10 +434,10 @@ impl Handler<TimeUp> for Trial {
     type Result = ();
     fn handle(&mut self, m: TimeUp, ctx: &mut Context<Self>) {
         // the last periods were skipped: the trial's time is up all the same
-        if self.state == TrialState::Running && self.in_flight.is_none() {
+        if self.state == Lifecycle::Running && self.in_flight.is_none() {
             self.t = m.periods as f64 * self.cfg.sim.dt;
             self.run.completed = true;
-            self.finish(TrialState::Stopped, ctx);
+            self.finish(Lifecycle::Stopped, ctx);
         }
     }
 }
@@ -445,7 +445,7 @@ impl Handler<TimeUp> for Trial {
 impl Handler<StopTrial> for Trial {
     type Result = ();
     fn handle(&mut self, _: StopTrial, ctx: &mut Context<Self>) {
-        self.finish(TrialState::Stopped, ctx);
+        self.finish(Lifecycle::Stopped, ctx);
     }
 }
 
@@ -460,7 +460,7 @@ impl Handler<WaitFinished> for Trial {
     type Result = ResponseFuture<TrialStatus>;
     fn handle(&mut self, _: WaitFinished, _: &mut Context<Self>) -> Self::Result {
         let st = self.status();
-        if matches!(self.state, TrialState::Stopped | TrialState::Failed) {
+        if matches!(self.state, Lifecycle::Stopped | Lifecycle::Failed) {
             return Box::pin(async move { st });
         }
         let (tx, rx) = oneshot::channel();

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use actix::prelude::*;
 use swarmlab_protocol::{Hello, RejectReason};
 
-use super::{Trial, TrialState};
+use super::{Lifecycle, Trial};
 use crate::robotics::Pose;
 use crate::station::estimator::{RobotEstimate, TrackStatus};
 use crate::station::link::{
@@ -66,7 +66,7 @@ impl Trial {
             if let Some(e) = est.filter(|e| e.pose.is_finite()) {
                 slot.last_pose = e.pose;
             }
-            if was != active && self.state == TrialState::Running && seq > 0 {
+            if was != active && self.state == Lifecycle::Running && seq > 0 {
                 let kind = if active { "robot_found" } else { "robot_lost" };
                 slot.losses += u32::from(!active);
                 if active {

@@ -1,7 +1,7 @@
 //! The trial's status (`GetStatus`, the operator API's snapshot) and its `summary.json`: the
 //! figures every trial reports, then the station's own fields.
 
-use super::{Trial, TrialState};
+use super::{Lifecycle, Trial};
 use crate::robotics::Pose;
 use crate::station::estimator::TrackStatus;
 use std::path::PathBuf;
@@ -29,7 +29,7 @@ pub struct RobotStatus {
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct TrialStatus {
     pub name: String,
-    pub state: TrialState,
+    pub state: Lifecycle,
     pub tick: u64,
     pub t: f64,
     pub ebar_pct: f64,
@@ -139,7 +139,7 @@ impl Trial {
     /// `summary.json`: the figures every trial reports, then the station's status.
     pub(in crate::station) fn summary_json(&self) -> serde_json::Value {
         let reason = match (self.state, &self.interrupted) {
-            (TrialState::Failed, _) => "failed",
+            (Lifecycle::Failed, _) => "failed",
             (_, Some(_)) => "shutdown",
             _ if self.run.completed => "completed",
             _ => "stopped",

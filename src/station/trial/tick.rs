@@ -9,10 +9,10 @@ use actix::prelude::*;
 use tokio::sync::oneshot;
 
 use super::stepper::{RobotIn, RobotOut};
-use super::{Trial, TrialState};
+use super::{Lifecycle, Trial};
 use crate::config::ClockMode;
 use crate::recording::schema::{kind, CommandRow, MetricsRow, PositionRow, TimingRow};
-use crate::station::camera::Capture;
+use crate::station::camera::Observe;
 use crate::station::clock::{Tick, TickDone};
 use crate::station::estimator::RobotEstimate;
 use crate::station::faults;
@@ -198,7 +198,7 @@ impl Trial {
 impl Handler<Tick> for Trial {
     type Result = ();
     fn handle(&mut self, tick: Tick, ctx: &mut Context<Self>) {
-        if self.state != TrialState::Running {
+        if self.state != Lifecycle::Running {
             self.clock.do_send(TickDone { seq: tick.seq });
             return;
         }
@@ -226,7 +226,7 @@ impl Handler<Tick> for Trial {
         // commands not written by then count as not written (the latency ends there)
         let write_wait =
             Duration::from_secs_f64(0.5 / self.cfg.station.tick_hz).min(Duration::from_millis(20));
-        let observe = async move { camera.send(Capture { seq, t, expect }).await };
+        let observe = async move { camera.send(Observe { seq, t, expect }).await };
         let fut = observe
             .into_actor(self)
             .then(move |res, act, _| {
@@ -325,7 +325,7 @@ impl Handler<Tick> for Trial {
                             act.tick = seq + 1;
                             act.t = (period + 1) as f64 * act.cfg.sim.dt;
                             act.run.completed = true;
-                            act.finish(TrialState::Stopped, ctx);
+                            act.finish(Lifecycle::Stopped, ctx);
                         }
                         act.clock.do_send(TickDone { seq });
                     }

@@ -1,13 +1,13 @@
-//! Pause / resume, resuming a held robot and the scratch state of a live change: the
-//! handlers of the operator API that came with the live-change check and the e-stop latch
-//! (a child of `trial_api`, so they see its state).
+//! Operator interventions in a running trial: pause and resume, resuming a robot held by the
+//! e-stop latch, and the scratch state a live change is checked on (a child of
+//! `trial::api`, so these handlers see its state).
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use actix::prelude::*;
 
-use super::{ended, Trial, TrialState};
+use super::{ended, Lifecycle, Trial};
 use crate::model::StationError;
 use crate::station::live_check::Scratch;
 
@@ -55,7 +55,7 @@ impl Trial {
 impl Handler<ApiPause> for Trial {
     type Result = Result<u64, StationError>;
     fn handle(&mut self, m: ApiPause, ctx: &mut Context<Self>) -> Self::Result {
-        if self.state != TrialState::Running {
+        if self.state != Lifecycle::Running {
             return Err(ended());
         }
         if self.api.paused == m.0 {
