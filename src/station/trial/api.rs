@@ -4,8 +4,9 @@
 //! parameters and desired density, the scratch state a live change is checked against
 //! (`station::live_check`), and the latest-wins per-tick frame.
 //!
-//! A child module of `trial`, so the handlers see the
-//! supervisor's state without widening its fields; `trial.rs` only calls the hooks
+//! A child module of `trial`, so the handlers see the supervisor's state without widening its
+//! fields; `frames` builds the per-tick frame, `prepare` readies a new trial, `interventions`
+//! pauses and resumes. `trial/mod.rs` only calls the hooks
 //! [`Trial::api_tick_boundary`], [`Trial::api_publish`], [`Trial::api_finished`],
 //! [`ApiState::held`] and [`ApiState::battery`].
 
@@ -21,17 +22,15 @@ use crate::config::params::LiveParams;
 use crate::config::Config;
 use crate::continuum::{Desired, DesiredSpec, Grid};
 use crate::model::{
-    Applied, DensityGrid, EstopReport, Frame, FrameMetrics, ParamsPatch, Reference, RobotPose,
-    StationError, TrialStopped,
+    Applied, DensityGrid, EstopReport, Frame, ParamsPatch, StationError, TrialStopped,
 };
-use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired};
+use crate::station::arena::{core_bandwidth, ArenaDesired};
 use crate::station::clock::GetClockStats;
-use crate::station::controller::ControllerHandle;
 use crate::station::recorder::CloseRecording;
-use crate::station::swarm::{Dynamics, VirtualSwarm};
-use crate::units::SCALE;
 
+mod frames;
 mod interventions;
+mod prepare;
 pub use interventions::{ApiPause, GetScratch, ResumeRobot};
 
 /// Side of the downsampled density grid in frames.
@@ -200,253 +199,12 @@ impl Trial {
             let _ = reply.send(Ok(Applied { tick: seq, t }));
         }
     }
-
-    /// Hook after tick `seq` completed: publishes its frame (latest wins) and refreshes the
-    /// density grid every [`DENSITY_EVERY`] ticks without waiting for it.
-    pub(in crate::station) fn api_publish(&mut self, seq: u64, t: f64, ctx: &mut Context<Self>) {
-        let out = &self.last;
-        let now = Instant::now();
-        if let Some(prev) = self.api.last_frame.replace(now) {
-            let dt = (now - prev).as_secs_f64();
-            if dt > 0.0 {
-                let r = 1.0 / dt;
-                self.api.rate_hz = if self.api.rate_hz > 0.0 {
-                    0.9 * self.api.rate_hz + 0.1 * r
-                } else {
-                    r
-                };
-            }
-        }
-        let (ts, es, kls) = &mut self.api.series;
-        ts.push(t);
-        es.push(out.ebar_pct);
-        kls.push(out.kl);
-        if seq % DENSITY_EVERY == 0 && !self.api.density_busy {
-            self.api.density_busy = true;
-            let n = DENSITY_SIDE.min(self.cfg.grid.mesh / 2);
-            let reply = self.controller.arena_density(n);
-            ctx.spawn(reply.into_actor(self).map(move |res, act, _| {
-                act.api.density_busy = false;
-                if let Ok((desired, estimated)) = res {
-                    act.api.density_seq += 1;
-                    act.api.density = Some(Arc::new(DensityGrid {
-                        seq: act.api.density_seq,
-                        tick: seq,
-                        n: (desired.len() as f64).sqrt().round() as usize,
-                        desired,
-                        estimated,
-                    }));
-                }
-            }));
-        }
-        let Some(tx) = &self.api.frames else { return };
-        // frames are in scenario units: the arena is [-pi, pi)^2
-        let s = |q: [f64; 2]| vec![q[0] / SCALE, q[1] / SCALE];
-        let p = &self.positions;
-        let agents = p[..2 * self.n_virtual]
-            .chunks_exact(2)
-            .map(|q| s([q[0], q[1]]))
-            .collect();
-        let mut robots = Vec::new();
-        let mut references = Vec::new();
-        for slot in &self.slots {
-            let r = slot.ref_index;
-            if let Some(q) = p.get(2 * r..2 * r + 2) {
-                let q = s([q[0], q[1]]);
-                references.push(Reference {
-                    id: slot.id.to_string(),
-                    x: q[0],
-                    y: q[1],
-                });
-            }
-            if let Some(e) = slot.estimate {
-                let q = s(self.arena.to_core([e.pose.x, e.pose.y]));
-                robots.push(RobotPose {
-                    id: slot.id.to_string(),
-                    x: q[0],
-                    y: q[1],
-                    theta: e.pose.theta,
-                });
-            }
-        }
-        let modes = match &self.api.desired {
-            Some(d) => d.means(t).iter().map(|(m, _)| m[..2].to_vec()).collect(),
-            None => Vec::new(),
-        };
-        let frame = Frame {
-            trial: self.api.id.clone(),
-            tick: seq,
-            t,
-            dim: 2,
-            agents,
-            robots,
-            references,
-            metrics: FrameMetrics {
-                l2_error_sq: out.l2_error_sq,
-                ebar_pct: out.ebar_pct,
-                kl: out.kl,
-            },
-            modes,
-            kp: self.cfg.control.kp,
-            tick_rate_hz: self.api.rate_hz,
-            density: self.api.density.clone(),
-            params: Some(LiveParams::of(&self.cfg)),
-            desired: self.api.desired_spec.clone(),
-            paused: self.api.paused,
-        };
-        tx.send_replace(Arc::new(frame));
-    }
-
-    /// Hook when the trial stops or fails: answers queued changes, completes summary.json
-    /// with the API's fields and draws the plots.
-    pub(in crate::station) fn api_finished(&mut self) {
-        for p in self.api.pending.drain(..) {
-            let (Pending::Params(_, r) | Pending::Desired(_, r)) = p;
-            let _ = r.send(Err(ended()));
-        }
-        let reason = self.api.stop_reason.take().unwrap_or_else(|| {
-            if self.state == Lifecycle::Failed {
-                "failed".into()
-            } else {
-                "completed".into()
-            }
-        });
-        let Some(dir) = self.out_dir.clone() else {
-            return;
-        };
-        let mut v = self.summary_json();
-        if let Some(o) = v.as_object_mut() {
-            // the recording's own name, never the server's absolute path
-            let name = dir.file_name().map(|n| n.to_string_lossy().into_owned());
-            o.insert("out_dir".into(), name.into());
-            o.insert("bandwidth".into(), self.cfg.density.bandwidth.into());
-            o.insert("speed_limit".into(), self.cfg.control.speed_limit.into());
-            o.insert("id".into(), self.api.id.clone().into());
-            o.insert("reason".into(), reason.into());
-            o.insert("ticks".into(), self.tick.into());
-            o.insert("kp".into(), self.cfg.control.kp.into());
-            o.insert("law".into(), self.cfg.control.law.to_string().into());
-            o.insert("agents".into(), self.cfg.agents.count.into());
-        }
-        let _ = std::fs::write(
-            dir.join("summary.json"),
-            serde_json::to_string_pretty(&v).unwrap_or_default(),
-        );
-        if self.cfg.output.plots {
-            let (ts, es, kls) = &self.api.series;
-            let plot = crate::recording::plots::series;
-            let _ = plot(
-                &dir.join("ebar.png"),
-                "percentage error E(t)",
-                "E (%)",
-                &ts[..],
-                &es[..],
-            );
-            let _ = plot(
-                &dir.join("kl.png"),
-                "KL divergence",
-                "D_KL",
-                &ts[..],
-                &kls[..],
-            );
-        }
-    }
 }
 
 impl Handler<InstallFrames> for Trial {
     type Result = ();
     fn handle(&mut self, m: InstallFrames, _: &mut Context<Self>) {
         self.api.frames = Some(m.0);
-    }
-}
-
-impl Handler<PrepareTrial> for Trial {
-    type Result = Result<(), StationError>;
-    fn handle(&mut self, m: PrepareTrial, _: &mut Context<Self>) -> Self::Result {
-        if self.live() {
-            return Err(StationError::Conflict("a trial is already running".into()));
-        }
-        if self.in_flight.is_some() {
-            return Err(StationError::Unavailable(
-                "the previous trial is finishing; try again".into(),
-            ));
-        }
-        let cfg = *m.cfg;
-        let k = self.slots.len();
-        if cfg.agents.count <= k {
-            return Err(StationError::invalid(
-                "agents.count",
-                format!("needs more agents than the station's {k} robots"),
-            ));
-        }
-        let desired = Desired::new(&cfg.desired, 2, cfg.agents.count as f64)
-            .map_err(|e| StationError::invalid(e.field.clone(), e.message.clone()))?;
-        let controller = ControllerHandle::start(&cfg, cfg.agents.count)
-            .map_err(|e| StationError::invalid("desired", e.to_string()))?;
-        let n_virtual = cfg.agents.count - k;
-        let mut positions = crate::station::initial_virtual(&cfg, n_virtual);
-        let poses = crate::station::initial_robot_poses(&cfg);
-        for (i, slot) in self.slots.iter_mut().enumerate() {
-            // a robot's reference starts where the robot is (or at its initial pose)
-            let p = slot
-                .estimate
-                .map(|e| e.pose)
-                .or_else(|| poses.get(&slot.id).copied())
-                .unwrap_or_default();
-            positions.extend_from_slice(&self.arena.to_core([p.x, p.y]));
-            slot.ref_index = n_virtual + i;
-            slot.tracking_error_m = 0.0;
-            slot.active = false;
-        }
-        self.swarm = VirtualSwarm::new(
-            positions.clone(),
-            core_kernel(&cfg.kernel),
-            cfg.sim.interaction,
-            Grid::new(2, cfg.grid.mesh),
-            cfg.sim.dt,
-            Dynamics::SingleIntegrator,
-        )
-        .start();
-        self.controller = controller; // the previous trial's thread stops and is joined
-        self.positions = positions;
-        self.n_virtual = n_virtual;
-        self.max_ticks = cfg.ticks() as u64;
-        self.time_unit_s = 1.0 / (cfg.sim.dt * cfg.station.tick_hz);
-        self.state = Lifecycle::Idle;
-        self.tick = 0;
-        self.t = 0.0;
-        self.ack_wait = None;
-        self.pending_ack = None;
-        self.expect.clear();
-        self.last = Default::default();
-        self.counters = super::Counters {
-            min_dist: f64::INFINITY,
-            ..Default::default()
-        };
-        self.out_dir = None;
-        self.error = None;
-        self.latencies.clear();
-        self.cfg = cfg;
-        let frames = self.api.frames.take();
-        let battery = std::mem::take(&mut self.api.battery);
-        // the E/KL history grows by one entry a tick: reserved here, so the tick does not
-        // reallocate it (capped; a longer trial grows past the cap as usual)
-        let cap = self.cfg.ticks().min(1 << 20) + 1;
-        let series = (
-            Vec::with_capacity(cap),
-            Vec::with_capacity(cap),
-            Vec::with_capacity(cap),
-        );
-        self.api = ApiState {
-            frames,
-            battery,
-            series,
-            id: Some(m.id),
-            desired: Some(desired),
-            desired_spec: Some(Arc::new(self.cfg.desired.clone())),
-            ..ApiState::default()
-        };
-        Ok(())
     }
 }
 
