@@ -19,6 +19,19 @@ use crate::station::faults;
 use crate::station::recorder::RecordTick;
 use crate::station::swarm::Integrate;
 
+/// Why a tick could not complete; the trial fails with its message.
+#[derive(Debug, thiserror::Error)]
+pub enum TickError {
+    #[error("camera unavailable")]
+    Camera,
+    #[error(transparent)]
+    Numeric(#[from] faults::NumericFault),
+    #[error(transparent)]
+    Controller(#[from] crate::station::controller::ControllerError),
+    #[error("virtual swarm unavailable")]
+    Swarm,
+}
+
 impl Trial {
     /// Stage 2: the roster from this tick's estimates, then the controller's density and
     /// sample positions, written in place (the density uses the active robots' measured
@@ -237,29 +250,29 @@ impl Handler<Tick> for Trial {
                         act.plan_compute(seq, t, est);
                         act.apply_fault(); // tests only (faults::InjectFault)
                                            // numeric guard: no NaN reaches the controller
-                        faults::check_input(&act.compute).map_err(|e| e.to_string())
+                        faults::check_input(&act.compute).map_err(TickError::from)
                     }
-                    Err(_) => Err("camera unavailable".to_string()),
+                    Err(_) => Err(TickError::Camera),
                 };
                 let ready = submitted.map(|()| {
                     act.controller
                         .submit(&act.compute, realtime.then_some(deadline));
                     act.controller.control(seq)
                 });
-                async move { ready?.await.map_err(|e| e.to_string()) }.into_actor(act)
+                async move { Ok::<(), TickError>(ready?.await?) }.into_actor(act)
             })
             .then(move |res, act, _| {
                 // numeric guard: a non-finite input fails the trial before any command is sent
                 let planned = res.and_then(|()| {
                     act.controller.take_control(&mut act.last);
-                    faults::check_output(&act.last).map_err(|e| e.to_string())?;
+                    faults::check_output(&act.last)?;
                     Ok(act.drive_robots(seq, periods))
                 });
                 let written = act.writes.clone().settled(seq);
                 async move {
                     let (integrate, rows) = planned?;
                     let last_write = tokio::time::timeout(write_wait, written).await;
-                    Ok::<_, String>((integrate, rows, last_write.ok().flatten()))
+                    Ok::<_, TickError>((integrate, rows, last_write.ok().flatten()))
                 }
                 .into_actor(act)
             })
@@ -278,7 +291,7 @@ impl Handler<Tick> for Trial {
                 let ack = act.pending_ack.take();
                 async move {
                     let (integrate, rows, latency) = res?;
-                    let positions = swarm.send(integrate).await.map_err(|e| e.to_string())?;
+                    let positions = swarm.send(integrate).await.map_err(|_| TickError::Swarm)?;
                     let acked = match ack {
                         Some(rx) => tokio::time::timeout(ack_timeout, rx)
                             .await
@@ -286,8 +299,8 @@ impl Handler<Tick> for Trial {
                             .unwrap_or(false),
                         None => true,
                     };
-                    let m = metrics.await.map_err(|e| e.to_string())?;
-                    Ok::<_, String>((positions, rows, latency, acked, m))
+                    let m = metrics.await?;
+                    Ok::<_, TickError>((positions, rows, latency, acked, m))
                 }
                 .into_actor(act)
             })
@@ -298,7 +311,7 @@ impl Handler<Tick> for Trial {
                     act.last.l2_error_sq = m.l2_error_sq;
                     act.last.ebar_pct = m.ebar_pct;
                     act.last.kl = m.kl;
-                    faults::check_output(&act.last).map_err(|e| e.to_string())?;
+                    faults::check_output(&act.last)?;
                     Ok((positions, rows, latency, acked))
                 });
                 match res {
@@ -329,7 +342,7 @@ impl Handler<Tick> for Trial {
                         }
                         act.clock.do_send(TickDone { seq });
                     }
-                    Err(e) => act.fail(e, ctx),
+                    Err(e) => act.fail(e.to_string(), ctx),
                 }
             });
         ctx.spawn(fut);
