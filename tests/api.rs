@@ -463,3 +463,25 @@ async fn websocket_frames_arrive() {
     assert_eq!(st["clients"], 2);
     assert!(st["tick_rate_hz"].as_f64().unwrap() > 10.0, "{st}");
 }
+
+/// A trial requested over the API runs with the station's own link section: a station that
+/// listens beyond loopback with its fleet secret given at start (as from a secret file in a
+/// container) starts trials, although the request's tree (defaults + scenario) has no secret.
+#[tokio::test]
+async fn a_trial_keeps_the_stations_link_secret() {
+    let s = Server::start_with(
+        1,
+        swarmlab::api::ApiOptions::default(),
+        &[
+            "station.listen=\"0.0.0.0:0\"",
+            "link.fleet_secret=\"a-fleet-secret-for-this-test\"",
+        ],
+    )
+    .await;
+    let id = s.start_small(&[]).await;
+    assert!(!id.is_empty());
+    let (code, _) = s
+        .json(Method::POST, "/trials/current/stop", json!({}))
+        .await;
+    assert!(code < 300, "stop: {code}");
+}

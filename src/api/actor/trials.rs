@@ -56,7 +56,8 @@ impl ActorStation {
     }
 
     /// Keeps the station's own sections (clock, robots, arena, camera, tracking, safety,
-    /// recording) and checks what the station needs of the rest.
+    /// recording, http, link, log: the `STATION_SECTIONS` a request may not set) and checks
+    /// what the station needs of the rest.
     pub(super) fn fit(&self, mut cfg: Config) -> Result<Config, StationError> {
         let b = &self.base;
         if (cfg.sim.dt - b.sim.dt).abs() > 1e-12 {
@@ -78,6 +79,11 @@ impl ActorStation {
         cfg.tracking = b.tracking.clone();
         cfg.safety = b.safety.clone();
         cfg.recording = b.recording.clone();
+        // the robots' secrets and the listeners were fixed when the station started (a
+        // secret from a file or the environment is only in the station's own tree)
+        cfg.http = b.http.clone();
+        cfg.link = b.link.clone();
+        cfg.log = b.log.clone();
         cfg.validate_for_station().map_err(config_error)?;
         Ok(cfg)
     }
