@@ -220,3 +220,137 @@ fn tracking_law_makes_the_error_decay_at_rate_kp() {
         );
     }
 }
+
+fn loop_at(dim: usize, mesh: usize, positions: Vec<f64>) -> ClosedLoop {
+    ClosedLoop::new(LoopSetup {
+        dim,
+        mesh,
+        bandwidth: 0.4,
+        kernel: KernelParams::default(),
+        control: ControlParams {
+            speed_limit: Some(3.0),
+            ..ControlParams::default()
+        },
+        dt: 0.01,
+        interaction: InteractionMethod::Mesh,
+        desired: DesiredSpec {
+            modes: vec![Mode {
+                mean: vec![0.5; dim],
+                kappa: vec![1.5; dim],
+                weight: 1.0,
+                trajectory: vec![],
+            }],
+        },
+        positions,
+    })
+    .expect("valid setup")
+}
+
+#[test]
+fn sorted_and_unsorted_agents_give_the_same_tick() {
+    use rand::{Rng, SeedableRng};
+    let pi = std::f64::consts::PI;
+    for (dim, mesh, n) in [(2, 64, 6000), (3, 16, 3000), (1, 128, 2500)] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        let start: Vec<f64> = (0..n * dim).map(|_| rng.gen_range(-pi..pi)).collect();
+        let mut sorted = loop_at(dim, mesh, start);
+        sorted.set_cell_order(Some(3));
+        // every tick (sorting on ticks 0, 3, 6, 9, nearly sorted between) against one tick
+        // of an unsorted swarm started from the same positions: they differ only by the
+        // deposit's summation order
+        for tick in 0..10 {
+            let mut plain = loop_at(dim, mesh, sorted.positions().to_vec());
+            plain.set_cell_order(None);
+            let a = sorted.step().metrics;
+            let b = plain.step().metrics;
+            let rel = |x: f64, y: f64| (x - y).abs() / y.abs().max(1e-300);
+            assert!(
+                rel(a.l2_error_sq, b.l2_error_sq) < 1e-12,
+                "dim {dim} tick {tick}"
+            );
+            assert!(
+                rel(a.kl, b.kl) < 1e-12,
+                "dim {dim} tick {tick}: {} vs {}",
+                a.kl,
+                b.kl
+            );
+            let worst = sorted
+                .positions()
+                .iter()
+                .zip(plain.positions())
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                worst < 1e-13,
+                "dim {dim} tick {tick}: positions differ by {worst:e}"
+            );
+            let ids = sorted.agent_ids().unwrap().to_vec();
+            assert!(plain.agent_ids().is_none());
+            for (slot, id) in ids.iter().enumerate() {
+                for a in 0..dim {
+                    let u = sorted.control()[slot * dim + a];
+                    let v = plain.control()[*id as usize * dim + a];
+                    assert!(
+                        (u - v).abs() < 1e-11 * v.abs().max(1.0),
+                        "dim {dim} agent {id}"
+                    );
+                }
+            }
+        }
+        // switching the order off puts storage back in id order
+        let before = sorted.positions().to_vec();
+        sorted.set_cell_order(None);
+        assert_eq!(sorted.positions(), &before[..]);
+        assert!(sorted.agent_ids().is_none());
+    }
+}
+
+#[test]
+fn pruned_transforms_give_the_unpruned_field() {
+    use rand::{Rng, SeedableRng};
+    // the estimate's spectrum is zero outside its band, so the controller transforms only the
+    // band; a density set from outside is transformed in full: both must give the same field
+    for sampling in [Sampling::Linear, Sampling::Cubic] {
+        let grid = Grid::new(2, 96);
+        let kernel = Kernel::new(KernelParams::default(), 2);
+        let params = ControlParams {
+            sampling,
+            ..ControlParams::default()
+        };
+        let mut pruned = Controller::new(grid, &kernel, 0.4, params, 300.0);
+        let mut full = Controller::new(grid, &kernel, 0.4, params, 300.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let pos: Vec<f64> = (0..600).map(|_| rng.gen_range(-1.5..2.0)).collect();
+        pruned.estimate(&pos);
+        let rho = pruned.rho().to_vec();
+        full.set_density(&rho);
+        let target: Vec<f64> = (0..grid.len())
+            .map(|i| 300.0 / grid.volume() * (1.0 + 0.5 * coords(&grid, i)[0].cos()))
+            .collect();
+        for c in [&mut pruned, &mut full] {
+            c.desired_buffers().0.copy_from_slice(&target);
+            c.compute();
+        }
+        let compare = |a: &[Vec<f64>], b: &[Vec<f64>], what: &str| {
+            for (x, y) in a.iter().zip(b) {
+                let scale = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let worst = x
+                    .iter()
+                    .zip(y)
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0.0, f64::max);
+                assert!(
+                    worst < 1e-12 * scale,
+                    "{sampling:?} {what}: {worst:e} of {scale:e}"
+                );
+            }
+        };
+        compare(pruned.interaction_field(), full.interaction_field(), "V");
+        compare(&pruned.flux(), &full.flux(), "w");
+        let mut up = vec![0.0; pos.len()];
+        let mut uf = vec![0.0; pos.len()];
+        pruned.sample(&pos, &mut up);
+        full.sample(&pos, &mut uf);
+        compare(&[up], &[uf], "u");
+    }
+}

@@ -10,6 +10,7 @@ use super::grid::Grid;
 use super::kernel::{Kernel, KernelParams};
 use super::law::{ControlParams, Controller, StageTimes};
 use super::metrics::{ErrorTracker, Metrics};
+use super::order::{CellOrder, SORT_EVERY, SORT_MIN_AGENTS};
 use super::swarm::{euler_step, Interaction, InteractionMethod};
 
 /// Everything a closed loop needs, independent of where it came from.
@@ -46,11 +47,40 @@ pub struct ClosedLoop {
     controller: Controller,
     desired: Desired,
     interaction: Interaction,
+    /// Agent positions in storage order (agent id order unless `order` sorts them by cell).
     positions: Vec<f64>,
     control: Vec<f64>,
     drift: Vec<f64>,
     tracker: ErrorTracker,
     tick: u64,
+    /// Large swarms: the cell order of the storage slots.
+    order: Option<CellOrder>,
+    /// `positions` in agent-id order, built on demand when the slots are sorted.
+    by_id: IdView,
+}
+
+/// A lazily built copy of the positions in agent-id order, reusing one buffer.
+#[derive(Default)]
+struct IdView {
+    view: std::cell::OnceCell<Vec<f64>>,
+    spare: std::cell::Cell<Vec<f64>>,
+}
+
+impl std::fmt::Debug for IdView {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("IdView")
+            .field("built", &self.view.get().is_some())
+            .finish()
+    }
+}
+
+impl IdView {
+    /// Forgets the view (the positions changed), keeping its buffer.
+    fn invalidate(&mut self) {
+        if let Some(v) = self.view.take() {
+            self.spare.set(v);
+        }
+    }
 }
 
 impl ClosedLoop {
@@ -60,8 +90,16 @@ impl ClosedLoop {
         let n = setup.positions.len() / setup.dim;
         let kernel = Kernel::new(setup.kernel, setup.dim);
         let desired = Desired::new(&setup.desired, setup.dim, n as f64)?;
-        let controller = Controller::new(grid, &kernel, setup.bandwidth, setup.control, n as f64);
+        let mut controller =
+            Controller::new(grid, &kernel, setup.bandwidth, setup.control, n as f64);
         let interaction = Interaction::new(kernel, setup.interaction, n, grid);
+        // particle-mesh interaction on this grid reads every mode of the density's counts
+        controller.set_full_counts(interaction.method() == InteractionMethod::Mesh);
+        let order = (n >= SORT_MIN_AGENTS).then(|| CellOrder::new(grid, n, SORT_EVERY));
+        let by_id = IdView::default();
+        if order.is_some() {
+            by_id.spare.set(vec![0.0; setup.positions.len()]);
+        }
         Ok(Self {
             grid,
             dt: setup.dt,
@@ -73,7 +111,33 @@ impl ClosedLoop {
             positions: setup.positions,
             tracker: ErrorTracker::default(),
             tick: 0,
+            order,
+            by_id,
         })
+    }
+
+    /// Keeps the agents stored in cell order, re-sorted every `every` ticks, or (None) in id
+    /// order. The default sorts swarms of [`SORT_MIN_AGENTS`] and more every [`SORT_EVERY`]
+    /// ticks. Results agree either way to round-off (the deposit sums in another order).
+    pub fn set_cell_order(&mut self, every: Option<u32>) {
+        if let Some(o) = self.order.take() {
+            let mut by_id = vec![0.0; self.positions.len()];
+            o.to_id_order(&self.positions, &mut by_id);
+            self.positions = by_id;
+        }
+        self.by_id.invalidate();
+        let n = self.positions.len() / self.grid.dim();
+        self.order = every.map(|e| CellOrder::new(self.grid, n, e));
+        if self.order.is_some() {
+            let mut spare = self.by_id.spare.take();
+            spare.resize(self.positions.len(), 0.0);
+            self.by_id.spare.set(spare);
+        }
+    }
+
+    /// Agent id held in each storage slot of [`Self::control`] (None: id order).
+    pub fn agent_ids(&self) -> Option<&[u32]> {
+        self.order.as_ref().map(|o| o.ids())
     }
 
     pub fn grid(&self) -> Grid {
@@ -92,11 +156,21 @@ impl ClosedLoop {
         self.dt
     }
 
+    /// Agent positions in agent-id order (flat, stride d).
     pub fn positions(&self) -> &[f64] {
-        &self.positions
+        let Some(order) = &self.order else {
+            return &self.positions;
+        };
+        self.by_id.view.get_or_init(|| {
+            let mut v = self.by_id.spare.take();
+            v.resize(self.positions.len(), 0.0);
+            order.to_id_order(&self.positions, &mut v);
+            v
+        })
     }
 
-    /// Control inputs u_i of the last tick.
+    /// Control inputs of the last tick in storage order: slot s belongs to agent
+    /// `agent_ids()[s]` when the swarm is kept in cell order, else to agent s.
     pub fn control(&self) -> &[f64] {
         &self.control
     }
@@ -157,11 +231,16 @@ impl ClosedLoop {
         let t = self.time();
         let mut stages = StageTimes::default();
         let t0 = Instant::now();
+        self.by_id.invalidate();
         {
             let (rd, rdt) = self.controller.desired_buffers();
             self.desired.evaluate_if_moved(&self.grid, t, rd, rdt);
         }
         let t1 = Instant::now();
+        // the periodic cell sort counts as part of the density stage, whose deposit it serves
+        if let Some(o) = self.order.as_mut() {
+            o.maybe_sort(&mut self.positions);
+        }
         self.controller.estimate(&self.positions);
         let t2 = Instant::now();
         self.controller.compute();

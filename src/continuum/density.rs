@@ -262,6 +262,11 @@ pub(crate) fn tsc_transfer(spectral: &Spectral) -> Vec<f64> {
 pub struct DensityEstimator {
     grid: Grid,
     multiplier: Vec<f64>,
+    /// Largest per-axis |k| with a non-zero multiplier: rho_hat vanishes outside it.
+    band: usize,
+    /// Whether [`Self::counts_hat`] must hold every mode (particle-mesh interaction reads it);
+    /// otherwise only the band is transformed.
+    full_counts: bool,
     counts: Vec<f64>,
     /// Spectrum of the raw TSC counts of the last estimate (shared with particle-mesh).
     counts_hat: Vec<Complex64>,
@@ -276,7 +281,7 @@ impl DensityEstimator {
         let d = grid.dim();
         let s = tsc_transfer(spectral);
         let scale = 1.0 / grid.cell_volume();
-        let multiplier = (0..spectral.spectral_len())
+        let multiplier: Vec<f64> = (0..spectral.spectral_len())
             .map(|flat| {
                 let idx = spectral.unflatten(flat);
                 let k2: f64 = (0..d).map(|a| spectral.wavenumber(a, idx[a]).powi(2)).sum();
@@ -290,9 +295,26 @@ impl DensityEstimator {
                 }
             })
             .collect();
+        // the largest per-axis |k| the multiplier keeps: every spectrum built from the
+        // estimate is zero outside it, so transforms of those spectra can be pruned
+        let band = multiplier
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| **m != 0.0)
+            .map(|(flat, _)| {
+                let idx = spectral.unflatten(flat);
+                (0..d)
+                    .map(|a| spectral.wavenumber(a, idx[a]).abs() as usize)
+                    .max()
+                    .unwrap_or(0)
+            })
+            .max()
+            .unwrap_or(0);
         Self {
             grid,
             multiplier,
+            band,
+            full_counts: false,
             counts: vec![0.0; grid.len()],
             counts_hat: spectral.make_spectrum(),
             depositor: Depositor::new(&grid),
@@ -300,9 +322,22 @@ impl DensityEstimator {
         }
     }
 
-    /// Spectrum of the TSC counts of the last [`Self::estimate`].
+    /// Spectrum of the TSC counts of the last [`Self::estimate`]: every mode when
+    /// [`Self::set_full_counts`] asked for them, else only those inside [`Self::band`]
+    /// (zero outside).
     pub fn counts_hat(&self) -> &[Complex64] {
         &self.counts_hat
+    }
+
+    /// Largest per-axis |k| the estimate keeps (modes whose Gaussian factor
+    /// exp(-sigma^2 |k|^2 / 2) is below 1e-20 are dropped; the rest form this box).
+    pub fn band(&self) -> usize {
+        self.band
+    }
+
+    /// Keeps every mode of the counts' spectrum (for particle-mesh interaction sharing it).
+    pub fn set_full_counts(&mut self, full: bool) {
+        self.full_counts = full;
     }
 
     /// Estimates the density of `positions`, writing its spectrum and its grid values.
@@ -314,14 +349,20 @@ impl DensityEstimator {
         rho: &mut [f64],
     ) {
         self.depositor.run(&self.grid, positions, &mut self.counts);
-        spectral.forward(&self.counts, &mut self.counts_hat);
+        let counts_band = if self.full_counts {
+            usize::MAX
+        } else {
+            self.band
+        };
+        spectral.forward_band(&self.counts, &mut self.counts_hat, counts_band);
         rho_hat
             .iter_mut()
             .zip(&self.counts_hat)
             .zip(&self.multiplier)
             .for_each(|((r, c), m)| *r = c * *m);
-        self.work.copy_from_slice(rho_hat);
-        spectral.inverse(&mut self.work, rho);
+        let used = spectral.band_len(self.band);
+        self.work[..used].copy_from_slice(&rho_hat[..used]);
+        spectral.inverse_band(&mut self.work, rho, self.band);
     }
 }
 

@@ -131,10 +131,48 @@ impl Spectral {
 
     /// Forward transform of a real field into `out`.
     pub fn forward(&mut self, input: &[f64], out: &mut [Complex64]) {
+        self.forward_band(input, out, usize::MAX);
+    }
+
+    /// Number of half-axis columns a transform limited to per-axis |k| <= `band` touches
+    /// (d = 2; all of them when the band reaches the half axis' end).
+    fn band_columns(&self, band: usize) -> usize {
+        band.saturating_add(1).min(self.half)
+    }
+
+    /// How many leading spectral coefficients [`Self::inverse_band`] reads for `band` (the
+    /// rest of the spectrum may hold anything).
+    pub fn band_len(&self, band: usize) -> usize {
         if self.grid.dim() == 2 {
-            self.forward_2d(input, out);
+            self.band_columns(band) * self.grid.mesh()
+        } else {
+            self.spectral_len()
+        }
+    }
+
+    /// Forward transform keeping only the modes with |k_a| <= `band` on every axis: the
+    /// coefficients outside are written as zero. At d = 2 the column pass then runs on
+    /// `band + 1` of the M/2 + 1 columns; the coefficients it does compute are the same
+    /// operations as in [`Self::forward`], so they agree bit for bit. Other dimensions
+    /// transform in full and zero the outside modes.
+    pub fn forward_band(&mut self, input: &[f64], out: &mut [Complex64], band: usize) {
+        if self.grid.dim() == 2 {
+            self.forward_2d(input, out, self.band_columns(band));
             return;
         }
+        self.forward_full(input, out);
+        if band < self.grid.mesh() / 2 {
+            for (flat, c) in out.iter_mut().enumerate() {
+                let idx = self.unflatten(flat);
+                if (0..self.grid.dim()).any(|a| self.wavenumber(a, idx[a]).abs() > band as f64) {
+                    *c = Complex64::default();
+                }
+            }
+        }
+    }
+
+    /// Forward transform (d = 1 and 3).
+    fn forward_full(&mut self, input: &[f64], out: &mut [Complex64]) {
         let m = self.grid.mesh();
         let half = self.half;
         if !self.paired() || self.groups() > 1 {
@@ -168,8 +206,17 @@ impl Spectral {
 
     /// Inverse transform of a spectrum into a real field; `spec` is used as scratch.
     pub fn inverse(&mut self, spec: &mut [Complex64], out: &mut [f64]) {
+        self.inverse_band(spec, out, usize::MAX);
+    }
+
+    /// Inverse transform of a spectrum whose modes outside per-axis |k_a| <= `band` are zero
+    /// (they are not read). At d = 2 the column pass runs on `band + 1` of the M/2 + 1
+    /// columns (the others would transform zeros into zeros), and the result equals
+    /// [`Self::inverse`] of the same spectrum bit for bit up to the sign of zeros. Other
+    /// dimensions transform in full (the caller guarantees the zeros).
+    pub fn inverse_band(&mut self, spec: &mut [Complex64], out: &mut [f64], band: usize) {
         if self.grid.dim() == 2 {
-            self.inverse_2d(spec, out);
+            self.inverse_2d(spec, out, self.band_columns(band));
             return;
         }
         let m = self.grid.mesh();
@@ -276,7 +323,7 @@ impl Spectral {
     /// d = 2 forward: rows two at a time as complex FFTs, split straight into the transposed
     /// layout (column `r` of the `half x M` spectrum is row `r`'s half spectrum), then the
     /// column FFTs in place on contiguous lines.
-    fn forward_2d(&mut self, input: &[f64], out: &mut [Complex64]) {
+    fn forward_2d(&mut self, input: &[f64], out: &mut [Complex64], cols: usize) {
         let (m, half) = (self.grid.mesh(), self.half);
         let pairs = m / 2;
         let z = &mut self.lines[..pairs * m];
@@ -292,7 +339,7 @@ impl Spectral {
         const BLOCK: usize = 8;
         for p0 in (0..pairs).step_by(BLOCK) {
             let p1 = (p0 + BLOCK).min(pairs);
-            for (k, col) in out.chunks_exact_mut(m).enumerate() {
+            for (k, col) in out.chunks_exact_mut(m).take(cols).enumerate() {
                 let nk = (m - k) % m;
                 for p in p0..p1 {
                     let zr = &z[p * m..(p + 1) * m];
@@ -311,34 +358,48 @@ impl Spectral {
                 &mut self.row_spec,
                 &mut self.scratch[0],
             );
-            for (k, c) in self.row_spec.iter().enumerate() {
+            for (k, c) in self.row_spec.iter().take(cols).enumerate() {
                 out[k * m + m - 1] = *c;
             }
         }
         self.fwd
-            .process_with_scratch(&mut out[..half * m], &mut self.scratch[0]);
+            .process_with_scratch(&mut out[..cols * m], &mut self.scratch[0]);
+        out[cols * m..half * m].fill(Complex64::default());
+        if cols < half {
+            // the band's edge along axis 0: the column pass filled every k0
+            let band = cols - 1;
+            for col in out[..cols * m].chunks_exact_mut(m) {
+                col[band + 1..m - band].fill(Complex64::default());
+            }
+        }
     }
 
     /// d = 2 inverse: column FFTs in place, then rows two at a time: Z_k = A_k + i B_k over
     /// the full row (negative frequencies from Hermitian symmetry), one complex inverse FFT,
     /// a = Re z, b = Im z. DC and Nyquist imaginary parts are dropped, as a real inverse does.
-    fn inverse_2d(&mut self, spec: &mut [Complex64], out: &mut [f64]) {
+    fn inverse_2d(&mut self, spec: &mut [Complex64], out: &mut [f64], cols: usize) {
         let (m, half) = (self.grid.mesh(), self.half);
         let nyq = m % 2 == 0;
         self.inv
-            .process_with_scratch(&mut spec[..half * m], &mut self.scratch[0]);
+            .process_with_scratch(&mut spec[..cols * m], &mut self.scratch[0]);
         for r in 0..m {
             spec[r].im = 0.0;
-            if nyq {
+            if nyq && cols == half {
                 spec[(half - 1) * m + r].im = 0.0;
             }
         }
         let pairs = m / 2;
         let z = &mut self.lines[..pairs * m];
+        if cols < half {
+            // modes between the band and its mirror are zero
+            for zr in z.chunks_exact_mut(m) {
+                zr[cols..m + 1 - cols].fill(Complex64::default());
+            }
+        }
         const BLOCK: usize = 8;
         for p0 in (0..pairs).step_by(BLOCK) {
             let p1 = (p0 + BLOCK).min(pairs);
-            for (k, col) in spec.chunks_exact(m).enumerate() {
+            for (k, col) in spec.chunks_exact(m).take(cols).enumerate() {
                 for p in p0..p1 {
                     let (a, b) = (col[2 * p], col[2 * p + 1]);
                     let zr = &mut z[p * m..(p + 1) * m];
@@ -361,7 +422,11 @@ impl Spectral {
         }
         if m % 2 == 1 {
             for k in 0..half {
-                self.row_spec[k] = spec[k * m + m - 1];
+                self.row_spec[k] = if k < cols {
+                    spec[k * m + m - 1]
+                } else {
+                    Complex64::default()
+                };
             }
             let _ = self.c2r.process_with_scratch(
                 &mut self.row_spec,
@@ -471,6 +536,74 @@ mod tests {
         roundtrip(2, 256);
         roundtrip(3, 9);
         roundtrip(2, 200);
+    }
+
+    /// A real field whose spectrum is zero outside per-axis |k| <= band (a sum of modes).
+    fn band_limited(g: Grid, band: i64) -> Vec<f64> {
+        (0..g.len())
+            .map(|i| {
+                let idx = g.unflatten(i);
+                let x: Vec<f64> = (0..g.dim()).map(|a| g.node(idx[a])).collect();
+                let mut v = 0.0;
+                for k0 in -band..=band {
+                    for k1 in [-band, -1, 0, 3, band] {
+                        let phase = k0 as f64 * x[0] + k1 as f64 * x.get(1).copied().unwrap_or(0.0);
+                        v += (phase + 0.1 * k0 as f64).cos() / (1.0 + (k0 * k0 + k1 * k1) as f64);
+                    }
+                }
+                v
+            })
+            .collect()
+    }
+
+    #[test]
+    fn pruned_transforms_match_the_full_ones() {
+        for (dim, mesh, band) in [
+            (2, 200, 31),
+            (2, 64, 10),
+            (2, 45, 7),
+            (2, 16, 8),
+            (1, 64, 5),
+        ] {
+            let g = Grid::new(dim, mesh);
+            let mut sp = Spectral::new(g);
+            let f = band_limited(g, band as i64);
+            let mut full = sp.make_spectrum();
+            sp.forward(&f, &mut full);
+            let mut pruned = sp.make_spectrum();
+            pruned.fill(Complex64::new(7.0, 7.0));
+            sp.forward_band(&f, &mut pruned, band);
+            let scale = full.iter().map(|c| c.norm()).fold(0.0, f64::max);
+            for (flat, (a, b)) in full.iter().zip(&pruned).enumerate() {
+                let idx = sp.unflatten(flat);
+                let inside = (0..dim).all(|a| sp.wavenumber(a, idx[a]).abs() <= band as f64);
+                if inside {
+                    assert_eq!(a, b, "dim {dim} mesh {mesh}: mode {idx:?}");
+                } else {
+                    assert_eq!(*b, Complex64::default(), "mode {idx:?} not zeroed");
+                    assert!(
+                        a.norm() < 1e-12 * scale,
+                        "field not band-limited at {idx:?}"
+                    );
+                }
+            }
+            // the inverse reads only the band: poison the rest
+            let mut spec = pruned.clone();
+            let used = sp.band_len(band);
+            spec[used..].fill(Complex64::new(f64::NAN, 1.0));
+            let mut back = vec![0.0; g.len()];
+            sp.inverse_band(&mut spec, &mut back, band);
+            let mut reference = vec![0.0; g.len()];
+            let mut spec = pruned.clone();
+            sp.inverse(&mut spec, &mut reference);
+            for ((a, b), x) in back.iter().zip(&reference).zip(&f) {
+                assert!(a == b, "dim {dim} mesh {mesh}: {a} vs {b}");
+                assert!(
+                    (a - x).abs() < 1e-12,
+                    "dim {dim} mesh {mesh}: {a} vs field {x}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -18,7 +18,8 @@ use super::grid::Grid;
 use super::kernel::Kernel;
 use super::metrics::{kl_divergence, kl_divergence_where, l2_error_sq};
 use super::sampling::{
-    bspline_prefilter, sample_cubic, sample_linear, spline_node_values, Sampling,
+    bspline_prefilter, sample_cubic, sample_linear, sample_linear_nodes, spline_node_values,
+    Sampling,
 };
 
 /// Which macroscopic control law to apply.
@@ -92,11 +93,15 @@ pub struct Controller {
     spectral: Spectral,
     estimator: DensityEstimator,
     params: ControlParams,
+    full_counts: bool,
     total: f64,
     kernel_hat: Vec<Vec<Complex64>>,
     k_over_k2: Vec<Vec<f64>>,
     pub(crate) rho: Vec<f64>,
     rho_hat: Vec<Complex64>,
+    /// Per-axis |k| outside which `rho_hat` is zero (the estimator's band after
+    /// [`Self::estimate`], unbounded after [`Self::set_density`]).
+    rho_band: usize,
     pub(crate) rho_d: Vec<f64>,
     pub(crate) rho_d_t: Vec<f64>,
     source: Vec<f64>,
@@ -112,6 +117,16 @@ pub struct Controller {
     v2: Vec<Vec<f64>>,
     /// Flux w per axis: node values (linear sampling) or cubic B-spline coefficients.
     pub(crate) w: Vec<Vec<f64>>,
+    /// U = w / max(rho, floor) at every node, per axis: kept for swarms large enough that
+    /// dividing once per node is cheaper than 2^d times per agent (linear sampling only;
+    /// empty otherwise).
+    u_nodes: Vec<Vec<f64>>,
+}
+
+/// Whether a swarm of `total` agents samples U from its node values: when the agents' 2^d
+/// divisions per sample outnumber the nodes.
+fn node_velocity(grid: &Grid, total: f64) -> bool {
+    total * (1usize << grid.dim()) as f64 > grid.len() as f64
 }
 
 impl Controller {
@@ -155,11 +170,13 @@ impl Controller {
             grid,
             estimator,
             params,
+            full_counts: false,
             total,
             kernel_hat,
             k_over_k2,
             rho: field(),
             rho_hat: spectral.make_spectrum(),
+            rho_band: usize::MAX,
             rho_d: field(),
             rho_d_t: field(),
             source: field(),
@@ -171,6 +188,11 @@ impl Controller {
             v: fields(),
             v2: fields(),
             w: fields(),
+            u_nodes: if node_velocity(&grid, total) {
+                fields()
+            } else {
+                Vec::new()
+            },
             spectral,
         }
     }
@@ -190,7 +212,17 @@ impl Controller {
 
     /// Replaces the density bandwidth (re-plans the estimator's multiplier).
     pub fn set_bandwidth(&mut self, sigma: f64) {
+        let full = self.full_counts;
         self.estimator = DensityEstimator::new(&self.spectral, sigma);
+        self.estimator.set_full_counts(full);
+    }
+
+    /// Whether [`Self::counts_hat`] must hold every mode of the counts' spectrum (particle-mesh
+    /// interaction on the controller's grid reads it); by default only the modes the density
+    /// estimate keeps are transformed.
+    pub fn set_full_counts(&mut self, full: bool) {
+        self.full_counts = full;
+        self.estimator.set_full_counts(full);
     }
 
     /// Estimated density on the grid.
@@ -242,7 +274,8 @@ impl Controller {
         &self.v
     }
 
-    /// Spectrum of the TSC counts of the last [`Self::estimate`] (before smoothing).
+    /// Spectrum of the TSC counts of the last [`Self::estimate`] (before smoothing); only
+    /// the estimate's band unless [`Self::set_full_counts`] asked for every mode.
     pub fn counts_hat(&self) -> &[Complex64] {
         self.estimator.counts_hat()
     }
@@ -255,12 +288,14 @@ impl Controller {
             &mut self.rho_hat,
             &mut self.rho,
         );
+        self.rho_band = self.estimator.band();
     }
 
     /// Uses a given density field instead of an estimate (continuum tests, replays).
     pub fn set_density(&mut self, rho: &[f64]) {
         self.rho.copy_from_slice(rho);
         self.spectral.forward(&self.rho, &mut self.rho_hat);
+        self.rho_band = usize::MAX;
     }
 
     /// Mutable access to the desired density buffers, to be filled before [`Self::compute`].
@@ -268,20 +303,23 @@ impl Controller {
         (&mut self.rho_d, &mut self.rho_d_t)
     }
 
-    /// V_a = f_a * (spectrum in `src`), written into `out`.
+    /// V_a = f_a * (spectrum in `src`, zero outside per-axis |k| <= `band`), into `out`.
     fn convolve(
         spectral: &mut Spectral,
         kernel_hat: &[Vec<Complex64>],
         src: &[Complex64],
+        band: usize,
         work: &mut [Complex64],
         out: &mut [Vec<f64>],
     ) {
+        let used = spectral.band_len(band);
         for (kh, o) in kernel_hat.iter().zip(out.iter_mut()) {
-            work.iter_mut()
+            work[..used]
+                .iter_mut()
                 .zip(kh)
                 .zip(src)
                 .for_each(|((w, k), s)| *w = k * s);
-            spectral.inverse(work, o);
+            spectral.inverse_band(work, o, band);
         }
     }
 
@@ -295,6 +333,7 @@ impl Controller {
                     &mut self.spectral,
                     &self.kernel_hat,
                     &self.rho_hat,
+                    self.rho_band,
                     &mut self.spec,
                     &mut self.v,
                 );
@@ -317,6 +356,7 @@ impl Controller {
                     &mut self.spectral,
                     &self.kernel_hat,
                     &self.spec2,
+                    usize::MAX,
                     &mut self.spec,
                     &mut self.v2,
                 );
@@ -328,6 +368,7 @@ impl Controller {
                     &mut self.spectral,
                     &self.kernel_hat,
                     &self.spec2,
+                    usize::MAX,
                     &mut self.spec,
                     &mut self.v,
                 );
@@ -349,14 +390,24 @@ impl Controller {
         }
         self.prepared = self.params.sampling;
         if self.prepared == Sampling::Cubic {
-            self.spec
+            let used = self.spectral.band_len(self.rho_band);
+            self.spec[..used]
                 .iter_mut()
                 .zip(&self.rho_hat)
                 .zip(&self.prefilter)
                 .for_each(|((s, r), p)| *s = r * *p);
-            self.spectral.inverse(&mut self.spec, &mut self.rho_coef);
+            self.spectral
+                .inverse_band(&mut self.spec, &mut self.rho_coef, self.rho_band);
         }
         self.solve_flux();
+        if self.prepared == Sampling::Linear && !self.u_nodes.is_empty() {
+            let floor = self.floor();
+            for (u, w) in self.u_nodes.iter_mut().zip(&self.w) {
+                for ((u, w), r) in u.iter_mut().zip(w).zip(&self.rho) {
+                    *u = w / r.max(floor);
+                }
+            }
+        }
     }
 
     /// Solves lap(phi) = q (q in `source`, mean dropped) and writes w = -grad phi (as node
@@ -415,6 +466,9 @@ impl Controller {
         for (p, o) in positions.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
             match self.prepared {
                 Sampling::Cubic => sample_cubic(&self.grid, &self.w, &self.rho_coef, floor, p, o),
+                Sampling::Linear if !self.u_nodes.is_empty() => {
+                    sample_linear_nodes(&self.grid, &self.u_nodes, p, o)
+                }
                 Sampling::Linear => sample_linear(&self.grid, &self.w, &self.rho, floor, p, o),
             }
             if let Some(limit) = self.params.speed_limit {

@@ -12,6 +12,7 @@ pub mod grid;
 pub mod kernel;
 pub mod law;
 pub mod metrics;
+pub mod order;
 pub mod pairwise;
 pub mod sampling;
 pub mod swarm;

@@ -3,12 +3,20 @@
 //! is provably below a tolerance.
 //!
 //! Each pair's separation is wrapped into [-pi, pi]^d and reflected to |x_a| (f is odd in each
-//! coordinate, f_a(s x) = s_a f_a(x) for signs s_a, so the sign is put back afterwards). After
-//! the reflection every image n has a lower bound on its distance that holds for every pair:
-//! per axis 0, pi, 2 pi, 3 pi, 4 pi, ... for n_a = 0, -1, 1, -2, 2, ... Since |g| is bounded by
-//! the decreasing sum of |c_j| exp(-r / l_j), an image whose bound at that distance is at most
-//! `tolerance` times the bound at r = 0 is dropped for all pairs. The difference from the full
-//! image sum is then at most (N - 1) times [`PairwiseSum::skipped_bound`] per agent (tested).
+//! coordinate, f_a(s x) = s_a f_a(x) for signs s_a, so the sign is put back afterwards). Every
+//! image n then has a lower bound on its distance that holds for every pair: per axis
+//! (2 |n_a| - 1) pi for n_a != 0. Since |g| is bounded by the decreasing sum of
+//! |c_j| exp(-r / l_j), an image whose bound at that distance is at most `tolerance` times the
+//! bound at r = 0 is dropped for all pairs. The difference from the full image sum is then at
+//! most (N - 1) times [`PairwiseSum::skipped_bound`] per agent (tested).
+//!
+//! The bound depends on |n_a| only, so an image is kept together with its mirror images
+//! (n_a -> -n_a). That keeps the summed kernel continuous where a separation coordinate
+//! crosses zero. A tighter bound for the reflected separation (2 pi n_a for n_a > 0) would drop
+//! the far one of a mirror pair and keep the near one; the two swap roles when x_a changes
+//! sign, so the force would jump there (by about 1e-6 for the unit kernel). Agents on a lattice
+//! sit at such zero crossings, and in the monomodal regulation scenario that jump kept the
+//! settled swarm oscillating (final E 2.8 % instead of 2.7 %).
 
 use rayon::prelude::*;
 
@@ -23,7 +31,8 @@ const LANES: usize = 8;
 pub const PARALLEL_MIN: usize = 512;
 
 /// Default image tolerance: an image is skipped when |g| beyond its distance bound is at most
-/// 1e-6 of |g| at r = 0 (for the unit repulsive kernel: images farther than 13.8 L).
+/// 1e-6 of |g| at r = 0 (for the unit repulsive kernel: images farther than 13.8 L; with the
+/// default 2 images that keeps all 25 at d = 2 and 117 of 125 at d = 3).
 pub const DEFAULT_TOLERANCE: f64 = 1e-6;
 
 /// Rounds to the nearest integer (ties to even) with arithmetic only, so loops vectorise.
@@ -33,13 +42,12 @@ fn round_fast(x: f64) -> f64 {
     (x + MAGIC) - MAGIC
 }
 
-/// Lower bound on |y + 2 pi n| for y in [0, pi].
+/// Lower bound on |y + 2 pi n| for y in [-pi, pi]: the same for n and -n.
 fn axis_bound(n: i64) -> f64 {
-    let pi = std::f64::consts::PI;
-    match n {
-        0 => 0.0,
-        n if n < 0 => (2 * -n - 1) as f64 * pi,
-        n => 2.0 * n as f64 * pi,
+    if n == 0 {
+        0.0
+    } else {
+        (2 * n.abs() - 1) as f64 * std::f64::consts::PI
     }
 }
 
@@ -328,11 +336,50 @@ mod tests {
     #[test]
     fn the_default_tolerance_drops_only_far_images() {
         let kernel = Kernel::new(KernelParams::default(), 2);
+        // 2 images: the farthest bound at d = 2 is sqrt(9 + 9) pi = 13.3 < 13.8, none dropped
         let p = PairwiseSum::new(&kernel, 2, 10, DEFAULT_TOLERANCE);
-        // of 5 x 5, the images whose reflected distance bound exceeds 13.8: (4,2), (4,3),
-        // (4,4), (2,4), (3,4) in units of pi
-        assert_eq!(p.images_kept(), 20);
-        assert!(p.skipped_bound() < 5e-6, "{}", p.skipped_bound());
+        assert_eq!(p.images_kept(), 25);
+        assert_eq!(p.skipped_bound(), 0.0);
+        // d = 3: the 8 images with |n_a| = 2 on every axis (sqrt(27) pi = 16.3) are dropped
+        let k3 = Kernel::new(KernelParams::default(), 3);
+        let p3 = PairwiseSum::new(&k3, 3, 10, DEFAULT_TOLERANCE);
+        assert_eq!(p3.images_kept(), 117);
+        assert!(p3.skipped_bound() < 8.0 * 1e-7, "{}", p3.skipped_bound());
+        // 3 images at d = 2: every image with |n_a| = 3 (bound 5 pi = 15.7) is dropped
+        let wide = KernelParams {
+            images: 3,
+            ..KernelParams::default()
+        };
+        let p = PairwiseSum::new(&Kernel::new(wide, 2), 2, 10, DEFAULT_TOLERANCE);
+        assert_eq!(p.images_kept(), 25);
         assert_eq!(PairwiseSum::new(&kernel, 2, 10, 0.0).images_kept(), 25);
+    }
+
+    #[test]
+    fn the_summed_force_is_continuous_where_a_separation_crosses_zero() {
+        // two agents whose separation along axis 0 is +-delta: the axis-0 force is odd in it,
+        // so it must vanish with delta (a kept image without its mirror would leave a jump)
+        let wide = KernelParams {
+            images: 3,
+            ..KernelParams::default()
+        };
+        for (params, dim) in [(KernelParams::default(), 2), (wide, 2), (wide, 3)] {
+            let kernel = Kernel::new(params, dim);
+            let mut sum = PairwiseSum::new(&kernel, dim, 2, 1e-3);
+            assert!(sum.skipped_bound() > 0.0, "the case must skip images");
+            for delta in [1e-9, -1e-9] {
+                let mut pos = vec![0.0; 2 * dim];
+                pos[dim] = delta;
+                pos[dim + 1] = 1.0;
+                let mut out = vec![0.0; 2 * dim];
+                sum.compute(&pos, &mut out);
+                assert!(
+                    out[0].abs() < 1e-8,
+                    "dim {dim}: axis-0 force {:e} at separation {delta:e}",
+                    out[0]
+                );
+                assert!(out[1].abs() > 0.1);
+            }
+        }
     }
 }

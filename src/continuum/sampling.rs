@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::density::node_units;
+use super::density::{node_units, wrap_index};
 use super::fft::Spectral;
 use super::grid::Grid;
 
@@ -68,7 +68,7 @@ fn cubic_axis(u: f64, m: usize) -> ([usize; 4], [f64; 4]) {
 fn linear_axis(u: f64, m: usize) -> ([usize; 2], [f64; 2]) {
     let f = u.floor();
     let t = u - f;
-    let base = (f as i64).rem_euclid(m as i64) as usize;
+    let base = wrap_index(f as i64, m as i64);
     let next = if base + 1 == m { 0 } else { base + 1 };
     ([base, next], [1.0 - t, t])
 }
@@ -157,6 +157,49 @@ pub fn sample_linear(
         let s = wt / rho[n].max(floor);
         for a in 0..d {
             acc[a] += s * w[a][n];
+        }
+    };
+    match d {
+        1 => {
+            let (i, wx) = linear_axis(node_units(p[0], m), m);
+            (0..2).for_each(|a| add(i[a], wx[a]));
+        }
+        2 => {
+            let (ix, wx) = linear_axis(node_units(p[0], m), m);
+            let (iy, wy) = linear_axis(node_units(p[1], m), m);
+            for a in 0..2 {
+                for b in 0..2 {
+                    add(ix[a] * m + iy[b], wx[a] * wy[b]);
+                }
+            }
+        }
+        _ => {
+            let (ix, wx) = linear_axis(node_units(p[0], m), m);
+            let (iy, wy) = linear_axis(node_units(p[1], m), m);
+            let (iz, wz) = linear_axis(node_units(p[2], m), m);
+            for a in 0..2 {
+                for b in 0..2 {
+                    for c in 0..2 {
+                        add((ix[a] * m + iy[b]) * m + iz[c], wx[a] * wy[b] * wz[c]);
+                    }
+                }
+            }
+        }
+    }
+    out.copy_from_slice(&acc[..d]);
+}
+
+/// Multilinear sample at `p` of the node fields `u` (one per axis): U when its node values
+/// were computed once for the whole grid, which large swarms do (one division per node instead
+/// of 2^d per agent).
+#[inline]
+pub fn sample_linear_nodes(grid: &Grid, u: &[Vec<f64>], p: &[f64], out: &mut [f64]) {
+    let m = grid.mesh();
+    let d = grid.dim();
+    let mut acc = [0.0f64; 3];
+    let mut add = |n: usize, wt: f64| {
+        for a in 0..d {
+            acc[a] += wt * u[a][n];
         }
     };
     match d {
