@@ -351,6 +351,24 @@ fn pruned_transforms_give_the_unpruned_field() {
         let mut uf = vec![0.0; pos.len()];
         pruned.sample(&pos, &mut up);
         full.sample(&pos, &mut uf);
-        compare(&[up], &[uf], "u");
+        compare(&[up.clone()], &[uf.clone()], "u");
+        // a held target: its flux is solved once (first call) and reused (second), the
+        // rest of q is solved in twice the band
+        for round in 0..2 {
+            pruned.desired_unchanged();
+            pruned.compute();
+            compare(&pruned.flux(), &full.flux(), &format!("w, held target {round}"));
+            pruned.sample(&pos, &mut up);
+            compare(&[up.clone()], &[uf.clone()], "u, held target");
+        }
+        // a new gain invalidates the held target's flux
+        let mut p2 = params;
+        p2.kp = 7.0;
+        pruned.set_params(p2);
+        full.set_params(p2);
+        pruned.desired_unchanged();
+        pruned.compute();
+        full.compute();
+        compare(&pruned.flux(), &full.flux(), "w, new gain");
     }
 }

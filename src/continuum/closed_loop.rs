@@ -234,7 +234,9 @@ impl ClosedLoop {
         self.by_id.invalidate();
         {
             let (rd, rdt) = self.controller.desired_buffers();
-            self.desired.evaluate_if_moved(&self.grid, t, rd, rdt);
+            if !self.desired.evaluate_if_moved(&self.grid, t, rd, rdt) {
+                self.controller.desired_unchanged();
+            }
         }
         let t1 = Instant::now();
         // the periodic cell sort counts as part of the density stage, whose deposit it serves

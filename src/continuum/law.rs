@@ -121,6 +121,12 @@ pub struct Controller {
     /// dividing once per node is cheaper than 2^d times per agent (linear sampling only;
     /// empty otherwise).
     u_nodes: Vec<Vec<f64>>,
+    /// Whether the desired buffers may have changed since the last field.
+    target_changed: bool,
+    /// Flux of Kp rho_d + d/dt rho_d (in the layout `w` has), for a held target.
+    target_w: Vec<Vec<f64>>,
+    /// (Kp bits, sampling) `target_w` was solved for.
+    target_key: Option<(u64, Sampling)>,
 }
 
 /// Whether a swarm of `total` agents samples U from its node values: when the agents' 2^d
@@ -193,6 +199,9 @@ impl Controller {
             } else {
                 Vec::new()
             },
+            target_changed: true,
+            target_w: fields(),
+            target_key: None,
             spectral,
         }
     }
@@ -300,7 +309,15 @@ impl Controller {
 
     /// Mutable access to the desired density buffers, to be filled before [`Self::compute`].
     pub fn desired_buffers(&mut self) -> (&mut [f64], &mut [f64]) {
+        self.target_changed = true;
         (&mut self.rho_d, &mut self.rho_d_t)
+    }
+
+    /// Declares that the desired buffers hold what they held at the last [`Self::compute`]
+    /// (after a [`Self::desired_buffers`] call that wrote nothing). The flux of the target's
+    /// part of q is then reused instead of solved again.
+    pub fn desired_unchanged(&mut self) {
+        self.target_changed = false;
     }
 
     /// V_a = f_a * (spectrum in `src`, zero outside per-axis |k| <= `band`), into `out`.
@@ -327,6 +344,14 @@ impl Controller {
     /// evaluated where it is sampled).
     pub fn compute(&mut self) {
         let kp = self.params.kp;
+        self.prepared = self.params.sampling;
+        // the part of q that does not depend on rho is band-unlimited; with the target held
+        // still its flux is solved once and the rest is band-limited
+        let band2 = self.rho_band.saturating_mul(2);
+        let split = self.params.law == Law::Tracking
+            && !self.target_changed
+            && self.spectral.band_len(band2) < self.spectral.spectral_len();
+        let mut flux_band = usize::MAX;
         match self.params.law {
             Law::Tracking => {
                 Self::convolve(
@@ -337,15 +362,34 @@ impl Controller {
                     &mut self.spec,
                     &mut self.v,
                 );
-                // q = Kp e + d/dt rho_d + div(rho V), the divergence of the product taken
-                // without storing it
-                for ((s, (rd, rdt)), r) in self
-                    .source
-                    .iter_mut()
-                    .zip(self.rho_d.iter().zip(&self.rho_d_t))
-                    .zip(&self.rho)
-                {
-                    *s = kp * (rd - r) + rdt;
+                if split && self.target_key != Some((kp.to_bits(), self.prepared)) {
+                    for ((s, rd), rdt) in self.source.iter_mut().zip(&self.rho_d).zip(&self.rho_d_t)
+                    {
+                        *s = kp * rd + rdt;
+                    }
+                    self.solve_flux_band(usize::MAX);
+                    std::mem::swap(&mut self.w, &mut self.target_w);
+                    self.target_key = Some((kp.to_bits(), self.prepared));
+                }
+                if split {
+                    // q - q_target = -Kp rho + div(rho V): rho and V lie in the band, so their
+                    // product lies in twice the band (the central difference keeps it there)
+                    for (s, r) in self.source.iter_mut().zip(&self.rho) {
+                        *s = -kp * r;
+                    }
+                    flux_band = band2;
+                } else {
+                    self.target_key = None;
+                    // q = Kp e + d/dt rho_d + div(rho V), the divergence of the product taken
+                    // without storing it
+                    for ((s, (rd, rdt)), r) in self
+                        .source
+                        .iter_mut()
+                        .zip(self.rho_d.iter().zip(&self.rho_d_t))
+                        .zip(&self.rho)
+                    {
+                        *s = kp * (rd - r) + rdt;
+                    }
                 }
                 add_divergence_of_product(&self.grid, &self.rho, &self.v, &mut self.source);
             }
@@ -388,7 +432,6 @@ impl Controller {
                 }
             }
         }
-        self.prepared = self.params.sampling;
         if self.prepared == Sampling::Cubic {
             let used = self.spectral.band_len(self.rho_band);
             self.spec[..used]
@@ -399,7 +442,12 @@ impl Controller {
             self.spectral
                 .inverse_band(&mut self.spec, &mut self.rho_coef, self.rho_band);
         }
-        self.solve_flux();
+        self.solve_flux_band(flux_band);
+        if split {
+            for (w, t) in self.w.iter_mut().zip(&self.target_w) {
+                w.iter_mut().zip(t).for_each(|(w, t)| *w += t);
+            }
+        }
         if self.prepared == Sampling::Linear && !self.u_nodes.is_empty() {
             let floor = self.floor();
             for (u, w) in self.u_nodes.iter_mut().zip(&self.w) {
@@ -412,12 +460,15 @@ impl Controller {
 
     /// Solves lap(phi) = q (q in `source`, mean dropped) and writes w = -grad phi (as node
     /// values, or as cubic B-spline coefficients when prepared for cubic sampling).
-    fn solve_flux(&mut self) {
-        self.spectral.forward(&self.source, &mut self.spec2);
+    /// Only the modes with per-axis |k| <= `band` of q are kept (the caller knows the rest
+    /// vanish).
+    fn solve_flux_band(&mut self, band: usize) {
+        self.spectral
+            .forward_band(&self.source, &mut self.spec2, band);
+        let used = self.spectral.band_len(band);
         for a in 0..self.grid.dim() {
             // phi_hat = -q_hat / |k|^2, w_hat_a = -i k_a phi_hat = i k_a q_hat / |k|^2
-            let pairs = self
-                .spec
+            let pairs = self.spec[..used]
                 .iter_mut()
                 .zip(&self.spec2)
                 .zip(&self.k_over_k2[a]);
@@ -431,7 +482,8 @@ impl Controller {
                     *w = Complex64::new(-s * q.im, s * q.re);
                 }
             }
-            self.spectral.inverse(&mut self.spec, &mut self.w[a]);
+            self.spectral
+                .inverse_band(&mut self.spec, &mut self.w[a], band);
         }
     }
 
@@ -439,7 +491,7 @@ impl Controller {
     /// nodes.
     pub fn flux_for_source(&mut self, q: &[f64]) -> Vec<Vec<f64>> {
         self.source.copy_from_slice(q);
-        self.solve_flux();
+        self.solve_flux_band(usize::MAX);
         self.flux()
     }
 
