@@ -155,7 +155,58 @@ fn steady_state_ticks_do_not_allocate() {
             (3, 16, 40_000, Mesh, Law::Tracking, Cubic),
         ],
     );
+    held_target_ticks_do_not_allocate();
     stepper_ticks_do_not_allocate();
+}
+
+/// A target that holds still: the controller reuses its flux and solves the rest on pruned
+/// transforms; a large swarm kept in cell order re-sorts (every 8 ticks) and its positions are
+/// read back in agent-id order every tick.
+fn held_target_ticks_do_not_allocate() {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        for (dim, mesh, agents, inter) in [
+            (2, 64, 100, InteractionMethod::Pairwise),
+            (2, 64, 40_000, InteractionMethod::Mesh),
+        ] {
+            let mut lp = ClosedLoop::new(LoopSetup {
+                dim,
+                mesh,
+                bandwidth: 0.4,
+                kernel: KernelParams::default(),
+                control: ControlParams::default(),
+                dt: 0.01,
+                interaction: inter,
+                desired: DesiredSpec {
+                    modes: vec![Mode {
+                        mean: vec![0.5; dim],
+                        kappa: vec![1.5; dim],
+                        weight: 1.0,
+                        trajectory: vec![],
+                    }],
+                },
+                positions: swarmlab::continuum::swarm::lattice(agents, dim),
+            })
+            .expect("valid setup");
+            for _ in 0..3 {
+                lp.step();
+                let _ = lp.positions().len();
+            }
+            let (n, ()) = allocations_in(|| {
+                for _ in 0..10 {
+                    lp.step();
+                    let _ = lp.positions().len();
+                }
+            });
+            assert_eq!(
+                n, 0,
+                "held target, {agents} agents: {n} allocations in 10 ticks"
+            );
+        }
+    });
 }
 
 fn stepper_ticks_do_not_allocate() {

@@ -357,7 +357,11 @@ fn pruned_transforms_give_the_unpruned_field() {
         for round in 0..2 {
             pruned.desired_unchanged();
             pruned.compute();
-            compare(&pruned.flux(), &full.flux(), &format!("w, held target {round}"));
+            compare(
+                &pruned.flux(),
+                &full.flux(),
+                &format!("w, held target {round}"),
+            );
             pruned.sample(&pos, &mut up);
             compare(&[up.clone()], &[uf.clone()], "u, held target");
         }

@@ -19,7 +19,7 @@ pub(crate) fn wrap_index(v: i64, m: i64) -> usize {
 }
 
 /// Quadratic B-spline (TSC) weights of a coordinate in node units: (first node, weights).
-#[inline]
+#[inline(always)]
 pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
     let n = u.round();
     let d = u - n;
@@ -39,13 +39,13 @@ pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
 }
 
 /// Position in node units along one axis (node j sits at -pi + j h).
-#[inline]
+#[inline(always)]
 pub(crate) fn node_units(x: f64, m: usize) -> f64 {
     (x + std::f64::consts::PI) * m as f64 / PERIOD
 }
 
 /// Per-axis TSC node indices and weights of a point (unused axes weigh 1).
-#[inline]
+#[inline(always)]
 fn tsc_stencil(grid: &Grid, p: &[f64]) -> ([[usize; 3]; 3], [[f64; 3]; 3]) {
     let m = grid.mesh();
     let mut ix = [[0usize; 3]; 3];
@@ -142,19 +142,34 @@ fn deposit_add(grid: &Grid, positions: &[f64], out: &mut [f64]) {
     }
 }
 
-/// Gathers the grid fields `fields` (one per output component) at a point with the same TSC
-/// weights as [`deposit`], computing the stencil once.
-#[inline]
-pub fn gather_tsc(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out: &mut [f64]) {
+/// TSC-gathers the grid fields `fields` (one per output component, at most 3) at every point
+/// of `positions` (flat, stride d) into `out` (stride `fields.len()`), with the same weights as
+/// [`deposit`]; the field count is fixed at compile time so the inner loops unroll.
+pub fn gather_tsc_all(grid: &Grid, fields: &[Vec<f64>], positions: &[f64], out: &mut [f64]) {
+    fn run<const K: usize>(grid: &Grid, f: &[Vec<f64>], pos: &[f64], out: &mut [f64]) {
+        let d = grid.dim();
+        for (p, o) in pos.chunks_exact(d).zip(out.chunks_exact_mut(K)) {
+            gather_tsc_n::<K>(grid, f, p, o);
+        }
+    }
+    match fields.len() {
+        1 => run::<1>(grid, fields, positions, out),
+        2 => run::<2>(grid, fields, positions, out),
+        _ => run::<3>(grid, fields, positions, out),
+    }
+}
+
+#[inline(always)]
+fn gather_tsc_n<const K: usize>(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out: &mut [f64]) {
     let m = grid.mesh();
+    let f: [&[f64]; K] = std::array::from_fn(|c| &fields[c][..]);
     let (ix, wx) = tsc_stencil(grid, p);
-    let mut acc = [0.0f64; 3];
-    let k = fields.len().min(3);
+    let mut acc = [0.0f64; K];
     match grid.dim() {
         1 => {
             for a in 0..3 {
-                for c in 0..k {
-                    acc[c] += fields[c][ix[0][a]] * wx[0][a];
+                for c in 0..K {
+                    acc[c] += f[c][ix[0][a]] * wx[0][a];
                 }
             }
         }
@@ -163,8 +178,9 @@ pub fn gather_tsc(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out: &mut [f64]) 
                 let row = ix[0][a] * m;
                 for b in 0..3 {
                     let wt = wx[0][a] * wx[1][b];
-                    for c in 0..k {
-                        acc[c] += fields[c][row + ix[1][b]] * wt;
+                    let n = row + ix[1][b];
+                    for c in 0..K {
+                        acc[c] += f[c][n] * wt;
                     }
                 }
             }
@@ -176,15 +192,18 @@ pub fn gather_tsc(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out: &mut [f64]) 
                     let wab = wx[0][a] * wx[1][b];
                     for e in 0..3 {
                         let wt = wab * wx[2][e];
-                        for c in 0..k {
-                            acc[c] += fields[c][row + ix[2][e]] * wt;
+                        let n = row + ix[2][e];
+                        for c in 0..K {
+                            acc[c] += f[c][n] * wt;
                         }
                     }
                 }
             }
         }
     }
-    out[..k].copy_from_slice(&acc[..k]);
+    for c in 0..K {
+        out[c] = acc[c];
+    }
 }
 
 /// Multilinear interpolation of a periodic grid field at a point.

@@ -452,6 +452,34 @@ impl Spectral {
         let inner = self.spectral_len() / m.pow(axis as u32 + 1);
         let outer = self.spectral_len() / (m * inner);
         let groups = self.groups();
+        let fft = if forward { &self.fwd } else { &self.inv };
+        if groups == 1 {
+            // blocks of BLOCK lines: gather them (BLOCK contiguous values from each of the m
+            // rows), transform, scatter back; the block stays in L1, so every value crosses
+            // memory once each way instead of through a whole transposed copy
+            const BLOCK: usize = 16;
+            let lines = &mut self.lines[..BLOCK * m];
+            for o in 0..outer {
+                let base = o * m * inner;
+                for c0 in (0..inner).step_by(BLOCK) {
+                    let w = BLOCK.min(inner - c0);
+                    for j in 0..m {
+                        let row = &data[base + j * inner + c0..base + j * inner + c0 + w];
+                        for (c, v) in row.iter().enumerate() {
+                            lines[c * m + j] = *v;
+                        }
+                    }
+                    fft.process_with_scratch(&mut lines[..w * m], &mut self.scratch[0]);
+                    for j in 0..m {
+                        let row = &mut data[base + j * inner + c0..base + j * inner + c0 + w];
+                        for (c, v) in row.iter_mut().enumerate() {
+                            *v = lines[c * m + j];
+                        }
+                    }
+                }
+            }
+            return;
+        }
         let lines = &mut self.lines;
         // gather: line (o, i) holds data[o*m*inner + j*inner + i] for j in 0..m; a tiled
         // transpose keeps both sides in cache
@@ -464,17 +492,12 @@ impl Spectral {
                 inner,
             );
         }
-        let fft = if forward { &self.fwd } else { &self.inv };
         let n_lines = outer * inner;
-        if groups > 1 {
-            let per = n_lines.div_ceil(self.scratch.len());
-            lines
-                .par_chunks_mut(per * m)
-                .zip(self.scratch.par_iter_mut())
-                .for_each(|(chunk, s)| fft.process_with_scratch(chunk, s));
-        } else {
-            fft.process_with_scratch(lines, &mut self.scratch[0]);
-        }
+        let per = n_lines.div_ceil(self.scratch.len());
+        lines
+            .par_chunks_mut(per * m)
+            .zip(self.scratch.par_iter_mut())
+            .for_each(|(chunk, s)| fft.process_with_scratch(chunk, s));
         for o in 0..outer {
             let base = o * m * inner;
             transpose_tiled(
@@ -484,6 +507,83 @@ impl Spectral {
                 m,
             );
         }
+    }
+}
+
+/// Grids with at least this many nodes transform the d components of a vector field on
+/// several threads at once (one plan and scratch per component) when rayon has more than one
+/// thread: each transform then runs whole on one thread, with no synchronisation inside it.
+pub const PARALLEL_AXES_MIN_NODES: usize = 1 << 16;
+
+/// A field's component `a`, given a plan, a scratch spectrum and the output grid field.
+pub type AxisJob<'a> = dyn Fn(usize, &mut Spectral, &mut [Complex64], &mut [f64]) + Sync + 'a;
+
+/// Extra plans and scratch spectra for transforming the components of a vector field in
+/// parallel (empty on one thread or below [`PARALLEL_AXES_MIN_NODES`]).
+#[derive(Debug, Default)]
+pub struct AxisPlans {
+    extra: Vec<(Spectral, Vec<Complex64>)>,
+}
+
+impl AxisPlans {
+    /// Plans for `components` components on `grid`, sized for the calling rayon pool.
+    pub fn new(grid: Grid, components: usize) -> Self {
+        let parallel = rayon::current_num_threads() > 1 && grid.len() >= PARALLEL_AXES_MIN_NODES;
+        let extra = if parallel {
+            (1..components)
+                .map(|_| {
+                    let sp = Spectral::new(grid);
+                    let work = sp.make_spectrum();
+                    (sp, work)
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self { extra }
+    }
+
+    /// Runs `job(a, plan, scratch, outs[a])` for every component: component 0 on `main` and
+    /// `work`, the others on the extra plans, in parallel when there are enough of them
+    /// (else one after the other on `main`). Every component uses its own plan and scratch,
+    /// and each transform's arithmetic is the same on every thread, so the result does not
+    /// depend on scheduling.
+    pub fn run(
+        &mut self,
+        main: &mut Spectral,
+        work: &mut [Complex64],
+        outs: &mut [Vec<f64>],
+        job: &AxisJob<'_>,
+    ) {
+        if self.extra.len() + 1 < outs.len() {
+            for (a, o) in outs.iter_mut().enumerate() {
+                job(a, main, work, o);
+            }
+            return;
+        }
+        split_run(0, main, work, &mut self.extra, outs, job);
+    }
+}
+
+fn split_run(
+    a: usize,
+    main: &mut Spectral,
+    work: &mut [Complex64],
+    extra: &mut [(Spectral, Vec<Complex64>)],
+    outs: &mut [Vec<f64>],
+    job: &AxisJob<'_>,
+) {
+    let Some((first, rest)) = outs.split_first_mut() else {
+        return;
+    };
+    match extra.split_first_mut() {
+        Some((head, tail)) if !rest.is_empty() => {
+            rayon::join(
+                || job(a, main, work, first),
+                || split_run(a + 1, &mut head.0, &mut head.1, tail, rest, job),
+            );
+        }
+        _ => job(a, main, work, first),
     }
 }
 

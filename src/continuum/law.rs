@@ -13,7 +13,7 @@ use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
 use super::density::DensityEstimator;
-use super::fft::Spectral;
+use super::fft::{AxisPlans, Spectral};
 use super::grid::Grid;
 use super::kernel::Kernel;
 use super::metrics::{kl_divergence, kl_divergence_where, l2_error_sq};
@@ -91,6 +91,8 @@ pub struct StageTimes {
 pub struct Controller {
     grid: Grid,
     spectral: Spectral,
+    /// Plans for transforming the d components of V and w in parallel.
+    axes: AxisPlans,
     estimator: DensityEstimator,
     params: ControlParams,
     full_counts: bool,
@@ -202,6 +204,7 @@ impl Controller {
             target_changed: true,
             target_w: fields(),
             target_key: None,
+            axes: AxisPlans::new(grid, d),
             spectral,
         }
     }
@@ -323,6 +326,7 @@ impl Controller {
     /// V_a = f_a * (spectrum in `src`, zero outside per-axis |k| <= `band`), into `out`.
     fn convolve(
         spectral: &mut Spectral,
+        axes: &mut AxisPlans,
         kernel_hat: &[Vec<Complex64>],
         src: &[Complex64],
         band: usize,
@@ -330,14 +334,15 @@ impl Controller {
         out: &mut [Vec<f64>],
     ) {
         let used = spectral.band_len(band);
-        for (kh, o) in kernel_hat.iter().zip(out.iter_mut()) {
+        let job = |a: usize, sp: &mut Spectral, work: &mut [Complex64], o: &mut [f64]| {
             work[..used]
                 .iter_mut()
-                .zip(kh)
+                .zip(&kernel_hat[a])
                 .zip(src)
                 .for_each(|((w, k), s)| *w = k * s);
-            spectral.inverse_band(work, o, band);
-        }
+            sp.inverse_band(work, o, band);
+        };
+        axes.run(spectral, work, out, &job);
     }
 
     /// Computes q and w from the current rho and the desired buffers (U = w / rho is
@@ -356,6 +361,7 @@ impl Controller {
             Law::Tracking => {
                 Self::convolve(
                     &mut self.spectral,
+                    &mut self.axes,
                     &self.kernel_hat,
                     &self.rho_hat,
                     self.rho_band,
@@ -398,6 +404,7 @@ impl Controller {
                 self.spectral.forward(&self.rho_d, &mut self.spec2);
                 Self::convolve(
                     &mut self.spectral,
+                    &mut self.axes,
                     &self.kernel_hat,
                     &self.spec2,
                     usize::MAX,
@@ -410,6 +417,7 @@ impl Controller {
                     .for_each(|(e, r)| *e -= r);
                 Self::convolve(
                     &mut self.spectral,
+                    &mut self.axes,
                     &self.kernel_hat,
                     &self.spec2,
                     usize::MAX,
@@ -466,14 +474,13 @@ impl Controller {
         self.spectral
             .forward_band(&self.source, &mut self.spec2, band);
         let used = self.spectral.band_len(band);
-        for a in 0..self.grid.dim() {
+        let (q_hat, k_over_k2, prefilter) = (&self.spec2, &self.k_over_k2, &self.prefilter);
+        let cubic = self.prepared == Sampling::Cubic;
+        let job = |a: usize, sp: &mut Spectral, work: &mut [Complex64], o: &mut [f64]| {
             // phi_hat = -q_hat / |k|^2, w_hat_a = -i k_a phi_hat = i k_a q_hat / |k|^2
-            let pairs = self.spec[..used]
-                .iter_mut()
-                .zip(&self.spec2)
-                .zip(&self.k_over_k2[a]);
-            if self.prepared == Sampling::Cubic {
-                for (((w, q), s), p) in pairs.zip(&self.prefilter) {
+            let pairs = work[..used].iter_mut().zip(q_hat).zip(&k_over_k2[a]);
+            if cubic {
+                for (((w, q), s), p) in pairs.zip(prefilter) {
                     let s = s * p;
                     *w = Complex64::new(-s * q.im, s * q.re);
                 }
@@ -482,9 +489,10 @@ impl Controller {
                     *w = Complex64::new(-s * q.im, s * q.re);
                 }
             }
-            self.spectral
-                .inverse_band(&mut self.spec, &mut self.w[a], band);
-        }
+            sp.inverse_band(work, o, band);
+        };
+        self.axes
+            .run(&mut self.spectral, &mut self.spec, &mut self.w, &job);
     }
 
     /// Solves the Poisson problem for a given q (test and snapshot hook); returns w at the

@@ -88,7 +88,9 @@ impl CellOrder {
         for (slot, (k, p)) in self.keys.iter().zip(positions.chunks_exact(d)).enumerate() {
             let dst = self.starts[*k as usize] as usize;
             self.starts[*k as usize] += 1;
-            self.spare_positions[dst * d..(dst + 1) * d].copy_from_slice(p);
+            for a in 0..d {
+                self.spare_positions[dst * d + a] = p[a];
+            }
             self.spare_ids[dst] = self.ids[slot];
         }
         std::mem::swap(positions, &mut self.spare_positions);
@@ -100,7 +102,9 @@ impl CellOrder {
         let d = self.grid.dim();
         for (v, id) in values.chunks_exact(d).zip(&self.ids) {
             let i = *id as usize;
-            out[i * d..(i + 1) * d].copy_from_slice(v);
+            for a in 0..d {
+                out[i * d + a] = v[a];
+            }
         }
     }
 }

@@ -186,7 +186,9 @@ pub fn sample_linear(
             }
         }
     }
-    out.copy_from_slice(&acc[..d]);
+    for a in 0..d {
+        out[a] = acc[a];
+    }
 }
 
 /// Multilinear sample at `p` of the node fields `u` (one per axis): U when its node values
@@ -229,7 +231,9 @@ pub fn sample_linear_nodes(grid: &Grid, u: &[Vec<f64>], p: &[f64], out: &mut [f6
             }
         }
     }
-    out.copy_from_slice(&acc[..d]);
+    for a in 0..d {
+        out[a] = acc[a];
+    }
 }
 
 /// Node values of the cubic spline with coefficients `coef`: (c_{j-1} + 4 c_j + c_{j+1}) / 6

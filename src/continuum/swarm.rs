@@ -5,8 +5,8 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
-use super::density::{gather_tsc, tsc_transfer, Depositor};
-use super::fft::Spectral;
+use super::density::{gather_tsc_all, tsc_transfer, Depositor};
+use super::fft::{AxisPlans, Spectral};
 use super::grid::{wrap, Grid};
 use super::kernel::Kernel;
 use super::pairwise::{PairwiseSum, DEFAULT_TOLERANCE};
@@ -72,6 +72,7 @@ struct MeshInteraction {
     depositor: Depositor,
     work: Vec<Complex64>,
     field: Vec<Vec<f64>>,
+    axes: AxisPlans,
 }
 
 impl Interaction {
@@ -98,6 +99,7 @@ impl Interaction {
                 depositor: Depositor::new(&grid),
                 work: spectral.make_spectrum(),
                 field: vec![vec![0.0; grid.len()]; grid.dim()],
+                axes: AxisPlans::new(grid, grid.dim()),
                 influence,
                 spectral,
             }
@@ -155,10 +157,7 @@ impl Interaction {
     /// `positions` into `out` (one thread; callers split the agents).
     pub fn gather_mesh(&self, positions: &[f64], out: &mut [f64]) {
         if let Some(pm) = &self.mesh {
-            let d = pm.grid.dim();
-            for (p, o) in positions.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-                gather_tsc(&pm.grid, &pm.field, p, o);
-            }
+            gather_tsc_all(&pm.grid, &pm.field, positions, out);
         }
     }
 }
@@ -171,24 +170,22 @@ impl MeshInteraction {
 
     /// field_a = IFFT(influence_a counts_hat).
     fn fields(&mut self) {
-        for (inf, f) in self.influence.iter().zip(self.field.iter_mut()) {
-            self.work
-                .iter_mut()
-                .zip(inf)
-                .zip(&self.counts_hat)
+        let (influence, counts_hat) = (&self.influence, &self.counts_hat);
+        let job = |a: usize, sp: &mut Spectral, work: &mut [Complex64], f: &mut [f64]| {
+            work.iter_mut()
+                .zip(&influence[a])
+                .zip(counts_hat)
                 .for_each(|((w, i), c)| *w = i * c);
-            self.spectral.inverse(&mut self.work, f);
-        }
+            sp.inverse(work, f);
+        };
+        self.axes
+            .run(&mut self.spectral, &mut self.work, &mut self.field, &job);
     }
 
     fn gather(&self, positions: &[f64], out: &mut [f64]) {
         let d = self.grid.dim();
         let (grid, field) = (&self.grid, &self.field);
-        let run = |p: &[f64], o: &mut [f64]| {
-            for (p, o) in p.chunks_exact(d).zip(o.chunks_exact_mut(d)) {
-                gather_tsc(grid, field, p, o);
-            }
-        };
+        let run = |p: &[f64], o: &mut [f64]| gather_tsc_all(grid, field, p, o);
         if parallel_agents(positions.len() / d) {
             positions
                 .par_chunks(AGENT_CHUNK * d)
