@@ -18,10 +18,33 @@ pub(crate) fn wrap_index(v: i64, m: i64) -> usize {
     (if v >= m { v - m } else { v }) as usize
 }
 
+/// 1.5 * 2^52: adding it to |x| < 2^51 rounds x to the nearest integer (ties to even), which
+/// then sits in the low mantissa bits.
+const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+
+/// The integer nearest to `x` (|x| < 2^51), as a float and as an integer, with arithmetic and
+/// bit operations only (no saturating float-to-int conversion in the per-agent loops).
+#[inline(always)]
+pub(crate) fn round_int(x: f64) -> (f64, i64) {
+    let t = x + ROUND_MAGIC;
+    (
+        t - ROUND_MAGIC,
+        (t.to_bits() as i64) - (ROUND_MAGIC.to_bits() as i64),
+    )
+}
+
+/// `x` (an integer-valued float, |x| < 2^51) as an integer.
+#[inline(always)]
+pub(crate) fn int_of(x: f64) -> i64 {
+    round_int(x).1
+}
+
 /// Quadratic B-spline (TSC) weights of a coordinate in node units: (first node, weights).
+/// The nearest node breaks ties to even; at a tie either choice gives the same weights on
+/// the same nodes (one of them zero).
 #[inline(always)]
 pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
-    let n = u.round();
+    let (n, c) = round_int(u);
     let d = u - n;
     let w = [
         0.5 * (0.5 - d) * (0.5 - d),
@@ -29,7 +52,6 @@ pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
         0.5 * (0.5 + d) * (0.5 + d),
     ];
     let mi = m as i64;
-    let c = n as i64;
     let idx = [
         wrap_index(c - 1, mi),
         wrap_index(c, mi),
@@ -112,34 +134,57 @@ impl Depositor {
     }
 }
 
+/// Adds the agents' TSC weights to `out`. Consecutive agents with the same centre node (a
+/// swarm kept in cell order has many) add up in registers and reach the grid once, instead of
+/// each read-modify-writing the same nodes right after the previous agent.
 fn deposit_add(grid: &Grid, positions: &[f64], out: &mut [f64]) {
-    let d = grid.dim();
+    match grid.dim() {
+        1 => deposit_run::<1, 3>(grid, positions, out),
+        2 => deposit_run::<2, 9>(grid, positions, out),
+        _ => deposit_run::<3, 27>(grid, positions, out),
+    }
+}
+
+/// [`deposit_add`] for dimension `D` with `S` = 3^D stencil nodes.
+fn deposit_run<const D: usize, const S: usize>(grid: &Grid, positions: &[f64], out: &mut [f64]) {
     let m = grid.mesh();
-    for p in positions.chunks_exact(d) {
-        let (ix, wx) = tsc_stencil(grid, p);
-        match d {
-            1 => (0..3).for_each(|a| out[ix[0][a]] += wx[0][a]),
-            2 => {
-                for a in 0..3 {
-                    let row = ix[0][a] * m;
-                    for b in 0..3 {
-                        out[row + ix[1][b]] += wx[0][a] * wx[1][b];
-                    }
-                }
-            }
-            _ => {
-                for a in 0..3 {
-                    for b in 0..3 {
-                        let row = (ix[0][a] * m + ix[1][b]) * m;
-                        let wab = wx[0][a] * wx[1][b];
-                        for c in 0..3 {
-                            out[row + ix[2][c]] += wab * wx[2][c];
-                        }
-                    }
-                }
+    let mut acc = [0.0f64; S];
+    let mut nodes = [usize::MAX; S];
+    let flush = |acc: &mut [f64; S], nodes: &[usize; S], out: &mut [f64]| {
+        if nodes[0] != usize::MAX {
+            for (n, a) in nodes.iter().zip(acc.iter()) {
+                out[*n] += a;
             }
         }
+        *acc = [0.0; S];
+    };
+    for p in positions.chunks_exact(D) {
+        let (ix, wx) = tsc_stencil(grid, p);
+        // stencil node k = (a, b, c) in row-major order over the D axes
+        let first = match D {
+            1 => ix[0][0],
+            2 => ix[0][0] * m + ix[1][0],
+            _ => (ix[0][0] * m + ix[1][0]) * m + ix[2][0],
+        };
+        if first != nodes[0] {
+            flush(&mut acc, &nodes, out);
+            for (k, n) in nodes.iter_mut().enumerate() {
+                *n = match D {
+                    1 => ix[0][k],
+                    2 => ix[0][k / 3] * m + ix[1][k % 3],
+                    _ => (ix[0][k / 9] * m + ix[1][(k / 3) % 3]) * m + ix[2][k % 3],
+                };
+            }
+        }
+        for (k, a) in acc.iter_mut().enumerate() {
+            *a += match D {
+                1 => wx[0][k],
+                2 => wx[0][k / 3] * wx[1][k % 3],
+                _ => wx[0][k / 9] * wx[1][(k / 3) % 3] * wx[2][k % 3],
+            };
+        }
     }
+    flush(&mut acc, &nodes, out);
 }
 
 /// TSC-gathers the grid fields `fields` (one per output component, at most 3) at every point
@@ -174,14 +219,18 @@ fn gather_tsc_n<const K: usize>(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out
             }
         }
         2 => {
+            // separable: each row's three nodes first, then the rows
             for a in 0..3 {
                 let row = ix[0][a] * m;
+                let mut r = [0.0f64; K];
                 for b in 0..3 {
-                    let wt = wx[0][a] * wx[1][b];
                     let n = row + ix[1][b];
                     for c in 0..K {
-                        acc[c] += f[c][n] * wt;
+                        r[c] += f[c][n] * wx[1][b];
                     }
+                }
+                for c in 0..K {
+                    acc[c] += r[c] * wx[0][a];
                 }
             }
         }

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::density::{node_units, wrap_index};
+use super::density::{int_of, node_units, wrap_index};
 use super::fft::Spectral;
 use super::grid::Grid;
 
@@ -68,7 +68,7 @@ fn cubic_axis(u: f64, m: usize) -> ([usize; 4], [f64; 4]) {
 fn linear_axis(u: f64, m: usize) -> ([usize; 2], [f64; 2]) {
     let f = u.floor();
     let t = u - f;
-    let base = wrap_index(f as i64, m as i64);
+    let base = wrap_index(int_of(f), m as i64);
     let next = if base + 1 == m { 0 } else { base + 1 };
     ([base, next], [1.0 - t, t])
 }
