@@ -376,3 +376,35 @@ fn pruned_transforms_give_the_unpruned_field() {
         compare(&pruned.flux(), &full.flux(), "w, new gain");
     }
 }
+
+#[test]
+fn node_velocity_sampling_matches_sampling_w_over_rho() {
+    use super::sampling::sample_linear;
+    use rand::{Rng, SeedableRng};
+    // a swarm large enough (2^d N > M^d) samples U from node values computed once
+    for dim in 1..=3 {
+        let mesh = if dim == 3 { 12 } else { 32 };
+        let grid = Grid::new(dim, mesh);
+        let kernel = Kernel::new(KernelParams::default(), dim);
+        let total = grid.len() as f64;
+        let mut c = Controller::new(grid, &kernel, 0.4, ControlParams::default(), total);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let pos: Vec<f64> = (0..dim * 500).map(|_| rng.gen_range(-1.0..2.5)).collect();
+        c.estimate(&pos);
+        c.compute();
+        let mut got = vec![0.0; pos.len()];
+        c.sample(&pos, &mut got);
+        for (p, g) in pos.chunks(dim).zip(got.chunks(dim)) {
+            let mut want = [0.0; 3];
+            sample_linear(&grid, &c.w, &c.rho, c.floor(), p, &mut want[..dim]);
+            for a in 0..dim {
+                assert!(
+                    (g[a] - want[a]).abs() < 1e-12 * want[a].abs().max(1.0),
+                    "dim {dim}: {} vs {}",
+                    g[a],
+                    want[a]
+                );
+            }
+        }
+    }
+}

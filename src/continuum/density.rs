@@ -193,8 +193,9 @@ fn deposit_run<const D: usize, const S: usize>(grid: &Grid, positions: &[f64], o
 pub fn gather_tsc_all(grid: &Grid, fields: &[Vec<f64>], positions: &[f64], out: &mut [f64]) {
     fn run<const K: usize>(grid: &Grid, f: &[Vec<f64>], pos: &[f64], out: &mut [f64]) {
         let d = grid.dim();
+        let f: [&[f64]; K] = std::array::from_fn(|c| &f[c][..]);
         for (p, o) in pos.chunks_exact(d).zip(out.chunks_exact_mut(K)) {
-            gather_tsc_n::<K>(grid, f, p, o);
+            gather_tsc_n::<K>(grid, &f, p, o);
         }
     }
     match fields.len() {
@@ -205,9 +206,8 @@ pub fn gather_tsc_all(grid: &Grid, fields: &[Vec<f64>], positions: &[f64], out: 
 }
 
 #[inline(always)]
-fn gather_tsc_n<const K: usize>(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out: &mut [f64]) {
+fn gather_tsc_n<const K: usize>(grid: &Grid, f: &[&[f64]; K], p: &[f64], out: &mut [f64]) {
     let m = grid.mesh();
-    let f: [&[f64]; K] = std::array::from_fn(|c| &fields[c][..]);
     let (ix, wx) = tsc_stencil(grid, p);
     let mut acc = [0.0f64; K];
     match grid.dim() {

@@ -18,8 +18,8 @@ use super::grid::Grid;
 use super::kernel::Kernel;
 use super::metrics::{kl_divergence, kl_divergence_where, l2_error_sq};
 use super::sampling::{
-    bspline_prefilter, sample_cubic, sample_linear, sample_linear_nodes, spline_node_values,
-    Sampling,
+    bspline_prefilter, sample_cubic, sample_linear, sample_linear_nodes, sample_linear_nodes_2d,
+    spline_node_values, Sampling,
 };
 
 /// Which macroscopic control law to apply.
@@ -523,15 +523,23 @@ impl Controller {
     pub fn sample_serial(&self, positions: &[f64], out: &mut [f64]) {
         let d = self.grid.dim();
         let floor = self.floor();
-        for (p, o) in positions.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-            match self.prepared {
-                Sampling::Cubic => sample_cubic(&self.grid, &self.w, &self.rho_coef, floor, p, o),
-                Sampling::Linear if !self.u_nodes.is_empty() => {
-                    sample_linear_nodes(&self.grid, &self.u_nodes, p, o)
-                }
-                Sampling::Linear => sample_linear(&self.grid, &self.w, &self.rho, floor, p, o),
+        let pairs = positions.chunks_exact(d).zip(out.chunks_exact_mut(d));
+        // the choice of sampler is made once per call, not per agent
+        match self.prepared {
+            Sampling::Cubic => pairs
+                .for_each(|(p, o)| sample_cubic(&self.grid, &self.w, &self.rho_coef, floor, p, o)),
+            Sampling::Linear if d == 2 && !self.u_nodes.is_empty() => {
+                sample_linear_nodes_2d(&self.grid, &self.u_nodes, positions, out)
             }
-            if let Some(limit) = self.params.speed_limit {
+            Sampling::Linear if !self.u_nodes.is_empty() => {
+                pairs.for_each(|(p, o)| sample_linear_nodes(&self.grid, &self.u_nodes, p, o))
+            }
+            Sampling::Linear => {
+                pairs.for_each(|(p, o)| sample_linear(&self.grid, &self.w, &self.rho, floor, p, o))
+            }
+        }
+        if let Some(limit) = self.params.speed_limit {
+            for o in out.chunks_exact_mut(d) {
                 let s = o.iter().map(|v| v * v).sum::<f64>().sqrt();
                 if s > limit {
                     o.iter_mut().for_each(|v| *v *= limit / s);

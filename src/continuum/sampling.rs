@@ -236,6 +236,25 @@ pub fn sample_linear_nodes(grid: &Grid, u: &[Vec<f64>], p: &[f64], out: &mut [f6
     }
 }
 
+/// [`sample_linear_nodes`] at d = 2 for every point of `positions` (flat, stride 2) into
+/// `out`, with the two node fields bound once for the whole loop.
+pub fn sample_linear_nodes_2d(grid: &Grid, u: &[Vec<f64>], positions: &[f64], out: &mut [f64]) {
+    let m = grid.mesh();
+    let (u0, u1) = (&u[0][..], &u[1][..]);
+    for (p, o) in positions.chunks_exact(2).zip(out.chunks_exact_mut(2)) {
+        let (ix, wx) = linear_axis(node_units(p[0], m), m);
+        let (iy, wy) = linear_axis(node_units(p[1], m), m);
+        let (r0, r1) = (ix[0] * m, ix[1] * m);
+        let n = [r0 + iy[0], r0 + iy[1], r1 + iy[0], r1 + iy[1]];
+        let at = |f: &[f64]| {
+            wx[0] * (wy[0] * f[n[0]] + wy[1] * f[n[1]])
+                + wx[1] * (wy[0] * f[n[2]] + wy[1] * f[n[3]])
+        };
+        o[0] = at(u0);
+        o[1] = at(u1);
+    }
+}
+
 /// Node values of the cubic spline with coefficients `coef`: (c_{j-1} + 4 c_j + c_{j+1}) / 6
 /// along every axis (a diagnostic; it allocates).
 pub fn spline_node_values(grid: &Grid, coef: &[f64]) -> Vec<f64> {
