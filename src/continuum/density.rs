@@ -63,7 +63,8 @@ pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
 /// Position in node units along one axis (node j sits at -pi + j h).
 #[inline(always)]
 pub(crate) fn node_units(x: f64, m: usize) -> f64 {
-    (x + std::f64::consts::PI) * m as f64 / PERIOD
+    // a multiplication by the nodes per unit length, not a division in every agent loop
+    (x + std::f64::consts::PI) * (m as f64 * (1.0 / PERIOD))
 }
 
 /// Per-axis TSC node indices and weights of a point (unused axes weigh 1).
