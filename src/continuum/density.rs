@@ -251,9 +251,8 @@ fn gather_tsc_n<const K: usize>(grid: &Grid, f: &[&[f64]; K], p: &[f64], out: &m
             }
         }
     }
-    for c in 0..K {
-        out[c] = acc[c];
-    }
+    // a fixed-length copy: no memmove call per agent
+    out[..K].copy_from_slice(&acc);
 }
 
 /// Multilinear interpolation of a periodic grid field at a point.

@@ -186,8 +186,9 @@ pub fn sample_linear(
             }
         }
     }
-    for a in 0..d {
-        out[a] = acc[a];
+    // element by element: a copy of run-time length would call memmove per agent
+    for (o, a) in out.iter_mut().zip(&acc) {
+        *o = *a;
     }
 }
 
@@ -231,8 +232,9 @@ pub fn sample_linear_nodes(grid: &Grid, u: &[Vec<f64>], p: &[f64], out: &mut [f6
             }
         }
     }
-    for a in 0..d {
-        out[a] = acc[a];
+    // element by element: a copy of run-time length would call memmove per agent
+    for (o, a) in out.iter_mut().zip(&acc) {
+        *o = *a;
     }
 }
 
