@@ -26,6 +26,13 @@ const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
 /// bit operations only (no saturating float-to-int conversion in the per-agent loops).
 #[inline(always)]
 pub(crate) fn round_int(x: f64) -> (f64, i64) {
+    // NaN maps to node 0 as a saturating conversion would (a broken state is then refused by
+    // the caller's checks instead of indexing out of the grid)
+    let x = if x.is_nan() {
+        0.0
+    } else {
+        x.clamp(-1e15, 1e15)
+    };
     let t = x + ROUND_MAGIC;
     (
         t - ROUND_MAGIC,
