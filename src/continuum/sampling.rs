@@ -140,26 +140,11 @@ pub fn sample_cubic(
     }
 }
 
-/// Multilinear sample at `p` of U's node values w / max(rho, floor).
-#[inline]
-pub fn sample_linear(
-    grid: &Grid,
-    w: &[Vec<f64>],
-    rho: &[f64],
-    floor: f64,
-    p: &[f64],
-    out: &mut [f64],
-) {
+/// Calls `add(node, weight)` for the 2^d nodes around `p` with their multilinear weights.
+#[inline(always)]
+fn linear_stencil(grid: &Grid, p: &[f64], mut add: impl FnMut(usize, f64)) {
     let m = grid.mesh();
-    let d = grid.dim();
-    let mut acc = [0.0f64; 3];
-    let mut add = |n: usize, wt: f64| {
-        let s = wt / rho[n].max(floor);
-        for a in 0..d {
-            acc[a] += s * w[a][n];
-        }
-    };
-    match d {
+    match grid.dim() {
         1 => {
             let (i, wx) = linear_axis(node_units(p[0], m), m);
             (0..2).for_each(|a| add(i[a], wx[a]));
@@ -186,6 +171,26 @@ pub fn sample_linear(
             }
         }
     }
+}
+
+/// Multilinear sample at `p` of U's node values w / max(rho, floor).
+#[inline]
+pub fn sample_linear(
+    grid: &Grid,
+    w: &[Vec<f64>],
+    rho: &[f64],
+    floor: f64,
+    p: &[f64],
+    out: &mut [f64],
+) {
+    let d = grid.dim();
+    let mut acc = [0.0f64; 3];
+    linear_stencil(grid, p, |n, wt| {
+        let s = wt / rho[n].max(floor);
+        for a in 0..d {
+            acc[a] += s * w[a][n];
+        }
+    });
     // element by element: a copy of run-time length would call memmove per agent
     for (o, a) in out.iter_mut().zip(&acc) {
         *o = *a;
@@ -197,42 +202,13 @@ pub fn sample_linear(
 /// of 2^d per agent).
 #[inline]
 pub fn sample_linear_nodes(grid: &Grid, u: &[Vec<f64>], p: &[f64], out: &mut [f64]) {
-    let m = grid.mesh();
     let d = grid.dim();
     let mut acc = [0.0f64; 3];
-    let mut add = |n: usize, wt: f64| {
+    linear_stencil(grid, p, |n, wt| {
         for a in 0..d {
             acc[a] += wt * u[a][n];
         }
-    };
-    match d {
-        1 => {
-            let (i, wx) = linear_axis(node_units(p[0], m), m);
-            (0..2).for_each(|a| add(i[a], wx[a]));
-        }
-        2 => {
-            let (ix, wx) = linear_axis(node_units(p[0], m), m);
-            let (iy, wy) = linear_axis(node_units(p[1], m), m);
-            for a in 0..2 {
-                for b in 0..2 {
-                    add(ix[a] * m + iy[b], wx[a] * wy[b]);
-                }
-            }
-        }
-        _ => {
-            let (ix, wx) = linear_axis(node_units(p[0], m), m);
-            let (iy, wy) = linear_axis(node_units(p[1], m), m);
-            let (iz, wz) = linear_axis(node_units(p[2], m), m);
-            for a in 0..2 {
-                for b in 0..2 {
-                    for c in 0..2 {
-                        add((ix[a] * m + iy[b]) * m + iz[c], wx[a] * wy[b] * wz[c]);
-                    }
-                }
-            }
-        }
-    }
-    // element by element: a copy of run-time length would call memmove per agent
+    });
     for (o, a) in out.iter_mut().zip(&acc) {
         *o = *a;
     }
