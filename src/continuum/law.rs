@@ -12,8 +12,9 @@
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
+use super::axes::AxisPlans;
 use super::density::DensityEstimator;
-use super::fft::{AxisPlans, Spectral};
+use super::fft::Spectral;
 use super::grid::Grid;
 use super::kernel::Kernel;
 use super::metrics::{kl_divergence, kl_divergence_where, l2_error_sq};

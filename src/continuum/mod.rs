@@ -3,6 +3,7 @@
 //! Nothing here knows about actors, clocks or I/O: every function takes time and state as
 //! inputs, so the controller can be stepped in a test exactly as the station steps it.
 
+pub mod axes;
 pub mod closed_loop;
 pub mod density;
 pub mod desired;

@@ -5,8 +5,9 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
+use super::axes::AxisPlans;
 use super::density::{gather_tsc_all, tsc_transfer, Depositor};
-use super::fft::{AxisPlans, Spectral};
+use super::fft::Spectral;
 use super::grid::{wrap, Grid};
 use super::kernel::Kernel;
 use super::pairwise::{PairwiseSum, DEFAULT_TOLERANCE};
