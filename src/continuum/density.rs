@@ -18,10 +18,40 @@ pub(crate) fn wrap_index(v: i64, m: i64) -> usize {
     (if v >= m { v - m } else { v }) as usize
 }
 
+/// 1.5 * 2^52: adding it to |x| < 2^51 rounds x to the nearest integer (ties to even), which
+/// then sits in the low mantissa bits.
+const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+
+/// The integer nearest to `x` (|x| < 2^51), as a float and as an integer, with arithmetic and
+/// bit operations only (no saturating float-to-int conversion in the per-agent loops).
+#[inline(always)]
+pub(crate) fn round_int(x: f64) -> (f64, i64) {
+    // NaN maps to node 0 as a saturating conversion would (a broken state is then refused by
+    // the caller's checks instead of indexing out of the grid)
+    let x = if x.is_nan() {
+        0.0
+    } else {
+        x.clamp(-1e15, 1e15)
+    };
+    let t = x + ROUND_MAGIC;
+    (
+        t - ROUND_MAGIC,
+        (t.to_bits() as i64) - (ROUND_MAGIC.to_bits() as i64),
+    )
+}
+
+/// `x` (an integer-valued float, |x| < 2^51) as an integer.
+#[inline(always)]
+pub(crate) fn int_of(x: f64) -> i64 {
+    round_int(x).1
+}
+
 /// Quadratic B-spline (TSC) weights of a coordinate in node units: (first node, weights).
-#[inline]
+/// The nearest node breaks ties to even; at a tie either choice gives the same weights on
+/// the same nodes (one of them zero).
+#[inline(always)]
 pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
-    let n = u.round();
+    let (n, c) = round_int(u);
     let d = u - n;
     let w = [
         0.5 * (0.5 - d) * (0.5 - d),
@@ -29,7 +59,6 @@ pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
         0.5 * (0.5 + d) * (0.5 + d),
     ];
     let mi = m as i64;
-    let c = n as i64;
     let idx = [
         wrap_index(c - 1, mi),
         wrap_index(c, mi),
@@ -39,13 +68,14 @@ pub(crate) fn tsc(u: f64, m: usize) -> ([usize; 3], [f64; 3]) {
 }
 
 /// Position in node units along one axis (node j sits at -pi + j h).
-#[inline]
+#[inline(always)]
 pub(crate) fn node_units(x: f64, m: usize) -> f64 {
-    (x + std::f64::consts::PI) * m as f64 / PERIOD
+    // a multiplication by the nodes per unit length, not a division in every agent loop
+    (x + std::f64::consts::PI) * (m as f64 * (1.0 / PERIOD))
 }
 
 /// Per-axis TSC node indices and weights of a point (unused axes weigh 1).
-#[inline]
+#[inline(always)]
 fn tsc_stencil(grid: &Grid, p: &[f64]) -> ([[usize; 3]; 3], [[f64; 3]; 3]) {
     let m = grid.mesh();
     let mut ix = [[0usize; 3]; 3];
@@ -112,60 +142,103 @@ impl Depositor {
     }
 }
 
+/// Adds the agents' TSC weights to `out`. Consecutive agents with the same centre node (a
+/// swarm kept in cell order has many) add up in registers and reach the grid once, instead of
+/// each read-modify-writing the same nodes right after the previous agent.
 fn deposit_add(grid: &Grid, positions: &[f64], out: &mut [f64]) {
-    let d = grid.dim();
-    let m = grid.mesh();
-    for p in positions.chunks_exact(d) {
-        let (ix, wx) = tsc_stencil(grid, p);
-        match d {
-            1 => (0..3).for_each(|a| out[ix[0][a]] += wx[0][a]),
-            2 => {
-                for a in 0..3 {
-                    let row = ix[0][a] * m;
-                    for b in 0..3 {
-                        out[row + ix[1][b]] += wx[0][a] * wx[1][b];
-                    }
-                }
-            }
-            _ => {
-                for a in 0..3 {
-                    for b in 0..3 {
-                        let row = (ix[0][a] * m + ix[1][b]) * m;
-                        let wab = wx[0][a] * wx[1][b];
-                        for c in 0..3 {
-                            out[row + ix[2][c]] += wab * wx[2][c];
-                        }
-                    }
-                }
-            }
-        }
+    match grid.dim() {
+        1 => deposit_run::<1, 3>(grid, positions, out),
+        2 => deposit_run::<2, 9>(grid, positions, out),
+        _ => deposit_run::<3, 27>(grid, positions, out),
     }
 }
 
-/// Gathers the grid fields `fields` (one per output component) at a point with the same TSC
-/// weights as [`deposit`], computing the stencil once.
-#[inline]
-pub fn gather_tsc(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out: &mut [f64]) {
+/// [`deposit_add`] for dimension `D` with `S` = 3^D stencil nodes.
+fn deposit_run<const D: usize, const S: usize>(grid: &Grid, positions: &[f64], out: &mut [f64]) {
+    let m = grid.mesh();
+    let mut acc = [0.0f64; S];
+    let mut nodes = [usize::MAX; S];
+    let flush = |acc: &mut [f64; S], nodes: &[usize; S], out: &mut [f64]| {
+        if nodes[0] != usize::MAX {
+            for (n, a) in nodes.iter().zip(acc.iter()) {
+                out[*n] += a;
+            }
+        }
+        *acc = [0.0; S];
+    };
+    for p in positions.chunks_exact(D) {
+        let (ix, wx) = tsc_stencil(grid, p);
+        // stencil node k = (a, b, c) in row-major order over the D axes
+        let first = match D {
+            1 => ix[0][0],
+            2 => ix[0][0] * m + ix[1][0],
+            _ => (ix[0][0] * m + ix[1][0]) * m + ix[2][0],
+        };
+        if first != nodes[0] {
+            flush(&mut acc, &nodes, out);
+            for (k, n) in nodes.iter_mut().enumerate() {
+                *n = match D {
+                    1 => ix[0][k],
+                    2 => ix[0][k / 3] * m + ix[1][k % 3],
+                    _ => (ix[0][k / 9] * m + ix[1][(k / 3) % 3]) * m + ix[2][k % 3],
+                };
+            }
+        }
+        for (k, a) in acc.iter_mut().enumerate() {
+            *a += match D {
+                1 => wx[0][k],
+                2 => wx[0][k / 3] * wx[1][k % 3],
+                _ => wx[0][k / 9] * wx[1][(k / 3) % 3] * wx[2][k % 3],
+            };
+        }
+    }
+    flush(&mut acc, &nodes, out);
+}
+
+/// TSC-gathers the grid fields `fields` (one per output component, at most 3) at every point
+/// of `positions` (flat, stride d) into `out` (stride `fields.len()`), with the same weights as
+/// [`deposit`]; the field count is fixed at compile time so the inner loops unroll.
+pub fn gather_tsc_all(grid: &Grid, fields: &[Vec<f64>], positions: &[f64], out: &mut [f64]) {
+    fn run<const K: usize>(grid: &Grid, f: &[Vec<f64>], pos: &[f64], out: &mut [f64]) {
+        let d = grid.dim();
+        let f: [&[f64]; K] = std::array::from_fn(|c| &f[c][..]);
+        for (p, o) in pos.chunks_exact(d).zip(out.chunks_exact_mut(K)) {
+            gather_tsc_n::<K>(grid, &f, p, o);
+        }
+    }
+    match fields.len() {
+        1 => run::<1>(grid, fields, positions, out),
+        2 => run::<2>(grid, fields, positions, out),
+        _ => run::<3>(grid, fields, positions, out),
+    }
+}
+
+#[inline(always)]
+fn gather_tsc_n<const K: usize>(grid: &Grid, f: &[&[f64]; K], p: &[f64], out: &mut [f64]) {
     let m = grid.mesh();
     let (ix, wx) = tsc_stencil(grid, p);
-    let mut acc = [0.0f64; 3];
-    let k = fields.len().min(3);
+    let mut acc = [0.0f64; K];
     match grid.dim() {
         1 => {
             for a in 0..3 {
-                for c in 0..k {
-                    acc[c] += fields[c][ix[0][a]] * wx[0][a];
+                for c in 0..K {
+                    acc[c] += f[c][ix[0][a]] * wx[0][a];
                 }
             }
         }
         2 => {
+            // separable: each row's three nodes first, then the rows
             for a in 0..3 {
                 let row = ix[0][a] * m;
+                let mut r = [0.0f64; K];
                 for b in 0..3 {
-                    let wt = wx[0][a] * wx[1][b];
-                    for c in 0..k {
-                        acc[c] += fields[c][row + ix[1][b]] * wt;
+                    let n = row + ix[1][b];
+                    for c in 0..K {
+                        r[c] += f[c][n] * wx[1][b];
                     }
+                }
+                for c in 0..K {
+                    acc[c] += r[c] * wx[0][a];
                 }
             }
         }
@@ -176,15 +249,17 @@ pub fn gather_tsc(grid: &Grid, fields: &[Vec<f64>], p: &[f64], out: &mut [f64]) 
                     let wab = wx[0][a] * wx[1][b];
                     for e in 0..3 {
                         let wt = wab * wx[2][e];
-                        for c in 0..k {
-                            acc[c] += fields[c][row + ix[2][e]] * wt;
+                        let n = row + ix[2][e];
+                        for c in 0..K {
+                            acc[c] += f[c][n] * wt;
                         }
                     }
                 }
             }
         }
     }
-    out[..k].copy_from_slice(&acc[..k]);
+    // a fixed-length copy: no memmove call per agent
+    out[..K].copy_from_slice(&acc);
 }
 
 /// Multilinear interpolation of a periodic grid field at a point.
@@ -262,6 +337,11 @@ pub(crate) fn tsc_transfer(spectral: &Spectral) -> Vec<f64> {
 pub struct DensityEstimator {
     grid: Grid,
     multiplier: Vec<f64>,
+    /// Largest per-axis |k| with a non-zero multiplier: rho_hat vanishes outside it.
+    band: usize,
+    /// Whether [`Self::counts_hat`] must hold every mode (particle-mesh interaction reads it);
+    /// otherwise only the band is transformed.
+    full_counts: bool,
     counts: Vec<f64>,
     /// Spectrum of the raw TSC counts of the last estimate (shared with particle-mesh).
     counts_hat: Vec<Complex64>,
@@ -276,7 +356,7 @@ impl DensityEstimator {
         let d = grid.dim();
         let s = tsc_transfer(spectral);
         let scale = 1.0 / grid.cell_volume();
-        let multiplier = (0..spectral.spectral_len())
+        let multiplier: Vec<f64> = (0..spectral.spectral_len())
             .map(|flat| {
                 let idx = spectral.unflatten(flat);
                 let k2: f64 = (0..d).map(|a| spectral.wavenumber(a, idx[a]).powi(2)).sum();
@@ -290,9 +370,26 @@ impl DensityEstimator {
                 }
             })
             .collect();
+        // the largest per-axis |k| the multiplier keeps: every spectrum built from the
+        // estimate is zero outside it, so transforms of those spectra can be pruned
+        let band = multiplier
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| **m != 0.0)
+            .map(|(flat, _)| {
+                let idx = spectral.unflatten(flat);
+                (0..d)
+                    .map(|a| spectral.wavenumber(a, idx[a]).abs() as usize)
+                    .max()
+                    .unwrap_or(0)
+            })
+            .max()
+            .unwrap_or(0);
         Self {
             grid,
             multiplier,
+            band,
+            full_counts: false,
             counts: vec![0.0; grid.len()],
             counts_hat: spectral.make_spectrum(),
             depositor: Depositor::new(&grid),
@@ -300,9 +397,22 @@ impl DensityEstimator {
         }
     }
 
-    /// Spectrum of the TSC counts of the last [`Self::estimate`].
+    /// Spectrum of the TSC counts of the last [`Self::estimate`]: every mode when
+    /// [`Self::set_full_counts`] asked for them, else only those inside [`Self::band`]
+    /// (zero outside).
     pub fn counts_hat(&self) -> &[Complex64] {
         &self.counts_hat
+    }
+
+    /// Largest per-axis |k| the estimate keeps (modes whose Gaussian factor
+    /// exp(-sigma^2 |k|^2 / 2) is below 1e-20 are dropped; the rest form this box).
+    pub fn band(&self) -> usize {
+        self.band
+    }
+
+    /// Keeps every mode of the counts' spectrum (for particle-mesh interaction sharing it).
+    pub fn set_full_counts(&mut self, full: bool) {
+        self.full_counts = full;
     }
 
     /// Estimates the density of `positions`, writing its spectrum and its grid values.
@@ -314,14 +424,20 @@ impl DensityEstimator {
         rho: &mut [f64],
     ) {
         self.depositor.run(&self.grid, positions, &mut self.counts);
-        spectral.forward(&self.counts, &mut self.counts_hat);
+        let counts_band = if self.full_counts {
+            usize::MAX
+        } else {
+            self.band
+        };
+        spectral.forward_band(&self.counts, &mut self.counts_hat, counts_band);
         rho_hat
             .iter_mut()
             .zip(&self.counts_hat)
             .zip(&self.multiplier)
             .for_each(|((r, c), m)| *r = c * *m);
-        self.work.copy_from_slice(rho_hat);
-        spectral.inverse(&mut self.work, rho);
+        let used = spectral.band_len(self.band);
+        self.work[..used].copy_from_slice(&rho_hat[..used]);
+        spectral.inverse_band(&mut self.work, rho, self.band);
     }
 }
 

@@ -12,13 +12,15 @@
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
+use super::axes::AxisPlans;
 use super::density::DensityEstimator;
 use super::fft::Spectral;
 use super::grid::Grid;
 use super::kernel::Kernel;
 use super::metrics::{kl_divergence, kl_divergence_where, l2_error_sq};
 use super::sampling::{
-    bspline_prefilter, sample_cubic, sample_linear, spline_node_values, Sampling,
+    bspline_prefilter, sample_cubic, sample_linear, sample_linear_nodes, sample_linear_nodes_2d,
+    spline_node_values, Sampling,
 };
 
 /// Which macroscopic control law to apply.
@@ -90,13 +92,19 @@ pub struct StageTimes {
 pub struct Controller {
     grid: Grid,
     spectral: Spectral,
+    /// Plans for transforming the d components of V and w in parallel.
+    axes: AxisPlans,
     estimator: DensityEstimator,
     params: ControlParams,
+    full_counts: bool,
     total: f64,
     kernel_hat: Vec<Vec<Complex64>>,
     k_over_k2: Vec<Vec<f64>>,
     pub(crate) rho: Vec<f64>,
     rho_hat: Vec<Complex64>,
+    /// Per-axis |k| outside which `rho_hat` is zero (the estimator's band after
+    /// [`Self::estimate`], unbounded after [`Self::set_density`]).
+    rho_band: usize,
     pub(crate) rho_d: Vec<f64>,
     pub(crate) rho_d_t: Vec<f64>,
     source: Vec<f64>,
@@ -112,6 +120,22 @@ pub struct Controller {
     v2: Vec<Vec<f64>>,
     /// Flux w per axis: node values (linear sampling) or cubic B-spline coefficients.
     pub(crate) w: Vec<Vec<f64>>,
+    /// U = w / max(rho, floor) at every node, per axis: kept for swarms large enough that
+    /// dividing once per node is cheaper than 2^d times per agent (linear sampling only;
+    /// empty otherwise).
+    u_nodes: Vec<Vec<f64>>,
+    /// Whether the desired buffers may have changed since the last field.
+    target_changed: bool,
+    /// Flux of Kp rho_d + d/dt rho_d (in the layout `w` has), for a held target.
+    target_w: Vec<Vec<f64>>,
+    /// (Kp bits, sampling) `target_w` was solved for.
+    target_key: Option<(u64, Sampling)>,
+}
+
+/// Whether a swarm of `total` agents samples U from its node values: when the agents' 2^d
+/// divisions per sample outnumber the nodes.
+fn node_velocity(grid: &Grid, total: f64) -> bool {
+    total * (1usize << grid.dim()) as f64 > grid.len() as f64
 }
 
 impl Controller {
@@ -155,11 +179,13 @@ impl Controller {
             grid,
             estimator,
             params,
+            full_counts: false,
             total,
             kernel_hat,
             k_over_k2,
             rho: field(),
             rho_hat: spectral.make_spectrum(),
+            rho_band: usize::MAX,
             rho_d: field(),
             rho_d_t: field(),
             source: field(),
@@ -171,6 +197,15 @@ impl Controller {
             v: fields(),
             v2: fields(),
             w: fields(),
+            u_nodes: if node_velocity(&grid, total) {
+                fields()
+            } else {
+                Vec::new()
+            },
+            target_changed: true,
+            target_w: fields(),
+            target_key: None,
+            axes: AxisPlans::new(grid, d),
             spectral,
         }
     }
@@ -190,7 +225,17 @@ impl Controller {
 
     /// Replaces the density bandwidth (re-plans the estimator's multiplier).
     pub fn set_bandwidth(&mut self, sigma: f64) {
+        let full = self.full_counts;
         self.estimator = DensityEstimator::new(&self.spectral, sigma);
+        self.estimator.set_full_counts(full);
+    }
+
+    /// Whether [`Self::counts_hat`] must hold every mode of the counts' spectrum (particle-mesh
+    /// interaction on the controller's grid reads it); by default only the modes the density
+    /// estimate keeps are transformed.
+    pub fn set_full_counts(&mut self, full: bool) {
+        self.full_counts = full;
+        self.estimator.set_full_counts(full);
     }
 
     /// Estimated density on the grid.
@@ -242,7 +287,8 @@ impl Controller {
         &self.v
     }
 
-    /// Spectrum of the TSC counts of the last [`Self::estimate`] (before smoothing).
+    /// Spectrum of the TSC counts of the last [`Self::estimate`] (before smoothing); only
+    /// the estimate's band unless [`Self::set_full_counts`] asked for every mode.
     pub fn counts_hat(&self) -> &[Complex64] {
         self.estimator.counts_hat()
     }
@@ -255,58 +301,102 @@ impl Controller {
             &mut self.rho_hat,
             &mut self.rho,
         );
+        self.rho_band = self.estimator.band();
     }
 
     /// Uses a given density field instead of an estimate (continuum tests, replays).
     pub fn set_density(&mut self, rho: &[f64]) {
         self.rho.copy_from_slice(rho);
         self.spectral.forward(&self.rho, &mut self.rho_hat);
+        self.rho_band = usize::MAX;
     }
 
     /// Mutable access to the desired density buffers, to be filled before [`Self::compute`].
     pub fn desired_buffers(&mut self) -> (&mut [f64], &mut [f64]) {
+        self.target_changed = true;
         (&mut self.rho_d, &mut self.rho_d_t)
     }
 
-    /// V_a = f_a * (spectrum in `src`), written into `out`.
+    /// Declares that the desired buffers hold what they held at the last [`Self::compute`]
+    /// (after a [`Self::desired_buffers`] call that wrote nothing). The flux of the target's
+    /// part of q is then reused instead of solved again.
+    pub fn desired_unchanged(&mut self) {
+        self.target_changed = false;
+    }
+
+    /// V_a = f_a * (spectrum in `src`, zero outside per-axis |k| <= `band`), into `out`.
     fn convolve(
         spectral: &mut Spectral,
+        axes: &mut AxisPlans,
         kernel_hat: &[Vec<Complex64>],
         src: &[Complex64],
+        band: usize,
         work: &mut [Complex64],
         out: &mut [Vec<f64>],
     ) {
-        for (kh, o) in kernel_hat.iter().zip(out.iter_mut()) {
-            work.iter_mut()
-                .zip(kh)
+        let used = spectral.band_len(band);
+        let job = |a: usize, sp: &mut Spectral, work: &mut [Complex64], o: &mut [f64]| {
+            work[..used]
+                .iter_mut()
+                .zip(&kernel_hat[a])
                 .zip(src)
                 .for_each(|((w, k), s)| *w = k * s);
-            spectral.inverse(work, o);
-        }
+            sp.inverse_band(work, o, band);
+        };
+        axes.run(spectral, work, out, &job);
     }
 
     /// Computes q and w from the current rho and the desired buffers (U = w / rho is
     /// evaluated where it is sampled).
     pub fn compute(&mut self) {
         let kp = self.params.kp;
+        self.prepared = self.params.sampling;
+        // the part of q that does not depend on rho is band-unlimited; with the target held
+        // still its flux is solved once and the rest is band-limited
+        let band2 = self.rho_band.saturating_mul(2);
+        let split = self.params.law == Law::Tracking
+            && !self.target_changed
+            && self.spectral.band_len(band2) < self.spectral.spectral_len();
+        let mut flux_band = usize::MAX;
         match self.params.law {
             Law::Tracking => {
                 Self::convolve(
                     &mut self.spectral,
+                    &mut self.axes,
                     &self.kernel_hat,
                     &self.rho_hat,
+                    self.rho_band,
                     &mut self.spec,
                     &mut self.v,
                 );
-                // q = Kp e + d/dt rho_d + div(rho V), the divergence of the product taken
-                // without storing it
-                for ((s, (rd, rdt)), r) in self
-                    .source
-                    .iter_mut()
-                    .zip(self.rho_d.iter().zip(&self.rho_d_t))
-                    .zip(&self.rho)
-                {
-                    *s = kp * (rd - r) + rdt;
+                if split && self.target_key != Some((kp.to_bits(), self.prepared)) {
+                    for ((s, rd), rdt) in self.source.iter_mut().zip(&self.rho_d).zip(&self.rho_d_t)
+                    {
+                        *s = kp * rd + rdt;
+                    }
+                    self.solve_flux_band(usize::MAX);
+                    std::mem::swap(&mut self.w, &mut self.target_w);
+                    self.target_key = Some((kp.to_bits(), self.prepared));
+                }
+                if split {
+                    // q - q_target = -Kp rho + div(rho V): rho and V lie in the band, so their
+                    // product lies in twice the band (the central difference keeps it there)
+                    for (s, r) in self.source.iter_mut().zip(&self.rho) {
+                        *s = -kp * r;
+                    }
+                    flux_band = band2;
+                } else {
+                    self.target_key = None;
+                    // q = Kp e + d/dt rho_d + div(rho V), the divergence of the product taken
+                    // without storing it
+                    for ((s, (rd, rdt)), r) in self
+                        .source
+                        .iter_mut()
+                        .zip(self.rho_d.iter().zip(&self.rho_d_t))
+                        .zip(&self.rho)
+                    {
+                        *s = kp * (rd - r) + rdt;
+                    }
                 }
                 add_divergence_of_product(&self.grid, &self.rho, &self.v, &mut self.source);
             }
@@ -315,8 +405,10 @@ impl Controller {
                 self.spectral.forward(&self.rho_d, &mut self.spec2);
                 Self::convolve(
                     &mut self.spectral,
+                    &mut self.axes,
                     &self.kernel_hat,
                     &self.spec2,
+                    usize::MAX,
                     &mut self.spec,
                     &mut self.v2,
                 );
@@ -326,8 +418,10 @@ impl Controller {
                     .for_each(|(e, r)| *e -= r);
                 Self::convolve(
                     &mut self.spectral,
+                    &mut self.axes,
                     &self.kernel_hat,
                     &self.spec2,
+                    usize::MAX,
                     &mut self.spec,
                     &mut self.v,
                 );
@@ -347,31 +441,47 @@ impl Controller {
                 }
             }
         }
-        self.prepared = self.params.sampling;
         if self.prepared == Sampling::Cubic {
-            self.spec
+            let used = self.spectral.band_len(self.rho_band);
+            self.spec[..used]
                 .iter_mut()
                 .zip(&self.rho_hat)
                 .zip(&self.prefilter)
                 .for_each(|((s, r), p)| *s = r * *p);
-            self.spectral.inverse(&mut self.spec, &mut self.rho_coef);
+            self.spectral
+                .inverse_band(&mut self.spec, &mut self.rho_coef, self.rho_band);
         }
-        self.solve_flux();
+        self.solve_flux_band(flux_band);
+        if split {
+            for (w, t) in self.w.iter_mut().zip(&self.target_w) {
+                w.iter_mut().zip(t).for_each(|(w, t)| *w += t);
+            }
+        }
+        if self.prepared == Sampling::Linear && !self.u_nodes.is_empty() {
+            let floor = self.floor();
+            for (u, w) in self.u_nodes.iter_mut().zip(&self.w) {
+                for ((u, w), r) in u.iter_mut().zip(w).zip(&self.rho) {
+                    *u = w / r.max(floor);
+                }
+            }
+        }
     }
 
     /// Solves lap(phi) = q (q in `source`, mean dropped) and writes w = -grad phi (as node
     /// values, or as cubic B-spline coefficients when prepared for cubic sampling).
-    fn solve_flux(&mut self) {
-        self.spectral.forward(&self.source, &mut self.spec2);
-        for a in 0..self.grid.dim() {
+    /// Only the modes with per-axis |k| <= `band` of q are kept (the caller knows the rest
+    /// vanish).
+    fn solve_flux_band(&mut self, band: usize) {
+        self.spectral
+            .forward_band(&self.source, &mut self.spec2, band);
+        let used = self.spectral.band_len(band);
+        let (q_hat, k_over_k2, prefilter) = (&self.spec2, &self.k_over_k2, &self.prefilter);
+        let cubic = self.prepared == Sampling::Cubic;
+        let job = |a: usize, sp: &mut Spectral, work: &mut [Complex64], o: &mut [f64]| {
             // phi_hat = -q_hat / |k|^2, w_hat_a = -i k_a phi_hat = i k_a q_hat / |k|^2
-            let pairs = self
-                .spec
-                .iter_mut()
-                .zip(&self.spec2)
-                .zip(&self.k_over_k2[a]);
-            if self.prepared == Sampling::Cubic {
-                for (((w, q), s), p) in pairs.zip(&self.prefilter) {
+            let pairs = work[..used].iter_mut().zip(q_hat).zip(&k_over_k2[a]);
+            if cubic {
+                for (((w, q), s), p) in pairs.zip(prefilter) {
                     let s = s * p;
                     *w = Complex64::new(-s * q.im, s * q.re);
                 }
@@ -380,15 +490,17 @@ impl Controller {
                     *w = Complex64::new(-s * q.im, s * q.re);
                 }
             }
-            self.spectral.inverse(&mut self.spec, &mut self.w[a]);
-        }
+            sp.inverse_band(work, o, band);
+        };
+        self.axes
+            .run(&mut self.spectral, &mut self.spec, &mut self.w, &job);
     }
 
     /// Solves the Poisson problem for a given q (test and snapshot hook); returns w at the
     /// nodes.
     pub fn flux_for_source(&mut self, q: &[f64]) -> Vec<Vec<f64>> {
         self.source.copy_from_slice(q);
-        self.solve_flux();
+        self.solve_flux_band(usize::MAX);
         self.flux()
     }
 
@@ -412,12 +524,23 @@ impl Controller {
     pub fn sample_serial(&self, positions: &[f64], out: &mut [f64]) {
         let d = self.grid.dim();
         let floor = self.floor();
-        for (p, o) in positions.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-            match self.prepared {
-                Sampling::Cubic => sample_cubic(&self.grid, &self.w, &self.rho_coef, floor, p, o),
-                Sampling::Linear => sample_linear(&self.grid, &self.w, &self.rho, floor, p, o),
+        let pairs = positions.chunks_exact(d).zip(out.chunks_exact_mut(d));
+        // the choice of sampler is made once per call, not per agent
+        match self.prepared {
+            Sampling::Cubic => pairs
+                .for_each(|(p, o)| sample_cubic(&self.grid, &self.w, &self.rho_coef, floor, p, o)),
+            Sampling::Linear if d == 2 && !self.u_nodes.is_empty() => {
+                sample_linear_nodes_2d(&self.grid, &self.u_nodes, positions, out)
             }
-            if let Some(limit) = self.params.speed_limit {
+            Sampling::Linear if !self.u_nodes.is_empty() => {
+                pairs.for_each(|(p, o)| sample_linear_nodes(&self.grid, &self.u_nodes, p, o))
+            }
+            Sampling::Linear => {
+                pairs.for_each(|(p, o)| sample_linear(&self.grid, &self.w, &self.rho, floor, p, o))
+            }
+        }
+        if let Some(limit) = self.params.speed_limit {
+            for o in out.chunks_exact_mut(d) {
                 let s = o.iter().map(|v| v * v).sum::<f64>().sqrt();
                 if s > limit {
                     o.iter_mut().for_each(|v| *v *= limit / s);

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::density::node_units;
+use super::density::{int_of, node_units, wrap_index};
 use super::fft::Spectral;
 use super::grid::Grid;
 
@@ -68,7 +68,7 @@ fn cubic_axis(u: f64, m: usize) -> ([usize; 4], [f64; 4]) {
 fn linear_axis(u: f64, m: usize) -> ([usize; 2], [f64; 2]) {
     let f = u.floor();
     let t = u - f;
-    let base = (f as i64).rem_euclid(m as i64) as usize;
+    let base = wrap_index(int_of(f), m as i64);
     let next = if base + 1 == m { 0 } else { base + 1 };
     ([base, next], [1.0 - t, t])
 }
@@ -140,26 +140,11 @@ pub fn sample_cubic(
     }
 }
 
-/// Multilinear sample at `p` of U's node values w / max(rho, floor).
-#[inline]
-pub fn sample_linear(
-    grid: &Grid,
-    w: &[Vec<f64>],
-    rho: &[f64],
-    floor: f64,
-    p: &[f64],
-    out: &mut [f64],
-) {
+/// Calls `add(node, weight)` for the 2^d nodes around `p` with their multilinear weights.
+#[inline(always)]
+fn linear_stencil(grid: &Grid, p: &[f64], mut add: impl FnMut(usize, f64)) {
     let m = grid.mesh();
-    let d = grid.dim();
-    let mut acc = [0.0f64; 3];
-    let mut add = |n: usize, wt: f64| {
-        let s = wt / rho[n].max(floor);
-        for a in 0..d {
-            acc[a] += s * w[a][n];
-        }
-    };
-    match d {
+    match grid.dim() {
         1 => {
             let (i, wx) = linear_axis(node_units(p[0], m), m);
             (0..2).for_each(|a| add(i[a], wx[a]));
@@ -186,7 +171,66 @@ pub fn sample_linear(
             }
         }
     }
-    out.copy_from_slice(&acc[..d]);
+}
+
+/// Multilinear sample at `p` of U's node values w / max(rho, floor).
+#[inline]
+pub fn sample_linear(
+    grid: &Grid,
+    w: &[Vec<f64>],
+    rho: &[f64],
+    floor: f64,
+    p: &[f64],
+    out: &mut [f64],
+) {
+    let d = grid.dim();
+    let mut acc = [0.0f64; 3];
+    linear_stencil(grid, p, |n, wt| {
+        let s = wt / rho[n].max(floor);
+        for a in 0..d {
+            acc[a] += s * w[a][n];
+        }
+    });
+    // element by element: a copy of run-time length would call memmove per agent
+    for (o, a) in out.iter_mut().zip(&acc) {
+        *o = *a;
+    }
+}
+
+/// Multilinear sample at `p` of the node fields `u` (one per axis): U when its node values
+/// were computed once for the whole grid, which large swarms do (one division per node instead
+/// of 2^d per agent).
+#[inline]
+pub fn sample_linear_nodes(grid: &Grid, u: &[Vec<f64>], p: &[f64], out: &mut [f64]) {
+    let d = grid.dim();
+    let mut acc = [0.0f64; 3];
+    linear_stencil(grid, p, |n, wt| {
+        for a in 0..d {
+            acc[a] += wt * u[a][n];
+        }
+    });
+    for (o, a) in out.iter_mut().zip(&acc) {
+        *o = *a;
+    }
+}
+
+/// [`sample_linear_nodes`] at d = 2 for every point of `positions` (flat, stride 2) into
+/// `out`, with the two node fields bound once for the whole loop.
+pub fn sample_linear_nodes_2d(grid: &Grid, u: &[Vec<f64>], positions: &[f64], out: &mut [f64]) {
+    let m = grid.mesh();
+    let (u0, u1) = (&u[0][..], &u[1][..]);
+    for (p, o) in positions.chunks_exact(2).zip(out.chunks_exact_mut(2)) {
+        let (ix, wx) = linear_axis(node_units(p[0], m), m);
+        let (iy, wy) = linear_axis(node_units(p[1], m), m);
+        let (r0, r1) = (ix[0] * m, ix[1] * m);
+        let n = [r0 + iy[0], r0 + iy[1], r1 + iy[0], r1 + iy[1]];
+        let at = |f: &[f64]| {
+            wx[0] * (wy[0] * f[n[0]] + wy[1] * f[n[1]])
+                + wx[1] * (wy[0] * f[n[2]] + wy[1] * f[n[3]])
+        };
+        o[0] = at(u0);
+        o[1] = at(u1);
+    }
 }
 
 /// Node values of the cubic spline with coefficients `coef`: (c_{j-1} + 4 c_j + c_{j+1}) / 6
