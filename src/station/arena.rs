@@ -78,15 +78,16 @@ impl ArenaDesired {
     }
 
     /// Fills the extended rho_d and its time derivative at time `t`, normalised to `total`.
-    /// Skipped when no mode moved since the last call (the caller passes the same buffers).
-    pub fn evaluate(&mut self, t: f64, rho_d: &mut [f64], rho_d_t: &mut [f64]) {
+    /// Skipped when no mode moved since the last call (the caller passes the same buffers);
+    /// returns whether it wrote them.
+    pub fn evaluate(&mut self, t: f64, rho_d: &mut [f64], rho_d_t: &mut [f64]) -> bool {
         if !self.inner.evaluate_if_moved(
             &self.inner_grid,
             t,
             &mut self.inner_rho,
             &mut self.inner_rho_t,
         ) {
-            return;
+            return false;
         }
         for j in 0..self.grid.len() {
             let i = self.inner_index[j];
@@ -99,6 +100,7 @@ impl ArenaDesired {
             rho_d.iter_mut().for_each(|v| *v *= k);
             rho_d_t.iter_mut().for_each(|v| *v *= k);
         }
+        true
     }
 
     /// Mask of the grid nodes inside the arena (metrics are measured there).

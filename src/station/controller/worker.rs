@@ -27,7 +27,10 @@ impl Workspace {
     /// The control part of the tick: desired density, estimate, field, sampling.
     fn compute(&mut self) {
         let (rd, rdt) = self.controller.desired_buffers();
-        self.desired.evaluate(self.input.t, rd, rdt);
+        if !self.desired.evaluate(self.input.t, rd, rdt) {
+            // a held target: the core reuses its part of the flux
+            self.controller.desired_unchanged();
+        }
         self.controller.estimate(&self.input.density_positions);
         self.controller.compute();
         let n = self.input.sample_positions.len();
