@@ -30,6 +30,9 @@ pub enum TickError {
     Controller(#[from] crate::station::controller::ControllerError),
     #[error("virtual swarm unavailable")]
     Swarm,
+    /// The trial ended while the tick was in flight (not a failure).
+    #[error("the trial ended during the tick")]
+    Ended,
 }
 
 impl Trial {
@@ -264,6 +267,11 @@ impl Handler<Tick> for Trial {
             .then(move |res, act, _| {
                 // numeric guard: a non-finite input fails the trial before any command is sent
                 let planned = res.and_then(|()| {
+                    // stopped, failed or interrupted while the controller computed: the robots
+                    // have had their `stop`, no drive may follow it
+                    if act.state != Lifecycle::Running {
+                        return Err(TickError::Ended);
+                    }
                     act.controller.take_control(&mut act.last);
                     faults::check_output(&act.last)?;
                     Ok(act.drive_robots(seq, periods))
@@ -342,6 +350,7 @@ impl Handler<Tick> for Trial {
                         }
                         act.clock.do_send(TickDone { seq });
                     }
+                    Err(TickError::Ended) => {}
                     Err(e) => act.fail(e.to_string(), ctx),
                 }
             });
