@@ -5,8 +5,8 @@
 //! inputs so that they never delay the robots' commands.
 //!
 //! Exchange: one mutex-guarded slot with buffers sized at start. Inputs are copied in, outputs
-//! copied out; a condition variable wakes the thread, a [`tokio::sync::Notify`] wakes the
-//! trial's future. In steady state nothing on either side allocates (`tests/no_alloc.rs`).
+//! copied out; a condition variable wakes the thread, an atomic waker wakes the trial's
+//! future. In steady state nothing on either side allocates (`tests/no_alloc.rs`).
 //!
 //! Warmth: in real time, the thread wakes `station.realtime.warm_us` before the next deadline,
 //! recomputes the last tick's fields from the same inputs (bit for bit the same result: the
@@ -18,7 +18,8 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use tokio::sync::{oneshot, Notify};
+use futures_util::task::AtomicWaker;
+use tokio::sync::oneshot;
 
 use super::arena::{core_bandwidth, core_kernel, ArenaDesired};
 use crate::config::{ClockMode, Config};
@@ -111,8 +112,10 @@ struct Shared {
     wake: Condvar,
     /// Set with `has_input`, read without the lock by the spinning thread.
     input_flag: std::sync::atomic::AtomicBool,
-    control_ready: Notify,
-    metrics_ready: Notify,
+    /// The trial's task waiting for the inputs, and for the metrics (one waiter each;
+    /// lock-free, so neither side ever parks on it or allocates).
+    control_ready: AtomicWaker,
+    metrics_ready: AtomicWaker,
 }
 
 impl Shared {
@@ -195,8 +198,8 @@ impl ControllerHandle {
             }),
             wake: Condvar::new(),
             input_flag: Default::default(),
-            control_ready: Notify::new(),
-            metrics_ready: Notify::new(),
+            control_ready: AtomicWaker::new(),
+            metrics_ready: AtomicWaker::new(),
         });
         let rt = cfg.station.realtime.clone();
         let s = shared.clone();
@@ -311,27 +314,26 @@ impl Drop for ControllerHandle {
     }
 }
 
-/// Resolves with `ready(slot)` once it is `Some`, re-checking whenever `notify` fires; an
-/// error once the thread has ended. (A notification sent before the wait began is kept by
-/// [`Notify`] as a permit, so none is lost.)
+/// Resolves with `ready(slot)` once it is `Some`, re-checking whenever `waker` is woken; an
+/// error once the thread has ended. The waker is registered before the check, so a result
+/// published in between wakes the task again and is never missed.
 async fn wait_for<T>(
     shared: Arc<Shared>,
-    notify: fn(&Shared) -> &Notify,
+    waker: fn(&Shared) -> &AtomicWaker,
     ready: impl Fn(&Slot) -> Option<T>,
 ) -> Result<T, ControllerError> {
-    loop {
-        let notified = notify(&shared).notified();
-        {
-            let s = shared.lock();
-            if let Some(v) = ready(&s) {
-                return Ok(v);
-            }
-            if s.dead {
-                return Err(ControllerError::Stopped);
-            }
+    std::future::poll_fn(move |cx| {
+        waker(&shared).register(cx.waker());
+        let s = shared.lock();
+        if let Some(v) = ready(&s) {
+            return std::task::Poll::Ready(Ok(v));
         }
-        notified.await;
-    }
+        if s.dead {
+            return std::task::Poll::Ready(Err(ControllerError::Stopped));
+        }
+        std::task::Poll::Pending
+    })
+    .await
 }
 
 /// `dst = src` without reallocating once `dst` has the capacity.

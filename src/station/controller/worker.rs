@@ -16,10 +16,8 @@ struct DeadOnExit<'a>(&'a Shared);
 impl Drop for DeadOnExit<'_> {
     fn drop(&mut self) {
         self.0.lock().dead = true;
-        for n in [&self.0.control_ready, &self.0.metrics_ready] {
-            n.notify_waiters();
-            n.notify_one();
-        }
+        self.0.control_ready.wake();
+        self.0.metrics_ready.wake();
     }
 }
 
@@ -156,7 +154,7 @@ pub(super) fn run(mut ws: Workspace, shared: &Shared) {
             s.compute_us = compute_us;
             s.control_seq = Some(seq);
         }
-        shared.control_ready.notify_one();
+        shared.control_ready.wake();
 
         let m = ws.metrics();
         {
@@ -164,7 +162,7 @@ pub(super) fn run(mut ws: Workspace, shared: &Shared) {
             s.metrics = m;
             s.metrics_seq = Some(seq);
         }
-        shared.metrics_ready.notify_one();
+        shared.metrics_ready.wake();
         have_last = true;
     }
 }
