@@ -57,8 +57,9 @@ impl QpFailure {
 pub struct QpStats {
     /// Interior-point iterations.
     pub iterations: u32,
-    /// Solves answered by the nominal command itself (it met every constraint).
-    pub nominal_feasible: u32,
+    /// Solves answered without iterating: the nominal clamped to the speed box met every
+    /// constraint.
+    pub shortcuts: u32,
 }
 
 /// Parameters of the QP (already converted to point-B quantities).
@@ -99,7 +100,8 @@ pub struct CbfQp {
     /// The sparsity of `A` (column pointers, row indices), kept for the feasibility check.
     colptr: Vec<usize>,
     rowval: Vec<usize>,
-    /// `A u_nom`, one per row.
+    /// The nominal clamped to the speed box, and `A` times it (one per row).
+    x: Vec<f64>,
     a_nominal: Vec<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
@@ -204,6 +206,7 @@ impl CbfQp {
             a_val,
             colptr,
             rowval,
+            x: vec![0.0; nv],
             a_nominal: vec![0.0; m],
             q,
             b,
@@ -284,15 +287,18 @@ impl CbfQp {
                 gamma * h / (2.0 * dist)
             };
         }
-        // P = I is strictly convex: a nominal command that meets every constraint is the
-        // optimum itself (KKT with all multipliers zero), no iteration needed
-        if self.nominal_is_feasible() {
-            stats.nominal_feasible += 1;
+        // The objective is the distance to the nominal (P = I). Its projection onto the speed
+        // box alone is the component-wise clamp; when the clamped command meets every other
+        // constraint too it is the optimum over all of them (nothing in the feasible set is
+        // closer than the projection onto a superset), so no iteration is needed. Most ticks
+        // end here: robots apart and inside the arena.
+        if self.clamped_nominal_is_feasible() {
+            stats.shortcuts += 1;
             for (i, u) in self.u.iter_mut().enumerate() {
                 *u = if stopped[i] {
                     Vector2::zeros()
                 } else {
-                    nominal[i]
+                    Vector2::new(self.x[2 * i], self.x[2 * i + 1])
                 };
             }
             return Ok(());
@@ -321,11 +327,15 @@ impl CbfQp {
         result
     }
 
-    /// Whether `A u_nom <= b` row by row, with `u_nom = -q` (a stopped robot's is 0).
-    fn nominal_is_feasible(&mut self) -> bool {
+    /// Clamps the nominal `-q` to the speed box into `x` (a stopped robot's is 0) and checks
+    /// `A x <= b` row by row.
+    fn clamped_nominal_is_feasible(&mut self) -> bool {
+        let max = self.params.max_speed;
+        for (x, q) in self.x.iter_mut().zip(&self.q) {
+            *x = (-q).clamp(-max, max);
+        }
         self.a_nominal.iter_mut().for_each(|v| *v = 0.0);
-        for (j, q) in self.q.iter().enumerate() {
-            let x = -q;
+        for (j, x) in self.x.iter().enumerate() {
             for k in self.colptr[j]..self.colptr[j + 1] {
                 self.a_nominal[self.rowval[k]] += self.a_val[k] * x;
             }
@@ -374,7 +384,7 @@ mod tests {
         let mut st = QpStats::default();
         qp.solve(&p, &nom, &[false, false], &mut st).unwrap();
         assert_eq!(qp.solution(), &nom, "exactly the nominal");
-        assert_eq!((st.iterations, st.nominal_feasible), (0, 1), "no iteration");
+        assert_eq!((st.iterations, st.shortcuts), (0, 1), "no iteration");
         // the interior-point solver agrees to its tolerance
         qp.run(&mut st).unwrap();
         let x = &qp.solver.as_ref().unwrap().solution.x;
@@ -385,7 +395,7 @@ mod tests {
     }
 
     #[test]
-    fn the_shortcut_is_taken_only_when_the_nominal_is_feasible() {
+    fn the_shortcut_is_the_solvers_optimum_and_taken_only_when_exact() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let mut qp = CbfQp::new(4, params()).unwrap();
@@ -403,7 +413,7 @@ mod tests {
                 continue;
             }
             let fast = qp.solution().to_vec();
-            if st.nominal_feasible == 1 {
+            if st.shortcuts == 1 {
                 short += 1;
                 // the solver's optimum is the same command, to its tolerance (it stays a little
                 // inside a constraint that is nearly active)
