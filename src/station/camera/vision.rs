@@ -22,7 +22,9 @@ use actix::prelude::*;
 use tokio::sync::oneshot;
 
 use super::events::{CameraEvent, CameraEvents, CameraHooks};
-use super::vision_worker::{run_capture_worker, run_synthetic_worker, Job, Latest, SyntheticSetup};
+use super::vision_worker::{
+    run_capture_worker, run_synthetic_worker, Latest, RenderJob, SyntheticSetup,
+};
 use super::{Detection, Observe, SimWorld};
 use crate::config::{CameraSource, Config, StallPolicy};
 use crate::station::LifecycleError;
@@ -30,9 +32,10 @@ use crate::station::LifecycleError;
 pub use super::vision_config::{synthetic_camera_for, vision_config_for, VisionSourceError};
 pub use super::vision_worker::{StatsHandle, VisionCameraStats};
 
+/// Where the camera's detections come from: rendered on request, or the live worker's latest.
 #[derive(Debug)]
-enum Mode {
-    Synthetic(mpsc::Sender<Job>),
+enum CameraFeed {
+    Synthetic(mpsc::Sender<RenderJob>),
     Live(Arc<Mutex<Latest>>),
 }
 
@@ -47,7 +50,7 @@ struct Stall {
 /// The vision Camera actor (answers [`Observe`] like the simulated tracker).
 #[derive(Debug)]
 pub struct VisionCamera {
-    mode: Mode,
+    mode: CameraFeed,
     /// Longest wait for a frame before it is a stall (lockstep wait included).
     stall: Duration,
     policy: StallPolicy,
@@ -139,7 +142,7 @@ enum Outcome {
 
 impl VisionCamera {
     fn capture_synthetic(&mut self, msg: Observe) -> ResponseActFuture<Self, Vec<Detection>> {
-        let Mode::Synthetic(jobs) = &self.mode else {
+        let CameraFeed::Synthetic(jobs) = &self.mode else {
             return Box::pin(fut::ready(Vec::new()));
         };
         if let Some(st) = self.stalled.as_mut() {
@@ -155,7 +158,7 @@ impl VisionCamera {
             report_recovery(&self.events, msg.seq, since);
         }
         let (reply, mut rx) = oneshot::channel();
-        let job = Job {
+        let job = RenderJob {
             t: msg.t,
             expect: msg.expect,
             reply,
@@ -200,7 +203,7 @@ impl VisionCamera {
     }
 
     fn capture_live(&mut self, msg: Observe) -> ResponseActFuture<Self, Vec<Detection>> {
-        let Mode::Live(latest) = &self.mode else {
+        let CameraFeed::Live(latest) = &self.mode else {
             return Box::pin(fut::ready(Vec::new()));
         };
         let (stall, unit, tick, t) = (self.stall, self.time_unit_s, msg.seq, msg.t);
@@ -268,8 +271,8 @@ impl Handler<Observe> for VisionCamera {
 
     fn handle(&mut self, msg: Observe, _: &mut Context<Self>) -> Self::Result {
         match self.mode {
-            Mode::Synthetic(_) => self.capture_synthetic(msg),
-            Mode::Live(_) => self.capture_live(msg),
+            CameraFeed::Synthetic(_) => self.capture_synthetic(msg),
+            CameraFeed::Live(_) => self.capture_live(msg),
         }
     }
 }
@@ -299,7 +302,7 @@ pub fn start(
     let (cfg2, st, view) = (cfg.clone(), stats.clone(), hooks.view.clone());
     let (mode, stall) = match cfg.camera.source {
         CameraSource::Synthetic => {
-            let (job_tx, job_rx) = mpsc::channel::<Job>();
+            let (job_tx, job_rx) = mpsc::channel::<RenderJob>();
             let setup = SyntheticSetup {
                 cfg: cfg2,
                 vcfg,
@@ -312,7 +315,7 @@ pub fn start(
                 "camera-synthetic",
                 Box::new(move || run_synthetic_worker(setup, &job_rx, &ready_tx)),
             )?;
-            (Mode::Synthetic(job_tx), wait + stall_timeout)
+            (CameraFeed::Synthetic(job_tx), wait + stall_timeout)
         }
         _ => {
             let latest = Arc::new(Mutex::new(Latest::default()));
@@ -321,7 +324,7 @@ pub fn start(
                 "camera-capture",
                 Box::new(move || run_capture_worker(&cfg2, vcfg, st, &view, &l2, &ready_tx)),
             )?;
-            (Mode::Live(latest), stall_timeout)
+            (CameraFeed::Live(latest), stall_timeout)
         }
     };
     match ready_rx.recv() {

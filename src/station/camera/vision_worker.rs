@@ -23,7 +23,7 @@ use crate::vision::{
 
 /// One synthetic frame request.
 #[derive(Debug)]
-pub(super) struct Job {
+pub(super) struct RenderJob {
     pub(super) t: f64,
     pub(super) expect: BTreeMap<u16, u32>,
     pub(super) reply: oneshot::Sender<Vec<Detection>>,
@@ -177,7 +177,7 @@ pub(super) struct SyntheticSetup {
 /// unanswered, as a camera that delivers nothing.
 pub(super) fn run_synthetic_worker(
     s: SyntheticSetup,
-    jobs: &mpsc::Receiver<Job>,
+    jobs: &mpsc::Receiver<RenderJob>,
     ready: &mpsc::SyncSender<Result<(), VisionSourceError>>,
 ) {
     let mut w = match SyntheticWorker::new(&s.cfg, s.vcfg, s.world, s.wait, s.stats, &s.view) {
