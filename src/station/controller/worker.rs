@@ -5,9 +5,7 @@
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
-use super::{
-    copy_into, downsample_inner, Change, Shared, Slot, TickMetrics, Workspace, SPIN_PAST_DEADLINE,
-};
+use super::{downsample_inner, Change, Shared, Slot, TickMetrics, Workspace, SPIN_PAST_DEADLINE};
 
 /// Marks the exchange dead when the thread ends for any reason (a panic included), so that
 /// the trial's waits end with an error instead of hanging.
@@ -132,15 +130,13 @@ pub(super) fn run(mut ws: Workspace, shared: &Shared) {
     while let Some(mut s) = wait_for_input(&mut ws, shared, next_deadline, have_last) {
         s.has_input = false;
         shared.input_flag.store(false, Ordering::Release);
-        let seq = s.input.seq;
-        ws.input.seq = seq;
-        ws.input.t = s.input.t;
-        copy_into(&mut ws.input.density_positions, &s.input.density_positions);
-        copy_into(&mut ws.input.sample_positions, &s.input.sample_positions);
+        // the buffers trade places: the slot keeps the last tick's (same capacity) for the
+        // next submit to fill, the thread keeps this tick's for its warm-up
+        std::mem::swap(&mut ws.input, &mut s.input);
+        let seq = ws.input.seq;
         next_deadline = s.deadline.map(|d| d + ws.period);
         // live changes queued before this tick's input apply to it, in order
-        while !s.changes.is_empty() {
-            let c = s.changes.remove(0);
+        for c in s.changes.drain(..) {
             ws.apply(c);
         }
         drop(s);
@@ -150,7 +146,7 @@ pub(super) fn run(mut ws: Workspace, shared: &Shared) {
         let compute_us = t0.elapsed().as_secs_f64() * 1e6;
         {
             let mut s = shared.lock();
-            copy_into(&mut s.control, &ws.control);
+            std::mem::swap(&mut s.control, &mut ws.control);
             s.compute_us = compute_us;
             s.control_seq = Some(seq);
         }

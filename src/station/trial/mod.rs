@@ -108,6 +108,8 @@ pub struct Trial {
     pub(super) out_dir: Option<PathBuf>,
     pub(super) error: Option<String>,
     pub(super) latencies: Vec<f64>,
+    /// The stepper's per-robot inputs, refilled every tick.
+    pub(super) robot_inputs: Vec<stepper::RobotIn>,
     /// Tracking -> CBF safety QP -> wheel saturation for the configured robots (slot order).
     pub(super) stepper: stepper::Stepper,
     /// operator-API state (api.rs)
@@ -264,7 +266,8 @@ impl Trial {
                 waiters: Vec::new(),
                 out_dir: None,
                 error: None,
-                latencies: Vec::new(),
+                latencies: Vec::with_capacity((max_ticks as usize).min(1 << 20) + 1),
+                robot_inputs: Vec::with_capacity(k),
                 stepper: stepper::Stepper::new(robot_ctl),
                 api: api::ApiState::default(),
                 metrics,

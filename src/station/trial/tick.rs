@@ -67,28 +67,24 @@ impl Trial {
     /// write receipt each, then the swarm step's message with the active robots' references
     /// leashed to them.
     fn drive_robots(&mut self, seq: u64, periods: u64) -> (Integrate, Vec<CommandRow>) {
-        let out = &self.last;
-        let robots: Vec<RobotIn> = self
-            .slots
-            .iter()
-            .map(|s| {
-                let est = s.estimate.filter(|e| s.active && e.pose.is_finite());
-                RobotIn {
-                    id: s.id,
-                    ref_index: s.ref_index,
-                    pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
-                    // a robot stopped by the operator is inactive (stopped, avoided)
-                    active: est.is_some() && self.links.contains_key(&s.id) && !self.api.held(s.id),
-                }
-            })
-            .collect();
+        self.robot_inputs.clear();
+        for s in &self.slots {
+            let est = s.estimate.filter(|e| s.active && e.pose.is_finite());
+            self.robot_inputs.push(RobotIn {
+                id: s.id,
+                ref_index: s.ref_index,
+                pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
+                // a robot stopped by the operator is inactive (stopped, avoided)
+                active: est.is_some() && self.links.contains_key(&s.id) && !self.api.held(s.id),
+            });
+        }
         let step = self.stepper.step(
             &self.arena,
             self.time_unit_s,
             seq,
-            &robots,
+            &self.robot_inputs,
             &self.positions,
-            &out.control,
+            &self.last.control,
         );
         let driven = step
             .robots
@@ -97,6 +93,8 @@ impl Trial {
             .filter(|(r, s)| matches!(r, RobotOut::Drive(_)) && self.links.contains_key(&s.id))
             .count();
         self.writes.expect(seq, driven);
+        // lockstep waits for every driven robot's acknowledgement; real time does not
+        let lockstep = self.cfg.station.mode == ClockMode::Lockstep;
         let mut waiting = BTreeSet::new();
         for (i, r) in step.robots.iter().enumerate() {
             let s = &mut self.slots[i];
@@ -107,7 +105,9 @@ impl Trial {
                 RobotOut::Stop => link.addr.stop(),
                 RobotOut::Drive(d) => {
                     link.addr.drive(*d, Some(self.writes.receipt(seq)));
-                    waiting.insert(s.id);
+                    if lockstep {
+                        waiting.insert(s.id);
+                    }
                 }
             }
             if let Some(e) = step.tracking_error_m[i] {
@@ -128,7 +128,7 @@ impl Trial {
             self.counters.qp_fallback_ticks += 1;
             self.event("safety_stop", detail, true);
         }
-        if self.cfg.station.mode == ClockMode::Lockstep && !waiting.is_empty() {
+        if !waiting.is_empty() {
             let (tx, rx) = oneshot::channel();
             self.ack_wait = Some((waiting, (seq + 1) as u32, tx));
             self.pending_ack = Some(rx);

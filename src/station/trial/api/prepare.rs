@@ -85,6 +85,7 @@ impl Handler<PrepareTrial> for Trial {
         // the E/KL history grows by one entry a tick: reserved here, so the tick does not
         // reallocate it (capped; a longer trial grows past the cap as usual)
         let cap = self.cfg.ticks().min(1 << 20) + 1;
+        self.latencies.reserve(cap);
         let series = (
             Vec::with_capacity(cap),
             Vec::with_capacity(cap),
