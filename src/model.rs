@@ -64,14 +64,16 @@ pub enum TrialState {
 }
 
 impl TrialState {
-    /// The state of a finished trial from summary.json's `reason` (`None`: no summary).
+    /// The state of a finished trial from summary.json's `reason`, one of the end states
+    /// (`None`: no summary, the process ended during the trial). Recordings that name the
+    /// cause (`operator`, `estop`, `shutdown`) read as the state it ended in.
     pub(crate) fn from_reason(reason: Option<&str>) -> Self {
         match reason {
             Some("completed") => Self::Completed,
-            Some("operator") => Self::Stopped,
-            Some("estop") => Self::Estopped,
+            Some("stopped" | "operator") => Self::Stopped,
+            Some("estopped" | "estop") => Self::Estopped,
             Some("failed") => Self::Failed,
-            Some("shutdown") | None => Self::Interrupted,
+            Some("interrupted" | "shutdown") | None => Self::Interrupted,
             Some(_) => Self::Finished,
         }
     }

@@ -16,12 +16,12 @@ use swarmlab::recording;
 use swarmlab::station::faults::{Fault, InjectFault};
 use swarmlab::station::sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use swarmlab::station::trial::{
-    BeginTrial, GetStatus, Lifecycle, StopTrial, Trial, TrialStatus, WaitFinished,
+    BeginTrial, GetStatus, Lifecycle, StopTrial, Supervisor, TrialStatus, WaitFinished,
 };
 use swarmlab::station::{block_on, initial_robot_poses, StationHandle};
 use swarmlab_protocol::RobotState;
 
-fn status(trial: &Addr<Trial>) -> TrialStatus {
+fn status(trial: &Addr<Supervisor>) -> TrialStatus {
     block_on(trial.send(GetStatus)).unwrap()
 }
 
@@ -72,7 +72,7 @@ struct CutReport {
 /// station to drop it, restore, again.
 fn cut_and_restore(
     id: u16,
-    trial: Addr<Trial>,
+    trial: Addr<Supervisor>,
     proxy: &proxy::LinkProxy,
     robot: &SimRobotHandle,
 ) -> CutReport {

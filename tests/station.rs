@@ -189,12 +189,10 @@ fn safety_keeps_robots_apart_and_inside_the_arena_at_every_tick() {
             }
         }
     }
-    assert!(
-        s.min_robot_distance_m >= min_d,
-        "{}",
-        s.min_robot_distance_m
-    );
-    assert!(s.mean_tracking_error_m.is_finite() && s.mean_tracking_error_m > 0.0);
+    let closest_pair = s.min_robot_distance_m.expect("two robots were tracked");
+    assert!(closest_pair >= min_d, "{closest_pair}");
+    let tracking = s.mean_tracking_error_m.expect("robots were driven");
+    assert!(tracking.is_finite() && tracking > 0.0);
     println!("closest robots over the trial: {closest:.4} m (limit {min_d} m)");
 }
 

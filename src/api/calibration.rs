@@ -23,7 +23,7 @@ pub(crate) fn calibration_error(e: CalibrationError) -> StationError {
             what: "robot",
             id: id.to_string(),
         },
-        C::TrialRunning(_) | C::Busy(_) | C::NotConnected(_) => {
+        C::TrialRunning(_) | C::Refused(_) | C::Busy(_) | C::NotConnected(_) => {
             StationError::Conflict(e.to_string())
         }
         C::BadPlan { field, reason } => StationError::invalid(field, reason),
@@ -37,7 +37,7 @@ pub(crate) fn calibration_error(e: CalibrationError) -> StationError {
     request_body(content = CalibrationPlan, description = "optional; the defaults when empty"),
     responses(
         (status = 202, body = super::jobs::Job, description = "the calibration runs as this job (`Location: /api/v1/jobs/<job>`); when done its result has the fit (trim_us, gain, residuals per wheel), the spins, the robot's calibration_stored answer and the saved file (`calibration/robot-<id>-<stamp>.json` under the data root); a failure during the routine is the job's `error` (502 for the robot or the camera)"),
-        (status = 404, body = Problem), (status = 409, body = Problem, description = "a trial runs, another calibration runs, or the robot is not connected"),
+        (status = 404, body = Problem), (status = 409, body = Problem, description = "a trial runs, the e-stop is latched, the robot is held, another calibration runs, or the robot is not connected"),
         (status = 422, body = Problem)))]
 pub(crate) async fn calibrate_robot(
     State(s): State<AppState>,

@@ -126,14 +126,11 @@ pub fn serve(
                 tracing::error!(error = %e, "swarmlab: server failed");
             }
         }
-        // finished unless `complete` timed out (it waits for this task's guard)
-        let answer = if interrupted.is_finished() {
-            interrupted.await.ok()
-        } else {
-            None
-        };
+        // the task drops its guard just before it returns: `complete` may resolve a moment
+        // before the task has; it has answered unless it is still waiting on the trial
+        let answer = tokio::time::timeout(Duration::from_millis(150), interrupted).await;
         match answer {
-            Some(Ok(st)) => tracing::info!(
+            Ok(Ok(Ok(st))) => tracing::info!(
                 state = ?st.state,
                 tick = st.tick,
                 ms = t0.elapsed().as_secs_f64() * 1e3,

@@ -78,10 +78,12 @@ fn station_trial(cfg: Config, out: Option<PathBuf>) -> anyhow::Result<()> {
     tracing::info!(listen = %station.listen, "station: robots connect here");
     let st = station.run_trial(out)?;
     station.shutdown();
+    let metres = |m: Option<f64>| m.map_or("n/a".to_string(), |m| format!("{m:.3} m"));
     println!(
-        "{}: {:?} after {} ticks, final E {:.2} % (arena), mean tracking error {:.3} m, min robot distance {:.3} m, robot-ticks outside arena {}, safety clamps {}, rx errors {}, tick latency p99 {:.0} us",
-        st.name, st.state, st.tick, st.ebar_pct, st.mean_tracking_error_m, st.min_robot_distance_m,
-        st.robot_ticks_outside_arena, st.safety_clamps, st.rx_errors, st.tick_latency_p99_us
+        "{}: {} after {} ticks, final E {:.2} % (arena), mean tracking error {}, min robot distance {}, robot-ticks outside arena {}, safety clamps {}, rx errors {}, tick latency p99 {:.0} us",
+        st.name, st.state.as_str(), st.tick, st.ebar_pct, metres(st.mean_tracking_error_m),
+        metres(st.min_robot_distance_m), st.robot_ticks_outside_arena, st.safety_clamps,
+        st.rx_errors, st.tick_latency_p99_us
     );
     if let Some(d) = &st.out_dir {
         println!("recording: {}", d.display());

@@ -71,6 +71,10 @@ const REJECT_REASONS: [(RejectReason, &str); 10] = [
 pub(crate) const LINK_DROP_REASONS: [&str; 5] =
     ["bad_tag", "replay", "unsealed", "implausible", "tx_full"];
 
+/// How a trial can end: the `event` labels of `swarmlab_trials_total` beside `started`, the
+/// same words as the trial's end state in its status, summary and history.
+pub const TRIAL_END_STATES: [&str; 5] = ["completed", "stopped", "estopped", "failed", "interrupted"];
+
 /// The station's counters and histograms (names prefixed `swarmlab_`).
 #[derive(Debug)]
 pub struct StationMetrics {
@@ -84,8 +88,8 @@ pub struct StationMetrics {
     /// The controller's compute time per tick.
     pub(crate) tick_compute: Histogram,
     pub(crate) trials_started: Counter,
-    pub(crate) trials_stopped: Counter,
-    pub(crate) trials_failed: Counter,
+    /// Trials ended, one child per end state (`TRIAL_END_STATES`).
+    trials_ended: Vec<(&'static str, Counter)>,
     /// Robot handshakes completed.
     pub(crate) robot_connects: Counter,
     /// Robot connections that ended.
@@ -180,8 +184,10 @@ impl Default for StationMetrics {
                 "Controller compute time per tick.",
             ),
             trials_started: Counter(trials.with_label_values(&["started"])),
-            trials_stopped: Counter(trials.with_label_values(&["stopped"])),
-            trials_failed: Counter(trials.with_label_values(&["failed"])),
+            trials_ended: TRIAL_END_STATES
+                .iter()
+                .map(|s| (*s, Counter(trials.with_label_values(&[s]))))
+                .collect(),
             robot_connects: counter(
                 &r,
                 "swarmlab_robot_connects_total",
@@ -246,6 +252,13 @@ impl Default for StationMetrics {
 }
 
 impl StationMetrics {
+    /// One trial ended in `state` (one of [`TRIAL_END_STATES`]; any other word is ignored).
+    pub(crate) fn trial_ended(&self, state: &str) {
+        if let Some((_, c)) = self.trials_ended.iter().find(|(s, _)| *s == state) {
+            c.inc();
+        }
+    }
+
     /// One completed tick with its latency and compute time (microseconds).
     pub fn tick(&self, latency_us: f64, compute_us: f64) {
         self.ticks.inc();

@@ -35,7 +35,7 @@ pub struct Summary {
     pub name: String,
     /// The operator API's trial id (`serve`), else `null`.
     pub id: Option<String>,
-    /// Why it ended: `completed`, `failed`, or the operator's or the signal's reason.
+    /// How it ended: `completed`, `stopped`, `estopped`, `failed` or `interrupted`.
     pub reason: String,
     pub final_ebar_pct: f64,
     pub min_ebar_pct: f64,

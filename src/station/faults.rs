@@ -1,6 +1,7 @@
 //! Numeric faults of the tick pipeline: the guard that fails a trial when a controller input,
 //! field or output is not finite (instead of sending garbage to the robots), and the
-//! fault-injection message tests use to put a NaN into the controller's input.
+//! fault-injection message tests use to put a NaN into the controller's input (feature
+//! `fault-injection`, on for the test suite only).
 //!
 //! The guard runs every tick in the trial (`trial/tick.rs`): on the density and sample positions before the
 //! compute, and on the controller's output after it (the inputs it returns and the metrics,
@@ -79,7 +80,10 @@ pub(crate) fn check_output(o: &ControlOutput) -> Result<(), NumericFault> {
     Ok(())
 }
 
-/// A fault to inject (tests only; not reachable from the configuration or the HTTP API).
+/// A fault to inject (tests only: built with the `fault-injection` feature, which the test
+/// suite turns on and release builds do not have; never reachable from the configuration or
+/// the HTTP API).
+#[cfg(feature = "fault-injection")]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Fault {
     /// The next tick's density estimate sees robot `robot` at NaN, as a broken tracker would
@@ -88,6 +92,7 @@ pub enum Fault {
 }
 
 /// Injects `Fault` into the running trial from the next tick on.
+#[cfg(feature = "fault-injection")]
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "()")]
 pub struct InjectFault(pub Fault);

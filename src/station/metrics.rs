@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use actix::prelude::*;
 
-use super::trial::Trial;
+use super::trial::Supervisor;
 use crate::obs::StationMetrics;
 
 /// Ask the supervisor for its metrics registry.
@@ -13,7 +13,7 @@ use crate::obs::StationMetrics;
 #[rtype(result = "Arc<StationMetrics>")]
 pub struct GetMetrics;
 
-impl Handler<GetMetrics> for Trial {
+impl Handler<GetMetrics> for Supervisor {
     type Result = MessageResult<GetMetrics>;
     fn handle(&mut self, _: GetMetrics, _: &mut Context<Self>) -> Self::Result {
         MessageResult(self.metrics.clone())

@@ -5,7 +5,7 @@
 //! the [`deadline`] thread), [`camera::sim::SimCamera`] (or, with feature `vision`,
 //! `camera::vision::VisionCamera`; chosen by `camera.source`), [`swarm::VirtualSwarm`],
 //! [`link::RobotLink`] and [`link::Listener`] (in [`link`]), [`recorder::Recorder`] and the
-//! supervisor [`trial::Trial`], which runs the pure [`estimator::Estimator`] inline and hands
+//! supervisor [`trial::Supervisor`], which runs the pure [`estimator::Estimator`] inline and hands
 //! the controller's work to its own thread ([`controller::ControllerHandle`]).
 //! [`StationHandle`] runs the system on a background thread and gives blocking access to the
 //! trial's messages.
@@ -39,7 +39,7 @@ use crate::config::{Config, ConfigError};
 use crate::robotics::Pose;
 use camera::SimWorld;
 use sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
-use trial::{BeginTrial, Trial, TrialStatus, WaitFinished};
+use trial::{BeginTrial, Supervisor, TrialStatus, WaitFinished};
 
 /// Why the station or a trial could not be set up, started or reached (the errors of
 /// [`StationHandle`] and the supervisor's lifecycle messages). A refused operator request is
@@ -117,7 +117,7 @@ pub fn initial_robot_poses(cfg: &Config) -> BTreeMap<u16, Pose> {
 /// A running station on a background thread.
 #[derive(Debug)]
 pub struct StationHandle {
-    pub trial: Addr<Trial>,
+    pub trial: Addr<Supervisor>,
     pub listen: SocketAddr,
     pub world: SimWorld,
     pub cfg: Config,
@@ -147,7 +147,7 @@ impl StationHandle {
                 realtime::apply(&cfg2.station.realtime, realtime::Role::Station);
                 let sys = System::new();
                 let res = sys.block_on(async move {
-                    let trial = Trial::build(cfg2.clone(), world2)?;
+                    let trial = Supervisor::build(cfg2.clone(), world2)?;
                     let metrics = trial
                         .send(metrics::GetMetrics)
                         .await
@@ -226,7 +226,7 @@ impl StationHandle {
     where
         M: Message + Send + 'static,
         M::Result: Send,
-        Trial: Handler<M>,
+        Supervisor: Handler<M>,
     {
         block_on(self.trial.send(msg)).map_err(|e| LifecycleError::Mailbox(e.to_string()))
     }

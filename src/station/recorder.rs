@@ -56,6 +56,8 @@ pub struct RecordTelemetry {
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "()")]
 pub struct RecordingFailed {
+    /// The recording's directory (which trial's recording failed).
+    pub dir: PathBuf,
     pub error: String,
 }
 
@@ -116,7 +118,10 @@ impl Recorder {
             let _ = f.event(&line, true);
         }
         if let Some(r) = &self.report {
-            r.do_send(RecordingFailed { error });
+            r.do_send(RecordingFailed {
+                dir: self.dir.clone(),
+                error,
+            });
         }
     }
 

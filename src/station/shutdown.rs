@@ -16,7 +16,7 @@ use std::time::Duration;
 use actix::prelude::*;
 use tokio::sync::{broadcast, mpsc};
 
-use super::trial::{Trial, TrialStatus};
+use super::trial::{Lifecycle, Supervisor, TrialStatus};
 
 /// The process exits at most this long after the first signal.
 pub const EXIT_WITHIN: Duration = Duration::from_secs(2);
@@ -153,7 +153,7 @@ impl Shutdown {
     /// status once its recording is closed; its guard is held until then.
     pub fn interrupt_trial(
         &self,
-        trial: Addr<Trial>,
+        trial: Addr<Supervisor>,
     ) -> tokio::task::JoinHandle<Result<TrialStatus, MailboxError>> {
         let mut l = self.listener();
         tokio::spawn(async move {
@@ -221,18 +221,18 @@ pub(crate) struct Interrupt {
     pub signal: &'static str,
 }
 
-impl Handler<Interrupt> for Trial {
+impl Handler<Interrupt> for Supervisor {
     type Result = ResponseFuture<TrialStatus>;
     fn handle(&mut self, m: Interrupt, ctx: &mut Context<Self>) -> Self::Result {
-        if !self.live() {
+        if !self.run.live() {
             let st = self.status();
             return Box::pin(async move { st });
         }
-        self.interrupted = Some(m.signal.to_string());
+        self.run.interrupted = Some(m.signal.to_string());
         self.event("interrupted", serde_json::json!({"signal": m.signal}), true);
         let links: Vec<_> = self.links.values().map(|l| l.addr.stop_queued()).collect();
         // finish: the clock stops, every link is sent `stop`, the recorder closes
-        let closed = self.api_stop("shutdown", ctx);
+        let closed = self.api_stop(Lifecycle::Interrupted, "shutdown", ctx);
         let st = self.status();
         Box::pin(async move {
             // a barrier per link: its `stop` is queued to the socket before we answer

@@ -7,7 +7,7 @@ use super::checks::robot_id;
 use super::{internal, now_ms, ActorStation};
 use crate::api::handle::StationError;
 use crate::api::jobs::Job;
-use crate::station::calibration::{CalibrateMotors, CalibrationPlan};
+use crate::station::calibration::{CalibrateMotors, CalibrationPlan, MayCalibrate};
 
 impl ActorStation {
     /// `text` with the data root's absolute path replaced by `<data_root>`.
@@ -54,26 +54,15 @@ impl ActorStation {
         plan: CalibrationPlan,
     ) -> Result<Job, StationError> {
         let robot = robot_id(id)?;
-        let snap = self.snapshot().await?;
-        let Some(r) = snap.status.robots.iter().find(|r| r.robot_id == robot) else {
-            return Err(StationError::NotFound {
-                what: "robot",
-                id: id.into(),
-            });
-        };
         plan.validate()
             .map_err(crate::api::calibration::calibration_error)?;
-        use crate::station::trial::Lifecycle as S;
-        if matches!(snap.status.state, S::Starting | S::Running) {
-            return Err(StationError::Conflict(format!(
-                "robot {robot}: a trial is running; stop it first"
-            )));
-        }
-        if !r.connected {
-            return Err(StationError::Conflict(format!(
-                "robot {robot} is not connected"
-            )));
-        }
+        // the supervisor's own checks (trial, e-stop latch, hold, connection), made now so a
+        // refused calibration is refused here and no job starts
+        self.trial
+            .send(MayCalibrate(robot))
+            .await
+            .map_err(|e| StationError::Unavailable(format!("station: {e}")))?
+            .map_err(crate::api::calibration::calibration_error)?;
         if let Some(j) = self.jobs.running("calibration") {
             return Err(StationError::Conflict(format!(
                 "robot {} is being calibrated (job {})",

@@ -101,7 +101,7 @@ pub(super) fn robot_infos(s: &ApiSnapshot) -> Vec<RobotInfo> {
             connected: r.connected,
             rtt_ms: r.rtt_us.map(|us| us / 1000.0),
             battery: s.battery.get(&r.robot_id).copied(),
-            tracking_error: r.pose.map(|_| r.tracking_error_m),
+            tracking_error: r.tracking_error_m.filter(|_| r.pose.is_some()),
             found: r.track.is_some_and(|t| t != TrackStatus::Lost),
         })
         .collect()

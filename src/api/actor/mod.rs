@@ -1,5 +1,5 @@
 //! [`ActorStation`]: the [`StationApi`] of the actix station. Each method is a message to
-//! the `Trial` supervisor (`src/station/trial/api.rs`) and an awaited reply; trial history
+//! the `Supervisor` (`src/station/trial/api.rs`) and an awaited reply; trial history
 //! and downloads are read from the recordings under `station.data_root`; `subscribe` hands
 //! out the `watch` channel the supervisor publishes one frame per tick into.
 //!
@@ -26,7 +26,7 @@ use crate::config::Config;
 use crate::station::live_check;
 use crate::station::metrics::GetMetrics;
 use crate::station::trial::api::{ApiSnapshot, ApiStatus, ApiStop, GetScratch, InstallFrames};
-use crate::station::trial::Trial;
+use crate::station::trial::Supervisor;
 use crate::station::GetCameraView;
 
 /// How long a message to the supervisor may take.
@@ -35,7 +35,7 @@ const REPLY_TIMEOUT: Duration = Duration::from_secs(10);
 /// The operator API's view of a running actix station; cheap to clone.
 #[derive(Debug, Clone)]
 pub struct ActorStation {
-    pub(super) trial: Addr<Trial>,
+    pub(super) trial: Addr<Supervisor>,
     pub(super) base: Arc<Config>,
     pub(super) scenarios_dir: PathBuf,
     pub(super) data_root: PathBuf,
@@ -44,8 +44,6 @@ pub struct ActorStation {
     start_lock: Arc<tokio::sync::Mutex<()>>,
     /// Live changes one at a time: each is checked and applied before the next is checked.
     live_lock: Arc<tokio::sync::Mutex<()>>,
-    /// The e-stop latch.
-    pub(super) estop: Arc<std::sync::Mutex<EstopState>>,
     /// Motor calibrations running or done.
     pub(super) jobs: Arc<super::jobs::Jobs>,
     camera: crate::station::camera::view::CameraView,
@@ -66,7 +64,7 @@ impl ActorStation {
     /// Connects to the supervisor `trial` of a station started with `base`; trials are
     /// recorded under `base.station.data_root`, presets come from `scenarios_dir`.
     pub async fn connect(
-        trial: Addr<Trial>,
+        trial: Addr<Supervisor>,
         base: Config,
         scenarios_dir: impl Into<PathBuf>,
     ) -> Result<Self, StationError> {
@@ -100,7 +98,6 @@ impl ActorStation {
             frames,
             start_lock: Arc::new(tokio::sync::Mutex::new(())),
             live_lock: Arc::new(tokio::sync::Mutex::new(())),
-            estop: Default::default(),
             jobs: Default::default(),
             camera,
         };
@@ -108,9 +105,6 @@ impl ActorStation {
         Ok(me)
     }
 
-    pub(super) fn estop_state(&self) -> EstopState {
-        self.estop.lock().map(|e| e.clone()).unwrap_or_default()
-    }
 
     /// Tries a live change on a scratch copy of the running controller (off the runtime),
     /// then hands it to the trial; one change at a time.
@@ -121,7 +115,7 @@ impl ActorStation {
     ) -> Result<Applied, StationError>
     where
         M: Message<Result = Result<Applied, StationError>> + Send + 'static,
-        Trial: Handler<M>,
+        Supervisor: Handler<M>,
     {
         let _one = self.live_lock.lock().await;
         let scratch = self.ask::<GetScratch>(GetScratch).await??;
@@ -135,7 +129,7 @@ impl ActorStation {
     where
         M: Message + Send + 'static,
         M::Result: Send,
-        Trial: Handler<M>,
+        Supervisor: Handler<M>,
     {
         match tokio::time::timeout(REPLY_TIMEOUT, self.trial.send(msg)).await {
             Ok(Ok(v)) => Ok(v),

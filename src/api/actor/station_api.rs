@@ -8,14 +8,14 @@ use std::sync::Arc;
 use tokio::sync::watch;
 
 use super::checks::{config_error, robot_id, robot_infos, validate_patch};
-use super::{internal, now_ms, ActorStation};
+use super::{internal, ActorStation};
 use crate::api::camera::CameraInfo;
 use crate::api::handle::*;
 use crate::api::scenarios;
 use crate::continuum::DesiredSpec;
 use crate::station::live_check;
 use crate::station::trial::api::{
-    ApiDesired, ApiPatch, ApiPause, ApiStop, Estop, ResumeRobot, StopRobot,
+    ApiDesired, ApiPatch, ApiPause, ApiStop, Estop, ResetEstop, ResumeRobot, StopRobot,
 };
 
 #[async_trait::async_trait]
@@ -48,7 +48,7 @@ impl StationApi for ActorStation {
                     ),
                     params: live.then_some(s.params),
                     desired: s.desired.filter(|_| live).map(|d| (*d).clone()),
-                    estop: self.estop_state(),
+                    estop: s.estop.clone(),
                 }
             }
             Err(_) => StationStatus {
@@ -65,7 +65,8 @@ impl StationApi for ActorStation {
                 camera: CameraInfo::of(&self.camera, false, 0),
                 params: None,
                 desired: None,
-                estop: self.estop_state(),
+                // the latch lives in the station, which does not answer
+                estop: EstopState::default(),
             },
         }
     }
@@ -182,16 +183,7 @@ impl StationApi for ActorStation {
     }
 
     async fn estop(&self, peer: Option<String>) -> Result<EstopReport, StationError> {
-        // the latch first: no trial may start while the stop is on its way
-        if let Ok(mut e) = self.estop.lock() {
-            if !e.latched {
-                *e = EstopState {
-                    latched: true,
-                    since_ms: Some(now_ms()),
-                    peer: peer.clone(),
-                };
-            }
-        }
+        // the station latches it, holds every robot and ends the trial in one message
         self.ask(Estop { peer }).await
     }
 
@@ -210,23 +202,11 @@ impl StationApi for ActorStation {
     }
 
     async fn estop_reset(&self) -> Result<EstopState, StationError> {
-        let mut e = self.estop.lock().map_err(internal)?;
-        if !e.latched {
-            return Err(StationError::Conflict(
-                "the emergency stop is not latched".into(),
-            ));
-        }
-        tracing::warn!(since_ms = ?e.since_ms, peer = ?e.peer, "emergency stop reset");
-        *e = EstopState::default();
-        Ok(e.clone())
+        self.ask(ResetEstop).await?
     }
 
     async fn resume_robot(&self, id: &str) -> Result<RobotResumed, StationError> {
-        if self.estop_state().latched {
-            return Err(StationError::Conflict(
-                "the emergency stop is latched: POST /api/v1/estop/reset first".into(),
-            ));
-        }
+        // refused by the station's latches while the e-stop is latched
         self.ask(ResumeRobot(robot_id(id)?)).await??;
         Ok(RobotResumed {
             id: id.into(),

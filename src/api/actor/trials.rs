@@ -92,11 +92,8 @@ impl ActorStation {
     pub async fn start_config(&self, cfg: Config) -> Result<TrialStarted, StationError> {
         let cfg = self.fit(cfg)?;
         let _guard = self.start_lock.lock().await;
-        if self.estop_state().latched {
-            return Err(StationError::Conflict(
-                "the emergency stop is latched: POST /api/v1/estop/reset first".into(),
-            ));
-        }
+        // the station refuses a start while the e-stop is latched or a calibration runs
+        // (PrepareTrial); nothing is written before it accepted
         if self.running_id().await.is_some() {
             return Err(StationError::Conflict("a trial is already running".into()));
         }
@@ -156,9 +153,17 @@ impl ActorStation {
         .await
         .map_err(internal)?
         .map_err(internal)?;
-        self.ask(BeginTrial { out_dir: Some(dir) })
-            .await?
-            .map_err(|e| StationError::Internal(e.to_string()))?;
+        let begun = self
+            .ask(BeginTrial {
+                out_dir: Some(dir.clone()),
+            })
+            .await
+            .and_then(|r| r.map_err(begin_error));
+        if let Err(e) = begun {
+            // a refused start leaves nothing on disk and nothing in the history
+            let _ = tokio::task::spawn_blocking(move || std::fs::remove_dir_all(dir)).await;
+            return Err(e);
+        }
         Ok(started)
     }
 
@@ -196,5 +201,15 @@ impl ActorStation {
             started_ms: meta.started_ms,
             files,
         })
+    }
+}
+
+/// A refused `BeginTrial` as the API answers it (the station's state: a conflict).
+fn begin_error(e: crate::station::LifecycleError) -> StationError {
+    use crate::station::LifecycleError as L;
+    match e {
+        L::State(m) => StationError::Conflict(m),
+        L::Mailbox(m) => StationError::Unavailable(m),
+        other => StationError::Internal(other.to_string()),
     }
 }

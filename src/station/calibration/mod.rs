@@ -15,7 +15,8 @@ use serde::{Deserialize, Serialize};
 use swarmlab_protocol::{Wheel, MAX_CALIBRATION_MS, PULSE_RANGE_US};
 
 use super::estimator::Estimator;
-use super::trial::{Lifecycle, Trial};
+use super::trial::safety::Motion;
+use super::trial::{Lifecycle, Supervisor};
 use crate::config::CameraConfig;
 use crate::robotics::motor_fit::{FitError, MotorFit};
 use crate::robotics::wheel_odometry::{OdometryError, TrackPoint};
@@ -103,6 +104,9 @@ pub struct CalibrateMotors {
 pub enum CalibrationError {
     #[error("a trial is {0}: calibrate when no trial runs")]
     TrialRunning(&'static str),
+    /// The safety latches refuse it (the e-stop is latched, or the robot is held).
+    #[error("{0}")]
+    Refused(String),
     #[error("robot {0} is not configured (robots.ids)")]
     UnknownRobot(u16),
     #[error("robot {0} is not connected")]
@@ -187,22 +191,52 @@ pub struct MotorCalibration {
     pub file: PathBuf,
 }
 
-impl Handler<CalibrateMotors> for Trial {
+/// Ask whether robot `id`'s motors may be calibrated now (the same checks the calibration
+/// itself makes first), so a request is refused before a job is started for it.
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "Result<(), CalibrationError>")]
+pub struct MayCalibrate(pub u16);
+
+impl Supervisor {
+    /// Why robot `id` may not be calibrated now: a trial is live, the e-stop is latched or
+    /// the robot is held, it is unknown, another calibration runs, or it is not connected.
+    fn may_calibrate(&self, id: u16) -> Result<(), CalibrationError> {
+        match self.run.state {
+            Lifecycle::Starting => return Err(CalibrationError::TrialRunning("starting")),
+            Lifecycle::Running => return Err(CalibrationError::TrialRunning("running")),
+            _ => {}
+        }
+        if !self.slots.iter().any(|s| s.id == id) {
+            return Err(CalibrationError::UnknownRobot(id));
+        }
+        self.latches
+            .may_move(Motion::Calibrate(id))
+            .map_err(|e| CalibrationError::Refused(e.to_string()))?;
+        if let Some(busy) = self.calibrating {
+            return Err(CalibrationError::Busy(busy));
+        }
+        if !self.links.contains_key(&id) {
+            return Err(CalibrationError::NotConnected(id));
+        }
+        Ok(())
+    }
+}
+
+impl Handler<MayCalibrate> for Supervisor {
+    type Result = Result<(), CalibrationError>;
+    fn handle(&mut self, m: MayCalibrate, _: &mut Context<Self>) -> Self::Result {
+        self.may_calibrate(m.0)
+    }
+}
+
+impl Handler<CalibrateMotors> for Supervisor {
     type Result = ResponseActFuture<Self, Result<MotorCalibration, CalibrationError>>;
 
     fn handle(&mut self, msg: CalibrateMotors, _: &mut Context<Self>) -> Self::Result {
         let id = msg.robot_id;
         let refuse = |e| Box::pin(fut::ready(Err(e))) as Self::Result;
-        match self.state {
-            Lifecycle::Starting => return refuse(CalibrationError::TrialRunning("starting")),
-            Lifecycle::Running => return refuse(CalibrationError::TrialRunning("running")),
-            _ => {}
-        }
-        if !self.slots.iter().any(|s| s.id == id) {
-            return refuse(CalibrationError::UnknownRobot(id));
-        }
-        if let Some(busy) = self.calibrating {
-            return refuse(CalibrationError::Busy(busy));
+        if let Err(e) = self.may_calibrate(id) {
+            return refuse(e);
         }
         let Some(link) = self.links.get(&id).map(|l| l.addr.clone()) else {
             return refuse(CalibrationError::NotConnected(id));

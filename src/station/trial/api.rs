@@ -1,4 +1,4 @@
-//! Operator-API side of the [`Trial`] supervisor: preparing a new trial for a new
+//! Operator-API side of the [`Supervisor`]: preparing a new trial for a new
 //! configuration, live changes applied at a tick boundary and acknowledged with that tick,
 //! stop / e-stop / stop-one-robot / resume-one-robot, the status snapshot with the live
 //! parameters and desired density, the scratch state a live change is checked against
@@ -6,9 +6,9 @@
 //!
 //! A child module of `trial`, so the handlers see the supervisor's state without widening its
 //! fields; `frames` builds the per-tick frame, `prepare` readies a new trial, `interventions`
-//! pauses and resumes. `trial/mod.rs` only calls the hooks
-//! [`Trial::api_tick_boundary`], [`Trial::api_publish`], [`Trial::api_finished`],
-//! [`ApiState::held`] and [`ApiState::battery`].
+//! pauses and resumes. The tick calls the hooks [`Supervisor::api_tick_boundary`] and
+//! [`Supervisor::api_publish`]; the trial's end calls [`Supervisor::api_finished`]. Holds and
+//! the e-stop latch live in the supervisor's `safety::Latches`, which outlive the trial.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
@@ -17,12 +17,12 @@ use std::time::Instant;
 use actix::prelude::*;
 use tokio::sync::{oneshot, watch};
 
-use super::{Lifecycle, Trial, TrialStatus};
+use super::{Lifecycle, Supervisor, TrialStatus};
 use crate::config::params::LiveParams;
 use crate::config::Config;
 use crate::continuum::{Desired, DesiredSpec, Grid};
 use crate::model::{
-    Applied, DensityGrid, EstopReport, Frame, ParamsPatch, StationError, TrialStopped,
+    Applied, DensityGrid, EstopReport, EstopState, Frame, ParamsPatch, StationError, TrialStopped,
 };
 use crate::station::arena::{core_bandwidth, ArenaDesired};
 use crate::station::clock::GetClockStats;
@@ -46,14 +46,11 @@ enum Pending {
     Desired(DesiredSpec, Reply),
 }
 
-/// What the supervisor keeps for the operator API.
+/// What the operator API keeps of one trial (part of its [`Run`](super::run::Run)).
 #[derive(Debug, Default)]
 pub struct ApiState {
-    frames: Option<watch::Sender<Arc<Frame>>>,
     id: Option<String>,
     pending: Vec<Pending>,
-    held: BTreeSet<u16>,
-    battery: BTreeMap<u16, f64>,
     desired: Option<Desired>,
     /// The running desired specification (shared with every frame until it changes).
     desired_spec: Option<Arc<DesiredSpec>>,
@@ -64,20 +61,28 @@ pub struct ApiState {
     rate_hz: f64,
     /// Paused: the tick the clock is waiting on (answered on resume or stop).
     paused: bool,
-    held_tick: Option<crate::station::clock::Tick>,
+    parked_tick: Option<crate::station::clock::Tick>,
     series: (Vec<f64>, Vec<f64>, Vec<f64>),
-    stop_reason: Option<String>,
 }
 
 impl ApiState {
-    /// The operator stopped this robot for the rest of the trial.
-    pub fn held(&self, id: u16) -> bool {
-        self.held.contains(&id)
-    }
-
-    /// Latest battery voltage from a robot's telemetry.
-    pub fn battery(&mut self, id: u16, volts: f32) {
-        self.battery.insert(id, f64::from(volts));
+    /// The API's state of trial `id` with `cfg`: its desired density, and its E/KL history
+    /// reserved (one entry a tick, capped) so the tick does not reallocate it.
+    pub(super) fn for_trial(cfg: &Config, id: Option<String>) -> Result<Self, StationError> {
+        let desired = Desired::new(&cfg.desired, 2, cfg.agents.count as f64)
+            .map_err(|e| StationError::invalid(e.field.clone(), e.message.clone()))?;
+        let cap = cfg.ticks().min(1 << 20) + 1;
+        Ok(ApiState {
+            id,
+            desired: Some(desired),
+            desired_spec: Some(Arc::new(cfg.desired.clone())),
+            series: (
+                Vec::with_capacity(cap),
+                Vec::with_capacity(cap),
+                Vec::with_capacity(cap),
+            ),
+            ..ApiState::default()
+        })
     }
 }
 
@@ -86,8 +91,9 @@ impl ApiState {
 #[rtype(result = "()")]
 pub struct InstallFrames(pub watch::Sender<Arc<Frame>>);
 
-/// Re-plan the idle supervisor for a new trial `id` with `cfg` (same robots, clock and
-/// camera as the station; new controller and swarm). Follow with `BeginTrial`.
+/// Prepare a new trial `id` with `cfg` on the idle supervisor: a new [`Run`](super::run::Run)
+/// (its own controller and swarm; the same robots, clock and camera). Refused while a trial
+/// is live, a calibration runs or the e-stop is latched. Follow with `BeginTrial`.
 #[derive(Debug, Message)]
 #[rtype(result = "Result<(), StationError>")]
 pub struct PrepareTrial {
@@ -140,6 +146,8 @@ pub struct ApiSnapshot {
     pub overruns: u64,
     pub battery: BTreeMap<u16, f64>,
     pub held: BTreeSet<u16>,
+    /// The e-stop latch.
+    pub estop: EstopState,
     pub params: LiveParams,
     pub desired: Option<Arc<DesiredSpec>>,
     /// The running grid's nodes per axis (the bandwidth's range depends on it).
@@ -151,15 +159,11 @@ fn ended() -> StationError {
     StationError::Conflict("no trial is running".into())
 }
 
-impl Trial {
-    pub(in crate::station) fn live(&self) -> bool {
-        matches!(self.state, Lifecycle::Starting | Lifecycle::Running)
-    }
-
+impl Supervisor {
     /// Hook at the start of tick `seq`: applies the queued live changes before the tick's
     /// compute is sent (the controller's mailbox keeps the order) and acknowledges them.
     pub(in crate::station) fn api_tick_boundary(&mut self, seq: u64, t: f64) {
-        for p in std::mem::take(&mut self.api.pending) {
+        for p in std::mem::take(&mut self.run.api.pending) {
             let (detail, kind, reply) = match p {
                 Pending::Params(patch, reply) => {
                     let c = &mut self.cfg.control;
@@ -172,10 +176,10 @@ impl Trial {
                     if let Some(s) = patch.speed_limit {
                         c.speed_limit = s; // `null` clears the limit
                     }
-                    self.controller.set_params(*c);
+                    self.run.controller.set_params(*c);
                     if let Some(b) = patch.bandwidth {
                         self.cfg.density.bandwidth = b;
-                        self.controller.set_bandwidth(core_bandwidth(&self.cfg));
+                        self.run.controller.set_bandwidth(core_bandwidth(&self.cfg));
                     }
                     let c = self.cfg.control;
                     let detail = serde_json::json!({"patch": patch, "kp": c.kp, "law": c.law,
@@ -184,12 +188,12 @@ impl Trial {
                 }
                 Pending::Desired(spec, reply) => {
                     // checked on a scratch copy before it was queued: this cannot fail
-                    if let Err(e) = self.controller.set_desired(&spec) {
+                    if let Err(e) = self.run.controller.set_desired(&spec) {
                         let _ = reply.send(Err(StationError::invalid("desired", e.to_string())));
                         continue;
                     }
-                    self.api.desired = Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
-                    self.api.desired_spec = Some(Arc::new(spec.clone()));
+                    self.run.api.desired = Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
+                    self.run.api.desired_spec = Some(Arc::new(spec.clone()));
                     let detail = serde_json::json!({ "desired": spec });
                     self.cfg.desired = spec;
                     (detail, "set_desired", reply)
@@ -201,28 +205,28 @@ impl Trial {
     }
 }
 
-impl Handler<InstallFrames> for Trial {
+impl Handler<InstallFrames> for Supervisor {
     type Result = ();
     fn handle(&mut self, m: InstallFrames, _: &mut Context<Self>) {
-        self.api.frames = Some(m.0);
+        self.frames = Some(m.0);
     }
 }
 
-impl Trial {
+impl Supervisor {
     /// A paused trial has no tick boundary coming: its changes apply at once.
     fn apply_if_paused(&mut self) {
-        if self.api.paused {
-            self.api_tick_boundary(self.tick, self.t);
+        if self.run.api.paused {
+            self.api_tick_boundary(self.run.tick, self.run.t);
         }
     }
 }
 
-impl Handler<ApiPatch> for Trial {
+impl Handler<ApiPatch> for Supervisor {
     type Result = ResponseFuture<Result<Applied, StationError>>;
     fn handle(&mut self, m: ApiPatch, _: &mut Context<Self>) -> Self::Result {
-        let r = if self.live() {
+        let r = if self.run.live() {
             let (tx, rx) = oneshot::channel();
-            self.api.pending.push(Pending::Params(m.0, tx));
+            self.run.api.pending.push(Pending::Params(m.0, tx));
             self.apply_if_paused();
             Ok(rx)
         } else {
@@ -232,10 +236,10 @@ impl Handler<ApiPatch> for Trial {
     }
 }
 
-impl Handler<ApiDesired> for Trial {
+impl Handler<ApiDesired> for Supervisor {
     type Result = ResponseFuture<Result<Applied, StationError>>;
     fn handle(&mut self, m: ApiDesired, _: &mut Context<Self>) -> Self::Result {
-        let r = if !self.live() {
+        let r = if !self.run.live() {
             Err(ended())
         } else {
             let grid = Grid::new(2, self.cfg.grid.mesh);
@@ -251,7 +255,7 @@ impl Handler<ApiDesired> for Trial {
                 })
                 .map(|_| {
                     let (tx, rx) = oneshot::channel();
-                    self.api.pending.push(Pending::Desired(m.0, tx));
+                    self.run.api.pending.push(Pending::Desired(m.0, tx));
                     self.apply_if_paused();
                     rx
                 })
@@ -260,20 +264,21 @@ impl Handler<ApiDesired> for Trial {
     }
 }
 
-impl Trial {
-    /// Ends the live trial with `reason`; resolves once its recorder has closed its files.
+impl Supervisor {
+    /// Ends the live trial in `end` (stopped, e-stopped, interrupted); `reason` is what the
+    /// caller is told. Resolves once its recorder has closed its files.
     pub(in crate::station) fn api_stop(
         &mut self,
+        end: Lifecycle,
         reason: &str,
         ctx: &mut Context<Self>,
     ) -> std::pin::Pin<Box<dyn std::future::Future<Output = TrialStopped>>> {
-        self.api.stop_reason = Some(reason.to_string());
-        self.release_held();
-        let rec = self.recorder.clone();
-        self.finish(Lifecycle::Stopped, ctx);
+        self.release_parked();
+        let rec = self.run.recorder.clone();
+        self.finish(end, ctx);
         let stopped = TrialStopped {
-            id: self.api.id.clone().unwrap_or_default(),
-            tick: self.tick,
+            id: self.run.api.id.clone().unwrap_or_default(),
+            tick: self.run.tick,
             reason: reason.to_string(),
         };
         Box::pin(async move {
@@ -286,19 +291,19 @@ impl Trial {
     }
 }
 
-impl Handler<ApiStop> for Trial {
+impl Handler<ApiStop> for Supervisor {
     type Result = ResponseFuture<Result<TrialStopped, StationError>>;
     fn handle(&mut self, m: ApiStop, ctx: &mut Context<Self>) -> Self::Result {
-        if !self.live() || self.api.id.as_deref() != Some(m.id.as_str()) {
+        if !self.run.live() || self.run.api.id.as_deref() != Some(m.id.as_str()) {
             let e = StationError::Conflict(format!("trial {} is not running", m.id));
             return Box::pin(async move { Err(e) });
         }
-        let done = self.api_stop(&m.reason, ctx);
+        let done = self.api_stop(Lifecycle::Stopped, &m.reason, ctx);
         Box::pin(async move { Ok(done.await) })
     }
 }
 
-impl Handler<Estop> for Trial {
+impl Handler<Estop> for Supervisor {
     type Result = ResponseFuture<EstopReport>;
     fn handle(&mut self, m: Estop, ctx: &mut Context<Self>) -> Self::Result {
         // every robot first, in one go, before anything else happens
@@ -306,8 +311,14 @@ impl Handler<Estop> for Trial {
             l.addr.stop();
         }
         let robots_stopped = self.links.len();
-        self.api.held.extend(self.slots.iter().map(|s| s.id));
-        if !self.live() {
+        let now_ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis() as u64)
+            .unwrap_or(0);
+        let ids: Vec<u16> = self.slots.iter().map(|s| s.id).collect();
+        self.latches.latch(ids, now_ms, m.peer.clone());
+        tracing::warn!(peer = ?m.peer, robots_stopped, "emergency stop: every robot held, the latch set");
+        if !self.run.live() {
             return Box::pin(async move {
                 EstopReport {
                     robots_stopped,
@@ -322,8 +333,8 @@ impl Handler<Estop> for Trial {
             true,
         );
         // who sent it is not part of the repeatable record: links.jsonl
-        self.event("estop", serde_json::json!({ "peer": m.peer }), false);
-        let done = self.api_stop("estop", ctx);
+        self.event("estop_sender", serde_json::json!({ "peer": m.peer }), false);
+        let done = self.api_stop(Lifecycle::Estopped, "estop", ctx);
         Box::pin(async move {
             EstopReport {
                 robots_stopped,
@@ -334,7 +345,21 @@ impl Handler<Estop> for Trial {
     }
 }
 
-impl Handler<StopRobot> for Trial {
+/// Reset the e-stop latch (held robots stay held until each is resumed).
+#[derive(Debug, Clone, Copy, Message)]
+#[rtype(result = "Result<EstopState, StationError>")]
+pub struct ResetEstop;
+
+impl Handler<ResetEstop> for Supervisor {
+    type Result = Result<EstopState, StationError>;
+    fn handle(&mut self, _: ResetEstop, _: &mut Context<Self>) -> Self::Result {
+        let r = self.latches.reset()?;
+        self.event("estop_reset", serde_json::json!({}), true);
+        Ok(r)
+    }
+}
+
+impl Handler<StopRobot> for Supervisor {
     type Result = Result<(), StationError>;
     fn handle(&mut self, m: StopRobot, _: &mut Context<Self>) -> Self::Result {
         if !self.slots.iter().any(|s| s.id == m.0) {
@@ -346,14 +371,15 @@ impl Handler<StopRobot> for Trial {
         if let Some(l) = self.links.get(&m.0) {
             l.addr.stop();
         }
-        if self.api.held.insert(m.0) {
+        if self.latches.hold(m.0) {
+            tracing::info!(robot = m.0, "robot held: it receives only stop until resumed");
             self.event("robot_stopped", serde_json::json!({ "robot": m.0 }), true);
         }
         Ok(())
     }
 }
 
-impl Handler<ApiStatus> for Trial {
+impl Handler<ApiStatus> for Supervisor {
     type Result = ResponseActFuture<Self, ApiSnapshot>;
     fn handle(&mut self, _: ApiStatus, _: &mut Context<Self>) -> Self::Result {
         let clock = self.clock.clone();
@@ -362,20 +388,21 @@ impl Handler<ApiStatus> for Trial {
                 .into_actor(self)
                 .map(|stats, act, _| ApiSnapshot {
                     status: act.status(),
-                    id: act.api.id.clone(),
-                    tick_rate_hz: if act.state == Lifecycle::Running && !act.api.paused {
-                        act.api.rate_hz
+                    id: act.run.api.id.clone(),
+                    tick_rate_hz: if act.run.state == Lifecycle::Running && !act.run.api.paused {
+                        act.run.api.rate_hz
                     } else {
                         0.0
                     },
                     target_rate_hz: act.cfg.station.tick_hz,
                     overruns: stats.overruns,
-                    battery: act.api.battery.clone(),
-                    held: act.api.held.clone(),
+                    battery: act.battery.clone(),
+                    held: act.latches.held_ids().clone(),
+                    estop: act.latches.estop().clone(),
                     params: LiveParams::of(&act.cfg),
-                    desired: act.api.desired_spec.clone(),
+                    desired: act.run.api.desired_spec.clone(),
                     mesh: act.cfg.grid.mesh,
-                    paused: act.api.paused,
+                    paused: act.run.api.paused,
                 }),
         )
     }

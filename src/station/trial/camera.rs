@@ -7,7 +7,7 @@
 
 use actix::prelude::*;
 
-use super::Trial;
+use super::Supervisor;
 use crate::config::StallPolicy;
 use crate::station::camera::events::CameraEvent;
 use crate::station::camera::view::CameraView;
@@ -18,14 +18,14 @@ use crate::station::recorder::RecordEvent;
 #[rtype(result = "CameraView")]
 pub struct GetCameraView;
 
-impl Trial {
+impl Supervisor {
     /// Robots are out of the swarm while a `continue_virtual` stall lasts.
     pub(super) fn camera_excludes_robots(&self) -> bool {
         self.camera_stalled && self.cfg.camera.stall_policy == StallPolicy::ContinueVirtual
     }
 
     fn camera_event(&self, tick: u64, kind: &str, detail: serde_json::Value) {
-        if let Some(r) = &self.recorder {
+        if let Some(r) = &self.run.recorder {
             r.do_send(RecordEvent {
                 tick,
                 kind: kind.into(),
@@ -36,12 +36,12 @@ impl Trial {
     }
 }
 
-impl StreamHandler<CameraEvent> for Trial {
+impl StreamHandler<CameraEvent> for Supervisor {
     fn handle(&mut self, ev: CameraEvent, _: &mut Context<Self>) {
         match ev {
             CameraEvent::Stalled { tick, waited_ms } => {
                 self.camera_stalled = true;
-                self.counters.camera_stalls += 1;
+                self.run.counters.camera_stalls += 1;
                 let stopped: Vec<u16> = self
                     .links
                     .iter()
@@ -71,7 +71,7 @@ impl StreamHandler<CameraEvent> for Trial {
     fn finished(&mut self, _: &mut Context<Self>) {}
 }
 
-impl Handler<GetCameraView> for Trial {
+impl Handler<GetCameraView> for Supervisor {
     type Result = MessageResult<GetCameraView>;
     fn handle(&mut self, _: GetCameraView, _: &mut Context<Self>) -> Self::Result {
         MessageResult(self.camera_view.clone())

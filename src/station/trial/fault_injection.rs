@@ -1,23 +1,23 @@
-//! Fault injection into the running trial (tests only): the handler of
+//! Fault injection into the running trial (feature `fault-injection`, tests only): the handler of
 //! [`InjectFault`] and its application to the next tick's compute.
 
 use actix::prelude::*;
 
-use super::Trial;
+use super::Supervisor;
 use crate::station::faults::{Fault, InjectFault};
 
-impl Handler<InjectFault> for Trial {
+impl Handler<InjectFault> for Supervisor {
     type Result = ();
     fn handle(&mut self, m: InjectFault, _: &mut Context<Self>) {
-        self.fault = Some(m.0);
+        self.run.fault = Some(m.0);
     }
 }
 
-impl Trial {
+impl Supervisor {
     /// Applies a pending injected fault to this tick's compute (once).
     pub(in crate::station) fn apply_fault(&mut self) {
-        let c = &mut self.compute;
-        let Some(Fault::NanRobotPosition { robot }) = self.fault.take() else {
+        let c = &mut self.run.compute;
+        let Some(Fault::NanRobotPosition { robot }) = self.run.fault.take() else {
             return;
         };
         if let Some(s) = self.slots.iter().find(|s| s.id == robot) {

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use actix::prelude::*;
 use swarmlab_protocol::{Hello, RejectReason};
 
-use super::{Lifecycle, Trial};
+use super::{Lifecycle, Supervisor};
 use crate::robotics::Pose;
 use crate::station::estimator::{RobotEstimate, TrackStatus};
 use crate::station::link::{
@@ -33,7 +33,8 @@ pub(in crate::station) struct Slot {
     /// Index of its reference point among the swarm's agents.
     pub(in crate::station) ref_index: usize,
     pub(in crate::station) estimate: Option<RobotEstimate>,
-    pub(in crate::station) tracking_error_m: f64,
+    /// Distance from point B to the reference at its last tracked tick (`None` until then).
+    pub(in crate::station) tracking_error_m: Option<f64>,
     /// Robot is part of the swarm (connected and tracked); false: its reference is virtual
     /// and the robot is stopped, kept as an obstacle at `last_pose`.
     pub(in crate::station) active: bool,
@@ -44,7 +45,23 @@ pub(in crate::station) struct Slot {
     pub(in crate::station) last_pose: Pose,
 }
 
-impl Trial {
+impl Slot {
+    /// Robot `id`, not yet seen, its last pose its configured initial pose.
+    pub(in crate::station) fn new(id: u16, initial: Pose) -> Self {
+        Slot {
+            id,
+            ref_index: 0,
+            estimate: None,
+            tracking_error_m: None,
+            active: false,
+            connects: 0,
+            losses: 0,
+            last_pose: initial,
+        }
+    }
+}
+
+impl Supervisor {
     /// Takes this tick's estimates: marks each robot active (connected and tracked) or not,
     /// records the handover events (`robot_lost`: its reference continues as a virtual agent;
     /// `robot_found`: the robot takes its reference back, the leash pulls it to the robot).
@@ -66,7 +83,7 @@ impl Trial {
             if let Some(e) = est.filter(|e| e.pose.is_finite()) {
                 slot.last_pose = e.pose;
             }
-            if was != active && self.state == Lifecycle::Running && seq > 0 {
+            if was != active && self.run.state == Lifecycle::Running && seq > 0 {
                 let kind = if active { "robot_found" } else { "robot_lost" };
                 slot.losses += u32::from(!active);
                 if active {
@@ -90,12 +107,12 @@ impl Trial {
     }
 }
 
-impl Handler<RobotConnected> for Trial {
+impl Handler<RobotConnected> for Supervisor {
     type Result = ();
     fn handle(&mut self, m: RobotConnected, _: &mut Context<Self>) {
         if let Some(old) = self.links.remove(&m.robot_id) {
             old.addr.replaced();
-            self.counters.replaced += 1;
+            self.run.counters.replaced += 1;
             self.metrics.robot_replaced.inc();
             tracing::warn!(
                 robot = m.robot_id,
@@ -149,7 +166,7 @@ impl Handler<RobotConnected> for Trial {
     }
 }
 
-impl Handler<RobotDisconnected> for Trial {
+impl Handler<RobotDisconnected> for Supervisor {
     type Result = ();
     fn handle(&mut self, m: RobotDisconnected, _: &mut Context<Self>) {
         if self
@@ -158,13 +175,13 @@ impl Handler<RobotDisconnected> for Trial {
             .is_some_and(|l| l.conn_id == m.conn_id)
         {
             self.links.remove(&m.robot_id);
-            self.expect.remove(&m.robot_id);
+            self.run.expect.remove(&m.robot_id);
             self.metrics.robot_disconnects.inc();
             tracing::warn!(robot = m.robot_id, conn = m.conn_id, reason = %m.reason, "robot disconnected");
-            if let Some((set, _, _)) = self.ack_wait.as_mut() {
+            if let Some((set, _, _)) = self.run.ack_wait.as_mut() {
                 set.remove(&m.robot_id);
                 if set.is_empty() {
-                    if let Some((_, _, tx)) = self.ack_wait.take() {
+                    if let Some((_, _, tx)) = self.run.ack_wait.take() {
                         let _ = tx.send(());
                     }
                 }
@@ -178,7 +195,7 @@ impl Handler<RobotDisconnected> for Trial {
     }
 }
 
-impl Handler<RobotTelemetry> for Trial {
+impl Handler<RobotTelemetry> for Supervisor {
     type Result = ();
     fn handle(&mut self, m: RobotTelemetry, _: &mut Context<Self>) {
         let Some(l) = self
@@ -191,37 +208,39 @@ impl Handler<RobotTelemetry> for Trial {
         l.telemetry += 1;
         l.last_ack = m.telemetry.ack_seq;
         l.rtt_us = m.rtt_us;
-        self.api.battery(m.robot_id, m.telemetry.battery_v); // for the operator API
-        if let Some(r) = &self.recorder {
+        // for the operator API
+        self.battery
+            .insert(m.robot_id, f64::from(m.telemetry.battery_v));
+        if let Some(r) = &self.run.recorder {
             r.do_send(RecordTelemetry {
-                tick: self.tick,
+                tick: self.run.tick,
                 robot_id: m.robot_id,
                 telemetry: m.telemetry,
                 rtt_us: m.rtt_us,
             });
         }
-        let done = match self.ack_wait.as_mut() {
+        let done = match self.run.ack_wait.as_mut() {
             Some((set, seq, _)) if m.telemetry.ack_seq >= *seq && set.contains(&m.robot_id) => {
                 set.remove(&m.robot_id);
-                self.expect.insert(m.robot_id, *seq);
+                self.run.expect.insert(m.robot_id, *seq);
                 set.is_empty()
             }
             _ => false,
         };
         if done {
-            if let Some((_, _, tx)) = self.ack_wait.take() {
+            if let Some((_, _, tx)) = self.run.ack_wait.take() {
                 let _ = tx.send(());
             }
         }
     }
 }
 
-impl Handler<LinkRejected> for Trial {
+impl Handler<LinkRejected> for Supervisor {
     type Result = ();
     fn handle(&mut self, m: LinkRejected, _: &mut Context<Self>) {
         match m.reason {
-            RejectReason::UnknownRobot => self.counters.rejected_unknown += 1,
-            _ => self.counters.rejected_other += 1,
+            RejectReason::UnknownRobot => self.run.counters.rejected_unknown += 1,
+            _ => self.run.counters.rejected_other += 1,
         }
         // counted (and logged, rate-limited) by the link
         self.event(
@@ -232,17 +251,17 @@ impl Handler<LinkRejected> for Trial {
     }
 }
 
-impl Handler<LinkRxError> for Trial {
+impl Handler<LinkRxError> for Supervisor {
     type Result = ();
     fn handle(&mut self, m: LinkRxError, _: &mut Context<Self>) {
-        self.counters.rx_errors += 1;
-        self.metrics.bad_lines.inc();
-        if self.counters.rx_errors <= 20 {
+        // swarmlab_protocol_bad_lines_total is counted once, by the link that read the line
+        self.run.counters.rx_errors += 1;
+        if self.run.counters.rx_errors <= 20 {
             tracing::warn!(robot = ?m.robot_id, error = %m.error, "protocol error: line rejected");
         } else {
             tracing::debug!(robot = ?m.robot_id, error = %m.error, "protocol error: line rejected");
         }
-        if self.counters.rx_errors <= 20 {
+        if self.run.counters.rx_errors <= 20 {
             self.event(
                 "rx_error",
                 serde_json::json!({"robot": m.robot_id, "error": m.error}),

@@ -1,7 +1,7 @@
 //! The trial's status (`GetStatus`, the operator API's snapshot) and its `summary.json`: the
 //! figures every trial reports, then the station's own fields.
 
-use super::{Lifecycle, Trial};
+use super::{Lifecycle, Supervisor};
 use crate::robotics::Pose;
 use crate::station::estimator::TrackStatus;
 use std::path::PathBuf;
@@ -16,7 +16,9 @@ pub struct RobotStatus {
     pub firmware: Option<String>,
     pub track: Option<TrackStatus>,
     pub pose: Option<Pose>,
-    pub tracking_error_m: f64,
+    /// Distance from the robot's point B to its reference at its last tracked tick (`None`
+    /// until the robot was tracked in this trial).
+    pub tracking_error_m: Option<f64>,
     pub rtt_us: Option<f64>,
     pub telemetry: u64,
     pub last_ack: u32,
@@ -49,9 +51,11 @@ pub struct TrialStatus {
     pub safety_stops: u64,
     /// Ticks on which the safety QP fell back to stopping robots.
     pub qp_fallback_ticks: u64,
-    pub min_robot_distance_m: f64,
+    /// Closest pair of robots so far (`None` until two robots were tracked at once).
+    pub min_robot_distance_m: Option<f64>,
     pub robot_ticks_outside_arena: u64,
-    pub mean_tracking_error_m: f64,
+    /// Mean over the driven commands (`None` when no robot was driven).
+    pub mean_tracking_error_m: Option<f64>,
     pub lockstep_ack_timeouts: u64,
     /// Camera stalls during the trial, and whether one is going on.
     pub camera_stalls: u64,
@@ -67,9 +71,9 @@ pub struct TrialStatus {
     pub interrupted: Option<String>,
 }
 
-impl Trial {
+impl Supervisor {
     pub(in crate::station) fn status(&self) -> TrialStatus {
-        let mut lat = self.latencies.clone();
+        let mut lat = self.run.latencies.clone();
         lat.sort_by(f64::total_cmp);
         let p99 = if lat.is_empty() {
             0.0
@@ -78,12 +82,12 @@ impl Trial {
         };
         TrialStatus {
             name: self.cfg.name.clone(),
-            state: self.state,
-            tick: self.tick,
-            t: self.t,
-            ebar_pct: self.last.ebar_pct,
-            l2_error_sq: self.last.l2_error_sq,
-            kl: self.last.kl,
+            state: self.run.state,
+            tick: self.run.tick,
+            t: self.run.t,
+            ebar_pct: self.run.last.ebar_pct,
+            l2_error_sq: self.run.last.l2_error_sq,
+            kl: self.run.last.kl,
             robots: self
                 .slots
                 .iter()
@@ -105,63 +109,56 @@ impl Trial {
                     }
                 })
                 .collect(),
-            rx_errors: self.counters.rx_errors,
-            rejected_unknown: self.counters.rejected_unknown,
-            rejected_other: self.counters.rejected_other,
-            replaced: self.counters.replaced,
-            dropped_ticks: self.counters.dropped_ticks,
-            safety_clamps: self.counters.safety_clamps,
-            safety_stops: self.counters.safety_stops,
-            qp_fallback_ticks: self.counters.qp_fallback_ticks,
-            min_robot_distance_m: if self.counters.min_dist.is_finite() {
-                self.counters.min_dist
-            } else {
-                0.0
-            },
-            robot_ticks_outside_arena: self.counters.outside,
-            mean_tracking_error_m: if self.counters.track_err_n > 0 {
-                self.counters.track_err_sum / self.counters.track_err_n as f64
-            } else {
-                0.0
-            },
-            lockstep_ack_timeouts: self.counters.ack_timeouts,
-            camera_stalls: self.counters.camera_stalls,
+            rx_errors: self.run.counters.rx_errors,
+            rejected_unknown: self.run.counters.rejected_unknown,
+            rejected_other: self.run.counters.rejected_other,
+            replaced: self.run.counters.replaced,
+            dropped_ticks: self.run.counters.dropped_ticks,
+            safety_clamps: self.run.counters.safety_clamps,
+            safety_stops: self.run.counters.safety_stops,
+            qp_fallback_ticks: self.run.counters.qp_fallback_ticks,
+            min_robot_distance_m: Some(self.run.counters.min_dist).filter(|d| d.is_finite()),
+            robot_ticks_outside_arena: self.run.counters.outside,
+            mean_tracking_error_m: (self.run.counters.track_err_n > 0).then(|| {
+                self.run.counters.track_err_sum / self.run.counters.track_err_n as f64
+            }),
+            lockstep_ack_timeouts: self.run.counters.ack_timeouts,
+            camera_stalls: self.run.counters.camera_stalls,
             camera_stalled: self.camera_stalled,
             tick_latency_p99_us: p99,
-            missed_ticks: self.counters.missed_ticks,
-            out_dir: self.out_dir.clone(),
-            error: self.error.clone(),
-            recording_error: self.recording_error.clone(),
-            interrupted: self.interrupted.clone(),
+            missed_ticks: self.run.counters.missed_ticks,
+            out_dir: self.run.out_dir.clone(),
+            error: self.run.error.clone(),
+            recording_error: self.run.recording_error.clone(),
+            interrupted: self.run.interrupted.clone(),
         }
     }
 
     /// `summary.json`: the figures every trial reports, then the station's status.
     pub(in crate::station) fn summary_json(&self) -> serde_json::Value {
-        let reason = match (self.state, &self.interrupted) {
-            (Lifecycle::Failed, _) => "failed",
-            (_, Some(_)) => "shutdown",
-            _ if self.run.completed => "completed",
-            _ => "stopped",
-        };
+        // how it ended, in the one vocabulary of end states (a live trial: its state so far)
+        let reason = self.run.state.as_str();
         let c = &self.cfg;
         let summary = crate::recording::Summary {
             name: c.name.clone(),
-            id: None,
+            id: self.api_id(),
             reason: reason.into(),
-            final_ebar_pct: self.last.ebar_pct,
-            min_ebar_pct: self.run.extremes.min_ebar(),
-            final_l2_error_sq: self.last.l2_error_sq,
-            final_kl: self.last.kl,
-            max_kl: self.run.extremes.max_kl,
-            ticks: self.tick,
-            sim_time: self.t,
+            final_ebar_pct: self.run.last.ebar_pct,
+            min_ebar_pct: self.run.figures.extremes.min_ebar(),
+            final_l2_error_sq: self.run.last.l2_error_sq,
+            final_kl: self.run.last.kl,
+            max_kl: self.run.figures.extremes.max_kl,
+            ticks: self.run.tick,
+            sim_time: self.run.t,
             wall_time_s: self
                 .run
+                .figures
                 .started
                 .map(|s| s.elapsed().as_secs_f64())
                 .unwrap_or(0.0),
-            tick_compute_us: crate::recording::Percentiles::of(&mut self.run.compute_us.clone()),
+            tick_compute_us: crate::recording::Percentiles::of(
+                &mut self.run.figures.compute_us.clone(),
+            ),
             agents: c.agents.count,
             interaction: format!("{:?}", c.sim.interaction).to_lowercase(),
             law: c.control.law.to_string(),
@@ -169,6 +166,22 @@ impl Trial {
             bandwidth: c.density.bandwidth,
             speed_limit: c.control.speed_limit,
         };
-        summary.to_json(serde_json::to_value(self.status()).ok())
+        let mut v = summary.to_json(serde_json::to_value(self.status()).ok());
+        if let Some(o) = v.as_object_mut() {
+            // the recording's own name, never the server's absolute path
+            let name = self.run.out_dir.as_ref().and_then(|d| d.file_name());
+            let name = name.map(|n| n.to_string_lossy().into_owned());
+            o.insert("out_dir".into(), name.into());
+        }
+        v
+    }
+
+    /// Writes the ended trial's summary.json and plots into its recording directory.
+    pub(in crate::station) fn write_summary(&self) {
+        let Some(dir) = &self.run.out_dir else {
+            return;
+        };
+        let _ = crate::recording::RecordingWriter::write_summary(dir, &self.summary_json());
+        self.api_plots(dir);
     }
 }

@@ -1,19 +1,23 @@
-//! The trial's per-tick wiring: camera -> estimator -> controller (continuification) ->
-//! the pure stepper (tracking, CBF safety QP, wheel saturation, leash) -> robot links ->
-//! virtual swarm -> recorder and the operator API's frame, after the commands are out.
+//! One tick as named stages over one [`TickCtx`]: admit (live changes at the boundary) ->
+//! observe (camera) -> compute (estimator, controller) -> drive (the pure stepper: tracking,
+//! CBF safety QP, wheel saturation, leash; commands written to the robot links) -> settle
+//! (latency, virtual swarm, acknowledgements, metrics) -> conclude (recorder, the operator
+//! API's frame, the trial's end), each a method the tick handler chains.
 
 use std::collections::{BTreeMap, BTreeSet};
+use std::future::Future;
 use std::time::{Duration, Instant};
 
 use actix::prelude::*;
 use tokio::sync::oneshot;
 
 use super::stepper::{RobotIn, RobotOut};
-use super::{Lifecycle, Trial};
+use super::{Lifecycle, Supervisor};
 use crate::config::ClockMode;
 use crate::recording::schema::{kind, CommandRow, MetricsRow, PositionRow, TimingRow};
-use crate::station::camera::Observe;
+use crate::station::camera::{Detection, Observe};
 use crate::station::clock::{Tick, TickDone};
+use crate::station::controller::TickMetrics;
 use crate::station::estimator::RobotEstimate;
 use crate::station::faults;
 use crate::station::recorder::RecordTick;
@@ -35,18 +39,18 @@ pub enum TickError {
     Ended,
 }
 
-impl Trial {
-    /// Stage 2: the roster from this tick's estimates, then the controller's density and
+impl Supervisor {
+    /// Part of compute: the roster from this tick's estimates, then the controller's density and
     /// sample positions, written in place (the density uses the active robots' measured
     /// positions).
     fn plan_compute(&mut self, seq: u64, t: f64, estimates: Vec<RobotEstimate>) {
         self.update_roster(seq, estimates);
-        let c = &mut self.compute;
+        let c = &mut self.run.compute;
         c.seq = seq;
         c.t = t;
         c.density_positions.clear();
         c.density_positions
-            .extend_from_slice(&self.positions[..2 * self.n_virtual]);
+            .extend_from_slice(&self.run.positions[..2 * self.run.n_virtual]);
         for s in &self.slots {
             let r = s.ref_index;
             match s.estimate.filter(|_| s.active) {
@@ -55,14 +59,14 @@ impl Trial {
                     .extend_from_slice(&self.arena.to_core([e.pose.x, e.pose.y])),
                 None => c
                     .density_positions
-                    .extend_from_slice(&self.positions[2 * r..2 * r + 2]),
+                    .extend_from_slice(&self.run.positions[2 * r..2 * r + 2]),
             }
         }
         c.sample_positions.clear();
-        c.sample_positions.extend_from_slice(&self.positions);
+        c.sample_positions.extend_from_slice(&self.run.positions);
     }
 
-    /// Stage 3: robot commands from the pure stepper (every configured robot; the inactive
+    /// Part of drive: robot commands from the pure stepper (every configured robot; the inactive
     /// ones are stopped and stay obstacles at their last pose) handed to the links with a
     /// write receipt each, then the swarm step's message with the active robots' references
     /// leashed to them.
@@ -75,7 +79,7 @@ impl Trial {
                 ref_index: s.ref_index,
                 pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
                 // a robot stopped by the operator is inactive (stopped, avoided)
-                active: est.is_some() && self.links.contains_key(&s.id) && !self.api.held(s.id),
+                active: est.is_some() && self.links.contains_key(&s.id) && !self.latches.held(s.id),
             });
         }
         let step = self.stepper.step(
@@ -83,8 +87,8 @@ impl Trial {
             self.time_unit_s,
             seq,
             &self.robot_inputs,
-            &self.positions,
-            &self.last.control,
+            &self.run.positions,
+            &self.run.last.control,
         );
         let driven = step
             .robots
@@ -111,12 +115,12 @@ impl Trial {
                 }
             }
             if let Some(e) = step.tracking_error_m[i] {
-                s.tracking_error_m = e;
+                s.tracking_error_m = Some(e);
             }
         }
         let (st, safety_event) = (step.stats, step.safety_event.clone());
         let (leash, rows) = (step.leash.clone(), step.rows.clone());
-        let c = &mut self.counters;
+        let c = &mut self.run.counters;
         c.safety_clamps += st.safety_clamps;
         c.safety_stops += st.safety_stops;
         c.outside += st.outside;
@@ -125,32 +129,32 @@ impl Trial {
         c.track_err_n += st.track_err_n;
         if let Some(detail) = safety_event {
             // QP fallback: robots stopped by the safety layer, logged with the tick
-            self.counters.qp_fallback_ticks += 1;
+            self.run.counters.qp_fallback_ticks += 1;
             self.event("safety_stop", detail, true);
         }
         if !waiting.is_empty() {
             let (tx, rx) = oneshot::channel();
-            self.ack_wait = Some((waiting, (seq + 1) as u32, tx));
-            self.pending_ack = Some(rx);
+            self.run.ack_wait = Some((waiting, (seq + 1) as u32, tx));
+            self.run.pending_ack = Some(rx);
         }
         (
             Integrate {
                 seq,
                 periods,
-                control: self.last.control.clone(),
+                control: self.run.last.control.clone(),
                 leash,
             },
             rows,
         )
     }
 
-    /// Stage 4: the tick's metrics, positions and commands to the recorder.
+    /// Part of conclude: the tick's metrics, positions and commands to the recorder.
     fn record(&mut self, seq: u64, t: f64, commands: Vec<CommandRow>, timing: TimingRow) {
-        let out = &self.last;
-        let Some(rec) = &self.recorder else { return };
+        let out = &self.run.last;
+        let Some(rec) = &self.run.recorder else { return };
         let mut positions = Vec::new();
         if seq % self.cfg.recording.positions_every as u64 == 0 {
-            positions.reserve(self.positions.len() / 2 + self.slots.len());
+            positions.reserve(self.run.positions.len() / 2 + self.slots.len());
             let row = |kind, index, p: [f64; 2], theta_rad| PositionRow {
                 tick: seq,
                 t,
@@ -162,10 +166,11 @@ impl Trial {
                 theta_rad,
             };
             for (i, p) in self
+                .run
                 .positions
                 .chunks_exact(2)
                 .enumerate()
-                .take(self.n_virtual)
+                .take(self.run.n_virtual)
             {
                 let m = self.arena.to_m([p[0], p[1]]);
                 positions.push(row(kind::AGENT, i as u32, m, None));
@@ -174,7 +179,7 @@ impl Trial {
                 let r = s.ref_index;
                 let m = self
                     .arena
-                    .to_m([self.positions[2 * r], self.positions[2 * r + 1]]);
+                    .to_m([self.run.positions[2 * r], self.run.positions[2 * r + 1]]);
                 positions.push(row(kind::REFERENCE, u32::from(s.id), m, None));
                 if let Some(e) = s.estimate {
                     let p = [e.pose.x, e.pose.y];
@@ -182,7 +187,7 @@ impl Trial {
                 }
             }
         }
-        let min_d = self.counters.min_dist;
+        let min_d = self.run.counters.min_dist;
         rec.do_send(RecordTick {
             metrics: MetricsRow {
                 tick: seq,
@@ -199,161 +204,225 @@ impl Trial {
     }
 }
 
-impl Trial {
-    /// Wall time since the previous tick fired, microseconds (0 for the first); the periods
-    /// skipped before this one count as missed.
-    fn tick_interval(&mut self, tick: &Tick) -> f64 {
-        self.counters.missed_ticks += tick.skipped();
-        let Some(prev) = self.last_fired.replace(tick.fired_at) else {
-            return 0.0;
-        };
-        tick.fired_at.saturating_duration_since(prev).as_secs_f64() * 1e6
-    }
+/// What every stage of one tick knows about it.
+#[derive(Debug, Clone, Copy)]
+struct TickCtx {
+    seq: u64,
+    t: f64,
+    period: u64,
+    periods: u64,
+    deadline: Instant,
+    /// Wall time since the previous tick fired, us (0 for the first).
+    interval_us: f64,
+    realtime: bool,
+    /// Commands not written by then count as not written (the latency ends there).
+    write_wait: Duration,
 }
 
-impl Handler<Tick> for Trial {
-    type Result = ();
-    fn handle(&mut self, tick: Tick, ctx: &mut Context<Self>) {
-        if self.state != Lifecycle::Running {
+/// The drive stage's result: the swarm's step, the command rows, when the last command was
+/// written (`None`: not within the write wait, or no robot driven).
+type Driven = (Integrate, Vec<CommandRow>, Option<Instant>);
+
+/// The settle stage's result: the swarm's new positions, the command rows, the tick's
+/// latency (us), whether every lockstep acknowledgement came, the field metrics.
+type Settled = (Vec<f64>, Vec<CommandRow>, f64, bool, TickMetrics);
+
+impl Supervisor {
+    /// Admits a tick: `None` when it is not run now (no running trial: answered at once; a
+    /// paused trial parks it; one in flight: dropped and counted). Otherwise it is in flight,
+    /// its live changes are applied at this boundary, and its context is returned.
+    fn admit(&mut self, tick: Tick) -> Option<TickCtx> {
+        if self.run.state != Lifecycle::Running {
             self.clock.do_send(TickDone { seq: tick.seq });
-            return;
+            return None;
         }
-        let Some(tick) = self.api_hold(tick) else {
-            return; // a paused trial holds its tick (the clock waits)
+        let tick = self.api_hold(tick)?; // a paused trial holds its tick (the clock waits)
+        if self.run.in_flight.is_some() {
+            self.run.counters.dropped_ticks += 1;
+            return None;
+        }
+        self.run.in_flight = Some(tick.seq);
+        self.run.counters.missed_ticks += tick.skipped();
+        let interval_us = match self.run.last_fired.replace(tick.fired_at) {
+            Some(prev) => tick.fired_at.saturating_duration_since(prev).as_secs_f64() * 1e6,
+            None => 0.0,
         };
-        if self.in_flight.is_some() {
-            self.counters.dropped_ticks += 1;
-            return;
-        }
-        self.in_flight = Some(tick.seq);
-        let interval_us = self.tick_interval(&tick);
-        self.tick = tick.seq;
-        self.t = tick.t;
+        self.run.tick = tick.seq;
+        self.run.t = tick.t;
         self.api_tick_boundary(tick.seq, tick.t); // operator API: live changes apply here
-        let (seq, t, deadline, periods) = (tick.seq, tick.t, tick.deadline, tick.periods);
-        let (period, skipped) = (tick.period, tick.skipped());
-        let camera = self.camera.clone();
+        let tick_hz = self.cfg.station.tick_hz;
+        Some(TickCtx {
+            seq: tick.seq,
+            t: tick.t,
+            period: tick.period,
+            periods: tick.periods,
+            deadline: tick.deadline,
+            interval_us,
+            realtime: self.cfg.station.mode == ClockMode::Realtime,
+            write_wait: Duration::from_secs_f64(0.5 / tick_hz).min(Duration::from_millis(20)),
+        })
+    }
+
+    /// Stage 1, observe: the camera's detections of this tick (lockstep: after the robots
+    /// applied their last acknowledged commands).
+    fn observe(&self, c: TickCtx) -> impl Future<Output = Result<Vec<Detection>, TickError>> {
         let expect = if self.cfg.station.mode == ClockMode::Lockstep {
-            self.expect.clone()
+            self.run.expect.clone()
         } else {
             BTreeMap::new()
         };
-        let realtime = self.cfg.station.mode == ClockMode::Realtime;
-        // commands not written by then count as not written (the latency ends there)
-        let write_wait =
-            Duration::from_secs_f64(0.5 / self.cfg.station.tick_hz).min(Duration::from_millis(20));
-        let observe = async move { camera.send(Observe { seq, t, expect }).await };
-        let fut = observe
+        let camera = self.camera.clone();
+        let (seq, t) = (c.seq, c.t);
+        async move {
+            camera
+                .send(Observe { seq, t, expect })
+                .await
+                .map_err(|_| TickError::Camera)
+        }
+    }
+
+    /// Stage 2, compute: the estimator (pure, inline), the controller's inputs checked and
+    /// handed to its thread; resolves when the controller published this tick's inputs.
+    fn compute(
+        &mut self,
+        c: TickCtx,
+        seen: Result<Vec<Detection>, TickError>,
+    ) -> impl Future<Output = Result<(), TickError>> {
+        let submitted = seen.and_then(|items| {
+            let est = self.estimator.update(c.t, &items);
+            self.plan_compute(c.seq, c.t, est);
+            #[cfg(feature = "fault-injection")]
+            self.apply_fault(); // tests only (faults::InjectFault)
+            // numeric guard: no NaN reaches the controller
+            faults::check_input(&self.run.compute).map_err(TickError::from)
+        });
+        let ready = submitted.map(|()| {
+            let ctl = &self.run.controller;
+            ctl.submit(&self.run.compute, c.realtime.then_some(c.deadline));
+            ctl.control(c.seq)
+        });
+        async move { Ok(ready?.await?) }
+    }
+
+    /// Stage 3, drive: the controller's inputs checked, the pure stepper's commands written to
+    /// the robots' links; resolves when the last command is written (or the write wait ends).
+    fn drive(
+        &mut self,
+        c: TickCtx,
+        computed: Result<(), TickError>,
+    ) -> impl Future<Output = Result<Driven, TickError>> {
+        // numeric guard: a non-finite input fails the trial before any command is sent
+        let planned = computed.and_then(|()| {
+            // stopped, failed or interrupted while the controller computed: the robots have
+            // had their `stop`, no drive may follow it
+            if self.run.state != Lifecycle::Running {
+                return Err(TickError::Ended);
+            }
+            self.run.controller.take_control(&mut self.run.last);
+            faults::check_output(&self.run.last)?;
+            Ok(self.drive_robots(c.seq, c.periods))
+        });
+        let written = self.writes.clone().settled(c.seq);
+        let wait = c.write_wait;
+        async move {
+            let (integrate, rows) = planned?;
+            let last_write = tokio::time::timeout(wait, written).await;
+            Ok((integrate, rows, last_write.ok().flatten()))
+        }
+    }
+
+    /// Stage 4, settle: the critical path's latency (the period's deadline to the last
+    /// command written; no robot driven: to the hand-off), then the virtual swarm's step,
+    /// the lockstep acknowledgements and the controller's field metrics.
+    fn settle(
+        &mut self,
+        c: TickCtx,
+        driven: Result<Driven, TickError>,
+    ) -> impl Future<Output = Result<Settled, TickError>> {
+        let driven = driven.map(|(integrate, rows, last_write)| {
+            let end = last_write.unwrap_or_else(Instant::now);
+            let latency = end.saturating_duration_since(c.deadline).as_secs_f64() * 1e6;
+            self.run.latencies.push(latency);
+            (integrate, rows, latency)
+        });
+        let swarm = self.run.swarm.clone();
+        let metrics = self.run.controller.metrics(c.seq);
+        let ack_timeout = Duration::from_millis(self.cfg.station.ack_timeout_ms);
+        let ack = self.run.pending_ack.take();
+        async move {
+            let (integrate, rows, latency) = driven?;
+            let positions = swarm.send(integrate).await.map_err(|_| TickError::Swarm)?;
+            let acked = match ack {
+                Some(rx) => tokio::time::timeout(ack_timeout, rx)
+                    .await
+                    .is_ok_and(|r| r.is_ok()),
+                None => true,
+            };
+            let m = metrics.await?;
+            Ok((positions, rows, latency, acked, m))
+        }
+    }
+
+    /// Stage 5, conclude: the metrics checked, the tick recorded and published, the trial
+    /// completed when its time is up, the clock told the tick is done.
+    fn conclude(
+        &mut self,
+        c: TickCtx,
+        settled: Result<Settled, TickError>,
+        ctx: &mut Context<Self>,
+    ) {
+        self.run.in_flight = None;
+        self.run.ack_wait = None;
+        let settled = settled.and_then(|(positions, rows, latency, acked, m)| {
+            let last = &mut self.run.last;
+            (last.l2_error_sq, last.ebar_pct, last.kl) = (m.l2_error_sq, m.ebar_pct, m.kl);
+            faults::check_output(last)?;
+            Ok((positions, rows, latency, acked))
+        });
+        let (positions, rows, latency, acked) = match settled {
+            Ok(s) => s,
+            Err(TickError::Ended) => return,
+            Err(e) => return self.fail(e.to_string(), ctx),
+        };
+        let run = &mut self.run;
+        run.counters.ack_timeouts += u64::from(!acked);
+        run.positions = positions;
+        run.figures.extremes.update(run.last.ebar_pct, run.last.kl);
+        run.figures.compute_us.push(run.last.compute_us);
+        self.metrics.tick(latency, run.last.compute_us); // /metrics
+        let timing = TimingRow {
+            tick: c.seq,
+            compute_us: run.last.compute_us,
+            latency_us: Some(latency),
+            interval_us: (c.seq > 0).then_some(c.interval_us),
+            skipped_periods: Some(c.periods.saturating_sub(1)),
+        };
+        self.record(c.seq, c.t, rows, timing);
+        self.api_publish(c.seq, c.t, ctx); // operator API: the frame
+        // the trial ends when its time is up (skipped periods count)
+        if c.period + 1 >= self.run.max_ticks {
+            self.run.tick = c.seq + 1;
+            self.run.t = (c.period + 1) as f64 * self.cfg.sim.dt;
+            self.finish(Lifecycle::Completed, ctx);
+        }
+        self.clock.do_send(TickDone { seq: c.seq });
+    }
+}
+
+impl Handler<Tick> for Supervisor {
+    type Result = ();
+    /// One tick as its named stages: observe -> compute -> drive -> settle -> conclude.
+    fn handle(&mut self, tick: Tick, ctx: &mut Context<Self>) {
+        let Some(c) = self.admit(tick) else {
+            return;
+        };
+        let fut = self
+            .observe(c)
             .into_actor(self)
-            .then(move |res, act, _| {
-                let submitted = match res {
-                    Ok(items) => {
-                        // the estimator is pure and fast: run inline, no actor round trip
-                        let est = act.estimator.update(t, &items);
-                        act.plan_compute(seq, t, est);
-                        act.apply_fault(); // tests only (faults::InjectFault)
-                                           // numeric guard: no NaN reaches the controller
-                        faults::check_input(&act.compute).map_err(TickError::from)
-                    }
-                    Err(_) => Err(TickError::Camera),
-                };
-                let ready = submitted.map(|()| {
-                    act.controller
-                        .submit(&act.compute, realtime.then_some(deadline));
-                    act.controller.control(seq)
-                });
-                async move { Ok::<(), TickError>(ready?.await?) }.into_actor(act)
-            })
-            .then(move |res, act, _| {
-                // numeric guard: a non-finite input fails the trial before any command is sent
-                let planned = res.and_then(|()| {
-                    // stopped, failed or interrupted while the controller computed: the robots
-                    // have had their `stop`, no drive may follow it
-                    if act.state != Lifecycle::Running {
-                        return Err(TickError::Ended);
-                    }
-                    act.controller.take_control(&mut act.last);
-                    faults::check_output(&act.last)?;
-                    Ok(act.drive_robots(seq, periods))
-                });
-                let written = act.writes.clone().settled(seq);
-                async move {
-                    let (integrate, rows) = planned?;
-                    let last_write = tokio::time::timeout(write_wait, written).await;
-                    Ok::<_, TickError>((integrate, rows, last_write.ok().flatten()))
-                }
-                .into_actor(act)
-            })
-            .then(move |res, act, _| {
-                // the critical path ends here: from the period's deadline to the last command
-                // written to its socket (no robot driven: to the hand-off)
-                let res = res.map(|(integrate, rows, last_write)| {
-                    let end = last_write.unwrap_or_else(Instant::now);
-                    let latency = end.saturating_duration_since(deadline).as_secs_f64() * 1e6;
-                    act.latencies.push(latency);
-                    (integrate, rows, latency)
-                });
-                let swarm = act.swarm.clone();
-                let metrics = act.controller.metrics(seq);
-                let ack_timeout = Duration::from_millis(act.cfg.station.ack_timeout_ms);
-                let ack = act.pending_ack.take();
-                async move {
-                    let (integrate, rows, latency) = res?;
-                    let positions = swarm.send(integrate).await.map_err(|_| TickError::Swarm)?;
-                    let acked = match ack {
-                        Some(rx) => tokio::time::timeout(ack_timeout, rx)
-                            .await
-                            .map(|r| r.is_ok())
-                            .unwrap_or(false),
-                        None => true,
-                    };
-                    let m = metrics.await?;
-                    Ok::<_, TickError>((positions, rows, latency, acked, m))
-                }
-                .into_actor(act)
-            })
-            .map(move |res, act, ctx| {
-                act.in_flight = None;
-                act.ack_wait = None;
-                let res = res.and_then(|(positions, rows, latency, acked, m)| {
-                    act.last.l2_error_sq = m.l2_error_sq;
-                    act.last.ebar_pct = m.ebar_pct;
-                    act.last.kl = m.kl;
-                    faults::check_output(&act.last)?;
-                    Ok((positions, rows, latency, acked))
-                });
-                match res {
-                    Ok((positions, rows, latency, acked)) => {
-                        if !acked {
-                            act.counters.ack_timeouts += 1;
-                        }
-                        act.positions = positions;
-                        let out = &act.last;
-                        act.run.extremes.update(out.ebar_pct, out.kl);
-                        act.run.compute_us.push(out.compute_us);
-                        act.metrics.tick(latency, out.compute_us); // /metrics
-                        let timing = TimingRow {
-                            tick: seq,
-                            compute_us: out.compute_us,
-                            latency_us: Some(latency),
-                            interval_us: (seq > 0).then_some(interval_us),
-                            skipped_periods: Some(skipped),
-                        };
-                        act.record(seq, t, rows, timing);
-                        act.api_publish(seq, t, ctx); // operator API: the frame
-                                                      // the trial ends when its time is up (skipped periods count)
-                        if period + 1 >= act.max_ticks {
-                            act.tick = seq + 1;
-                            act.t = (period + 1) as f64 * act.cfg.sim.dt;
-                            act.run.completed = true;
-                            act.finish(Lifecycle::Stopped, ctx);
-                        }
-                        act.clock.do_send(TickDone { seq });
-                    }
-                    Err(TickError::Ended) => {}
-                    Err(e) => act.fail(e.to_string(), ctx),
-                }
-            });
+            .then(move |seen, act, _| act.compute(c, seen).into_actor(act))
+            .then(move |computed, act, _| act.drive(c, computed).into_actor(act))
+            .then(move |driven, act, _| act.settle(c, driven).into_actor(act))
+            .map(move |settled, act, ctx| act.conclude(c, settled, ctx));
         ctx.spawn(fut);
     }
 }
