@@ -5,9 +5,9 @@
 //! and a trial start exclude each other with 409 and a refused start leaves nothing in the
 //! history; a recorder failure in one trial does not appear in the next one's status.
 
-mod common;
 #[path = "common/api.rs"]
 mod api_common;
+mod common;
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -36,7 +36,10 @@ async fn wait_summary(s: &Server, id: &str) -> Value {
     let path = s.data.path().join(id).join("summary.json");
     let t0 = Instant::now();
     while !path.exists() {
-        assert!(t0.elapsed() < Duration::from_secs(30), "trial {id} never ended");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "trial {id} never ended"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     // the summary is written whole; a moment for the recorder to close its files
@@ -114,20 +117,35 @@ async fn an_estop_refuses_motion_and_its_holds_outlive_the_reset() {
     let id = s.start_small(&[]).await;
     s.wait_tick(3).await;
     let (code, e) = s.json(Method::POST, "/estop", json!({})).await;
-    assert_eq!((code, e["trial_stopped"].as_str()), (200, Some(id.as_str())), "{e}");
+    assert_eq!(
+        (code, e["trial_stopped"].as_str()),
+        (200, Some(id.as_str())),
+        "{e}"
+    );
     let summary = wait_summary(&s, &id).await;
     assert_eq!(summary["reason"], "estopped", "{summary}");
     // latched: calibration, resume and trial start are conflicts
     let plan = json!({"pulses_us": [1300, 1450, 1700], "duration_ms": 700, "settle_ms": 100});
-    let (code, v) = s.json(Method::POST, "/robots/1/calibrate", plan.clone()).await;
+    let (code, v) = s
+        .json(Method::POST, "/robots/1/calibrate", plan.clone())
+        .await;
     assert_eq!(code, 409, "calibration under a latched e-stop: {v}");
-    assert!(v["detail"].as_str().unwrap().contains("emergency stop"), "{v}");
+    assert!(
+        v["detail"].as_str().unwrap().contains("emergency stop"),
+        "{v}"
+    );
     let (code, _) = s.json(Method::POST, "/robots/1/resume", json!({})).await;
     assert_eq!(code, 409);
-    let r = s.post("/trials", json!({ "scenario": "monomodal-regulation" })).await;
+    let r = s
+        .post("/trials", json!({ "scenario": "monomodal-regulation" }))
+        .await;
     assert_eq!(r.status().as_u16(), 409);
     let jobs: Value = s.get("/jobs").await.json().await.unwrap();
-    assert_eq!(jobs.as_array().map(Vec::len), Some(0), "no job started: {jobs}");
+    assert_eq!(
+        jobs.as_array().map(Vec::len),
+        Some(0),
+        "no job started: {jobs}"
+    );
 
     let (code, v) = s.json(Method::POST, "/estop/reset", json!({})).await;
     assert_eq!((code, v["latched"].as_bool()), (200, Some(false)), "{v}");
@@ -150,21 +168,30 @@ async fn calibration_and_trial_start_exclude_each_other_and_leave_no_phantom_tri
     let s = Server::start_with_robots(1).await;
     let t0 = Instant::now();
     while s.get("/robots").await.json::<Value>().await.unwrap()[0]["connected"] != true {
-        assert!(t0.elapsed() < Duration::from_secs(5), "robot never connected");
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "robot never connected"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let plan = json!({"pulses_us": [1300, 1450, 1550, 1700], "duration_ms": 700, "settle_ms": 100});
     let (code, job) = s.json(Method::POST, "/robots/1/calibrate", plan).await;
     assert_eq!(code, 202, "{job}");
     for _ in 0..3 {
-        let r = s.post("/trials", json!({ "scenario": "monomodal-regulation" })).await;
+        let r = s
+            .post("/trials", json!({ "scenario": "monomodal-regulation" }))
+            .await;
         let code = r.status().as_u16();
         let p: Value = r.json().await.unwrap();
         assert_eq!(code, 409, "a trial start during a calibration: {p}");
         assert!(p["detail"].as_str().unwrap().contains("calibrated"), "{p}");
     }
     let trials: Value = s.get("/trials").await.json().await.unwrap();
-    assert_eq!(trials.as_array().map(Vec::len), Some(0), "no phantom trial: {trials}");
+    assert_eq!(
+        trials.as_array().map(Vec::len),
+        Some(0),
+        "no phantom trial: {trials}"
+    );
     let dirs: Vec<_> = std::fs::read_dir(s.data.path())
         .unwrap()
         .filter_map(|e| e.ok())

@@ -73,7 +73,8 @@ pub(crate) const LINK_DROP_REASONS: [&str; 5] =
 
 /// How a trial can end: the `event` labels of `swarmlab_trials_total` beside `started`, the
 /// same words as the trial's end state in its status, summary and history.
-pub const TRIAL_END_STATES: [&str; 5] = ["completed", "stopped", "estopped", "failed", "interrupted"];
+pub const TRIAL_END_STATES: [&str; 5] =
+    ["completed", "stopped", "estopped", "failed", "interrupted"];
 
 /// The station's counters and histograms (names prefixed `swarmlab_`).
 #[derive(Debug)]

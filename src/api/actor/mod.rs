@@ -105,7 +105,6 @@ impl ActorStation {
         Ok(me)
     }
 
-
     /// Tries a live change on a scratch copy of the running controller (off the runtime),
     /// then hands it to the trial; one change at a time.
     async fn live_change<M>(

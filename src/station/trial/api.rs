@@ -192,7 +192,8 @@ impl Supervisor {
                         let _ = reply.send(Err(StationError::invalid("desired", e.to_string())));
                         continue;
                     }
-                    self.run.api.desired = Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
+                    self.run.api.desired =
+                        Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
                     self.run.api.desired_spec = Some(Arc::new(spec.clone()));
                     let detail = serde_json::json!({ "desired": spec });
                     self.cfg.desired = spec;
@@ -372,7 +373,10 @@ impl Handler<StopRobot> for Supervisor {
             l.addr.stop();
         }
         if self.latches.hold(m.0) {
-            tracing::info!(robot = m.0, "robot held: it receives only stop until resumed");
+            tracing::info!(
+                robot = m.0,
+                "robot held: it receives only stop until resumed"
+            );
             self.event("robot_stopped", serde_json::json!({ "robot": m.0 }), true);
         }
         Ok(())

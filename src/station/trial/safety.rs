@@ -57,7 +57,12 @@ impl Latches {
 
     /// Latches the e-stop and holds every robot in `robots` (the first e-stop's time and
     /// sender are kept while it stays latched).
-    pub fn latch(&mut self, robots: impl IntoIterator<Item = u16>, now_ms: u64, peer: Option<String>) {
+    pub fn latch(
+        &mut self,
+        robots: impl IntoIterator<Item = u16>,
+        now_ms: u64,
+        peer: Option<String>,
+    ) {
         self.held.extend(robots);
         if !self.estop.latched {
             self.estop = EstopState {
@@ -119,7 +124,10 @@ mod tests {
         l.latch([1, 2, 3], 10, Some("127.0.0.1".into()));
         assert!(l.estop().latched);
         for m in [Motion::TrialStart, Motion::Resume(2), Motion::Calibrate(1)] {
-            assert!(matches!(l.may_move(m), Err(StationError::Conflict(_))), "{m:?}");
+            assert!(
+                matches!(l.may_move(m), Err(StationError::Conflict(_))),
+                "{m:?}"
+            );
         }
         assert!(l.resume(2).is_err());
         assert!(l.held(2));
@@ -131,7 +139,10 @@ mod tests {
         // held robots stay held after the reset, each until its own resume
         assert!(l.held(1) && l.held(4));
         assert!(l.may_move(Motion::TrialStart).is_ok());
-        assert!(l.may_move(Motion::Calibrate(1)).is_err(), "held: not calibrated");
+        assert!(
+            l.may_move(Motion::Calibrate(1)).is_err(),
+            "held: not calibrated"
+        );
         l.resume(1).unwrap();
         assert!(!l.held(1));
         assert!(l.may_move(Motion::Calibrate(1)).is_ok());

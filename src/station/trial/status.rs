@@ -119,9 +119,8 @@ impl Supervisor {
             qp_fallback_ticks: self.run.counters.qp_fallback_ticks,
             min_robot_distance_m: Some(self.run.counters.min_dist).filter(|d| d.is_finite()),
             robot_ticks_outside_arena: self.run.counters.outside,
-            mean_tracking_error_m: (self.run.counters.track_err_n > 0).then(|| {
-                self.run.counters.track_err_sum / self.run.counters.track_err_n as f64
-            }),
+            mean_tracking_error_m: (self.run.counters.track_err_n > 0)
+                .then(|| self.run.counters.track_err_sum / self.run.counters.track_err_n as f64),
             lockstep_ack_timeouts: self.run.counters.ack_timeouts,
             camera_stalls: self.run.counters.camera_stalls,
             camera_stalled: self.camera_stalled,

@@ -134,7 +134,23 @@ impl Stepper {
         positions: &[f64],
         control: &[f64],
     ) -> &StepOut {
-        let n = robots.len();
+        self.load(arena, time_unit_s, robots, positions, control);
+        self.filter(robots);
+        self.swarm_figures(arena);
+        self.emit(arena, seq, robots);
+        &self.out
+    }
+
+    /// The robots' poses, whether each is in the swarm, and their references (position and
+    /// velocity in metres) from the swarm's reference points and the controller's inputs.
+    fn load(
+        &mut self,
+        arena: &ArenaMap,
+        time_unit_s: f64,
+        robots: &[RobotIn],
+        positions: &[f64],
+        control: &[f64],
+    ) {
         self.poses.clear();
         self.refs.clear();
         self.active.clear();
@@ -159,6 +175,12 @@ impl Stepper {
                 },
             });
         }
+    }
+
+    /// Tracking and the CBF safety QP for every robot; the `safety_stop` event's detail when
+    /// the QP fell back (or the inputs were unusable and every robot is stopped).
+    fn filter(&mut self, robots: &[RobotIn]) {
+        let n = robots.len();
         let out = &mut self.out;
         out.robots.clear();
         out.tracking_error_m.clear();
@@ -199,6 +221,13 @@ impl Stepper {
                 self.commands.resize(n, RobotCommand::default());
             }
         }
+    }
+
+    /// Figures over the robots in the swarm, measured on the estimates: robots outside the
+    /// arena, the closest pair.
+    fn swarm_figures(&mut self, arena: &ArenaMap) {
+        let n = self.poses.len();
+        let out = &mut self.out;
         out.stats.qp_fallback = out.safety_event.is_some();
         // metrics over the robots in the swarm, measured on the estimates
         for i in (0..n).filter(|&i| self.active[i]) {
@@ -211,6 +240,11 @@ impl Stepper {
                 out.stats.min_dist = out.stats.min_dist.min(d);
             }
         }
+    }
+
+    /// Each robot's drive command (or stop), its leash and its `commands.csv` row.
+    fn emit(&mut self, arena: &ArenaMap, seq: u64, robots: &[RobotIn]) {
+        let out = &mut self.out;
         let tc = self.ctl.config().tracking;
         let core_per_m = std::f64::consts::FRAC_PI_2 / (arena.width_m / 2.0);
         let dseq = (seq + 1) as u32;
@@ -254,7 +288,6 @@ impl Stepper {
                 clamped: u8::from(clamped),
             });
         }
-        out
     }
 }
 

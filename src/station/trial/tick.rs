@@ -151,7 +151,9 @@ impl Supervisor {
     /// Part of conclude: the tick's metrics, positions and commands to the recorder.
     fn record(&mut self, seq: u64, t: f64, commands: Vec<CommandRow>, timing: TimingRow) {
         let out = &self.run.last;
-        let Some(rec) = &self.run.recorder else { return };
+        let Some(rec) = &self.run.recorder else {
+            return;
+        };
         let mut positions = Vec::new();
         if seq % self.cfg.recording.positions_every as u64 == 0 {
             positions.reserve(self.run.positions.len() / 2 + self.slots.len());
@@ -293,7 +295,7 @@ impl Supervisor {
             self.plan_compute(c.seq, c.t, est);
             #[cfg(feature = "fault-injection")]
             self.apply_fault(); // tests only (faults::InjectFault)
-            // numeric guard: no NaN reaches the controller
+                                // numeric guard: no NaN reaches the controller
             faults::check_input(&self.run.compute).map_err(TickError::from)
         });
         let ready = submitted.map(|()| {
@@ -399,7 +401,7 @@ impl Supervisor {
         };
         self.record(c.seq, c.t, rows, timing);
         self.api_publish(c.seq, c.t, ctx); // operator API: the frame
-        // the trial ends when its time is up (skipped periods count)
+                                           // the trial ends when its time is up (skipped periods count)
         if c.period + 1 >= self.run.max_ticks {
             self.run.tick = c.seq + 1;
             self.run.t = (c.period + 1) as f64 * self.cfg.sim.dt;

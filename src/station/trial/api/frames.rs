@@ -17,41 +17,63 @@ impl Supervisor {
     /// Hook after tick `seq` completed: publishes its frame (latest wins) and refreshes the
     /// density grid every [`DENSITY_EVERY`] ticks without waiting for it.
     pub(in crate::station) fn api_publish(&mut self, seq: u64, t: f64, ctx: &mut Context<Self>) {
-        let out = &self.run.last;
+        self.api_rate_and_series(t);
+        if seq % DENSITY_EVERY == 0 && !self.run.api.density_busy {
+            self.api_refresh_density(seq, ctx);
+        }
+        self.api_send_frame(seq, t);
+    }
+
+    /// The measured frame rate (an exponential average) and the E/KL history.
+    fn api_rate_and_series(&mut self, t: f64) {
         let now = Instant::now();
-        if let Some(prev) = self.run.api.last_frame.replace(now) {
+        let api = &mut self.run.api;
+        if let Some(prev) = api.last_frame.replace(now) {
             let dt = (now - prev).as_secs_f64();
             if dt > 0.0 {
                 let r = 1.0 / dt;
-                self.run.api.rate_hz = if self.run.api.rate_hz > 0.0 {
-                    0.9 * self.run.api.rate_hz + 0.1 * r
+                api.rate_hz = if api.rate_hz > 0.0 {
+                    0.9 * api.rate_hz + 0.1 * r
                 } else {
                     r
                 };
             }
         }
-        let (ts, es, kls) = &mut self.run.api.series;
+        let (ts, es, kls) = &mut api.series;
         ts.push(t);
-        es.push(out.ebar_pct);
-        kls.push(out.kl);
-        if seq % DENSITY_EVERY == 0 && !self.run.api.density_busy {
-            self.run.api.density_busy = true;
-            let n = DENSITY_SIDE.min(self.cfg.grid.mesh / 2);
-            let reply = self.run.controller.arena_density(n);
-            ctx.spawn(reply.into_actor(self).map(move |res, act, _| {
-                act.run.api.density_busy = false;
-                if let Ok((desired, estimated)) = res {
-                    act.run.api.density_seq += 1;
-                    act.run.api.density = Some(Arc::new(DensityGrid {
-                        seq: act.run.api.density_seq,
-                        tick: seq,
-                        n: (desired.len() as f64).sqrt().round() as usize,
-                        desired,
-                        estimated,
-                    }));
-                }
-            }));
-        }
+        es.push(self.run.last.ebar_pct);
+        kls.push(self.run.last.kl);
+    }
+
+    /// Asks the controller thread for the downsampled density grids; the answer lands in the
+    /// trial that asked (a later trial's run ignores it).
+    fn api_refresh_density(&mut self, seq: u64, ctx: &mut Context<Self>) {
+        self.run.api.density_busy = true;
+        let n = DENSITY_SIDE.min(self.cfg.grid.mesh / 2);
+        let reply = self.run.controller.arena_density(n);
+        let asked_by = self.run.api.id.clone();
+        ctx.spawn(reply.into_actor(self).map(move |res, act, _| {
+            let api = &mut act.run.api;
+            if api.id != asked_by {
+                return;
+            }
+            api.density_busy = false;
+            if let Ok((desired, estimated)) = res {
+                api.density_seq += 1;
+                api.density = Some(Arc::new(DensityGrid {
+                    seq: api.density_seq,
+                    tick: seq,
+                    n: (desired.len() as f64).sqrt().round() as usize,
+                    desired,
+                    estimated,
+                }));
+            }
+        }));
+    }
+
+    /// Builds this tick's frame and publishes it (latest wins).
+    fn api_send_frame(&self, seq: u64, t: f64) {
+        let out = &self.run.last;
         let Some(tx) = &self.frames else { return };
         // frames are in scenario units: the arena is [-pi, pi)^2
         let s = |q: [f64; 2]| vec![q[0] / SCALE, q[1] / SCALE];
