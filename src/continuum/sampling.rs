@@ -17,7 +17,7 @@ pub enum Sampling {
     /// inverse transform per tick and 4^d nodes per agent. Use it in 3-D or on coarse meshes.
     Cubic,
     /// Multilinear interpolation of U at the 2^d surrounding nodes: second-order accurate, and
-    /// at the default d = 2, M = 200 already within about 0.3 % of exact (see README, "Speed").
+    /// at the default d = 2, M = 200 already within about 0.3 % of exact (docs/controller.md).
     #[default]
     Linear,
 }

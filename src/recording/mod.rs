@@ -1,7 +1,7 @@
 //! Trial recordings, below both the station and headless trials: the schema of every file
-//! ([`schema`], documented column by column in the README), the one writer and the one reader
-//! (both through the `csv` crate), `summary.json` ([`summary`]), `trial check` ([`check`]),
-//! the dashboard's replay ([`replay`]) and the PNG plots ([`plots`]).
+//! ([`schema`], documented column by column in docs/recordings.md), the one writer and the one
+//! reader (both through the `csv` crate), `summary.json` ([`summary`]), `trial check`
+//! ([`check`]), the dashboard's replay ([`replay`]) and the PNG plots ([`plots`]).
 
 pub mod check;
 pub mod plots;

@@ -1,6 +1,6 @@
 //! The recording schema: one row type per CSV file, shared by the station's recorder, headless
-//! trials, `trial check` and the replay API. The README documents every column; the header of
-//! each file is the field list of its row type (checked by the tests below).
+//! trials, `trial check` and the replay API. docs/recordings.md documents every column; the
+//! header of each file is the field list of its row type (checked by the tests below).
 //!
 //! Numbers are rounded before they are written (times to 0.1 ms of virtual time, positions to
 //! a micrometre, errors to 9 significant digits) so that files stay compact and lockstep runs
