@@ -164,7 +164,11 @@ async fn trial_lifecycle_live_changes_and_downloads() {
     assert_eq!(r.status().as_u16(), 200);
     let r = s.get(&format!("/trials/{id}/files/summary.json")).await;
     let v: Value = r.json().await.unwrap();
-    assert_eq!((&v["reason"], &v["state"]), (&json!("stopped"), &json!("stopped")), "{v}");
+    assert_eq!(
+        (&v["reason"], &v["state"]),
+        (&json!("stopped"), &json!("stopped")),
+        "{v}"
+    );
     let r = s.get(&format!("/trials/{id}/files/ebar.png")).await;
     assert_eq!(r.status().as_u16(), 200);
     assert_eq!(&r.bytes().await.unwrap()[1..4], b"PNG");
@@ -353,7 +357,11 @@ async fn estop_ends_the_trial() {
         .json()
         .await
         .unwrap();
-    assert_eq!((&v["reason"], &v["state"]), (&json!("estopped"), &json!("estopped")), "{v}");
+    assert_eq!(
+        (&v["reason"], &v["state"]),
+        (&json!("estopped"), &json!("estopped")),
+        "{v}"
+    );
     let d: Value = s.get(&format!("/trials/{id}")).await.json().await.unwrap();
     assert_eq!(d["state"], "estopped");
     let robots: Value = s.get("/robots").await.json().await.unwrap();

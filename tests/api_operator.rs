@@ -284,8 +284,17 @@ async fn estop_latches_until_reset_and_held_robots_resume() {
     let (code, _) = s.json(Method::POST, "/estop/reset", json!({})).await;
     assert_eq!(code, 409, "not latched");
     assert_eq!(s.status().await["estop"]["latched"], false);
+    // the e-stop's holds outlive its reset and the next trial: each robot until its resume
     let _id2 = s.start_small(&[]).await;
     s.wait_tick(2).await;
+    let robots: Value = s.get("/robots").await.json().await.unwrap();
+    assert!(held(&robots, "1") && held(&robots, "2"), "{robots}");
+    for id in ["1", "2"] {
+        let (code, v) = s
+            .json(Method::POST, &format!("/robots/{id}/resume"), json!({}))
+            .await;
+        assert_eq!((code, v["held"].as_bool()), (200, Some(false)), "{v}");
+    }
     let robots: Value = s.get("/robots").await.json().await.unwrap();
     assert!(!held(&robots, "1") && !held(&robots, "2"), "{robots}");
 }

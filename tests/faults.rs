@@ -190,7 +190,7 @@ fn robot_links_cut_and_restored_100_times_during_a_trial() {
         robot.kill();
     }
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
 
     let all = |f: fn(&CutReport) -> &Vec<Stop>| -> Vec<Stop> {
         reports
@@ -332,7 +332,7 @@ fn a_full_disk_is_reported_once_and_the_trial_goes_on() {
     }
     let s = st.run_trial(Some(out.clone())).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     assert_eq!(s.tick, 60, "the trial ran to its end");
     let e = s.recording_error.unwrap();
     assert!(e.contains("No space left on device"), "{e}");

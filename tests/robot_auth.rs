@@ -45,7 +45,7 @@ fn robots_with_the_fleet_secret_run_the_trial() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("t"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     assert_eq!(s.tick, 40);
     assert_eq!(s.robots.len(), 4);
     for r in &s.robots {

@@ -84,7 +84,7 @@ fn default_path_serves_runs_and_stops_on_sigterm() {
         .path();
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(rec.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["reason"], "shutdown");
+    assert_eq!(summary["reason"], "interrupted");
     let events = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
     assert!(
         events.lines().last().unwrap().contains("\"stop\""),

@@ -60,7 +60,7 @@ fn sigterm_interrupts_the_trial_stops_the_robots_and_closes_the_recording() {
         "shut down {:?} after the signal",
         stopped.duration_since(signalled)
     );
-    assert_eq!(status.state, Lifecycle::Stopped, "{:?}", status.error);
+    assert_eq!(status.state, Lifecycle::Interrupted, "{:?}", status.error);
     assert_eq!(status.interrupted.as_deref(), Some("SIGTERM"));
     // every robot got `stop` from the station (its own state says so; not its watchdog)
     let t0 = Instant::now();
@@ -87,9 +87,9 @@ fn sigterm_interrupts_the_trial_stops_the_robots_and_closes_the_recording() {
     assert_eq!(kinds[n - 2..], ["\"interrupted\"", "\"stop\""], "{kinds:?}");
     assert!(events.contains("SIGTERM"));
     let summary = common::read_json(&out.join("summary.json"));
-    assert_eq!(summary["reason"], "shutdown");
+    assert_eq!(summary["reason"], "interrupted");
     assert_eq!(summary["interrupted"], "SIGTERM");
-    assert_eq!(summary["state"], "stopped");
+    assert_eq!(summary["state"], "interrupted");
     let c = swarmlab::recording::check(&out).unwrap();
     assert!(c.contiguous() && c.torn.is_empty(), "{c:?}");
 }

@@ -16,7 +16,7 @@ fn robots_connect_and_drive() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("t"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     assert_eq!(s.tick, 60);
     for r in &s.robots {
         assert!(
@@ -121,7 +121,7 @@ fn lockstep_runs_are_byte_identical() {
             .run_trial(Some(dir.path().join(format!("r{k}"))))
             .unwrap();
         st.shutdown();
-        assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+        assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
         assert_eq!(s.lockstep_ack_timeouts, 0);
     }
     for f in [
@@ -168,7 +168,7 @@ fn safety_keeps_robots_apart_and_inside_the_arena_at_every_tick() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("s"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     let ticks = robot_positions_by_tick(&dir.path().join("s"));
     assert!(ticks.len() >= 150, "only {} ticks recorded", ticks.len());
     let mut closest = f64::INFINITY;

@@ -61,7 +61,7 @@ async fn summary_keys_are_the_same_for_headless_station_and_serve() {
     })
     .await
     .unwrap();
-    assert_eq!(st.state, Lifecycle::Stopped, "{:?}", st.error);
+    assert_eq!(st.state, Lifecycle::Completed, "{:?}", st.error);
     let station = common::read_json(&out.join("summary.json"));
 
     // `serve`: a short trial through the API, to its end
@@ -105,5 +105,5 @@ async fn summary_keys_are_the_same_for_headless_station_and_serve() {
         headless["state"].is_null(),
         "no station fields headless: {headless}"
     );
-    assert_eq!(station["state"], "stopped");
+    assert_eq!(station["state"], "completed");
 }

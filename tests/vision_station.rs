@@ -26,7 +26,7 @@ fn synthetic_camera_lockstep_trial_tracks_two_robots_within_millimetres() {
     let s = st.run_trial(Some(dir.path().join("v"))).unwrap();
     let errors = st.world.truth_errors();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     assert_eq!(s.lockstep_ack_timeouts, 0);
     assert!(errors.frames >= 12, "{errors:?}");
     assert_eq!(errors.robots_seen, errors.robots_truth, "{errors:?}");
