@@ -190,7 +190,7 @@ fn robot_links_cut_and_restored_100_times_during_a_trial() {
         robot.kill();
     }
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
 
     let all = |f: fn(&CutReport) -> &Vec<Stop>| -> Vec<Stop> {
         reports

@@ -203,7 +203,7 @@ fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
     let st = StationHandle::start(cfg.clone()).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("first"))).unwrap();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     st.call(PrepareTrial {
         id: "second".into(),
         cfg: Box::new(cfg),
@@ -212,7 +212,7 @@ fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
     .unwrap();
     let s = st.run_trial(Some(dir.path().join("second"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     assert_eq!(s.safety_stops, 0, "{s:?}");
     let ev = std::fs::read_to_string(dir.path().join("second/events.jsonl")).unwrap();
     assert!(!ev.contains("safety_stop"), "{ev}");
