@@ -238,14 +238,7 @@ async fn estop_latches_until_reset_and_held_robots_resume() {
     let s = Server::start_with_robots(2).await;
     let _id = s.start_small(&[]).await;
     s.wait_tick(3).await;
-    let held = |v: &Value, id: &str| {
-        v.as_array()
-            .unwrap()
-            .iter()
-            .find(|r| r["id"] == id)
-            .map(|r| r["held"].as_bool().unwrap())
-            .unwrap()
-    };
+    let held = api_common::held;
     let (code, _) = s.json(Method::POST, "/robots/1/stop", json!({})).await;
     assert_eq!(code, 200);
     let robots: Value = s.get("/robots").await.json().await.unwrap();

@@ -12,7 +12,7 @@ mod common;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use api_common::Server;
+use api_common::{held, Server};
 use reqwest::Method;
 use serde_json::{json, Value};
 
@@ -66,15 +66,6 @@ fn wheel_rows(dir: &Path) -> std::collections::BTreeMap<u16, (usize, usize)> {
         e.1 += usize::from(turning);
     }
     out
-}
-
-fn held(s: &Value, id: &str) -> bool {
-    s.as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["id"] == id)
-        .map(|r| r["held"].as_bool().unwrap())
-        .unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -173,6 +173,15 @@ impl Server {
     }
 }
 
+/// Whether robot `id` is held in a `GET /robots` (or a status's `robots`) list.
+pub fn held(robots: &serde_json::Value, id: &str) -> bool {
+    robots
+        .as_array()
+        .and_then(|a| a.iter().find(|r| r["id"] == id))
+        .and_then(|r| r["held"].as_bool())
+        .unwrap_or_else(|| panic!("robot {id} not in {robots}"))
+}
+
 impl Drop for Server {
     fn drop(&mut self) {
         if let Some(tx) = self.stop.take() {
