@@ -1,11 +1,13 @@
 # swarmlab with Docker Compose (v1 `docker-compose` or the v2 plugin).
-#   export SWARMLAB_FLEET_SECRET=$(openssl rand -hex 16) SWARMLAB_API_TOKEN=$(openssl rand -hex 16)
+#   export SWARMLAB_MASTER_SECRET=$(openssl rand -hex 16) SWARMLAB_API_TOKEN=$(openssl rand -hex 16)
+#   for i in 1 2 3 4; do export SWARMLAB_ROBOT_KEY_$i=$(docker run --rm -e SWARMLAB__LINK__MASTER_SECRET="$SWARMLAB_MASTER_SECRET" \
+#     swarmlab:latest link key --id $i); done     # each robot container gets only its own key
 #   docker compose up -d              station + four simulated robots over the compose network;
 #                                     dashboard and API on http://127.0.0.1:8080 (the host only)
 #   docker compose --profile lab up   station-lab: real camera and robots (config/lab.toml)
 # The image is built by docker/Dockerfile (docker/build.sh image-host without a registry).
 # Secrets come from the environment at run time and are never part of the image; the image's
-# entrypoint also takes SWARMLAB__LINK__FLEET_SECRET_FILE / SWARMLAB__HTTP__TOKEN_FILE naming a
+# entrypoint also takes SWARMLAB__LINK__MASTER_SECRET_FILE / SWARMLAB__HTTP__TOKEN_FILE naming a
 # mounted secret file instead.
 
 x-image: &image
@@ -17,9 +19,6 @@ x-image: &image
 x-robot: &robot
   <<: *image
   restart: unless-stopped
-  environment:
-    # the robots answer the station's HMAC challenge with the fleet secret
-    SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:?set SWARMLAB_FLEET_SECRET (the robots' HMAC secret)}
   depends_on:
     station:
       condition: service_started
@@ -46,8 +45,9 @@ services:
       - http.listen="0.0.0.0:8080"
     environment:
       SWARMLAB__STATION__CONNECT_TIMEOUT_S: "60"
-      # robots connect over the compose network (not loopback): they must authenticate
-      SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:?set SWARMLAB_FLEET_SECRET (the robots' HMAC secret)}
+      # robots connect over the compose network (not loopback): they must authenticate, each
+      # with its own key derived from this master secret (which no robot container gets)
+      SWARMLAB__LINK__MASTER_SECRET: ${SWARMLAB_MASTER_SECRET:?set SWARMLAB_MASTER_SECRET (the robots' keys derive from it)}
       # the API listens beyond the container's loopback, so writes need the bearer token
       SWARMLAB__HTTP__TOKEN: ${SWARMLAB_API_TOKEN:?set SWARMLAB_API_TOKEN (16+ characters)}
       SWARMLAB__STATION__DATA_ROOT: /var/lib/swarmlab/data
@@ -69,15 +69,19 @@ services:
   # negative coordinates as --x=-0.5: a separate "-0.5" would read as a flag
   robot-1:
     <<: *robot
+    environment: { SWARMLAB_ROBOT_KEY: "${SWARMLAB_ROBOT_KEY_1:?set SWARMLAB_ROBOT_KEY_1 (swarmlab link key --id 1)}" }
     command: [robot-sim, --id, "1", --station, "station:7400", "--x=-0.5", "--y=-0.5"]
   robot-2:
     <<: *robot
+    environment: { SWARMLAB_ROBOT_KEY: "${SWARMLAB_ROBOT_KEY_2:?set SWARMLAB_ROBOT_KEY_2 (swarmlab link key --id 2)}" }
     command: [robot-sim, --id, "2", --station, "station:7400", "--x=0.5", "--y=-0.5"]
   robot-3:
     <<: *robot
+    environment: { SWARMLAB_ROBOT_KEY: "${SWARMLAB_ROBOT_KEY_3:?set SWARMLAB_ROBOT_KEY_3 (swarmlab link key --id 3)}" }
     command: [robot-sim, --id, "3", --station, "station:7400", "--x=0.5", "--y=0.5"]
   robot-4:
     <<: *robot
+    environment: { SWARMLAB_ROBOT_KEY: "${SWARMLAB_ROBOT_KEY_4:?set SWARMLAB_ROBOT_KEY_4 (swarmlab link key --id 4)}" }
     command: [robot-sim, --id, "4", --station, "station:7400", "--x=-0.5", "--y=0.5"]
 
   station-lab:
@@ -88,7 +92,7 @@ services:
       SWARMLAB__STATION__DATA_ROOT: /var/lib/swarmlab/data
       # The HTTP API is published beyond loopback, so it needs a bearer token.
       SWARMLAB__HTTP__TOKEN: ${SWARMLAB_API_TOKEN:?set SWARMLAB_API_TOKEN for the lab profile}
-      SWARMLAB__LINK__FLEET_SECRET: ${SWARMLAB_FLEET_SECRET:?set SWARMLAB_FLEET_SECRET for the lab profile}
+      SWARMLAB__LINK__MASTER_SECRET: ${SWARMLAB_MASTER_SECRET:?set SWARMLAB_MASTER_SECRET for the lab profile}
     devices:
       - /dev/video0:/dev/video0
     group_add: [video]

@@ -3,8 +3,8 @@
 #   health      the station container becomes healthy and serves the dashboard and
 #               /api/v1/health on the published port
 #   robots      the four robot-sim containers connect over the compose network
-#   auth        ... authenticated: a robot with a wrong fleet secret is refused, one given the
-#               right secret as a secret file (SWARMLAB__LINK__FLEET_SECRET_FILE) is accepted
+#   auth        ... authenticated, each with its own key: robot 3's key is refused for robot 2,
+#               robot 4's key given as a key file (robot-sim --key-file) is accepted
 #   trial       a trial started over REST completes, its recording is on the named volume and
 #               `swarmlab trial check` passes on it
 #   kill        a robot container killed mid-trial is lost, restarted it is found again
@@ -179,10 +179,14 @@ fi
 
 # --- up ---------------------------------------------------------------------------------------
 rand() { od -An -N16 -tx1 /dev/urandom | tr -d ' \n'; }
-export SWARMLAB_FLEET_SECRET
+export SWARMLAB_MASTER_SECRET SWARMLAB_ROBOT_KEY_1 SWARMLAB_ROBOT_KEY_2 SWARMLAB_ROBOT_KEY_3 SWARMLAB_ROBOT_KEY_4
 export SWARMLAB_API_TOKEN
-SWARMLAB_FLEET_SECRET=$(rand)
+SWARMLAB_MASTER_SECRET=$(rand)
 SWARMLAB_API_TOKEN=$(rand)
+# each robot container gets only its own key, derived from the master by the image's `link key`
+for i in 1 2 3 4; do
+    printf -v "SWARMLAB_ROBOT_KEY_$i" '%s' "$("$DOCKER" run --rm -e SWARMLAB__LINK__MASTER_SECRET="$SWARMLAB_MASTER_SECRET" "$IMAGE" link key --id "$i")"
+done
 SWARMLAB_HTTP_PORT=$("$PY" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 export SWARMLAB_HTTP_PORT
 BASE="http://127.0.0.1:$SWARMLAB_HTTP_PORT"
@@ -263,7 +267,7 @@ metric() {
 }
 refused0=$(metric 'swarmlab_protocol_rejected_total{reason="auth_failed"}')
 "$DOCKER" run -d --name "$PROJECT-intruder" --network "$NET" \
-    -e SWARMLAB__LINK__FLEET_SECRET=not-the-fleet-secret "$IMAGE" \
+    -e SWARMLAB_ROBOT_KEY="$SWARMLAB_ROBOT_KEY_3" "$IMAGE" \
     robot-sim --id 2 --station station:7400 >/dev/null 2>&1
 refused=$refused0
 for _ in $(seq 1 20); do
@@ -274,13 +278,12 @@ done
 "$DOCKER" rm -f -v "$PROJECT-intruder" >/dev/null 2>&1
 # The right secret from a mounted secret file (the entrypoint's SWARMLAB__*_FILE): a second
 # robot 4 is accepted, replacing the connection of the compose one (which then takes it back).
-printf '%s\n' "$SWARMLAB_FLEET_SECRET" >"$WORK/fleet_secret"
-chown 10001 "$WORK/fleet_secret" && chmod 0400 "$WORK/fleet_secret"
+printf '%s\n' "$SWARMLAB_ROBOT_KEY_4" >"$WORK/robot_key"
+chown 10001 "$WORK/robot_key" && chmod 0400 "$WORK/robot_key"
 replaced0=$(metric swarmlab_robot_replaced_total)
 "$DOCKER" run -d --name "$PROJECT-intruder" --network "$NET" \
-    -v "$WORK/fleet_secret:/run/secrets/fleet_secret:ro" \
-    -e SWARMLAB__LINK__FLEET_SECRET_FILE=/run/secrets/fleet_secret "$IMAGE" \
-    robot-sim --id 4 --station station:7400 >/dev/null 2>&1
+    -v "$WORK/robot_key:/run/secrets/robot_key:ro" "$IMAGE" \
+    robot-sim --id 4 --station station:7400 --key-file /run/secrets/robot_key >/dev/null 2>&1
 replaced=$replaced0
 for _ in $(seq 1 20); do
     replaced=$(metric swarmlab_robot_replaced_total)

@@ -75,7 +75,9 @@ done
 [ -n "$ROBOT_ADDR" ] || { echo "soak: the station did not start" >&2; exit 1; }
 
 start_robot() {
-    "$BIN" robot-sim --id "$1" --station "$ROBOT_ADDR" >>"$WORK/logs/robot-$1.log" 2>&1 &
+    # each robot-sim holds only its own key, derived from the station's master secret
+    SWARMLAB_ROBOT_KEY=$("$BIN" link key --id "$1" --set "station.data_root=\"$WORK/data\"") \
+        "$BIN" robot-sim --id "$1" --station "$ROBOT_ADDR" >>"$WORK/logs/robot-$1.log" 2>&1 &
     PID[$1]=$!
 }
 for id in "${IDS[@]}"; do start_robot "$id"; done

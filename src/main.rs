@@ -9,7 +9,7 @@ use swarmlab::obs::logging::LogOptions;
 
 mod commands;
 
-use commands::cli::{CalibrateAction, Cli, Command, ConfigAction};
+use commands::cli::{CalibrateAction, Cli, Command, ConfigAction, LinkAction};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -47,6 +47,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             commands::bench::run(&a)
         }
         Some(Command::RobotSim(a)) => commands::robot_sim::run(&a, &log),
+        Some(Command::Link {
+            action: LinkAction::Key(a),
+        }) => commands::link::key(&a, &log),
         Some(Command::Calibrate {
             action: CalibrateAction::Intrinsics(args),
         }) => {

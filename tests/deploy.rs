@@ -100,7 +100,7 @@ fn compose_has_station_and_four_sim_robots() {
 }
 
 #[test]
-fn compose_station_and_robots_share_the_fleet_secret_and_the_config_loads() {
+fn compose_robots_get_their_own_keys_never_the_master_and_the_config_loads() {
     let c = compose();
     let env = |name: &str| -> Vec<(String, String)> {
         service(&c, name)["environment"]
@@ -116,15 +116,24 @@ fn compose_station_and_robots_share_the_fleet_secret_and_the_config_loads() {
             .collect()
     };
     let station = env("station");
-    let secret = |e: &[(String, String)]| {
-        e.iter()
-            .find(|(k, _)| k == "SWARMLAB__LINK__FLEET_SECRET")
-            .map(|(_, v)| v.clone())
+    let var = |e: &[(String, String)], name: &str| {
+        e.iter().find(|(k, _)| k == name).map(|(_, v)| v.clone())
     };
-    assert!(secret(&station).is_some());
+    let master = var(&station, "SWARMLAB__LINK__MASTER_SECRET").expect("the station's master");
+    assert!(master.contains("SWARMLAB_MASTER_SECRET:?"), "{master}");
+    let mut keys = BTreeSet::new();
     for i in 1..=4 {
-        assert_eq!(secret(&env(&format!("robot-{i}"))), secret(&station));
+        let robot = env(&format!("robot-{i}"));
+        // its own key only: no master, no fleet secret, no other configuration secret
+        assert_eq!(robot.len(), 1, "robot-{i}: {robot:?}");
+        let key = var(&robot, "SWARMLAB_ROBOT_KEY").expect("a robot key");
+        assert!(
+            key.starts_with(&format!("${{SWARMLAB_ROBOT_KEY_{i}:?")),
+            "robot-{i}: {key}"
+        );
+        keys.insert(key);
     }
+    assert_eq!(keys.len(), 4, "four distinct keys");
     // the station's command and environment give a valid configuration
     // ${VAR:?message} (a value the operator must give) -> a test value of 32 characters
     let resolve = |v: &str| {
@@ -206,7 +215,7 @@ fn compose_lab_profile_passes_camera_and_publishes_robot_port() {
     assert!(ports.iter().any(|p| p.ends_with("7400:7400")), "{ports:?}");
     assert_healthcheck(lab, "station-lab");
     let env = lab["environment"].as_mapping().unwrap();
-    for k in ["SWARMLAB__HTTP__TOKEN", "SWARMLAB__LINK__FLEET_SECRET"] {
+    for k in ["SWARMLAB__HTTP__TOKEN", "SWARMLAB__LINK__MASTER_SECRET"] {
         assert!(env.contains_key(k), "station-lab needs {k}");
     }
 }

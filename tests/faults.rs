@@ -377,7 +377,7 @@ fn killed_mid_trial_leaves_a_readable_recording() {
     let rec = std::fs::read_dir(dir.path().join("data/trials"))
         .unwrap()
         .flatten()
-        .find(|e| e.path().is_dir()) // the station's fleet_secret file lives here too
+        .find(|e| e.path().is_dir()) // the station's master_secret file lives here too
         .unwrap()
         .path();
     let c = recording::check(&rec).unwrap();

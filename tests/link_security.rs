@@ -1,17 +1,24 @@
 //! The robot link under attack, over real loopback TCP with raw sockets: a takeover attempt on
 //! a default station, refused peers that never close, unauthenticated holders against a
-//! restarting robot, injected and replayed lines after the handshake, a burst of lines,
-//! implausible hellos and telemetry.
+//! restarting robot, a hello flood from 200 addresses and an attacker on the robot's own address
+//! against a restarting `robot-sim` process behind a 100 ms round-trip link, injected and
+//! replayed lines after the handshake, a bad line counted once, a burst of lines, implausible
+//! hellos and telemetry.
 
 mod common;
+#[path = "common/proxy.rs"]
+mod proxy;
 
 use std::io::{Read, Write};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpStream};
+use std::path::Path;
+use std::process::{Child, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::link::{open_fds, secret, Handshake, RawRobot};
+use common::link::{key, open_fds, Flood, Handshake, RawRobot};
+use proxy::LinkProxy;
 use swarmlab::station::metrics::GetMetrics;
 use swarmlab::station::trial::{BeginTrial, GetStatus, Lifecycle};
 use swarmlab::station::StationHandle;
@@ -82,7 +89,7 @@ fn connect_from(src: IpAddr, to: SocketAddr) -> std::io::Result<TcpStream> {
 fn station_with_robot(id: u16) -> (StationHandle, String, RawRobot) {
     let st =
         StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
-    let key = secret(&st);
+    let key = key(&st, id);
     let r = RawRobot::connect(st.listen, id, &key).unwrap();
     wait_for("the robot", Duration::from_secs(5), || {
         conn_of(&st, id).is_some()
@@ -98,8 +105,8 @@ fn takeover_is_refused_on_a_default_station() {
     let root = format!("station.data_root={:?}", data.path().display().to_string());
     let st = StationHandle::start(common::realtime(&[&root])).unwrap();
     assert!(
-        data.path().join("fleet_secret").exists(),
-        "a generated secret"
+        data.path().join("master_secret").exists(),
+        "a generated master secret"
     );
     wait_for("robot 1", Duration::from_secs(10), || {
         conn_of(&st, 1).is_some()
@@ -120,21 +127,20 @@ fn takeover_is_refused_on_a_default_station() {
     let mut attempts = 0;
     while t0.elapsed() < Duration::from_secs(2) {
         attempts += 1;
-        // rotating source addresses, hello as robot 1, a guessed answer
+        // rotating source addresses, hello as robot 1 with a guessed proof of its key
         let s = connect_from(loopback((attempts % 200 + 2) as u8), st.listen).unwrap();
         s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
         let mut w = s.try_clone().unwrap();
         let mut r = std::io::BufReader::new(s);
-        w.write_all(common::hello(1).as_bytes()).unwrap();
-        let l = common::link::read(&mut r);
-        assert!(
-            l.contains("\"challenge\""),
-            "no welcome without a secret: {l}"
-        );
-        w.write_all(format!("{{\"type\":\"auth\",\"mac\":\"{}\"}}\n", "ab".repeat(32)).as_bytes())
+        let nonce: [u8; swarmlab_protocol::NONCE_BYTES] = rand::random();
+        let guess = "ab".repeat(32);
+        w.write_all(common::link::hello_with_proof(1, &nonce, &guess).as_bytes())
             .unwrap();
         let l = common::link::read(&mut r);
-        assert!(l.contains("auth_failed") && !l.contains("welcome"), "{l}");
+        assert!(
+            l.contains("auth_failed") && !l.contains("challenge") && !l.contains("welcome"),
+            "refused at the hello without the key: {l}"
+        );
         // the real robot keeps its slot and its drive commands
         assert_eq!(conn_of(&st, 1), Some(conn), "slot taken over");
         let p = st.robots[&1].probe();
@@ -342,21 +348,27 @@ fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
     let _serial = serial();
     let st =
         StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
-    for bad in [
+    let key = key(&st, 1);
+    for (i, bad) in [
         "\"wheel_radius_m\":-1.0,\"axle_length_m\":0.085,\"max_wheel_speed_rad_s\":14.0",
         "\"wheel_radius_m\":0.028,\"axle_length_m\":3e38,\"max_wheel_speed_rad_s\":14.0",
         "\"wheel_radius_m\":0.028,\"axle_length_m\":0.085,\"max_wheel_speed_rad_s\":0.0",
-    ] {
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        // a fresh nonce each time: a repeated one would be refused as a replayed hello
+        let nonce = [i as u8 + 1; swarmlab_protocol::NONCE_BYTES];
+        let proof = swarmlab_protocol::auth::hello_proof(key.as_bytes(), &nonce, 1).unwrap();
+        let hex: String = nonce.iter().map(|b| format!("{b:02x}")).collect();
         let hello = format!(
-            "{{\"type\":\"hello\",\"robot_id\":1,\"firmware\":\"t\",\"protocol\":{},{bad},\"nonce\":\"{}\"}}\n",
+            "{{\"type\":\"hello\",\"robot_id\":1,\"firmware\":\"t\",\"protocol\":{},{bad},\"nonce\":\"{hex}\",\"proof\":\"{proof}\"}}\n",
             swarmlab_protocol::PROTOCOL_VERSION,
-            "00".repeat(16)
         );
         let mut c = common::raw(st.listen, hello.as_bytes());
         let l = common::line(&mut c);
         assert!(l.contains("\"reject\"") && l.contains("implausible"), "{l}");
     }
-    let key = secret(&st);
     let mut r = RawRobot::connect(st.listen, 1, &key).unwrap();
     let mut t = telemetry(0);
     if let RobotToStation::Telemetry(x) = &mut t {
@@ -382,9 +394,9 @@ fn a_wrong_secret_never_displaces_and_a_right_one_replaces_with_a_count() {
     let (st, key, mut first) = station_with_robot(2);
     let conn = conn_of(&st, 2);
     match RawRobot::connect(st.listen, 2, "not the secret") {
-        Err(Handshake::BadProof) => {}
+        Err(Handshake::Refused(l)) if l.contains("auth_failed") => {}
         other => panic!(
-            "a wrong secret must fail the station's proof: {:?}",
+            "a wrong key must be refused at the hello: {:?}",
             other.err()
         ),
     }
@@ -404,5 +416,197 @@ fn a_wrong_secret_never_displaces_and_a_right_one_replaces_with_a_count() {
     assert_eq!(replaced, Some(RejectReason::Replaced));
     let m = st.call(GetMetrics).unwrap();
     assert_eq!(m.robot_replaced.get(), 1);
+    st.shutdown();
+}
+
+/// Tries of the restart tests: `SWARMLAB_FLOOD_TRIES`, default 20 (the check).
+fn tries() -> usize {
+    std::env::var("SWARMLAB_FLOOD_TRIES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or(20)
+}
+
+/// A `swarmlab robot-sim` process of robot `id` holding only its key (`--key-file`).
+fn robot_sim(id: u16, station: SocketAddr, key_file: &Path) -> Child {
+    common::bin()
+        .args(["robot-sim", "--id", &id.to_string(), "--station"])
+        .arg(station.to_string())
+        .arg("--key-file")
+        .arg(key_file)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("robot-sim starts")
+}
+
+/// Starts robot 1's `robot-sim` `tries` times (killing it after each): for each start, how
+/// long until the station has robot 1 on a new connection (None if not within `give_up`).
+fn restarts(
+    st: &StationHandle,
+    station: SocketAddr,
+    key_file: &Path,
+    tries: usize,
+    give_up: Duration,
+) -> Vec<Option<Duration>> {
+    let mut out = Vec::new();
+    let mut last = conn_of(st, 1);
+    for _ in 0..tries {
+        let t0 = Instant::now();
+        let mut child = robot_sim(1, station, key_file);
+        let mut took = None;
+        while t0.elapsed() < give_up {
+            let now = conn_of(st, 1);
+            if now.is_some() && now != last {
+                took = Some(t0.elapsed());
+                last = now;
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        out.push(took);
+        let _ = child.kill();
+        let _ = child.wait();
+        // the station sees the killed robot's connection end (else the next one replaces it)
+        let t1 = Instant::now();
+        while conn_of(st, 1).is_some() && t1.elapsed() < Duration::from_secs(3) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    out
+}
+
+fn report(what: &str, times: &[Option<Duration>]) -> usize {
+    let ms: Vec<String> = times
+        .iter()
+        .map(|t| t.map_or("never".into(), |t| format!("{}", t.as_millis())))
+        .collect();
+    eprintln!("{what}: connected after (ms) {}", ms.join(" "));
+    times
+        .iter()
+        .filter(|t| t.is_some_and(|t| t <= Duration::from_secs(3)))
+        .count()
+}
+
+/// A station without simulated robots, its data under `data`, and robot 1's key in a file.
+fn station_for_robot_sim(data: &Path) -> (StationHandle, std::path::PathBuf) {
+    let root = format!("station.data_root={:?}", data.display().to_string());
+    let st = StationHandle::start(common::lockstep(
+        10,
+        &["station.spawn_sim_robots=false", &root],
+    ))
+    .unwrap();
+    let key_file = data.join("robot-1.key");
+    std::fs::write(&key_file, format!("{}\n", key(&st, 1))).unwrap();
+    (st, key_file)
+}
+
+#[test]
+fn a_hello_flood_from_200_addresses_does_not_keep_a_restarting_robot_sim_out() {
+    let _serial = serial();
+    let data = tempfile::tempdir().unwrap();
+    let (st, key_file) = station_for_robot_sim(data.path());
+    // the robot's link: 50 ms each way
+    let proxy = LinkProxy::start_delayed(st.listen, Duration::from_millis(50));
+    // 127.0.0.2 ..= 127.0.0.201, each sending robot 1's hello without its key
+    let sources: Vec<IpAddr> = (0..200u8)
+        .map(|i| common::link::loopback(0, 2 + i))
+        .collect();
+    let flood = Flood::start(st.listen, sources, 1400.0, common::hello(1));
+    wait_for("the flood", Duration::from_secs(10), || flood.done() > 500);
+    let m = st.call(GetMetrics).unwrap();
+    let (done0, refused0, t0) = (
+        flood.done(),
+        m.rejected_count(RejectReason::AuthFailed),
+        Instant::now(),
+    );
+    let n = tries();
+    let times = restarts(&st, proxy.addr(), &key_file, n, Duration::from_secs(6));
+    let flooded = flood.done() - done0;
+    let rate = flooded as f64 / t0.elapsed().as_secs_f64();
+    let refused = m.rejected_count(RejectReason::AuthFailed) - refused0;
+    let failed = flood.failed();
+    flood.stop();
+    let in_time = report("hello flood", &times);
+    eprintln!("flood: {rate:.0} connections/s completed, {failed} failed attempts");
+    assert!(
+        rate >= 1000.0,
+        "the flood reached only {rate:.0} connections/s"
+    );
+    assert!(
+        refused >= flooded / 2,
+        "the flood's hellos are refused at once: {refused} auth_failed for {flooded}"
+    );
+    let need = n - n / 20; // 19 of 20
+    assert!(
+        in_time >= need,
+        "connected within 3 s in {in_time} of {n} tries (need {need})"
+    );
+    assert!(proxy.accepted() >= n as u64);
+    st.shutdown();
+}
+
+#[test]
+fn an_attacker_on_the_robots_own_address_keeps_it_out_no_more_than_3_s() {
+    let _serial = serial();
+    let data = tempfile::tempdir().unwrap();
+    let (st, key_file) = station_for_robot_sim(data.path());
+    // the robot reaches the station from 127.0.0.1 over a 100 ms round trip; so does the
+    // attacker: hellos without the key (failed handshakes: the address goes on probation)
+    // and silent connections held until the station's deadline, 200 a second together
+    let proxy = LinkProxy::start_delayed(st.listen, Duration::from_millis(50));
+    let me = common::link::loopback(0, 1);
+    let hellos = Flood::start(st.listen, vec![me; 10], 100.0, common::hello(1));
+    let holders = Flood::start(st.listen, vec![me; 150], 100.0, String::new());
+    let m = st.call(GetMetrics).unwrap();
+    wait_for("probation", Duration::from_secs(10), || {
+        m.rejected_count(RejectReason::AuthFailed) > 40 && holders.done() > 20
+    });
+    let (done0, t0) = (hellos.done() + holders.done(), Instant::now());
+    let n = tries();
+    let times = restarts(&st, proxy.addr(), &key_file, n, Duration::from_secs(6));
+    let rate = (hellos.done() + holders.done() - done0) as f64 / t0.elapsed().as_secs_f64();
+    hellos.stop();
+    holders.stop();
+    let in_time = report("attacker on the robot's address", &times);
+    eprintln!("attacker: {rate:.0} connections/s completed");
+    assert!(
+        rate >= 200.0,
+        "the attack reached only {rate:.0} connections/s"
+    );
+    assert_eq!(in_time, n, "kept out for more than 3 s: {times:?}");
+    st.shutdown();
+}
+
+#[test]
+fn a_bad_line_from_an_authenticated_robot_adds_one_to_the_counter() {
+    let _serial = serial();
+    let (st, _, mut r) = station_with_robot(1);
+    let bad_lines = || {
+        let m = st.call(GetMetrics).unwrap();
+        m.gather()
+            .iter()
+            .find(|f| f.name() == "swarmlab_protocol_bad_lines_total")
+            .map(|f| f.get_metric()[0].get_counter().get_value())
+            .expect("the counter is exposed")
+    };
+    let before = bad_lines();
+    // sealed, so it passes the integrity check, but not a message the station knows
+    let line = r.seal_payload("{\"type\":\"nope\"}");
+    r.send_raw(line.as_bytes()).unwrap();
+    wait_for("the trial saw the bad line", Duration::from_secs(3), || {
+        st.call(GetStatus).unwrap().rx_errors == 1
+    });
+    // a good line after it: every handler of the bad one has run
+    r.send(&telemetry(0));
+    wait_for("the next line", Duration::from_secs(3), || {
+        st.call(GetStatus)
+            .unwrap()
+            .robots
+            .iter()
+            .any(|x| x.robot_id == 1 && x.telemetry == 1)
+    });
+    assert_eq!(bad_lines() - before, 1.0);
     st.shutdown();
 }

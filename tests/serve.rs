@@ -79,7 +79,7 @@ fn default_path_serves_runs_and_stops_on_sigterm() {
     let rec = std::fs::read_dir(&trials)
         .unwrap()
         .flatten()
-        .find(|e| e.path().is_dir()) // the station's fleet_secret file lives here too
+        .find(|e| e.path().is_dir()) // the station's master_secret file lives here too
         .unwrap()
         .path();
     let summary: serde_json::Value =

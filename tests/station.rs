@@ -62,7 +62,7 @@ fn unknown_id_refused_and_bad_lines_counted() {
         assert!(l.contains("protocol_error"), "{l}");
     }
     // a robot that authenticates still gets in
-    let key = st.cfg.link.fleet_secret.clone().unwrap();
+    let key = common::link::key(&st, 1);
     let _r = common::link::RawRobot::connect(st.listen, 1, &key).unwrap();
     let s = st.call(GetStatus).unwrap();
     assert_eq!(s.rejected_unknown, 1);

@@ -48,6 +48,11 @@ pub enum Command {
     },
     /// A simulated robot running the firmware core over TCP.
     RobotSim(RobotSimArgs),
+    /// The robot link: the keys robots authenticate with.
+    Link {
+        #[command(subcommand)]
+        action: LinkAction,
+    },
     /// Parameter sweeps: the Cartesian product of --vary lists x seeds as headless trials,
     /// locally N at a time or as a Slurm array job (`sweep run-one`, `sweep collect`).
     Sweep(super::sweep::SweepCmd),
@@ -83,6 +88,27 @@ pub enum TrialAction {
         /// The trial's recording directory.
         dir: PathBuf,
     },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum LinkAction {
+    /// Print robot N's key (derived from the station's master secret for that id alone, or its
+    /// configured secret) for its flash or `robot-sim --key-file`; give it to that robot only.
+    Key(LinkKeyArgs),
+}
+
+/// Arguments of `link key`.
+#[derive(Debug, clap::Args)]
+pub struct LinkKeyArgs {
+    /// The robot id (one of robots.ids).
+    #[arg(long)]
+    pub id: u16,
+    /// The station's configuration file (e.g. config/lab.toml), layered over the defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override a key: --set station.data_root="/srv/swarmlab" (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -299,4 +325,8 @@ pub struct RobotSimArgs {
     pub right_trim_us: f64,
     #[arg(long, default_value_t = 1.0)]
     pub right_gain: f64,
+    /// File holding this robot's key (`swarmlab link key --id N` on the station prints it);
+    /// without it, $SWARMLAB_ROBOT_KEY, else a configured link.secrets.N or link.fleet_secret.
+    #[arg(long, value_name = "FILE")]
+    pub key_file: Option<PathBuf>,
 }

@@ -8,6 +8,7 @@ pub mod calibrate_motors;
 pub mod cli;
 pub mod config;
 pub mod control;
+pub mod link;
 pub mod logging;
 pub mod robot_sim;
 pub mod serve;

@@ -31,21 +31,31 @@ pub struct HttpConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LinkConfig {
-    /// HMAC secret every robot answers the challenge with (unless it has its own in `secrets`).
-    /// Never serialised, like every secret.
+    /// The station's master secret: each robot's key is derived from it and the robot's id
+    /// (`swarmlab_protocol::keys`), so a key authenticates only its own id; the master itself
+    /// never leaves the station. Unset: generated into `secret_file` on first start. Never
+    /// serialised, like every secret.
+    #[serde(skip_serializing)]
+    pub master_secret: Option<String>,
+    /// A shared fleet secret (an explicit option): every robot without its own entry in
+    /// `secrets` answers with it instead of its derived key, so whoever holds it can
+    /// authenticate as any id.
     #[serde(skip_serializing)]
     pub fleet_secret: Option<String>,
-    /// Per-robot secrets, keyed by robot id (`[link.secrets]` `"3" = "..."`); none unless
-    /// configured (never serialised, so not in `config/default.toml` either).
+    /// Per-robot secrets, keyed by robot id (`[link.secrets]` `"3" = "..."`), instead of the
+    /// derived keys; none unless configured (never serialised, so not in `config/default.toml`).
     #[serde(skip_serializing, default)]
     pub secrets: BTreeMap<String, String>,
-    /// Connections that have not authenticated yet, at once. When full, the oldest such
-    /// connection is evicted (`busy`) for a new one, so robots that authenticate always get in.
+    /// Connections that have not proven a robot's key yet, at once (see docs/robot-link.md).
+    /// When full, a newcomer evicts (`busy`) the oldest such connection of the address holding
+    /// the most of them (addresses on probation first).
     pub max_connections: usize,
-    /// Unauthenticated connections one IP address may hold at once (its oldest is evicted).
+    /// Unproven connections one address (an IPv6 /64) may hold at once; a newcomer beyond it
+    /// evicts that address's oldest.
     pub(crate) preauth_per_ip: usize,
-    /// Failed handshakes from one IP address per `rate_window_s` before it is on probation
-    /// (one unauthenticated connection at a time).
+    /// Failed handshakes from one address per `rate_window_s` before it is on probation: its
+    /// unproven connections are the first evicted when the station's budget is full. Never a
+    /// limit on the connections it may open.
     pub connects_per_ip: u32,
     pub rate_window_s: f64,
     /// How long a robot has to answer the challenge, ms.
@@ -55,23 +65,35 @@ pub struct LinkConfig {
     /// Lines an authenticated robot may send per second (sustained; bursts up to 4 s worth);
     /// a peer sending faster is closed (`flood`).
     pub(crate) max_lines_per_s: u32,
-    /// Where the generated fleet secret lives when no secret is configured (default
-    /// `<station.data_root>/fleet_secret`).
+    /// Where the generated master secret lives when none is configured (default
+    /// `<station.data_root>/master_secret`).
     pub secret_file: Option<String>,
 }
 
 impl LinkConfig {
-    /// The secret robot `id` must prove, if the station authenticates it.
-    pub(crate) fn secret_for(&self, id: u16) -> Option<&str> {
+    /// The key robot `id` must prove: its own configured secret, else the fleet secret, else
+    /// the key derived from the master secret (None when there is neither).
+    pub fn key_for(&self, id: u16) -> Option<String> {
+        if let Some(s) = self.explicit_key(id) {
+            return Some(s.to_owned());
+        }
+        let master = self.master_secret.as_ref()?;
+        swarmlab_protocol::keys::robot_key(master.as_bytes(), id)
+            .ok()
+            .map(|k| k.as_str().to_owned())
+    }
+
+    /// A configured secret of robot `id` (its own, else the fleet secret), not derived.
+    pub fn explicit_key(&self, id: u16) -> Option<&str> {
         self.secrets
             .get(&id.to_string())
             .or(self.fleet_secret.as_ref())
             .map(String::as_str)
     }
 
-    /// Whether any robot is authenticated.
-    pub fn authenticates(&self) -> bool {
-        self.fleet_secret.is_some() || !self.secrets.is_empty()
+    /// Whether some robot of `ids` has no configured secret and so needs the master secret.
+    pub fn needs_master(&self, ids: &[u16]) -> bool {
+        ids.iter().any(|&id| self.explicit_key(id).is_none())
     }
 }
 
@@ -83,6 +105,9 @@ fn is_loopback(addr: &str) -> Option<bool> {
 
 /// Longest secret the firmware core accepts, bytes.
 const MAX_SECRET: usize = 64; // swarmlab_robot_core::robot::MAX_SECRET
+/// Bounds of a configured master secret, bytes (it stays on the station: no firmware limit).
+const MIN_MASTER: usize = 16;
+const MAX_MASTER: usize = 1024;
 
 /// Checks `[http]` and `[link]`, collecting every problem.
 pub fn validate(c: &Config) -> Vec<ConfigError> {
@@ -130,6 +155,14 @@ pub fn validate(c: &Config) -> Vec<ConfigError> {
     if let Some(s) = &c.link.fleet_secret {
         secret_ok("link.fleet_secret".into(), s, &mut out);
     }
+    if let Some(s) = &c.link.master_secret {
+        if !(MIN_MASTER..=MAX_MASTER).contains(&s.len()) {
+            out.push(ConfigError::invalid(
+                "link.master_secret",
+                format!("must be {MIN_MASTER}..={MAX_MASTER} bytes, got {}", s.len()),
+            ));
+        }
+    }
     for (id, s) in &c.link.secrets {
         let key = format!("link.secrets.{id}");
         match id.parse::<u16>() {
@@ -137,24 +170,25 @@ pub fn validate(c: &Config) -> Vec<ConfigError> {
             _ => out.push(ConfigError::invalid(key, "not a robot id in robots.ids")),
         }
     }
-    if is_loopback(&c.station.listen) == Some(false) {
-        let unprotected: Vec<String> = c
+    if is_loopback(&c.station.listen) == Some(false)
+        && c.link.master_secret.is_none()
+        && c.link.needs_master(&c.robots.ids)
+    {
+        let keyless: Vec<String> = c
             .robots
             .ids
             .iter()
-            .filter(|&&id| c.link.secret_for(id).is_none())
+            .filter(|&&id| c.link.explicit_key(id).is_none())
             .map(u16::to_string)
             .collect();
-        if !unprotected.is_empty() {
-            out.push(ConfigError::invalid(
-                "link.fleet_secret",
-                format!(
-                    "required when station.listen ({}) is not loopback (robots without a secret: {}; set SWARMLAB__LINK__FLEET_SECRET)",
-                    c.station.listen,
-                    unprotected.join(", ")
-                ),
-            ));
-        }
+        out.push(ConfigError::invalid(
+            "link.master_secret",
+            format!(
+                "required when station.listen ({}) is not loopback (robots without a configured key: {}; set SWARMLAB__LINK__MASTER_SECRET, or link.fleet_secret for one shared secret)",
+                c.station.listen,
+                keyless.join(", ")
+            ),
+        ));
     }
     if c.link.max_connections == 0 {
         out.push(ConfigError::invalid("link.max_connections", "must be >= 1"));
@@ -204,26 +238,41 @@ mod tests {
         );
         assert!(
             p.iter()
-                .any(|l| l.starts_with("link.fleet_secret: required")),
+                .any(|l| l.starts_with("link.master_secret: required")),
             "{p:#?}"
         );
         let ok = problems(
             "[http]\nlisten = \"0.0.0.0:8080\"\ntoken = \"0123456789abcdef\"\n[station]\nlisten = \"0.0.0.0:7400\"\n[link]\nfleet_secret = \"fleet\"\n",
         );
         assert!(ok.is_empty(), "{ok:#?}");
+        let ok = problems(
+            "[http]\nlisten = \"0.0.0.0:8080\"\ntoken = \"0123456789abcdef\"\n[station]\nlisten = \"0.0.0.0:7400\"\n[link]\nmaster_secret = \"a master of 16 bytes+\"\n",
+        );
+        assert!(ok.is_empty(), "{ok:#?}");
         let p = problems("[link.secrets]\n9 = \"x\"\n");
         assert!(p[0].starts_with("link.secrets.9:"), "{p:#?}");
+        let p = problems("[link]\nmaster_secret = \"short\"\n");
+        assert!(
+            p[0].starts_with("link.master_secret: must be 16..="),
+            "{p:#?}"
+        );
     }
 
     #[test]
     fn secrets_are_not_serialised() {
         let t = tree(
-            "[http]\ntoken = \"token-0123456789abcdef\"\n[link]\nfleet_secret = \"fleet-s3cret\"\n[link.secrets]\n1 = \"robot-s3cret\"\n",
+            "[http]\ntoken = \"token-0123456789abcdef\"\n[link]\nmaster_secret = \"master-s3cret-of-16+\"\nfleet_secret = \"fleet-s3cret\"\n[link.secrets]\n1 = \"robot-s3cret\"\n",
         );
         let c = Config::from_tree(t).unwrap();
-        assert_eq!(c.link.secret_for(1), Some("robot-s3cret"));
+        assert_eq!(c.link.key_for(1).as_deref(), Some("robot-s3cret"));
+        assert_eq!(c.link.key_for(2).as_deref(), Some("fleet-s3cret"));
         let text = c.to_toml();
-        for s in ["token-0123456789abcdef", "fleet-s3cret", "robot-s3cret"] {
+        for s in [
+            "token-0123456789abcdef",
+            "master-s3cret-of-16+",
+            "fleet-s3cret",
+            "robot-s3cret",
+        ] {
             assert!(!text.contains(s), "{s} in\n{text}");
         }
         assert!(text.contains("[link]") && text.contains("max_connections"));
@@ -237,19 +286,27 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            e.contains("http.token") && e.contains("link.fleet_secret"),
+            e.contains("http.token") && e.contains("link.master_secret"),
             "{e}"
         );
         let env = super::super::env_overrides(
             [
                 ("SWARMLAB__HTTP__TOKEN", "0123456789abcdef0123"),
-                ("SWARMLAB__LINK__FLEET_SECRET", "lab fleet secret"),
+                ("SWARMLAB__LINK__MASTER_SECRET", "lab master secret"),
             ]
             .map(|(k, v)| (k.to_string(), v.to_string())),
         );
         let t = Config::load_tree(Some(&path), &env).unwrap();
         let c = Config::check_tree("lab.toml", t).unwrap();
         assert!(!c.station.spawn_sim_robots);
-        assert_eq!(c.link.secret_for(3), Some("lab fleet secret"));
+        // per-robot keys by default: robot 3's key is derived for id 3 alone
+        let k3 = c.link.key_for(3).unwrap();
+        assert_eq!(
+            k3,
+            swarmlab_protocol::keys::robot_key(b"lab master secret", 3)
+                .unwrap()
+                .as_str()
+        );
+        assert_ne!(c.link.key_for(4), Some(k3));
     }
 }

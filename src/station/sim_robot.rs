@@ -52,7 +52,8 @@ pub struct SimOptions {
     /// The servos' true `[left, right]` trim and gain (the firmware's meaning).
     pub servo_truth: [WheelTrim; 2],
     pub world: Option<SimWorld>,
-    /// The secret shared with the station (`[link]`, or the station's generated file).
+    /// This robot's own key (derived by the station for this id alone, or a configured
+    /// secret); never the station's master secret.
     pub secret: Option<String>,
     /// Where the robot publishes what it is doing (set by [`spawn_sim_robot`]).
     pub probe: Option<Arc<Mutex<SimProbe>>>,
@@ -120,6 +121,8 @@ impl SimProbe {
 }
 
 impl SimOptions {
+    /// A robot inside the station's process: it gets its own key from the station's
+    /// configuration (derived from the master secret, which stays with the station).
     pub fn from_config(
         cfg: &Config,
         id: u16,
@@ -127,14 +130,26 @@ impl SimOptions {
         initial: Pose,
         world: Option<SimWorld>,
     ) -> Self {
-        let secret = crate::station::link::secret::for_robot(cfg, id);
-        if secret.is_none() {
+        let key = crate::station::link::secret::for_robot(cfg, id);
+        if key.is_none() {
             tracing::warn!(
                 robot = id,
                 file = %crate::station::link::secret::secret_path(cfg).display(),
-                "no robot secret configured and no station secret file: the station will refuse this robot"
+                "no robot key configured and no station master secret file: the station will refuse this robot"
             );
         }
+        Self::with_key(cfg, id, key, station, initial, world)
+    }
+
+    /// A robot holding `key` (its own; `robot-sim --key-file`).
+    pub fn with_key(
+        cfg: &Config,
+        id: u16,
+        key: Option<String>,
+        station: SocketAddr,
+        initial: Pose,
+        world: Option<SimWorld>,
+    ) -> Self {
         Self {
             id,
             station,
@@ -151,7 +166,7 @@ impl SimOptions {
             },
             servo_truth: servo_truth(cfg, id),
             world,
-            secret,
+            secret: key,
             probe: None,
         }
     }

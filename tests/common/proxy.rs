@@ -1,7 +1,10 @@
 //! A TCP proxy for fault-injection tests: sits between robots and the station on loopback and
 //! cuts their links on demand, either by closing both ends (the robot and the station see the
 //! connection end at once) or by going silent (bytes dropped, sockets kept open, so only the
-//! timeouts notice), and refuses new connections until restored.
+//! timeouts notice), and refuses new connections until restored. With a delay it delivers
+//! every byte that long after it arrived, in each direction (a link with twice that round
+//! trip; the station sees the connection at once and the robot's first line a delay later).
+#![allow(dead_code)]
 
 use std::io::{Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
@@ -41,6 +44,11 @@ pub struct LinkProxy {
 impl LinkProxy {
     /// Listens on a free loopback port and forwards to `upstream`.
     pub fn start(upstream: SocketAddr) -> Self {
+        Self::start_delayed(upstream, Duration::ZERO)
+    }
+
+    /// Like [`Self::start`], each byte delivered `one_way` after it arrived.
+    pub fn start_delayed(upstream: SocketAddr, one_way: Duration) -> Self {
         let listener = TcpListener::bind("127.0.0.1:0").unwrap();
         listener.set_nonblocking(true).unwrap();
         let addr = listener.local_addr().unwrap();
@@ -71,8 +79,8 @@ impl LinkProxy {
                 let _ = station.set_nodelay(true);
                 acc.fetch_add(1, Ordering::SeqCst);
                 let silent = Arc::new(AtomicBool::new(false));
-                pump(&robot, &station, &silent);
-                pump(&station, &robot, &silent);
+                pump(&robot, &station, &silent, one_way);
+                pump(&station, &robot, &silent, one_way);
                 s.pairs.push(Pair {
                     a: robot,
                     b: station,
@@ -139,10 +147,26 @@ impl Drop for LinkProxy {
     }
 }
 
-/// Copies `from` to `to` on a thread until either closes; drops bytes once `silent`.
-fn pump(from: &TcpStream, to: &TcpStream, silent: &Arc<AtomicBool>) {
+/// Copies `from` to `to` on a thread until either closes; drops bytes once `silent`; each chunk
+/// is written `delay` after it was read (a second thread writes, so reading never waits).
+fn pump(from: &TcpStream, to: &TcpStream, silent: &Arc<AtomicBool>, delay: Duration) {
     let (mut from, mut to) = (from.try_clone().unwrap(), to.try_clone().unwrap());
     let silent = silent.clone();
+    let (tx, rx) = std::sync::mpsc::channel::<(Instant, Vec<u8>)>();
+    let from_r = from.try_clone().unwrap();
+    std::thread::spawn(move || {
+        for (due, bytes) in rx {
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            if to.write_all(&bytes).is_err() {
+                break;
+            }
+        }
+        // the reader ended (or the peer is gone): both ends close, after what was in flight
+        let _ = from_r.shutdown(Shutdown::Both);
+        let _ = to.shutdown(Shutdown::Both);
+    });
     std::thread::spawn(move || {
         let mut buf = [0u8; 4096];
         loop {
@@ -153,11 +177,12 @@ fn pump(from: &TcpStream, to: &TcpStream, silent: &Arc<AtomicBool>) {
             if silent.load(Ordering::SeqCst) {
                 continue;
             }
-            if to.write_all(&buf[..n]).is_err() {
+            if tx
+                .send((Instant::now() + delay, buf[..n].to_vec()))
+                .is_err()
+            {
                 break;
             }
         }
-        let _ = from.shutdown(Shutdown::Both);
-        let _ = to.shutdown(Shutdown::Both);
     });
 }

@@ -38,7 +38,8 @@
 //! use swarmlab_robot_core::{Hardware, Robot, RobotConfig, Secret};
 //!
 //! let mut cfg = RobotConfig::new(3);
-//! cfg.secret = Secret::new(b"fleet secret"); // if the station authenticates robots
+//! // the robot's own key: `swarmlab link key --id 3` on the station prints it
+//! cfg.secret = Secret::new(b"2084d2152ce90da0ad3254b232deaba17a17797346651bf645f27d6b2533051f");
 //! let hw = Hardware {
 //!     stream: TcpByteStream::new("127.0.0.1:7400".parse().unwrap()),
 //!     left: MockPwm::new(20_000),
@@ -66,10 +67,12 @@
 //! # }
 //! ```
 //!
-//! The robot connects on the first poll, sends `hello`, answers a `challenge` if the station
-//! sends one, and after `welcome` follows `drive` commands, sending `telemetry` after each and
-//! at least every 200 ms. When the station goes silent for 1 s or closes the socket, it
-//! reconnects after 250 ms, 500 ms, ... up to 8 s.
+//! The robot connects on the first poll, sends `hello` with a proof of its key, checks the
+//! station's proof in its `challenge` and answers it, and after `welcome` follows `drive`
+//! commands, sending `telemetry` after each and at least every 200 ms. When the station goes
+//! silent for 1 s or closes the socket, it reconnects after 250 ms, 500 ms, ... up to 8 s; after
+//! `reject {busy}` it comes back after 100 to 300 ms (uniformly random) without touching that
+//! backoff.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 
 pub mod calibration;

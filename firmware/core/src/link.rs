@@ -1,5 +1,7 @@
 //! Link state machine: Disconnected → Connecting → HelloSent → (Authenticating) → Running →
-//! Lost → reconnect after an exponential backoff with a cap.
+//! Lost → reconnect after an exponential backoff with a cap, or, when the station answered
+//! `busy` (it is shedding unauthenticated connections for now), after a short jittered delay
+//! that leaves the backoff where it was.
 //!
 //! [`Link`] owns no socket: [`Link::poll`] drives a [`ByteStream`]'s connection and timeouts,
 //! and the robot reports handshake messages with [`Link::on_challenge`] / [`Link::on_welcome`].
@@ -38,6 +40,8 @@ pub enum LostReason {
     Closed,
     /// The station sent `reject`.
     Rejected,
+    /// The station sent `reject {busy}`: retried soon, see [`Link::fail_busy`].
+    Busy,
     /// The station broke the protocol (e.g. wrong protocol version in `welcome`).
     ProtocolError,
 }
@@ -66,6 +70,12 @@ pub struct LinkTiming {
     pub backoff_initial_ms: u64,
     /// Longest reconnect delay.
     pub backoff_max_ms: u64,
+    /// After `reject {busy}`: the retry waits a delay drawn uniformly from
+    /// `busy_retry_min_ms..=busy_retry_max_ms` (jittered, so robots shed together do not come
+    /// back together), and the exponential backoff is neither used nor advanced.
+    pub busy_retry_min_ms: u64,
+    /// See [`LinkTiming::busy_retry_min_ms`].
+    pub busy_retry_max_ms: u64,
 }
 
 impl Default for LinkTiming {
@@ -76,6 +86,8 @@ impl Default for LinkTiming {
             silence_timeout_ms: u64::from(swarmlab_protocol::STATION_SILENCE_MS),
             backoff_initial_ms: 250,
             backoff_max_ms: 8000,
+            busy_retry_min_ms: 100,
+            busy_retry_max_ms: 300,
         }
     }
 }
@@ -312,6 +324,26 @@ impl Link {
         LinkEvent::Lost(reason)
     }
 
+    /// The station answered `busy`: closes the socket and retries after a short delay in
+    /// `busy_retry_min_ms..=busy_retry_max_ms`, placed by `jitter` (0 the shortest, `u16::MAX`
+    /// the longest; the robot draws it at random). The backoff is left as it was.
+    pub fn fail_busy<S: ByteStream>(
+        &mut self,
+        now_ms: u64,
+        jitter: u16,
+        stream: &mut S,
+    ) -> LinkEvent {
+        stream.close();
+        self.losses = self.losses.saturating_add(1);
+        self.last_lost = Some(LostReason::Busy);
+        let lo = self.timing.busy_retry_min_ms;
+        let span = self.timing.busy_retry_max_ms.saturating_sub(lo);
+        let delay = lo.saturating_add(span.saturating_mul(u64::from(jitter)) / u64::from(u16::MAX));
+        self.retry_at_ms = now_ms.saturating_add(delay);
+        self.enter(LinkState::Lost, now_ms);
+        LinkEvent::Lost(LostReason::Busy)
+    }
+
     /// Like [`Link::fail`], but waits the maximum backoff (definitive refusals).
     pub fn fail_hard<S: ByteStream>(
         &mut self,
@@ -422,6 +454,31 @@ mod tests {
         s.peer_close();
         link.poll(now + 1, &mut s);
         assert_eq!(link.retry_at_ms(), now + 1 + 250);
+    }
+
+    #[test]
+    fn busy_retries_soon_within_bounds_and_leaves_the_backoff() {
+        let mut s = MockStream::new();
+        let mut link = Link::new(LinkTiming::default());
+        link.poll(0, &mut s);
+        // an earlier failure advanced the backoff to 500 ms
+        link.fail(0, LostReason::Closed, &mut s);
+        let backoff = link.backoff().peek();
+        for (jitter, want) in [(0u16, 100u64), (u16::MAX, 300), (u16::MAX / 2, 199)] {
+            assert_eq!(link.poll(link.retry_at_ms(), &mut s), LinkEvent::Connected);
+            let now = link.since_ms() + 7;
+            assert_eq!(
+                link.fail_busy(now, jitter, &mut s),
+                LinkEvent::Lost(LostReason::Busy)
+            );
+            assert_eq!(link.retry_at_ms() - now, want);
+            assert_eq!(
+                link.backoff().peek(),
+                backoff,
+                "busy does not advance the backoff"
+            );
+        }
+        assert_eq!(link.last_lost(), Some(LostReason::Busy));
     }
 
     #[test]

@@ -5,7 +5,8 @@ use embedded_hal::pwm::SetDutyCycle;
 use swarmlab_protocol::{
     auth, bounded, encode, CalibrationStored, CodecError, ErrorCode, ErrorReport, FirmwareString,
     Hello, LineFramer, Pong, RejectReason, RobotState, RobotToStation, Session, StationToRobot,
-    Telemetry, DEFAULT_TICK_HZ, MAX_LINE, NONCE_BYTES, PROTOCOL_VERSION, ROBOT_WATCHDOG_MS,
+    Telemetry, DEFAULT_TICK_HZ, MAC_BYTES, MAX_LINE, NONCE_BYTES, PROTOCOL_VERSION,
+    ROBOT_WATCHDOG_MS,
 };
 
 use crate::calibration::CalibrationRoutine;
@@ -27,7 +28,7 @@ const MAX_READS_PER_POLL: usize = 8;
 
 mod secure_link;
 pub use secure_link::Secret;
-use secure_link::{connection_nonce, open_line, Inbound};
+use secure_link::{connection_nonce, open_line, retry_jitter, Inbound};
 
 /// Which part of a `drive` command sets the wheels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -52,8 +53,9 @@ pub struct RobotConfig {
     pub servo: ServoModel,
     /// Calibration used when the store holds none.
     pub calibration: Calibration,
-    /// Secret shared with the station (the station always authenticates; without it the robot
-    /// cannot get in).
+    /// The robot's key, shared with the station (the station always authenticates; without it
+    /// the robot cannot get in). By default the station derives it from its master secret for
+    /// this id alone: `swarmlab link key --id N` prints it.
     pub secret: Option<Secret>,
     /// Seed of the robot's connection nonces: fill it from a hardware random number generator
     /// at boot (all zeros makes the nonces predictable, so a recorded station could be
@@ -343,6 +345,13 @@ where
         self.target = [0.0; 2];
         self.watchdog.disarm();
         self.quality.reset(now_ms, DEFAULT_TICK_HZ);
+        // without a key the proof is all zeros: the station refuses it (`auth_failed`)
+        let proof = self
+            .cfg
+            .secret
+            .as_ref()
+            .and_then(|k| auth::hello_proof(k.as_bytes(), &self.nonce, self.cfg.robot_id).ok())
+            .unwrap_or_else(|| auth::encode_hex(&[0u8; MAC_BYTES]));
         let hello = RobotToStation::Hello(Hello {
             robot_id: self.cfg.robot_id,
             firmware: self.cfg.firmware.clone(),
@@ -351,6 +360,7 @@ where
             axle_length_m: self.cfg.geometry.axle_length_m,
             max_wheel_speed_rad_s: self.cfg.geometry.max_wheel_speed_rad_s,
             nonce: auth::encode_hex(&self.nonce),
+            proof,
         });
         self.send(&hello);
     }
@@ -541,6 +551,12 @@ where
                     left: l.trim(),
                     right: r.trim(),
                 }));
+            }
+            StationToRobot::Reject(r) if r.reason == RejectReason::Busy => {
+                // shed for now, not refused: come back soon, at a random point of a short window
+                let jitter = retry_jitter(&self.cfg.nonce_seed, u64::from(self.link.losses()));
+                self.link.fail_busy(now_ms, jitter, &mut self.hw.stream);
+                self.on_lost(now_ms);
             }
             StationToRobot::Reject(r) => {
                 let hard = matches!(

@@ -55,6 +55,10 @@ fn station(listener: TcpListener) -> StationReport {
     };
     assert_eq!(hello.robot_id, 7);
     assert_eq!(hello.protocol, PROTOCOL_VERSION);
+    assert!(
+        auth::verify_hello(SECRET, &hello).is_some(),
+        "the hello proves the key"
+    );
     let nonce = [0x5c; NONCE_BYTES];
     let nr = auth::decode_nonce(&hello.nonce).unwrap();
     send(

@@ -335,6 +335,59 @@ fn a_new_epoch_restarts_seq_on_the_same_connection() {
 }
 
 #[test]
+fn hello_proves_the_robots_key_for_its_own_id_only() {
+    let mut r = robot(Some(SECRET));
+    r.poll(0);
+    let hello = hello_of(&out(&mut r));
+    assert_eq!(hello.protocol, PROTOCOL_VERSION);
+    assert!(auth::verify_hello(SECRET, &hello).is_some());
+    assert!(auth::verify_hello(b"another key", &hello).is_none());
+    let mut as_four = hello.clone();
+    as_four.robot_id = 4;
+    assert!(auth::verify_hello(SECRET, &as_four).is_none());
+    // without a key the proof proves nothing
+    let mut r = robot(None);
+    r.poll(0);
+    let hello = hello_of(&out(&mut r));
+    assert!(auth::verify_hello(SECRET, &hello).is_none());
+}
+
+#[test]
+fn busy_is_retried_soon_jittered_and_leaves_the_backoff() {
+    let mut r = robot(Some(SECRET));
+    let mut now = 0;
+    let mut delays = Vec::new();
+    r.poll(now);
+    for _ in 0..20 {
+        assert_eq!(r.link_state(), LinkState::HelloSent);
+        out(&mut r);
+        push(
+            &mut r,
+            StationToRobot::Reject(Reject {
+                reason: RejectReason::Busy,
+                detail: bounded("evicted"),
+            }),
+        );
+        now += 3;
+        r.poll(now);
+        assert_eq!(r.link_state(), LinkState::Lost);
+        let delay = r.link().retry_at_ms() - now;
+        assert!((100..=300).contains(&delay), "busy retry after {delay} ms");
+        assert_eq!(
+            r.link().backoff().peek(),
+            250,
+            "the backoff is not advanced"
+        );
+        delays.push(delay);
+        now = r.link().retry_at_ms();
+        r.poll(now);
+    }
+    delays.sort_unstable();
+    delays.dedup();
+    assert!(delays.len() > 5, "jittered: {delays:?}");
+}
+
+#[test]
 fn challenge_without_secret_reports_error() {
     let mut r = robot(None);
     r.poll(0);

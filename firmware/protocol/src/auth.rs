@@ -1,16 +1,41 @@
-//! The handshake's challenge-response (mutual, protocol version 2).
+//! The handshake's challenge-response (mutual, protocol version 3).
 //!
-//! The robot puts a fresh nonce `Nr` in `hello`; the station answers with `challenge {nonce: Ns,
-//! proof}` where `proof` shows it knows the secret (see [`crate::secure`] for the formulas); the
-//! robot checks the proof and answers `auth {mac}`; the station checks that and sends the
-//! (sealed) `welcome`. Binding the robot id into every tag stops an answer from being replayed
-//! under another id; fresh nonces on both sides stop replays across connections.
+//! The robot puts a fresh nonce `Nr` and a proof of its key over it in `hello`; the station
+//! checks that proof and answers with `challenge {nonce: Ns, proof}` where `proof` shows it
+//! knows the key (see [`crate::secure`] for the formulas); the robot checks the proof and
+//! answers `auth {mac}`; the station checks that and sends the (sealed) `welcome`. Binding the
+//! robot id into every tag stops an answer from being replayed under another id; fresh nonces
+//! on both sides stop replays across connections.
 
-use crate::common::NonceHex;
+use crate::common::{MacHex, NonceHex};
 pub use crate::crypto::{decode_hex, encode_hex, AuthError, MAC_BYTES, NONCE_BYTES};
-use crate::robot_to_station::Auth;
-use crate::secure::{ct_eq, robot_proof, station_proof, Role, Session};
+use crate::robot_to_station::{Auth, Hello};
+use crate::secure::{
+    ct_eq, hello_proof as proof_over_hello, robot_proof, station_proof, Role, Session,
+};
 use crate::station_to_robot::Challenge;
+
+/// Robot side: the `hello.proof` for `robot_nonce` (hex).
+pub fn hello_proof(
+    secret: &[u8],
+    robot_nonce: &[u8; NONCE_BYTES],
+    robot_id: u16,
+) -> Result<MacHex, AuthError> {
+    Ok(encode_hex(&proof_over_hello(
+        secret,
+        robot_nonce,
+        robot_id,
+    )?))
+}
+
+/// Station side: whether `hello` proves `secret` for the id it claims; the robot's nonce if so.
+pub fn verify_hello(secret: &[u8], hello: &Hello) -> Option<[u8; NONCE_BYTES]> {
+    let nonce = decode_nonce(&hello.nonce).ok()?;
+    let mut tag = [0u8; MAC_BYTES];
+    decode_hex(&hello.proof, &mut tag).ok()?;
+    let want = proof_over_hello(secret, &nonce, hello.robot_id).ok()?;
+    ct_eq(&want, &tag).then_some(nonce)
+}
 
 /// Station side: the `challenge` answering a hello with `robot_nonce`.
 pub fn challenge(

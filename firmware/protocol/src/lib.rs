@@ -22,14 +22,15 @@
 //! with an error (`error` from the robot) and count it; they never crash or drop the link for a
 //! single bad line.
 //!
-//! # Handshake (version 2: mutual authentication)
+//! # Handshake (version 3: mutual authentication, the key proven in the first line)
 //!
 //! ```text
 //! robot                                   station
 //!   | --- TCP connect ----------------------> |
 //!   | --- hello {robot_id, firmware, protocol,|
-//!   |     wheel_radius_m, axle_length_m,      |  unknown id / wrong protocol / implausible
-//!   |     max_wheel_speed_rad_s, nonce} ----> |  geometry -> reject, close
+//!   |     wheel_radius_m, axle_length_m,      |  unknown id / wrong protocol -> reject, close
+//!   |     max_wheel_speed_rad_s, nonce,       |  proof of another key / replayed nonce ->
+//!   |     proof} ---------------------------> |  reject {auth_failed}; implausible -> reject
 //!   | <-- challenge {nonce, proof} ---------- |  the robot checks the station's proof
 //!   | --- auth {mac} -----------------------> |  wrong mac -> reject {auth_failed}, close
 //!   | <-- welcome {protocol, tick_hz} ------- |  sealed: from here every line carries a
@@ -39,10 +40,14 @@
 //!   | --- pong {nonce} ---------------------> |
 //! ```
 //!
-//! Each side draws a fresh [`NONCE_BYTES`]-byte nonce per connection; proofs, the session key
-//! and the per-line tags are HMAC-SHA256 over the per-robot or fleet secret, see [`secure`].
-//! The whole handshake must finish within [`HANDSHAKE_TIMEOUT_MS`]. A station always
-//! authenticates (it generates a fleet secret when none is configured).
+//! Each side draws a fresh [`NONCE_BYTES`]-byte nonce per connection; the hello proof, the
+//! station's and the robot's proofs, the session key and the per-line tags are HMAC-SHA256 over
+//! the robot's key, see [`secure`]. By default that key is derived from the station's master
+//! secret and the robot's id ([`keys`]), so it authenticates only that id; a shared fleet secret
+//! is an explicit station option. The whole handshake must finish within
+//! [`HANDSHAKE_TIMEOUT_MS`]. A station always authenticates (it generates a master secret when
+//! none is configured). A station that is refusing newcomers for now sends `reject {busy}`: the
+//! robot retries after a short, bounded, jittered delay instead of its exponential backoff.
 //!
 //! # Drive epochs
 //!
@@ -72,7 +77,7 @@
 //!
 //! | type | fields | meaning |
 //! |---|---|---|
-//! | `hello` | `robot_id: u16, firmware: str(32), protocol: u16, wheel_radius_m, axle_length_m, max_wheel_speed_rad_s: f32, nonce: hex(16 bytes)` | introduction; geometry within [`plausible`] |
+//! | `hello` | `robot_id: u16, firmware: str(32), protocol: u16, wheel_radius_m, axle_length_m, max_wheel_speed_rad_s: f32, nonce: hex(16 bytes), proof: hex(32 bytes)` | introduction with a proof of the robot's key; geometry within [`plausible`] |
 //! | `auth` | `mac: hex(32 bytes)` | challenge answer |
 //! | `telemetry` | `ack_epoch: u32, ack_seq: u32, t_ms: u32, wheel_speed_rad_s: [f32; 2], battery_v: f32, link_quality: u8 (%), state, rx_errors: u32` | state report |
 //! | `pong` | `nonce: u32` | ping answer |
@@ -113,6 +118,7 @@ pub mod auth;
 pub mod codec;
 mod common;
 pub mod crypto;
+pub mod keys;
 pub mod plausible;
 mod robot_to_station;
 pub mod secure;
@@ -133,8 +139,8 @@ pub use station_to_robot::{
     Calibrate, Challenge, Drive, Ping, Reject, StationToRobot, StoreCalibration, Welcome,
 };
 
-/// Protocol version carried in `hello` and `welcome`.
-pub const PROTOCOL_VERSION: u16 = 2;
+/// Protocol version carried in `hello` and `welcome` (3: `hello` carries a proof of the key).
+pub const PROTOCOL_VERSION: u16 = 3;
 /// Default station tick rate, Hz.
 pub const DEFAULT_TICK_HZ: u16 = 20;
 /// Robot command watchdog: wheels stop when no valid `drive` arrived for this long, ms.

@@ -55,6 +55,7 @@ mod tests {
             axle_length_m: a,
             max_wheel_speed_rad_s: w,
             nonce: bounded("00"),
+            proof: bounded("00"),
         }
     }
 

@@ -27,6 +27,9 @@ pub struct Hello {
     pub max_wheel_speed_rad_s: f32,
     /// The robot's fresh random nonce for this connection ([`crate::NONCE_BYTES`] bytes, hex).
     pub nonce: NonceHex,
+    /// The robot's proof of its key over `nonce` and `robot_id` (see [`crate::secure`]),
+    /// lower-case hex: checked by the station before it keeps the connection.
+    pub proof: MacHex,
 }
 
 /// Answer to a `challenge`.

@@ -1,14 +1,24 @@
-//! Mutual authentication and per-line integrity (protocol version 2).
+//! Mutual authentication and per-line integrity (protocol version 3).
 //!
-//! Both sides know a shared secret `S` (per robot or fleet-wide). The robot sends a fresh
-//! random nonce `Nr` in `hello`; the station answers with its own nonce `Ns` and a proof that it
-//! knows `S`; the robot checks that proof before it answers:
+//! Both sides know the robot's key `S` (by default derived from the station's master secret for
+//! this robot id alone, see [`crate::keys`]; or a shared fleet secret when so configured). The
+//! robot sends a fresh random nonce `Nr` in `hello` together with a proof of `S` over it, which
+//! the station checks before it keeps any state for the connection (see "Admission" in
+//! `docs/robot-link.md`); the station answers with its own nonce `Ns` and a proof that it knows
+//! `S`; the robot checks that proof before it answers:
 //!
 //! ```text
-//! station proof  = HMAC-SHA256(S, "swarmlab-v2 station" || Nr || Ns || id_be16)   (challenge.proof)
-//! robot proof    = HMAC-SHA256(S, "swarmlab-v2 robot"   || Ns || Nr || id_be16)   (auth.mac)
-//! session key K  = HMAC-SHA256(S, "swarmlab-v2 session" || Ns || Nr || id_be16)
+//! hello proof    = HMAC-SHA256(S, "swarmlab-v3 hello"   || Nr || id_be16)         (hello.proof)
+//! station proof  = HMAC-SHA256(S, "swarmlab-v3 station" || Nr || Ns || id_be16)   (challenge.proof)
+//! robot proof    = HMAC-SHA256(S, "swarmlab-v3 robot"   || Ns || Nr || id_be16)   (auth.mac)
+//! session key K  = HMAC-SHA256(S, "swarmlab-v3 session" || Ns || Nr || id_be16)
 //! ```
+//!
+//! The hello proof shows the station, in the connection's first line, that the peer holds the
+//! key of the id it claims; it is not fresh (a recorded hello can be sent again), so it only
+//! buys the peer a place in the handshake: the station remembers recent hello nonces per robot
+//! and refuses one it has seen, and only the robot proof over the station's fresh nonce
+//! authenticates.
 //!
 //! Every line after `auth` (in both directions, starting with the station's `welcome`) is
 //! *sealed*: the JSON payload, a tab, the sender's counter in decimal, a tab, and the first
@@ -41,9 +51,10 @@ pub const TAG_BYTES: usize = 8;
 /// Longest trailer: tab, up to 20 counter digits, tab, the hex tag.
 pub const TRAILER_MAX: usize = 2 + 20 + 2 * TAG_BYTES;
 
-const STATION_LABEL: &[u8] = b"swarmlab-v2 station";
-const ROBOT_LABEL: &[u8] = b"swarmlab-v2 robot";
-const SESSION_LABEL: &[u8] = b"swarmlab-v2 session";
+const HELLO_LABEL: &[u8] = b"swarmlab-v3 hello";
+const STATION_LABEL: &[u8] = b"swarmlab-v3 station";
+const ROBOT_LABEL: &[u8] = b"swarmlab-v3 robot";
+const SESSION_LABEL: &[u8] = b"swarmlab-v3 session";
 
 /// Who holds a [`Session`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -106,6 +117,21 @@ fn derive(
     m.update(label);
     m.update(first);
     m.update(second);
+    m.update(&robot_id.to_be_bytes());
+    let mut out = [0u8; MAC_BYTES];
+    out.copy_from_slice(&m.finalize().into_bytes());
+    Ok(out)
+}
+
+/// The robot's proof of its key over its own nonce, sent in `hello.proof`.
+pub fn hello_proof(
+    secret: &[u8],
+    robot_nonce: &[u8; NONCE_BYTES],
+    robot_id: u16,
+) -> Result<[u8; MAC_BYTES], AuthError> {
+    let mut m = keyed(secret)?;
+    m.update(HELLO_LABEL);
+    m.update(robot_nonce);
     m.update(&robot_id.to_be_bytes());
     let mut out = [0u8; MAC_BYTES];
     out.copy_from_slice(&m.finalize().into_bytes());
@@ -327,6 +353,11 @@ mod tests {
         assert_ne!(a, station_proof(b"k2", &NR, &NS, 1).unwrap());
         assert!(ct_eq(&a, &station_proof(b"k", &NR, &NS, 1).unwrap()));
         assert!(!ct_eq(&a, &b));
+        let h = hello_proof(b"k", &NR, 1).unwrap();
+        assert_ne!(h, hello_proof(b"k", &NR, 2).unwrap());
+        assert_ne!(h, hello_proof(b"k", &NS, 1).unwrap());
+        assert_ne!(h, hello_proof(b"k2", &NR, 1).unwrap());
+        assert!(ct_eq(&h, &hello_proof(b"k", &NR, 1).unwrap()));
     }
 
     #[test]

@@ -54,6 +54,7 @@ fn robot_messages() -> Vec<RobotToStation> {
             axle_length_m: 0.085,
             max_wheel_speed_rad_s: 14.0,
             nonce: auth::encode_hex(&[0x11; NONCE_BYTES]),
+            proof: auth::encode_hex(&[0x22; MAC_BYTES]),
         }),
         RobotToStation::Auth(Auth {
             mac: auth::encode_hex(&[0x5a; MAC_BYTES]),
@@ -303,13 +304,22 @@ fn station_proof_matches_a_direct_hmac() {
     use hmac::{Hmac, Mac};
     let (ns, nr) = ([1u8; NONCE_BYTES], [2u8; NONCE_BYTES]);
     let mut mac = <Hmac<sha2::Sha256> as Mac>::new_from_slice(b"Jefe").unwrap();
-    mac.update(b"swarmlab-v2 station");
+    mac.update(b"swarmlab-v3 station");
     mac.update(&nr);
     mac.update(&ns);
     mac.update(&5u16.to_be_bytes());
     let expect = mac.finalize().into_bytes();
     assert_eq!(
         secure::station_proof(b"Jefe", &nr, &ns, 5).unwrap()[..],
+        expect[..]
+    );
+    let mut mac = <Hmac<sha2::Sha256> as Mac>::new_from_slice(b"Jefe").unwrap();
+    mac.update(b"swarmlab-v3 hello");
+    mac.update(&nr);
+    mac.update(&5u16.to_be_bytes());
+    let expect = mac.finalize().into_bytes();
+    assert_eq!(
+        secure::hello_proof(b"Jefe", &nr, 5).unwrap()[..],
         expect[..]
     );
 }

@@ -1,10 +1,11 @@
-//! The robot link: the listener, one actor per robot connection, admission of unauthenticated
-//! peers, socket glue, the generated fleet secret, and the events links report.
+//! The robot link: the listener, one actor per robot connection, admission of peers that have
+//! not authenticated yet, socket glue, the master secret the per-robot keys derive from, and
+//! the events links report. Rules and guarantees: docs/robot-link.md.
 //!
 //! | file | owns |
 //! |---|---|
 //! | [`server`] | [`Listener`]: accepts robot TCP connections |
-//! | [`admission`] | budgets for unauthenticated peers, eviction, refusal counters and logs |
+//! | [`admission`] | unproven and pending connections, eviction, replayed hellos, refusal counters and logs |
 //! | [`session`] | [`RobotLink`]: handshake, sealed lines, drive epochs, plausibility |
 //! | [`commands`] | messages to a link: drive, stop, calibration, replaced; [`LinkAddr`] |
 //! | [`handlers`] | the link's handlers of those messages |
@@ -12,7 +13,7 @@
 //! | [`epoch`] | drive epochs: a new trial on the same connection restarts `seq` |
 //! | [`events`] | messages from links: [`LinkEvents`] (recipients, not the trial's type) |
 //! | [`io`] | reader / writer tasks: framing, backpressure, flood budget, release of the socket |
-//! | [`secret`] | the fleet secret file when none is configured |
+//! | [`secret`] | the master secret file when none is configured; a robot's key |
 
 pub mod admission;
 pub mod commands;
@@ -41,7 +42,7 @@ pub struct LinkSettings {
     pub allowed: Vec<u16>,
     pub tick_hz: u16,
     pub queue: usize,
-    /// Robot secrets and connection limits (`[link]`); a station always has a secret here.
+    /// Robot keys and connection limits (`[link]`); a station has a key for every robot here.
     pub link: crate::config::LinkConfig,
     /// Counters for `/metrics`.
     pub metrics: Arc<crate::obs::StationMetrics>,

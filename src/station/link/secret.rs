@@ -1,6 +1,8 @@
-//! The fleet secret when none is configured: generated on first start (32 random bytes, hex)
-//! into `link.secret_file` (default `<station.data_root>/fleet_secret`, mode 0600), reused
-//! afterwards; its fingerprint is logged so operators can check robots use the same one.
+//! The station's master secret when none is configured: generated on first start (32 random
+//! bytes, hex) into `link.secret_file` (default `<station.data_root>/master_secret`, mode 0600),
+//! reused afterwards, never given to a robot. Each robot gets only its own key derived from it
+//! (`swarmlab link key --id N`, [`swarmlab_protocol::keys`]); fingerprints are logged so
+//! operators can check which secret a station uses.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -10,7 +12,7 @@ use crate::config::Config;
 /// Failures reading or creating the secret file.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum SecretError {
-    #[error("fleet secret {path}: {reason}")]
+    #[error("master secret {path}: {reason}")]
     File { path: PathBuf, reason: String },
 }
 
@@ -18,7 +20,7 @@ pub enum SecretError {
 pub fn secret_path(cfg: &Config) -> PathBuf {
     match &cfg.link.secret_file {
         Some(p) => PathBuf::from(p),
-        None => Path::new(&cfg.station.data_root).join("fleet_secret"),
+        None => Path::new(&cfg.station.data_root).join("master_secret"),
     }
 }
 
@@ -91,34 +93,57 @@ pub fn load_or_create(path: &Path) -> Result<String, SecretError> {
     read_existing(path)?.ok_or_else(|| err(path, "vanished after creation"))
 }
 
-/// Makes sure `cfg` authenticates its robots: without a configured secret it takes (or
-/// generates) the fleet secret file. Logs the fingerprint of the fleet secret in use.
+/// Makes sure the station has a key for every robot: when some robot has no configured
+/// secret and no master secret is configured, it takes (or generates) the master secret file.
+/// Logs what is in use (fingerprints only).
 pub fn ensure(cfg: &mut Config) -> Result<(), SecretError> {
-    if !cfg.link.authenticates() {
+    if cfg.link.master_secret.is_none() && cfg.link.needs_master(&cfg.robots.ids) {
         let path = secret_path(cfg);
         let s = load_or_create(&path)?;
         tracing::info!(
             file = %path.display(),
             fingerprint = %swarmlab_protocol::auth::fingerprint(s.as_bytes()),
-            "robot link: fleet secret (robots and robot-sim read the same file)"
+            "robot link: master secret (per-robot keys: `swarmlab link key --id N`)"
         );
-        cfg.link.fleet_secret = Some(s);
-    } else if let Some(s) = &cfg.link.fleet_secret {
+        cfg.link.master_secret = Some(s);
+    } else if let Some(s) = &cfg.link.master_secret {
         tracing::info!(
             fingerprint = %swarmlab_protocol::auth::fingerprint(s.as_bytes()),
-            "robot link: configured fleet secret"
+            "robot link: configured master secret (per-robot keys)"
+        );
+    }
+    if let Some(s) = &cfg.link.fleet_secret {
+        tracing::warn!(
+            fingerprint = %swarmlab_protocol::auth::fingerprint(s.as_bytes()),
+            "robot link: shared fleet secret configured: whoever holds it can authenticate as any robot without its own secret"
         );
     }
     Ok(())
 }
 
-/// The secret robot `id` of `cfg` answers with: configured, else the station's generated
-/// file if it exists (robot-sim on the station's machine).
+/// The key robot `id` of `cfg` answers with, for a simulated robot inside the station's
+/// process: configured, else derived from the configured master secret or from the station's
+/// master secret file if it exists. Only the derived key reaches the robot.
 pub fn for_robot(cfg: &Config, id: u16) -> Option<String> {
-    cfg.link
-        .secret_for(id)
-        .map(str::to_owned)
-        .or_else(|| read_existing(&secret_path(cfg)).ok().flatten())
+    cfg.link.key_for(id).or_else(|| {
+        let master = read_existing(&secret_path(cfg)).ok().flatten()?;
+        swarmlab_protocol::keys::robot_key(master.as_bytes(), id)
+            .ok()
+            .map(|k| k.as_str().to_owned())
+    })
+}
+
+/// The key of robot `id` for `swarmlab link key`: configured, else derived from the master
+/// secret (configured, or the station's file, created as the station would create it).
+pub fn key_of(cfg: &Config, id: u16) -> Result<String, SecretError> {
+    if let Some(k) = cfg.link.key_for(id) {
+        return Ok(k);
+    }
+    let path = secret_path(cfg);
+    let master = load_or_create(&path)?;
+    swarmlab_protocol::keys::robot_key(master.as_bytes(), id)
+        .map(|k| k.as_str().to_owned())
+        .map_err(|e| err(&path, e))
 }
 
 #[cfg(test)]
@@ -129,7 +154,7 @@ mod tests {
     fn generated_once_private_and_reused() {
         let dir = std::env::temp_dir().join(format!("swarmlab-secret-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let path = dir.join("sub/fleet_secret");
+        let path = dir.join("sub/master_secret");
         let a = load_or_create(&path).unwrap();
         assert_eq!(a.len(), 64);
         assert_eq!(load_or_create(&path).unwrap(), a, "reused");
@@ -143,7 +168,7 @@ mod tests {
         assert!(load_or_create(&path)
             .unwrap_err()
             .to_string()
-            .contains("fleet_secret"));
+            .contains("master_secret"));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

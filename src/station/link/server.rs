@@ -1,6 +1,7 @@
 //! Listener actor: binds the station's robot address and starts one [`RobotLink`] per accepted
-//! connection, each admitted by [`Admission`] (the unauthenticated budget evicts its oldest
-//! holder instead of refusing, so a robot that authenticates always gets in).
+//! connection, each admitted by [`Admission`] (the budget of connections that have not proven a
+//! robot's key evicts instead of refusing, and a connection whose hello proved a key leaves it,
+//! so floods without a robot's key cannot keep that robot out; docs/robot-link.md).
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -55,7 +56,7 @@ impl Listener {
                                 RejectReason::Busy,
                                 peer.ip(),
                                 None,
-                                "unauthenticated budget full: the oldest holder was evicted",
+                                "unproven connections over the budget or the address's share: one was evicted",
                             );
                         }
                         RobotLink::spawn(

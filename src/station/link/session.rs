@@ -1,5 +1,7 @@
-//! `RobotLink`: the actor of one robot connection. Handshake (`hello`, challenge with the
-//! station's proof, `auth`, then the sealed `welcome`), every later line sealed and checked
+//! `RobotLink`: the actor of one robot connection. Handshake (`hello` with the proof of the
+//! robot's key, checked before admission keeps the connection past the unproven budget;
+//! challenge with the station's proof, `auth`, then the sealed `welcome`), every later line
+//! sealed and checked
 //! (counter + truncated HMAC, see `swarmlab_protocol::secure`), a `drive` per tick stamped with
 //! the connection's drive epoch, plausibility of `hello` and telemetry, ping/pong round trips,
 //! dropped after 1 s of silence. Its events go to [`super::LinkEvents`].
@@ -36,6 +38,8 @@ enum Phase {
     /// `challenge` sent, waiting for `auth`.
     Auth {
         hello: Hello,
+        /// The key of the robot the hello proved.
+        key: String,
         station_nonce: [u8; NONCE_BYTES],
         robot_nonce: [u8; NONCE_BYTES],
         at: Instant,
@@ -258,27 +262,49 @@ impl RobotLink {
         if h.protocol != PROTOCOL_VERSION {
             return self.reject(ctx, RejectReason::ProtocolMismatch, "protocol version");
         }
-        if let Some(problem) = plausible::hello_problem(&h) {
-            return self.reject(ctx, RejectReason::Implausible, problem);
-        }
-        let Ok(robot_nonce) = auth::decode_nonce(&h.nonce) else {
+        if auth::decode_nonce(&h.nonce).is_err() {
             return self.reject(
                 ctx,
                 RejectReason::ProtocolError,
                 "hello nonce is not 16 hex bytes",
             );
+        }
+        let Some(key) = self.settings.link.key_for(h.robot_id) else {
+            return self.reject(ctx, RejectReason::AuthFailed, "no key for this robot");
         };
-        let Some(secret) = self.settings.link.secret_for(h.robot_id) else {
-            return self.reject(ctx, RejectReason::AuthFailed, "no secret for this robot");
+        let Some(robot_nonce) = auth::verify_hello(key.as_bytes(), &h) else {
+            return self.reject(
+                ctx,
+                RejectReason::AuthFailed,
+                "hello does not prove this robot's key",
+            );
         };
+        match self.ticket.prove(h.robot_id, robot_nonce) {
+            Ok(evicted) => {
+                for _ in 0..evicted {
+                    let detail = "a newer proven hello of this robot: its oldest pending handshake was evicted";
+                    self.refusals.refused(
+                        RejectReason::Busy,
+                        self.peer.ip(),
+                        Some(h.robot_id),
+                        detail,
+                    );
+                }
+            }
+            Err(e) => return self.reject(ctx, RejectReason::AuthFailed, &e.to_string()),
+        }
+        if let Some(problem) = plausible::hello_problem(&h) {
+            return self.reject(ctx, RejectReason::Implausible, problem);
+        }
         let mut station_nonce = [0u8; NONCE_BYTES];
         rand::Rng::fill(&mut rand::thread_rng(), &mut station_nonce[..]);
-        match auth::challenge(secret.as_bytes(), &station_nonce, &robot_nonce, h.robot_id) {
+        match auth::challenge(key.as_bytes(), &station_nonce, &robot_nonce, h.robot_id) {
             Ok(c) => self.send(&StationToRobot::Challenge(c)),
-            Err(_) => return self.reject(ctx, RejectReason::AuthFailed, "unusable secret"),
+            Err(_) => return self.reject(ctx, RejectReason::AuthFailed, "unusable key"),
         }
         self.phase = Phase::Auth {
             hello: h,
+            key,
             station_nonce,
             robot_nonce,
             at: Instant::now(),
@@ -288,6 +314,7 @@ impl RobotLink {
     fn on_auth(&mut self, ctx: &mut Context<Self>, a: &swarmlab_protocol::Auth) {
         let Phase::Auth {
             hello,
+            key,
             station_nonce,
             robot_nonce,
             ..
@@ -295,18 +322,17 @@ impl RobotLink {
         else {
             return self.rx_error(ctx, "auth without challenge".into());
         };
-        let session = self.settings.link.secret_for(hello.robot_id).and_then(|s| {
-            auth::verify_auth(
-                s.as_bytes(),
-                &station_nonce,
-                &robot_nonce,
-                hello.robot_id,
-                a,
-            )
-        });
+        let session = auth::verify_auth(
+            key.as_bytes(),
+            &station_nonce,
+            &robot_nonce,
+            hello.robot_id,
+            a,
+        );
         let Some(session) = session else {
             self.phase = Phase::Auth {
                 hello,
+                key,
                 station_nonce,
                 robot_nonce,
                 at: Instant::now(),
@@ -490,10 +516,10 @@ impl Handler<Evicted> for RobotLink {
     type Result = ();
     fn handle(&mut self, _: Evicted, ctx: &mut Context<Self>) {
         if self.robot_id().is_none() {
-            // counted by the listener when it evicted
+            // counted by whoever evicted it (the listener, or a newer hello of this robot)
             self.send(&StationToRobot::Reject(Reject {
                 reason: RejectReason::Busy,
-                detail: bounded("evicted: too many unauthenticated connections"),
+                detail: bounded("evicted: too many connections in the handshake; retry soon"),
             }));
             self.close(ctx, "evicted");
         }
@@ -518,8 +544,8 @@ impl Handler<ReaderEnded> for RobotLink {
     type Result = ();
     fn handle(&mut self, msg: ReaderEnded, ctx: &mut Context<Self>) {
         match msg {
-            // a peer that hangs up on the challenge failed to authenticate (a robot with another
-            // secret refuses the station's proof and leaves)
+            // a peer that hangs up on the challenge failed to authenticate (it proved a key in
+            // its hello, so it is a replayed hello, or a fake station's robot)
             ReaderEnded::Closed if matches!(self.phase, Phase::Auth { .. }) => {
                 let detail =
                     "closed during the challenge (the station's proof refused, or abandoned)";

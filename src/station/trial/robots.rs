@@ -236,7 +236,7 @@ impl Handler<LinkRxError> for Trial {
     type Result = ();
     fn handle(&mut self, m: LinkRxError, _: &mut Context<Self>) {
         self.counters.rx_errors += 1;
-        self.metrics.bad_lines.inc();
+        // swarmlab_protocol_bad_lines_total is counted by the link, once per line
         if self.counters.rx_errors <= 20 {
             tracing::warn!(robot = ?m.robot_id, error = %m.error, "protocol error: line rejected");
         } else {

@@ -12,7 +12,9 @@ use crate::hal::{BatteryAdc, ByteStream, CalibrationStore, StatusLed};
 use crate::link::{LinkState, LostReason};
 use embedded_hal::pwm::SetDutyCycle;
 
-/// The HMAC secret shared with the station.
+/// The robot's key (HMAC secret) shared with the station: by default derived by the station
+/// from its master secret for this robot's id alone (`swarmlab link key --id N` prints it, see
+/// [`swarmlab_protocol::keys`]), or a shared fleet secret when the station is so configured.
 #[derive(Clone)]
 pub struct Secret(heapless::Vec<u8, { super::MAX_SECRET }>);
 
@@ -48,6 +50,18 @@ pub(super) fn connection_nonce(seed: &[u8; 32], n: u64) -> [u8; NONCE_BYTES] {
     let mut out = [0u8; NONCE_BYTES];
     out.copy_from_slice(&d[..NONCE_BYTES]);
     out
+}
+
+/// Where in the `busy` retry window the robot comes back after loss number `n`: two bytes of
+/// `SHA-256(seed || "busy" || n)`, as unpredictable as the seed (see [`connection_nonce`]).
+pub(super) fn retry_jitter(seed: &[u8; 32], n: u64) -> u16 {
+    use sha2::Digest;
+    let mut h = sha2::Sha256::new();
+    h.update(seed);
+    h.update(b"busy");
+    h.update(n.to_be_bytes());
+    let d = h.finalize();
+    u16::from_be_bytes([d[0], d[1]])
 }
 
 /// A received line after the integrity check and decoding.
