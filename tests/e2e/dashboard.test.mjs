@@ -189,6 +189,10 @@ test('pause and resume, stop, e-stop latch and reset, distinct history states', 
     await page.screenshot({ path: join(artifacts, 'estop-latched.png') });
     await page.click('#estop-reset');
     await waitFn(page, () => document.getElementById('estop-banner').hidden);
+    // the e-stop's holds outlive its reset: every robot stays held until it is resumed
+    const robots = (await call(URL, 'GET', '/robots')).data;
+    assert.ok(robots.length > 0 && robots.every((r) => r.held), 'held after the reset: ' + JSON.stringify(robots));
+    for (const r of robots) assert.equal((await call(URL, 'POST', `/robots/${r.id}/resume`, {})).status, 200, `robot ${r.id} resumes`);
   }
   await page.screenshot({ path: join(artifacts, 'estopped.png') });
 
