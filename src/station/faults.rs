@@ -10,6 +10,7 @@
 //! `failed` event) and every connected robot is sent `stop`; no drive command of that tick is
 //! sent.
 
+#[cfg(feature = "fault-injection")]
 use actix::prelude::*;
 
 use super::controller::{Compute, ControlOutput};
