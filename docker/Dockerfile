@@ -9,7 +9,7 @@
 # Needs BuildKit (DOCKER_BUILDKIT=1 or buildx): only the stages the runtime uses are built.
 # --build-arg SWARMLAB_FEATURES=vision (the default) builds with the camera pipeline and adds
 # Debian's OpenCV libraries to the runtime; an empty value gives the simulated-camera image.
-# Secrets (link.fleet_secret, http.token) are never part of the image: give them at run time
+# Secrets (link.master_secret, http.token) are never part of the image: give them at run time
 # (SWARMLAB__LINK__MASTER_SECRET / SWARMLAB__HTTP__TOKEN, or *_FILE naming a secret file).
 
 ARG SWARMLAB_BINARY=builder
