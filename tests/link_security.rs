@@ -477,6 +477,13 @@ fn restarts(
     out
 }
 
+/// The attack ran at `min` completed connections per second or more (else it proves nothing).
+fn assert_rate(what: &str, rate: f64, min: f64) {
+    eprintln!("{what}: {rate:.0} connections/s completed");
+    assert!(rate >= min, "{what} reached only {rate:.0} connections/s");
+}
+
+/// Prints the restart times; returns how many were within 3 s.
 fn report(what: &str, times: &[Option<Duration>]) -> usize {
     let ms: Vec<String> = times
         .iter()
@@ -489,8 +496,9 @@ fn report(what: &str, times: &[Option<Duration>]) -> usize {
         .count()
 }
 
-/// A station without simulated robots, its data under `data`, and robot 1's key in a file.
-fn station_for_robot_sim(data: &Path) -> (StationHandle, std::path::PathBuf) {
+/// A station without simulated robots, its data under `data`, robot 1's key in a file, and
+/// the robot's link to it: 50 ms each way (a 100 ms round trip).
+fn station_for_robot_sim(data: &Path) -> (StationHandle, std::path::PathBuf, LinkProxy) {
     let root = format!("station.data_root={:?}", data.display().to_string());
     let st = StationHandle::start(common::lockstep(
         10,
@@ -499,16 +507,15 @@ fn station_for_robot_sim(data: &Path) -> (StationHandle, std::path::PathBuf) {
     .unwrap();
     let key_file = data.join("robot-1.key");
     std::fs::write(&key_file, format!("{}\n", key(&st, 1))).unwrap();
-    (st, key_file)
+    let proxy = LinkProxy::start_delayed(st.listen, Duration::from_millis(50));
+    (st, key_file, proxy)
 }
 
 #[test]
 fn a_hello_flood_from_200_addresses_does_not_keep_a_restarting_robot_sim_out() {
     let _serial = serial();
     let data = tempfile::tempdir().unwrap();
-    let (st, key_file) = station_for_robot_sim(data.path());
-    // the robot's link: 50 ms each way
-    let proxy = LinkProxy::start_delayed(st.listen, Duration::from_millis(50));
+    let (st, key_file, proxy) = station_for_robot_sim(data.path());
     // 127.0.0.2 ..= 127.0.0.201, each sending robot 1's hello without its key
     let sources: Vec<IpAddr> = (0..200u8)
         .map(|i| common::link::loopback(0, 2 + i))
@@ -529,11 +536,8 @@ fn a_hello_flood_from_200_addresses_does_not_keep_a_restarting_robot_sim_out() {
     let failed = flood.failed();
     flood.stop();
     let in_time = report("hello flood", &times);
-    eprintln!("flood: {rate:.0} connections/s completed, {failed} failed attempts");
-    assert!(
-        rate >= 1000.0,
-        "the flood reached only {rate:.0} connections/s"
-    );
+    eprintln!("flood: {failed} failed attempts");
+    assert_rate("the hello flood", rate, 1000.0);
     assert!(
         refused >= flooded / 2,
         "the flood's hellos are refused at once: {refused} auth_failed for {flooded}"
@@ -551,14 +555,13 @@ fn a_hello_flood_from_200_addresses_does_not_keep_a_restarting_robot_sim_out() {
 fn an_attacker_on_the_robots_own_address_keeps_it_out_no_more_than_3_s() {
     let _serial = serial();
     let data = tempfile::tempdir().unwrap();
-    let (st, key_file) = station_for_robot_sim(data.path());
-    // the robot reaches the station from 127.0.0.1 over a 100 ms round trip; so does the
-    // attacker: hellos without the key (failed handshakes: the address goes on probation)
-    // and silent connections held until the station's deadline, 200 a second together
-    let proxy = LinkProxy::start_delayed(st.listen, Duration::from_millis(50));
+    // the robot reaches the station from 127.0.0.1 (its proxy); so does the attacker: hellos
+    // without the key (failed handshakes: the address goes on probation) and silent
+    // connections held until the station's deadline, 200 a second or more together
+    let (st, key_file, proxy) = station_for_robot_sim(data.path());
     let me = common::link::loopback(0, 1);
-    let hellos = Flood::start(st.listen, vec![me; 10], 100.0, common::hello(1));
-    let holders = Flood::start(st.listen, vec![me; 150], 100.0, String::new());
+    let hellos = Flood::start(st.listen, vec![me; 10], 120.0, common::hello(1));
+    let holders = Flood::start(st.listen, vec![me; 200], 120.0, String::new());
     let m = st.call(GetMetrics).unwrap();
     wait_for("probation", Duration::from_secs(10), || {
         m.rejected_count(RejectReason::AuthFailed) > 40 && holders.done() > 20
@@ -570,11 +573,7 @@ fn an_attacker_on_the_robots_own_address_keeps_it_out_no_more_than_3_s() {
     hellos.stop();
     holders.stop();
     let in_time = report("attacker on the robot's address", &times);
-    eprintln!("attacker: {rate:.0} connections/s completed");
-    assert!(
-        rate >= 200.0,
-        "the attack reached only {rate:.0} connections/s"
-    );
+    assert_rate("the attacker on the robot's address", rate, 200.0);
     assert_eq!(in_time, n, "kept out for more than 3 s: {times:?}");
     st.shutdown();
 }

@@ -155,16 +155,16 @@ fn simulated_robots_and_robot_sim_hold_only_their_own_key() {
     assert_ne!(opts.secret.as_deref(), Some(master.trim()));
     // `swarmlab link key` prints the station's key of that robot, nothing else on stdout
     let root = format!("station.data_root={:?}", data.path().display().to_string());
-    let o = common::bin()
-        .args(["link", "key", "--id", "3", "--set", &root])
-        .output()
-        .unwrap();
+    let link_key = |id: &str| {
+        common::bin()
+            .args(["link", "key", "--id", id, "--set", &root])
+            .output()
+            .unwrap()
+    };
+    let o = link_key("3");
     assert!(o.status.success(), "{}", common::stderr(&o));
     assert_eq!(String::from_utf8_lossy(&o.stdout).trim(), key(&st, 3));
-    let o = common::bin()
-        .args(["link", "key", "--id", "9", "--set", &root])
-        .output()
-        .unwrap();
+    let o = link_key("9");
     assert_eq!(o.status.code(), Some(2));
     assert!(
         common::stderr(&o).contains("--id"),

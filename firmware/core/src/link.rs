@@ -456,11 +456,17 @@ mod tests {
         assert_eq!(link.retry_at_ms(), now + 1 + 250);
     }
 
-    #[test]
-    fn busy_retries_soon_within_bounds_and_leaves_the_backoff() {
+    /// A link connected at 0 over a mock stream.
+    fn connected() -> (MockStream, Link) {
         let mut s = MockStream::new();
         let mut link = Link::new(LinkTiming::default());
         link.poll(0, &mut s);
+        (s, link)
+    }
+
+    #[test]
+    fn busy_retries_soon_within_bounds_and_leaves_the_backoff() {
+        let (mut s, mut link) = connected();
         // an earlier failure advanced the backoff to 500 ms
         link.fail(0, LostReason::Closed, &mut s);
         let backoff = link.backoff().peek();
@@ -483,9 +489,7 @@ mod tests {
 
     #[test]
     fn hard_failure_waits_the_cap() {
-        let mut s = MockStream::new();
-        let mut link = Link::new(LinkTiming::default());
-        link.poll(0, &mut s);
+        let (mut s, mut link) = connected();
         link.fail_hard(5, LostReason::Rejected, &mut s);
         assert_eq!(link.retry_at_ms(), 5 + 8000);
         assert_eq!(link.last_lost(), Some(LostReason::Rejected));

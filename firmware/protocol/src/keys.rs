@@ -18,10 +18,8 @@
 //! The same derivation in Python, for provisioning tools:
 //! `hmac.new(master, b"swarmlab-v3 robot key" + struct.pack(">H", id), hashlib.sha256).hexdigest()`.
 
-use hmac::{Hmac, Mac};
-use sha2::Sha256;
-
 use crate::crypto::{encode_hex, AuthError, MAC_BYTES};
+use crate::secure::mac_over;
 
 /// Length of a derived robot key's text (hex of 32 bytes).
 pub const ROBOT_KEY_LEN: usize = 2 * MAC_BYTES;
@@ -32,10 +30,8 @@ const ROBOT_KEY_LABEL: &[u8] = b"swarmlab-v3 robot key";
 
 /// The key of robot `robot_id` under `master`.
 pub fn robot_key(master: &[u8], robot_id: u16) -> Result<RobotKey, AuthError> {
-    let mut m = <Hmac<Sha256> as Mac>::new_from_slice(master).map_err(|_| AuthError::BadKey)?;
-    m.update(ROBOT_KEY_LABEL);
-    m.update(&robot_id.to_be_bytes());
-    Ok(encode_hex(&m.finalize().into_bytes()))
+    let key = mac_over(master, &[ROBOT_KEY_LABEL, &robot_id.to_be_bytes()])?;
+    Ok(encode_hex(&key))
 }
 
 #[cfg(test)]

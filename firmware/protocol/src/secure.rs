@@ -106,6 +106,17 @@ fn keyed(secret: &[u8]) -> Result<HmacSha256, AuthError> {
     <HmacSha256 as Mac>::new_from_slice(secret).map_err(|_| AuthError::BadKey)
 }
 
+/// HMAC-SHA256 of `secret` over the concatenation of `parts`.
+pub(crate) fn mac_over(secret: &[u8], parts: &[&[u8]]) -> Result<[u8; MAC_BYTES], AuthError> {
+    let mut m = keyed(secret)?;
+    for p in parts {
+        m.update(p);
+    }
+    let mut out = [0u8; MAC_BYTES];
+    out.copy_from_slice(&m.finalize().into_bytes());
+    Ok(out)
+}
+
 fn derive(
     secret: &[u8],
     label: &[u8],
@@ -113,14 +124,7 @@ fn derive(
     second: &[u8; NONCE_BYTES],
     robot_id: u16,
 ) -> Result<[u8; MAC_BYTES], AuthError> {
-    let mut m = keyed(secret)?;
-    m.update(label);
-    m.update(first);
-    m.update(second);
-    m.update(&robot_id.to_be_bytes());
-    let mut out = [0u8; MAC_BYTES];
-    out.copy_from_slice(&m.finalize().into_bytes());
-    Ok(out)
+    mac_over(secret, &[label, first, second, &robot_id.to_be_bytes()])
 }
 
 /// The robot's proof of its key over its own nonce, sent in `hello.proof`.
@@ -129,13 +133,7 @@ pub fn hello_proof(
     robot_nonce: &[u8; NONCE_BYTES],
     robot_id: u16,
 ) -> Result<[u8; MAC_BYTES], AuthError> {
-    let mut m = keyed(secret)?;
-    m.update(HELLO_LABEL);
-    m.update(robot_nonce);
-    m.update(&robot_id.to_be_bytes());
-    let mut out = [0u8; MAC_BYTES];
-    out.copy_from_slice(&m.finalize().into_bytes());
-    Ok(out)
+    mac_over(secret, &[HELLO_LABEL, robot_nonce, &robot_id.to_be_bytes()])
 }
 
 /// The station's proof of the secret, sent in `challenge.proof`.
