@@ -9,8 +9,9 @@
 # Needs BuildKit (DOCKER_BUILDKIT=1 or buildx): only the stages the runtime uses are built.
 # --build-arg SWARMLAB_FEATURES=vision (the default) builds with the camera pipeline and adds
 # Debian's OpenCV libraries to the runtime; an empty value gives the simulated-camera image.
-# Secrets (link.fleet_secret, http.token) are never part of the image: give them at run time
-# (SWARMLAB__LINK__FLEET_SECRET / SWARMLAB__HTTP__TOKEN, or *_FILE naming a secret file).
+# Secrets (link.master_secret, a robot's key, http.token) are never part of the image: give them
+# at run time (SWARMLAB__LINK__MASTER_SECRET / SWARMLAB_ROBOT_KEY / SWARMLAB__HTTP__TOKEN, or
+# *_FILE naming a secret file; robot-sim --key-file).
 
 ARG SWARMLAB_BINARY=builder
 ARG SWARMLAB_FEATURES=vision

@@ -544,11 +544,10 @@ impl Handler<ReaderEnded> for RobotLink {
     type Result = ();
     fn handle(&mut self, msg: ReaderEnded, ctx: &mut Context<Self>) {
         match msg {
-            // a peer that hangs up on the challenge failed to authenticate (it proved a key in
-            // its hello, so it is a replayed hello, or a fake station's robot)
+            // a peer that hangs up on the challenge failed to authenticate: its hello proved a
+            // key, so it replayed a recorded hello, or the robot refused the station's proof
             ReaderEnded::Closed if matches!(self.phase, Phase::Auth { .. }) => {
-                let detail =
-                    "closed during the challenge (the station's proof refused, or abandoned)";
+                let detail = "closed during the challenge (a replayed hello, or the station's proof refused)";
                 let robot = self.claimed_id();
                 self.refusals
                     .refused(RejectReason::AuthFailed, self.peer.ip(), robot, detail);
