@@ -46,7 +46,9 @@ pub enum Command {
         #[command(subcommand)]
         action: CalibrateAction,
     },
-    /// A simulated robot running the firmware core over TCP.
+    /// A simulated robot out of the station's process: the firmware's robot core over TCP to
+    /// the station's robot port, its true pose published on the station's pose port (see
+    /// `robot-sim --help` and docs/deployment.md).
     RobotSim(RobotSimArgs),
     /// Parameter sweeps: the Cartesian product of --vary lists x seeds as headless trials,
     /// locally N at a time or as a Slurm array job (`sweep run-one`, `sweep collect`).
@@ -269,23 +271,38 @@ pub struct ServeArgs {
 
 /// Arguments of `robot-sim`.
 #[derive(Debug, clap::Args)]
+#[command(after_help = ROBOT_SIM_HELP)]
 pub struct RobotSimArgs {
+    /// The robot's id (one of the station's robots.ids).
     #[arg(long)]
     pub id: u16,
-    /// Station address HOST:PORT.
+    /// The station's robot port, HOST:PORT (station.listen).
     #[arg(long)]
     pub station: String,
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub x: f64,
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub y: f64,
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub theta: f64,
+    /// The station's pose port, HOST:PORT, where the robot publishes its true pose so that
+    /// the station's simulated or synthetic camera observes it (default: the --station host,
+    /// its port + 1, the station's default camera.pose_listen).
+    #[arg(long, value_name = "HOST:PORT", conflicts_with = "no_poses")]
+    pub poses: Option<String>,
+    /// Publish no pose: the station must observe the robot otherwise (a camera, motion capture).
+    #[arg(long)]
+    pub no_poses: bool,
+    /// Initial pose, metres and radians (default: the robot's initial pose in the
+    /// configuration, robots.initial or the circle, where the station's own simulated robot
+    /// would start).
+    #[arg(long, allow_negative_numbers = true)]
+    pub x: Option<f64>,
+    #[arg(long, allow_negative_numbers = true)]
+    pub y: Option<f64>,
+    #[arg(long, allow_negative_numbers = true)]
+    pub theta: Option<f64>,
     /// Integrate each drive for one tick (lockstep) instead of by the wall clock.
     #[arg(long)]
     pub lockstep: bool,
+    /// Multiplicative wheel speed noise (standard deviation).
     #[arg(long, default_value_t = 0.0)]
     pub wheel_noise: f64,
+    /// Command latency, ms (wall-clock physics).
     #[arg(long, default_value_t = 0)]
     pub latency_ms: u64,
     /// The simulated servos' true imperfection: trim (us, within +-200) and gain (0.2..=5)
@@ -300,3 +317,26 @@ pub struct RobotSimArgs {
     #[arg(long, default_value_t = 1.0)]
     pub right_gain: f64,
 }
+
+/// The end of `robot-sim --help`.
+const ROBOT_SIM_HELP: &str = "\
+How it works: the robot runs the firmware's robot core (link state machine, command watchdog,
+wheel mixing) against simulated servos and unicycle physics, and connects to the station's
+robot port (--station) as a real robot does. A real robot is seen by the overhead camera; a
+simulated one is not, so robot-sim also publishes its true pose on the station's pose port
+(--poses, default the station's port + 1), authenticated with the robot's key. The station's
+simulated or synthetic camera observes it there with the configured noise, latency and drops,
+exactly as it observes the station's own simulated robots. With a real camera the station
+takes no pose streams.
+
+Key: the robot's link secret, from link.fleet_secret / link.secrets (SWARMLAB__LINK__*
+environment variables) or the station's generated secret file (link.secret_file, default
+<station.data_root>/fleet_secret) on the same machine.
+
+Examples:
+  swarmlab serve --set station.spawn_sim_robots=false     # the station, no robots of its own
+  swarmlab robot-sim --id 1 --station 127.0.0.1:7400     # one robot (ids 1..4 by default)
+  swarmlab robot-sim --id 2 --station 10.0.0.5:7400 --poses 10.0.0.5:7401
+
+A connected robot the camera does not see is reported (observed: false, robot_unobserved) and,
+after camera.stall_timeout_ms, handled by camera.stall_policy. See docs/deployment.md.";

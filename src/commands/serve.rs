@@ -84,6 +84,9 @@ pub fn serve(
     rt.block_on(async { on_signals(sd.trigger()) })?;
     let station = swarmlab::station::StationHandle::start(cfg.clone())?;
     tracing::info!(listen = %station.listen, "station: robots connect here");
+    if let Some(p) = &station.poses {
+        tracing::info!(listen = %p.addr(), "station: robot-sim publishes robot poses here");
+    }
     let trial = station.trial.clone();
     let res = rt.block_on(async move {
         let interrupted = sd.interrupt_trial(trial.clone());

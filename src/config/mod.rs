@@ -27,8 +27,8 @@ pub use ranges::positive;
 pub(crate) use ranges::{validate_bandwidth, validate_control, validate_grid, validate_kernel};
 pub use robot_control::{RobotSafetyConfig, RobotTrackingConfig};
 pub use station::{
-    ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig, RobotsConfig, StallPolicy,
-    StationConfig,
+    next_port, pose_listen, ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig,
+    RobotsConfig, StallPolicy, StationConfig,
 };
 
 /// The defaults every configuration is layered on: the one place default values live. The

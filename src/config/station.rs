@@ -157,6 +157,10 @@ pub struct CameraConfig {
     pub view_fps: f64,
     /// Width of the camera view, pixels (frames are never scaled up).
     pub view_width: u32,
+    /// Where the station takes authenticated pose streams: `robot-sim`'s true pose for the
+    /// simulated and synthetic cameras, a motion-capture bridge's poses for `source =
+    /// "poses"` (see [`pose_listen`]). Unset: `station.listen`'s host with its port + 1.
+    pub pose_listen: Option<String>,
 }
 
 /// `camera.source` (also `serve --camera`).
@@ -174,6 +178,9 @@ pub enum CameraSource {
     File,
     /// A stream URL (`camera.path`).
     Url,
+    /// Authenticated pose streams on `camera.pose_listen` (motion capture, `robot-sim`): the
+    /// poses received are the detections.
+    Poses,
 }
 
 impl CameraSource {
@@ -185,8 +192,65 @@ impl CameraSource {
             Self::Device => "device",
             Self::File => "file",
             Self::Url => "url",
+            Self::Poses => "poses",
         }
     }
+
+    /// A camera that looks at real robots (device, file, url): no pose stream with it.
+    pub fn is_real(self) -> bool {
+        matches!(self, Self::Device | Self::File | Self::Url)
+    }
+}
+
+/// The port after `port` (`0`, a free port, stays `0`): where the pose stream listens by
+/// default, next to the robot port, and where `robot-sim` publishes by default.
+pub fn next_port(port: u16) -> Option<u16> {
+    if port == 0 {
+        Some(0)
+    } else {
+        port.checked_add(1)
+    }
+}
+
+/// Where the station's pose stream listens: `camera.pose_listen`, else `station.listen`'s
+/// host with its port + 1 (port 0: a free port of its own); `None` with a real camera, which
+/// observes the robots itself and takes no pose streams.
+pub fn pose_listen(c: &super::Config) -> Result<Option<String>, ConfigError> {
+    if c.camera.source.is_real() {
+        if c.camera.pose_listen.is_some() {
+            return Err(ConfigError::invalid(
+                "camera.pose_listen",
+                format!(
+                    "camera.source = \"{}\" observes real robots; the station takes no pose \
+                     streams with a real camera (remove camera.pose_listen)",
+                    c.camera.source.as_str()
+                ),
+            ));
+        }
+        return Ok(None);
+    }
+    if let Some(l) = &c.camera.pose_listen {
+        return Ok(Some(l.clone()));
+    }
+    let bad = |reason: String| ConfigError::invalid("camera.pose_listen", reason);
+    let (host, port) = c.station.listen.rsplit_once(':').ok_or_else(|| {
+        bad(format!(
+            "unset, and station.listen {:?} has no port to follow",
+            c.station.listen
+        ))
+    })?;
+    let port: u16 = port.parse().map_err(|_| {
+        bad(format!(
+            "unset, and station.listen {:?} has no port to follow",
+            c.station.listen
+        ))
+    })?;
+    let next = next_port(port).ok_or_else(|| {
+        bad(format!(
+            "unset, and station.listen's port {port} has no next port; set it"
+        ))
+    })?;
+    Ok(Some(format!("{host}:{next}")))
 }
 
 /// `camera.stall_policy`: what happens while the camera delivers no frames.
@@ -367,6 +431,7 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
             "must be >= 0",
         ));
     }
+    pose_listen(c)?;
     if matches!(c.camera.source, CameraSource::File | CameraSource::Url) && c.camera.path.is_none()
     {
         return Err(ConfigError::invalid(

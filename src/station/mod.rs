@@ -124,6 +124,8 @@ pub struct StationHandle {
     system: System,
     thread: Option<std::thread::JoinHandle<()>>,
     pub robots: BTreeMap<u16, SimRobotHandle>,
+    /// The pose-stream listener (`camera.pose_listen`; none with a real camera).
+    pub poses: Option<camera::pose_stream::server::PoseServer>,
 }
 
 impl StationHandle {
@@ -139,6 +141,9 @@ impl StationHandle {
             .local_addr()
             .map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let world = SimWorld::default();
+        // robots simulated in other processes publish their true poses here
+        let poses = camera::pose_stream::server::PoseServer::start(&cfg, world.clone())
+            .map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let (tx, rx) = std::sync::mpsc::channel();
         let (cfg2, world2) = (cfg.clone(), world.clone());
         let thread = std::thread::Builder::new()
@@ -182,6 +187,7 @@ impl StationHandle {
             system,
             thread: Some(thread),
             robots: BTreeMap::new(),
+            poses,
         };
         if h.cfg.station.spawn_sim_robots {
             let ids = h.cfg.robots.ids.clone();
@@ -241,6 +247,9 @@ impl StationHandle {
     pub fn shutdown(mut self) {
         for (_, r) in std::mem::take(&mut self.robots) {
             r.kill();
+        }
+        if let Some(p) = self.poses.take() {
+            p.stop();
         }
         self.system.stop();
         if let Some(t) = self.thread.take() {

@@ -11,6 +11,10 @@
 //! then identical to the core's own belief), so the station's motor calibration can recover
 //! them. Calibration spins are integrated by the wall clock in both physics modes.
 //!
+//! A robot simulated in the station's process writes its true pose into the station's
+//! [`SimWorld`]; one in another process (`robot-sim`) publishes it on the station's pose
+//! stream ([`SimOptions::pose_stream`]), so the station's camera observes both alike.
+//!
 //! Every simulated robot publishes a [`SimProbe`] (applied wheel speeds, robot-side state, link
 //! state, when the wheels last started or stopped) so tests can measure what the robot did.
 
@@ -33,6 +37,7 @@ use swarmlab_robot_core::{
     Calibration, Geometry, Hardware, Robot, RobotConfig, ServoModel, WheelCalibration,
 };
 
+use super::camera::pose_stream::publisher::PosePublisher;
 use super::camera::{SimWorld, TruePose};
 use crate::config::{ClockMode, Config};
 use crate::robotics::Pose;
@@ -52,6 +57,9 @@ pub struct SimOptions {
     /// The servos' true `[left, right]` trim and gain (the firmware's meaning).
     pub servo_truth: [WheelTrim; 2],
     pub world: Option<SimWorld>,
+    /// The station's pose port: the robot publishes its true pose there (a robot simulated
+    /// outside the station's process; see [`crate::station::camera::pose_stream`]).
+    pub pose_stream: Option<SocketAddr>,
     /// The secret shared with the station (`[link]`, or the station's generated file).
     pub secret: Option<String>,
     /// Where the robot publishes what it is doing (set by [`spawn_sim_robot`]).
@@ -151,6 +159,7 @@ impl SimOptions {
             },
             servo_truth: servo_truth(cfg, id),
             world,
+            pose_stream: None,
             secret,
             probe: None,
         }
@@ -269,6 +278,20 @@ pub fn spawn_sim_robot(mut opts: SimOptions) -> SimRobotHandle {
     }
 }
 
+/// The robot's pose stream to the station, if it publishes one (and has a key to).
+fn pose_publisher(opts: &SimOptions) -> Option<PosePublisher> {
+    let addr = opts.pose_stream?;
+    let Some(key) = opts.secret.as_deref() else {
+        tracing::warn!(
+            robot = opts.id,
+            %addr,
+            "no robot secret: the robot cannot publish its pose, the station will not observe it"
+        );
+        return None;
+    };
+    Some(PosePublisher::start(addr, opts.id, key))
+}
+
 /// Runs a simulated robot until `stop` is set; returns its final pose.
 pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
     let mut cfg = RobotConfig::new(opts.id);
@@ -303,15 +326,17 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
     let mut pose = opts.initial;
     let mut applied = 0u32;
     let mut applied_drive: Option<(u32, u32)> = None;
+    let publisher = pose_publisher(&opts);
     let publish = |pose: Pose, applied: u32| {
+        let p = TruePose {
+            pose,
+            applied_seq: applied,
+        };
         if let Some(w) = &opts.world {
-            w.set(
-                opts.id,
-                TruePose {
-                    pose,
-                    applied_seq: applied,
-                },
-            );
+            w.set(opts.id, p);
+        }
+        if let Some(s) = &publisher {
+            s.publish(p);
         }
     };
     publish(pose, applied);

@@ -2,21 +2,28 @@
 //!
 //! This file owns the types all sources and their consumers share ([`Observe`], [`Detection`],
 //! the simulated robots' ground truth [`SimWorld`]); the sources live beside it and only import
-//! from here: [`sim::SimCamera`] (a simulated tracker with noise, latency and dropped frames)
-//! and, with feature `vision`, [`vision::VisionCamera`] (OpenCV on synthetic, device, file or
-//! url frames). [`source::start_camera`] picks one from `camera.source`. [`events`] carries
-//! stall and recovery events to the trial; [`view`] holds the latest annotated frame for the
-//! API (drawn on its own thread by `view_render`).
+//! from here: [`sim::SimCamera`] (a simulated tracker with noise, latency and dropped frames),
+//! [`poses::PoseCamera`] (the poses of authenticated pose streams as detections: motion
+//! capture) and, with feature `vision`, [`vision::VisionCamera`] (OpenCV on synthetic, device,
+//! file or url frames). [`source::start_camera`] picks one from `camera.source`.
+//! [`pose_stream`] is the station's listener for pose streams (and `robot-sim`'s publisher):
+//! it writes what it receives into the [`SimWorld`], so simulated robots in other processes
+//! are observed as the station's own are. [`events`] carries stall and recovery events to the
+//! trial; [`view`] holds the latest annotated frame for the API (drawn on its own thread by
+//! `view_render`).
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use actix::prelude::*;
 
 use crate::robotics::Pose;
 
 pub mod events;
+pub mod pose_stream;
+pub mod poses;
 pub mod sim;
 pub mod source;
 pub mod view;
@@ -37,12 +44,29 @@ pub struct TruePose {
     pub applied_seq: u32,
 }
 
-/// Ground truth shared by the simulated robots (writers) and the simulated camera (reader),
-/// the camera's accuracy against it (written by cameras that measure it), and a camera
-/// fault of the simulated world (see [`SimWorld::set_camera_blocked`]).
+/// Who writes a robot's entry of the [`SimWorld`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Origin {
+    /// A simulated robot in the station's process.
+    Local,
+    /// The pose stream of connection `conn`; its last pose arrived at `at`.
+    Streamed { conn: u64, at: Instant },
+}
+
+/// One robot of the simulated world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Entry {
+    truth: TruePose,
+    origin: Origin,
+}
+
+/// Ground truth shared by the simulated robots (writers: the station's own, and the pose
+/// streams of robots simulated elsewhere) and the cameras that observe it, the camera's
+/// accuracy against it (written by cameras that measure it), and a camera fault of the
+/// simulated world (see [`SimWorld::set_camera_blocked`]).
 #[derive(Debug, Clone, Default)]
 pub struct SimWorld(
-    Arc<Mutex<BTreeMap<u16, TruePose>>>,
+    Arc<Mutex<BTreeMap<u16, Entry>>>,
     Arc<Mutex<TruthErrors>>,
     Arc<AtomicBool>,
 );
@@ -84,17 +108,93 @@ impl SimWorld {
     pub fn camera_blocked(&self) -> bool {
         self.2.load(Ordering::Relaxed)
     }
+    /// Robot `id` simulated in this process is at `p`.
     pub fn set(&self, id: u16, p: TruePose) {
+        self.put(id, p, Origin::Local);
+    }
+
+    /// Robot `id`'s pose stream `conn` received `p` now.
+    pub fn set_streamed(&self, id: u16, p: TruePose, conn: u64) {
+        let at = Instant::now();
+        self.put(id, p, Origin::Streamed { conn, at });
+    }
+
+    fn put(&self, id: u16, truth: TruePose, origin: Origin) {
         if let Ok(mut m) = self.0.lock() {
-            m.insert(id, p);
+            m.insert(id, Entry { truth, origin });
         }
     }
+
+    /// Pose stream `conn` of robot `id` ended: the robot leaves the world (unless another
+    /// writer has taken its entry over).
+    pub fn remove_streamed(&self, id: u16, conn: u64) {
+        if let Ok(mut m) = self.0.lock() {
+            if m.get(&id)
+                .is_some_and(|e| matches!(e.origin, Origin::Streamed { conn: c, .. } if c == conn))
+            {
+                m.remove(&id);
+            }
+        }
+    }
+
     pub fn get(&self, id: u16) -> Option<TruePose> {
-        self.0.lock().ok().and_then(|m| m.get(&id).copied())
+        self.0.lock().ok().and_then(|m| m.get(&id).map(|e| e.truth))
     }
+
+    /// Every robot's truth, whoever simulates it.
     pub fn snapshot(&self) -> BTreeMap<u16, TruePose> {
-        self.0.lock().map(|m| m.clone()).unwrap_or_default()
+        self.0
+            .lock()
+            .map(|m| m.iter().map(|(id, e)| (*id, e.truth)).collect())
+            .unwrap_or_default()
     }
+
+    /// The robots whose poses came by pose stream, each with when its last pose arrived.
+    pub fn streamed(&self) -> BTreeMap<u16, (TruePose, Instant)> {
+        self.0
+            .lock()
+            .map(|m| {
+                m.iter()
+                    .filter_map(|(id, e)| match e.origin {
+                        Origin::Streamed { at, .. } => Some((*id, (e.truth, at))),
+                        Origin::Local => None,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// Waits up to `wait` until every robot of `read()` named in `expect` shows the motion of
+    /// its expected drive sequence (lockstep), then returns `read()`.
+    pub fn read_after<T>(
+        &self,
+        expect: &BTreeMap<u16, u32>,
+        wait: Duration,
+        read: impl Fn(&Self) -> BTreeMap<u16, T>,
+        applied: impl Fn(&T) -> u32,
+    ) -> BTreeMap<u16, T> {
+        let deadline = Instant::now() + wait;
+        let mut truth = read(self);
+        while expect
+            .iter()
+            .any(|(id, s)| truth.get(id).is_some_and(|p| applied(p) < *s))
+            && Instant::now() < deadline
+        {
+            std::thread::sleep(Duration::from_micros(100));
+            truth = read(self);
+        }
+        truth
+    }
+
+    /// [`SimWorld::snapshot`] once the expected drives show (see [`SimWorld::read_after`]).
+    pub fn snapshot_after(
+        &self,
+        expect: &BTreeMap<u16, u32>,
+        wait: Duration,
+    ) -> BTreeMap<u16, TruePose> {
+        self.read_after(expect, wait, Self::snapshot, |p| p.applied_seq)
+    }
+
     /// The camera's accuracy so far.
     pub fn truth_errors(&self) -> TruthErrors {
         self.1.lock().map(|e| *e).unwrap_or_default()

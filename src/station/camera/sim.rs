@@ -1,9 +1,10 @@
 //! The simulated camera actor: observes the simulated robots' true poses (a shared
-//! [`SimWorld`]) with configurable noise, latency and dropped frames, and emits the same
-//! [`Detection`]s the OpenCV camera does.
+//! [`SimWorld`]: the station's own simulated robots and those whose pose streams it receives)
+//! with configurable noise, latency and dropped frames, and emits the same [`Detection`]s the
+//! OpenCV camera does.
 
 use std::collections::VecDeque;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use actix::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -42,17 +43,7 @@ impl Actor for SimCamera {
 impl Handler<Observe> for SimCamera {
     type Result = MessageResult<Observe>;
     fn handle(&mut self, msg: Observe, _: &mut Context<Self>) -> Self::Result {
-        let deadline = Instant::now() + self.wait;
-        let mut truth = self.world.snapshot();
-        while msg
-            .expect
-            .iter()
-            .any(|(id, s)| truth.get(id).is_some_and(|p| p.applied_seq < *s))
-            && Instant::now() < deadline
-        {
-            std::thread::sleep(Duration::from_micros(100));
-            truth = self.world.snapshot();
-        }
+        let truth = self.world.snapshot_after(&msg.expect, self.wait);
         let pos = Normal::new(0.0, self.cfg.noise_m.max(1e-300)).ok();
         let rot = Normal::new(0.0, self.cfg.noise_rad.max(1e-300)).ok();
         let mut frame = Vec::new();

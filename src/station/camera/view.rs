@@ -79,11 +79,12 @@ impl CameraView {
     /// `camera.view_fps > 0`.
     pub fn for_config(cfg: &Config) -> Self {
         let c = &cfg.camera;
-        if c.source == CameraSource::Simulated {
-            return Self::unavailable(
-                "camera.source = \"simulated\" tracks poses without images; the camera view \
+        if matches!(c.source, CameraSource::Simulated | CameraSource::Poses) {
+            return Self::unavailable(format!(
+                "camera.source = \"{}\" tracks poses without images; the camera view \
                  needs a synthetic, device, file or url camera (a `vision` build)",
-            );
+                c.source.as_str()
+            ));
         }
         if !cfg!(feature = "vision") {
             return Self::unavailable("this swarmlab was built without the `vision` feature");

@@ -118,7 +118,7 @@ pub fn vision_config_for(cfg: &Config) -> Result<VisionConfig, VisionSourceError
         CameraSource::Url => {
             v.source = CaptureSource::Url(cfg.camera.path.clone().unwrap_or_default())
         }
-        CameraSource::Simulated | CameraSource::Synthetic => {}
+        CameraSource::Simulated | CameraSource::Synthetic | CameraSource::Poses => {}
     }
     if cfg.camera.source == CameraSource::Synthetic {
         v.resolution = cfg.camera.synthetic_resolution;

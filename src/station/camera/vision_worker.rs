@@ -14,7 +14,7 @@ use tokio::sync::oneshot;
 use super::view::CameraView;
 use super::view_render::{ViewFeeder, ViewJob};
 use super::vision_config::{half_arena, synthetic_camera_for, to_detections, VisionSourceError};
-use super::{Detection, SimWorld, TruePose};
+use super::{Detection, SimWorld};
 use crate::config::Config;
 use crate::vision::{
     CaptureEvent, FrameOutput, Intrinsics, Pipeline, RenderOptions, Renderer, RobotTruth,
@@ -81,20 +81,6 @@ impl SyntheticWorker {
         })
     }
 
-    fn truth(&self, expect: &BTreeMap<u16, u32>) -> BTreeMap<u16, TruePose> {
-        let deadline = Instant::now() + self.wait;
-        let mut truth = self.world.snapshot();
-        while expect
-            .iter()
-            .any(|(id, s)| truth.get(id).is_some_and(|p| p.applied_seq < *s))
-            && Instant::now() < deadline
-        {
-            std::thread::sleep(Duration::from_micros(100));
-            truth = self.world.snapshot();
-        }
-        truth
-    }
-
     /// The detections of a frame of the arena at time `t`, and the frame for the view if one
     /// is due.
     fn observe(
@@ -102,7 +88,7 @@ impl SyntheticWorker {
         t: f64,
         expect: &BTreeMap<u16, u32>,
     ) -> (Vec<Detection>, Option<ViewJob>) {
-        let truth = self.truth(expect);
+        let truth = self.world.snapshot_after(expect, self.wait);
         let t0 = Instant::now();
         let robots: Vec<RobotTruth> = truth
             .iter()
