@@ -297,6 +297,10 @@ pub struct RobotInfo {
     pub tracking_error: Option<f64>,
     /// Seen by the camera recently.
     pub found: bool,
+    /// The camera detected it within `camera.stall_timeout_ms`: a connected robot that is
+    /// not observed is commanded but not steered.
+    #[serde(default)]
+    pub observed: bool,
     /// Stopped by an operator or the e-stop and kept stopped (`POST /robots/{id}/resume`).
     #[serde(default)]
     pub held: bool,
@@ -342,6 +346,14 @@ pub struct RobotPose {
     pub y: f64,
     /// Heading in radians.
     pub theta: f64,
+    /// The camera detected it within `camera.stall_timeout_ms` (a pose predicted over missed
+    /// frames is not observed; replayed frames: true).
+    #[serde(default = "observed_default")]
+    pub observed: bool,
+}
+
+fn observed_default() -> bool {
+    true
 }
 
 /// A robot's reference point in a frame.
@@ -385,6 +397,9 @@ pub struct Frame {
     /// is [-pi, pi)^2; robots, references and modes likewise).
     pub agents: Vec<Vec<f64>>,
     pub robots: Vec<RobotPose>,
+    /// Connected robots the camera does not observe (by id), whether or not they have a pose.
+    #[serde(default)]
+    pub unobserved: Vec<String>,
     pub references: Vec<Reference>,
     pub metrics: FrameMetrics,
     /// Current means of the desired modes.

@@ -7,9 +7,11 @@
 
 mod common;
 
+use common::wait_for;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde_json::Value;
 use swarmlab::config::Config;
@@ -41,20 +43,6 @@ fn station(policy: &str) -> StationHandle {
 
 fn status(st: &StationHandle) -> TrialStatus {
     st.call(GetStatus).unwrap()
-}
-
-fn wait_for<T>(what: &str, secs: u64, mut f: impl FnMut() -> Option<T>) -> T {
-    let t0 = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(secs),
-            "timed out: {what}"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
 }
 
 fn events(dir: &Path) -> Vec<Value> {

@@ -46,7 +46,9 @@
     for (const r of list) {
       const tr = document.createElement('tr'); tr.dataset.id = r.id; tr.dataset.held = r.held ? '1' : '0';
       const live = ['running', 'paused'].includes(trialState());
-      const state = r.held ? '<span class="badge b-held">held</span>' : (r.connected ? (live ? '<span class="badge b-running">driving</span>' : '<span class="badge">ready</span>') : '<span class="badge b-unknown">offline</span>');
+      // connected but not seen by the camera: commanded, not steered (robot_unobserved)
+      const driving = r.observed ? '<span class="badge b-running">driving</span>' : '<span class="badge b-unobserved" title="connected, but the camera does not see it: not steered">unobserved</span>';
+      const state = r.held ? '<span class="badge b-held">held</span>' : (r.connected ? (live ? driving : '<span class="badge">ready</span>') : '<span class="badge b-unknown">offline</span>');
       tr.innerHTML = `<td>${esc(r.id)}</td><td>${fmt(r.rtt_ms, 1)}</td><td>${fmt(r.battery, 2)}</td>` +
         `<td>${fmt(r.tracking_error, 3)}</td><td>${r.found ? 'seen' : 'lost'}</td><td>${state}</td>` +
         `<td class="nowrap">${r.held ? '<button class="small resume">resume</button>' : '<button class="small stop">stop</button>'} <button class="small calib" title="motor calibration (no trial may run)">calibrate</button></td>`;

@@ -89,6 +89,15 @@ pub async fn metrics(State(s): State<AppState>) -> Response {
         "Robots the camera currently sees.",
         count(&|r| r.found),
     );
+    e.gauge(
+        "swarmlab_robots_unobserved",
+        "Connected robots the camera does not observe while a trial runs (commanded, not steered).",
+        if running {
+            count(&|r| r.connected && !r.observed)
+        } else {
+            0.0
+        },
+    );
     let rtt: Vec<(Vec<(&str, &str)>, f64)> = st
         .robots
         .iter()

@@ -94,6 +94,9 @@ pub struct StationMetrics {
     pub robot_replaced: Counter,
     /// Robots that dropped out of the swarm during a trial (disconnected or lost by the camera).
     pub(crate) robots_lost: Counter,
+    /// Connected robots the camera did not observe for `camera.stall_timeout_ms`
+    /// (`robot_unobserved` events).
+    pub robots_unobserved: Counter,
     /// Lines from robots rejected (malformed, oversized, unexpected).
     pub(crate) bad_lines: Counter,
     /// One child of `swarmlab_protocol_rejected_total` per reason, resolved once.
@@ -201,6 +204,11 @@ impl Default for StationMetrics {
                 &r,
                 "swarmlab_robots_lost_total",
                 "Robots that dropped out of the swarm during a trial (link or camera).",
+            ),
+            robots_unobserved: counter(
+                &r,
+                "swarmlab_robot_unobserved_total",
+                "Connected robots the camera did not observe for camera.stall_timeout_ms (robot_unobserved events).",
             ),
             bad_lines: counter(
                 &r,

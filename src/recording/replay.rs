@@ -172,6 +172,7 @@ impl ReplayFrame {
                 x,
                 y,
                 theta: round4(r.theta_rad.unwrap_or(0.0)),
+                observed: true,
             }),
             other => return Err(format!("unknown kind {other:?}")),
         }

@@ -71,6 +71,7 @@ pub fn hello(id: u16) -> String {
 }
 
 pub mod link;
+pub mod procs;
 
 /// A real-time config (20 Hz) for a long trial on a free loopback port.
 pub fn realtime(extra: &[&str]) -> Config {
@@ -112,4 +113,19 @@ pub fn http_get(addr: &str, path: &str) -> Option<String> {
 /// GET `path` from an HTTP server on `addr`; the JSON body, if it answered.
 pub fn http_get_json(addr: &str, path: &str) -> Option<serde_json::Value> {
     serde_json::from_str(http_get(addr, path)?.split("\r\n\r\n").nth(1)?).ok()
+}
+
+/// Polls `f` every 10 ms until it gives a value; panics naming `what` after `secs`.
+pub fn wait_for<T>(what: &str, secs: u64, mut f: impl FnMut() -> Option<T>) -> T {
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(secs),
+            "timed out: {what}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }

@@ -103,6 +103,7 @@ pub(super) fn robot_infos(s: &ApiSnapshot) -> Vec<RobotInfo> {
             battery: s.battery.get(&r.robot_id).copied(),
             tracking_error: r.pose.map(|_| r.tracking_error_m),
             found: r.track.is_some_and(|t| t != TrackStatus::Lost),
+            observed: r.observed,
         })
         .collect()
 }

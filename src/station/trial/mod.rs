@@ -29,6 +29,7 @@ pub mod api;
 mod camera;
 /// The operator API's handlers and the per-tick frame.
 mod fault_injection;
+mod observed;
 mod robots;
 pub mod stepper;
 mod tick;
@@ -119,6 +120,8 @@ pub struct Trial {
     /// The camera's annotated view, and whether the camera is stalled (camera.rs).
     pub(super) camera_view: super::camera::view::CameraView,
     pub(super) camera_stalled: bool,
+    /// Whether the camera observes each robot, and the tick held for unobserved ones.
+    pub(super) observed: observed::Watch,
     /// A fault injected by a test (faults.rs), applied to the next tick.
     pub(super) fault: Option<super::faults::Fault>,
     /// When the previous tick fired (missed-tick count, timings.csv interval).
@@ -273,6 +276,7 @@ impl Trial {
                 metrics,
                 camera_view,
                 camera_stalled: false,
+                observed: observed::Watch::new(&cfg),
                 fault: None,
                 last_fired: None,
                 recording_error: None,
@@ -360,6 +364,7 @@ impl Trial {
         // tracks of the previous trial (its later times) would make the estimator predict
         // robots kilometres away at this trial's first ticks
         self.estimator = Estimator::new(self.cfg.camera.clone(), self.time_unit_s);
+        self.observed = observed::Watch::new(&self.cfg);
         let ids: Vec<u16> = self.links.keys().copied().collect();
         self.metrics.trials_started.inc();
         tracing::info!(trial = %self.cfg.name, ticks = self.max_ticks, robots_connected = ?ids, "trial started");

@@ -51,6 +51,7 @@ impl Trial {
     pub(in crate::station) fn update_roster(&mut self, seq: u64, estimates: Vec<RobotEstimate>) {
         let by_id: BTreeMap<u16, RobotEstimate> =
             estimates.into_iter().map(|e| (e.robot_id, e)).collect();
+        self.observe_robots(&by_id); // observed.rs: connected but unobserved robots
         for i in 0..self.slots.len() {
             let id = self.slots[i].id;
             let est = by_id.get(&id).copied();
@@ -59,6 +60,7 @@ impl Trial {
             // a continue-virtual camera stall takes the robots out of the swarm
             let active = connected
                 && !self.camera_excludes_robots()
+                && !self.unobserved_excluded(id)
                 && est.is_some_and(|e| e.status != TrackStatus::Lost);
             let slot = &mut self.slots[i];
             slot.estimate = est;
@@ -112,6 +114,7 @@ impl Handler<RobotConnected> for Trial {
         if let Some(s) = self.slots.iter_mut().find(|s| s.id == m.robot_id) {
             s.connects += 1;
         }
+        self.observed.connected(m.robot_id);
         self.metrics.robot_connects.inc();
         tracing::info!(
             robot = m.robot_id,

@@ -15,6 +15,8 @@ pub struct RobotStatus {
     /// Firmware version from the robot's `hello`, while connected.
     pub firmware: Option<String>,
     pub track: Option<TrackStatus>,
+    /// The camera detected it within `camera.stall_timeout_ms` (trial time).
+    pub observed: bool,
     pub pose: Option<Pose>,
     pub tracking_error_m: f64,
     pub rtt_us: Option<f64>,
@@ -95,6 +97,7 @@ impl Trial {
                         conn_id: l.map(|l| l.conn_id),
                         firmware: l.map(|l| l.hello.firmware.as_str().to_string()),
                         track: s.estimate.map(|e| e.status),
+                        observed: self.observed.observed(s.id),
                         pose: s.estimate.map(|e| e.pose),
                         tracking_error_m: s.tracking_error_m,
                         rtt_us: l.and_then(|l| l.rtt_us),

@@ -68,14 +68,18 @@ impl Trial {
     /// leashed to them.
     fn drive_robots(&mut self, seq: u64, periods: u64) -> (Integrate, Vec<CommandRow>) {
         self.robot_inputs.clear();
+        let hold = self.unobserved_holds(); // observed.rs: stop_and_pause for an unobserved robot
         for s in &self.slots {
             let est = s.estimate.filter(|e| s.active && e.pose.is_finite());
             self.robot_inputs.push(RobotIn {
                 id: s.id,
                 ref_index: s.ref_index,
                 pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
-                // a robot stopped by the operator is inactive (stopped, avoided)
-                active: est.is_some() && self.links.contains_key(&s.id) && !self.api.held(s.id),
+                // a robot stopped by the operator (or held) is inactive (stopped, avoided)
+                active: est.is_some()
+                    && self.links.contains_key(&s.id)
+                    && !self.api.held(s.id)
+                    && !hold,
             });
         }
         let step = self.stepper.step(
@@ -220,6 +224,9 @@ impl Handler<Tick> for Trial {
         }
         let Some(tick) = self.api_hold(tick) else {
             return; // a paused trial holds its tick (the clock waits)
+        };
+        let Some(tick) = self.hold_for_unobserved(tick, ctx) else {
+            return; // stop_and_pause: held until the unobserved robots are seen (observed.rs)
         };
         if self.in_flight.is_some() {
             self.counters.dropped_ticks += 1;

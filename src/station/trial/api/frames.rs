@@ -79,9 +79,16 @@ impl Trial {
                     x: q[0],
                     y: q[1],
                     theta: e.pose.theta,
+                    observed: self.observed.observed(slot.id),
                 });
             }
         }
+        let unobserved = self
+            .slots
+            .iter()
+            .filter(|s| self.links.contains_key(&s.id) && !self.observed.observed(s.id))
+            .map(|s| s.id.to_string())
+            .collect();
         let modes = match &self.api.desired {
             Some(d) => d.means(t).iter().map(|(m, _)| m[..2].to_vec()).collect(),
             None => Vec::new(),
@@ -93,6 +100,7 @@ impl Trial {
             dim: 2,
             agents,
             robots,
+            unobserved,
             references,
             metrics: FrameMetrics {
                 l2_error_sq: out.l2_error_sq,
