@@ -1,6 +1,7 @@
 # swarmlab with Docker Compose (v1 `docker-compose` or the v2 plugin).
 #   export SWARMLAB_FLEET_SECRET=$(openssl rand -hex 16) SWARMLAB_API_TOKEN=$(openssl rand -hex 16)
-#   docker compose up -d              station + four simulated robots over the compose network;
+#   docker compose up -d              station + four simulated robots over the compose network,
+#                                     observed and steered in closed loop (docs/deployment.md);
 #                                     dashboard and API on http://127.0.0.1:8080 (the host only)
 #   docker compose --profile lab up   station-lab: real camera and robots (config/lab.toml)
 # The image is built by docker/Dockerfile (docker/build.sh image-host without a registry).
@@ -44,6 +45,10 @@ services:
       - station.spawn_sim_robots=false
       - --set
       - http.listen="0.0.0.0:8080"
+      # the robot-sims publish their true poses here (the robot port + 1, robot-sim's default);
+      # the station's simulated camera observes them as it observes its own simulated robots
+      - --set
+      - camera.pose_listen="0.0.0.0:7401"
     environment:
       SWARMLAB__STATION__CONNECT_TIMEOUT_S: "60"
       # robots connect over the compose network (not loopback): they must authenticate
@@ -53,7 +58,7 @@ services:
       SWARMLAB__STATION__DATA_ROOT: /var/lib/swarmlab/data
     volumes:
       - trials:/var/lib/swarmlab/data
-    # Published on the host's loopback only; 7400 stays on the compose network.
+    # Published on the host's loopback only; 7400 and 7401 stay on the compose network.
     ports:
       - "127.0.0.1:${SWARMLAB_HTTP_PORT:-8080}:8080"
     healthcheck:
@@ -66,19 +71,21 @@ services:
     stop_grace_period: 5s
     networks: [swarm]
 
-  # negative coordinates as --x=-0.5: a separate "-0.5" would read as a flag
+  # Each robot starts where the station's own simulated robot would (robots.initial, or the
+  # circle); --x/--y/--theta place it elsewhere (negative values as --x=-0.5). Its pose goes to
+  # station:7401, the station's port + 1.
   robot-1:
     <<: *robot
-    command: [robot-sim, --id, "1", --station, "station:7400", "--x=-0.5", "--y=-0.5"]
+    command: [robot-sim, --id, "1", --station, "station:7400"]
   robot-2:
     <<: *robot
-    command: [robot-sim, --id, "2", --station, "station:7400", "--x=0.5", "--y=-0.5"]
+    command: [robot-sim, --id, "2", --station, "station:7400"]
   robot-3:
     <<: *robot
-    command: [robot-sim, --id, "3", --station, "station:7400", "--x=0.5", "--y=0.5"]
+    command: [robot-sim, --id, "3", --station, "station:7400"]
   robot-4:
     <<: *robot
-    command: [robot-sim, --id, "4", --station, "station:7400", "--x=-0.5", "--y=0.5"]
+    command: [robot-sim, --id, "4", --station, "station:7400"]
 
   station-lab:
     <<: *image

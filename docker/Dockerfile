@@ -50,8 +50,9 @@ WORKDIR /var/lib/swarmlab
 # Trial recordings; environment overrides are SWARMLAB__SECTION__KEY (see src/config/env.rs).
 ENV SWARMLAB__STATION__DATA_ROOT=/var/lib/swarmlab/data
 VOLUME ["/var/lib/swarmlab/data"]
-# 8080: HTTP API and UI; 7400: robot links (TCP). The station listens on nothing else.
-EXPOSE 8080 7400
+# 8080: HTTP API and UI; 7400: robot links (TCP); 7401: pose streams of simulated robots in
+# other containers (TCP; not with a real camera). The station listens on nothing else.
+EXPOSE 8080 7400 7401
 USER swarmlab:swarmlab
 HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \
     CMD curl -fsS http://127.0.0.1:8080/api/v1/health || exit 1

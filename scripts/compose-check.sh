@@ -5,13 +5,20 @@
 #   robots      the four robot-sim containers connect over the compose network
 #   auth        ... authenticated: a robot with a wrong fleet secret is refused, one given the
 #               right secret as a secret file (SWARMLAB__LINK__FLEET_SECRET_FILE) is accepted
+#   closed_loop the robot containers are observed and steered: from a trial's recording on the
+#               volume, every robot was commanded in >= 90 % of the ticks, moved >= 0.2 m and
+#               tracked its reference (median tracking error within 0.02 m of the in-process
+#               reference), final E within 1.5 points of the same scenario and seed run with
+#               the station's own simulated robots (`trial run --robots 4` in the image)
 #   trial       a trial started over REST completes, its recording is on the named volume and
 #               `swarmlab trial check` passes on it
-#   kill        a robot container killed mid-trial is lost, restarted it is found again
+#   kill        a robot container killed mid-trial is lost (robot_lost), restarted it is found
+#               (robot_found) and steered again (commands and motion after it is found)
 #   netcut      `docker network disconnect` of a robot is survived the same way
 #   down        `docker compose down` (SIGTERM) stops the station within 2 s, exit status 0,
 #               and leaves a readable recording of the interrupted trial
 #   user_ports  the station runs as the non-root user and listens on the documented ports only
+#               (7400 robots, 7401 pose streams, 8080 API)
 #   image       the image's size (reported; fails only if it cannot be inspected)
 #   lab_config  `swarmlab config check` of the lab profile's resolved configuration
 # The last line printed is one JSON object with each check's result; the exit status is 1 if
@@ -315,6 +322,92 @@ start_trial() {
 }
 trial_state() { curl -fsS "$API/trials/$1" 2>/dev/null | jget 'd["state"]' 2>/dev/null; }
 
+# start_scenario NAME SIM_DURATION -> the trial id (a preset with its duration overridden)
+start_scenario() {
+    curl -sS -X POST -H "$auth_hdr" -H 'content-type: application/json' \
+        -d "{\"scenario\":\"$1\",\"overrides\":[\"sim.duration=$2\"]}" "$API/trials" >"$WORK/start.out" 2>&1
+    jget 'd["id"]' <"$WORK/start.out" 2>/dev/null
+}
+# wait_ended ID TIMEOUT_S -> the trial's last state
+wait_ended() {
+    local state=""
+    for _ in $(seq 1 "$2"); do
+        state=$(trial_state "$1")
+        case $state in finished | completed | stopped | failed | interrupted) break ;; esac
+        sleep 1
+    done
+    echo "$state"
+}
+# fetch ID DIR: the recording of trial ID, copied from the volume into DIR
+fetch() {
+    mkdir -p "$2"
+    onvol_raw tar -C "/data/$1" -cf - . 2>/dev/null | tar -C "$2" -xf - 2>/dev/null
+}
+
+# --- closed loop: the robot containers observed and steered, against the in-process reference ---
+CL_SCENARIO=monomodal-regulation
+CL_DURATION=4
+CL=$(start_scenario "$CL_SCENARIO" "$CL_DURATION")
+if [ -z "$CL" ]; then
+    record closed_loop false "$(jstr "POST /api/v1/trials failed: $(cat "$WORK/start.out")")"
+else
+    log "closed-loop trial $CL started"
+    cl_state=$(wait_ended "$CL" 180)
+    fetch "$CL" "$WORK/closed-loop"
+    # the same scenario and seed with the station's own simulated robots (lockstep, in process)
+    mkdir -p "$WORK/reference" && chown 10001 "$WORK/reference"
+    "$DOCKER" run --rm -v "$WORK/reference:/ref" "$IMAGE" trial run \
+        "/etc/swarmlab/scenarios/$CL_SCENARIO.toml" --out /ref/run --robots 4 \
+        --set "sim.duration=$CL_DURATION" --quiet >"$WORK/reference.log" 2>&1
+    ref_rc=$?
+    cl_detail=$("$PY" - "$WORK/closed-loop" "$WORK/reference/run" "$cl_state" "$ref_rc" <<'EOF'
+import csv, json, os, statistics, sys
+rec, ref, state, ref_rc = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+
+def load(d):
+    def rows(name):
+        p = os.path.join(d, name)
+        return list(csv.DictReader(open(p))) if os.path.exists(p) else []
+    cmds, tracks = {}, {}
+    for r in rows("commands.csv"):
+        cmds.setdefault(int(r["robot"]), []).append(float(r["tracking_error_m"]))
+    for r in rows("positions.csv"):
+        if r["kind"] == "robot":
+            tracks.setdefault(int(r["index"]), []).append((float(r["x_m"]), float(r["y_m"])))
+    try:
+        e = json.load(open(os.path.join(d, "summary.json")))["final_ebar_pct"]
+    except (OSError, ValueError, KeyError):
+        e = None
+    return len(rows("metrics.csv")), cmds, tracks, e
+
+def reach(t):
+    return max((((x - t[0][0]) ** 2 + (y - t[0][1]) ** 2) ** 0.5 for x, y in t), default=0.0)
+
+def med(v):
+    return round(statistics.median(v), 4) if v else None
+
+ticks, cmds, tracks, e = load(rec)
+_, ref_cmds, _, ref_e = load(ref)
+robots, ok = {}, state in ("finished", "completed") and ref_rc == 0 and ticks > 0
+for i in (1, 2, 3, 4):
+    n, m, rm = len(cmds.get(i, [])), med(cmds.get(i, [])), med(ref_cmds.get(i, []))
+    moved = round(reach(tracks.get(i, [])), 3)
+    good = n >= 0.9 * ticks and moved >= 0.2 and m is not None and rm is not None and m <= rm + 0.02
+    ok = ok and good
+    robots[i] = {"commanded": n, "moved_m": moved, "median_tracking_error_m": m,
+                 "in_process_median_m": rm, "ok": good}
+ok = ok and e is not None and ref_e is not None and abs(e - ref_e) <= 1.5
+print(json.dumps({"ok": ok, "state": state, "ticks": ticks, "final_ebar_pct": e,
+                  "in_process_final_ebar_pct": ref_e, "robots": robots}, separators=(",", ":")))
+EOF
+)
+    if [ "$(echo "$cl_detail" | jget 'd["ok"]' 2>/dev/null)" = True ]; then
+        record closed_loop true "$cl_detail"
+    else
+        record closed_loop false "{\"id\":\"$CL\",\"detail\":${cl_detail:-null},\"reference\":$(jstr "$(tail -n3 "$WORK/reference.log")")}"
+    fi
+fi
+
 TRIAL=$(start_trial 7)
 if [ -z "$TRIAL" ]; then
     record trial false "$(jstr "POST /api/v1/trials failed: $(cat "$WORK/start.out")")"
@@ -374,6 +467,30 @@ EOF
     }
     ev2=$(lost_found 2)
     ev2_ok=$?
+    # steered again: robot_lost, then robot_found, then commands and motion of the robot
+    fetch "$TRIAL" "$WORK/kill-trial"
+    steered=$("$PY" - "$WORK/kill-trial" 2 <<'EOF'
+import csv, json, os, sys
+d, rid = sys.argv[1], sys.argv[2]
+def rows(name):
+    p = os.path.join(d, name)
+    return list(csv.DictReader(open(p))) if os.path.exists(p) else []
+p = os.path.join(d, "events.jsonl")
+ev = [json.loads(l) for l in open(p) if l.strip()] if os.path.exists(p) else []
+mine = [e for e in ev if str((e.get("detail") or {}).get("robot")) == rid]
+lost = next((e["tick"] for e in mine if e["event"] == "robot_lost"), None)
+found = next((e["tick"] for e in mine if e["event"] == "robot_found" and lost is not None and e["tick"] > lost), None)
+after = [r for r in rows("commands.csv") if r["robot"] == rid and found is not None and int(r["tick"]) > found]
+track = [(float(r["x_m"]), float(r["y_m"])) for r in rows("positions.csv")
+         if r["kind"] == "robot" and r["index"] == rid and found is not None and int(r["tick"]) > found]
+moved = max((((x - track[0][0]) ** 2 + (y - track[0][1]) ** 2) ** 0.5 for x, y in track), default=0.0)
+ok = lost is not None and found is not None and len(after) >= 20 and moved > 0.01
+print(json.dumps({"lost_tick": lost, "found_tick": found, "commands_after": len(after),
+                  "moved_after_m": round(moved, 3), "ok": ok}, separators=(",", ":")))
+sys.exit(0 if ok else 1)
+EOF
+)
+    steered_ok=$?
     ev3=$(lost_found 3)
     ev3_ok=$?
     reason=$(jcheck "$WORK/trial-check.json" | jget 'd["reason"]' 2>/dev/null)
@@ -385,12 +502,12 @@ EOF
     fi
     # detail LOST_S FOUND_S EVENTS [MORE]: the check's JSON detail
     detail() { echo "{\"lost_after_s\":${1:-null},\"found_after_s\":${2:-null},\"events\":$3${4:+,$4}}"; }
-    if [ -n "$lost_s" ] && [ -n "$found_s" ] && [ "$ev2_ok" -eq 0 ]; then
+    if [ -n "$lost_s" ] && [ -n "$found_s" ] && [ "$ev2_ok" -eq 0 ] && [ "$steered_ok" -eq 0 ]; then
         ok=true
     else
         ok=false
     fi
-    record kill "$ok" "$(detail "$lost_s" "$found_s" "${ev2:-null}" "\"restarted_by\":\"$restarted_by\"")"
+    record kill "$ok" "$(detail "$lost_s" "$found_s" "${ev2:-null}" "\"restarted_by\":\"$restarted_by\",\"steered_again\":${steered:-null}")"
     if [ -n "$cut_lost_s" ] && [ -n "$cut_found_s" ] && [ "$ev3_ok" -eq 0 ]; then
         record netcut true "$(detail "$cut_lost_s" "$cut_found_s" "$ev3")"
     else
@@ -417,8 +534,8 @@ ports = {int(f[1].split(":")[1], 16) for f in (l.split() for l in net.splitlines
 print(" ".join(map(str, sorted(ports))))')
 published=$("$DOCKER" port "$STATION" | tr '\n' ';')
 exposed=$("$DOCKER" image inspect -f '{{range $p, $_ := .Config.ExposedPorts}}{{$p}} {{end}}' "$IMAGE" | sed 's/ $//')
-if [ -n "$uid" ] && [ "$uid" != 0 ] && [ "$proc_uid" = "$uid,$uid" ] && [ "$listening" = "7400 8080" ] &&
-    [ "$exposed" = "7400/tcp 8080/tcp" ] && [ "$published" = "8080/tcp -> 127.0.0.1:$SWARMLAB_HTTP_PORT;" ]; then
+if [ -n "$uid" ] && [ "$uid" != 0 ] && [ "$proc_uid" = "$uid,$uid" ] && [ "$listening" = "7400 7401 8080" ] &&
+    [ "$exposed" = "7400/tcp 7401/tcp 8080/tcp" ] && [ "$published" = "8080/tcp -> 127.0.0.1:$SWARMLAB_HTTP_PORT;" ]; then
     ok=true
 else
     ok=false

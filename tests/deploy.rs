@@ -67,6 +67,10 @@ fn compose_has_station_and_four_sim_robots() {
     assert_eq!(cmd.first().map(String::as_str), Some("serve"));
     assert!(cmd.iter().any(|a| a == "station.spawn_sim_robots=false"));
     assert!(cmd.iter().any(|a| a.contains("0.0.0.0:7400")));
+    // the robot-sims' default pose port (the robot port + 1), on the compose network
+    assert!(cmd
+        .iter()
+        .any(|a| a == "camera.pose_listen=\"0.0.0.0:7401\""));
     assert!(station.get("profiles").is_none(), "station runs by default");
     assert_healthcheck(station, "station");
     let vols = strings(&station["volumes"]);
@@ -263,7 +267,7 @@ fn dockerfile_copies_existing_files_and_declares_runtime() {
     }
     assert!(text.contains("HEALTHCHECK") && text.contains("/api/v1/health"));
     assert!(text.contains("VOLUME"));
-    assert!(text.contains("EXPOSE 8080 7400"));
+    assert!(text.contains("EXPOSE 8080 7400 7401"));
     let user = text
         .lines()
         .filter_map(|l| l.trim().strip_prefix("USER "))
