@@ -107,7 +107,7 @@ fn keyed(secret: &[u8]) -> Result<HmacSha256, AuthError> {
 }
 
 /// HMAC-SHA256 of `secret` over the concatenation of `parts`.
-pub(crate) fn mac_over(secret: &[u8], parts: &[&[u8]]) -> Result<[u8; MAC_BYTES], AuthError> {
+pub fn mac_over(secret: &[u8], parts: &[&[u8]]) -> Result<[u8; MAC_BYTES], AuthError> {
     let mut m = keyed(secret)?;
     for p in parts {
         m.update(p);

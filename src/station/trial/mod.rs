@@ -30,6 +30,7 @@ pub mod api;
 mod camera;
 #[cfg(feature = "fault-injection")]
 mod fault_injection;
+mod observed;
 mod robots;
 pub(in crate::station) mod run;
 pub mod safety;

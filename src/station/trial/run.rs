@@ -63,6 +63,8 @@ pub(in crate::station) struct Run {
     pub(in crate::station) figures: RunFigures,
     /// What the operator API keeps of this trial (queued changes, frames' extras).
     pub(in crate::station) api: ApiState,
+    /// Whether the camera observes each robot, and the tick held for unobserved ones.
+    pub(in crate::station) observed: super::observed::Watch,
     /// A fault a test injected, applied to the next tick.
     #[cfg(feature = "fault-injection")]
     pub(in crate::station) fault: Option<crate::station::faults::Fault>,
@@ -194,6 +196,7 @@ impl Run {
             last_fired: None,
             figures: RunFigures::default(),
             api,
+            observed: super::observed::Watch::new(cfg),
             #[cfg(feature = "fault-injection")]
             fault: None,
         })

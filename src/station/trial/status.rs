@@ -15,6 +15,8 @@ pub struct RobotStatus {
     /// Firmware version from the robot's `hello`, while connected.
     pub firmware: Option<String>,
     pub track: Option<TrackStatus>,
+    /// The camera detected it within `camera.stall_timeout_ms` (trial time).
+    pub observed: bool,
     pub pose: Option<Pose>,
     /// Distance from the robot's point B to its reference at its last tracked tick (`None`
     /// until the robot was tracked in this trial).
@@ -99,6 +101,7 @@ impl Supervisor {
                         conn_id: l.map(|l| l.conn_id),
                         firmware: l.map(|l| l.hello.firmware.as_str().to_string()),
                         track: s.estimate.map(|e| e.status),
+                        observed: self.run.observed.observed(s.id),
                         pose: s.estimate.map(|e| e.pose),
                         tracking_error_m: s.tracking_error_m,
                         rtt_us: l.and_then(|l| l.rtt_us),

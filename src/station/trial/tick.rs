@@ -72,14 +72,18 @@ impl Supervisor {
     /// leashed to them.
     fn drive_robots(&mut self, seq: u64, periods: u64) -> (Integrate, Vec<CommandRow>) {
         self.robot_inputs.clear();
+        let hold = self.unobserved_holds(); // observed.rs: stop_and_pause for an unobserved robot
         for s in &self.slots {
             let est = s.estimate.filter(|e| s.active && e.pose.is_finite());
             self.robot_inputs.push(RobotIn {
                 id: s.id,
                 ref_index: s.ref_index,
                 pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
-                // a robot stopped by the operator is inactive (stopped, avoided)
-                active: est.is_some() && self.links.contains_key(&s.id) && !self.latches.held(s.id),
+                // a robot stopped by the operator (or held for an unobserved one) is inactive
+                active: est.is_some()
+                    && self.links.contains_key(&s.id)
+                    && !self.latches.held(s.id)
+                    && !hold,
             });
         }
         let step = self.stepper.step(
@@ -233,12 +237,14 @@ impl Supervisor {
     /// Admits a tick: `None` when it is not run now (no running trial: answered at once; a
     /// paused trial parks it; one in flight: dropped and counted). Otherwise it is in flight,
     /// its live changes are applied at this boundary, and its context is returned.
-    fn admit(&mut self, tick: Tick) -> Option<TickCtx> {
+    fn admit(&mut self, tick: Tick, ctx: &mut Context<Self>) -> Option<TickCtx> {
         if self.run.state != Lifecycle::Running {
             self.clock.do_send(TickDone { seq: tick.seq });
             return None;
         }
         let tick = self.api_hold(tick)?; // a paused trial holds its tick (the clock waits)
+        // stop_and_pause: held until the unobserved robots are seen (observed.rs)
+        let tick = self.hold_for_unobserved(tick, ctx)?;
         if self.run.in_flight.is_some() {
             self.run.counters.dropped_ticks += 1;
             return None;
@@ -415,7 +421,7 @@ impl Handler<Tick> for Supervisor {
     type Result = ();
     /// One tick as its named stages: observe -> compute -> drive -> settle -> conclude.
     fn handle(&mut self, tick: Tick, ctx: &mut Context<Self>) {
-        let Some(c) = self.admit(tick) else {
+        let Some(c) = self.admit(tick, ctx) else {
             return;
         };
         let fut = self

@@ -101,9 +101,16 @@ impl Supervisor {
                     x: q[0],
                     y: q[1],
                     theta: e.pose.theta,
+                    observed: self.run.observed.observed(slot.id),
                 });
             }
         }
+        let unobserved = self
+            .slots
+            .iter()
+            .filter(|s| self.links.contains_key(&s.id) && !self.run.observed.observed(s.id))
+            .map(|s| s.id.to_string())
+            .collect();
         let modes = match &self.run.api.desired {
             Some(d) => d.means(t).iter().map(|(m, _)| m[..2].to_vec()).collect(),
             None => Vec::new(),
@@ -115,6 +122,7 @@ impl Supervisor {
             dim: 2,
             agents,
             robots,
+            unobserved,
             references,
             metrics: FrameMetrics {
                 l2_error_sq: out.l2_error_sq,
