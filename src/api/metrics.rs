@@ -10,6 +10,7 @@ use axum::response::{IntoResponse, Response};
 
 use prometheus::{Encoder, Gauge, GaugeVec, Opts, Registry, TextEncoder};
 
+use super::handle::StationStatus;
 use super::state::AppState;
 
 /// Gauges of one scrape, read from the station's status.
@@ -45,6 +46,29 @@ impl Scrape {
 pub async fn metrics(State(s): State<AppState>) -> Response {
     let st = s.station.status().await;
     let mut e = Scrape(Registry::new());
+    trial_gauges(&mut e, &st);
+    robot_gauges(&mut e, &st);
+    e.gauge(
+        "swarmlab_ws_clients",
+        "Connected WebSocket clients.",
+        s.clients.load(Ordering::Relaxed) as f64,
+    );
+    let mut families = s.metrics.gather();
+    families.extend(e.0.gather());
+    let encoder = TextEncoder::new();
+    let mut body = Vec::new();
+    if let Err(err) = encoder.encode(&families, &mut body) {
+        tracing::warn!(error = %err, "metrics: encoding failed");
+    }
+    (
+        [(header::CONTENT_TYPE, encoder.format_type().to_string())],
+        body,
+    )
+        .into_response()
+}
+
+/// The current trial's gauges.
+fn trial_gauges(e: &mut Scrape, st: &StationStatus) {
     let running = st.state == "running";
     e.gauge(
         "swarmlab_trial_running",
@@ -71,6 +95,11 @@ pub async fn metrics(State(s): State<AppState>) -> Response {
         "Nominal control-loop rate.",
         st.target_rate_hz,
     );
+}
+
+/// The robots' gauges.
+fn robot_gauges(e: &mut Scrape, st: &StationStatus) {
+    let running = st.state == "running";
     let count = |f: &dyn Fn(&super::handle::RobotInfo) -> bool| {
         st.robots.iter().filter(|r| f(r)).count() as f64
     };
@@ -108,21 +137,4 @@ pub async fn metrics(State(s): State<AppState>) -> Response {
         "Last ping round-trip time per robot.",
         &rtt,
     );
-    e.gauge(
-        "swarmlab_ws_clients",
-        "Connected WebSocket clients.",
-        s.clients.load(Ordering::Relaxed) as f64,
-    );
-    let mut families = s.metrics.gather();
-    families.extend(e.0.gather());
-    let encoder = TextEncoder::new();
-    let mut body = Vec::new();
-    if let Err(err) = encoder.encode(&families, &mut body) {
-        tracing::warn!(error = %err, "metrics: encoding failed");
-    }
-    (
-        [(header::CONTENT_TYPE, encoder.format_type().to_string())],
-        body,
-    )
-        .into_response()
 }

@@ -16,6 +16,7 @@ use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{RawQuery, State};
 use axum::response::Response;
 use serde::Serialize;
+use tokio::sync::watch;
 
 use super::error::ApiError;
 use super::handle::{DensityGrid, Frame};
@@ -214,7 +215,21 @@ async fn client(s: AppState, mut socket: WebSocket, options: StreamOptions) {
         density_only = options.density_only,
         "stream client connected"
     );
-    let mut rx = s.station.subscribe();
+    let why = stream_frames(&s, &mut socket, &options, s.station.subscribe()).await;
+    tracing::info!(
+        clients = s.clients.load(Ordering::Relaxed).saturating_sub(1),
+        reason = why,
+        "stream client disconnected"
+    );
+}
+
+/// Streams frames to one client until it goes; returns why it went.
+async fn stream_frames(
+    s: &AppState,
+    socket: &mut WebSocket,
+    options: &StreamOptions,
+    mut rx: watch::Receiver<Arc<Frame>>,
+) -> &'static str {
     let mut last_seq = 0u64;
     let mut window = Window::default();
     // The current frame first, so a client sees the state at once.
@@ -222,68 +237,63 @@ async fn client(s: AppState, mut socket: WebSocket, options: StreamOptions) {
     let mut sent = (first.trial.clone(), first.tick);
     let mut waiting: Option<Arc<Frame>> = None;
     let mut full_since: Option<tokio::time::Instant> = None;
-    let mut why = "send failed or timed out";
-    if send(
-        &mut socket,
-        encode_for(&options, &first, &mut last_seq),
+    if !send(
+        socket,
+        encode_for(options, &first, &mut last_seq),
         &mut window,
     )
     .await
     {
-        s.metrics.ws_frames_sent.inc();
-        why = loop {
-            // a frame that waited for the window goes out as soon as it opens
-            if window.open() {
-                full_since = None;
-                if let Some(frame) = waiting.take() {
-                    s.metrics
-                        .ws_frames_dropped
-                        .add(skipped(Some((&sent.0, sent.1)), &frame));
-                    if !send(
-                        &mut socket,
-                        encode_for(&options, &frame, &mut last_seq),
-                        &mut window,
-                    )
-                    .await
-                    {
-                        break "send failed or timed out";
-                    }
-                    s.metrics.ws_frames_sent.inc();
-                    sent = (frame.trial.clone(), frame.tick);
-                }
-            } else if full_since
-                .get_or_insert_with(tokio::time::Instant::now)
-                .elapsed()
-                > STALL_TIMEOUT
-            {
-                break "stopped reading";
-            }
-            tokio::select! {
-                changed = rx.changed() => {
-                    if changed.is_err() {
-                        break "station stopped";
-                    }
-                    let frame: Arc<Frame> = rx.borrow_and_update().clone();
-                    if options.wants(&frame, last_seq) {
-                        // the newest replaces an older one still waiting
-                        waiting = Some(frame);
-                    }
-                }
-                msg = socket.recv() => match msg {
-                    Some(Ok(Message::Close(_))) | None => break "closed by the client",
-                    Some(Err(_)) => break "connection error",
-                    Some(Ok(Message::Pong(p))) => window.ack(&p),
-                    Some(Ok(_)) => {}
-                },
-                _ = tokio::time::sleep(Duration::from_secs(1)), if !window.open() => {}
-            }
-        };
+        return "send failed or timed out";
     }
-    tracing::info!(
-        clients = s.clients.load(Ordering::Relaxed).saturating_sub(1),
-        reason = why,
-        "stream client disconnected"
-    );
+    s.metrics.ws_frames_sent.inc();
+    loop {
+        // a frame that waited for the window goes out as soon as it opens
+        if window.open() {
+            full_since = None;
+            if let Some(frame) = waiting.take() {
+                s.metrics
+                    .ws_frames_dropped
+                    .add(skipped(Some((&sent.0, sent.1)), &frame));
+                if !send(
+                    socket,
+                    encode_for(options, &frame, &mut last_seq),
+                    &mut window,
+                )
+                .await
+                {
+                    return "send failed or timed out";
+                }
+                s.metrics.ws_frames_sent.inc();
+                sent = (frame.trial.clone(), frame.tick);
+            }
+        } else if full_since
+            .get_or_insert_with(tokio::time::Instant::now)
+            .elapsed()
+            > STALL_TIMEOUT
+        {
+            return "stopped reading";
+        }
+        tokio::select! {
+            changed = rx.changed() => {
+                if changed.is_err() {
+                    return "station stopped";
+                }
+                let frame: Arc<Frame> = rx.borrow_and_update().clone();
+                if options.wants(&frame, last_seq) {
+                    // the newest replaces an older one still waiting
+                    waiting = Some(frame);
+                }
+            }
+            msg = socket.recv() => match msg {
+                Some(Ok(Message::Close(_))) | None => return "closed by the client",
+                Some(Err(_)) => return "connection error",
+                Some(Ok(Message::Pong(p))) => window.ack(&p),
+                Some(Ok(_)) => {}
+            },
+            _ = tokio::time::sleep(Duration::from_secs(1)), if !window.open() => {}
+        }
+    }
 }
 
 /// Sends one frame and the ping that acknowledges it.

@@ -307,8 +307,11 @@ fn pose_publisher(opts: &SimOptions) -> Option<PosePublisher> {
     Some(PosePublisher::start(addr, opts.id, key))
 }
 
-/// Runs a simulated robot until `stop` is set; returns its final pose.
-pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
+/// The firmware core of a simulated robot, on simulated hardware.
+type SimCore = Robot<TcpByteStream, MockPwm, MockPwm, FixedBattery, NoLed, NoStore>;
+
+/// The robot core for `opts`, and the true servo calibration its wheels turn by.
+fn sim_core(opts: &SimOptions) -> (SimCore, [WheelCalibration; 2]) {
     let mut cfg = RobotConfig::new(opts.id);
     cfg.geometry = opts.geometry;
     cfg.secret = opts
@@ -316,14 +319,12 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
         .as_deref()
         .and_then(|s| swarmlab_robot_core::Secret::new(s.as_bytes()));
     rand::Rng::fill(&mut rand::thread_rng(), &mut cfg.nonce_seed[..]);
-    let geometry = cfg.geometry;
-    let servo = cfg.servo;
     let mounting = Calibration::default().wheels;
     let truth = [0, 1].map(|w| WheelCalibration {
         deadband_us: 0.0,
         ..mounting[w].with_trim(opts.servo_truth[w])
     });
-    let mut robot = Robot::new(
+    let robot = Robot::new(
         cfg,
         Hardware {
             stream: TcpByteStream::new(opts.station),
@@ -334,38 +335,51 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
             store: NoStore,
         },
     );
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let noise = Normal::new(0.0, opts.wheel_noise.max(1e-300))
-        .ok()
-        .filter(|_| opts.wheel_noise > 0.0);
-    let mut pose = opts.initial;
-    let mut applied = 0u32;
-    let mut applied_drive: Option<(u32, u32)> = None;
-    let publisher = pose_publisher(&opts);
-    let publish = |pose: Pose, applied: u32| {
-        let p = TruePose {
-            pose,
-            applied_seq: applied,
-        };
-        if let Some(w) = &opts.world {
-            w.set(opts.id, p);
+    (robot, truth)
+}
+
+/// The simulated body: its pose, exact unicycle physics with optional wheel noise, and the
+/// commands on their way to the wheels (wall-clock latency).
+struct Body {
+    pose: Pose,
+    geometry: Geometry,
+    noise: Option<Normal<f64>>,
+    rng: ChaCha8Rng,
+    /// Wheel speeds waiting out the latency, with when they reach the wheels.
+    delayed: VecDeque<(Instant, [f32; 2])>,
+    /// Wheel speeds applied now (wall-clock physics).
+    current: [f32; 2],
+    /// Lockstep: the drive whose motion the pose includes.
+    applied_drive: Option<(u32, u32)>,
+    last: Instant,
+}
+
+impl Body {
+    fn new(opts: &SimOptions, now: Instant) -> Self {
+        Self {
+            pose: opts.initial,
+            geometry: opts.geometry,
+            noise: Normal::new(0.0, opts.wheel_noise.max(1e-300))
+                .ok()
+                .filter(|_| opts.wheel_noise > 0.0),
+            rng: ChaCha8Rng::seed_from_u64(opts.seed),
+            delayed: VecDeque::new(),
+            current: [0.0; 2],
+            applied_drive: None,
+            last: now,
         }
-        if let Some(s) = &publisher {
-            s.publish(p);
-        }
-    };
-    publish(pose, applied);
-    let start = Instant::now();
-    let mut last = start;
-    let mut delayed: VecDeque<(Instant, [f32; 2])> = VecDeque::new();
-    let mut current = [0.0f32; 2];
-    let integrate = |pose: &mut Pose, wheels: [f32; 2], dt: f64, rng: &mut ChaCha8Rng| {
+    }
+
+    /// Moves the pose by wheel speeds `wheels` held for `dt` seconds.
+    fn integrate(&mut self, wheels: [f32; 2], dt: f64) {
         let mut w = [f64::from(wheels[0]), f64::from(wheels[1])];
-        if let Some(n) = noise {
-            w.iter_mut().for_each(|x| *x *= 1.0 + n.sample(rng));
+        if let Some(n) = self.noise {
+            w.iter_mut()
+                .for_each(|x| *x *= 1.0 + n.sample(&mut self.rng));
         }
-        let (v, om) = geometry.wheels_to_twist([w[0] as f32, w[1] as f32]);
+        let (v, om) = self.geometry.wheels_to_twist([w[0] as f32, w[1] as f32]);
         let (v, om) = (f64::from(v), f64::from(om));
+        let pose = &mut self.pose;
         // exact unicycle step for constant (v, omega)
         if om.abs() < 1e-9 {
             pose.x += v * pose.theta.cos() * dt;
@@ -376,58 +390,106 @@ pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
             pose.y -= v / om * (th2.cos() - pose.theta.cos());
             pose.theta = th2;
         }
-    };
-    let probe = |now: Instant, out: Polled| {
-        if let Some(p) = &opts.probe {
+    }
+
+    /// Seconds since the previous call.
+    fn elapsed(&mut self, now: Instant) -> f64 {
+        let dt = now.duration_since(self.last).as_secs_f64();
+        self.last = now;
+        dt
+    }
+
+    /// Lockstep physics: each new drive moves the robot for exactly one tick; a calibration
+    /// spin (no drive commands) by the wall clock. The drive seq when the pose moved.
+    fn lockstep(&mut self, now: Instant, p: &Polled, tick_hz: f64) -> Option<u32> {
+        let dt = self.elapsed(now);
+        if p.state == RobotState::Calibrating {
+            self.integrate(p.wheels, dt);
+            return Some(self.applied_drive.map_or(0, |(_, seq)| seq));
+        }
+        // a new drive (a new trial restarts seq in a new epoch)
+        let drive = p.seq.filter(|d| self.applied_drive != Some(*d))?;
+        self.integrate(p.wheels, 1.0 / tick_hz);
+        self.applied_drive = Some(drive);
+        Some(drive.1)
+    }
+
+    /// Wall-clock physics: the wheel speeds reach the wheels after `latency`; the pose moves
+    /// by the speeds applied. Returns the speeds applied now.
+    fn wall(&mut self, now: Instant, wheels: [f32; 2], latency: Duration) -> [f32; 2] {
+        self.delayed.push_back((now + latency, wheels));
+        while self.delayed.front().is_some_and(|(t, _)| *t <= now) {
+            if let Some((_, w)) = self.delayed.pop_front() {
+                self.current = w;
+            }
+        }
+        let dt = self.elapsed(now);
+        self.integrate(self.current, dt);
+        self.current
+    }
+}
+
+/// Where a simulated robot's true pose goes: the station's world (in process) or its pose
+/// stream (another process), and what it did to its probe.
+struct Outputs<'a> {
+    opts: &'a SimOptions,
+    publisher: Option<PosePublisher>,
+}
+
+impl Outputs<'_> {
+    fn publish(&self, pose: Pose, applied_seq: u32) {
+        let p = TruePose { pose, applied_seq };
+        if let Some(w) = &self.opts.world {
+            w.set(self.opts.id, p);
+        }
+        if let Some(s) = &self.publisher {
+            s.publish(p);
+        }
+    }
+
+    fn probe(&self, now: Instant, out: Polled) {
+        if let Some(p) = &self.opts.probe {
             if let Ok(mut p) = p.lock() {
                 p.update(now, out);
             }
         }
+    }
+}
+
+/// Runs a simulated robot until `stop` is set; returns its final pose.
+pub fn run_sim_robot(opts: SimOptions, stop: &AtomicBool) -> Pose {
+    let (mut robot, truth) = sim_core(&opts);
+    let servo = robot.config().servo;
+    let out = Outputs {
+        opts: &opts,
+        publisher: pose_publisher(&opts),
     };
+    let start = Instant::now();
+    let mut body = Body::new(&opts, start);
+    out.publish(body.pose, 0);
+    let latency = Duration::from_millis(opts.latency_ms);
     while !stop.load(Ordering::SeqCst) {
         let now = Instant::now();
         let now_ms = now.duration_since(start).as_millis() as u64;
-        let out = robot.poll(now_ms);
-        let wheels = true_wheel_speeds(&servo, &truth, out.pulse_us);
+        let pulses = robot.poll(now_ms).pulse_us;
         let mut polled = Polled {
-            wheels,
+            wheels: true_wheel_speeds(&servo, &truth, pulses),
             state: robot.robot_state(now_ms),
             link_running: robot.link_state() == LinkState::Running,
             seq: robot.last_drive(),
         };
         if opts.per_command {
-            probe(now, polled);
-            let dt = now.duration_since(last).as_secs_f64();
-            last = now;
-            if polled.state == RobotState::Calibrating {
-                // a calibration spin has no drive commands: it runs by the wall clock
-                integrate(&mut pose, wheels, dt, &mut rng);
-                publish(pose, applied);
-            } else if let Some((epoch, seq)) = robot.last_drive() {
-                // a new drive (a new trial restarts seq in a new epoch)
-                if applied_drive != Some((epoch, seq)) {
-                    integrate(&mut pose, wheels, 1.0 / opts.tick_hz, &mut rng);
-                    applied = seq;
-                    applied_drive = Some((epoch, seq));
-                    publish(pose, applied);
-                }
+            out.probe(now, polled);
+            if let Some(applied) = body.lockstep(now, &polled, opts.tick_hz) {
+                out.publish(body.pose, applied);
             }
             std::thread::sleep(Duration::from_micros(300));
         } else {
-            delayed.push_back((now + Duration::from_millis(opts.latency_ms), wheels));
-            while delayed.front().is_some_and(|(t, _)| *t <= now) {
-                if let Some((_, w)) = delayed.pop_front() {
-                    current = w;
-                }
-            }
-            let dt = now.duration_since(last).as_secs_f64();
-            last = now;
-            integrate(&mut pose, current, dt, &mut rng);
-            polled.wheels = current;
-            probe(now, polled);
-            publish(pose, robot.last_seq().unwrap_or(0));
+            polled.wheels = body.wall(now, polled.wheels, latency);
+            out.probe(now, polled);
+            out.publish(body.pose, robot.last_seq().unwrap_or(0));
             std::thread::sleep(Duration::from_millis(2));
         }
     }
-    pose
+    body.pose
 }

@@ -10,7 +10,7 @@ use swarmlab_protocol::{Calibrate, CalibrationStored, StationToRobot, StoreCalib
 use tokio::sync::mpsc;
 
 use super::{CalibrationError, CalibrationPlan, MotorCalibration, SpinRecord, StoredAck};
-use crate::robotics::motor_fit::{fit_motors, FitSettings, SpinSample};
+use crate::robotics::motor_fit::{fit_motors, FitSettings, MotorFit, SpinSample};
 use crate::robotics::wheel_odometry::{wheel_travel, window_speed, TrackPoint};
 use crate::station::camera::Observe;
 use crate::station::estimator::{Estimator, TrackStatus};
@@ -149,131 +149,192 @@ impl Session {
         }
     }
 
+    /// The whole calibration: find the robot, spin each wheel at each pulse, fit the motors
+    /// from the camera's track, store the fit on the robot (if asked), save the result file.
     pub(super) async fn run(mut self) -> Result<MotorCalibration, CalibrationError> {
         let (tx, mut rx) = mpsc::channel(16);
-        let robot = self.robot;
-        // find the robot first
-        let found = Instant::now() + FIND_TIMEOUT;
-        while self.sampler.track.len() < 3 {
-            if Instant::now() >= found {
-                return Err(CalibrationError::NotSeen(robot));
-            }
-            self.sampler.run_for(self.sampler.period).await?;
-        }
-        let settle = Duration::from_millis(u64::from(self.plan.settle_ms));
-        let spin = Duration::from_millis(u64::from(self.plan.duration_ms));
-        let mut runs = Vec::new();
-        for wheel in [Wheel::Left, Wheel::Right] {
-            for &pulse_us in &self.plan.pulses_us.clone() {
-                let cmd = Calibrate {
-                    wheel,
-                    pulse_us,
-                    duration_ms: self.plan.duration_ms,
-                };
-                let sent_s = self.sampler.now_s();
-                self.link.calibration(SendCalibration {
-                    msg: StationToRobot::Calibrate(cmd),
-                    replies: tx.clone(),
-                });
-                let r = self
-                    .sampler
-                    .until_reply(&mut rx, spin + REPLY_GRACE, "calibration_report")
-                    .await?;
-                let reported_s = self.sampler.now_s();
-                match r {
-                    CalibrationReply::Report(rep)
-                        if rep.wheel == wheel && rep.pulse_us == pulse_us && !rep.aborted =>
-                    {
-                        runs.push((wheel, pulse_us, rep.duration_ms, sent_s, reported_s));
-                    }
-                    CalibrationReply::Report(rep) => {
-                        return Err(CalibrationError::UnexpectedReply {
-                            robot,
-                            detail: format!(
-                                "spin of the {} wheel at {pulse_us} us reported as {} wheel at {} us{}",
-                                wheel_name(wheel),
-                                wheel_name(rep.wheel),
-                                rep.pulse_us,
-                                if rep.aborted { ", aborted" } else { "" }
-                            ),
-                        })
-                    }
-                    other => return Err(self.refused(other)),
-                }
-                self.sampler.run_for(settle).await?;
-            }
-        }
+        self.find().await?;
+        let runs = self.spin_all(&tx, &mut rx).await?;
         let track = std::mem::take(&mut self.sampler.track);
-        let travel = wheel_travel(&track, self.axle_length_m)?;
-        let mut spins = Vec::new();
-        let mut samples = Vec::new();
-        for (wheel, pulse_us, duration_ms, sent_s, reported_s) in runs {
-            let d = f64::from(duration_ms) / 1000.0;
-            // the spin began between sending and (report - duration): skip that slack
-            let slack = (reported_s - sent_s - d).max(0.0);
-            let window_s = [sent_s + slack + EDGE_S, sent_s + d - EDGE_S];
-            let v = window_speed(&track, &travel, window_s[0], window_s[1])?;
-            let len = window_s[1] - window_s[0];
-            let w = wheel.index();
-            samples.push(SpinSample {
-                wheel,
-                pulse_us,
-                duration_s: len,
-                travel_m: v[w] * len,
-            });
-            spins.push(SpinRecord {
-                wheel,
-                pulse_us,
-                duration_ms,
-                sent_s,
-                reported_s,
-                window_s,
-                wheel_speed_m_s: v,
-                speed_rad_s: v[w] / self.wheel_radius_m,
-            });
-        }
+        let (samples, spins) = self.measure(&track, runs)?;
         let fit = fit_motors(
             &samples,
             &FitSettings::firmware_defaults(self.wheel_radius_m),
         )?;
         let stored = if self.plan.store {
-            self.link.calibration(SendCalibration {
-                msg: StationToRobot::StoreCalibration(StoreCalibration {
-                    left: fit.left.trim(),
-                    right: fit.right.trim(),
-                }),
-                replies: tx.clone(),
-            });
-            match self
-                .sampler
-                .until_reply(&mut rx, REPLY_GRACE, "calibration_stored")
-                .await?
-            {
-                CalibrationReply::Stored(CalibrationStored { ok, left, right }) => {
-                    Some(StoredAck {
-                        ok,
-                        left: [left.trim_us, left.gain],
-                        right: [right.trim_us, right.gain],
-                    })
-                }
-                // the robot answers a refused store with an error line, then calibration_stored
-                CalibrationReply::Error(_) => match self
-                    .sampler
-                    .until_reply(&mut rx, REPLY_GRACE, "calibration_stored")
-                    .await?
-                {
-                    CalibrationReply::Stored(s) => Some(StoredAck {
-                        ok: false,
-                        left: [s.left.trim_us, s.left.gain],
-                        right: [s.right.trim_us, s.right.gain],
-                    }),
-                    other => return Err(self.refused(other)),
-                },
-                other => return Err(self.refused(other)),
-            }
+            Some(self.store(&fit, &tx, &mut rx).await?)
         } else {
             None
         };
+        self.save(fit, spins, track, stored)
+    }
+
+    /// Samples the camera until it has seen the robot three times.
+    async fn find(&mut self) -> Result<(), CalibrationError> {
+        let found = Instant::now() + FIND_TIMEOUT;
+        while self.sampler.track.len() < 3 {
+            if Instant::now() >= found {
+                return Err(CalibrationError::NotSeen(self.robot));
+            }
+            self.sampler.run_for(self.sampler.period).await?;
+        }
+        Ok(())
+    }
+
+    /// Every spin of the plan, each wheel at each pulse, with the camera sampling meanwhile.
+    async fn spin_all(
+        &mut self,
+        tx: &mpsc::Sender<CalibrationReply>,
+        rx: &mut mpsc::Receiver<CalibrationReply>,
+    ) -> Result<Vec<Spun>, CalibrationError> {
+        let settle = Duration::from_millis(u64::from(self.plan.settle_ms));
+        let mut runs = Vec::new();
+        for wheel in [Wheel::Left, Wheel::Right] {
+            for &pulse_us in &self.plan.pulses_us.clone() {
+                runs.push(self.spin(wheel, pulse_us, tx, rx).await?);
+                self.sampler.run_for(settle).await?;
+            }
+        }
+        Ok(runs)
+    }
+
+    /// One spin: the command sent, the robot's report awaited and checked.
+    async fn spin(
+        &mut self,
+        wheel: Wheel,
+        pulse_us: u16,
+        tx: &mpsc::Sender<CalibrationReply>,
+        rx: &mut mpsc::Receiver<CalibrationReply>,
+    ) -> Result<Spun, CalibrationError> {
+        let spin = Duration::from_millis(u64::from(self.plan.duration_ms));
+        let cmd = Calibrate {
+            wheel,
+            pulse_us,
+            duration_ms: self.plan.duration_ms,
+        };
+        let sent_s = self.sampler.now_s();
+        self.link.calibration(SendCalibration {
+            msg: StationToRobot::Calibrate(cmd),
+            replies: tx.clone(),
+        });
+        let r = self
+            .sampler
+            .until_reply(rx, spin + REPLY_GRACE, "calibration_report")
+            .await?;
+        let reported_s = self.sampler.now_s();
+        match r {
+            CalibrationReply::Report(rep)
+                if rep.wheel == wheel && rep.pulse_us == pulse_us && !rep.aborted =>
+            {
+                Ok(Spun {
+                    wheel,
+                    pulse_us,
+                    duration_ms: rep.duration_ms,
+                    sent_s,
+                    reported_s,
+                })
+            }
+            CalibrationReply::Report(rep) => Err(CalibrationError::UnexpectedReply {
+                robot: self.robot,
+                detail: format!(
+                    "spin of the {} wheel at {pulse_us} us reported as {} wheel at {} us{}",
+                    wheel_name(wheel),
+                    wheel_name(rep.wheel),
+                    rep.pulse_us,
+                    if rep.aborted { ", aborted" } else { "" }
+                ),
+            }),
+            other => Err(self.refused(other)),
+        }
+    }
+
+    /// Each spin's wheel speed from the track, over the spin's window less its edges.
+    fn measure(
+        &self,
+        track: &[TrackPoint],
+        runs: Vec<Spun>,
+    ) -> Result<(Vec<SpinSample>, Vec<SpinRecord>), CalibrationError> {
+        let travel = wheel_travel(track, self.axle_length_m)?;
+        let mut spins = Vec::new();
+        let mut samples = Vec::new();
+        for r in runs {
+            let d = f64::from(r.duration_ms) / 1000.0;
+            // the spin began between sending and (report - duration): skip that slack
+            let slack = (r.reported_s - r.sent_s - d).max(0.0);
+            let window_s = [r.sent_s + slack + EDGE_S, r.sent_s + d - EDGE_S];
+            let v = window_speed(track, &travel, window_s[0], window_s[1])?;
+            let len = window_s[1] - window_s[0];
+            let w = r.wheel.index();
+            samples.push(SpinSample {
+                wheel: r.wheel,
+                pulse_us: r.pulse_us,
+                duration_s: len,
+                travel_m: v[w] * len,
+            });
+            spins.push(SpinRecord {
+                wheel: r.wheel,
+                pulse_us: r.pulse_us,
+                duration_ms: r.duration_ms,
+                sent_s: r.sent_s,
+                reported_s: r.reported_s,
+                window_s,
+                wheel_speed_m_s: v,
+                speed_rad_s: v[w] / self.wheel_radius_m,
+            });
+        }
+        Ok((samples, spins))
+    }
+
+    /// Stores the fitted trims on the robot and returns what it acknowledged.
+    async fn store(
+        &mut self,
+        fit: &MotorFit,
+        tx: &mpsc::Sender<CalibrationReply>,
+        rx: &mut mpsc::Receiver<CalibrationReply>,
+    ) -> Result<StoredAck, CalibrationError> {
+        self.link.calibration(SendCalibration {
+            msg: StationToRobot::StoreCalibration(StoreCalibration {
+                left: fit.left.trim(),
+                right: fit.right.trim(),
+            }),
+            replies: tx.clone(),
+        });
+        let ack = |s: CalibrationStored, ok: bool| StoredAck {
+            ok,
+            left: [s.left.trim_us, s.left.gain],
+            right: [s.right.trim_us, s.right.gain],
+        };
+        match self
+            .sampler
+            .until_reply(rx, REPLY_GRACE, "calibration_stored")
+            .await?
+        {
+            CalibrationReply::Stored(s) => {
+                let ok = s.ok;
+                Ok(ack(s, ok))
+            }
+            // the robot answers a refused store with an error line, then calibration_stored
+            CalibrationReply::Error(_) => match self
+                .sampler
+                .until_reply(rx, REPLY_GRACE, "calibration_stored")
+                .await?
+            {
+                CalibrationReply::Stored(s) => Ok(ack(s, false)),
+                other => Err(self.refused(other)),
+            },
+            other => Err(self.refused(other)),
+        }
+    }
+
+    /// Writes the result file; a store the robot refused is an error naming it.
+    fn save(
+        &self,
+        fit: MotorFit,
+        spins: Vec<SpinRecord>,
+        track: Vec<TrackPoint>,
+        stored: Option<StoredAck>,
+    ) -> Result<MotorCalibration, CalibrationError> {
+        let robot = self.robot;
         let unix_ms = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_millis())
@@ -310,4 +371,13 @@ impl Session {
         }
         Ok(result)
     }
+}
+
+/// One spin as the robot reported it, with the station's send and report times (s).
+struct Spun {
+    wheel: Wheel,
+    pulse_us: u16,
+    duration_ms: u32,
+    sent_s: f64,
+    reported_s: f64,
 }

@@ -66,11 +66,9 @@ impl Supervisor {
         c.sample_positions.extend_from_slice(&self.run.positions);
     }
 
-    /// Part of drive: robot commands from the pure stepper (every configured robot; the inactive
-    /// ones are stopped and stay obstacles at their last pose) handed to the links with a
-    /// write receipt each, then the swarm step's message with the active robots' references
-    /// leashed to them.
-    fn drive_robots(&mut self, seq: u64, periods: u64) -> (Integrate, Vec<CommandRow>) {
+    /// Every configured robot's pose and whether it is driven: a robot stopped by the operator,
+    /// untracked, disconnected, or held for an unobserved one is inactive (stopped, avoided).
+    fn load_robot_inputs(&mut self) {
         self.robot_inputs.clear();
         let hold = self.unobserved_holds(); // observed.rs: stop_and_pause for an unobserved robot
         for s in &self.slots {
@@ -79,13 +77,20 @@ impl Supervisor {
                 id: s.id,
                 ref_index: s.ref_index,
                 pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
-                // a robot stopped by the operator (or held for an unobserved one) is inactive
                 active: est.is_some()
                     && self.links.contains_key(&s.id)
                     && !self.latches.held(s.id)
                     && !hold,
             });
         }
+    }
+
+    /// Part of drive: robot commands from the pure stepper (every configured robot; the inactive
+    /// ones are stopped and stay obstacles at their last pose) handed to the links with a
+    /// write receipt each, then the swarm step's message with the active robots' references
+    /// leashed to them.
+    fn drive_robots(&mut self, seq: u64, periods: u64) -> (Integrate, Vec<CommandRow>) {
+        self.load_robot_inputs();
         let step = self.stepper.step(
             &self.arena,
             self.time_unit_s,
@@ -243,7 +248,7 @@ impl Supervisor {
             return None;
         }
         let tick = self.api_hold(tick)?; // a paused trial holds its tick (the clock waits)
-        // stop_and_pause: held until the unobserved robots are seen (observed.rs)
+                                         // stop_and_pause: held until the unobserved robots are seen (observed.rs)
         let tick = self.hold_for_unobserved(tick, ctx)?;
         if self.run.in_flight.is_some() {
             self.run.counters.dropped_ticks += 1;
