@@ -5,19 +5,14 @@
 //! `robot-sim` are in link_flood.rs.
 
 mod common;
-#[path = "common/proxy.rs"]
-mod proxy;
 
 use std::io::{Read, Write};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpStream};
-use std::path::Path;
-use std::process::{Child, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::link::{key, open_fds, Flood, Handshake, RawRobot};
-use proxy::LinkProxy;
+use common::link::{key, open_fds, Handshake, RawRobot};
 use swarmlab::station::metrics::GetMetrics;
 use swarmlab::station::trial::{BeginTrial, GetStatus, Lifecycle};
 use swarmlab::station::StationHandle;
