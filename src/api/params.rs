@@ -13,6 +13,7 @@ use super::handle::{ParamChange, ParamHistory, ParamValue, ParamsReport, Station
 use super::state::AppState;
 use crate::config::params::{table, LiveParams};
 use crate::continuum::DesiredSpec;
+use crate::recording::{read_events, Event};
 
 /// The table with the running `values` of a trial on a `mesh`-node grid.
 pub fn report(trial: Option<String>, values: LiveParams, mesh: usize) -> ParamsReport {
@@ -66,33 +67,35 @@ pub fn history(id: &str, dir: &Path) -> Result<ParamHistory, StationError> {
             desired: Some(d),
         });
     }
-    let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap_or_default();
-    for line in events.lines() {
-        let Ok(e) = serde_json::from_str::<serde_json::Value>(line) else {
-            continue;
-        };
-        let tick = e["tick"].as_u64().unwrap_or(0);
-        let d = &e["detail"];
-        match e["event"].as_str() {
-            Some("set_params") => {
-                if let Ok(p) = serde_json::from_value::<LiveParams>(serde_json::json!({
-                    "kp": d["kp"], "law": d["law"], "bandwidth": d["bandwidth"],
-                    "speed_limit": d["speed_limit"]}))
-                {
-                    params = Some(p);
-                }
+    // a log that cannot be read has no changes to list
+    let (lines, _) = read_events(&dir.join("events.jsonl")).unwrap_or_default();
+    for l in lines {
+        match l.event {
+            Event::SetParams {
+                kp,
+                law,
+                bandwidth,
+                speed_limit,
+                ..
+            } => {
+                params = Some(LiveParams {
+                    kp,
+                    law,
+                    bandwidth,
+                    speed_limit,
+                });
                 changes.push(ParamChange {
-                    tick,
+                    tick: l.tick,
                     event: "set_params".into(),
                     params,
                     desired: None,
                 });
             }
-            Some("set_desired") => changes.push(ParamChange {
-                tick,
+            Event::SetDesired { desired } => changes.push(ParamChange {
+                tick: l.tick,
                 event: "set_desired".into(),
                 params,
-                desired: serde_json::from_value(d["desired"].clone()).ok(),
+                desired: Some(desired),
             }),
             _ => {}
         }

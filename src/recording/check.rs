@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::reader::{read_csv, read_jsonl, read_rows, Csv, ReadError};
+use super::reader::{read_csv, read_events, read_rows, Csv, ReadError};
 use super::schema::{self, TimingRow};
 use super::summary::Percentiles;
 
@@ -134,13 +134,12 @@ pub fn check(dir: &Path) -> Result<RecordingCheck, ReadError> {
         if !p.exists() {
             continue;
         }
-        let (values, torn) = read_jsonl(&p)?;
+        let (lines, torn) = read_events(&p)?;
         if torn {
             out.torn.push(name.into());
         }
-        for v in values {
-            let kind = v["event"].as_str().unwrap_or("?").to_string();
-            *out.events.entry(kind).or_default() += 1;
+        for l in lines {
+            *out.events.entry(l.event.kind()).or_default() += 1;
         }
     }
     let s = dir.join(schema::SUMMARY);

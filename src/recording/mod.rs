@@ -1,9 +1,11 @@
 //! Trial recordings, below both the station and headless trials: the schema of every file
 //! ([`schema`], documented column by column in docs/recordings.md), the one writer and the one
-//! reader (both through the `csv` crate), `summary.json` ([`summary`]), `trial check`
+//! reader (both through the `csv` crate), the typed events of the event logs ([`events`]),
+//! `summary.json` ([`summary`]), `trial check`
 //! ([`check`]), the dashboard's replay ([`replay`]) and the PNG plots ([`plots`]).
 
 pub mod check;
+pub mod events;
 pub mod plots;
 pub mod reader;
 pub mod replay;
@@ -12,6 +14,7 @@ pub mod summary;
 pub(crate) mod writer;
 
 pub use check::{check, RecordingCheck, TickRun, TimingSpread};
-pub use reader::{read_csv, read_jsonl, read_rows, Csv, ReadError, Rows};
+pub use events::{Event, EventLine};
+pub use reader::{read_csv, read_events, read_jsonl, read_rows, Csv, ReadError, Rows};
 pub use summary::{Extremes, Percentiles, Summary};
 pub use writer::{Layout, RecordingWriter, WriteError};

@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 
 use serde::de::DeserializeOwned;
 
+use super::events::EventLine;
+
 /// A recording file that cannot be read.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReadError {
@@ -245,8 +247,8 @@ pub fn read_csv(path: &Path) -> Result<Csv, ReadError> {
     })
 }
 
-/// Reads a JSON-lines file; returns the values and whether a torn last line was dropped.
-pub fn read_jsonl(path: &Path) -> Result<(Vec<serde_json::Value>, bool), ReadError> {
+/// Reads a JSON-lines file of `T`s; returns them and whether a torn last line was dropped.
+pub fn read_jsonl<T: DeserializeOwned>(path: &Path) -> Result<(Vec<T>, bool), ReadError> {
     let mut lines = CompleteLines::new(open(path)?);
     let mut text = String::new();
     lines.read_to_string(&mut text).map_err(|e| ReadError::Io {
@@ -265,6 +267,12 @@ pub fn read_jsonl(path: &Path) -> Result<(Vec<serde_json::Value>, bool), ReadErr
         })?);
     }
     Ok((out, lines.torn()))
+}
+
+/// Reads an event log (`events.jsonl`, `links.jsonl`); returns its lines and whether a torn
+/// last line was dropped.
+pub fn read_events(path: &Path) -> Result<(Vec<EventLine>, bool), ReadError> {
+    read_jsonl(path)
 }
 
 #[cfg(test)]

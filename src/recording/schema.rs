@@ -244,15 +244,6 @@ impl TelemetryRow {
     }
 }
 
-/// One line of `events.jsonl` / `links.jsonl`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EventLine {
-    pub tick: u64,
-    pub event: String,
-    #[serde(default)]
-    pub detail: serde_json::Value,
-}
-
 /// `x` rounded to `n` decimals (the nearest f64, which prints with at most `n` decimals).
 pub(crate) fn decimals(x: f64, n: i32) -> f64 {
     if !x.is_finite() {

@@ -8,9 +8,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::schema::{
-    self, CommandRow, EventLine, MetricsRow, PositionRow, TelemetryRow, TimingRow,
-};
+use super::events::EventLine;
+use super::schema::{self, CommandRow, MetricsRow, PositionRow, TelemetryRow, TimingRow};
 
 /// A write that failed, with the file it failed on.
 #[derive(Debug, thiserror::Error)]
@@ -159,7 +158,8 @@ impl RecordingWriter {
 
     /// An event: deterministic ones to `events.jsonl` (flushed at once), the others to
     /// `links.jsonl` (or `events.jsonl` in a headless recording).
-    pub fn event(&mut self, e: &EventLine, deterministic: bool) -> Result<(), WriteError> {
+    pub fn event(&mut self, e: &EventLine) -> Result<(), WriteError> {
+        let deterministic = e.event.deterministic();
         let line = serde_json::to_string(e).unwrap_or_default();
         let f = match (&mut self.links, deterministic) {
             (Some(l), false) => l,

@@ -16,9 +16,9 @@ use std::path::PathBuf;
 use actix::prelude::*;
 
 use crate::recording::schema::{
-    CommandRow, EventLine, MetricsRow, PositionRow, TelemetryRow, TimingRow, EVENTS,
+    CommandRow, MetricsRow, PositionRow, TelemetryRow, TimingRow, EVENTS,
 };
-use crate::recording::{Layout, RecordingWriter, WriteError};
+use crate::recording::{Event, EventLine, Layout, RecordingWriter, WriteError};
 
 /// Everything recorded about one tick.
 #[derive(Debug, Clone, Message)]
@@ -32,15 +32,10 @@ pub struct RecordTick {
     pub timing: TimingRow,
 }
 
-/// An event for events.jsonl (`deterministic`) or links.jsonl.
+/// An event for events.jsonl or links.jsonl (as [`Event::deterministic`] says).
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "()")]
-pub struct RecordEvent {
-    pub tick: u64,
-    pub kind: String,
-    pub detail: serde_json::Value,
-    pub deterministic: bool,
-}
+pub struct RecordEvent(pub EventLine);
 
 /// A telemetry row.
 #[derive(Debug, Clone, Copy, Message)]
@@ -112,10 +107,12 @@ impl Recorder {
         if e.file != EVENTS {
             let line = EventLine {
                 tick: self.last_tick,
-                event: "recording_failed".into(),
-                detail: serde_json::json!({"file": e.file, "error": e.source.to_string()}),
+                event: Event::RecordingFailed {
+                    file: e.file.into(),
+                    error: e.source.to_string(),
+                },
             };
-            let _ = f.event(&line, true);
+            let _ = f.event(&line);
         }
         if let Some(r) = &self.report {
             r.do_send(RecordingFailed {
@@ -162,12 +159,7 @@ impl Handler<RecordEvent> for Recorder {
     type Result = ();
     fn handle(&mut self, msg: RecordEvent, _: &mut Context<Self>) {
         let Some(f) = self.files.as_mut() else { return };
-        let line = EventLine {
-            tick: msg.tick,
-            event: msg.kind,
-            detail: msg.detail,
-        };
-        if let Err(e) = f.event(&line, msg.deterministic) {
+        if let Err(e) = f.event(&msg.0) {
             self.fail(e);
         }
     }

@@ -17,6 +17,7 @@ use actix::prelude::*;
 use tokio::sync::{broadcast, mpsc};
 
 use super::trial::{Lifecycle, Supervisor, TrialStatus};
+use crate::recording::Event;
 
 /// The process exits at most this long after the first signal.
 pub const EXIT_WITHIN: Duration = Duration::from_secs(2);
@@ -229,7 +230,9 @@ impl Handler<Interrupt> for Supervisor {
             return Box::pin(async move { st });
         }
         self.run.interrupted = Some(m.signal.to_string());
-        self.event("interrupted", serde_json::json!({"signal": m.signal}), true);
+        self.event(Event::Interrupted {
+            signal: m.signal.into(),
+        });
         let links: Vec<_> = self.links.values().map(|l| l.addr.stop_queued()).collect();
         // finish: the clock stops, every link is sent `stop`, the recorder closes
         let closed = self.api_stop(Lifecycle::Interrupted, "shutdown", ctx);

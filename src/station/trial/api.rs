@@ -24,6 +24,7 @@ use crate::continuum::{Desired, DesiredSpec, Grid};
 use crate::model::{
     Applied, DensityGrid, EstopReport, EstopState, Frame, ParamsPatch, StationError, TrialStopped,
 };
+use crate::recording::Event;
 use crate::station::arena::{core_bandwidth, ArenaDesired};
 use crate::station::clock::GetClockStats;
 use crate::station::recorder::CloseRecording;
@@ -164,7 +165,7 @@ impl Supervisor {
     /// compute is sent (the controller's mailbox keeps the order) and acknowledges them.
     pub(in crate::station) fn api_tick_boundary(&mut self, seq: u64, t: f64) {
         for p in std::mem::take(&mut self.run.api.pending) {
-            let (detail, kind, reply) = match p {
+            let (event, reply) = match p {
                 Pending::Params(patch, reply) => {
                     let c = &mut self.cfg.control;
                     if let Some(kp) = patch.kp {
@@ -182,9 +183,14 @@ impl Supervisor {
                         self.run.controller.set_bandwidth(core_bandwidth(&self.cfg));
                     }
                     let c = self.cfg.control;
-                    let detail = serde_json::json!({"patch": patch, "kp": c.kp, "law": c.law,
-                        "speed_limit": c.speed_limit, "bandwidth": self.cfg.density.bandwidth});
-                    (detail, "set_params", reply)
+                    let set = Event::SetParams {
+                        patch,
+                        kp: c.kp,
+                        law: c.law,
+                        speed_limit: c.speed_limit,
+                        bandwidth: self.cfg.density.bandwidth,
+                    };
+                    (set, reply)
                 }
                 Pending::Desired(spec, reply) => {
                     // checked on a scratch copy before it was queued: this cannot fail
@@ -195,12 +201,11 @@ impl Supervisor {
                     self.run.api.desired =
                         Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
                     self.run.api.desired_spec = Some(Arc::new(spec.clone()));
-                    let detail = serde_json::json!({ "desired": spec });
-                    self.cfg.desired = spec;
-                    (detail, "set_desired", reply)
+                    self.cfg.desired = spec.clone();
+                    (Event::SetDesired { desired: spec }, reply)
                 }
             };
-            self.event(kind, detail, true);
+            self.event(event);
             let _ = reply.send(Ok(Applied { tick: seq, t }));
         }
     }
@@ -328,13 +333,9 @@ impl Handler<Estop> for Supervisor {
                 }
             });
         }
-        self.event(
-            "estop",
-            serde_json::json!({ "robots_stopped": robots_stopped }),
-            true,
-        );
+        self.event(Event::Estop { robots_stopped });
         // who sent it is not part of the repeatable record: links.jsonl
-        self.event("estop_sender", serde_json::json!({ "peer": m.peer }), false);
+        self.event(Event::EstopSender { peer: m.peer });
         let done = self.api_stop(Lifecycle::Estopped, "estop", ctx);
         Box::pin(async move {
             EstopReport {
@@ -355,7 +356,7 @@ impl Handler<ResetEstop> for Supervisor {
     type Result = Result<EstopState, StationError>;
     fn handle(&mut self, _: ResetEstop, _: &mut Context<Self>) -> Self::Result {
         let r = self.latches.reset()?;
-        self.event("estop_reset", serde_json::json!({}), true);
+        self.event(Event::EstopReset {});
         Ok(r)
     }
 }
@@ -377,7 +378,7 @@ impl Handler<StopRobot> for Supervisor {
                 robot = m.0,
                 "robot held: it receives only stop until resumed"
             );
-            self.event("robot_stopped", serde_json::json!({ "robot": m.0 }), true);
+            self.event(Event::RobotStopped { robot: m.0 });
         }
         Ok(())
     }

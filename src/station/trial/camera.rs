@@ -9,9 +9,9 @@ use actix::prelude::*;
 
 use super::Supervisor;
 use crate::config::StallPolicy;
+use crate::recording::Event;
 use crate::station::camera::events::CameraEvent;
 use crate::station::camera::view::CameraView;
-use crate::station::recorder::RecordEvent;
 
 /// Ask for the camera view slot.
 #[derive(Debug, Clone, Copy, Message)]
@@ -22,17 +22,6 @@ impl Supervisor {
     /// Robots are out of the swarm while a `continue_virtual` stall lasts.
     pub(super) fn camera_excludes_robots(&self) -> bool {
         self.camera_stalled && self.cfg.camera.stall_policy == StallPolicy::ContinueVirtual
-    }
-
-    fn camera_event(&self, tick: u64, kind: &str, detail: serde_json::Value) {
-        if let Some(r) = &self.run.recorder {
-            r.do_send(RecordEvent {
-                tick,
-                kind: kind.into(),
-                detail,
-                deterministic: true,
-            });
-        }
     }
 }
 
@@ -50,19 +39,18 @@ impl StreamHandler<CameraEvent> for Supervisor {
                         *id
                     })
                     .collect();
-                let detail = serde_json::json!({
-                    "waited_ms": (waited_ms * 10.0).round() / 10.0,
-                    "timeout_ms": self.cfg.camera.stall_timeout_ms,
-                    "policy": self.cfg.camera.stall_policy,
-                    "robots_stopped": stopped,
-                });
-                self.camera_event(tick, "camera_stall", detail);
+                let stall = Event::CameraStall {
+                    waited_ms: (waited_ms * 10.0).round() / 10.0,
+                    timeout_ms: self.cfg.camera.stall_timeout_ms,
+                    policy: self.cfg.camera.stall_policy,
+                    robots_stopped: stopped,
+                };
+                self.event_at(tick, stall);
             }
             CameraEvent::Recovered { tick, stalled_ms } => {
                 self.camera_stalled = false;
-                let detail =
-                    serde_json::json!({ "stalled_ms": (stalled_ms * 10.0).round() / 10.0 });
-                self.camera_event(tick, "camera_recovered", detail);
+                let stalled_ms = (stalled_ms * 10.0).round() / 10.0;
+                self.event_at(tick, Event::CameraRecovered { stalled_ms });
             }
         }
     }

@@ -21,6 +21,7 @@ use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::{initial_robot_poses, LifecycleError};
 use crate::config::{ClockMode, Config};
 use crate::model::{Frame, StationError};
+use crate::recording::events::{Event, EventLine, TrialEnd};
 use crate::robotics::RobotController;
 use crate::units::ArenaMap;
 use robots::{LinkEntry, Slot};
@@ -215,14 +216,15 @@ impl Supervisor {
         }))
     }
 
-    pub(super) fn event(&self, kind: &str, detail: serde_json::Value, deterministic: bool) {
+    /// Records `event` at the current tick.
+    pub(super) fn event(&self, event: Event) {
+        self.event_at(self.run.tick, event);
+    }
+
+    /// Records `event` at `tick`.
+    pub(super) fn event_at(&self, tick: u64, event: Event) {
         if let Some(r) = &self.run.recorder {
-            r.do_send(RecordEvent {
-                tick: self.run.tick,
-                kind: kind.into(),
-                detail,
-                deterministic,
-            });
+            r.do_send(RecordEvent(EventLine { tick, event }));
         }
     }
 
@@ -238,22 +240,22 @@ impl Supervisor {
         for l in self.links.values() {
             l.addr.stop();
         }
-        let detail = serde_json::json!({"state": end.as_str(), "ebar_pct": self.run.last.ebar_pct, "error": self.run.error});
+        let detail = TrialEnd {
+            state: end.as_str().into(),
+            ebar_pct: self.run.last.ebar_pct,
+            error: self.run.error.clone(),
+        };
         self.metrics.trial_ended(end.as_str());
         if end == Lifecycle::Failed {
             tracing::error!(trial = %self.cfg.name, tick = self.run.tick, error = ?self.run.error, "trial failed");
         } else {
             tracing::info!(trial = %self.cfg.name, tick = self.run.tick, state = end.as_str(), ebar_pct = self.run.last.ebar_pct, "trial ended");
         }
-        self.event(
-            if end == Lifecycle::Failed {
-                "failed"
-            } else {
-                "stop"
-            },
-            detail,
-            true,
-        );
+        self.event(if end == Lifecycle::Failed {
+            Event::Failed(detail)
+        } else {
+            Event::Stop(detail)
+        });
         if let Some(r) = self.run.recorder.take() {
             r.do_send(CloseRecording);
         }
@@ -292,16 +294,16 @@ impl Supervisor {
         let held: Vec<u16> = self.latches.held_ids().iter().copied().collect();
         self.metrics.trials_started.inc();
         tracing::info!(trial = %self.cfg.name, ticks = self.run.max_ticks, robots_connected = ?ids, robots_held = ?held, "trial started");
-        self.event("start", serde_json::json!({"name": self.cfg.name, "robots": self.slots.iter().map(|s| s.id).collect::<Vec<_>>(), "ticks": self.run.max_ticks}), true);
+        self.event(Event::Start {
+            name: self.cfg.name.clone(),
+            robots: self.slots.iter().map(|s| s.id).collect(),
+            ticks: self.run.max_ticks,
+        });
         if !held.is_empty() {
             // a hold outlives the trial that set it: these robots get only `stop`
-            self.event("robots_held", serde_json::json!({ "robots": held }), true);
+            self.event(Event::RobotsHeld { robots: held });
         }
-        self.event(
-            "robots_at_start",
-            serde_json::json!({"connected": ids}),
-            false,
-        );
+        self.event(Event::RobotsAtStart { connected: ids });
         self.clock.do_send(StartClock {
             max_ticks: Some(self.run.max_ticks),
         });

@@ -21,6 +21,7 @@ use actix::prelude::*;
 
 use super::{Lifecycle, Supervisor};
 use crate::config::{Config, StallPolicy};
+use crate::recording::Event;
 use crate::station::camera::Observe;
 use crate::station::clock::{Tick, TickDone};
 use crate::station::estimator::{RobotEstimate, TrackStatus};
@@ -232,20 +233,21 @@ impl Supervisor {
                         policy = ?self.run.observed.policy,
                         "robot connected but not observed by the camera"
                     );
-                    let detail = serde_json::json!({
-                        "robot": id,
-                        "unseen_ms": (unseen_s * 1e4).round() / 10.0,
-                        "timeout_ms": self.cfg.camera.stall_timeout_ms,
-                        "policy": self.run.observed.policy,
-                        "robots_stopped": stopped,
+                    self.event(Event::RobotUnobserved {
+                        robot: id,
+                        unseen_ms: (unseen_s * 1e4).round() / 10.0,
+                        timeout_ms: self.cfg.camera.stall_timeout_ms,
+                        policy: self.run.observed.policy,
+                        robots_stopped: stopped,
                     });
-                    self.event("robot_unobserved", detail, true);
                 }
                 Sighting::Observed { id, unobserved_s } => {
                     tracing::info!(robot = id, tick = self.run.tick, "robot observed again");
                     let ms = (unobserved_s * 1e4).round() / 10.0;
-                    let detail = serde_json::json!({ "robot": id, "unobserved_ms": ms });
-                    self.event("robot_observed", detail, true);
+                    self.event(Event::RobotObserved {
+                        robot: id,
+                        unobserved_ms: ms,
+                    });
                 }
             }
         }

@@ -8,6 +8,7 @@ use actix::prelude::*;
 use swarmlab_protocol::{Hello, RejectReason};
 
 use super::{Lifecycle, Supervisor};
+use crate::recording::Event;
 use crate::robotics::Pose;
 use crate::station::estimator::{RobotEstimate, TrackStatus};
 use crate::station::link::{
@@ -86,7 +87,6 @@ impl Supervisor {
                 slot.last_pose = e.pose;
             }
             if was != active && self.run.state == Lifecycle::Running && seq > 0 {
-                let kind = if active { "robot_found" } else { "robot_lost" };
                 slot.losses += u32::from(!active);
                 if active {
                     tracing::info!(robot = id, tick = seq, "robot back in the swarm");
@@ -99,11 +99,12 @@ impl Supervisor {
                         "robot lost: its reference goes on as a virtual agent"
                     );
                 }
-                self.event(
-                    kind,
-                    serde_json::json!({"robot": id, "connected": connected}),
-                    true,
-                );
+                let robot = id;
+                self.event(if active {
+                    Event::RobotFound { robot, connected }
+                } else {
+                    Event::RobotLost { robot, connected }
+                });
             }
         }
     }
@@ -122,11 +123,11 @@ impl Handler<RobotConnected> for Supervisor {
                 old_conn = old.conn_id,
                 "robot reconnected: the new connection replaces the old one"
             );
-            self.event(
-                "robot_replaced",
-                serde_json::json!({"robot": m.robot_id, "old": old.conn_id, "new": m.conn_id}),
-                false,
-            );
+            self.event(Event::RobotReplaced {
+                robot: m.robot_id,
+                old: old.conn_id,
+                new: m.conn_id,
+            });
         }
         if let Some(s) = self.slots.iter_mut().find(|s| s.id == m.robot_id) {
             s.connects += 1;
@@ -139,7 +140,11 @@ impl Handler<RobotConnected> for Supervisor {
             firmware = m.hello.firmware.as_str(),
             "robot connected"
         );
-        self.event("robot_connected", serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "firmware": m.hello.firmware.as_str()}), false);
+        self.event(Event::RobotConnected {
+            robot: m.robot_id,
+            conn: m.conn_id,
+            firmware: m.hello.firmware.as_str().into(),
+        });
         let d = self.stepper.config().tracking.drive;
         let h = &m.hello;
         let differs = |a: f32, b: f64| (f64::from(a) - b).abs() > 1e-3 * b.abs().max(1e-9);
@@ -149,11 +154,12 @@ impl Handler<RobotConnected> for Supervisor {
         {
             // Commands use the configured geometry ([robots]); a robot reporting another one
             // (or a lower wheel limit) is driven anyway, and the mismatch is logged.
-            self.event(
-                "robot_geometry_mismatch",
-                serde_json::json!({"robot": m.robot_id, "wheel_radius_m": h.wheel_radius_m, "axle_length_m": h.axle_length_m, "max_wheel_speed_rad_s": h.max_wheel_speed_rad_s}),
-                false,
-            );
+            self.event(Event::RobotGeometryMismatch {
+                robot: m.robot_id,
+                wheel_radius_m: h.wheel_radius_m,
+                axle_length_m: h.axle_length_m,
+                max_wheel_speed_rad_s: h.max_wheel_speed_rad_s,
+            });
         }
         self.links.insert(
             m.robot_id,
@@ -189,11 +195,11 @@ impl Handler<RobotDisconnected> for Supervisor {
                     }
                 }
             }
-            self.event(
-                "robot_disconnected",
-                serde_json::json!({"robot": m.robot_id, "conn": m.conn_id, "reason": m.reason}),
-                false,
-            );
+            self.event(Event::RobotDisconnected {
+                robot: m.robot_id,
+                conn: m.conn_id,
+                reason: m.reason,
+            });
         }
     }
 }
@@ -246,11 +252,10 @@ impl Handler<LinkRejected> for Supervisor {
             _ => self.run.counters.rejected_other += 1,
         }
         // counted (and logged, rate-limited) by the link
-        self.event(
-            "robot_rejected",
-            serde_json::json!({"robot": m.robot_id, "reason": format!("{:?}", m.reason)}),
-            false,
-        );
+        self.event(Event::RobotRejected {
+            robot: m.robot_id,
+            reason: format!("{:?}", m.reason),
+        });
     }
 }
 
@@ -265,11 +270,10 @@ impl Handler<LinkRxError> for Supervisor {
             tracing::debug!(robot = ?m.robot_id, error = %m.error, "protocol error: line rejected");
         }
         if self.run.counters.rx_errors <= 20 {
-            self.event(
-                "rx_error",
-                serde_json::json!({"robot": m.robot_id, "error": m.error}),
-                false,
-            );
+            self.event(Event::RxError {
+                robot: m.robot_id,
+                error: m.error,
+            });
         }
     }
 }

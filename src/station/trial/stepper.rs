@@ -7,6 +7,7 @@ use nalgebra::Vector2;
 use swarmlab_protocol::Drive;
 
 use super::super::swarm::Leash;
+use crate::recording::events::{SafetyStop, StopWhy, StoppedRobot};
 use crate::recording::schema::CommandRow;
 use crate::robotics::{
     FilterOutcome, Pose, RobotCommand, RobotController, RobotReference, StopReason,
@@ -65,23 +66,24 @@ pub struct StepOut {
     /// Reference points to keep near their robots after the swarm's step.
     pub leash: Vec<Leash>,
     /// Detail of the `safety_stop` event when the safety layer fell back.
-    pub safety_event: Option<serde_json::Value>,
+    pub safety_event: Option<SafetyStop>,
     pub stats: StepStats,
 }
 
-/// Short name of a stop reason for the event log.
-fn stop_detail(s: &StopReason) -> serde_json::Value {
+/// A stop reason as the event log names it.
+fn stop_why(s: &StopReason) -> StopWhy {
     match s {
-        StopReason::Inactive => serde_json::json!({"reason": "inactive"}),
-        StopReason::TooClose { other, distance } => {
-            serde_json::json!({"reason": "too_close", "other_slot": other, "distance_b_m": distance})
-        }
-        StopReason::OutsideArena { position } => {
-            serde_json::json!({"reason": "outside_arena", "b_m": [position.x, position.y]})
-        }
-        StopReason::SolverFailed(f) => {
-            serde_json::json!({"reason": "solver_failed", "failure": format!("{f:?}")})
-        }
+        StopReason::Inactive => StopWhy::Inactive,
+        StopReason::TooClose { other, distance } => StopWhy::TooClose {
+            other_slot: *other,
+            distance_b_m: *distance,
+        },
+        StopReason::OutsideArena { position } => StopWhy::OutsideArena {
+            b_m: [position.x, position.y],
+        },
+        StopReason::SolverFailed(f) => StopWhy::SolverFailed {
+            failure: format!("{f:?}"),
+        },
     }
 }
 
@@ -196,28 +198,34 @@ impl Stepper {
         match self.ctl.step(&self.poses, &mut self.refs, &self.active) {
             Ok(rep) => {
                 if rep.outcome != FilterOutcome::Solved {
-                    let stopped: Vec<serde_json::Value> = rep
+                    let stopped = rep
                         .commands
                         .iter()
                         .zip(ids)
-                        .filter_map(|(c, id)| match c.stop {
+                        .filter_map(|(c, robot)| match c.stop {
                             Some(StopReason::Inactive) | None => None,
-                            Some(r) => {
-                                Some(serde_json::json!({"robot": id, "why": stop_detail(&r)}))
-                            }
+                            Some(r) => Some(StoppedRobot {
+                                robot,
+                                why: stop_why(&r),
+                            }),
                         })
                         .collect();
-                    out.safety_event = Some(
-                        serde_json::json!({"outcome": format!("{:?}", rep.outcome), "stopped": stopped}),
-                    );
+                    out.safety_event = Some(SafetyStop {
+                        outcome: format!("{:?}", rep.outcome),
+                        stopped: Some(stopped),
+                        error: None,
+                    });
                 }
                 self.commands.extend_from_slice(rep.commands);
             }
             Err(e) => {
                 // inputs were unusable (non-finite): stop everyone this tick
                 self.active.iter_mut().for_each(|a| *a = false);
-                out.safety_event =
-                    Some(serde_json::json!({"outcome": "input_error", "error": e.to_string()}));
+                out.safety_event = Some(SafetyStop {
+                    outcome: "input_error".into(),
+                    stopped: None,
+                    error: Some(e.to_string()),
+                });
                 self.commands.resize(n, RobotCommand::default());
             }
         }
@@ -394,7 +402,7 @@ mod tests {
         assert_eq!(out.robots, [RobotOut::Stop, RobotOut::Stop]);
         assert!(out.rows.is_empty());
         let ev = out.safety_event.clone().unwrap();
-        assert_eq!(ev["outcome"], "input_error", "{ev}");
+        assert_eq!(ev.outcome, "input_error", "{ev:?}");
         assert!(out.stats.qp_fallback);
     }
 }

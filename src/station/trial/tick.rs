@@ -15,6 +15,7 @@ use super::stepper::{RobotIn, RobotOut};
 use super::{Lifecycle, Supervisor};
 use crate::config::ClockMode;
 use crate::recording::schema::{kind, CommandRow, MetricsRow, PositionRow, TimingRow};
+use crate::recording::Event;
 use crate::station::camera::{Detection, Observe};
 use crate::station::clock::{Tick, TickDone};
 use crate::station::controller::TickMetrics;
@@ -134,7 +135,7 @@ impl Supervisor {
         if let Some(detail) = safety_event {
             // QP fallback: robots stopped by the safety layer, logged with the tick
             self.run.counters.qp_fallback_ticks += 1;
-            self.event("safety_stop", detail, true);
+            self.event(Event::SafetyStop(detail));
         }
         if !waiting.is_empty() {
             let (tx, rx) = oneshot::channel();
@@ -243,7 +244,7 @@ impl Supervisor {
             return None;
         }
         let tick = self.api_hold(tick)?; // a paused trial holds its tick (the clock waits)
-        // stop_and_pause: held until the unobserved robots are seen (observed.rs)
+                                         // stop_and_pause: held until the unobserved robots are seen (observed.rs)
         let tick = self.hold_for_unobserved(tick, ctx)?;
         if self.run.in_flight.is_some() {
             self.run.counters.dropped_ticks += 1;

@@ -9,6 +9,7 @@ use actix::prelude::*;
 
 use super::{ended, Lifecycle, Supervisor};
 use crate::model::StationError;
+use crate::recording::Event;
 use crate::station::live_check::Scratch;
 
 /// Let a robot held by `StopRobot` or the e-stop drive again (refused while the e-stop is
@@ -69,9 +70,9 @@ impl Handler<ApiPause> for Supervisor {
             for l in self.links.values() {
                 l.addr.stop();
             }
-            self.event("pause", serde_json::json!({}), true);
+            self.event(Event::Pause {});
         } else {
-            self.event("resume", serde_json::json!({}), true);
+            self.event(Event::Resume {});
             if let Some(mut t) = self.run.api.parked_tick.take() {
                 // it runs now: latency counts from here, not from when it was held
                 t.fired_at = Instant::now();
@@ -100,7 +101,7 @@ impl Handler<ResumeRobot> for Supervisor {
         self.latches.resume(m.0)?;
         tracing::info!(robot = m.0, "robot resumed");
         // it rejoins the swarm at its next tick (the tick's drive stage checks the latches)
-        self.event("robot_resumed", serde_json::json!({ "robot": m.0 }), true);
+        self.event(Event::RobotResumed { robot: m.0 });
         Ok(())
     }
 }
