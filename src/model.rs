@@ -237,7 +237,7 @@ pub struct EstopReport {
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct TrialPaused {
     pub id: String,
-    /// The tick the trial holds at (pause) or goes on from (resume).
+    /// The tick the trial is parked at (pause) or goes on from (resume).
     pub tick: u64,
     pub paused: bool,
 }

@@ -184,7 +184,7 @@ fn robot_links_cut_and_restored_100_times_during_a_trial() {
         Lifecycle::Running,
         "the station stayed up"
     );
-    st.call(StopTrial).unwrap();
+    st.call(StopTrial::live("test")).unwrap().unwrap();
     let s = st.call(WaitFinished).unwrap();
     for (_proxy, robot) in robots {
         robot.kill();

@@ -379,7 +379,9 @@ fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
     wait_for("counted", Duration::from_secs(3), || {
         m.link_dropped_count("implausible") == 1
     });
-    let snap = st.call(swarmlab::station::trial::api::ApiStatus).unwrap();
+    let snap = st
+        .call(swarmlab::station::trial::api::GetApiSnapshot)
+        .unwrap();
     let shown = snap.battery.get(&1).copied();
     assert!(
         shown.map_or(true, |v| !v.is_finite()),

@@ -109,7 +109,7 @@ fn three_trials_back_to_back_drive_every_robot_from_their_first_ticks() {
                 );
             }
         }
-        st.call(StopTrial).unwrap();
+        st.call(StopTrial::live("test")).unwrap().unwrap();
         let t = Instant::now();
         while st.call(GetStatus).unwrap().state == Lifecycle::Running {
             assert!(

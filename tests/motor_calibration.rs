@@ -109,7 +109,7 @@ fn calibration_recovers_the_true_servo_trim_and_gain() {
         matches!(during, Err(CalibrationError::TrialRunning(_))),
         "{during:?}"
     );
-    st.call(StopTrial).unwrap();
+    st.call(StopTrial::live("test")).unwrap().unwrap();
     st.shutdown();
 }
 

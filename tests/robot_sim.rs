@@ -170,7 +170,7 @@ fn with_the_poses_camera_received_poses_are_the_detections() {
         bridge.role(),
         Some(swarmlab::station::camera::pose_stream::PoseRole::Detections)
     );
-    st.call(StopTrial).unwrap();
+    st.call(StopTrial::live("test")).unwrap().unwrap();
     drop(bridge);
     st.shutdown();
     // robot-sims publishing to a poses camera are observed and steered
@@ -291,7 +291,7 @@ fn under_continue_virtual_an_unobserved_robot_leaves_the_swarm_and_the_trial_goe
         "{:#?}",
         events(&rec)
     );
-    st.call(StopTrial).unwrap();
+    st.call(StopTrial::live("test")).unwrap().unwrap();
     unseen.kill();
     st.shutdown();
 }

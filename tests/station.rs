@@ -101,7 +101,9 @@ fn killed_robot_becomes_virtual_and_gets_its_reference_back() {
     });
     assert_eq!(s.state, Lifecycle::Running);
     wait(&st, &|s| s.tick > 0 && s.robots[1].telemetry > 5);
-    st.call(swarmlab::station::trial::StopTrial).unwrap();
+    st.call(swarmlab::station::trial::StopTrial::live("test"))
+        .unwrap()
+        .unwrap();
     let s = st.call(WaitFinished).unwrap();
     st.shutdown();
     assert_eq!(s.state, Lifecycle::Stopped);

@@ -133,7 +133,7 @@ fn command_ticks(dir: &Path) -> Vec<u64> {
 }
 
 fn finish(st: StationHandle) {
-    st.call(StopTrial).unwrap();
+    st.call(StopTrial::live("test")).unwrap().unwrap();
     st.shutdown();
 }
 

@@ -257,7 +257,7 @@ pub fn pose_listen(c: &super::Config) -> Result<Option<String>, ConfigError> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StallPolicy {
-    /// Hold the tick until frames return: the robots are commanded to stop at once and the
+    /// Park the tick until frames return: the robots are commanded to stop at once and the
     /// trial does not advance.
     #[default]
     StopAndPause,

@@ -377,7 +377,7 @@ impl Handler<StartClock> for Clock {
 
 /// Pause (`true`) or resume (`false`) the real-time schedule: while paused no deadline fires
 /// or counts as skipped, and on resume the grid moves later by the paused time. Lockstep
-/// needs nothing: its next tick waits for the held one anyway.
+/// needs nothing: its next tick waits for the parked one anyway.
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "()")]
 pub struct PauseClock(pub bool);

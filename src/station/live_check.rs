@@ -21,9 +21,9 @@ pub struct Scratch {
     pub t: f64,
 }
 
-/// A change to try.
+/// A live change to try: a parameter patch or a new desired density.
 #[derive(Debug, Clone)]
-pub enum Change {
+pub enum LiveChange {
     Params(ParamsPatch),
     Desired(DesiredSpec),
 }
@@ -55,10 +55,10 @@ pub(crate) fn patched(cfg: &Config, patch: &ParamsPatch) -> Config {
 
 /// The field a non-finite result is blamed on: the one changed field of a patch, or the
 /// first of several.
-fn blame(change: &Change) -> &'static str {
+fn blame(change: &LiveChange) -> &'static str {
     match change {
-        Change::Desired(_) => "modes",
-        Change::Params(p) => {
+        LiveChange::Desired(_) => "modes",
+        LiveChange::Params(p) => {
             if p.kp.is_some() {
                 "kp"
             } else if p.bandwidth.is_some() {
@@ -74,15 +74,15 @@ fn blame(change: &Change) -> &'static str {
 
 /// Checks `change` against the ranges, then on a scratch controller; `Ok` means it may be
 /// applied. Costs one controller plan and two ticks of compute; run it off the tick thread.
-pub fn check(s: &Scratch, change: &Change) -> Result<(), StationError> {
+pub fn check(s: &Scratch, change: &LiveChange) -> Result<(), StationError> {
     let mesh = s.cfg.grid.mesh;
     let cfg = match change {
-        Change::Params(p) => {
+        LiveChange::Params(p) => {
             let c = patched(&s.cfg, p);
             check_params(&LiveParams::of(&c), mesh).map_err(invalid)?;
             c
         }
-        Change::Desired(spec) => {
+        LiveChange::Desired(spec) => {
             check_desired(spec).map_err(invalid)?;
             let mut c = (*s.cfg).clone();
             c.desired = spec.clone();
@@ -149,15 +149,15 @@ mod tests {
         }
     }
 
-    fn desired(json: serde_json::Value) -> Change {
-        Change::Desired(serde_json::from_value(json).unwrap())
+    fn desired(json: serde_json::Value) -> LiveChange {
+        LiveChange::Desired(serde_json::from_value(json).unwrap())
     }
 
     #[test]
     fn safe_changes_pass_and_unsafe_ones_name_the_field() {
         let s = scratch();
         let p = |kp: Option<f64>, bandwidth: Option<f64>| {
-            Change::Params(ParamsPatch {
+            LiveChange::Params(ParamsPatch {
                 kp,
                 bandwidth,
                 ..ParamsPatch::default()
@@ -200,7 +200,7 @@ mod tests {
         // every value in range, but Kp at its maximum with a tiny floor on a crowded grid
         // stays finite: the scratch run agrees with the ranges for the documented ends
         let s = scratch();
-        let c = Change::Params(ParamsPatch {
+        let c = LiveChange::Params(ParamsPatch {
             kp: Some(crate::config::params::KP_MAX),
             speed_limit: Some(Some(crate::config::params::SPEED_LIMIT_MAX)),
             ..ParamsPatch::default()

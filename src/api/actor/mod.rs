@@ -25,8 +25,8 @@ use super::handle::*;
 use crate::config::Config;
 use crate::station::live_check;
 use crate::station::metrics::GetMetrics;
-use crate::station::trial::api::{ApiSnapshot, ApiStatus, ApiStop, GetScratch, InstallFrames};
-use crate::station::trial::Supervisor;
+use crate::station::trial::api::{ApiSnapshot, GetApiSnapshot, GetScratch, InstallFrames};
+use crate::station::trial::{StopTrial, Supervisor};
 use crate::station::GetCameraView;
 
 /// How long a message to the supervisor may take.
@@ -109,7 +109,7 @@ impl ActorStation {
     /// then hands it to the trial; one change at a time.
     async fn live_change<M>(
         &self,
-        change: live_check::Change,
+        change: live_check::LiveChange,
         msg: M,
     ) -> Result<Applied, StationError>
     where
@@ -140,7 +140,7 @@ impl ActorStation {
     }
 
     pub(super) async fn snapshot(&self) -> Result<ApiSnapshot, StationError> {
-        self.ask(ApiStatus).await
+        self.ask(GetApiSnapshot).await
     }
 
     /// The id of the live trial, if one is starting or running.
@@ -157,8 +157,8 @@ impl ActorStation {
     pub async fn shutdown(&self) {
         if let Some(id) = self.running_id().await {
             let _ = self
-                .ask(ApiStop {
-                    id,
+                .ask(StopTrial {
+                    id: Some(id),
                     reason: "shutdown".into(),
                 })
                 .await;

@@ -15,8 +15,9 @@ use crate::api::scenarios;
 use crate::continuum::DesiredSpec;
 use crate::station::live_check;
 use crate::station::trial::api::{
-    ApiDesired, ApiPatch, ApiPause, ApiStop, Estop, ResetEstop, ResumeRobot, StopRobot,
+    ApiDesired, ApiPatch, ApiPause, Estop, ResetEstop, ResumeRobot, StopRobot,
 };
+use crate::station::trial::StopTrial;
 
 #[async_trait::async_trait]
 impl StationApi for ActorStation {
@@ -124,8 +125,8 @@ impl StationApi for ActorStation {
             self.trial_dir(id)?;
             return Err(StationError::Conflict(format!("trial {id} is not running")));
         }
-        self.ask(ApiStop {
-            id: id.into(),
+        self.ask(StopTrial {
+            id: Some(id.into()),
             reason: "operator".into(),
         })
         .await?
@@ -133,13 +134,13 @@ impl StationApi for ActorStation {
 
     async fn patch_params(&self, patch: ParamsPatch) -> Result<Applied, StationError> {
         validate_patch(&patch)?;
-        self.live_change(live_check::Change::Params(patch), ApiPatch(patch))
+        self.live_change(live_check::LiveChange::Params(patch), ApiPatch(patch))
             .await
     }
 
     async fn put_desired(&self, spec: DesiredSpec) -> Result<Applied, StationError> {
         crate::config::params::check_desired(&spec).map_err(config_error)?;
-        let change = live_check::Change::Desired(spec.clone());
+        let change = live_check::LiveChange::Desired(spec.clone());
         self.live_change(change, ApiDesired(spec)).await
     }
 

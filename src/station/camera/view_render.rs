@@ -25,13 +25,15 @@ pub struct ViewJob {
     pub poses: Vec<MarkerPose>,
 }
 
+/// The hand-over between the camera worker and the view's thread: the frame waiting to be
+/// drawn, and whether the feeder is gone.
 #[derive(Debug, Default)]
-struct Slot {
+struct Handover {
     job: Option<ViewJob>,
     closed: bool,
 }
 
-type Shared = Arc<(Mutex<Slot>, Condvar)>;
+type Shared = Arc<(Mutex<Handover>, Condvar)>;
 
 /// The camera worker's end of the view.
 #[derive(Debug)]

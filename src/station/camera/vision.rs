@@ -10,7 +10,7 @@
 //! A stall is a tick without a frame within `camera.stall_timeout_ms` (synthetic: since the
 //! frame was requested; live: the newest frame is older than that). It is reported at once
 //! (stderr, [`VisionCameraStats`], a [`CameraEvent::Stalled`] with the tick to the trial) and
-//! `camera.stall_policy` applies: `stop_and_pause` holds the tick until frames return;
+//! `camera.stall_policy` applies: `stop_and_pause` parks the tick until frames return;
 //! `continue_virtual` answers every tick at once with no detections (without queueing frames
 //! behind the stuck one) until a frame arrives. Recovery is a [`CameraEvent::Recovered`].
 
@@ -235,9 +235,9 @@ impl VisionCamera {
         if self.policy == StallPolicy::ContinueVirtual || ended {
             return Box::pin(fut::ready(Vec::new()));
         }
-        // stop_and_pause: hold the tick until a fresh frame (or the end of the stream)
+        // stop_and_pause: park the tick until a fresh frame (or the end of the stream)
         let latest = latest.clone();
-        let hold = async move {
+        let parked = async move {
             loop {
                 tokio::time::sleep(Duration::from_millis(10)).await;
                 let now = Instant::now();
@@ -254,7 +254,7 @@ impl VisionCamera {
                 }
             }
         };
-        Box::pin(hold.into_actor(self).map(move |d, act, _| match d {
+        Box::pin(parked.into_actor(self).map(move |d, act, _| match d {
             Some(d) => {
                 if let Some(st) = act.stalled.take() {
                     report_recovery(&act.events, tick, st.since);

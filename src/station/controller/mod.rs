@@ -5,7 +5,7 @@
 //! asks for them, after the robots' commands are written: they never delay the commands nor
 //! take a core while the links write.
 //!
-//! Exchange: one mutex-guarded slot with buffers sized at start. Inputs are copied in, outputs
+//! Exchange: one mutex-guarded [`Exchange`] with buffers sized at start. Inputs are copied in, outputs
 //! copied out; a condition variable wakes the thread, an atomic waker wakes the trial's
 //! future. In steady state nothing on either side allocates (`tests/no_alloc.rs`).
 //!
@@ -79,9 +79,9 @@ pub enum ControllerError {
     Spawn(String),
 }
 
-/// A live change, applied by the thread before the next tick's compute.
+/// A live change as the controller thread applies it, before the next tick's compute.
 #[derive(Debug)]
-enum Change {
+enum ControllerUpdate {
     Params(ControlParams),
     Bandwidth(f64),
     Desired(Box<ArenaDesired>),
@@ -89,9 +89,9 @@ enum Change {
 
 type DensityReply = oneshot::Sender<(Vec<f32>, Vec<f32>)>;
 
-/// The slot both sides share.
+/// The exchange both sides share: the tick's input, the results, the queued updates.
 #[derive(Debug)]
-struct Slot {
+struct Exchange {
     input: Compute,
     /// The period's deadline of the input (real time: the next one is a period later).
     deadline: Option<Instant>,
@@ -103,7 +103,7 @@ struct Slot {
     /// The tick whose metrics the trial has asked for (it asks once its commands are out).
     metrics_wanted: Option<u64>,
     metrics: TickMetrics,
-    changes: Vec<Change>,
+    updates: Vec<ControllerUpdate>,
     density: Option<(usize, DensityReply)>,
     stop: bool,
     dead: bool,
@@ -111,7 +111,7 @@ struct Slot {
 
 #[derive(Debug)]
 struct Shared {
-    slot: Mutex<Slot>,
+    exchange: Mutex<Exchange>,
     wake: Condvar,
     /// Set with `has_input`, read without the lock by the spinning thread.
     input_flag: std::sync::atomic::AtomicBool,
@@ -124,9 +124,9 @@ struct Shared {
 }
 
 impl Shared {
-    fn lock(&self) -> MutexGuard<'_, Slot> {
+    fn lock(&self) -> MutexGuard<'_, Exchange> {
         // a panic on the other side leaves plain data behind: use it
-        self.slot.lock().unwrap_or_else(|p| p.into_inner())
+        self.exchange.lock().unwrap_or_else(|p| p.into_inner())
     }
 }
 
@@ -198,7 +198,7 @@ impl ControllerHandle {
             period,
         };
         let shared = Arc::new(Shared {
-            slot: Mutex::new(Slot {
+            exchange: Mutex::new(Exchange {
                 input: buffers(),
                 deadline: None,
                 has_input: false,
@@ -208,7 +208,7 @@ impl ControllerHandle {
                 metrics_seq: None,
                 metrics_wanted: None,
                 metrics: TickMetrics::default(),
-                changes: Vec::with_capacity(4),
+                updates: Vec::with_capacity(4),
                 density: None,
                 stop: false,
                 dead: false,
@@ -290,18 +290,18 @@ impl ControllerHandle {
         )
     }
 
-    fn change(&self, c: Change) {
-        self.shared.lock().changes.push(c);
+    fn update(&self, c: ControllerUpdate) {
+        self.shared.lock().updates.push(c);
     }
 
     /// Replaces the live control parameters (law, Kp, floor, speed limit) from the next tick.
     pub fn set_params(&self, p: ControlParams) {
-        self.change(Change::Params(p));
+        self.update(ControllerUpdate::Params(p));
     }
 
     /// Changes the KDE bandwidth (core units) from the next tick on.
     pub fn set_bandwidth(&self, sigma: f64) {
-        self.change(Change::Bandwidth(sigma));
+        self.update(ControllerUpdate::Bandwidth(sigma));
     }
 
     /// Replaces the desired density from the next tick on (built here, so an invalid one is
@@ -309,7 +309,7 @@ impl ControllerHandle {
     pub fn set_desired(&self, spec: &DesiredSpec) -> Result<(), ControllerError> {
         let d = ArenaDesired::new(spec, self.grid, self.total, &self.arena)
             .map_err(ControllerError::Desired)?;
-        self.change(Change::Desired(Box::new(d)));
+        self.update(ControllerUpdate::Desired(Box::new(d)));
         Ok(())
     }
 
@@ -336,13 +336,13 @@ impl Drop for ControllerHandle {
     }
 }
 
-/// Resolves with `ready(slot)` once it is `Some`, re-checking whenever `waker` is woken; an
+/// Resolves with `ready(exchange)` once it is `Some`, re-checking whenever `waker` is woken; an
 /// error once the thread has ended. The waker is registered before the check, so a result
 /// published in between wakes the task again and is never missed.
 async fn wait_for<T>(
     shared: Arc<Shared>,
     waker: fn(&Shared) -> &AtomicWaker,
-    ready: impl Fn(&Slot) -> Option<T>,
+    ready: impl Fn(&Exchange) -> Option<T>,
 ) -> Result<T, ControllerError> {
     std::future::poll_fn(move |cx| {
         waker(&shared).register(cx.waker());

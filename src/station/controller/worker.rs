@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use crate::station::realtime::repeat_before;
 
-use super::{downsample_inner, Change, Shared, Slot, TickMetrics, Workspace};
+use super::{downsample_inner, ControllerUpdate, Exchange, Shared, TickMetrics, Workspace};
 
 /// Marks the exchange dead when the thread ends for any reason (a panic included), so that
 /// the trial's waits end with an error instead of hanging.
@@ -56,11 +56,11 @@ impl Workspace {
         }
     }
 
-    fn apply(&mut self, c: Change) {
+    fn apply(&mut self, c: ControllerUpdate) {
         match c {
-            Change::Params(p) => self.controller.set_params(p),
-            Change::Bandwidth(s) => self.controller.set_bandwidth(s),
-            Change::Desired(d) => self.desired = *d,
+            ControllerUpdate::Params(p) => self.controller.set_params(p),
+            ControllerUpdate::Bandwidth(s) => self.controller.set_bandwidth(s),
+            ControllerUpdate::Desired(d) => self.desired = *d,
         }
     }
 
@@ -74,13 +74,13 @@ impl Workspace {
     }
 }
 
-/// Waits until the slot holds an input (returned locked) or the handle asks to stop (None).
+/// Waits until the exchange holds an input (returned locked) or the handle asks to stop (None).
 fn wait_for_input<'a>(
     ws: &mut Workspace,
     shared: &'a Shared,
     next_deadline: Option<Instant>,
     have_last: bool,
-) -> Option<std::sync::MutexGuard<'a, Slot>> {
+) -> Option<std::sync::MutexGuard<'a, Exchange>> {
     let mut warmed = false;
     let mut s = shared.lock();
     loop {
@@ -165,13 +165,13 @@ pub(super) fn run(mut ws: Workspace, shared: &Shared) {
     while let Some(mut s) = wait_for_input(&mut ws, shared, next_deadline, have_last) {
         s.has_input = false;
         shared.input_flag.store(false, Ordering::Release);
-        // the buffers trade places: the slot keeps the last tick's (same capacity) for the
+        // the buffers trade places: the exchange keeps the last tick's (same capacity) for the
         // next submit to fill, the thread keeps this tick's for its warm-up
         std::mem::swap(&mut ws.input, &mut s.input);
         let seq = ws.input.seq;
         next_deadline = s.deadline.map(|d| d + ws.period);
         // live changes queued before this tick's input apply to it, in order
-        for c in s.changes.drain(..) {
+        for c in s.updates.drain(..) {
             ws.apply(c);
         }
         drop(s);

@@ -17,7 +17,7 @@ use std::time::Instant;
 use actix::prelude::*;
 use tokio::sync::{oneshot, watch};
 
-use super::{Lifecycle, Supervisor, TrialStatus};
+use super::{Lifecycle, StopTrial, Supervisor, TrialStatus};
 use crate::config::params::LiveParams;
 use crate::config::Config;
 use crate::continuum::{Desired, DesiredSpec, Grid};
@@ -112,14 +112,6 @@ pub struct ApiPatch(pub ParamsPatch);
 #[rtype(result = "Result<Applied, StationError>")]
 pub struct ApiDesired(pub DesiredSpec);
 
-/// Stop the running trial `id`; answered once its recording is closed.
-#[derive(Debug, Clone, Message)]
-#[rtype(result = "Result<TrialStopped, StationError>")]
-pub struct ApiStop {
-    pub id: String,
-    pub reason: String,
-}
-
 /// Stop every robot at once and end the running trial, if any; `peer` sent it.
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "EstopReport")]
@@ -132,10 +124,11 @@ pub struct Estop {
 #[rtype(result = "Result<(), StationError>")]
 pub struct StopRobot(pub u16);
 
-/// Ask for the status with the API's extras.
+/// Ask for the [`ApiSnapshot`]: the trial status (what `GetStatus` answers) with the operator
+/// API's extras (tick rates, battery, holds, the e-stop latch, live parameters).
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "ApiSnapshot")]
-pub struct ApiStatus;
+pub struct GetApiSnapshot;
 
 /// The trial status plus what only the API needs.
 #[derive(Debug, Clone)]
@@ -297,11 +290,15 @@ impl Supervisor {
     }
 }
 
-impl Handler<ApiStop> for Supervisor {
+impl Handler<StopTrial> for Supervisor {
     type Result = ResponseFuture<Result<TrialStopped, StationError>>;
-    fn handle(&mut self, m: ApiStop, ctx: &mut Context<Self>) -> Self::Result {
-        if !self.run.live() || self.run.api.id.as_deref() != Some(m.id.as_str()) {
-            let e = StationError::Conflict(format!("trial {} is not running", m.id));
+    fn handle(&mut self, m: StopTrial, ctx: &mut Context<Self>) -> Self::Result {
+        let that_one = m.id.is_none() || self.run.api.id == m.id;
+        if !self.run.live() || !that_one {
+            let e = match m.id {
+                Some(id) => StationError::Conflict(format!("trial {id} is not running")),
+                None => ended(),
+            };
             return Box::pin(async move { Err(e) });
         }
         let done = self.api_stop(Lifecycle::Stopped, &m.reason, ctx);
@@ -384,9 +381,9 @@ impl Handler<StopRobot> for Supervisor {
     }
 }
 
-impl Handler<ApiStatus> for Supervisor {
+impl Handler<GetApiSnapshot> for Supervisor {
     type Result = ResponseActFuture<Self, ApiSnapshot>;
-    fn handle(&mut self, _: ApiStatus, _: &mut Context<Self>) -> Self::Result {
+    fn handle(&mut self, _: GetApiSnapshot, _: &mut Context<Self>) -> Self::Result {
         let clock = self.clock.clone();
         Box::pin(
             async move { clock.send(GetClockStats).await.unwrap_or_default() }

@@ -2,7 +2,7 @@
 //! to the event log (`events.jsonl`) with the camera's tick, and the stall policy applied —
 //! every robot is commanded to stop at once; under `continue_virtual` the robots also leave
 //! the swarm (their references go on as virtual agents) until frames return, while under
-//! `stop_and_pause` the camera holds the tick so the trial does not advance. Also hands the
+//! `stop_and_pause` the camera parks the tick so the trial does not advance. Also hands the
 //! camera view to the operator API.
 
 use actix::prelude::*;

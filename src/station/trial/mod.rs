@@ -20,11 +20,11 @@ use super::estimator::Estimator;
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::{initial_robot_poses, LifecycleError};
 use crate::config::{ClockMode, Config};
-use crate::model::{Frame, StationError};
+use crate::model::{Frame, StationError, TrialStopped};
 use crate::recording::events::{Event, EventLine, TrialEnd};
 use crate::robotics::RobotController;
 use crate::units::ArenaMap;
-use robots::{LinkEntry, Slot};
+use robots::{LinkEntry, RobotSlot};
 use run::Run;
 
 pub mod api;
@@ -93,12 +93,27 @@ pub struct BeginTrial {
     pub out_dir: Option<PathBuf>,
 }
 
-/// Stop the running trial (robots are commanded to stop).
-#[derive(Debug, Clone, Copy, Message)]
-#[rtype(result = "()")]
-pub struct StopTrial;
+/// Stop the live (starting or running) trial for `reason`: robots are commanded to stop, and
+/// the answer comes once its recording is closed. With an `id`, only the trial of that id;
+/// refused (a conflict) when that trial, or any, is not live.
+#[derive(Debug, Clone, Message)]
+#[rtype(result = "Result<TrialStopped, StationError>")]
+pub struct StopTrial {
+    pub id: Option<String>,
+    pub reason: String,
+}
 
-/// Ask for the trial's status.
+impl StopTrial {
+    /// Stop whichever trial is live.
+    pub fn live(reason: &str) -> Self {
+        Self {
+            id: None,
+            reason: reason.into(),
+        }
+    }
+}
+
+/// Ask for the trial's status (the operator API asks for more: `api::GetApiSnapshot`).
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "TrialStatus")]
 pub struct GetStatus;
@@ -124,7 +139,7 @@ pub struct Supervisor {
     /// This tick's drive commands, counted until written to the sockets.
     pub(super) writes: Arc<super::link::WriteTally>,
     pub(super) links: BTreeMap<u16, LinkEntry>,
-    pub(super) slots: Vec<Slot>,
+    pub(super) slots: Vec<RobotSlot>,
     /// The stepper's per-robot inputs, refilled every tick.
     pub(super) robot_inputs: Vec<stepper::RobotIn>,
     /// Tracking -> CBF safety QP -> wheel saturation for the configured robots (slot order).
@@ -159,9 +174,9 @@ impl Supervisor {
         let mut ids = cfg.robots.ids.clone();
         ids.sort_unstable();
         let poses = initial_robot_poses(&cfg);
-        let mut slots: Vec<Slot> = ids
+        let mut slots: Vec<RobotSlot> = ids
             .iter()
-            .map(|id| Slot::new(*id, poses.get(id).copied().unwrap_or_default()))
+            .map(|id| RobotSlot::new(*id, poses.get(id).copied().unwrap_or_default()))
             .collect();
         let run = Run::new(&cfg, &arena, &mut slots, None)
             .map_err(|e| LifecycleError::Setup(e.to_string()))?;
@@ -396,13 +411,6 @@ impl Handler<TimeUp> for Supervisor {
             self.run.t = m.periods as f64 * self.cfg.sim.dt;
             self.finish(Lifecycle::Completed, ctx);
         }
-    }
-}
-
-impl Handler<StopTrial> for Supervisor {
-    type Result = ();
-    fn handle(&mut self, _: StopTrial, ctx: &mut Context<Self>) {
-        self.finish(Lifecycle::Stopped, ctx);
     }
 }
 

@@ -10,7 +10,7 @@
 //! `swarmlab_robot_unobserved_total`, and `camera.stall_policy` applies to it —
 //! `continue_virtual` takes it out of the swarm (stopped, its reference goes on as a virtual
 //! agent) until it is seen, `stop_and_pause` stops every robot (not driven, as robots an
-//! operator holds, and not lost) and holds the trial's tick while the camera is asked again
+//! operator holds, and not lost) and parks the trial's tick while the camera is asked again
 //! each period, until every unobserved robot is seen or has disconnected. While the camera itself is stalled its own policy applies instead. Times are
 //! trial time, so lockstep recordings stay deterministic.
 
@@ -140,13 +140,13 @@ impl Sightings {
     }
 }
 
-/// The trial's part: the sightings, and the tick held for unobserved robots.
+/// The trial's part: the sightings, and the tick parked for unobserved robots.
 #[derive(Debug, Default)]
 pub(in crate::station) struct Watch {
     sightings: Sightings,
     policy: StallPolicy,
-    /// `stop_and_pause`: the tick held until the unobserved robots are seen or gone.
-    held: Option<Tick>,
+    /// `stop_and_pause`: the tick parked until the unobserved robots are seen or gone.
+    parked: Option<Tick>,
 }
 
 impl Watch {
@@ -155,7 +155,7 @@ impl Watch {
         Self {
             sightings: Sightings::new(cfg.camera.stall_timeout_ms, &cfg.robots.ids),
             policy: cfg.camera.stall_policy,
-            held: None,
+            parked: None,
         }
     }
 
@@ -176,9 +176,9 @@ impl Supervisor {
         self.run.t * self.time_unit_s
     }
 
-    /// `stop_and_pause` with a connected robot unobserved: the trial holds (drive hook: no
-    /// robot is driven, as for robots an operator holds).
-    pub(super) fn unobserved_holds(&self) -> bool {
+    /// `stop_and_pause` with a connected robot unobserved: the trial pauses (drive hook: no
+    /// robot is driven, as for robots an operator holds; tick hook: the tick is parked).
+    pub(super) fn pauses_for_unobserved(&self) -> bool {
         self.run.observed.policy == StallPolicy::StopAndPause
             && self
                 .run
@@ -253,31 +253,31 @@ impl Supervisor {
         }
     }
 
-    /// Tick hook: under `stop_and_pause` a connected unobserved robot holds the tick (the
+    /// Tick hook: under `stop_and_pause` a connected unobserved robot parks the tick (the
     /// clock waits) while the camera is asked again every period.
-    pub(super) fn hold_for_unobserved(
+    pub(super) fn park_for_unobserved(
         &mut self,
         tick: Tick,
         ctx: &mut Context<Self>,
     ) -> Option<Tick> {
-        if self.run.in_flight.is_some() || !self.unobserved_holds() {
+        if self.run.in_flight.is_some() || !self.pauses_for_unobserved() {
             return Some(tick);
         }
-        if self.run.observed.held.replace(tick).is_none() {
+        if self.run.observed.parked.replace(tick).is_none() {
             self.poll_unobserved(ctx);
         }
         None
     }
 
-    /// One look of the camera for the held tick, one period from now.
+    /// One look of the camera for the parked tick, one period from now.
     fn poll_unobserved(&mut self, ctx: &mut Context<Self>) {
         let period = Duration::from_secs_f64(1.0 / self.cfg.station.tick_hz);
         ctx.run_later(period, |act, ctx| {
-            let Some((seq, t)) = act.run.observed.held.as_ref().map(|h| (h.seq, h.t)) else {
+            let Some((seq, t)) = act.run.observed.parked.as_ref().map(|h| (h.seq, h.t)) else {
                 return;
             };
             if act.run.state != Lifecycle::Running {
-                if let Some(h) = act.run.observed.held.take() {
+                if let Some(h) = act.run.observed.parked.take() {
                     act.clock.do_send(TickDone { seq: h.seq });
                 }
                 return;
@@ -293,22 +293,22 @@ impl Supervisor {
         });
     }
 
-    /// The held tick's camera look saw `seen`: releases the tick once no connected robot is
+    /// The parked tick's camera look saw `seen`: releases the tick once no connected robot is
     /// unobserved, else looks again.
     fn unobserved_looked(&mut self, seen: &BTreeSet<u16>, ctx: &mut Context<Self>) {
         let now = self.trial_s();
-        let held: Vec<u16> = self.run.observed.sightings.unobserved_ids().collect();
+        let unobserved: Vec<u16> = self.run.observed.sightings.unobserved_ids().collect();
         let changes = self.run.observed.sightings.frame(
             now,
-            |id| held.contains(&id) && seen.contains(&id),
+            |id| unobserved.contains(&id) && seen.contains(&id),
             |id| self.links.contains_key(&id),
             self.camera_stalled,
         );
         self.report(&changes);
-        if self.unobserved_holds() {
+        if self.pauses_for_unobserved() {
             self.poll_unobserved(ctx);
-        } else if let Some(tick) = self.run.observed.held.take() {
-            ctx.notify(tick); // the held tick runs now
+        } else if let Some(tick) = self.run.observed.parked.take() {
+            ctx.notify(tick); // the parked tick runs now
         }
     }
 }

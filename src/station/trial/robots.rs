@@ -29,7 +29,7 @@ pub(in crate::station) struct LinkEntry {
 
 /// One configured robot (sorted by id; slot `i` is robot `i` of the robot controller).
 #[derive(Debug, Clone)]
-pub(in crate::station) struct Slot {
+pub(in crate::station) struct RobotSlot {
     pub(in crate::station) id: u16,
     /// Index of its reference point among the swarm's agents.
     pub(in crate::station) ref_index: usize,
@@ -46,10 +46,10 @@ pub(in crate::station) struct Slot {
     pub(in crate::station) last_pose: Pose,
 }
 
-impl Slot {
+impl RobotSlot {
     /// Robot `id`, not yet seen, its last pose its configured initial pose.
     pub(in crate::station) fn new(id: u16, initial: Pose) -> Self {
-        Slot {
+        RobotSlot {
             id,
             ref_index: 0,
             estimate: None,

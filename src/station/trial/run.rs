@@ -13,7 +13,7 @@ use actix::prelude::*;
 use tokio::sync::oneshot;
 
 use super::api::ApiState;
-use super::robots::Slot;
+use super::robots::RobotSlot;
 use super::{Lifecycle, TrialStatus};
 use crate::config::Config;
 use crate::continuum::Grid;
@@ -63,7 +63,7 @@ pub(in crate::station) struct Run {
     pub(in crate::station) figures: RunFigures,
     /// What the operator API keeps of this trial (queued changes, frames' extras).
     pub(in crate::station) api: ApiState,
-    /// Whether the camera observes each robot, and the tick held for unobserved ones.
+    /// Whether the camera observes each robot, and the tick parked for unobserved ones.
     pub(in crate::station) observed: super::observed::Watch,
     /// A fault a test injected, applied to the next tick.
     #[cfg(feature = "fault-injection")]
@@ -131,7 +131,7 @@ impl Run {
     pub(in crate::station) fn new(
         cfg: &Config,
         arena: &ArenaMap,
-        slots: &mut [Slot],
+        slots: &mut [RobotSlot],
         id: Option<String>,
     ) -> Result<Self, StationError> {
         let k = slots.len();

@@ -73,18 +73,18 @@ impl Supervisor {
     /// leashed to them.
     fn drive_robots(&mut self, seq: u64, periods: u64) -> (Integrate, Vec<CommandRow>) {
         self.robot_inputs.clear();
-        let hold = self.unobserved_holds(); // observed.rs: stop_and_pause for an unobserved robot
+        let paused = self.pauses_for_unobserved(); // observed.rs: stop_and_pause for an unobserved robot
         for s in &self.slots {
             let est = s.estimate.filter(|e| s.active && e.pose.is_finite());
             self.robot_inputs.push(RobotIn {
                 id: s.id,
                 ref_index: s.ref_index,
                 pose: est.map(|e| e.pose).unwrap_or(s.last_pose),
-                // a robot stopped by the operator (or held for an unobserved one) is inactive
+                // a robot held by the operator (or stopped for an unobserved one) is inactive
                 active: est.is_some()
                     && self.links.contains_key(&s.id)
                     && !self.latches.held(s.id)
-                    && !hold,
+                    && !paused,
             });
         }
         let step = self.stepper.step(
@@ -243,9 +243,10 @@ impl Supervisor {
             self.clock.do_send(TickDone { seq: tick.seq });
             return None;
         }
-        let tick = self.api_hold(tick)?; // a paused trial holds its tick (the clock waits)
-                                         // stop_and_pause: held until the unobserved robots are seen (observed.rs)
-        let tick = self.hold_for_unobserved(tick, ctx)?;
+        // a paused trial parks its tick (the clock waits)
+        let tick = self.park_if_paused(tick)?;
+        // stop_and_pause: parked until the unobserved robots are seen (observed.rs)
+        let tick = self.park_for_unobserved(tick, ctx)?;
         if self.run.in_flight.is_some() {
             self.run.counters.dropped_ticks += 1;
             return None;

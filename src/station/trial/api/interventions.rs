@@ -18,7 +18,7 @@ use crate::station::live_check::Scratch;
 #[rtype(result = "Result<(), StationError>")]
 pub struct ResumeRobot(pub u16);
 
-/// Pause (`true`) or resume (`false`) the running trial: while paused its tick is held, so
+/// Pause (`true`) or resume (`false`) the running trial: while paused its tick is parked, so
 /// the clock waits and time stands still; robots are stopped, the swarm does not move and
 /// nothing is recorded. Answered with the tick it paused or resumed at.
 #[derive(Debug, Clone, Copy, Message)]
@@ -33,7 +33,7 @@ pub struct GetScratch;
 impl Supervisor {
     /// Hook at the arrival of a tick: a paused trial parks it (unanswered, so the clock does
     /// not advance) and `None` tells the caller to do nothing now.
-    pub(in crate::station) fn api_hold(
+    pub(in crate::station) fn park_if_paused(
         &mut self,
         tick: crate::station::clock::Tick,
     ) -> Option<crate::station::clock::Tick> {
@@ -44,7 +44,7 @@ impl Supervisor {
         Some(tick)
     }
 
-    /// Answers a held tick so the clock is free (on stop).
+    /// Answers the parked tick so the clock is free (on stop).
     pub(super) fn release_parked(&mut self) {
         self.run.api.paused = false;
         if let Some(t) = self.run.api.parked_tick.take() {
@@ -74,7 +74,7 @@ impl Handler<ApiPause> for Supervisor {
         } else {
             self.event(Event::Resume {});
             if let Some(mut t) = self.run.api.parked_tick.take() {
-                // it runs now: latency counts from here, not from when it was held
+                // it runs now: latency counts from here, not from when it was parked
                 t.fired_at = Instant::now();
                 t.deadline = t.fired_at;
                 ctx.notify(t);
