@@ -256,6 +256,14 @@ mod tests {
 
     /// One event of every kind.
     fn every_kind() -> Vec<Event> {
+        let mut all = trial_kinds();
+        all.extend(robot_kinds());
+        all.extend(operator_and_camera_kinds());
+        all
+    }
+
+    /// The trial's own events, one of each kind.
+    fn trial_kinds() -> Vec<Event> {
         let end = TrialEnd {
             state: "completed".into(),
             ebar_pct: 12.5,
@@ -276,9 +284,6 @@ mod tests {
             .into_iter()
             .map(|why| StoppedRobot { robot: 3, why })
             .collect();
-        let desired: DesiredSpec = serde_json::from_value(serde_json::json!(
-            {"modes": [{"mean": [1.0, 0.0], "kappa": [2.0, 2.0]}]}))
-        .unwrap();
         vec![
             Event::Start {
                 name: "t".into(),
@@ -308,6 +313,12 @@ mod tests {
             }),
             Event::Pause {},
             Event::Resume {},
+        ]
+    }
+
+    /// The robots' and the links' events, one of each kind.
+    fn robot_kinds() -> Vec<Event> {
+        vec![
             Event::RobotStopped { robot: 2 },
             Event::RobotResumed { robot: 2 },
             Event::RobotLost {
@@ -358,6 +369,16 @@ mod tests {
                 robot: Some(1),
                 error: "bad line".into(),
             },
+        ]
+    }
+
+    /// The operator's, the camera's and the recorder's events, one of each kind (and one
+    /// of a kind this station does not write).
+    fn operator_and_camera_kinds() -> Vec<Event> {
+        let desired: DesiredSpec = serde_json::from_value(serde_json::json!(
+            {"modes": [{"mean": [1.0, 0.0], "kappa": [2.0, 2.0]}]}))
+        .unwrap();
+        vec![
             Event::SetParams {
                 patch: ParamsPatch {
                     kp: Some(3.5),
