@@ -17,13 +17,14 @@ use std::time::Instant;
 use actix::prelude::*;
 use tokio::sync::{oneshot, watch};
 
-use super::{Lifecycle, Supervisor, TrialStatus};
+use super::{Lifecycle, StopTrial, Supervisor, TrialStatus};
 use crate::config::params::LiveParams;
 use crate::config::Config;
 use crate::continuum::{Desired, DesiredSpec, Grid};
 use crate::model::{
     Applied, DensityGrid, EstopReport, EstopState, Frame, ParamsPatch, StationError, TrialStopped,
 };
+use crate::recording::Event;
 use crate::station::arena::{core_bandwidth, ArenaDesired};
 use crate::station::clock::GetClockStats;
 use crate::station::recorder::CloseRecording;
@@ -111,14 +112,6 @@ pub struct ApiPatch(pub ParamsPatch);
 #[rtype(result = "Result<Applied, StationError>")]
 pub struct ApiDesired(pub DesiredSpec);
 
-/// Stop the running trial `id`; answered once its recording is closed.
-#[derive(Debug, Clone, Message)]
-#[rtype(result = "Result<TrialStopped, StationError>")]
-pub struct ApiStop {
-    pub id: String,
-    pub reason: String,
-}
-
 /// Stop every robot at once and end the running trial, if any; `peer` sent it.
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "EstopReport")]
@@ -131,10 +124,11 @@ pub struct Estop {
 #[rtype(result = "Result<(), StationError>")]
 pub struct StopRobot(pub u16);
 
-/// Ask for the status with the API's extras.
+/// Ask for the [`ApiSnapshot`]: the trial status (what `GetStatus` answers) with the operator
+/// API's extras (tick rates, battery, holds, the e-stop latch, live parameters).
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "ApiSnapshot")]
-pub struct ApiStatus;
+pub struct GetApiSnapshot;
 
 /// The trial status plus what only the API needs.
 #[derive(Debug, Clone)]
@@ -164,7 +158,7 @@ impl Supervisor {
     /// compute is sent (the controller's mailbox keeps the order) and acknowledges them.
     pub(in crate::station) fn api_tick_boundary(&mut self, seq: u64, t: f64) {
         for p in std::mem::take(&mut self.run.api.pending) {
-            let (detail, kind, reply) = match p {
+            let (event, reply) = match p {
                 Pending::Params(patch, reply) => {
                     let c = &mut self.cfg.control;
                     if let Some(kp) = patch.kp {
@@ -182,9 +176,14 @@ impl Supervisor {
                         self.run.controller.set_bandwidth(core_bandwidth(&self.cfg));
                     }
                     let c = self.cfg.control;
-                    let detail = serde_json::json!({"patch": patch, "kp": c.kp, "law": c.law,
-                        "speed_limit": c.speed_limit, "bandwidth": self.cfg.density.bandwidth});
-                    (detail, "set_params", reply)
+                    let set = Event::SetParams {
+                        patch,
+                        kp: c.kp,
+                        law: c.law,
+                        speed_limit: c.speed_limit,
+                        bandwidth: self.cfg.density.bandwidth,
+                    };
+                    (set, reply)
                 }
                 Pending::Desired(spec, reply) => {
                     // checked on a scratch copy before it was queued: this cannot fail
@@ -195,12 +194,11 @@ impl Supervisor {
                     self.run.api.desired =
                         Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
                     self.run.api.desired_spec = Some(Arc::new(spec.clone()));
-                    let detail = serde_json::json!({ "desired": spec });
-                    self.cfg.desired = spec;
-                    (detail, "set_desired", reply)
+                    self.cfg.desired = spec.clone();
+                    (Event::SetDesired { desired: spec }, reply)
                 }
             };
-            self.event(kind, detail, true);
+            self.event(event);
             let _ = reply.send(Ok(Applied { tick: seq, t }));
         }
     }
@@ -292,11 +290,15 @@ impl Supervisor {
     }
 }
 
-impl Handler<ApiStop> for Supervisor {
+impl Handler<StopTrial> for Supervisor {
     type Result = ResponseFuture<Result<TrialStopped, StationError>>;
-    fn handle(&mut self, m: ApiStop, ctx: &mut Context<Self>) -> Self::Result {
-        if !self.run.live() || self.run.api.id.as_deref() != Some(m.id.as_str()) {
-            let e = StationError::Conflict(format!("trial {} is not running", m.id));
+    fn handle(&mut self, m: StopTrial, ctx: &mut Context<Self>) -> Self::Result {
+        let that_one = m.id.is_none() || self.run.api.id == m.id;
+        if !self.run.live() || !that_one {
+            let e = match m.id {
+                Some(id) => StationError::Conflict(format!("trial {id} is not running")),
+                None => ended(),
+            };
             return Box::pin(async move { Err(e) });
         }
         let done = self.api_stop(Lifecycle::Stopped, &m.reason, ctx);
@@ -328,13 +330,9 @@ impl Handler<Estop> for Supervisor {
                 }
             });
         }
-        self.event(
-            "estop",
-            serde_json::json!({ "robots_stopped": robots_stopped }),
-            true,
-        );
+        self.event(Event::Estop { robots_stopped });
         // who sent it is not part of the repeatable record: links.jsonl
-        self.event("estop_sender", serde_json::json!({ "peer": m.peer }), false);
+        self.event(Event::EstopSender { peer: m.peer });
         let done = self.api_stop(Lifecycle::Estopped, "estop", ctx);
         Box::pin(async move {
             EstopReport {
@@ -355,7 +353,7 @@ impl Handler<ResetEstop> for Supervisor {
     type Result = Result<EstopState, StationError>;
     fn handle(&mut self, _: ResetEstop, _: &mut Context<Self>) -> Self::Result {
         let r = self.latches.reset()?;
-        self.event("estop_reset", serde_json::json!({}), true);
+        self.event(Event::EstopReset {});
         Ok(r)
     }
 }
@@ -377,15 +375,15 @@ impl Handler<StopRobot> for Supervisor {
                 robot = m.0,
                 "robot held: it receives only stop until resumed"
             );
-            self.event("robot_stopped", serde_json::json!({ "robot": m.0 }), true);
+            self.event(Event::RobotStopped { robot: m.0 });
         }
         Ok(())
     }
 }
 
-impl Handler<ApiStatus> for Supervisor {
+impl Handler<GetApiSnapshot> for Supervisor {
     type Result = ResponseActFuture<Self, ApiSnapshot>;
-    fn handle(&mut self, _: ApiStatus, _: &mut Context<Self>) -> Self::Result {
+    fn handle(&mut self, _: GetApiSnapshot, _: &mut Context<Self>) -> Self::Result {
         let clock = self.clock.clone();
         Box::pin(
             async move { clock.send(GetClockStats).await.unwrap_or_default() }

@@ -15,6 +15,7 @@ use super::stepper::{RobotIn, RobotOut};
 use super::{Lifecycle, Supervisor};
 use crate::config::ClockMode;
 use crate::recording::schema::{kind, CommandRow, MetricsRow, PositionRow, TimingRow};
+use crate::recording::Event;
 use crate::station::camera::{Detection, Observe};
 use crate::station::clock::{Tick, TickDone};
 use crate::station::controller::TickMetrics;
@@ -66,11 +67,11 @@ impl Supervisor {
         c.sample_positions.extend_from_slice(&self.run.positions);
     }
 
-    /// Every configured robot's pose and whether it is driven: a robot stopped by the operator,
-    /// untracked, disconnected, or held for an unobserved one is inactive (stopped, avoided).
+    /// Every configured robot's pose and whether it is driven: a robot held by the operator,
+    /// untracked, disconnected, or stopped for an unobserved one is inactive (stopped, avoided).
     fn load_robot_inputs(&mut self) {
         self.robot_inputs.clear();
-        let hold = self.unobserved_holds(); // observed.rs: stop_and_pause for an unobserved robot
+        let paused = self.pauses_for_unobserved(); // observed.rs: stop_and_pause for an unobserved robot
         for s in &self.slots {
             let est = s.estimate.filter(|e| s.active && e.pose.is_finite());
             self.robot_inputs.push(RobotIn {
@@ -80,7 +81,7 @@ impl Supervisor {
                 active: est.is_some()
                     && self.links.contains_key(&s.id)
                     && !self.latches.held(s.id)
-                    && !hold,
+                    && !paused,
             });
         }
     }
@@ -139,7 +140,7 @@ impl Supervisor {
         if let Some(detail) = safety_event {
             // QP fallback: robots stopped by the safety layer, logged with the tick
             self.run.counters.qp_fallback_ticks += 1;
-            self.event("safety_stop", detail, true);
+            self.event(Event::SafetyStop(detail));
         }
         if !waiting.is_empty() {
             let (tx, rx) = oneshot::channel();
@@ -247,9 +248,10 @@ impl Supervisor {
             self.clock.do_send(TickDone { seq: tick.seq });
             return None;
         }
-        let tick = self.api_hold(tick)?; // a paused trial holds its tick (the clock waits)
-                                         // stop_and_pause: held until the unobserved robots are seen (observed.rs)
-        let tick = self.hold_for_unobserved(tick, ctx)?;
+        // a paused trial parks its tick (the clock waits)
+        let tick = self.park_if_paused(tick)?;
+        // stop_and_pause: parked until the unobserved robots are seen (observed.rs)
+        let tick = self.park_for_unobserved(tick, ctx)?;
         if self.run.in_flight.is_some() {
             self.run.counters.dropped_ticks += 1;
             return None;
