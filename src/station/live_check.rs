@@ -1,14 +1,20 @@
-//! The safety check of a live change: before a change of Kp, law, bandwidth, speed limit or
-//! desired density is acknowledged, it is checked against the documented ranges
-//! (`config::params`) and then tried on a scratch controller built from the running
-//! configuration with the change applied, at the trial's current positions and time and one
-//! tick later. A change that makes the desired density, the estimated density, the flux or
-//! the commands non-finite is refused, naming the field; the running controller is never
-//! touched by the check.
+//! A live change of Kp, law, bandwidth, speed limit or desired density, on one path:
+//!
+//! 1. [`check`]: the change is merged into a copy of the running configuration by
+//!    [`LiveChange::apply_to`], checked against the range table (`config::params`: the merged
+//!    parameters, or the desired density), then tried on a scratch controller built from that
+//!    copy at the trial's current positions and time and one tick later. A change that makes
+//!    the desired density, the estimated density, the flux or the commands non-finite is
+//!    refused, naming the field; the running controller is never touched by the check.
+//! 2. The supervisor queues it and applies it at the next tick boundary with the same
+//!    [`LiveChange::apply_to`] (`trial::api`), writes it as a `set_params` / `set_desired`
+//!    event, and answers with that tick.
+//! 3. The parameter history is read back from those events by the recording reader
+//!    (`api::params`).
 
 use crate::config::params::{check_desired, check_params, LiveParams};
 use crate::config::{Config, ConfigError};
-use crate::continuum::{Controller, DesiredSpec, Grid, Kernel};
+use crate::continuum::{Controller, Desired, DesiredSpec, Grid, Kernel};
 use crate::model::{ParamsPatch, StationError};
 use crate::station::arena::{core_bandwidth, core_kernel, ArenaDesired};
 
@@ -21,8 +27,8 @@ pub struct Scratch {
     pub t: f64,
 }
 
-/// A live change to try: a parameter patch or a new desired density.
-#[derive(Debug, Clone)]
+/// A live change: a parameter patch or a new desired density.
+#[derive(Debug, Clone, PartialEq)]
 pub enum LiveChange {
     Params(ParamsPatch),
     Desired(DesiredSpec),
@@ -35,38 +41,65 @@ fn invalid(e: ConfigError) -> StationError {
     }
 }
 
-/// The configuration with `patch` applied.
-pub(crate) fn patched(cfg: &Config, patch: &ParamsPatch) -> Config {
-    let mut c = cfg.clone();
-    if let Some(kp) = patch.kp {
-        c.control.kp = kp;
+impl LiveChange {
+    /// The one merge of a change into a configuration: the patch's fields that are present
+    /// (`speed_limit: null` clears the limit), or the desired density.
+    pub(crate) fn apply_to(&self, cfg: &mut Config) {
+        match self {
+            LiveChange::Params(p) => {
+                if let Some(kp) = p.kp {
+                    cfg.control.kp = kp;
+                }
+                if let Some(law) = p.law {
+                    cfg.control.law = law;
+                }
+                if let Some(s) = p.speed_limit {
+                    cfg.control.speed_limit = s;
+                }
+                if let Some(b) = p.bandwidth {
+                    cfg.density.bandwidth = b;
+                }
+            }
+            LiveChange::Desired(spec) => cfg.desired = spec.clone(),
+        }
     }
-    if let Some(law) = patch.law {
-        c.control.law = law;
-    }
-    if let Some(s) = patch.speed_limit {
-        c.control.speed_limit = s;
-    }
-    if let Some(b) = patch.bandwidth {
-        c.density.bandwidth = b;
-    }
-    c
-}
 
-/// The field a non-finite result is blamed on: the one changed field of a patch, or the
-/// first of several.
-fn blame(change: &LiveChange) -> &'static str {
-    match change {
-        LiveChange::Desired(_) => "modes",
-        LiveChange::Params(p) => {
-            if p.kp.is_some() {
-                "kp"
-            } else if p.bandwidth.is_some() {
-                "bandwidth"
-            } else if p.speed_limit.is_some() {
-                "speed_limit"
-            } else {
-                "law"
+    /// The range table's verdict on `merged` (the running configuration with this change).
+    fn check_ranges(&self, merged: &Config) -> Result<(), StationError> {
+        match self {
+            LiveChange::Params(p) if *p == ParamsPatch::default() => {
+                Err(StationError::invalid("params", "nothing to change"))
+            }
+            LiveChange::Params(_) => {
+                check_params(&LiveParams::of(merged), merged.grid.mesh).map_err(invalid)
+            }
+            LiveChange::Desired(spec) => {
+                check_desired(spec).map_err(invalid)?;
+                // what the supervisor builds from it must build
+                Desired::new(spec, 2, merged.agents.count as f64).map_err(|e| {
+                    let f = e.field.strip_prefix("desired.").unwrap_or(&e.field);
+                    StationError::invalid(f, e.message.clone())
+                })?;
+                Ok(())
+            }
+        }
+    }
+
+    /// The field a non-finite result is blamed on: the one changed field of a patch, or the
+    /// first of several.
+    fn blame(&self) -> &'static str {
+        match self {
+            LiveChange::Desired(_) => "modes",
+            LiveChange::Params(p) => {
+                if p.kp.is_some() {
+                    "kp"
+                } else if p.bandwidth.is_some() {
+                    "bandwidth"
+                } else if p.speed_limit.is_some() {
+                    "speed_limit"
+                } else {
+                    "law"
+                }
             }
         }
     }
@@ -75,28 +108,17 @@ fn blame(change: &LiveChange) -> &'static str {
 /// Checks `change` against the ranges, then on a scratch controller; `Ok` means it may be
 /// applied. Costs one controller plan and two ticks of compute; run it off the tick thread.
 pub fn check(s: &Scratch, change: &LiveChange) -> Result<(), StationError> {
-    let mesh = s.cfg.grid.mesh;
-    let cfg = match change {
-        LiveChange::Params(p) => {
-            let c = patched(&s.cfg, p);
-            check_params(&LiveParams::of(&c), mesh).map_err(invalid)?;
-            c
-        }
-        LiveChange::Desired(spec) => {
-            check_desired(spec).map_err(invalid)?;
-            let mut c = (*s.cfg).clone();
-            c.desired = spec.clone();
-            c
-        }
-    };
-    let field = blame(change);
+    let mut cfg = (*s.cfg).clone();
+    change.apply_to(&mut cfg);
+    change.check_ranges(&cfg)?;
+    let field = change.blame();
     let bad = |what: &str| {
         StationError::invalid(
             field,
             format!("refused: with this value the {what} would not be finite (tried on a scratch copy; the trial runs on unchanged)"),
         )
     };
-    let grid = Grid::new(2, mesh);
+    let grid = Grid::new(2, cfg.grid.mesh);
     let total = cfg.agents.count as f64;
     let kernel = Kernel::new(core_kernel(&cfg.kernel), 2);
     let mut ctl = Controller::new(grid, &kernel, core_bandwidth(&cfg), cfg.control, total);
@@ -193,6 +215,34 @@ mod tests {
             )),
             "modes[0].kappa"
         );
+    }
+
+    #[test]
+    fn apply_to_merges_present_fields_only_and_null_clears_the_speed_limit() {
+        let mut cfg = (*scratch().cfg).clone();
+        cfg.control.speed_limit = Some(2.0);
+        let before = cfg.clone();
+        let kp = LiveChange::Params(ParamsPatch {
+            kp: Some(12.5),
+            ..ParamsPatch::default()
+        });
+        kp.apply_to(&mut cfg);
+        assert_eq!(cfg.control.kp, 12.5);
+        assert_eq!(cfg.control.law, before.control.law);
+        assert_eq!(cfg.control.speed_limit, Some(2.0));
+        assert_eq!(cfg.density.bandwidth, before.density.bandwidth);
+        let clear = LiveChange::Params(ParamsPatch {
+            speed_limit: Some(None),
+            bandwidth: Some(0.3),
+            ..ParamsPatch::default()
+        });
+        clear.apply_to(&mut cfg);
+        assert_eq!(cfg.control.speed_limit, None);
+        assert_eq!(cfg.density.bandwidth, 0.3);
+        assert_eq!(cfg.control.kp, 12.5);
+        // an empty patch is refused by the range check, naming `params`
+        let empty = LiveChange::Params(ParamsPatch::default());
+        assert_eq!(field(check(&scratch(), &empty)), "params");
     }
 
     #[test]

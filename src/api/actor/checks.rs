@@ -1,9 +1,10 @@
-//! The checks [`super::ActorStation`] makes before it asks the station: a patch on its own,
-//! a trial request that would change the station's own sections, robot ids; and the mapping
-//! of configuration errors and status snapshots to the API's types.
+//! The checks [`super::ActorStation`] makes before it asks the station: a trial request that
+//! would change the station's own sections, robot ids; and the mapping of configuration
+//! errors and status snapshots to the API's types. Live changes are checked on their own path
+//! (`station::live_check`).
 
 use crate::api::handle::*;
-use crate::config::{positive, validate_bandwidth, ConfigError};
+use crate::config::ConfigError;
 use crate::station::estimator::TrackStatus;
 use crate::station::trial::api::ApiSnapshot;
 
@@ -21,23 +22,6 @@ pub(super) fn config_error(e: ConfigError) -> StationError {
             StationError::Internal(e.to_string())
         }
     }
-}
-
-/// Checks a parameter patch on its own (Kp and speed limit finite and > 0, bandwidth in (0, pi]).
-pub(crate) fn validate_patch(p: &ParamsPatch) -> Result<(), StationError> {
-    if let Some(kp) = p.kp {
-        positive("kp", kp).map_err(config_error)?;
-    }
-    if let Some(Some(s)) = p.speed_limit {
-        positive("speed_limit", s).map_err(config_error)?;
-    }
-    if let Some(b) = p.bandwidth {
-        validate_bandwidth("bandwidth", b).map_err(config_error)?;
-    }
-    if *p == ParamsPatch::default() {
-        return Err(StationError::invalid("params", "nothing to change"));
-    }
-    Ok(())
 }
 
 /// The sections a trial cannot change: they describe the station (its robots, arena,

@@ -25,7 +25,9 @@ use super::handle::*;
 use crate::config::Config;
 use crate::station::live_check;
 use crate::station::metrics::GetMetrics;
-use crate::station::trial::api::{ApiSnapshot, GetApiSnapshot, GetScratch, InstallFrames};
+use crate::station::trial::api::{
+    ApiSnapshot, ApplyLiveChange, GetApiSnapshot, GetScratch, InstallFrames,
+};
 use crate::station::trial::{StopTrial, Supervisor};
 use crate::station::GetCameraView;
 
@@ -105,23 +107,17 @@ impl ActorStation {
         Ok(me)
     }
 
-    /// Tries a live change on a scratch copy of the running controller (off the runtime),
-    /// then hands it to the trial; one change at a time.
-    async fn live_change<M>(
-        &self,
-        change: live_check::LiveChange,
-        msg: M,
-    ) -> Result<Applied, StationError>
-    where
-        M: Message<Result = Result<Applied, StationError>> + Send + 'static,
-        Supervisor: Handler<M>,
-    {
+    /// A live change on its one path ([`live_check`]): checked on a scratch copy of the
+    /// running controller (off the runtime), then applied by the supervisor at the next tick
+    /// boundary; one change at a time.
+    async fn live_change(&self, change: live_check::LiveChange) -> Result<Applied, StationError> {
         let _one = self.live_lock.lock().await;
         let scratch = self.ask::<GetScratch>(GetScratch).await??;
-        tokio::task::spawn_blocking(move || live_check::check(&scratch, &change))
+        let checked = change.clone();
+        tokio::task::spawn_blocking(move || live_check::check(&scratch, &checked))
             .await
             .map_err(internal)??;
-        self.ask(msg).await?
+        self.ask(ApplyLiveChange(change)).await?
     }
 
     pub(super) async fn ask<M>(&self, msg: M) -> Result<M::Result, StationError>

@@ -7,16 +7,14 @@ use std::sync::Arc;
 
 use tokio::sync::watch;
 
-use super::checks::{config_error, robot_id, robot_infos, validate_patch};
+use super::checks::{robot_id, robot_infos};
 use super::{internal, ActorStation};
 use crate::api::camera::CameraInfo;
 use crate::api::handle::*;
 use crate::api::scenarios;
 use crate::continuum::DesiredSpec;
 use crate::station::live_check;
-use crate::station::trial::api::{
-    ApiDesired, ApiPatch, ApiPause, Estop, ResetEstop, ResumeRobot, StopRobot,
-};
+use crate::station::trial::api::{ApiPause, Estop, ResetEstop, ResumeRobot, StopRobot};
 use crate::station::trial::StopTrial;
 
 #[async_trait::async_trait]
@@ -133,15 +131,13 @@ impl StationApi for ActorStation {
     }
 
     async fn patch_params(&self, patch: ParamsPatch) -> Result<Applied, StationError> {
-        validate_patch(&patch)?;
-        self.live_change(live_check::LiveChange::Params(patch), ApiPatch(patch))
+        self.live_change(live_check::LiveChange::Params(patch))
             .await
     }
 
     async fn put_desired(&self, spec: DesiredSpec) -> Result<Applied, StationError> {
-        crate::config::params::check_desired(&spec).map_err(config_error)?;
-        let change = live_check::LiveChange::Desired(spec.clone());
-        self.live_change(change, ApiDesired(spec)).await
+        self.live_change(live_check::LiveChange::Desired(spec))
+            .await
     }
 
     async fn robots(&self) -> Vec<RobotInfo> {

@@ -20,13 +20,14 @@ use tokio::sync::{oneshot, watch};
 use super::{Lifecycle, StopTrial, Supervisor, TrialStatus};
 use crate::config::params::LiveParams;
 use crate::config::Config;
-use crate::continuum::{Desired, DesiredSpec, Grid};
+use crate::continuum::{Desired, DesiredSpec};
 use crate::model::{
-    Applied, DensityGrid, EstopReport, EstopState, Frame, ParamsPatch, StationError, TrialStopped,
+    Applied, DensityGrid, EstopReport, EstopState, Frame, StationError, TrialStopped,
 };
 use crate::recording::Event;
-use crate::station::arena::{core_bandwidth, ArenaDesired};
+use crate::station::arena::core_bandwidth;
 use crate::station::clock::GetClockStats;
+use crate::station::live_check::LiveChange;
 use crate::station::recorder::CloseRecording;
 
 mod frames;
@@ -41,10 +42,11 @@ pub const DENSITY_EVERY: u64 = 10;
 
 type Reply = oneshot::Sender<Result<Applied, StationError>>;
 
+/// A checked live change waiting for the next tick boundary, and who to answer.
 #[derive(Debug)]
-enum Pending {
-    Params(ParamsPatch, Reply),
-    Desired(DesiredSpec, Reply),
+struct Pending {
+    change: LiveChange,
+    reply: Reply,
 }
 
 /// What the operator API keeps of one trial (part of its [`Run`](super::run::Run)).
@@ -102,15 +104,11 @@ pub struct PrepareTrial {
     pub cfg: Box<Config>,
 }
 
-/// Change control parameters at the next tick boundary; answered with that tick.
-#[derive(Debug, Clone, Copy, Message)]
-#[rtype(result = "Result<Applied, StationError>")]
-pub struct ApiPatch(pub ParamsPatch);
-
-/// Replace the desired density at the next tick boundary; answered with that tick.
+/// Apply a live change, checked by `live_check::check`, at the next tick boundary (at once
+/// while paused); answered with that tick.
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "Result<Applied, StationError>")]
-pub struct ApiDesired(pub DesiredSpec);
+pub struct ApplyLiveChange(pub LiveChange);
 
 /// Stop every robot at once and end the running trial, if any; `peer` sent it.
 #[derive(Debug, Clone, Message)]
@@ -157,50 +155,45 @@ impl Supervisor {
     /// Hook at the start of tick `seq`: applies the queued live changes before the tick's
     /// compute is sent (the controller's mailbox keeps the order) and acknowledges them.
     pub(in crate::station) fn api_tick_boundary(&mut self, seq: u64, t: f64) {
-        for p in std::mem::take(&mut self.run.api.pending) {
-            let (event, reply) = match p {
-                Pending::Params(patch, reply) => {
-                    let c = &mut self.cfg.control;
-                    if let Some(kp) = patch.kp {
-                        c.kp = kp;
-                    }
-                    if let Some(law) = patch.law {
-                        c.law = law;
-                    }
-                    if let Some(s) = patch.speed_limit {
-                        c.speed_limit = s; // `null` clears the limit
-                    }
-                    self.run.controller.set_params(*c);
-                    if let Some(b) = patch.bandwidth {
-                        self.cfg.density.bandwidth = b;
-                        self.run.controller.set_bandwidth(core_bandwidth(&self.cfg));
-                    }
-                    let c = self.cfg.control;
-                    let set = Event::SetParams {
-                        patch,
-                        kp: c.kp,
-                        law: c.law,
-                        speed_limit: c.speed_limit,
-                        bandwidth: self.cfg.density.bandwidth,
-                    };
-                    (set, reply)
-                }
-                Pending::Desired(spec, reply) => {
-                    // checked on a scratch copy before it was queued: this cannot fail
-                    if let Err(e) = self.run.controller.set_desired(&spec) {
-                        let _ = reply.send(Err(StationError::invalid("desired", e.to_string())));
-                        continue;
-                    }
-                    self.run.api.desired =
-                        Desired::new(&spec, 2, self.cfg.agents.count as f64).ok();
-                    self.run.api.desired_spec = Some(Arc::new(spec.clone()));
-                    self.cfg.desired = spec.clone();
-                    (Event::SetDesired { desired: spec }, reply)
-                }
-            };
-            self.event(event);
-            let _ = reply.send(Ok(Applied { tick: seq, t }));
+        for Pending { change, reply } in std::mem::take(&mut self.run.api.pending) {
+            let answer = self.apply_live(change).map(|event| {
+                self.event(event);
+                Applied { tick: seq, t }
+            });
+            let _ = reply.send(answer);
         }
+    }
+
+    /// Applies one checked change to the running configuration ([`LiveChange::apply_to`]),
+    /// the controller and the frames' desired density; returns its event.
+    fn apply_live(&mut self, change: LiveChange) -> Result<Event, StationError> {
+        if let LiveChange::Desired(spec) = &change {
+            // checked on a scratch copy before it was queued: this does not fail
+            self.run
+                .controller
+                .set_desired(spec)
+                .map_err(|e| StationError::invalid("desired", e.to_string()))?;
+            self.run.api.desired = Desired::new(spec, 2, self.cfg.agents.count as f64).ok();
+            self.run.api.desired_spec = Some(Arc::new(spec.clone()));
+        }
+        change.apply_to(&mut self.cfg);
+        Ok(match change {
+            LiveChange::Params(patch) => {
+                self.run.controller.set_params(self.cfg.control);
+                if patch.bandwidth.is_some() {
+                    self.run.controller.set_bandwidth(core_bandwidth(&self.cfg));
+                }
+                let c = self.cfg.control;
+                Event::SetParams {
+                    patch,
+                    kp: c.kp,
+                    law: c.law,
+                    speed_limit: c.speed_limit,
+                    bandwidth: self.cfg.density.bandwidth,
+                }
+            }
+            LiveChange::Desired(desired) => Event::SetDesired { desired },
+        })
     }
 }
 
@@ -220,44 +213,19 @@ impl Supervisor {
     }
 }
 
-impl Handler<ApiPatch> for Supervisor {
+impl Handler<ApplyLiveChange> for Supervisor {
     type Result = ResponseFuture<Result<Applied, StationError>>;
-    fn handle(&mut self, m: ApiPatch, _: &mut Context<Self>) -> Self::Result {
+    fn handle(&mut self, m: ApplyLiveChange, _: &mut Context<Self>) -> Self::Result {
         let r = if self.run.live() {
             let (tx, rx) = oneshot::channel();
-            self.run.api.pending.push(Pending::Params(m.0, tx));
+            self.run.api.pending.push(Pending {
+                change: m.0,
+                reply: tx,
+            });
             self.apply_if_paused();
             Ok(rx)
         } else {
             Err(ended())
-        };
-        Box::pin(async move { r?.await.unwrap_or_else(|_| Err(ended())) })
-    }
-}
-
-impl Handler<ApiDesired> for Supervisor {
-    type Result = ResponseFuture<Result<Applied, StationError>>;
-    fn handle(&mut self, m: ApiDesired, _: &mut Context<Self>) -> Self::Result {
-        let r = if !self.run.live() {
-            Err(ended())
-        } else {
-            let grid = Grid::new(2, self.cfg.grid.mesh);
-            let total = self.cfg.agents.count as f64;
-            Desired::new(&m.0, 2, total)
-                .map_err(|e| {
-                    let f = e.field.strip_prefix("desired.").unwrap_or(&e.field);
-                    StationError::invalid(f, e.message.clone())
-                })
-                .and_then(|_| {
-                    ArenaDesired::new(&m.0, grid, total, &self.cfg.arena)
-                        .map_err(|e| StationError::invalid("modes", e))
-                })
-                .map(|_| {
-                    let (tx, rx) = oneshot::channel();
-                    self.run.api.pending.push(Pending::Desired(m.0, tx));
-                    self.apply_if_paused();
-                    rx
-                })
         };
         Box::pin(async move { r?.await.unwrap_or_else(|_| Err(ended())) })
     }

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use actix::prelude::*;
 
-use super::{ended, Pending, DENSITY_EVERY, DENSITY_SIDE};
+use super::{ended, DENSITY_EVERY, DENSITY_SIDE};
 use crate::config::params::LiveParams;
 use crate::model::{DensityGrid, Frame, FrameMetrics, Reference, RobotPose};
 use crate::station::trial::Supervisor;
@@ -143,8 +143,7 @@ impl Supervisor {
     /// Hook when the trial ends: answers its queued changes.
     pub(in crate::station) fn api_finished(&mut self) {
         for p in self.run.api.pending.drain(..) {
-            let (Pending::Params(_, r) | Pending::Desired(_, r)) = p;
-            let _ = r.send(Err(ended()));
+            let _ = p.reply.send(Err(ended()));
         }
     }
 
