@@ -7,12 +7,17 @@
 //! stalled) is skipped, and the next tick carries the periods it covers, so that virtual time
 //! `t = period * dt` keeps pace with wall time and the swarm steps over the real elapsed time.
 //! In lockstep every tick covers one period and `t = seq * dt`.
+//!
+//! Real-time deadlines and pauses are read from the station's [`time::Clock`]: on the system
+//! clock the deadline thread wakes the actor; on a manual clock the actor sleeps on the clock
+//! itself, so a test's advance fires the periods it passes.
 
 use std::time::{Duration, Instant};
 
 use actix::prelude::*;
 
 use super::deadline::{DeadlinePassed, DeadlineTimer};
+use super::time;
 use crate::config::station::RealtimeConfig;
 use crate::config::ClockMode;
 use crate::obs::StationMetrics;
@@ -198,6 +203,8 @@ pub struct Clock {
     /// Real time: the thread that wakes the clock at each deadline (absolute sleeps).
     deadlines: Option<DeadlineTimer>,
     realtime: RealtimeConfig,
+    /// What real-time deadlines and pauses are read from.
+    time: time::Clock,
 }
 
 impl Clock {
@@ -222,7 +229,14 @@ impl Clock {
             timer: 0,
             deadlines: None,
             realtime: RealtimeConfig::default(),
+            time: time::Clock::system(),
         }
+    }
+
+    /// Real-time deadlines and pauses on `time` (the system clock unless given).
+    pub fn with_time(mut self, time: time::Clock) -> Self {
+        self.time = time;
+        self
     }
 
     /// The deadline thread runs under `rt`'s priority.
@@ -270,29 +284,26 @@ impl Clock {
     }
 
     fn schedule_next(&mut self, ctx: &mut Context<Self>) {
-        let wait = self
-            .schedule
-            .deadline()
-            .saturating_duration_since(Instant::now());
         self.timer += 1;
         let timer = self.timer;
         if let Some(d) = &self.deadlines {
             d.arm(self.schedule.deadline(), timer);
             return;
         }
-        // no deadline thread could be started: the runtime's timer
-        ctx.run_later(wait, move |act, ctx| {
+        // a manual clock, or no deadline thread could be started: the clock's own sleep
+        let wake = self.time.sleep_until(self.schedule.deadline());
+        ctx.spawn(wake.into_actor(self).map(move |(), act, ctx| {
             if act.timer == timer {
                 act.on_deadline(ctx);
             }
-        });
+        }));
     }
 
     fn on_deadline(&mut self, ctx: &mut Context<Self>) {
         if !self.running || self.paused_at.is_some() {
             return;
         }
-        let now = Instant::now();
+        let now = self.time.now();
         let (due, deadline) = self.schedule.due(now, self.in_flight.is_some());
         let late = now.saturating_duration_since(deadline).as_secs_f64();
         self.jitter_sum += late * 1e6;
@@ -312,7 +323,11 @@ impl Clock {
                 }
             }
             Due::Skip => self.overrun(1),
-            Due::Fire { period, periods } => self.fire(period, periods, deadline, now),
+            Due::Fire { period, periods } => {
+                // the tick carries real instants: latency and intervals are measured on them
+                let (deadline, now) = (self.time.to_real(deadline), self.time.to_real(now));
+                self.fire(period, periods, deadline, now)
+            }
         }
         self.stats.skipped = self.schedule.skipped();
         let n = (self.stats.ticks + self.stats.skipped).max(1) as f64;
@@ -327,7 +342,7 @@ impl Actor for Clock {
     type Context = Context<Self>;
 
     fn started(&mut self, ctx: &mut Context<Self>) {
-        if self.mode == ClockMode::Realtime {
+        if self.mode == ClockMode::Realtime && !self.time.is_manual() {
             match DeadlineTimer::start(ctx.address().recipient(), self.realtime.clone()) {
                 Ok(d) => self.deadlines = Some(d),
                 Err(e) => {
@@ -368,7 +383,7 @@ impl Handler<StartClock> for Clock {
                 }
             }
             ClockMode::Realtime => {
-                self.schedule = Schedule::new(self.period, Instant::now(), msg.max_ticks);
+                self.schedule = Schedule::new(self.period, self.time.now(), msg.max_ticks);
                 self.schedule_next(ctx);
             }
         }
@@ -389,10 +404,11 @@ impl Handler<PauseClock> for Clock {
             return;
         }
         match (m.0, self.paused_at) {
-            (true, None) => self.paused_at = Some(Instant::now()),
+            (true, None) => self.paused_at = Some(self.time.now()),
             (false, Some(at)) => {
                 self.paused_at = None;
-                self.schedule.shift(at.elapsed());
+                self.schedule
+                    .shift(self.time.now().saturating_duration_since(at));
                 self.schedule_next(ctx);
             }
             _ => {}

@@ -8,7 +8,8 @@
 //! supervisor [`trial::Supervisor`], which runs the pure [`estimator::Estimator`] inline and hands
 //! the controller's work to its own thread ([`controller::ControllerHandle`]).
 //! [`StationHandle`] runs the system on a background thread and gives blocking access to the
-//! trial's messages.
+//! trial's messages. The actors decide by time through one [`time::Clock`]: the system clock,
+//! or a manual clock a test advances ([`StationHandle::start_with_clock`]).
 
 pub(crate) mod arena;
 pub mod calibration;
@@ -26,6 +27,7 @@ pub mod recorder;
 pub mod shutdown;
 pub mod sim_robot;
 pub mod swarm;
+pub mod time;
 pub mod trial;
 pub use trial::GetCameraView;
 
@@ -126,11 +128,18 @@ pub struct StationHandle {
     pub robots: BTreeMap<u16, SimRobotHandle>,
     /// The pose-stream listener (`camera.pose_listen`; none with a real camera).
     pub poses: Option<camera::pose_stream::server::PoseServer>,
+    clock: time::Clock,
 }
 
 impl StationHandle {
-    /// Builds the actor tree and binds the listener; spawns the simulated robots if configured.
-    pub fn start(mut cfg: Config) -> Result<Self, LifecycleError> {
+    /// Builds the actor tree on the system clock and binds the listener; spawns the simulated
+    /// robots if configured.
+    pub fn start(cfg: Config) -> Result<Self, LifecycleError> {
+        Self::start_with_clock(cfg, time::Clock::system())
+    }
+
+    /// As [`StationHandle::start`], with the actors deciding by time on `clock`.
+    pub fn start_with_clock(mut cfg: Config, clock: time::Clock) -> Result<Self, LifecycleError> {
         cfg.validate_for_station()?;
         // the link always authenticates: without a configured secret, the generated one
         link::secret::ensure(&mut cfg).map_err(|e| LifecycleError::Setup(e.to_string()))?;
@@ -145,14 +154,14 @@ impl StationHandle {
         let poses = camera::pose_stream::server::PoseServer::start(&cfg, world.clone())
             .map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let (tx, rx) = std::sync::mpsc::channel();
-        let (cfg2, world2) = (cfg.clone(), world.clone());
+        let (cfg2, world2, clock2) = (cfg.clone(), world.clone(), clock.clone());
         let thread = std::thread::Builder::new()
             .name("station".into())
             .spawn(move || {
                 realtime::apply(&cfg2.station.realtime, realtime::Role::Station);
                 let sys = System::new();
                 let res = sys.block_on(async move {
-                    let trial = Supervisor::build(cfg2.clone(), world2)?;
+                    let trial = Supervisor::build(cfg2.clone(), world2, clock2.clone())?;
                     let metrics = trial
                         .send(metrics::GetMetrics)
                         .await
@@ -164,6 +173,7 @@ impl StationHandle {
                         link: cfg2.link.clone(),
                         metrics,
                         events: link::LinkEvents::to(&trial),
+                        clock: clock2,
                     };
                     link::Listener::start_on(std_listener, settings)
                         .map_err(|e| LifecycleError::Setup(e.to_string()))?;
@@ -188,6 +198,7 @@ impl StationHandle {
             thread: Some(thread),
             robots: BTreeMap::new(),
             poses,
+            clock,
         };
         if h.cfg.station.spawn_sim_robots {
             let ids = h.cfg.robots.ids.clone();
@@ -196,6 +207,11 @@ impl StationHandle {
             }
         }
         Ok(h)
+    }
+
+    /// The clock the station's actors decide by (a test advances a manual one).
+    pub fn clock(&self) -> &time::Clock {
+        &self.clock
     }
 
     /// Starts (or restarts) the in-process simulated robot `id`, continuing from its last pose.

@@ -65,6 +65,8 @@ pub fn channel() -> (CameraEvents, impl Stream<Item = CameraEvent>) {
 pub struct CameraHooks {
     pub events: CameraEvents,
     pub view: CameraView,
+    /// The clock of the stall watchdog.
+    pub clock: crate::station::time::Clock,
 }
 
 #[cfg(test)]

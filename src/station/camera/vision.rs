@@ -13,6 +13,8 @@
 //! `camera.stall_policy` applies: `stop_and_pause` holds the tick until frames return;
 //! `continue_virtual` answers every tick at once with no detections (without queueing frames
 //! behind the stuck one) until a frame arrives. Recovery is a [`CameraEvent::Recovered`].
+//! The synthetic feed's wait is timed on the station's [`Clock`] (a test advances a manual
+//! one); a live feed's frame ages are real time, as its capture thread stamps them.
 
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -27,6 +29,7 @@ use super::vision_worker::{
 };
 use super::{Detection, Observe, SimWorld};
 use crate::config::{CameraSource, Config, StallPolicy};
+use crate::station::time::Clock;
 use crate::station::LifecycleError;
 
 pub use super::vision_config::{synthetic_camera_for, vision_config_for, VisionSourceError};
@@ -58,6 +61,9 @@ pub struct VisionCamera {
     stats: StatsHandle,
     events: CameraEvents,
     stalled: Option<Stall>,
+    /// The synthetic feed's stall watchdog runs on the station's clock; a live feed's frames
+    /// are stamped by its capture thread in real time and judged against `Instant::now()`.
+    clock: Clock,
 }
 
 impl VisionCamera {
@@ -95,8 +101,7 @@ fn report_stall(
     );
 }
 
-fn report_recovery(events: &CameraEvents, tick: u64, since: Instant) {
-    let stalled = since.elapsed();
+fn report_recovery(events: &CameraEvents, tick: u64, stalled: Duration) {
     events.send(CameraEvent::Recovered {
         tick,
         stalled_ms: stalled.as_secs_f64() * 1e3,
@@ -153,9 +158,9 @@ impl VisionCamera {
                 }
             }
             // it arrived (stale) or the worker is gone: frames are back
-            let since = st.since;
+            let stalled = self.clock.now().saturating_duration_since(st.since);
             self.stalled = None;
-            report_recovery(&self.events, msg.seq, since);
+            report_recovery(&self.events, msg.seq, stalled);
         }
         let (reply, mut rx) = oneshot::channel();
         let job = RenderJob {
@@ -173,12 +178,14 @@ impl VisionCamera {
             self.events.clone(),
             msg.seq,
         );
+        let clock = self.clock.clone();
         let wait = async move {
-            let t0 = Instant::now();
-            match tokio::time::timeout(stall, &mut rx).await {
+            let t0 = clock.now();
+            let stalled_for = |clock: &Clock| clock.now().saturating_duration_since(t0);
+            match clock.timeout(stall, &mut rx).await {
                 Ok(r) => Outcome::Frame(r.unwrap_or_default()),
                 Err(_) => {
-                    report_stall(&stats, &events, tick, t0.elapsed(), policy);
+                    report_stall(&stats, &events, tick, stalled_for(&clock), policy);
                     match policy {
                         StallPolicy::ContinueVirtual => Outcome::Stalled(Stall {
                             since: t0,
@@ -186,7 +193,7 @@ impl VisionCamera {
                         }),
                         StallPolicy::StopAndPause => {
                             let d = rx.await.unwrap_or_default();
-                            report_recovery(&events, tick, t0);
+                            report_recovery(&events, tick, stalled_for(&clock));
                             Outcome::Frame(d)
                         }
                     }
@@ -214,7 +221,7 @@ impl VisionCamera {
         };
         if let Some(d) = got {
             if let Some(st) = self.stalled.take() {
-                report_recovery(&self.events, tick, st.since);
+                report_recovery(&self.events, tick, st.since.elapsed());
             }
             return Box::pin(fut::ready(d));
         }
@@ -257,7 +264,7 @@ impl VisionCamera {
         Box::pin(hold.into_actor(self).map(move |d, act, _| match d {
             Some(d) => {
                 if let Some(st) = act.stalled.take() {
-                    report_recovery(&act.events, tick, st.since);
+                    report_recovery(&act.events, tick, st.since.elapsed());
                 }
                 d
             }
@@ -342,6 +349,7 @@ pub fn start(
         stats: stats.clone(),
         events: hooks.events,
         stalled: None,
+        clock: hooks.clock,
     };
     Ok((cam.start(), stats))
 }

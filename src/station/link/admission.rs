@@ -23,6 +23,7 @@ use tokio::sync::oneshot;
 
 use crate::config::LinkConfig;
 use crate::obs::StationMetrics;
+use crate::station::time::Clock;
 
 /// Connections of one robot id that proved its key and wait for their answer to the challenge.
 pub const PENDING_PER_ROBOT: usize = 4;
@@ -106,6 +107,8 @@ pub struct Admission {
     per_group: usize,
     probation_after: usize,
     window: Duration,
+    /// The clock failed handshakes are stamped by (the probation window).
+    clock: Clock,
     state: Mutex<State>,
 }
 
@@ -192,12 +195,14 @@ pub fn address_group(ip: IpAddr) -> IpAddr {
 }
 
 impl Admission {
-    pub fn new(cfg: &LinkConfig) -> Arc<Self> {
+    /// Admission under `cfg`, its probation window on `clock`.
+    pub fn new(cfg: &LinkConfig, clock: Clock) -> Arc<Self> {
         Arc::new(Self {
             budget: cfg.max_connections.max(1),
             per_group: cfg.preauth_per_ip.max(1),
             probation_after: cfg.connects_per_ip.max(1) as usize,
             window: Duration::from_secs_f64(cfg.rate_window_s.clamp(1e-3, 86_400.0)),
+            clock,
             state: Mutex::new(State::default()),
         })
     }
@@ -339,7 +344,7 @@ impl Admission {
         };
         if let (Some(g), true) = (group, failed) {
             let q = st.failures.entry(g).or_default();
-            q.push_back(Instant::now());
+            q.push_back(self.clock.now());
             if q.len() > 1024 {
                 q.pop_front();
             }
@@ -429,13 +434,16 @@ mod tests {
     use super::*;
 
     fn adm(budget: usize, per_ip: usize, probation_after: u32) -> Arc<Admission> {
-        Admission::new(&LinkConfig {
-            max_connections: budget,
-            preauth_per_ip: per_ip,
-            connects_per_ip: probation_after,
-            rate_window_s: 60.0,
-            ..LinkConfig::default()
-        })
+        Admission::new(
+            &LinkConfig {
+                max_connections: budget,
+                preauth_per_ip: per_ip,
+                connects_per_ip: probation_after,
+                rate_window_s: 60.0,
+                ..LinkConfig::default()
+            },
+            Clock::system(),
+        )
     }
 
     fn ip(i: u8) -> IpAddr {

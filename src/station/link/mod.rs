@@ -48,4 +48,6 @@ pub struct LinkSettings {
     pub metrics: Arc<crate::obs::StationMetrics>,
     /// Where connections, telemetry, refusals and bad lines are reported.
     pub events: LinkEvents,
+    /// The clock of the handshake, silence and probation deadlines.
+    pub clock: crate::station::time::Clock,
 }

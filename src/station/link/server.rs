@@ -40,8 +40,9 @@ impl Listener {
         std_listener.set_nonblocking(true)?;
         let addr = std_listener.local_addr()?;
         let listener = TcpListener::from_std(std_listener)?;
-        let admission = Admission::new(&settings.link);
+        let admission = Admission::new(&settings.link, settings.clock.clone());
         let refusals = Refusals::new(settings.metrics.clone());
+        let clock = settings.clock.clone();
         let settings = Arc::new(settings);
         let accept = actix_rt::spawn(async move {
             let mut conn_id = 0u64;
@@ -49,8 +50,7 @@ impl Listener {
                 match listener.accept().await {
                     Ok((stream, peer)) => {
                         conn_id += 1;
-                        let admitted =
-                            admission.admit(peer.ip(), conn_id, std::time::Instant::now());
+                        let admitted = admission.admit(peer.ip(), conn_id, clock.now());
                         for _ in 0..admitted.evictions {
                             refusals.refused(
                                 RejectReason::Busy,

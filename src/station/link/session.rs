@@ -91,6 +91,7 @@ impl RobotLink {
         let (tx, rx) = mpsc::channel::<Outgoing>(settings.queue.max(4));
         spawn_writer(wr, rx);
         let rate = settings.link.max_lines_per_s;
+        let opened = settings.clock.now();
         let link = RobotLink {
             conn_id,
             peer,
@@ -100,8 +101,8 @@ impl RobotLink {
             out: tx,
             reader: None,
             phase: Phase::Hello,
-            last_rx: Instant::now(),
-            opened: Instant::now(),
+            last_rx: opened,
+            opened,
             ping_nonce: 0,
             ping_sent: None,
             rtt_us: None,
@@ -307,7 +308,7 @@ impl RobotLink {
             key,
             station_nonce,
             robot_nonce,
-            at: Instant::now(),
+            at: self.settings.clock.now(),
         };
     }
 
@@ -335,7 +336,7 @@ impl RobotLink {
                 key,
                 station_nonce,
                 robot_nonce,
-                at: Instant::now(),
+                at: self.settings.clock.now(),
             };
             return self.reject(ctx, RejectReason::AuthFailed, "authentication failed");
         };
@@ -425,8 +426,9 @@ impl RobotLink {
         }
     }
 
+    /// The handshake, challenge and silence deadlines, against the station's clock.
     fn check_deadlines(&mut self, ctx: &mut Context<Self>) {
-        let now = Instant::now();
+        let now = self.settings.clock.now();
         let link = &self.settings.link;
         if let Phase::Auth { at, .. } = &self.phase {
             if now.duration_since(*at) > Duration::from_millis(link.auth_timeout_ms) {
@@ -532,7 +534,7 @@ impl Handler<Incoming> for RobotLink {
         if self.is_closing() {
             return;
         }
-        self.last_rx = Instant::now();
+        self.last_rx = self.settings.clock.now();
         match msg.0 {
             Ok(l) => self.on_line(ctx, &l),
             Err(e) => self.rx_error(ctx, e.to_string()),

@@ -117,6 +117,9 @@ pub struct Supervisor {
     pub(super) arena: ArenaMap,
     pub(super) time_unit_s: f64,
     pub(super) clock: Addr<Clock>,
+    /// What decisions by time read (the tick clock's deadlines, acknowledgement and start
+    /// timeouts); measurements read `Instant::now()`.
+    pub(super) time: crate::station::time::Clock,
     pub(super) camera: Recipient<Observe>, // any camera source
     /// Detections to robot poses (pure; run inline at each tick; new tracks every trial).
     pub(super) estimator: Estimator,
@@ -147,8 +150,13 @@ pub struct Supervisor {
 
 impl Supervisor {
     /// Builds the actor tree for `cfg` inside the current actix system. The controller gets
-    /// its own thread. `world` is the simulated robots' ground truth the camera observes.
-    pub fn build(cfg: Config, world: SimWorld) -> Result<Addr<Supervisor>, LifecycleError> {
+    /// its own thread. `world` is the simulated robots' ground truth the camera observes;
+    /// `time` is the clock the actors decide by.
+    pub fn build(
+        cfg: Config,
+        world: SimWorld,
+        time: crate::station::time::Clock,
+    ) -> Result<Addr<Supervisor>, LifecycleError> {
         let robot_cfg = cfg.validate_for_station()?;
         let robot_ctl = RobotController::new(robot_cfg, cfg.robots.ids.len())
             .map_err(|e| LifecycleError::Setup(e.to_string()))?;
@@ -175,6 +183,7 @@ impl Supervisor {
         let hooks = super::camera::events::CameraHooks {
             events,
             view: camera_view.clone(),
+            clock: time.clone(),
         };
         let camera = super::camera::source::start_camera(&cfg, world, wait, time_unit_s, hooks)?;
         let estimator = Estimator::new(cfg.camera.clone(), time_unit_s);
@@ -190,11 +199,13 @@ impl Supervisor {
             .with_realtime(cfg.station.realtime.clone())
             .with_metrics(metrics.clone()) // overruns into /metrics
             .with_time_up(ctx.address().recipient())
+            .with_time(time.clone())
             .start();
             Supervisor {
                 arena,
                 time_unit_s,
                 clock,
+                time,
                 camera,
                 estimator,
                 writes: Default::default(),
@@ -357,12 +368,13 @@ impl Handler<BeginTrial> for Supervisor {
         }
         self.run.out_dir = Some(dir.clone());
         self.run.state = Lifecycle::Starting;
-        let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.station.connect_timeout_s);
+        let deadline =
+            self.time.now() + Duration::from_secs_f64(self.cfg.station.connect_timeout_s);
         ctx.run_interval(Duration::from_millis(10), move |act, ctx| {
             if act.run.state != Lifecycle::Starting {
                 return;
             }
-            if act.all_connected() || Instant::now() >= deadline {
+            if act.all_connected() || act.time.now() >= deadline {
                 act.begin();
             }
             let _ = ctx;

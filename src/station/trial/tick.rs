@@ -362,13 +362,12 @@ impl Supervisor {
         let metrics = self.run.controller.metrics(c.seq);
         let ack_timeout = Duration::from_millis(self.cfg.station.ack_timeout_ms);
         let ack = self.run.pending_ack.take();
+        let time = self.time.clone();
         async move {
             let (integrate, rows, latency) = driven?;
             let positions = swarm.send(integrate).await.map_err(|_| TickError::Swarm)?;
             let acked = match ack {
-                Some(rx) => tokio::time::timeout(ack_timeout, rx)
-                    .await
-                    .is_ok_and(|r| r.is_ok()),
+                Some(rx) => time.timeout(ack_timeout, rx).await.is_ok_and(|r| r.is_ok()),
                 None => true,
             };
             let m = metrics.await?;
