@@ -13,12 +13,11 @@ use futures_util::StreamExt;
 use reqwest::Method;
 use serde_json::{json, Value};
 
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
 /// The next JSON text message of the stream (pings are answered by the client as it reads).
-async fn next_frame(
-    ws: &mut tokio_tungstenite::WebSocketStream<
-        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
-    >,
-) -> Value {
+async fn next_frame(ws: &mut Ws) -> Value {
     loop {
         let m = tokio::time::timeout(Duration::from_secs(10), ws.next())
             .await
@@ -28,6 +27,27 @@ async fn next_frame(
         if let tokio_tungstenite::tungstenite::Message::Text(t) = m {
             return serde_json::from_str(&t).unwrap();
         }
+    }
+}
+
+/// The next frame on a station with a manual clock: one period advanced before each bounded
+/// wait for it (a frame already on its way is read at once).
+async fn advancing_frame(s: &Server, ws: &mut Ws) -> Value {
+    let t0 = Instant::now();
+    loop {
+        s.clock.advance(s.period);
+        let next = tokio::time::timeout(Duration::from_millis(500), ws.next()).await;
+        match next {
+            Ok(Some(Ok(tokio_tungstenite::tungstenite::Message::Text(t)))) => {
+                return serde_json::from_str(&t).unwrap()
+            }
+            Ok(Some(Ok(_))) | Err(_) => {}
+            Ok(other) => panic!("the stream ended: {other:?}"),
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "no frame within 10 s"
+        );
     }
 }
 
@@ -294,18 +314,18 @@ async fn estop_latches_until_reset_and_held_robots_resume() {
 
 #[tokio::test]
 async fn a_stream_client_that_stops_reading_resumes_on_the_newest_frame() {
-    let s = Server::start().await;
+    let s = Server::start_manual(0).await;
     let _id = s.start_small(&[]).await;
-    s.wait_tick(5).await;
+    s.advance_to_tick(5).await;
     let (mut ws, _) = tokio_tungstenite::connect_async(&s.ws).await.unwrap();
     next_frame(&mut ws).await;
-    // stop reading for 8 s (160 ticks at 20 Hz)
-    tokio::time::sleep(Duration::from_secs(8)).await;
-    let now = s.status().await["tick"].as_u64().unwrap();
+    // stop reading for 160 ticks (8 s at 20 Hz)
+    let now = s.tick().await + 160;
+    s.advance_to_tick(now).await;
     let t0 = Instant::now();
     let mut old = 0;
     loop {
-        let f = next_frame(&mut ws).await;
+        let f = advancing_frame(&s, &mut ws).await;
         if f["tick"].as_u64().unwrap() + 5 >= now {
             break;
         }
@@ -320,14 +340,14 @@ async fn a_stream_client_that_stops_reading_resumes_on_the_newest_frame() {
         .unwrap();
     next_frame(&mut thin).await; // the current frame at once
     for _ in 0..4 {
-        let f = next_frame(&mut thin).await;
+        let f = advancing_frame(&s, &mut thin).await;
         assert_eq!(f["tick"].as_u64().unwrap() % 4, 0, "{}", f["tick"]);
     }
     let (mut dens, _) = tokio_tungstenite::connect_async(format!("{}?fields=density", s.ws))
         .await
         .unwrap();
     next_frame(&mut dens).await;
-    let f = next_frame(&mut dens).await;
+    let f = advancing_frame(&s, &mut dens).await;
     assert_eq!(f["type"], "density", "{f}");
     assert!(f.get("agents").is_none());
     assert_eq!(f["density"]["n"], 32);
@@ -339,9 +359,9 @@ async fn a_stream_client_that_stops_reading_resumes_on_the_newest_frame() {
 
 #[tokio::test]
 async fn a_paused_trial_holds_its_tick_and_resumes_where_it_was() {
-    let s = Server::start_with_robots(1).await;
+    let s = Server::start_manual(1).await;
     let id = s.start_small(&[]).await;
-    s.wait_tick(5).await;
+    s.advance_to_tick(5).await;
     let (code, v) = s
         .json(Method::POST, "/trials/current/pause", json!({}))
         .await;
@@ -349,14 +369,18 @@ async fn a_paused_trial_holds_its_tick_and_resumes_where_it_was() {
     let held = v["tick"].as_u64().unwrap();
     let st = s.status().await;
     assert_eq!(st["state"], "paused", "{st}");
-    tokio::time::sleep(Duration::from_millis(600)).await;
-    let st = s.status().await;
-    assert_eq!(
-        st["tick"].as_u64().unwrap(),
-        held,
-        "time stands still: {st}"
-    );
-    assert_eq!(st["tick_rate_hz"], 0.0);
+    // 600 ms of the station's clock pass, a period at a time, each read back through the
+    // trial: no tick fires
+    for _ in 0..12 {
+        s.clock.advance(s.period);
+        let st = s.status().await;
+        assert_eq!(
+            st["tick"].as_u64().unwrap(),
+            held,
+            "time stands still: {st}"
+        );
+        assert_eq!(st["tick_rate_hz"], 0.0);
+    }
     let (code, _) = s
         .json(Method::POST, &format!("/trials/{id}/pause"), json!({}))
         .await;
@@ -377,7 +401,7 @@ async fn a_paused_trial_holds_its_tick_and_resumes_where_it_was() {
         .json(Method::POST, &format!("/trials/{id}/resume"), json!({}))
         .await;
     assert_eq!((code, v["paused"].as_bool()), (200, Some(false)), "{v}");
-    s.wait_tick(held + 5).await;
+    s.advance_to_tick(held + 5).await;
     let st = s.status().await;
     assert_eq!(st["state"], "running");
     assert_eq!(st["params"]["kp"], 12.0);

@@ -1,14 +1,34 @@
 //! Helpers for the API integration tests: the actor station with zero robots (a virtual-only
-//! swarm) behind the API, served on 127.0.0.1 port 0.
+//! swarm) behind the API, served on 127.0.0.1 port 0, on the system clock or on a manual
+//! clock the test advances ([`Server::start_manual`], [`Server::advance_to_tick`]).
 #![allow(dead_code)]
 
+use std::future::Future;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use swarmlab::api::ActorStation;
 use swarmlab::config::Config;
+use swarmlab::station::time::Clock;
 use swarmlab::station::StationHandle;
+
+/// Polls `cond` every 5 ms until it holds or `timeout` (real time) passes; whether it held.
+pub async fn poll_until<F: Future<Output = bool>>(
+    timeout: Duration,
+    mut cond: impl FnMut() -> F,
+) -> bool {
+    let t0 = Instant::now();
+    loop {
+        if cond().await {
+            return true;
+        }
+        if t0.elapsed() >= timeout {
+            return false;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
 
 /// A running server with its own data directory.
 pub struct Server {
@@ -18,6 +38,9 @@ pub struct Server {
     pub client: reqwest::Client,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     station: Option<StationHandle>,
+    /// The station's clock and its tick period.
+    pub clock: Clock,
+    pub period: Duration,
 }
 
 impl Server {
@@ -38,12 +61,31 @@ impl Server {
         Self::start_full(k, options, extra, scenarios).await
     }
 
+    /// A station with `k` simulated robots whose actors decide by a manual clock: ticks fire
+    /// only as the test advances it ([`Server::advance_to_tick`]).
+    pub async fn start_manual(k: u16) -> Self {
+        let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/scenarios");
+        let options = swarmlab::api::ApiOptions::default();
+        Self::start_on(k, options, &[], scenarios, Clock::manual()).await
+    }
+
     /// As [`Server::start_with`], with presets from `scenarios` (which need not exist).
     pub async fn start_full(
         k: u16,
         options: swarmlab::api::ApiOptions,
         extra: &[&str],
         scenarios: PathBuf,
+    ) -> Self {
+        Self::start_on(k, options, extra, scenarios, Clock::system()).await
+    }
+
+    /// As [`Server::start_full`], the station on `clock`.
+    pub async fn start_on(
+        k: u16,
+        options: swarmlab::api::ApiOptions,
+        extra: &[&str],
+        scenarios: PathBuf,
+        clock: Clock,
     ) -> Self {
         let ids: Vec<String> = (1..=k).map(|i| i.to_string()).collect();
         let data = tempfile::tempdir().unwrap();
@@ -55,7 +97,8 @@ impl Server {
         ];
         sets.extend(extra.iter().map(|s| s.to_string()));
         let cfg = Config::load(None, &sets).unwrap();
-        let station = StationHandle::start(cfg.clone()).unwrap();
+        let station = StationHandle::start_with_clock(cfg.clone(), clock.clone()).unwrap();
+        let period = Duration::from_secs_f64(1.0 / station.cfg.station.tick_hz);
         // the simulated robots authenticate first (two round trips): wait until they are in
         let t0 = Instant::now();
         while station.cfg.station.spawn_sim_robots
@@ -93,6 +136,8 @@ impl Server {
                 .unwrap(),
             stop: Some(tx),
             station: Some(station),
+            clock,
+            period,
         }
     }
 
@@ -154,6 +199,42 @@ impl Server {
     /// The status as JSON.
     pub async fn status(&self) -> serde_json::Value {
         self.get("/status").await.json().await.unwrap()
+    }
+
+    /// The status's tick.
+    pub async fn tick(&self) -> u64 {
+        self.status().await["tick"].as_u64().unwrap_or(0)
+    }
+
+    /// The status's tick and overrun count.
+    async fn tick_and_overruns(&self) -> (u64, u64) {
+        let st = self.status().await;
+        let n = |k: &str| st[k].as_u64().unwrap_or(0);
+        (n("tick"), n("overruns"))
+    }
+
+    /// Advances the manual clock one period at a time until the status reports at least
+    /// `tick` ticks. After each period it waits (bounded) for what that period did: a tick
+    /// that completes, or an overrun (a period skipped while the previous tick was still in
+    /// flight, or a tick fired late).
+    pub async fn advance_to_tick(&self, tick: u64) {
+        let t0 = Instant::now();
+        loop {
+            let (now, overruns) = self.tick_and_overruns().await;
+            if now >= tick {
+                return;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "the clock's advance did not reach tick {tick} (at {now})"
+            );
+            self.clock.advance(self.period);
+            poll_until(Duration::from_secs(1), || async {
+                let (t, o) = self.tick_and_overruns().await;
+                t > now || o > overruns
+            })
+            .await;
+        }
     }
 
     /// Waits until the status reports at least `tick` ticks.
