@@ -5,20 +5,17 @@
 //! `robot-sim` are in link_flood.rs.
 
 mod common;
-#[path = "common/proxy.rs"]
-mod proxy;
 
 use std::io::{Read, Write};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpStream};
-use std::path::Path;
-use std::process::{Child, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::link::{key, open_fds, Flood, Handshake, RawRobot};
-use proxy::LinkProxy;
+use common::eventually as wait_for;
+use common::link::{key, open_fds, Handshake, RawRobot};
 use swarmlab::station::metrics::GetMetrics;
+use swarmlab::station::time::Clock;
 use swarmlab::station::trial::{BeginTrial, GetStatus, Lifecycle};
 use swarmlab::station::StationHandle;
 use swarmlab_protocol::{
@@ -31,14 +28,6 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
-    let t0 = Instant::now();
-    while !ok() {
-        assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn conn_of(st: &StationHandle, id: u16) -> Option<u64> {
@@ -159,8 +148,8 @@ fn takeover_is_refused_on_a_default_station() {
 #[test]
 fn refused_peers_that_never_close_release_their_fds() {
     let _serial = serial();
-    let st =
-        StationHandle::start(common::lockstep(10, &["station.spawn_sim_robots=false"])).unwrap();
+    let cfg = common::lockstep(10, &["station.spawn_sim_robots=false"]);
+    let st = StationHandle::start_with_clock(cfg, Clock::manual()).unwrap();
     let base = open_fds();
     let mut peers = Vec::new();
     for i in 0..600 {
@@ -172,11 +161,15 @@ fn refused_peers_that_never_close_release_their_fds() {
         }
         peers.push(s); // never closed, never read
     }
-    std::thread::sleep(Duration::from_secs(2));
-    let now = open_fds().saturating_sub(peers.len());
-    assert!(
-        now <= base + 30,
-        "fds: baseline {base}, now {now} (besides our 600)"
+    // the station's clock passes the handshake deadline (a second at each look, for peers
+    // still being accepted) until the station holds none of their fds
+    let held = || open_fds().saturating_sub(peers.len());
+    common::advance_until(
+        st.clock(),
+        Duration::from_secs(1),
+        "the refused peers' fds released",
+        Duration::from_secs(20),
+        || held() <= base + 30,
     );
     // the station has closed every one of them
     let mut buf = [0u8; 4096];
@@ -239,10 +232,20 @@ fn unauthenticated_holders_do_not_keep_a_restarting_robot_out() {
             })
         })
         .collect();
-    std::thread::sleep(Duration::from_millis(500));
+    // the flood is on: every attacker that sends bad lines has had one refused
+    wait_for(
+        "the attackers' bad lines refused",
+        Duration::from_secs(10),
+        || {
+            let m = st.call(GetMetrics).unwrap();
+            m.rejected_count(RejectReason::ProtocolError) >= 32
+        },
+    );
     for _ in 0..3 {
         st.kill_robot(1);
-        std::thread::sleep(Duration::from_millis(100));
+        wait_for("robot 1 gone", Duration::from_secs(3), || {
+            conn_of(&st, 1).is_none()
+        });
         let t0 = Instant::now();
         st.spawn_robot(1);
         wait_for("the restarted robot", Duration::from_secs(3), || {

@@ -228,10 +228,11 @@ fn a_full_unauthenticated_budget_evicts_its_oldest_holder() {
     // authenticated robots do not use the budget
     let _a = RawRobot::connect(st.listen, 1, &key).unwrap();
     let _b = RawRobot::connect(st.listen, 2, &key2).unwrap();
-    // two silent holders fill it; a third connection evicts the oldest
+    // two silent holders fill it; a third connection evicts the oldest. Their connects have
+    // returned, so they wait in the listener's accept queue ahead of the third, and the
+    // listener admits in that order: no wait is needed between them
     let mut h1 = common::raw(st.listen, b"");
     let _h2 = common::raw(st.listen, b"");
-    std::thread::sleep(Duration::from_millis(100));
     let _c = RawRobot::connect(st.listen, 3, &key3).expect("a robot always gets in");
     let l = common::line(&mut h1);
     assert!(l.contains("busy"), "the oldest holder is evicted: {l:?}");

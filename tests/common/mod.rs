@@ -1,5 +1,6 @@
 //! Shared helpers for integration tests: run the built binary, small lockstep station configs,
-//! raw TCP clients.
+//! raw TCP clients, bounded polls ([`eventually`]) and a manual clock's advance until an effect
+//! shows ([`advance_until`]).
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -128,4 +129,28 @@ pub fn wait_for<T>(what: &str, secs: u64, mut f: impl FnMut() -> Option<T>) -> T
         );
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Polls `cond` every 5 ms until it holds; panics naming `what` after `timeout` (real time).
+pub fn eventually(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let t0 = std::time::Instant::now();
+    while !cond() {
+        assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Advances the manual `clock` by `step` before each look at `cond`, polling every 5 ms, until
+/// it holds; panics naming `what` after `timeout` (real time).
+pub fn advance_until(
+    clock: &swarmlab::station::time::Clock,
+    step: Duration,
+    what: &str,
+    timeout: Duration,
+    mut cond: impl FnMut() -> bool,
+) {
+    eventually(what, timeout, || {
+        clock.advance(step);
+        cond()
+    });
 }
