@@ -2,12 +2,14 @@
 //! the simulated world's camera blocked mid-trial (`SimWorld::set_camera_blocked`). The stall
 //! is detected within the 250 ms timeout, logged in events.jsonl with its tick, the policy is
 //! applied (robots stopped; the trial paused, or continuing with virtual agents only), and the
-//! recovery is logged when frames return.
+//! recovery is logged when frames return. The station runs on a manual clock: the test
+//! advances it a period at a time ([`common::advance_ticks_until`]), so the stall fires when
+//! the clock passes the timeout, not after a sleep.
 #![cfg(feature = "vision")]
 
 mod common;
 
-use common::wait_for;
+use common::{advance_ticks_until, eventually};
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -16,6 +18,7 @@ use std::time::Duration;
 use serde_json::Value;
 use swarmlab::config::Config;
 use swarmlab::station::estimator::TrackStatus;
+use swarmlab::station::time::Clock;
 use swarmlab::station::trial::{BeginTrial, GetStatus, StopTrial, TrialStatus};
 use swarmlab::station::StationHandle;
 
@@ -38,7 +41,8 @@ fn station(policy: &str) -> StationHandle {
     .map(|s| s.to_string())
     .chain([format!("camera.stall_policy=\"{policy}\"")])
     .collect();
-    StationHandle::start(Config::from_layers(None, &sets).unwrap()).unwrap()
+    let cfg = Config::from_layers(None, &sets).unwrap();
+    StationHandle::start_with_clock(cfg, Clock::manual()).unwrap()
 }
 
 fn status(st: &StationHandle) -> TrialStatus {
@@ -74,14 +78,13 @@ fn running(st: &StationHandle, dir: &Path) {
     })
     .unwrap()
     .unwrap();
-    wait_for("robots tracked", 60, || {
+    advance_ticks_until(st, "robots tracked", Duration::from_secs(60), || {
         let s = status(st);
-        (s.tick > 10
+        s.tick > 10
             && s.robots.len() == 2
             && s.robots
                 .iter()
-                .all(|r| r.connected && r.track == Some(TrackStatus::Tracked)))
-        .then_some(())
+                .all(|r| r.connected && r.track == Some(TrackStatus::Tracked))
     });
 }
 
@@ -94,11 +97,29 @@ fn poses(st: &StationHandle) -> BTreeMap<u16, [f64; 2]> {
         .collect()
 }
 
-/// The robots do not move over 300 ms.
+/// When each simulated robot's wheels last started or stopped, if both are at rest.
+fn at_rest_since(st: &StationHandle) -> Option<BTreeMap<u16, std::time::Instant>> {
+    st.robots
+        .iter()
+        .map(|(id, r)| {
+            let p = r.probe();
+            p.stopped().then_some((*id, p.since))
+        })
+        .collect()
+}
+
+/// The robots stop, and stay at rest (their wheels never turn again) while 300 ms of the
+/// station's clock pass.
 fn assert_robots_still(st: &StationHandle) {
-    std::thread::sleep(Duration::from_millis(100)); // the stop is on its way
-    let a = poses(st);
-    std::thread::sleep(Duration::from_millis(300));
+    eventually("the robots stopped", Duration::from_secs(5), || {
+        at_rest_since(st).is_some()
+    });
+    let (rest, a) = (at_rest_since(st), poses(st));
+    let until = st.clock().now() + Duration::from_millis(300);
+    advance_ticks_until(st, "300 ms of the clock", Duration::from_secs(10), || {
+        st.clock().now() >= until
+    });
+    assert_eq!(at_rest_since(st), rest, "a robot's wheels turned");
     let b = poses(st);
     assert_eq!(a.len(), 2);
     for (id, p) in &a {
@@ -108,14 +129,15 @@ fn assert_robots_still(st: &StationHandle) {
 }
 
 /// Checks the stall event after tick `from`; returns its tick.
-fn check_stall(dir: &Path, policy: &str, from: u64) -> u64 {
-    let e = wait_for("camera_stall event", 10, || {
-        event(dir, "camera_stall", from)
+fn check_stall(st: &StationHandle, dir: &Path, policy: &str, from: u64) -> u64 {
+    advance_ticks_until(st, "camera_stall event", Duration::from_secs(10), || {
+        event(dir, "camera_stall", from).is_some()
     });
+    let e = event(dir, "camera_stall", from).unwrap();
     let d = &e["detail"];
     let waited = d["waited_ms"].as_f64().unwrap();
-    // detected when the frame is 250 ms overdue (plus scheduling slack), not later
-    assert!((250.0..450.0).contains(&waited), "{e}");
+    // detected in the period the clock passes the 250 ms timeout, not later
+    assert!((250.0..300.0).contains(&waited), "{e}");
     assert_eq!(d["timeout_ms"], 250);
     assert_eq!(d["policy"], policy);
     assert_eq!(d["robots_stopped"], serde_json::json!([1, 2]), "{e}");
@@ -132,6 +154,17 @@ fn command_ticks(dir: &Path) -> Vec<u64> {
         .collect()
 }
 
+/// Advances the clock until the `camera_recovered` event after tick `from`; the event.
+fn recovered(st: &StationHandle, dir: &Path, from: u64) -> Value {
+    advance_ticks_until(
+        st,
+        "camera_recovered event",
+        Duration::from_secs(10),
+        || event(dir, "camera_recovered", from).is_some(),
+    );
+    event(dir, "camera_recovered", from).unwrap()
+}
+
 fn finish(st: StationHandle) {
     st.call(StopTrial).unwrap();
     st.shutdown();
@@ -144,25 +177,26 @@ fn stop_and_pause_stops_the_robots_and_holds_the_trial_until_frames_return() {
     let dir: PathBuf = tmp.path().join("t");
     running(&st, &dir);
     let from = block(&st);
-    let stall_tick = check_stall(&dir, "stop_and_pause", from);
+    let stall_tick = check_stall(&st, &dir, "stop_and_pause", from);
     let s = status(&st);
     assert!(s.camera_stalled && s.camera_stalls >= 1, "{s:?}");
     // paused: the held tick is the stalled one and no tick completes
     assert_robots_still(&st);
     let held = status(&st).tick;
     assert_eq!(held, stall_tick);
-    std::thread::sleep(Duration::from_millis(300));
-    assert_eq!(status(&st).tick, held, "the trial does not advance");
+    let until = st.clock().now() + Duration::from_millis(300);
+    advance_ticks_until(&st, "300 ms more", Duration::from_secs(10), || {
+        assert_eq!(status(&st).tick, held, "the trial does not advance");
+        st.clock().now() >= until
+    });
     assert!(event(&dir, "camera_recovered", from).is_none());
 
     st.world.set_camera_blocked(false);
-    let e = wait_for("camera_recovered event", 10, || {
-        event(&dir, "camera_recovered", from)
-    });
+    let e = recovered(&st, &dir, from);
     assert_eq!(e["tick"].as_u64().unwrap(), stall_tick, "{e}");
     assert!(e["detail"]["stalled_ms"].as_f64().unwrap() >= 700.0, "{e}");
-    wait_for("ticks again", 10, || {
-        (status(&st).tick > held + 5).then_some(())
+    advance_ticks_until(&st, "ticks again", Duration::from_secs(10), || {
+        status(&st).tick > held + 5
     });
     assert!(!status(&st).camera_stalled);
     finish(st);
@@ -175,13 +209,16 @@ fn continue_virtual_takes_the_robots_out_and_keeps_the_virtual_swarm_going() {
     let dir: PathBuf = tmp.path().join("t");
     running(&st, &dir);
     let from = block(&st);
-    let stall_tick = check_stall(&dir, "continue_virtual", from);
+    let stall_tick = check_stall(&st, &dir, "continue_virtual", from);
     // the virtual agents go on at the tick rate while the robots stand still
     let t1 = status(&st).tick;
     assert_robots_still(&st);
-    wait_for("ticks during the stall", 10, || {
-        (status(&st).tick > t1 + 5).then_some(())
-    });
+    advance_ticks_until(
+        &st,
+        "ticks during the stall",
+        Duration::from_secs(10),
+        || status(&st).tick > t1 + 5,
+    );
     assert!(status(&st).camera_stalled);
     let lost: Vec<Value> = events(&dir)
         .into_iter()
@@ -190,17 +227,15 @@ fn continue_virtual_takes_the_robots_out_and_keeps_the_virtual_swarm_going() {
     assert_eq!(lost.len(), 2, "both robots leave the swarm: {lost:?}");
 
     st.world.set_camera_blocked(false);
-    let e = wait_for("camera_recovered event", 10, || {
-        event(&dir, "camera_recovered", from)
-    });
+    let e = recovered(&st, &dir, from);
     let rec_tick = e["tick"].as_u64().unwrap();
     assert!(rec_tick > stall_tick + 5, "{e}");
-    wait_for("robots back", 10, || {
+    advance_ticks_until(&st, "robots back", Duration::from_secs(10), || {
         let found = events(&dir)
             .iter()
             .filter(|e| e["event"] == "robot_found" && e["tick"].as_u64() >= Some(rec_tick))
             .count();
-        (found == 2 && command_ticks(&dir).iter().any(|t| *t > rec_tick + 2)).then_some(())
+        found == 2 && command_ticks(&dir).iter().any(|t| *t > rec_tick + 2)
     });
     // no drive commands while the camera was stalled
     let during: Vec<u64> = command_ticks(&dir)

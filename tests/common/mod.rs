@@ -154,3 +154,39 @@ pub fn advance_until(
         cond()
     });
 }
+
+/// The tick and the overruns of `st`'s tick clock.
+fn tick_progress(st: &swarmlab::station::StationHandle) -> Option<(u64, u64)> {
+    let s = st.call(swarmlab::station::trial::api::ApiStatus).ok()?;
+    Some((s.status.tick, s.overruns))
+}
+
+/// Advances the manual clock of `st` one period at a time until `cond` holds; panics naming
+/// `what` after `timeout` (real time). After each period it waits (bounded) for what that
+/// period did: a tick that completes, or an overrun (a period skipped while a tick is in
+/// flight). The clock is kept from running ahead of the real time since the call: the
+/// simulated robots live in real time, and a station clock that outran them would find them
+/// silent.
+pub fn advance_ticks_until(
+    st: &swarmlab::station::StationHandle,
+    what: &str,
+    timeout: Duration,
+    mut cond: impl FnMut() -> bool,
+) {
+    let clock = st.clock();
+    let period = Duration::from_secs_f64(1.0 / st.cfg.station.tick_hz);
+    let (t0, start) = (std::time::Instant::now(), clock.now());
+    while !cond() {
+        assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
+        let ahead = (clock.now() + period).saturating_duration_since(start);
+        if let Some(wait) = ahead.checked_sub(t0.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        let before = tick_progress(st);
+        clock.advance(period);
+        let t = std::time::Instant::now();
+        while tick_progress(st) == before && t.elapsed() < Duration::from_secs(1) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
