@@ -292,14 +292,15 @@ fn injected_and_replayed_lines_are_dropped_counted_and_close_past_the_budget() {
     r.send(&RobotToStation::Pong(Pong { nonce: 5 }));
     // past the budget the link is closed with a counted reason
     for i in 0..swarmlab_protocol::INTEGRITY_BUDGET {
-        r.send_raw(
-            format!(
-                "{{\"type\":\"pong\",\"nonce\":1}}\t{}\t0000000000000000\n",
-                1000 + i
-            )
-            .as_bytes(),
-        )
-        .unwrap();
+        let line = format!(
+            "{{\"type\":\"pong\",\"nonce\":1}}\t{}\t0000000000000000\n",
+            1000 + i
+        );
+        // the three drops above count against the budget too: the station may close the
+        // link before the last of these lines is written
+        if r.send_raw(line.as_bytes()).is_err() {
+            break;
+        }
     }
     let mut rejected = None;
     while let Some(msg) = r.recv() {
