@@ -310,8 +310,8 @@ async fn a_stream_client_that_stops_reading_resumes_on_the_newest_frame() {
         old += 1;
         assert!(t0.elapsed() < Duration::from_secs(10), "no fresh frame");
     }
-    // at most the frames in flight when it stopped are stale
-    assert!(old <= 9, "{old} stale frames before a fresh one");
+    // at most the one frame in flight when it stopped is stale
+    assert!(old <= 1, "{old} stale frames before a fresh one");
     // thinning and density-only frames
     let (mut thin, _) = tokio_tungstenite::connect_async(format!("{}?every=4", s.ws))
         .await

@@ -11,6 +11,8 @@ const S = {
   modes: [], selected: -1, drag: null, lastTrial: null, status: null,
   kpApplied: null, desiredApplied: null, frames: 0, replay: null,
   token: localStorage.getItem('swarmlab.token') || '', authRequired: false, streamProtected: false,
+  tokenState: 'unknown', // 'unknown' | 'ok' | 'rejected': what the station said of the stored token
+  lost: false, // the station does not answer (its status fails): nothing shown is live
   missing: {}, // endpoints that answered 404/405: features shown as "not available"
 };
 window.swarmlab = S;
@@ -25,7 +27,7 @@ function logLine(kind, text) {
   li.textContent = new Date().toLocaleTimeString() + '  ' + text;
   const log = $('log'); log.prepend(li);
   while (log.children.length > 200) log.lastChild.remove();
-  if (kind === 'bad') $('log-count').textContent = '(' + log.querySelectorAll('li.bad').length + ' failed)';
+  if (kind === 'bad') { const n = log.querySelectorAll('li.bad').length; $('log-count').textContent = '(' + n + ')'; $('log-count').title = n + ' failed action(s)'; $('log-count').className = 'hint bad'; }
 }
 function toast(kind, text) {
   const t = $('toast'); t.className = 'toast ' + kind; t.textContent = text; t.hidden = false;
@@ -48,7 +50,7 @@ async function api(method, path, body, opts) {
   if (S.token) o.headers.authorization = 'Bearer ' + S.token;
   let r;
   try { r = await fetch(API + path, o); } catch (e) { throw new ApiError('the station is unreachable (' + e.message + ')'); }
-  if (r.status === 401) { needToken(); if (S.token) { $('token-btn').textContent = 'token rejected'; $('token-btn').className = 'small warn'; } }
+  if (r.status === 401) { S.authRequired = true; if (S.token) S.tokenState = 'rejected'; needToken(); }
   if (opts && opts.raw && r.ok) return r;
   const text = await r.text();
   let data = null;
@@ -63,12 +65,24 @@ async function api(method, path, body, opts) {
   return data;
 }
 
-// ---- token: asked for up front when /status says it is required ----
+// ---- token: asked for up front when /status says it is required; a stored token is checked
+// (POST /token/check changes nothing) and a rejected one stays shown until it is replaced ----
 function needToken() {
   S.authRequired = true;
-  $('token-btn').hidden = false;
-  $('token-btn').className = 'small ' + (S.token ? 'ok' : 'warn');
-  $('token-btn').textContent = S.token ? 'token set' : 'token needed';
+  const b = $('token-btn'); b.hidden = false;
+  const view = !S.token ? ['warn', 'token needed'] : S.tokenState === 'rejected' ? ['bad', 'token rejected'] : S.tokenState === 'ok' ? ['ok', 'token ok'] : ['', 'token set'];
+  b.className = 'small ' + view[0]; b.textContent = view[1]; b.dataset.state = S.token ? S.tokenState : 'none';
+  const banner = $('token-banner');
+  banner.hidden = !(S.token && S.tokenState === 'rejected');
+}
+async function checkToken() {
+  if (!S.token) { S.tokenState = 'unknown'; needToken(); return; }
+  let r;
+  try { r = await fetch(API + '/token/check', { method: 'POST', headers: { authorization: 'Bearer ' + S.token } }); } catch (_) { return; } // unreachable: shown elsewhere
+  if (r.status === 204) S.tokenState = 'ok';
+  else if (r.status === 401) S.tokenState = 'rejected';
+  else if (r.status === 404 || r.status === 405) S.tokenState = 'unknown'; // an older station: learnt from the first refusal
+  needToken();
 }
 function askToken(why) {
   dialog('API token', `<p>${esc(why || 'This station needs its bearer token for changes' + (S.streamProtected ? ' and for the live stream.' : '.'))}</p>
@@ -79,7 +93,10 @@ function askToken(why) {
   $('token-input').focus();
   const save = async () => {
     S.token = $('token-input').value.trim(); localStorage.setItem('swarmlab.token', S.token);
-    needToken(); closeDialog(); ok(S.token ? 'token stored in this browser' : 'token cleared');
+    S.tokenState = 'unknown'; closeDialog();
+    await checkToken();
+    if (S.tokenState === 'rejected') toast('bad', 'the station rejected this token: changes will fail until it is replaced');
+    else ok(S.token ? 'token stored in this browser' : 'token cleared');
     reconnect(); refreshAll();
   };
   $('token-save').onclick = save;
@@ -87,6 +104,7 @@ function askToken(why) {
   $('token-skip').onclick = () => { closeDialog(); toast('info', 'read-only: changes need the token'); };
 }
 $('token-btn').onclick = () => askToken();
+$('token-fix').onclick = () => askToken('The station rejected the stored token. Enter the right one:');
 
 // ---- dialog and tabs ----
 function dialog(title, html) { $('dlg-title').textContent = title; $('dlg-body').innerHTML = html; $('overlay').hidden = false; }
@@ -98,6 +116,7 @@ function showTab(name) {
   document.querySelectorAll('.tabs button').forEach((b) => b.classList.toggle('on', b.dataset.tab === name));
   document.querySelectorAll('.tab').forEach((t) => { t.hidden = t.id !== 'tab-' + name; });
   if (name === 'params' && window.refreshParams) window.refreshParams();
+  if (name === 'sweeps' && window.refreshSweeps) window.refreshSweeps();
 }
 document.querySelectorAll('.tabs button').forEach((b) => { b.onclick = () => showTab(b.dataset.tab); });
 
@@ -106,17 +125,22 @@ document.querySelectorAll('.tabs button').forEach((b) => { b.onclick = () => sho
 function connect() {
   clearTimeout(S.wsTimer); S.wsTimer = null;
   if (S.streamProtected && !S.token) { setConn('bad', 'stream: needs token'); return; }
+  if (S.streamProtected && S.tokenState === 'rejected') { setConn('bad', 'stream: token rejected'); return; }
   const q = S.token ? '?token=' + encodeURIComponent(S.token) : '';
   let ws;
   try { ws = new WebSocket((location.protocol === 'https:' ? 'wss://' : 'ws://') + location.host + API + '/stream' + q); } catch (e) { setConn('bad', 'stream: ' + e.message); return; }
   S.ws = ws;
   let opened = false;
   ws.onopen = () => { opened = true; S.connected = true; S.wsRetry = 0; setConn('ok', 'stream: live'); refreshAll(); };
-  ws.onclose = () => {
+  ws.onclose = async () => {
     if (S.ws !== ws) return;
     S.connected = false; S.ws = null;
     if (!opened && S.authRequired && !S.token) { // refused: the stream needs the token; no retry loop
       S.streamProtected = true; setConn('bad', 'stream: needs token'); return;
+    }
+    if (!opened && S.authRequired && S.token) { // refused with a token: is it the token?
+      await checkToken();
+      if (S.tokenState === 'rejected') { S.streamProtected = true; setConn('bad', 'stream: token rejected'); return; }
     }
     const wait = Math.min(30, 2 ** S.wsRetry); S.wsRetry++;
     setConn('bad', 'stream: retry in ' + wait + ' s');
@@ -140,12 +164,14 @@ function setConn(kind, text) { $('conn').className = 'pill ' + kind; $('conn').t
 
 function onNewTrial(id) {
   if (window.plotReset) window.plotReset(id);
+  if (window.resetAcks) window.resetAcks(id); // the last trial's "applied" lines are not this one's
   if (window.loadRunningSpec) window.loadRunningSpec();
 }
 
 // ---- station state: idle | running | paused | ended: completed | stopped | estopped | failed ----
 function trialState() {
   const st = S.status;
+  if (S.lost) return 'lost';
   if (!st) return 'idle';
   if (st.estop && st.estop.latched) return 'estopped';
   if (st.state === 'running' && (st.paused || (S.frame && S.frame.paused))) return 'paused';
@@ -154,13 +180,13 @@ function trialState() {
 }
 function header() {
   const f = S.frame; const state = trialState(); const live = state === 'running' || state === 'paused';
-  const el = $('state'); el.textContent = state === 'estopped' ? 'E-STOPPED' : state; el.dataset.state = state;
+  const el = $('state'); el.textContent = state === 'estopped' ? 'E-STOPPED' : state === 'lost' ? 'STATION LOST' : state; el.dataset.state = state;
   el.className = 'pill st-' + state;
-  $('trial-id').textContent = (S.status && S.status.trial) || (live && f && f.trial) || '-';
+  $('trial-id').textContent = S.lost ? '-' : (S.status && S.status.trial) || (live && f && f.trial) || '-';
   $('tick').textContent = live && f ? f.tick : '-';
   $('time').textContent = live && f ? f.t.toFixed(2) + ' s' : '-';
   $('rate').textContent = live && f && state === 'running' ? f.tick_rate_hz.toFixed(1) + ' Hz' : (state === 'paused' ? 'paused' : '-');
-  if (S.status) { $('overruns').textContent = live ? S.status.overruns : '-'; $('clients').textContent = S.status.clients; }
+  if (S.status) { $('overruns').textContent = live ? S.status.overruns : '-'; $('clients').textContent = S.lost ? '-' : S.status.clients; }
   const pause = $('pause'); pause.disabled = !live; pause.textContent = state === 'paused' ? 'Resume' : 'Pause';
   const est = S.status && S.status.estop;
   $('estop-banner').hidden = !(est && est.latched);
@@ -172,12 +198,17 @@ function header() {
 
 async function refreshStatus() {
   let st; const seq = S.actionSeq || 0;
-  try { st = await api('GET', '/status'); } catch (e) { setConn('bad', 'station unreachable'); return; }
+  try { st = await api('GET', '/status'); } catch (e) {
+    // nothing the page shows is live now: no running state, no rate, a frozen arena marked so
+    if (!S.lost) logLine('bad', 'station unreachable: ' + e.message);
+    S.lost = true; setConn('bad', 'station unreachable'); header(); return;
+  }
+  if (S.lost) { S.lost = false; logLine('ok', 'station reachable again'); }
   if ((S.actionSeq || 0) !== seq) return; // asked before a start / stop / e-stop of this page: stale
   const was = S.status && S.status.state !== 'idle' ? S.status.trial : null;
   S.status = st;
   S.streamProtected = S.streamProtected || !!st.stream_protected; // or learnt from a refused stream
-  if (st.auth_required) needToken();
+  if (st.auth_required) { S.authRequired = true; if (S.token && S.tokenState === 'unknown' && !S.checking) { S.checking = true; checkToken().finally(() => { S.checking = false; }); } needToken(); }
   if (st.auth_required && !S.token && !S.asked) { S.asked = true; askToken(); }
   if (st.state === 'running') S.endedAs = null;
   else if (was && !S.endedAs) { // ended while we watched: how (completed, stopped, e-stopped, failed)
@@ -212,7 +243,15 @@ function refreshAll() {
   if (window.refreshHistory) window.refreshHistory();
 }
 
+// The height of the header and the banners under it, for the arena's size (style.css).
+function watchChrome() {
+  const parts = [document.querySelector('header'), $('token-banner'), $('estop-banner')];
+  const set = () => document.documentElement.style.setProperty('--chrome-h', parts.reduce((h, el) => h + el.offsetHeight, 0) + 'px');
+  const ro = new ResizeObserver(set); parts.forEach((el) => ro.observe(el)); set();
+}
+
 function boot() {
+  watchChrome();
   refreshAll();
   setInterval(refreshStatus, 2000); // open GETs: status and robots stay current without the stream
   setInterval(() => { if (window.refreshHistory) window.refreshHistory(); }, 5000);

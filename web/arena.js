@@ -32,14 +32,39 @@ function colour(v) { // dark blue -> teal -> yellow
   const a = Math.max(0, Math.min(1, v));
   return [Math.round(20 + 235 * a * a), Math.round(20 + 200 * Math.sqrt(a)), Math.round(60 + 90 * (1 - a))];
 }
+// e^{-x} I0(x), as the station computes it (continuum::desired::bessel_i0e)
+function i0e(x) {
+  x = Math.abs(x);
+  if (x < 30) { const q = x * x / 4; let term = 1; let sum = 1; for (let k = 1; term > 1e-17 * sum; k++) { term *= q / (k * k); sum += term; } return sum * Math.exp(-x); }
+  let term = 1; let sum = 1;
+  for (let k = 1; k < 20; k++) { const t = term * (2 * k - 1) ** 2 / (k * 8 * x); if (t > term) break; term = t; sum += term; }
+  return sum / Math.sqrt(2 * PI * x);
+}
+// The desired density of a specification at time t on an n x n grid of the arena, laid out as
+// the station's density grids are ([i * n + j] at x index i, y index j).
+function desiredGrid(spec, t, n) {
+  const out = new Float32Array(n * n);
+  const modes = (spec && spec.modes) || [];
+  const total = modes.reduce((a, m) => a + (m.weight === undefined ? 1 : m.weight), 0) || 1;
+  for (const m of modes) {
+    const mu = modeAt(m, t); const k = m.kappa.length > 1 ? m.kappa : [m.kappa[0], m.kappa[0]];
+    const w = (m.weight === undefined ? 1 : m.weight) / total / (4 * PI * PI * i0e(k[0]) * i0e(k[1]));
+    const fx = []; const fy = [];
+    for (let i = 0; i < n; i++) { const c = -PI + (i + 0.5) * 2 * PI / n; fx.push(Math.exp(k[0] * (Math.cos(c - mu[0]) - 1))); fy.push(Math.exp(k[1] * (Math.cos(c - mu[1]) - 1))); }
+    for (let i = 0; i < n; i++) for (let j = 0; j < n; j++) out[i * n + j] += w * fx[i] * fy[j];
+  }
+  return out;
+}
+window.desiredGrid = desiredGrid;
 function renderHeat() {
-  const d = S.density; const which = $('heatmap').value;
+  const which = $('heatmap').value;
+  const d = S.replay ? S.replay.density : S.density;
   if (!d || which === 'off' || !d.n) return false;
-  const f = which === 'desired' ? d.desired : d.estimated;
+  const f = which === 'desired' || !d.estimated ? d.desired : d.estimated;
   const n = d.n; heat.width = n; heat.height = n;
   const hctx = heat.getContext('2d');
   const img = hctx.createImageData(n, n);
-  let max = 1e-12; for (const v of d.desired) max = Math.max(max, v); for (const v of d.estimated) max = Math.max(max, v);
+  let max = 1e-12; for (const v of d.desired) max = Math.max(max, v); for (const v of d.estimated || []) max = Math.max(max, v);
   for (let i = 0; i < n; i++) for (let j = 0; j < n; j++) {
     // value [i*n+j]: x index i, y index j; canvas row n-1-j, column i
     const c = colour(f[i * n + j] / max); const k = ((n - 1 - j) * n + i) * 4;
@@ -105,11 +130,11 @@ function drawPath(m) {
 
 function stateMark(rect) {
   const st = S.replay ? 'replay' : trialState();
-  let text = { paused: 'PAUSED', stopped: 'STOPPED', estopped: 'E-STOPPED', completed: 'COMPLETED', failed: 'FAILED', ended: 'ENDED' }[st];
+  let text = { paused: 'PAUSED', stopped: 'STOPPED', estopped: 'E-STOPPED', completed: 'COMPLETED', failed: 'FAILED', ended: 'ENDED', lost: 'STATION UNREACHABLE' }[st];
   if (!S.replay && !S.connected && S.streamProtected && !S.token) text = 'NO LIVE VIEW: TOKEN NEEDED';
   if (!text) return;
   const [x, y, w, h] = rect;
-  ctx.fillStyle = st === 'estopped' || st === 'failed' ? 'rgba(160,0,0,0.55)' : 'rgba(0,0,0,0.55)';
+  ctx.fillStyle = st === 'estopped' || st === 'failed' || st === 'lost' ? 'rgba(160,0,0,0.55)' : 'rgba(0,0,0,0.55)';
   ctx.fillRect(x, y + h / 2 - 28, w, 56);
   ctx.fillStyle = st === 'estopped' ? '#ffd0d0' : '#fff'; ctx.font = 'bold ' + (text.length > 12 ? 18 : 30) + 'px sans-serif'; ctx.textAlign = 'center';
   ctx.fillText(text, x + w / 2, y + h / 2 + 11); ctx.textAlign = 'left';
@@ -121,7 +146,7 @@ function draw() {
   const rect = axes();
   ctx.save(); ctx.beginPath(); ctx.rect(PAD, PAD, plotSize(), plotSize()); ctx.clip();
   ctx.fillStyle = '#000'; ctx.fillRect(rect[0], rect[1], rect[2], rect[3]);
-  if (!S.replay && renderHeat()) { ctx.imageSmoothingEnabled = true; ctx.drawImage(heat, rect[0], rect[1], rect[2], rect[3]); }
+  if (renderHeat()) { ctx.imageSmoothingEnabled = true; ctx.drawImage(heat, rect[0], rect[1], rect[2], rect[3]); }
   const f = S.replay ? S.replay.frame : S.frame;
   let outside = 0; let beyond = 0;
   if (f) {

@@ -72,6 +72,14 @@ window.loadRunningSpec = async () => {
 };
 $('modes-reload').onclick = () => window.loadRunningSpec();
 
+// A new trial starts with its own values: the last trial's acknowledgements go.
+window.resetAcks = (id) => {
+  for (const ack of ['kp-ack', 'desired-ack']) {
+    const el = $(ack); el.className = 'ack'; el.textContent = '-';
+    delete el.dataset.tick; delete el.dataset.kp; delete el.dataset.modes; el.dataset.trial = id || '';
+  }
+};
+
 // ---- controls -> PATCH ----
 async function patch(body, label, ids) {
   ids.forEach((id) => { CTRL.pending[id] = true; });

@@ -35,7 +35,12 @@
   };
 
   // ---- history ----
-  function when(ms) { if (!ms) return ''; const d = new Date(ms); return d.toLocaleDateString() + ' ' + d.toLocaleTimeString(); }
+  // compact: the time today, the date and time before
+  function when(ms) {
+    if (!ms) return ''; const d = new Date(ms); const p = (n) => String(n).padStart(2, '0');
+    const time = `${p(d.getHours())}:${p(d.getMinutes())}:${p(d.getSeconds())}`;
+    return d.toDateString() === new Date().toDateString() ? time : `${d.getFullYear()}-${p(d.getMonth() + 1)}-${p(d.getDate())} ${time}`;
+  }
   async function refreshHistory() {
     let list;
     try { list = await api('GET', '/trials'); } catch (e) { if (!S.historyFailed) fail('listing the trials', e); S.historyFailed = true; return; }

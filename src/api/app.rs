@@ -17,7 +17,7 @@ use super::routes::*;
 use super::state::AppState;
 
 async fn api_not_found(uri: Uri) -> ApiError {
-    ApiError::NotFound(format!("no route {}", uri.path()))
+    ApiError::NotFound(format!("no route {}", super::error::shown(uri.path())))
 }
 
 /// The `/api/v1` router (without state).
@@ -60,6 +60,7 @@ pub(crate) fn api_router() -> Router<AppState> {
         .route("/jobs/{id}", get(super::jobs::job))
         .route("/estop", post(estop))
         .route("/estop/reset", post(estop_reset))
+        .route("/token/check", post(token_check))
         .route("/stream", get(super::stream::stream))
         .route("/openapi.json", get(super::openapi::openapi_json))
         .merge(super::replay::router())
@@ -75,8 +76,9 @@ pub fn app(station: Arc<dyn StationApi>) -> Router {
 }
 
 /// The whole application: the API under `/api/v1`, the dashboard at `/`, `/metrics`; behind
-/// the same-origin and token guards (`auth.rs`) and the problem-details rewrite of the HTTP
-/// layer's refusals (`rejection.rs`).
+/// the URI, header and `Host` limits (`rejection.rs`), the same-origin and token guards
+/// (`auth.rs`), and the body limits and problem-details rewrite of the HTTP layer's refusals
+/// (`rejection.rs`).
 pub fn app_with(station: Arc<dyn StationApi>, options: super::ApiOptions) -> Router {
     let metrics = station.metrics();
     let guard = super::auth::Guard::new(
@@ -85,17 +87,24 @@ pub fn app_with(station: Arc<dyn StationApi>, options: super::ApiOptions) -> Rou
         metrics.clone(),
     )
     .allow_hosts(options.allowed_hosts.iter().map(String::as_str));
+    let doc = super::openapi::document(&super::openapi::Access::of(&options));
     let state = AppState {
         station,
         clients: Arc::new(AtomicUsize::new(0)),
         metrics,
         auth_required: guard.auth_required(),
+        doc: Arc::new(doc),
+        sweeps: Default::default(),
     };
     Router::new()
         .nest("/api/v1", api_router())
         .merge(super::web::router())
         .route("/metrics", get(super::metrics::metrics))
         .with_state(state)
-        .layer(from_fn(super::rejection::problems))
+        .layer(from_fn_with_state(
+            options.limits,
+            super::rejection::problems,
+        ))
         .layer(from_fn_with_state(guard, super::auth::check))
+        .layer(from_fn(super::rejection::request_limits))
 }

@@ -34,7 +34,7 @@ pub(crate) fn calibration_error(e: CalibrationError) -> StationError {
 }
 
 #[utoipa::path(post, path = "/api/v1/robots/{id}/calibrate", params(("id" = String, Path)),
-    request_body(content = CalibrationPlan, description = "optional; the defaults when empty"),
+    request_body(content = Option<CalibrationPlan>, description = "optional: an empty body (or omitted fields) takes the defaults"),
     responses(
         (status = 202, body = super::jobs::Job, description = "the calibration runs as this job (`Location: /api/v1/jobs/<job>`); when done its result has the fit (trim_us, gain, residuals per wheel), the spins, the robot's calibration_stored answer and the saved file (`calibration/robot-<id>-<stamp>.json` under the data root); a failure during the routine is the job's `error` (502 for the robot or the camera)"),
         (status = 404, body = Problem), (status = 409, body = Problem, description = "a trial runs, another calibration runs, or the robot is not connected"),
@@ -49,6 +49,9 @@ pub(crate) async fn calibrate_robot(
     } else {
         parse_json(&body)?
     };
+    // the plan's own limits first: refused with 422 whatever the robot's state
+    plan.validate()
+        .map_err(|e| ApiError::from(calibration_error(e)))?;
     let job = s.station.start_calibration(&id, plan).await?;
     let location = format!("/api/v1/jobs/{}", job.job);
     Ok((

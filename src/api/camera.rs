@@ -84,7 +84,7 @@ fn part(f: &ViewFrame) -> Bytes {
     Bytes::from(b)
 }
 
-#[utoipa::path(get, path = "/api/v1/camera/stream", responses(
+#[utoipa::path(get, path = "/api/v1/camera/stream", operation_id = "camera_stream", responses(
     (status = 200, description = "MJPEG: multipart/x-mixed-replace of image/jpeg parts"),
     (status = 404, body = Problem, description = "no camera view, and why")))]
 pub async fn stream(State(s): State<AppState>) -> Result<Response, ApiError> {

@@ -28,7 +28,9 @@ pub struct Problem {
 /// Everything an API handler can fail with.
 #[derive(Debug, thiserror::Error)]
 pub enum ApiError {
-    #[error("malformed request body: {0}")]
+    /// A request the server cannot take as sent (400): a malformed URL, header, query or
+    /// JSON body; the message says which.
+    #[error("{0}")]
     BadRequest(String),
     #[error("{field}: {message}")]
     Invalid { field: String, message: String },
@@ -50,6 +52,15 @@ pub enum ApiError {
     /// A body that is not JSON (415).
     #[error("{0}")]
     UnsupportedMediaType(String),
+    /// A request body that did not arrive in time (408).
+    #[error("{0}")]
+    Timeout(String),
+    /// A request URI over the limit (414).
+    #[error("the request URI is longer than {0} bytes")]
+    UriTooLong(usize),
+    /// Request header fields over the limit (431).
+    #[error("{0}")]
+    HeadersTooLarge(String),
     /// Any other refusal of the HTTP layer (405, 426, ...), with its status.
     #[error("{1}")]
     Http(StatusCode, String),
@@ -57,10 +68,27 @@ pub enum ApiError {
     Internal(String),
 }
 
+/// Longest piece of a request (an id, a file name, a path) quoted back in a problem.
+pub(crate) const MAX_SHOWN: usize = 64;
+
+/// `s` quoted for a problem's detail: its first [`MAX_SHOWN`] characters, then how many more
+/// there were.
+pub(crate) fn shown(s: &str) -> String {
+    let n = s.chars().count();
+    if n <= MAX_SHOWN {
+        format!("{s:?}")
+    } else {
+        let head: String = s.chars().take(MAX_SHOWN).collect();
+        format!("{head:?}... ({} more characters)", n - MAX_SHOWN)
+    }
+}
+
 impl From<StationError> for ApiError {
     fn from(e: StationError) -> Self {
         match e {
-            StationError::NotFound { .. } => Self::NotFound(e.to_string()),
+            StationError::NotFound { what, id } => {
+                Self::NotFound(format!("{what} {} not found", shown(&id)))
+            }
             StationError::Conflict(m) => Self::Conflict(m),
             StationError::Invalid { field, message } => Self::Invalid { field, message },
             StationError::Unavailable(m) => Self::Unavailable(m),
@@ -82,6 +110,9 @@ impl ApiError {
             Self::Forbidden(_) => StatusCode::FORBIDDEN,
             Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::Timeout(_) => StatusCode::REQUEST_TIMEOUT,
+            Self::UriTooLong(_) => StatusCode::URI_TOO_LONG,
+            Self::HeadersTooLarge(_) => StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
             Self::Http(s, _) => *s,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -91,7 +122,7 @@ impl ApiError {
     pub fn problem(&self) -> Problem {
         let status = self.status();
         let (kind, title) = match self {
-            Self::BadRequest(_) => ("bad-request", "Malformed request"),
+            Self::BadRequest(_) => ("bad-request", "Bad request"),
             Self::Invalid { .. } => ("invalid", "Invalid value"),
             Self::NotFound(_) => ("not-found", "Not found"),
             Self::Conflict(_) => ("conflict", "Conflict with the station's state"),
@@ -100,6 +131,9 @@ impl ApiError {
             Self::Forbidden(_) => ("forbidden", "Forbidden"),
             Self::PayloadTooLarge(_) => ("payload-too-large", "Request body too large"),
             Self::UnsupportedMediaType(_) => ("unsupported-media-type", "Unsupported media type"),
+            Self::Timeout(_) => ("request-timeout", "Request timeout"),
+            Self::UriTooLong(_) => ("uri-too-long", "URI too long"),
+            Self::HeadersTooLarge(_) => ("headers-too-large", "Request header fields too large"),
             Self::Http(s, _) => ("http", s.canonical_reason().unwrap_or("HTTP error")),
             Self::Internal(_) => ("internal", "Internal error"),
         };
@@ -131,7 +165,7 @@ impl ApiError {
                 field: if path == "." { "body".into() } else { path },
                 message: inner.to_string(),
             },
-            _ => Self::BadRequest(inner.to_string()),
+            _ => Self::BadRequest(format!("the request body is not valid JSON: {inner}")),
         }
     }
 }
@@ -144,6 +178,13 @@ impl IntoResponse for ApiError {
         let p = self.problem();
         let body = serde_json::to_string(&p).unwrap_or_default();
         let mut r = (self.status(), [(header::CONTENT_TYPE, PROBLEM_JSON)], body).into_response();
+        if matches!(self, Self::Timeout(_) | Self::PayloadTooLarge(_)) {
+            // the rest of the body is not read: the connection ends with this answer
+            r.headers_mut().insert(
+                header::CONNECTION,
+                header::HeaderValue::from_static("close"),
+            );
+        }
         if matches!(self, Self::Unauthorized(_)) {
             r.headers_mut().insert(
                 header::WWW_AUTHENTICATE,
@@ -151,5 +192,23 @@ impl IntoResponse for ApiError {
             );
         }
         r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_ids_are_not_echoed_whole() {
+        let id = "x".repeat(5000);
+        let e = ApiError::from(StationError::NotFound {
+            what: "trial",
+            id: id.clone(),
+        });
+        let d = e.problem().detail;
+        assert!(d.len() < 200, "{d}");
+        assert!(d.contains("4936 more characters"), "{d}");
+        assert_eq!(shown("abc"), "\"abc\"");
     }
 }

@@ -62,13 +62,13 @@ pub async fn metrics(State(s): State<AppState>) -> Response {
         st.overruns as f64,
     );
     e.gauge(
-        "swarmlab_tick_rate_hz",
-        "Measured control-loop rate.",
+        "swarmlab_tick_rate_hertz",
+        "Measured control-loop rate over the last ticks, in hertz (0 while paused or idle).",
         st.tick_rate_hz,
     );
     e.gauge(
-        "swarmlab_tick_target_hz",
-        "Nominal control-loop rate.",
+        "swarmlab_tick_target_rate_hertz",
+        "Nominal control-loop rate, in hertz.",
         st.target_rate_hz,
     );
     let count = |f: &dyn Fn(&super::handle::RobotInfo) -> bool| {

@@ -12,19 +12,20 @@ pub mod handle;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
+pub(crate) mod openapi_schemas;
 pub mod params;
 pub mod recordings;
 pub mod rejection;
 pub mod replay;
 pub(crate) mod routes;
 pub mod scenarios;
+pub mod server;
 pub mod state;
 pub mod stream;
 pub mod sweeps;
 pub mod types;
 pub(crate) mod web;
 
-use std::net::SocketAddr;
 use std::sync::Arc;
 
 pub use actor::ActorStation;
@@ -41,6 +42,8 @@ pub struct ApiOptions {
     pub protect_stream: bool,
     /// Hosts answered besides the loopback names and the bound address (`http.allowed_hosts`).
     pub allowed_hosts: Vec<String>,
+    /// The header and body timeouts.
+    pub limits: server::Limits,
 }
 
 impl std::fmt::Debug for ApiOptions {
@@ -49,6 +52,7 @@ impl std::fmt::Debug for ApiOptions {
             .field("token", &self.token.as_ref().map(|_| "<set>"))
             .field("protect_stream", &self.protect_stream)
             .field("allowed_hosts", &self.allowed_hosts)
+            .field("limits", &self.limits)
             .finish()
     }
 }
@@ -59,6 +63,7 @@ impl ApiOptions {
             token: http.token.clone().filter(|t| !t.is_empty()),
             protect_stream: http.protect_stream,
             allowed_hosts: http.allowed_hosts.clone(),
+            limits: server::Limits::default(),
         }
     }
 }
@@ -72,8 +77,9 @@ pub async fn serve(
     serve_with(listener, station, ApiOptions::default(), shutdown).await
 }
 
-/// Serves `app_with(station, options)` on `listener` until `shutdown` resolves; the
-/// listener's own address is added to the allowed hosts.
+/// Serves `app_with(station, options)` on `listener` until `shutdown` resolves (see
+/// [`server`] for the connection handling and its timeouts); the listener's own address is
+/// added to the allowed hosts.
 pub async fn serve_with(
     listener: tokio::net::TcpListener,
     station: Arc<dyn StationApi>,
@@ -84,10 +90,6 @@ pub async fn serve_with(
     if !ip.is_unspecified() {
         options.allowed_hosts.push(ip.to_string());
     }
-    axum::serve(
-        listener,
-        app_with(station, options).into_make_service_with_connect_info::<SocketAddr>(),
-    )
-    .with_graceful_shutdown(shutdown)
-    .await
+    let limits = options.limits;
+    server::serve(listener, app_with(station, options), limits, shutdown).await
 }

@@ -20,6 +20,16 @@ use super::handle::StationError;
 use super::state::AppState;
 use crate::recording::replay::{self, Replay, ReplayError, MAX_FRAMES};
 
+/// The desired density in force from a tick on.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub(crate) struct DesiredAt {
+    pub tick: u64,
+    /// The specification (modes with their trajectories; a mode's mean is where it is at
+    /// t = 0, the trajectory is evaluated at the trial's time).
+    #[schema(value_type = Object)]
+    pub desired: crate::continuum::DesiredSpec,
+}
+
 /// The replay of one trial.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub(crate) struct TrialReplay {
@@ -27,8 +37,27 @@ pub(crate) struct TrialReplay {
     pub name: String,
     /// The trial has finished (its summary.json exists).
     pub complete: bool,
+    /// The desired density at the start, then after each live change, by tick.
+    pub desired: Vec<DesiredAt>,
     #[serde(flatten)]
     pub replay: Replay,
+}
+
+/// The desired densities of the recording in `dir` (its config.toml, then `set_desired` events).
+fn desired_of(id: &str, dir: &std::path::Path) -> Vec<DesiredAt> {
+    super::params::history(id, dir)
+        .map(|h| {
+            h.changes
+                .into_iter()
+                .filter_map(|c| {
+                    Some(DesiredAt {
+                        tick: c.tick,
+                        desired: c.desired?,
+                    })
+                })
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 fn unreplayable(message: impl std::fmt::Display) -> ApiError {
@@ -113,14 +142,20 @@ pub(crate) async fn trial_replay(
     let positions = recorded(&s, &id, "positions.csv").await?;
     let metrics = recorded(&s, &id, "metrics.csv").await?;
     let config = recorded(&s, &id, "config.toml").await?;
-    let replay = tokio::task::spawn_blocking(move || load(positions, metrics, config, n))
-        .await
-        .map_err(|e| ApiError::Internal(e.to_string()))?
-        .map_err(unreplayable)?;
+    let dir = config.parent().map(std::path::Path::to_path_buf);
+    let trial = detail.info.id.clone();
+    let (replay, desired) = tokio::task::spawn_blocking(move || {
+        let desired = dir.map(|d| desired_of(&trial, &d)).unwrap_or_default();
+        load(positions, metrics, config, n).map(|r| (r, desired))
+    })
+    .await
+    .map_err(|e| ApiError::Internal(e.to_string()))?
+    .map_err(unreplayable)?;
     Ok(Json(TrialReplay {
         id: detail.info.id,
         name: detail.info.name,
         complete: detail.summary.is_some(),
+        desired,
         replay,
     }))
 }

@@ -156,19 +156,75 @@ pub(crate) async fn trial_file(
         .into_response())
 }
 
+fn invalid(e: crate::config::ConfigError) -> ApiError {
+    match e {
+        crate::config::ConfigError::Invalid { key, reason } => ApiError::Invalid {
+            field: key,
+            message: reason,
+        },
+        other => ApiError::Invalid {
+            field: "body".into(),
+            message: other.to_string(),
+        },
+    }
+}
+
+/// Checks a patch against the widest ranges of the table, before the station checks it
+/// against the running trial's: what the OpenAPI document states is refused whether or not
+/// a trial runs. Only `speed_limit` takes `null` (no limit), and a patch changes something.
+pub(crate) fn check_patch(body: &[u8], p: &ParamsPatch) -> Result<(), ApiError> {
+    if let Ok(serde_json::Value::Object(m)) = serde_json::from_slice::<serde_json::Value>(body) {
+        for key in ["kp", "law", "bandwidth"] {
+            if m.get(key).is_some_and(serde_json::Value::is_null) {
+                return Err(ApiError::Invalid {
+                    field: key.into(),
+                    message: "must not be null (only speed_limit takes null: no limit)".into(),
+                });
+            }
+        }
+    }
+    use crate::config::params::check_widest;
+    for (name, v) in [("kp", p.kp), ("bandwidth", p.bandwidth)] {
+        if let Some(x) = v {
+            check_widest(name, name, x).map_err(invalid)?;
+        }
+    }
+    if let Some(Some(x)) = p.speed_limit {
+        check_widest("speed_limit", "speed_limit", x).map_err(invalid)?;
+    }
+    if *p == ParamsPatch::default() {
+        return Err(ApiError::Invalid {
+            field: "body".into(),
+            message: "nothing to change: give kp, law, bandwidth or speed_limit".into(),
+        });
+    }
+    Ok(())
+}
+
 #[utoipa::path(patch, path = "/api/v1/trials/current/params", request_body = ParamsPatch, responses(
-    (status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
+    (status = 200, body = Applied), (status = 409, body = Problem, description = "no trial is running"),
+    (status = 422, body = Problem)))]
 pub(crate) async fn patch_params(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
     let p: ParamsPatch = parse_object(&body)?;
+    check_patch(&body, &p)?;
     Ok(Json(s.station.patch_params(p).await?))
 }
 
 #[utoipa::path(put, path = "/api/v1/trials/current/desired-density",
     request_body = DesiredDensityBody,
-    responses((status = 200, body = Applied), (status = 409, body = Problem), (status = 422, body = Problem)))]
+    responses((status = 200, body = Applied), (status = 409, body = Problem, description = "no trial is running"),
+        (status = 422, body = Problem)))]
 pub(crate) async fn put_desired(State(s): State<AppState>, body: Bytes) -> ApiResult<Applied> {
     let spec: DesiredSpec = parse_object(&body)?;
+    crate::config::params::check_desired(&spec).map_err(invalid)?;
     Ok(Json(s.station.put_desired(spec).await?))
+}
+
+#[utoipa::path(post, path = "/api/v1/token/check",
+    description = "Changes nothing: answers 204 when the request's bearer token is accepted (or the station needs none) and 401 when it is missing or wrong, so a client can check its token before it acts.",
+    responses((status = 204, description = "the token is accepted, or none is needed")))]
+pub(crate) async fn token_check() -> StatusCode {
+    StatusCode::NO_CONTENT
 }
 
 #[utoipa::path(get, path = "/api/v1/robots", responses((status = 200, body = [RobotInfo])))]

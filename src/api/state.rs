@@ -18,6 +18,10 @@ pub struct AppState {
     pub metrics: Arc<crate::obs::StationMetrics>,
     /// Whether requests need a bearer token.
     pub auth_required: bool,
+    /// The OpenAPI document of this server (its security follows the token options).
+    pub doc: Arc<serde_json::Value>,
+    /// The parameter sweeps this server started and runs.
+    pub sweeps: Arc<super::sweeps::Running>,
 }
 
 /// Parses a JSON body strictly, naming the field at fault.
@@ -36,7 +40,8 @@ pub fn parse_json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
             ApiError::from_json(e)
         }
     })?;
-    de.end().map_err(|e| ApiError::BadRequest(e.to_string()))?;
+    de.end()
+        .map_err(|e| ApiError::BadRequest(format!("the request body is not valid JSON: {e}")))?;
     Ok(v)
 }
 
@@ -46,8 +51,9 @@ pub fn parse_object<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
     let first = body.iter().find(|b| !b.is_ascii_whitespace());
     if first.is_some_and(|b| *b != b'{') {
         // still a 400 for what is not JSON at all
-        serde_json::from_slice::<serde::de::IgnoredAny>(body)
-            .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+        serde_json::from_slice::<serde::de::IgnoredAny>(body).map_err(|e| {
+            ApiError::BadRequest(format!("the request body is not valid JSON: {e}"))
+        })?;
         return Err(ApiError::Invalid {
             field: "body".into(),
             message: "must be a JSON object".into(),

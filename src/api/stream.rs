@@ -2,16 +2,20 @@
 //!
 //! Each client has its own task reading a `watch` receiver, so it always gets the newest frame
 //! and skips (and counts) the ones it was too slow for; nothing it does can slow the loop or
-//! the other clients. What sits in socket buffers is bounded too: at most [`WINDOW`] frames
-//! are unacknowledged (a ping follows each frame; its pong acknowledges it), so a client
-//! that stops reading and resumes gets the newest frame, not seconds-old ones. `?every=N`
-//! thins the frames, `?fields=density` sends density refreshes only. The density grid (every few ticks) is sent to a client once per refresh,
-//! with the first frame after it, even if the frame that carried the refresh was skipped.
+//! the other clients. Latest wins in the socket too: one frame at a time is in flight (a ping
+//! follows each frame; its pong, which the client's WebSocket stack sends when it reads the
+//! ping, acknowledges it), and while it is, newer frames replace each other in the client's
+//! one waiting slot. So a client that reads a frame every D seconds gets, each time, a frame
+//! at most D plus one frame period (plus the round trip) old, never a backlog. `?every=N`
+//! thins the frames, `?fields=density` sends density refreshes only. The density grid (every
+//! few ticks) is sent to a client once per refresh, with the first frame after it, even if
+//! the frame that carried the refresh was skipped.
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{RawQuery, State};
 use axum::response::Response;
@@ -48,9 +52,10 @@ pub(crate) fn encode(frame: &Frame, last_seq: &mut u64) -> String {
     .unwrap_or_default()
 }
 
-/// Most frames a client may have unacknowledged (sent, its pong not back): about 0.4 s at
-/// 20 Hz. Past it the client's next frame waits and newer frames replace it.
-pub(crate) const WINDOW: u64 = 8;
+/// Most frames a client may have unacknowledged (sent, its pong not back). One: a frame is
+/// sent only once the client has read the one before, so what it reads is never older than
+/// its own reading delay plus one frame period.
+pub(crate) const WINDOW: u64 = 1;
 /// A client whose window stays full this long (it stopped reading) is dropped.
 const STALL_TIMEOUT: Duration = Duration::from_secs(60);
 /// Largest thinning factor of `?every=`.
@@ -150,16 +155,23 @@ fn encode_for(o: &StreamOptions, frame: &Frame, last_seq: &mut u64) -> String {
         ("every" = Option<u64>, Query, description = "send every N-th tick's frame only (1..=100, default 1)"),
         ("fields" = Option<String>, Query, description = "`all` (default) or `density`: only density refreshes, as `{type: \"density\", trial, tick, t, density}`"),
         ("token" = Option<String>, Query, description = "the bearer token, for browsers (which cannot set headers on a WebSocket)")),
-    description = "Per-client flow control: at most 8 frames are in flight (each followed by a ping; the pong acknowledges it); while a client is behind, newer frames replace older ones, so after a pause a client gets the newest frame.",
+    description = "Latest wins, per client: one frame is in flight at a time (each is followed by a ping; the pong acknowledges it) and newer frames replace the one waiting, so a client that reads a frame every D seconds gets one at most D plus one frame period old, never a backlog. A client library that reads ahead into its own queue (and answers pings from there) should keep that queue at one message.",
     responses(
     (status = 101, description = "WebSocket of per-tick JSON frames (see the Frame schema; plus `type: \"frame\"` and an optional `density` grid)"),
-    (status = 422, body = super::error::Problem, description = "a bad query parameter")))]
+    (status = 400, body = super::error::Problem, description = "not a WebSocket upgrade request (the detail names the header at fault)"),
+    (status = 422, body = super::error::Problem, description = "a bad query parameter"),
+    (status = 426, body = super::error::Problem, description = "the connection cannot be upgraded")))]
 pub async fn stream(
     State(s): State<AppState>,
     RawQuery(query): RawQuery,
-    ws: WebSocketUpgrade,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
+    // the query first: a bad one is named whether or not the request is an upgrade
     let options = StreamOptions::parse(query.as_deref())?;
+    let ws = ws.map_err(|r| match r.status().as_u16() {
+        400 => ApiError::BadRequest(r.body_text()),
+        _ => ApiError::Http(r.status(), r.body_text()),
+    })?;
     Ok(ws
         .max_message_size(64 * 1024)
         .on_upgrade(move |socket| client(s, socket, options)))
@@ -331,19 +343,21 @@ mod tests {
     }
 
     #[test]
-    fn the_window_closes_after_eight_unacknowledged_frames() {
+    fn the_window_closes_after_one_unacknowledged_frame() {
         let mut w = Window::default();
         for _ in 0..WINDOW {
             assert!(w.open());
             w.sent += 1;
         }
         assert!(!w.open());
-        w.ack(&3u64.to_be_bytes());
+        w.ack(&1u64.to_be_bytes());
         assert!(w.open());
+        w.sent += 1;
         w.ack(&99u64.to_be_bytes()); // never more than was sent
-        assert_eq!(w.acked, 3);
+        assert_eq!(w.acked, 1);
         w.ack(b"junk");
-        assert_eq!(w.acked, 3);
+        assert_eq!(w.acked, 1);
+        assert!(!w.open());
     }
 
     #[test]

@@ -257,6 +257,27 @@ pub fn table(mesh: usize) -> Vec<ParamSpec> {
     ]
 }
 
+/// The finest grid a configuration allows: the table's ranges are widest there (the
+/// bandwidth's lower end is one grid spacing).
+pub fn finest_mesh() -> usize {
+    crate::continuum::grid::MESH_RANGE.1
+}
+
+/// The range of `name` over every grid a trial may run on (see [`finest_mesh`]): what the
+/// OpenAPI document states, and what a request is checked against before the running
+/// trial's own range is.
+pub fn widest_range(name: &str) -> Option<Range> {
+    table(finest_mesh())
+        .into_iter()
+        .find(|r| r.name == name)
+        .map(|r| r.range)
+}
+
+/// Checks `x` against the widest range of the table row `name`, naming `field`.
+pub fn check_widest(field: &str, name: &str, x: f64) -> Result<(), ConfigError> {
+    check(field.into(), name, x, finest_mesh())
+}
+
 fn range_of(name: &str, mesh: usize) -> Range {
     table(mesh)
         .into_iter()
@@ -519,5 +540,10 @@ mod tests {
         }
         assert!(range_of("kp", 200).contains(KP_MAX));
         assert!(!range_of("kp", 200).contains(0.0));
+        // the widest bandwidth range holds every grid's
+        let wide = widest_range("bandwidth").unwrap();
+        assert!(wide.contains(grid_spacing(finest_mesh())) && wide.contains(PI));
+        assert!(check_widest("bandwidth", "bandwidth", grid_spacing(64)).is_ok());
+        assert!(check_widest("kp", "kp", -1.0).is_err());
     }
 }

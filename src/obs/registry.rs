@@ -71,6 +71,10 @@ const REJECT_REASONS: [(RejectReason, &str); 10] = [
 pub(crate) const LINK_DROP_REASONS: [&str; 5] =
     ["bad_tag", "replay", "unsealed", "implausible", "tx_full"];
 
+/// How a trial ends, as `swarmlab_trials_total{event=...}` counts it: the history's end
+/// states (`GET /trials`).
+pub const TRIAL_ENDS: [&str; 5] = ["completed", "stopped", "estopped", "failed", "interrupted"];
+
 /// The station's counters and histograms (names prefixed `swarmlab_`).
 #[derive(Debug)]
 pub struct StationMetrics {
@@ -84,6 +88,11 @@ pub struct StationMetrics {
     /// The controller's compute time per tick.
     pub(crate) tick_compute: Histogram,
     pub(crate) trials_started: Counter,
+    /// Trials ended, one child per [`TRIAL_ENDS`] label (see [`StationMetrics::trial_ended`]).
+    trials_ended: Vec<(&'static str, Counter)>,
+    /// The `stopped` and `failed` children, as `Trial::finish` increments them: every end
+    /// that is not a failure counts as `stopped` there, completed ones included, until it
+    /// calls [`StationMetrics::trial_ended`] with the end state instead.
     pub(crate) trials_stopped: Counter,
     pub(crate) trials_failed: Counter,
     /// Robot handshakes completed.
@@ -180,6 +189,10 @@ impl Default for StationMetrics {
                 "Controller compute time per tick.",
             ),
             trials_started: Counter(trials.with_label_values(&["started"])),
+            trials_ended: TRIAL_ENDS
+                .iter()
+                .map(|label| (*label, Counter(trials.with_label_values(&[label]))))
+                .collect(),
             trials_stopped: Counter(trials.with_label_values(&["stopped"])),
             trials_failed: Counter(trials.with_label_values(&["failed"])),
             robot_connects: counter(
@@ -251,6 +264,19 @@ impl StationMetrics {
         self.ticks.inc();
         self.tick_latency.observe_us(latency_us);
         self.tick_compute.observe_us(compute_us);
+    }
+
+    /// A trial ended as `end`, one of [`TRIAL_ENDS`] (the history's state of the trial); any
+    /// other label counts as `interrupted`.
+    pub fn trial_ended(&self, end: &str) {
+        let label = if TRIAL_ENDS.contains(&end) {
+            end
+        } else {
+            "interrupted"
+        };
+        if let Some((_, c)) = self.trials_ended.iter().find(|(l, _)| *l == label) {
+            c.inc();
+        }
     }
 
     /// A refused robot connection or handshake.
@@ -328,5 +354,32 @@ mod tests {
         // every reason is exposed, at zero until it happens
         let rej = sample(&fams, "swarmlab_protocol_rejected_total");
         assert_eq!(rej.get_metric().len(), REJECT_REASONS.len());
+    }
+
+    #[test]
+    fn trial_ends_are_counted_by_end_state() {
+        let m = StationMetrics::default();
+        m.trial_ended("completed");
+        m.trial_ended("completed");
+        m.trial_ended("estopped");
+        m.trial_ended("something else");
+        let fams = m.gather();
+        let trials = sample(&fams, "swarmlab_trials_total");
+        let count = |event: &str| {
+            trials
+                .get_metric()
+                .iter()
+                .find(|c| c.get_label().iter().any(|l| l.value() == event))
+                .map(|c| c.get_counter().get_value())
+        };
+        assert_eq!(count("completed"), Some(2.0));
+        assert_eq!(count("estopped"), Some(1.0));
+        assert_eq!(count("interrupted"), Some(1.0));
+        assert_eq!(
+            count("stopped"),
+            Some(0.0),
+            "a completed trial is not a stopped one"
+        );
+        assert_eq!(count("failed"), Some(0.0));
     }
 }

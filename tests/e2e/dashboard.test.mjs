@@ -6,35 +6,12 @@
 // E2E_STRICT=1 fails it instead.
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
-import { mkdirSync, readFileSync, writeFileSync } from 'node:fs';
-import { dirname, join } from 'node:path';
-import { fileURLToPath } from 'node:url';
-import { chromium } from 'playwright-core';
-
-const here = dirname(fileURLToPath(import.meta.url));
-const URL = process.env.SWARMLAB_URL || 'http://127.0.0.1:8080';
-const TOKEN_URL = process.env.SWARMLAB_TOKEN_URL;
-const TOKEN = process.env.SWARMLAB_TOKEN;
-const STRICT = process.env.E2E_STRICT === '1';
-const artifacts = join(here, 'artifacts');
-mkdirSync(artifacts, { recursive: true });
+import { readFileSync, writeFileSync } from 'node:fs';
+import { join } from 'node:path';
+import { URL, TOKEN_URL, TOKEN, STRICT, artifacts, call, apiOk, launch, openPage, waitFn, stopAny } from './helpers.mjs';
 
 let browser; let caps;
 
-async function call(base, method, path, body, token) {
-  const headers = {};
-  if (body !== undefined) headers['content-type'] = 'application/json';
-  if (token) headers.authorization = 'Bearer ' + token;
-  const r = await fetch(base + '/api/v1' + path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
-  const text = await r.text();
-  let data = null; try { data = text ? JSON.parse(text) : null; } catch (_) { data = text; }
-  return { status: r.status, data };
-}
-const apiOk = async (method, path, body) => {
-  const r = await call(URL, method, path, body);
-  assert.ok(r.status >= 200 && r.status < 300, `${method} ${path}: ${r.status} ${JSON.stringify(r.data)}`);
-  return r.data;
-};
 // What the station offers, from its OpenAPI document.
 async function capabilities() {
   const doc = (await call(URL, 'GET', '/openapi.json')).data;
@@ -55,15 +32,16 @@ function need(cap, what) {
   console.log(`NOT AVAILABLE on this station: ${what}; checking that the page says so`);
   return false;
 }
-async function open(viewport = { width: 1400, height: 900 }, base = URL) {
-  const page = await browser.newPage({ viewport, acceptDownloads: true });
-  page.on('pageerror', (e) => { console.error('page error:', e.message); page.errors = (page.errors || 0) + 1; });
-  page.on('dialog', (d) => d.accept()); // confirm() of reset / delete
-  await page.goto(base + '/');
-  return page;
+const open = (viewport, base) => openPage(browser, viewport, base);
+// Every element of `selector` ends inside the side column and the window (nothing cut off).
+async function unclipped(page, selector, name) {
+  const r = await page.$$eval(selector, (els) => {
+    const side = document.querySelector('.side').getBoundingClientRect();
+    return els.filter((e) => e.getClientRects().length).map((e) => { const b = e.getBoundingClientRect(); return { t: e.textContent.trim().slice(0, 20), right: b.right, limit: Math.min(side.right, innerWidth) }; });
+  });
+  assert.ok(r.length > 0, `${name}: ${selector} present`);
+  for (const e of r) assert.ok(e.right <= e.limit + 1, `${name}: "${e.t}" cut off at ${e.right} > ${e.limit}`);
 }
-const waitFn = (page, fn, arg, timeout = 15000) => page.waitForFunction(fn, arg, { timeout });
-async function stopAny() { const st = (await call(URL, 'GET', '/status')).data; if (st.state !== 'idle') await call(URL, 'POST', '/trials/current/stop'); }
 async function fits(page, name) {
   const r = await page.evaluate(() => {
     const b = (id) => document.getElementById(id).getBoundingClientRect();
@@ -75,10 +53,7 @@ async function fits(page, name) {
 }
 
 before(async () => {
-  browser = await chromium.launch({
-    executablePath: process.env.CHROMIUM || '/usr/bin/chromium', headless: true,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-background-networking'],
-  });
+  browser = await launch();
   caps = await capabilities();
   await stopAny();
 });
@@ -139,6 +114,13 @@ test('controls and the mode editor show what runs; editing a moving mode keeps i
   await page.waitForTimeout(800);
   await page.screenshot({ path: join(artifacts, 'dashboard-1280x720.png') });
   await fits(page, '1280x720');
+  // nothing cut off at 1280x720: the modes' buttons, the history's, the sweeps' status
+  await unclipped(page, '#modes tbody button.remove, #modes tbody .traj', 'modes');
+  await unclipped(page, '.tabs button', 'tabs');
+  await page.click('.tabs button[data-tab=trials]');
+  await waitFn(page, () => document.querySelectorAll('#history tbody tr').length >= 1, null, 20000);
+  await unclipped(page, '#history tbody button', 'history');
+  await page.click('.tabs button[data-tab=control]');
   assert.ok(!page.errors, 'no page errors');
   await page.close();
 });
@@ -400,6 +382,13 @@ test('dashboard starts a trial, changes Kp and the desired density, stops, downl
   const r1 = await page.evaluate(() => ({ pixels: document.getElementById('arena').toDataURL(), t: document.getElementById('replay-t').textContent }));
   assert.notEqual(r0.pixels, r1.pixels, 'the canvas shows the scrubbed frame');
   assert.ok(Number(r1.t) > 0);
+  // the desired density as it was: the modes at the frame's time and its heatmap
+  const dens = await page.evaluate(() => ({ modes: window.swarmlab.replay.frame.modes.length, n: window.swarmlab.replay.density && window.swarmlab.replay.density.n, max: Math.max(...window.swarmlab.replay.density.desired) }));
+  assert.ok(dens.modes >= 2 && dens.n > 0 && dens.max > 0, 'the replay shows the desired density: ' + JSON.stringify(dens));
+  await page.selectOption('#heatmap', 'off'); await page.waitForTimeout(200);
+  const off = await page.evaluate(() => document.getElementById('arena').toDataURL());
+  await page.selectOption('#heatmap', 'desired'); await page.waitForTimeout(200);
+  assert.notEqual(off, await page.evaluate(() => document.getElementById('arena').toDataURL()), 'the desired heatmap is drawn in the replay');
   await page.screenshot({ path: join(artifacts, 'replay.png') });
   await page.locator('#replay-scrub').fill('0');
   await page.click('#replay-play');

@@ -3,7 +3,8 @@
 # station and one with a bearer token and a protected stream), runs the Playwright tests
 # against Debian's chromium, keeps the screenshots under tests/e2e/artifacts/, stops both.
 # E2E_STRICT=1 fails the features a station reports as not available instead of checking
-# that the dashboard says so.
+# that the dashboard says so. The station-lost test starts (and kills) a third station itself
+# from SWARMLAB_BIN.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
@@ -51,5 +52,6 @@ done
 
 cd "$here"
 SWARMLAB_URL="http://127.0.0.1:$port" SWARMLAB_TOKEN_URL="http://127.0.0.1:$tport" SWARMLAB_TOKEN=e2e-secret-token-0123 \
-  SWARMLAB_TOKEN_LOG="$here/artifacts/server-token.log" node --test --test-concurrency=1 dashboard.test.mjs
+  SWARMLAB_TOKEN_LOG="$here/artifacts/server-token.log" SWARMLAB_BIN="$bin" SWARMLAB_SCENARIOS="$root/config/scenarios" \
+  node --test --test-concurrency=1 dashboard.test.mjs operator.test.mjs
 echo "screenshots: $here/artifacts/*.png"
