@@ -45,22 +45,25 @@ async fn health_status_scenarios_and_openapi() {
         assert!(v["paths"].get(p).is_some(), "missing {p}");
     }
     assert!(v["components"]["schemas"].get("Problem").is_some());
-    // the guards are documented: the bearer scheme, and what every operation may answer
-    assert_eq!(
-        v["components"]["securitySchemes"]["bearer"]["scheme"],
-        "bearer"
-    );
+    // the guards are documented as this server enforces them: no token here, so no bearer
+    // scheme and no 401; every other refusal a mutating request can meet
+    assert!(v["components"].get("securitySchemes").is_none());
     let patch = &v["paths"]["/api/v1/trials/current/params"]["patch"];
-    for code in ["401", "403", "413", "415", "422"] {
+    for code in ["400", "403", "408", "413", "414", "415", "422", "431"] {
         assert!(
             patch["responses"].get(code).is_some(),
             "PATCH params lacks {code}"
         );
     }
-    assert_eq!(patch["security"][0]["bearer"], json!([]));
-    // with the ranges of the one parameter table
-    let d = patch["description"].as_str().unwrap();
-    assert!(d.contains("`kp`") && d.contains("1000"), "{d}");
+    assert!(patch["responses"].get("401").is_none());
+    assert!(patch.get("security").is_none());
+    // with the ranges of the one parameter table in the body's schema
+    let kp = &v["components"]["schemas"]["ParamsPatch"]["properties"]["kp"];
+    assert_eq!(
+        (kp["exclusiveMinimum"].as_f64(), kp["maximum"].as_f64()),
+        (Some(0.0), Some(1000.0)),
+        "{kp}"
+    );
     let estop = &v["paths"]["/api/v1/estop"]["post"];
     assert!(
         estop["responses"].get("401").is_none(),

@@ -3,11 +3,12 @@
 //! Host, long ids not echoed), the stream's latest-wins for a slow reader, the metrics' names,
 //! the token check, and sweeps started through the API without the server's paths.
 
-mod common;
+#[path = "common/api.rs"]
+mod api_common;
 
 use std::time::{Duration, Instant};
 
-use common::api::Server;
+use api_common::Server;
 use futures_util::StreamExt;
 use serde_json::{json, Value};
 use swarmlab::api::server::Limits;

@@ -194,7 +194,7 @@ pub(crate) fn check_patch(body: &[u8], p: &ParamsPatch) -> Result<(), ApiError> 
     }
     if *p == ParamsPatch::default() {
         return Err(ApiError::Invalid {
-            field: "body".into(),
+            field: "params".into(),
             message: "nothing to change: give kp, law, bandwidth or speed_limit".into(),
         });
     }
