@@ -122,6 +122,11 @@ async fn every_refusal_of_the_http_layer_is_problem_json() {
         format!("GET {target} HTTP/1.1\r\n{headers}Connection: close\r\n\r\n").into_bytes()
     };
     let host = "Host: 127.0.0.1\r\n".to_string();
+    // the Host header and `n` more fields
+    let fields = |n: usize| {
+        let more: String = (0..n).map(|i| format!("X-H{i}: 1\r\n")).collect();
+        format!("{host}{more}")
+    };
     let cases: Vec<(Vec<u8>, u16, &str)> = vec![
         // the middleware's limits
         (
@@ -130,15 +135,7 @@ async fn every_refusal_of_the_http_layer_is_problem_json() {
             "URI",
         ),
         (
-            get(
-                "/api/v1/health".into(),
-                format!(
-                    "{host}{}",
-                    (0..70)
-                        .map(|i| format!("X-H{i}: 1\r\n"))
-                        .collect::<String>()
-                ),
-            ),
+            get("/api/v1/health".into(), fields(70)),
             431,
             "header fields",
         ),
@@ -154,19 +151,7 @@ async fn every_refusal_of_the_http_layer_is_problem_json() {
             414,
             "URI",
         ),
-        (
-            get(
-                "/api/v1/health".into(),
-                format!(
-                    "{host}{}",
-                    (0..150)
-                        .map(|i| format!("X-H{i}: 1\r\n"))
-                        .collect::<String>()
-                ),
-            ),
-            431,
-            "",
-        ),
+        (get("/api/v1/health".into(), fields(150)), 431, ""),
         (
             b"GET /api/v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\nBad Header\r\n\r\n".to_vec(),
             400,

@@ -488,12 +488,18 @@ async fn metrics_after_a_short_trial_with_four_robots() {
         .unwrap();
     s.start_small(&[]).await;
     s.wait_tick(30).await;
-    // frames keep coming to the open client
-    for _ in 0..3 {
+    // frames keep coming to the open client (each after it read the one before: its pings
+    // are answered as it reads)
+    let mut texts = 0;
+    while texts < 3 {
         let f = tokio::time::timeout(Duration::from_secs(10), socket.next())
             .await
             .unwrap();
-        assert!(matches!(f, Some(Ok(_))));
+        match f {
+            Some(Ok(tokio_tungstenite::tungstenite::Message::Text(_))) => texts += 1,
+            Some(Ok(_)) => {}
+            other => panic!("{other:?}"),
+        }
     }
     let t0 = Instant::now();
     let m = loop {

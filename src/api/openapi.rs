@@ -164,14 +164,17 @@ const REFUSALS: [(&str, &str, &str); 9] = [
     ("503", "Unavailable", "the station did not answer within 10 s (busy, or shutting down)"),
 ];
 
-/// The operations that never ask the station (no 503).
-const OWN: [&str; 6] = [
-    "/api/v1/health",
-    "/api/v1/openapi.json",
-    "/api/v1/token/check",
-    "/api/v1/sweeps/{id}",
-    "/api/v1/sweeps/{id}/files/{name}",
-    "/api/v1/sweeps/{id}/trials/{index}/files/{name}",
+/// The operations that never ask the station (no 503), by path and method.
+const OWN: [(&str, &str); 9] = [
+    ("/api/v1/health", "get"),
+    ("/api/v1/openapi.json", "get"),
+    ("/api/v1/token/check", "post"),
+    ("/api/v1/sweeps", "get"),
+    ("/api/v1/sweeps/{id}", "get"),
+    ("/api/v1/sweeps/{id}/files/{name}", "get"),
+    ("/api/v1/sweeps/{id}/trials/{index}/files/{name}", "get"),
+    ("/api/v1/camera/frame.jpg", "get"),
+    ("/api/v1/camera/stream", "get"),
 ];
 
 fn refusal_ref(status: &str) -> Value {
@@ -189,7 +192,7 @@ fn refusals(path: &str, method: &str, a: Access) -> Vec<&'static str> {
     if mutating {
         out.extend(["408", "413", "415"]);
     }
-    if !OWN.contains(&path) {
+    if !OWN.contains(&(path, method)) {
         out.push("503");
     }
     let secured = (mutating && path != "/api/v1/estop") || (path == "/api/v1/stream" && a.stream);

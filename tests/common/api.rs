@@ -87,8 +87,11 @@ impl Server {
             base: format!("http://{addr}/api/v1"),
             ws: format!("ws://{addr}/api/v1/stream"),
             data,
+            // the server closes connections idle for its header timeout (10 s): a pooled one
+            // is not kept that long, so a request never races the server's close
             client: reqwest::Client::builder()
                 .timeout(Duration::from_secs(30))
+                .pool_idle_timeout(Duration::from_secs(5))
                 .build()
                 .unwrap(),
             stop: Some(tx),

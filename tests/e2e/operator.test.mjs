@@ -31,6 +31,10 @@ async function estopAt(page, name, base, token) {
   const r = await reachable(page, 'estop');
   assert.ok(r.inView && r.hit, `${name}: the e-stop is not in view or covered: ${JSON.stringify(r)}`);
   await page.screenshot({ path: join(artifacts, `estop-${name}.png`) });
+  // scrolled to the end of the page it is still in view
+  await page.evaluate(() => window.scrollTo(0, document.documentElement.scrollHeight));
+  const end = await reachable(page, 'estop');
+  assert.ok(end.inView && end.hit, `${name}: the e-stop leaves the view when the page scrolls: ${JSON.stringify(end)}`);
   await page.click('#estop', { timeout: 3000 }); // no scrolling needed: it is in view
   await waitFn(page, () => document.getElementById('state').dataset.state === 'estopped');
   assert.equal((await call(base, 'GET', '/status')).data.estop.latched, true, `${name}: the click latched the e-stop`);
@@ -49,7 +53,7 @@ test('the e-stop is in view and clickable at every window size; Pause and Stop a
       const r = await reachable(page, id);
       assert.ok(r.inView && r.hit, `${name}: ${id} cannot be brought into view: ${JSON.stringify(r)}`);
     }
-    await page.evaluate(() => window.scrollTo(0, document.documentElement.scrollHeight)); // the e-stop stays in view
+    await page.evaluate(() => window.scrollTo(0, 0));
     await estopAt(page, name, URL);
     assert.ok(!page.errors, `${name}: no page errors`);
     await page.close();
