@@ -9,8 +9,9 @@
 # Needs BuildKit (DOCKER_BUILDKIT=1 or buildx): only the stages the runtime uses are built.
 # --build-arg SWARMLAB_FEATURES=vision (the default) builds with the camera pipeline and adds
 # Debian's OpenCV libraries to the runtime; an empty value gives the simulated-camera image.
-# Secrets (link.fleet_secret, http.token) are never part of the image: give them at run time
-# (SWARMLAB__LINK__FLEET_SECRET / SWARMLAB__HTTP__TOKEN, or *_FILE naming a secret file).
+# Secrets (link.master_secret, a robot's key, http.token) are never part of the image: give them
+# at run time (SWARMLAB__LINK__MASTER_SECRET / SWARMLAB_ROBOT_KEY / SWARMLAB__HTTP__TOKEN, or
+# *_FILE naming a secret file; robot-sim --key-file).
 
 ARG SWARMLAB_BINARY=builder
 ARG SWARMLAB_FEATURES=vision
@@ -50,8 +51,9 @@ WORKDIR /var/lib/swarmlab
 # Trial recordings; environment overrides are SWARMLAB__SECTION__KEY (see src/config/env.rs).
 ENV SWARMLAB__STATION__DATA_ROOT=/var/lib/swarmlab/data
 VOLUME ["/var/lib/swarmlab/data"]
-# 8080: HTTP API and UI; 7400: robot links (TCP). The station listens on nothing else.
-EXPOSE 8080 7400
+# 8080: HTTP API and UI; 7400: robot links (TCP); 7401: pose streams of simulated robots in
+# other containers (TCP; not with a real camera). The station listens on nothing else.
+EXPOSE 8080 7400 7401
 USER swarmlab:swarmlab
 HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \
     CMD curl -fsS http://127.0.0.1:8080/api/v1/health || exit 1

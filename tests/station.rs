@@ -16,7 +16,7 @@ fn robots_connect_and_drive() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("t"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     assert_eq!(s.tick, 60);
     for r in &s.robots {
         assert!(
@@ -62,7 +62,7 @@ fn unknown_id_refused_and_bad_lines_counted() {
         assert!(l.contains("protocol_error"), "{l}");
     }
     // a robot that authenticates still gets in
-    let key = st.cfg.link.fleet_secret.clone().unwrap();
+    let key = common::link::key(&st, 1);
     let _r = common::link::RawRobot::connect(st.listen, 1, &key).unwrap();
     let s = st.call(GetStatus).unwrap();
     assert_eq!(s.rejected_unknown, 1);
@@ -121,7 +121,7 @@ fn lockstep_runs_are_byte_identical() {
             .run_trial(Some(dir.path().join(format!("r{k}"))))
             .unwrap();
         st.shutdown();
-        assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+        assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
         assert_eq!(s.lockstep_ack_timeouts, 0);
     }
     for f in [
@@ -168,7 +168,7 @@ fn safety_keeps_robots_apart_and_inside_the_arena_at_every_tick() {
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("s"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     let ticks = robot_positions_by_tick(&dir.path().join("s"));
     assert!(ticks.len() >= 150, "only {} ticks recorded", ticks.len());
     let mut closest = f64::INFINITY;
@@ -189,12 +189,10 @@ fn safety_keeps_robots_apart_and_inside_the_arena_at_every_tick() {
             }
         }
     }
-    assert!(
-        s.min_robot_distance_m >= min_d,
-        "{}",
-        s.min_robot_distance_m
-    );
-    assert!(s.mean_tracking_error_m.is_finite() && s.mean_tracking_error_m > 0.0);
+    let closest_pair = s.min_robot_distance_m.expect("two robots were tracked");
+    assert!(closest_pair >= min_d, "{closest_pair}");
+    let tracking = s.mean_tracking_error_m.expect("robots were driven");
+    assert!(tracking.is_finite() && tracking > 0.0);
     println!("closest robots over the trial: {closest:.4} m (limit {min_d} m)");
 }
 
@@ -205,7 +203,7 @@ fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
     let st = StationHandle::start(cfg.clone()).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("first"))).unwrap();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     st.call(PrepareTrial {
         id: "second".into(),
         cfg: Box::new(cfg),
@@ -214,7 +212,7 @@ fn a_second_trial_in_the_same_station_starts_without_safety_stops() {
     .unwrap();
     let s = st.run_trial(Some(dir.path().join("second"))).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     assert_eq!(s.safety_stops, 0, "{s:?}");
     let ev = std::fs::read_to_string(dir.path().join("second/events.jsonl")).unwrap();
     assert!(!ev.contains("safety_stop"), "{ev}");

@@ -84,6 +84,9 @@ pub fn serve(
     rt.block_on(async { on_signals(sd.trigger()) })?;
     let station = swarmlab::station::StationHandle::start(cfg.clone())?;
     tracing::info!(listen = %station.listen, "station: robots connect here");
+    if let Some(p) = &station.poses {
+        tracing::info!(listen = %p.addr(), "station: robot-sim publishes robot poses here");
+    }
     let trial = station.trial.clone();
     let res = rt.block_on(async move {
         let interrupted = sd.interrupt_trial(trial.clone());
@@ -126,14 +129,11 @@ pub fn serve(
                 tracing::error!(error = %e, "swarmlab: server failed");
             }
         }
-        // finished unless `complete` timed out (it waits for this task's guard)
-        let answer = if interrupted.is_finished() {
-            interrupted.await.ok()
-        } else {
-            None
-        };
+        // the task drops its guard just before it returns: `complete` may resolve a moment
+        // before the task has; it has answered unless it is still waiting on the trial
+        let answer = tokio::time::timeout(Duration::from_millis(150), interrupted).await;
         match answer {
-            Some(Ok(st)) => tracing::info!(
+            Ok(Ok(Ok(st))) => tracing::info!(
                 state = ?st.state,
                 tick = st.tick,
                 ms = t0.elapsed().as_secs_f64() * 1e3,

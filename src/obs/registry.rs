@@ -71,9 +71,10 @@ const REJECT_REASONS: [(RejectReason, &str); 10] = [
 pub(crate) const LINK_DROP_REASONS: [&str; 5] =
     ["bad_tag", "replay", "unsealed", "implausible", "tx_full"];
 
-/// How a trial ends, as `swarmlab_trials_total{event=...}` counts it: the history's end
-/// states (`GET /trials`).
-pub const TRIAL_ENDS: [&str; 5] = ["completed", "stopped", "estopped", "failed", "interrupted"];
+/// How a trial can end: the `event` labels of `swarmlab_trials_total` beside `started`, the
+/// same words as the trial's end state in its status, summary and history.
+pub const TRIAL_END_STATES: [&str; 5] =
+    ["completed", "stopped", "estopped", "failed", "interrupted"];
 
 /// The station's counters and histograms (names prefixed `swarmlab_`).
 #[derive(Debug)]
@@ -88,13 +89,8 @@ pub struct StationMetrics {
     /// The controller's compute time per tick.
     pub(crate) tick_compute: Histogram,
     pub(crate) trials_started: Counter,
-    /// Trials ended, one child per [`TRIAL_ENDS`] label (see [`StationMetrics::trial_ended`]).
+    /// Trials ended, one child per end state (`TRIAL_END_STATES`).
     trials_ended: Vec<(&'static str, Counter)>,
-    /// The `stopped` and `failed` children, as `Trial::finish` increments them: every end
-    /// that is not a failure counts as `stopped` there, completed ones included, until it
-    /// calls [`StationMetrics::trial_ended`] with the end state instead.
-    pub(crate) trials_stopped: Counter,
-    pub(crate) trials_failed: Counter,
     /// Robot handshakes completed.
     pub(crate) robot_connects: Counter,
     /// Robot connections that ended.
@@ -103,6 +99,9 @@ pub struct StationMetrics {
     pub robot_replaced: Counter,
     /// Robots that dropped out of the swarm during a trial (disconnected or lost by the camera).
     pub(crate) robots_lost: Counter,
+    /// Connected robots the camera did not observe for `camera.stall_timeout_ms`
+    /// (`robot_unobserved` events).
+    pub robots_unobserved: Counter,
     /// Lines from robots rejected (malformed, oversized, unexpected).
     pub(crate) bad_lines: Counter,
     /// One child of `swarmlab_protocol_rejected_total` per reason, resolved once.
@@ -189,12 +188,10 @@ impl Default for StationMetrics {
                 "Controller compute time per tick.",
             ),
             trials_started: Counter(trials.with_label_values(&["started"])),
-            trials_ended: TRIAL_ENDS
+            trials_ended: TRIAL_END_STATES
                 .iter()
-                .map(|label| (*label, Counter(trials.with_label_values(&[label]))))
+                .map(|s| (*s, Counter(trials.with_label_values(&[s]))))
                 .collect(),
-            trials_stopped: Counter(trials.with_label_values(&["stopped"])),
-            trials_failed: Counter(trials.with_label_values(&["failed"])),
             robot_connects: counter(
                 &r,
                 "swarmlab_robot_connects_total",
@@ -214,6 +211,11 @@ impl Default for StationMetrics {
                 &r,
                 "swarmlab_robots_lost_total",
                 "Robots that dropped out of the swarm during a trial (link or camera).",
+            ),
+            robots_unobserved: counter(
+                &r,
+                "swarmlab_robot_unobserved_total",
+                "Connected robots the camera did not observe for camera.stall_timeout_ms (robot_unobserved events).",
             ),
             bad_lines: counter(
                 &r,
@@ -259,24 +261,18 @@ impl Default for StationMetrics {
 }
 
 impl StationMetrics {
+    /// One trial ended in `state` (one of [`TRIAL_END_STATES`]; any other word is ignored).
+    pub(crate) fn trial_ended(&self, state: &str) {
+        if let Some((_, c)) = self.trials_ended.iter().find(|(s, _)| *s == state) {
+            c.inc();
+        }
+    }
+
     /// One completed tick with its latency and compute time (microseconds).
     pub fn tick(&self, latency_us: f64, compute_us: f64) {
         self.ticks.inc();
         self.tick_latency.observe_us(latency_us);
         self.tick_compute.observe_us(compute_us);
-    }
-
-    /// A trial ended as `end`, one of [`TRIAL_ENDS`] (the history's state of the trial); any
-    /// other label counts as `interrupted`.
-    pub fn trial_ended(&self, end: &str) {
-        let label = if TRIAL_ENDS.contains(&end) {
-            end
-        } else {
-            "interrupted"
-        };
-        if let Some((_, c)) = self.trials_ended.iter().find(|(l, _)| *l == label) {
-            c.inc();
-        }
     }
 
     /// A refused robot connection or handshake.
@@ -362,7 +358,7 @@ mod tests {
         m.trial_ended("completed");
         m.trial_ended("completed");
         m.trial_ended("estopped");
-        m.trial_ended("something else");
+        m.trial_ended("interrupted");
         let fams = m.gather();
         let trials = sample(&fams, "swarmlab_trials_total");
         let count = |event: &str| {
