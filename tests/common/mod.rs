@@ -1,5 +1,6 @@
 //! Shared helpers for integration tests: run the built binary, small lockstep station configs,
-//! raw TCP clients.
+//! raw TCP clients, bounded polls ([`eventually`]) and a manual clock's advance until an effect
+//! shows ([`advance_until`]).
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -127,5 +128,65 @@ pub fn wait_for<T>(what: &str, secs: u64, mut f: impl FnMut() -> Option<T>) -> T
             "timed out: {what}"
         );
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Polls `cond` every 5 ms until it holds; panics naming `what` after `timeout` (real time).
+pub fn eventually(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let t0 = std::time::Instant::now();
+    while !cond() {
+        assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Advances the manual `clock` by `step` before each look at `cond`, polling every 5 ms, until
+/// it holds; panics naming `what` after `timeout` (real time).
+pub fn advance_until(
+    clock: &swarmlab::station::time::Clock,
+    step: Duration,
+    what: &str,
+    timeout: Duration,
+    mut cond: impl FnMut() -> bool,
+) {
+    eventually(what, timeout, || {
+        clock.advance(step);
+        cond()
+    });
+}
+
+/// The tick and the overruns of `st`'s tick clock.
+fn tick_progress(st: &swarmlab::station::StationHandle) -> Option<(u64, u64)> {
+    let s = st.call(swarmlab::station::trial::api::ApiStatus).ok()?;
+    Some((s.status.tick, s.overruns))
+}
+
+/// Advances the manual clock of `st` one period at a time until `cond` holds; panics naming
+/// `what` after `timeout` (real time). After each period it waits (bounded) for what that
+/// period did: a tick that completes, or an overrun (a period skipped while a tick is in
+/// flight). The clock is kept from running ahead of the real time since the call: the
+/// simulated robots live in real time, and a station clock that outran them would find them
+/// silent.
+pub fn advance_ticks_until(
+    st: &swarmlab::station::StationHandle,
+    what: &str,
+    timeout: Duration,
+    mut cond: impl FnMut() -> bool,
+) {
+    let clock = st.clock();
+    let period = Duration::from_secs_f64(1.0 / st.cfg.station.tick_hz);
+    let (t0, start) = (std::time::Instant::now(), clock.now());
+    while !cond() {
+        assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
+        let ahead = (clock.now() + period).saturating_duration_since(start);
+        if let Some(wait) = ahead.checked_sub(t0.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        let before = tick_progress(st);
+        clock.advance(period);
+        let t = std::time::Instant::now();
+        while tick_progress(st) == before && t.elapsed() < Duration::from_secs(1) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
     }
 }
