@@ -351,4 +351,31 @@ mod tests {
         let rej = sample(&fams, "swarmlab_protocol_rejected_total");
         assert_eq!(rej.get_metric().len(), REJECT_REASONS.len());
     }
+
+    #[test]
+    fn trial_ends_are_counted_by_end_state() {
+        let m = StationMetrics::default();
+        m.trial_ended("completed");
+        m.trial_ended("completed");
+        m.trial_ended("estopped");
+        m.trial_ended("interrupted");
+        let fams = m.gather();
+        let trials = sample(&fams, "swarmlab_trials_total");
+        let count = |event: &str| {
+            trials
+                .get_metric()
+                .iter()
+                .find(|c| c.get_label().iter().any(|l| l.value() == event))
+                .map(|c| c.get_counter().get_value())
+        };
+        assert_eq!(count("completed"), Some(2.0));
+        assert_eq!(count("estopped"), Some(1.0));
+        assert_eq!(count("interrupted"), Some(1.0));
+        assert_eq!(
+            count("stopped"),
+            Some(0.0),
+            "a completed trial is not a stopped one"
+        );
+        assert_eq!(count("failed"), Some(0.0));
+    }
 }
