@@ -21,6 +21,8 @@ WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
 COPY .cargo .cargo
 COPY firmware firmware
+# a workspace member: cargo needs its manifest (the image does not build it)
+COPY python python
 COPY benches benches
 COPY src src
 COPY web web

@@ -95,39 +95,97 @@ fn rename(e: ConfigError, from: &str, to: &str) -> ConfigError {
     }
 }
 
+/// A snapshot's controller planned once for a swarm of `agents` and evaluated on any positions
+/// of that many agents (what `swarmlab control --snapshot` runs once, and the Python binding
+/// runs per call). The first evaluation solves the whole field; later ones reuse the held
+/// target's flux, as the station's controller does.
+#[derive(Debug)]
+pub struct SnapshotController {
+    agents: usize,
+    controller: Controller,
+    kernel: Kernel,
+    /// The positions wrapped into the domain, flat.
+    wrapped: Vec<f64>,
+    evaluated: bool,
+}
+
+impl SnapshotController {
+    /// Plans the controller of a validated snapshot for `agents` agents (the desired density
+    /// is normalised to that many); the snapshot's own positions are not used.
+    pub fn new(input: &SnapshotInput, agents: usize) -> Self {
+        let d = input.dim;
+        let grid = Grid::new(d, input.mesh);
+        let kernel = Kernel::new(input.kernel, d);
+        let params = ControlParams {
+            law: input.law,
+            kp: input.kp,
+            ..ControlParams::default()
+        };
+        let mut controller = Controller::new(grid, &kernel, input.bandwidth, params, agents as f64);
+        // a validated spec cannot fail here; fall back to an empty field rather than panic
+        if let Ok(mut desired) = Desired::new(&input.desired, d, agents as f64) {
+            let (rd, rdt) = controller.desired_buffers();
+            desired.evaluate(&grid, 0.0, rd, rdt);
+        }
+        Self {
+            agents,
+            controller,
+            kernel,
+            wrapped: vec![0.0; agents * d],
+            evaluated: false,
+        }
+    }
+
+    /// The number of agents it was planned for.
+    pub fn agents(&self) -> usize {
+        self.agents
+    }
+
+    /// Estimates the density of `positions` (flat, `agents * dim`, any real coordinates:
+    /// wrapped into `[-pi, pi)`), computes the field and samples the velocities into `out`.
+    pub fn evaluate(&mut self, positions: &[f64], out: &mut [f64]) {
+        for (w, x) in self.wrapped.iter_mut().zip(positions) {
+            *w = crate::continuum::grid::wrap(*x);
+        }
+        if self.evaluated {
+            self.controller.desired_unchanged();
+        }
+        self.controller.estimate(&self.wrapped);
+        self.controller.compute();
+        self.controller.sample(&self.wrapped, out);
+        self.evaluated = true;
+    }
+
+    /// The direct interaction sums at `positions` (flat, wrapped like [`Self::evaluate`]'s)
+    /// into `out`.
+    pub fn interaction(&mut self, positions: &[f64], out: &mut [f64]) {
+        for (w, x) in self.wrapped.iter_mut().zip(positions) {
+            *w = crate::continuum::grid::wrap(*x);
+        }
+        self.kernel.pairwise(&self.wrapped, out);
+    }
+
+    /// The controller with the fields of the last evaluation (rho, rho_d, metrics).
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+}
+
 /// Evaluates the controller once on a validated snapshot.
 pub fn evaluate(input: &SnapshotInput) -> SnapshotOutput {
     let d = input.dim;
     let n = input.positions.len();
-    let grid = Grid::new(d, input.mesh);
-    let kernel = Kernel::new(input.kernel, d);
-    let params = ControlParams {
-        law: input.law,
-        kp: input.kp,
-        ..ControlParams::default()
-    };
-    let mut c = Controller::new(grid, &kernel, input.bandwidth, params, n as f64);
-    let flat: Vec<f64> = input
-        .positions
-        .iter()
-        .flat_map(|p| p.iter().map(|x| crate::continuum::grid::wrap(*x)))
-        .collect();
-    // a validated spec cannot fail here; fall back to an empty field rather than panic
-    if let Ok(mut desired) = Desired::new(&input.desired, d, n as f64) {
-        let (rd, rdt) = c.desired_buffers();
-        desired.evaluate(&grid, 0.0, rd, rdt);
-    }
-    c.estimate(&flat);
-    c.compute();
+    let flat: Vec<f64> = input.positions.iter().flatten().copied().collect();
+    let mut c = SnapshotController::new(input, n);
     let mut u = vec![0.0; flat.len()];
-    c.sample(&flat, &mut u);
+    c.evaluate(&flat, &mut u);
     let mut v = vec![0.0; flat.len()];
-    kernel.pairwise(&flat, &mut v);
+    c.interaction(&flat, &mut v);
     SnapshotOutput {
         velocities: u.chunks(d).map(|c| c.to_vec()).collect(),
         interaction: v.chunks(d).map(|c| c.to_vec()).collect(),
-        l2_error_sq: c.l2_error_sq(),
-        kl: c.kl(),
+        l2_error_sq: c.controller().l2_error_sq(),
+        kl: c.controller().kl(),
     }
 }
 
@@ -150,6 +208,28 @@ mod tests {
             .interaction
             .iter()
             .all(|v| v.len() == 2 && v.iter().all(|x| x.is_finite())));
+    }
+
+    #[test]
+    fn a_planned_controller_gives_the_snapshot_result_on_every_evaluation() {
+        let input = parse(OK).unwrap();
+        let once = evaluate(&input);
+        let flat: Vec<f64> = input.positions.iter().flatten().copied().collect();
+        let mut c = SnapshotController::new(&input, 3);
+        let mut u = vec![0.0; 6];
+        for _ in 0..3 {
+            c.evaluate(&flat, &mut u);
+            let want = once.velocities.iter().flatten();
+            assert!(u.iter().zip(want).all(|(a, b)| (a - b).abs() <= 1e-12));
+            assert_eq!(c.controller().l2_error_sq(), once.l2_error_sq);
+        }
+        // other positions of as many agents: the same as a fresh snapshot of them
+        let moved: Vec<f64> = flat.iter().map(|x| x + 0.25).collect();
+        c.evaluate(&moved, &mut u);
+        let mut fresh = input.clone();
+        fresh.positions = moved.chunks(2).map(|p| p.to_vec()).collect();
+        let want = evaluate(&fresh).velocities.into_iter().flatten();
+        assert!(u.iter().zip(want).all(|(a, b)| (a - b).abs() <= 1e-12));
     }
 
     #[test]

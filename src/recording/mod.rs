@@ -1,7 +1,8 @@
 //! Trial recordings, below both the station and headless trials: the schema of every file
 //! ([`schema`], documented column by column in the README), the one writer and the one reader
 //! (both through the `csv` crate), `summary.json` ([`summary`]), `trial check` ([`check`]),
-//! the dashboard's replay ([`replay`]) and the PNG plots ([`plots`]).
+//! the dashboard's replay ([`replay`]), the tables as typed columns ([`table`]) and the PNG
+//! plots ([`plots`]).
 
 pub mod check;
 pub mod plots;
@@ -9,9 +10,11 @@ pub mod reader;
 pub mod replay;
 pub(crate) mod schema;
 pub mod summary;
+pub mod table;
 pub(crate) mod writer;
 
 pub use check::{check, RecordingCheck, TickRun, TimingSpread};
 pub use reader::{read_csv, read_jsonl, read_rows, Csv, ReadError, Rows};
 pub use summary::{Extremes, Percentiles, Summary};
+pub use table::{read_table, Column, Table};
 pub use writer::{Layout, RecordingWriter, WriteError};

@@ -178,6 +178,15 @@ impl<T: DeserializeOwned, R: BufRead> Rows<T, R> {
         }
     }
 
+    /// The next row as text fields, `None` at the end.
+    pub(crate) fn next_record(&mut self) -> Result<Option<&csv::StringRecord>, ReadError> {
+        match self.reader.read_record(&mut self.record) {
+            Ok(false) => Ok(None),
+            Ok(true) => Ok(Some(&self.record)),
+            Err(e) => Err(row_error(&self.path, &self.header, e)),
+        }
+    }
+
     /// The next row, `None` at the end.
     pub(crate) fn next_row(&mut self) -> Result<Option<T>, ReadError> {
         match self.reader.read_record(&mut self.record) {

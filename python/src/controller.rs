@@ -1,0 +1,386 @@
+//! `swarmlab.Controller`: the controller of a snapshot (the keys of `swarmlab control
+//! --snapshot`'s JSON, parsed and validated by the library's own snapshot parser), planned once
+//! and evaluated on NumPy arrays of positions with the GIL released.
+
+use numpy::ndarray::{Array, Array2, IxDyn};
+use numpy::{
+    AllowTypeChange, IntoPyArray, PyArray2, PyArrayLike2, PyArrayMethods, PyReadonlyArray2,
+    PyUntypedArrayMethods,
+};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use swarmlab::snapshot::{self, SnapshotController, SnapshotInput};
+
+use crate::convert::to_json;
+use crate::errors::{config_error, ConfigError};
+
+/// The controller of one snapshot, evaluated on positions of any swarm size.
+///
+/// ``Controller(**snapshot)`` takes the keys of the snapshot JSON that ``swarmlab control
+/// --snapshot FILE`` reads: ``dim`` (1..=3), ``mesh`` (nodes per axis, 8..=1024), ``kp``
+/// (proportional gain, 1/time), ``law`` (``"tracking"`` or ``"paper"``), ``bandwidth`` (KDE
+/// sigma, domain units), ``kernel`` (dict: ``kind``, ``length``, ``strength``, ``images``, ...),
+/// ``desired`` (dict with ``modes``: ``mean``, ``kappa``, ``weight``), and every other control key
+/// the snapshot accepts; ``positions`` is optional here (the positions ``velocities()`` uses when
+/// called without any). Units are the controller's: the domain is [-pi, pi)^dim, time is
+/// nondimensional, velocities are domain units per unit time. ``threads`` (keyword) runs the
+/// evaluations on a pool of that many threads (default: the global pool, one per core).
+///
+/// A bad key or value raises ``swarmlab.ConfigError`` naming the key.
+#[pyclass(module = "swarmlab._swarmlab", name = "Controller")]
+pub struct Controller {
+    input: SnapshotInput,
+    /// Planned for the swarm size of the last evaluation.
+    planned: Option<SnapshotController>,
+    pool: Option<rayon::ThreadPool>,
+    has_positions: bool,
+}
+
+impl std::fmt::Debug for Controller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Controller")
+            .field("dim", &self.input.dim)
+            .field("mesh", &self.input.mesh)
+            .finish()
+    }
+}
+
+/// The positions of an evaluation, flat: borrowed from a C-contiguous array, else copied.
+fn flat_positions(
+    dim: usize,
+    arr: &PyReadonlyArray2<'_, f64>,
+) -> PyResult<(usize, Vec<f64>, bool)> {
+    let shape = arr.shape();
+    if shape[1] != dim || shape[0] == 0 {
+        return Err(ConfigError::new_err(format!(
+            "positions: needs an (N, {dim}) array with N >= 1, got shape ({}, {})",
+            shape[0], shape[1]
+        )));
+    }
+    let view = arr.as_array();
+    if let Some(i) = view
+        .rows()
+        .into_iter()
+        .position(|r| r.iter().any(|x| !x.is_finite()))
+    {
+        return Err(ConfigError::new_err(format!(
+            "positions[{i}]: must be finite numbers"
+        )));
+    }
+    match arr.as_slice() {
+        Ok(_) => Ok((shape[0], Vec::new(), true)),
+        Err(_) => Ok((shape[0], view.iter().copied().collect(), false)),
+    }
+}
+
+/// The controller of `input` planned for `n` agents (planned again when the size changes).
+fn planned_for<'a>(
+    planned: &'a mut Option<SnapshotController>,
+    input: &SnapshotInput,
+    n: usize,
+) -> &'a mut SnapshotController {
+    if planned.as_ref().map(|c| c.agents()) != Some(n) {
+        *planned = None;
+    }
+    planned.get_or_insert_with(|| SnapshotController::new(input, n))
+}
+
+impl Controller {
+    /// [`Self::velocities`] on an array.
+    fn velocities_of<'py>(
+        &mut self,
+        py: Python<'py>,
+        positions: &PyReadonlyArray2<'py, f64>,
+        out: Option<Bound<'py, PyArray2<f64>>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let d = self.input.dim;
+        let (n, copied, borrowed) = flat_positions(d, positions)?;
+        let out = match out {
+            Some(o) if o.shape() != [n, d] => {
+                return Err(ConfigError::new_err(format!(
+                    "out: needs shape ({n}, {d}), got {:?}",
+                    o.shape()
+                )))
+            }
+            Some(o) => o,
+            None => PyArray2::<f64>::zeros(py, [n, d], false),
+        };
+        {
+            let mut w = out
+                .try_readwrite()
+                .map_err(|e| ConfigError::new_err(format!("out: {e}")))?;
+            let u = w
+                .as_slice_mut()
+                .map_err(|e| ConfigError::new_err(format!("out: {e}")))?;
+            let flat: &[f64] = if borrowed {
+                positions.as_slice().unwrap_or(&[])
+            } else {
+                &copied
+            };
+            let pool = &self.pool;
+            let c = planned_for(&mut self.planned, &self.input, n);
+            py.detach(|| Self::run(pool, || c.evaluate(flat, u)));
+        }
+        Ok(out.into_any())
+    }
+
+    /// [`Self::interaction`] on an array.
+    fn interaction_of<'py>(
+        &mut self,
+        py: Python<'py>,
+        positions: &PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let d = self.input.dim;
+        let (n, copied, borrowed) = flat_positions(d, positions)?;
+        let flat: &[f64] = if borrowed {
+            positions.as_slice().unwrap_or(&[])
+        } else {
+            &copied
+        };
+        let mut v = vec![0.0; n * d];
+        let pool = &self.pool;
+        let c = planned_for(&mut self.planned, &self.input, n);
+        py.detach(|| Self::run(pool, || c.interaction(flat, &mut v)));
+        let a = Array2::from_shape_vec((n, d), v)
+            .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
+        Ok(a.into_pyarray(py).into_any())
+    }
+
+    /// Runs `f` on the controller's pool, or on the caller's thread (the global pool).
+    fn run<R: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
+        match pool {
+            Some(p) => p.install(f),
+            None => f(),
+        }
+    }
+
+    /// The snapshot's own positions as an array, for calls without positions.
+    fn own_positions<'py>(
+        &self,
+        py: Python<'py>,
+        positions: Option<PyArrayLike2<'py, f64, AllowTypeChange>>,
+    ) -> PyResult<PyArrayLike2<'py, f64, AllowTypeChange>> {
+        match positions {
+            Some(p) => Ok(p),
+            None if self.has_positions => {
+                let flat: Vec<f64> = self.input.positions.iter().flatten().copied().collect();
+                let arr =
+                    Array2::from_shape_vec((self.input.positions.len(), self.input.dim), flat)
+                        .map_err(|e| ConfigError::new_err(format!("positions: {e}")))?
+                        .into_pyarray(py);
+                arr.into_any().extract()
+            }
+            None => Err(ConfigError::new_err(
+                "positions: none given, and the snapshot has none",
+            )),
+        }
+    }
+
+    /// A grid field of the last evaluation as an array of shape (mesh,) * dim.
+    fn field<'py>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&SnapshotController) -> Vec<f64>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let Some(c) = &self.planned else {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err(
+                "no evaluation yet: call velocities() first",
+            ));
+        };
+        let shape = vec![self.input.mesh; self.input.dim];
+        let a = Array::from_shape_vec(IxDyn(&shape), f(c))
+            .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
+        Ok(a.into_pyarray(py).into_any())
+    }
+}
+
+#[pymethods]
+impl Controller {
+    #[new]
+    #[pyo3(signature = (*, threads = None, **snapshot))]
+    fn new(threads: Option<usize>, snapshot: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let mut doc = match snapshot {
+            Some(d) => to_json(d.as_any())?,
+            None => serde_json::Value::Object(Default::default()),
+        };
+        let obj = doc
+            .as_object_mut()
+            .ok_or_else(|| ConfigError::new_err("snapshot: expected keyword arguments"))?;
+        let has_positions = obj.contains_key("positions");
+        if !has_positions {
+            // validated with one agent at the origin; never evaluated
+            let dim = obj
+                .get("dim")
+                .and_then(|d| d.as_u64())
+                .unwrap_or(1)
+                .clamp(1, 3);
+            obj.insert(
+                "positions".into(),
+                serde_json::json!([vec![0.0; dim as usize]]),
+            );
+        }
+        let input = snapshot::parse(&doc.to_string()).map_err(config_error)?;
+        let pool = match threads {
+            Some(0) => return Err(ConfigError::new_err("threads: must be at least 1")),
+            Some(t) => Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(t)
+                    .build()
+                    .map_err(|e| ConfigError::new_err(format!("threads: {e}")))?,
+            ),
+            None => None,
+        };
+        Ok(Self {
+            input,
+            planned: None,
+            pool,
+            has_positions,
+        })
+    }
+
+    /// velocities(positions=None, out=None) -> ndarray
+    ///
+    /// The control velocities u_i at ``positions`` (an (N, dim) array-like of domain
+    /// coordinates; any real values, wrapped into [-pi, pi)), as an (N, dim) float64 array in
+    /// domain units per unit time. Estimates the density, computes the field and samples it,
+    /// with the GIL released. ``out``: a C-contiguous (N, dim) float64 array to write into
+    /// (returned). Without ``positions``, the snapshot's own. A new N plans the controller
+    /// again (the desired density is normalised to N agents).
+    #[pyo3(signature = (positions = None, out = None))]
+    fn velocities<'py>(
+        &mut self,
+        py: Python<'py>,
+        positions: Option<PyArrayLike2<'py, f64, AllowTypeChange>>,
+        out: Option<Bound<'py, PyArray2<f64>>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let positions = self.own_positions(py, positions)?;
+        self.velocities_of(py, &positions, out)
+    }
+
+    /// interaction(positions=None) -> ndarray
+    ///
+    /// The direct interaction sums sum_k f(x_i - x_k) over the kernel's periodic images at
+    /// ``positions`` ((N, dim), domain units), as an (N, dim) array in domain units per unit
+    /// time (what ``swarmlab control --snapshot`` reports as ``interaction``). GIL released.
+    #[pyo3(signature = (positions = None))]
+    fn interaction<'py>(
+        &mut self,
+        py: Python<'py>,
+        positions: Option<PyArrayLike2<'py, f64, AllowTypeChange>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let positions = self.own_positions(py, positions)?;
+        self.interaction_of(py, &positions)
+    }
+
+    /// evaluate(positions=None) -> dict
+    ///
+    /// One evaluation as ``swarmlab control --snapshot`` prints it: ``velocities`` and
+    /// ``interaction`` ((N, dim) arrays), ``l2_error_sq`` (||rho_d - rho||^2, agents^2 per
+    /// domain volume) and ``kl`` (KL divergence, nats).
+    #[pyo3(signature = (positions = None))]
+    fn evaluate<'py>(
+        &mut self,
+        py: Python<'py>,
+        positions: Option<PyArrayLike2<'py, f64, AllowTypeChange>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let p = self.own_positions(py, positions)?;
+        let out = PyDict::new(py);
+        out.set_item("velocities", self.velocities_of(py, &p, None)?)?;
+        out.set_item("interaction", self.interaction_of(py, &p)?)?;
+        out.set_item("l2_error_sq", self.l2_error_sq())?;
+        out.set_item("kl", self.kl())?;
+        Ok(out)
+    }
+
+    /// ||rho_d - rho||^2 over the domain at the last evaluation (agents^2 per domain volume),
+    /// None before the first.
+    #[getter]
+    fn l2_error_sq(&self) -> Option<f64> {
+        self.planned.as_ref().map(|c| c.controller().l2_error_sq())
+    }
+
+    /// KL divergence of rho from rho_d at the last evaluation (nats), None before the first.
+    #[getter]
+    fn kl(&self) -> Option<f64> {
+        self.planned.as_ref().map(|c| c.controller().kl())
+    }
+
+    /// metrics() -> dict: ``l2_error_sq`` and ``kl`` of the last evaluation.
+    fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let out = PyDict::new(py);
+        out.set_item("l2_error_sq", self.l2_error_sq())?;
+        out.set_item("kl", self.kl())?;
+        Ok(out)
+    }
+
+    /// density() -> ndarray: the estimated density rho of the last evaluation at the grid
+    /// nodes, shape (mesh,) * dim, indexed [i_x, i_y, i_z] (agents per domain volume).
+    fn density<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, |c| c.controller().rho().to_vec())
+    }
+
+    /// desired_density() -> ndarray: rho_d at the grid nodes for the swarm size of the last
+    /// evaluation, shape (mesh,) * dim (agents per domain volume).
+    fn desired_density<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, |c| c.controller().rho_d().to_vec())
+    }
+
+    /// velocity_field() -> ndarray: U = w / max(rho, floor) at the grid nodes of the last
+    /// evaluation, shape (dim,) + (mesh,) * dim (domain units per unit time).
+    fn velocity_field<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let Some(c) = &self.planned else {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err(
+                "no evaluation yet: call velocities() first",
+            ));
+        };
+        let mut shape = vec![self.input.dim];
+        shape.extend(std::iter::repeat_n(self.input.mesh, self.input.dim));
+        let flat: Vec<f64> = c
+            .controller()
+            .velocity_field()
+            .into_iter()
+            .flatten()
+            .collect();
+        let a = Array::from_shape_vec(IxDyn(&shape), flat)
+            .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
+        Ok(a.into_pyarray(py).into_any())
+    }
+
+    /// nodes() -> ndarray: the grid node coordinates along every axis, -pi + j 2 pi / mesh
+    /// (domain units), shape (mesh,).
+    fn nodes<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        let grid = swarmlab::continuum::Grid::new(self.input.dim, self.input.mesh);
+        let v: Vec<f64> = (0..self.input.mesh).map(|j| grid.node(j)).collect();
+        v.into_pyarray(py).into_any()
+    }
+
+    /// Spatial dimension (1..=3).
+    #[getter]
+    fn dim(&self) -> usize {
+        self.input.dim
+    }
+
+    /// Grid nodes per axis.
+    #[getter]
+    fn mesh(&self) -> usize {
+        self.input.mesh
+    }
+
+    /// The swarm size the controller is planned for (None before the first evaluation).
+    #[getter]
+    fn agents(&self) -> Option<usize> {
+        self.planned.as_ref().map(|c| c.agents())
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Controller(dim={}, mesh={}, kp={}, law={:?}, bandwidth={})",
+            self.input.dim,
+            self.input.mesh,
+            self.input.kp,
+            self.input.law.to_string(),
+            self.input.bandwidth
+        )
+    }
+}
