@@ -106,7 +106,8 @@ def test_start_live_change_stream_pause_and_stop(served, tmp_path):
     rec = st.recording(tid, tmp_path / "rec")
     assert rec.summary["id"] == tid and len(rec.metrics) > 5
     assert rec.commands is not None
-    assert any(e["event"] == "params" or "kp" in json.dumps(e) for e in rec.events)
+    kinds = [e["event"] for e in rec.events]
+    assert kinds[0] == "start" and "kp" in json.dumps(rec.events)
 
 
 def test_refusals_raise_with_the_problem(served):

@@ -49,7 +49,7 @@ def test_recordings_as_data_frames(cli, scenario, tmp_path):
     assert len(last) == 40 and last["x_m"].abs().max() <= 2.0
     assert rec.commands is None and rec.telemetry is None
     assert len(rec.timings) == 30
-    assert rec.events and rec.events[0]["event"] == "start"
+    assert rec.events == [] and rec.links == []  # a headless trial logs no events
     assert rec.config_dict["agents"]["count"] == 40
     check = rec.check()
     assert check["metrics"]["ticks"] == 30 and check["torn"] == []
