@@ -105,7 +105,7 @@ def test_sweep_as_a_data_frame(cli, scenario, tmp_path):
     assert df.attrs["path"] == str(tmp_path / "py")
     run_cli(cli, "sweep", str(scenario), "--vary", "control.kp=10,20.5", "--seeds", "2", "--jobs", "2",
             "--out", str(tmp_path / "cli"), "--quiet", *set_args(short))
-    ref = pd.read_csv(tmp_path / "cli" / "sweep.csv")
+    ref = pd.read_csv(tmp_path / "cli" / "sweep.csv", float_precision="round_trip")
     assert list(ref["final_ebar_pct"]) == list(df["final_ebar_pct"])
     assert list(ref["final_kl"]) == list(df["final_kl"])
     # every trial's recording is readable
