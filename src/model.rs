@@ -64,14 +64,16 @@ pub enum TrialState {
 }
 
 impl TrialState {
-    /// The state of a finished trial from summary.json's `reason` (`None`: no summary).
+    /// The state of a finished trial from summary.json's `reason`, one of the end states
+    /// (`None`: no summary, the process ended during the trial). Recordings that name the
+    /// cause (`operator`, `estop`, `shutdown`) read as the state it ended in.
     pub(crate) fn from_reason(reason: Option<&str>) -> Self {
         match reason {
             Some("completed") => Self::Completed,
-            Some("operator") => Self::Stopped,
-            Some("estop") => Self::Estopped,
+            Some("stopped" | "operator") => Self::Stopped,
+            Some("estopped" | "estop") => Self::Estopped,
             Some("failed") => Self::Failed,
-            Some("shutdown") | None => Self::Interrupted,
+            Some("interrupted" | "shutdown") | None => Self::Interrupted,
             Some(_) => Self::Finished,
         }
     }
@@ -297,6 +299,10 @@ pub struct RobotInfo {
     pub tracking_error: Option<f64>,
     /// Seen by the camera recently.
     pub found: bool,
+    /// The camera detected it within `camera.stall_timeout_ms`: a connected robot that is
+    /// not observed is commanded but not steered.
+    #[serde(default)]
+    pub observed: bool,
     /// Stopped by an operator or the e-stop and kept stopped (`POST /robots/{id}/resume`).
     #[serde(default)]
     pub held: bool,
@@ -342,6 +348,14 @@ pub struct RobotPose {
     pub y: f64,
     /// Heading in radians.
     pub theta: f64,
+    /// The camera detected it within `camera.stall_timeout_ms` (a pose predicted over missed
+    /// frames is not observed; replayed frames: true).
+    #[serde(default = "observed_default")]
+    pub observed: bool,
+}
+
+fn observed_default() -> bool {
+    true
 }
 
 /// A robot's reference point in a frame.
@@ -385,6 +399,9 @@ pub struct Frame {
     /// is [-pi, pi)^2; robots, references and modes likewise).
     pub agents: Vec<Vec<f64>>,
     pub robots: Vec<RobotPose>,
+    /// Connected robots the camera does not observe (by id), whether or not they have a pose.
+    #[serde(default)]
+    pub unobserved: Vec<String>,
     pub references: Vec<Reference>,
     pub metrics: FrameMetrics,
     /// Current means of the desired modes.

@@ -16,12 +16,12 @@ use swarmlab::recording;
 use swarmlab::station::faults::{Fault, InjectFault};
 use swarmlab::station::sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
 use swarmlab::station::trial::{
-    BeginTrial, GetStatus, Lifecycle, StopTrial, Trial, TrialStatus, WaitFinished,
+    BeginTrial, GetStatus, Lifecycle, StopTrial, Supervisor, TrialStatus, WaitFinished,
 };
 use swarmlab::station::{block_on, initial_robot_poses, StationHandle};
 use swarmlab_protocol::RobotState;
 
-fn status(trial: &Addr<Trial>) -> TrialStatus {
+fn status(trial: &Addr<Supervisor>) -> TrialStatus {
     block_on(trial.send(GetStatus)).unwrap()
 }
 
@@ -72,7 +72,7 @@ struct CutReport {
 /// station to drop it, restore, again.
 fn cut_and_restore(
     id: u16,
-    trial: Addr<Trial>,
+    trial: Addr<Supervisor>,
     proxy: &proxy::LinkProxy,
     robot: &SimRobotHandle,
 ) -> CutReport {
@@ -332,7 +332,7 @@ fn a_full_disk_is_reported_once_and_the_trial_goes_on() {
     }
     let s = st.run_trial(Some(out.clone())).unwrap();
     st.shutdown();
-    assert_eq!(s.state, Lifecycle::Stopped, "{:?}", s.error);
+    assert_eq!(s.state, Lifecycle::Completed, "{:?}", s.error);
     assert_eq!(s.tick, 60, "the trial ran to its end");
     let e = s.recording_error.unwrap();
     assert!(e.contains("No space left on device"), "{e}");
@@ -377,7 +377,7 @@ fn killed_mid_trial_leaves_a_readable_recording() {
     let rec = std::fs::read_dir(dir.path().join("data/trials"))
         .unwrap()
         .flatten()
-        .find(|e| e.path().is_dir()) // the station's fleet_secret file lives here too
+        .find(|e| e.path().is_dir()) // the station's master_secret file lives here too
         .unwrap()
         .path();
     let c = recording::check(&rec).unwrap();

@@ -5,7 +5,7 @@
 //! the [`deadline`] thread), [`camera::sim::SimCamera`] (or, with feature `vision`,
 //! `camera::vision::VisionCamera`; chosen by `camera.source`), [`swarm::VirtualSwarm`],
 //! [`link::RobotLink`] and [`link::Listener`] (in [`link`]), [`recorder::Recorder`] and the
-//! supervisor [`trial::Trial`], which runs the pure [`estimator::Estimator`] inline and hands
+//! supervisor [`trial::Supervisor`], which runs the pure [`estimator::Estimator`] inline and hands
 //! the controller's work to its own thread ([`controller::ControllerHandle`]).
 //! [`StationHandle`] runs the system on a background thread and gives blocking access to the
 //! trial's messages.
@@ -39,7 +39,7 @@ use crate::config::{Config, ConfigError};
 use crate::robotics::Pose;
 use camera::SimWorld;
 use sim_robot::{spawn_sim_robot, SimOptions, SimRobotHandle};
-use trial::{BeginTrial, Trial, TrialStatus, WaitFinished};
+use trial::{BeginTrial, Supervisor, TrialStatus, WaitFinished};
 
 /// Why the station or a trial could not be set up, started or reached (the errors of
 /// [`StationHandle`] and the supervisor's lifecycle messages). A refused operator request is
@@ -117,13 +117,15 @@ pub fn initial_robot_poses(cfg: &Config) -> BTreeMap<u16, Pose> {
 /// A running station on a background thread.
 #[derive(Debug)]
 pub struct StationHandle {
-    pub trial: Addr<Trial>,
+    pub trial: Addr<Supervisor>,
     pub listen: SocketAddr,
     pub world: SimWorld,
     pub cfg: Config,
     system: System,
     thread: Option<std::thread::JoinHandle<()>>,
     pub robots: BTreeMap<u16, SimRobotHandle>,
+    /// The pose-stream listener (`camera.pose_listen`; none with a real camera).
+    pub poses: Option<camera::pose_stream::server::PoseServer>,
 }
 
 impl StationHandle {
@@ -139,6 +141,9 @@ impl StationHandle {
             .local_addr()
             .map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let world = SimWorld::default();
+        // robots simulated in other processes publish their true poses here
+        let poses = camera::pose_stream::server::PoseServer::start(&cfg, world.clone())
+            .map_err(|e| LifecycleError::Setup(e.to_string()))?;
         let (tx, rx) = std::sync::mpsc::channel();
         let (cfg2, world2) = (cfg.clone(), world.clone());
         let thread = std::thread::Builder::new()
@@ -147,7 +152,7 @@ impl StationHandle {
                 realtime::apply(&cfg2.station.realtime, realtime::Role::Station);
                 let sys = System::new();
                 let res = sys.block_on(async move {
-                    let trial = Trial::build(cfg2.clone(), world2)?;
+                    let trial = Supervisor::build(cfg2.clone(), world2)?;
                     let metrics = trial
                         .send(metrics::GetMetrics)
                         .await
@@ -182,6 +187,7 @@ impl StationHandle {
             system,
             thread: Some(thread),
             robots: BTreeMap::new(),
+            poses,
         };
         if h.cfg.station.spawn_sim_robots {
             let ids = h.cfg.robots.ids.clone();
@@ -226,7 +232,7 @@ impl StationHandle {
     where
         M: Message + Send + 'static,
         M::Result: Send,
-        Trial: Handler<M>,
+        Supervisor: Handler<M>,
     {
         block_on(self.trial.send(msg)).map_err(|e| LifecycleError::Mailbox(e.to_string()))
     }
@@ -241,6 +247,9 @@ impl StationHandle {
     pub fn shutdown(mut self) {
         for (_, r) in std::mem::take(&mut self.robots) {
             r.kill();
+        }
+        if let Some(p) = self.poses.take() {
+            p.stop();
         }
         self.system.stop();
         if let Some(t) = self.thread.take() {
