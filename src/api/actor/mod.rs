@@ -25,8 +25,10 @@ use super::handle::*;
 use crate::config::Config;
 use crate::station::live_check;
 use crate::station::metrics::GetMetrics;
-use crate::station::trial::api::{ApiSnapshot, ApiStatus, ApiStop, GetScratch, InstallFrames};
-use crate::station::trial::Supervisor;
+use crate::station::trial::api::{
+    ApiSnapshot, ApplyLiveChange, GetApiSnapshot, GetScratch, InstallFrames,
+};
+use crate::station::trial::{StopTrial, Supervisor};
 use crate::station::GetCameraView;
 
 /// How long a message to the supervisor may take.
@@ -105,23 +107,17 @@ impl ActorStation {
         Ok(me)
     }
 
-    /// Tries a live change on a scratch copy of the running controller (off the runtime),
-    /// then hands it to the trial; one change at a time.
-    async fn live_change<M>(
-        &self,
-        change: live_check::Change,
-        msg: M,
-    ) -> Result<Applied, StationError>
-    where
-        M: Message<Result = Result<Applied, StationError>> + Send + 'static,
-        Supervisor: Handler<M>,
-    {
+    /// A live change on its one path ([`live_check`]): checked on a scratch copy of the
+    /// running controller (off the runtime), then applied by the supervisor at the next tick
+    /// boundary; one change at a time.
+    async fn live_change(&self, change: live_check::LiveChange) -> Result<Applied, StationError> {
         let _one = self.live_lock.lock().await;
         let scratch = self.ask::<GetScratch>(GetScratch).await??;
-        tokio::task::spawn_blocking(move || live_check::check(&scratch, &change))
+        let checked = change.clone();
+        tokio::task::spawn_blocking(move || live_check::check(&scratch, &checked))
             .await
             .map_err(internal)??;
-        self.ask(msg).await?
+        self.ask(ApplyLiveChange(change)).await?
     }
 
     pub(super) async fn ask<M>(&self, msg: M) -> Result<M::Result, StationError>
@@ -140,7 +136,7 @@ impl ActorStation {
     }
 
     pub(super) async fn snapshot(&self) -> Result<ApiSnapshot, StationError> {
-        self.ask(ApiStatus).await
+        self.ask(GetApiSnapshot).await
     }
 
     /// The id of the live trial, if one is starting or running.
@@ -157,8 +153,8 @@ impl ActorStation {
     pub async fn shutdown(&self) {
         if let Some(id) = self.running_id().await {
             let _ = self
-                .ask(ApiStop {
-                    id,
+                .ask(StopTrial {
+                    id: Some(id),
                     reason: "shutdown".into(),
                 })
                 .await;

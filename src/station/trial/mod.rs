@@ -20,10 +20,11 @@ use super::estimator::Estimator;
 use super::recorder::{CloseRecording, RecordEvent, Recorder, RecordingFailed};
 use super::{initial_robot_poses, LifecycleError};
 use crate::config::{ClockMode, Config};
-use crate::model::{Frame, StationError};
+use crate::model::{Frame, StationError, TrialStopped};
+use crate::recording::events::{Event, EventLine, TrialEnd};
 use crate::robotics::RobotController;
 use crate::units::ArenaMap;
-use robots::{LinkEntry, Slot};
+use robots::{LinkEntry, RobotSlot};
 use run::Run;
 
 pub mod api;
@@ -92,12 +93,27 @@ pub struct BeginTrial {
     pub out_dir: Option<PathBuf>,
 }
 
-/// Stop the running trial (robots are commanded to stop).
-#[derive(Debug, Clone, Copy, Message)]
-#[rtype(result = "()")]
-pub struct StopTrial;
+/// Stop the live (starting or running) trial for `reason`: robots are commanded to stop, and
+/// the answer comes once its recording is closed. With an `id`, only the trial of that id;
+/// refused (a conflict) when that trial, or any, is not live.
+#[derive(Debug, Clone, Message)]
+#[rtype(result = "Result<TrialStopped, StationError>")]
+pub struct StopTrial {
+    pub id: Option<String>,
+    pub reason: String,
+}
 
-/// Ask for the trial's status.
+impl StopTrial {
+    /// Stop whichever trial is live.
+    pub fn live(reason: &str) -> Self {
+        Self {
+            id: None,
+            reason: reason.into(),
+        }
+    }
+}
+
+/// Ask for the trial's status (the operator API asks for more: `api::GetApiSnapshot`).
 #[derive(Debug, Clone, Copy, Message)]
 #[rtype(result = "TrialStatus")]
 pub struct GetStatus;
@@ -117,13 +133,16 @@ pub struct Supervisor {
     pub(super) arena: ArenaMap,
     pub(super) time_unit_s: f64,
     pub(super) clock: Addr<Clock>,
+    /// What decisions by time read (the tick clock's deadlines, acknowledgement and start
+    /// timeouts); measurements read `Instant::now()`.
+    pub(super) time: crate::station::time::Clock,
     pub(super) camera: Recipient<Observe>, // any camera source
     /// Detections to robot poses (pure; run inline at each tick; new tracks every trial).
     pub(super) estimator: Estimator,
     /// This tick's drive commands, counted until written to the sockets.
     pub(super) writes: Arc<super::link::WriteTally>,
     pub(super) links: BTreeMap<u16, LinkEntry>,
-    pub(super) slots: Vec<Slot>,
+    pub(super) slots: Vec<RobotSlot>,
     /// The stepper's per-robot inputs, refilled every tick.
     pub(super) robot_inputs: Vec<stepper::RobotIn>,
     /// Tracking -> CBF safety QP -> wheel saturation for the configured robots (slot order).
@@ -147,8 +166,13 @@ pub struct Supervisor {
 
 impl Supervisor {
     /// Builds the actor tree for `cfg` inside the current actix system. The controller gets
-    /// its own thread. `world` is the simulated robots' ground truth the camera observes.
-    pub fn build(cfg: Config, world: SimWorld) -> Result<Addr<Supervisor>, LifecycleError> {
+    /// its own thread. `world` is the simulated robots' ground truth the camera observes;
+    /// `time` is the clock the actors decide by.
+    pub fn build(
+        cfg: Config,
+        world: SimWorld,
+        time: crate::station::time::Clock,
+    ) -> Result<Addr<Supervisor>, LifecycleError> {
         let robot_cfg = cfg.validate_for_station()?;
         let robot_ctl = RobotController::new(robot_cfg, cfg.robots.ids.len())
             .map_err(|e| LifecycleError::Setup(e.to_string()))?;
@@ -158,9 +182,9 @@ impl Supervisor {
         let mut ids = cfg.robots.ids.clone();
         ids.sort_unstable();
         let poses = initial_robot_poses(&cfg);
-        let mut slots: Vec<Slot> = ids
+        let mut slots: Vec<RobotSlot> = ids
             .iter()
-            .map(|id| Slot::new(*id, poses.get(id).copied().unwrap_or_default()))
+            .map(|id| RobotSlot::new(*id, poses.get(id).copied().unwrap_or_default()))
             .collect();
         let run = Run::new(&cfg, &arena, &mut slots, None)
             .map_err(|e| LifecycleError::Setup(e.to_string()))?;
@@ -175,6 +199,7 @@ impl Supervisor {
         let hooks = super::camera::events::CameraHooks {
             events,
             view: camera_view.clone(),
+            clock: time.clone(),
         };
         let camera = super::camera::source::start_camera(&cfg, world, wait, time_unit_s, hooks)?;
         let estimator = Estimator::new(cfg.camera.clone(), time_unit_s);
@@ -190,11 +215,13 @@ impl Supervisor {
             .with_realtime(cfg.station.realtime.clone())
             .with_metrics(metrics.clone()) // overruns into /metrics
             .with_time_up(ctx.address().recipient())
+            .with_time(time.clone())
             .start();
             Supervisor {
                 arena,
                 time_unit_s,
                 clock,
+                time,
                 camera,
                 estimator,
                 writes: Default::default(),
@@ -215,14 +242,15 @@ impl Supervisor {
         }))
     }
 
-    pub(super) fn event(&self, kind: &str, detail: serde_json::Value, deterministic: bool) {
+    /// Records `event` at the current tick.
+    pub(super) fn event(&self, event: Event) {
+        self.event_at(self.run.tick, event);
+    }
+
+    /// Records `event` at `tick`.
+    pub(super) fn event_at(&self, tick: u64, event: Event) {
         if let Some(r) = &self.run.recorder {
-            r.do_send(RecordEvent {
-                tick: self.run.tick,
-                kind: kind.into(),
-                detail,
-                deterministic,
-            });
+            r.do_send(RecordEvent(EventLine { tick, event }));
         }
     }
 
@@ -238,22 +266,22 @@ impl Supervisor {
         for l in self.links.values() {
             l.addr.stop();
         }
-        let detail = serde_json::json!({"state": end.as_str(), "ebar_pct": self.run.last.ebar_pct, "error": self.run.error});
+        let detail = TrialEnd {
+            state: end.as_str().into(),
+            ebar_pct: self.run.last.ebar_pct,
+            error: self.run.error.clone(),
+        };
         self.metrics.trial_ended(end.as_str());
         if end == Lifecycle::Failed {
             tracing::error!(trial = %self.cfg.name, tick = self.run.tick, error = ?self.run.error, "trial failed");
         } else {
             tracing::info!(trial = %self.cfg.name, tick = self.run.tick, state = end.as_str(), ebar_pct = self.run.last.ebar_pct, "trial ended");
         }
-        self.event(
-            if end == Lifecycle::Failed {
-                "failed"
-            } else {
-                "stop"
-            },
-            detail,
-            true,
-        );
+        self.event(if end == Lifecycle::Failed {
+            Event::Failed(detail)
+        } else {
+            Event::Stop(detail)
+        });
         if let Some(r) = self.run.recorder.take() {
             r.do_send(CloseRecording);
         }
@@ -292,16 +320,16 @@ impl Supervisor {
         let held: Vec<u16> = self.latches.held_ids().iter().copied().collect();
         self.metrics.trials_started.inc();
         tracing::info!(trial = %self.cfg.name, ticks = self.run.max_ticks, robots_connected = ?ids, robots_held = ?held, "trial started");
-        self.event("start", serde_json::json!({"name": self.cfg.name, "robots": self.slots.iter().map(|s| s.id).collect::<Vec<_>>(), "ticks": self.run.max_ticks}), true);
+        self.event(Event::Start {
+            name: self.cfg.name.clone(),
+            robots: self.slots.iter().map(|s| s.id).collect(),
+            ticks: self.run.max_ticks,
+        });
         if !held.is_empty() {
             // a hold outlives the trial that set it: these robots get only `stop`
-            self.event("robots_held", serde_json::json!({ "robots": held }), true);
+            self.event(Event::RobotsHeld { robots: held });
         }
-        self.event(
-            "robots_at_start",
-            serde_json::json!({"connected": ids}),
-            false,
-        );
+        self.event(Event::RobotsAtStart { connected: ids });
         self.clock.do_send(StartClock {
             max_ticks: Some(self.run.max_ticks),
         });
@@ -357,12 +385,13 @@ impl Handler<BeginTrial> for Supervisor {
         }
         self.run.out_dir = Some(dir.clone());
         self.run.state = Lifecycle::Starting;
-        let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.station.connect_timeout_s);
+        let deadline =
+            self.time.now() + Duration::from_secs_f64(self.cfg.station.connect_timeout_s);
         ctx.run_interval(Duration::from_millis(10), move |act, ctx| {
             if act.run.state != Lifecycle::Starting {
                 return;
             }
-            if act.all_connected() || Instant::now() >= deadline {
+            if act.all_connected() || act.time.now() >= deadline {
                 act.begin();
             }
             let _ = ctx;
@@ -394,13 +423,6 @@ impl Handler<TimeUp> for Supervisor {
             self.run.t = m.periods as f64 * self.cfg.sim.dt;
             self.finish(Lifecycle::Completed, ctx);
         }
-    }
-}
-
-impl Handler<StopTrial> for Supervisor {
-    type Result = ();
-    fn handle(&mut self, _: StopTrial, ctx: &mut Context<Self>) {
-        self.finish(Lifecycle::Stopped, ctx);
     }
 }
 
