@@ -33,7 +33,7 @@ fn value(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<serde_json::Value> {
             .ok_or_else(|| ConfigError::new_err(format!("{}: must be finite, got {x}", at(path))));
     }
     if let Ok(s) = obj.cast::<PyString>() {
-        return Ok(Value::String(s.to_str()?.to_string()));
+        return Ok(Value::String(s.to_cow()?.into_owned()));
     }
     if let Ok(d) = obj.cast::<PyDict>() {
         let mut map = serde_json::Map::new();
