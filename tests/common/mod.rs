@@ -157,7 +157,9 @@ pub fn advance_until(
 
 /// The tick and the overruns of `st`'s tick clock.
 fn tick_progress(st: &swarmlab::station::StationHandle) -> Option<(u64, u64)> {
-    let s = st.call(swarmlab::station::trial::api::GetApiSnapshot).ok()?;
+    let s = st
+        .call(swarmlab::station::trial::api::GetApiSnapshot)
+        .ok()?;
     Some((s.status.tick, s.overruns))
 }
 
