@@ -40,10 +40,11 @@ T1=$(date +%s)
 log "pip install ./python[test]: $((T1 - T0)) s (the extension built in release)"
 
 log "pytest python/tests"
-(cd python && "$VPY" -m pytest -q -p no:cacheprovider tests)
+# from outside python/, so that `import swarmlab` is the installed package, not the source tree
+(cd "$WORK" && "$VPY" -m pytest -q -p no:cacheprovider "$REPO/python/tests")
 
 PORT=$("$VPY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-TOKEN="python-check-$$"
+TOKEN="python-check-token-$$"
 mkdir -p "$WORK/serve"
 (cd "$WORK/serve" && SWARMLAB__HTTP__TOKEN="$TOKEN" exec "$SWARMLAB_BIN" serve --idle \
     --bind "127.0.0.1:$PORT" --set 'station.listen="127.0.0.1:0"' --log-level warn) &

@@ -68,9 +68,11 @@ fn flat_positions(
             "positions[{i}]: must be finite numbers"
         )));
     }
-    match arr.as_slice() {
-        Ok(_) => Ok((shape[0], Vec::new(), true)),
-        Err(_) => Ok((shape[0], view.iter().copied().collect(), false)),
+    // `as_slice` also accepts a Fortran-ordered array, whose memory is not row by row
+    if arr.is_c_contiguous() && arr.as_slice().is_ok() {
+        Ok((shape[0], Vec::new(), true))
+    } else {
+        Ok((shape[0], view.iter().copied().collect(), false))
     }
 }
 
@@ -102,6 +104,9 @@ impl Controller {
                     "out: needs shape ({n}, {d}), got {:?}",
                     o.shape()
                 )))
+            }
+            Some(o) if !o.is_c_contiguous() => {
+                return Err(ConfigError::new_err("out: needs a C-contiguous array"))
             }
             Some(o) => o,
             None => PyArray2::<f64>::zeros(py, [n, d], false),

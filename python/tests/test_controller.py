@@ -84,6 +84,8 @@ def test_out_non_contiguous_input_and_a_thread_pool(cli, tmp_path):
     # a Fortran-ordered copy and a plain list of lists give the same
     np.testing.assert_allclose(c.velocities(np.asfortranarray(pos)), ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(c.velocities(pos.tolist()), ref, rtol=0, atol=1e-12)
+    with pytest.raises(swarmlab.ConfigError, match="C-contiguous"):
+        c.velocities(pos, out=np.asfortranarray(out))
     # positions outside the domain are wrapped, as the CLI wraps them
     np.testing.assert_allclose(c.velocities(pos + 2 * np.pi), ref, rtol=0, atol=1e-9)
 

@@ -12,7 +12,7 @@ import requests
 import swarmlab
 from conftest import free_port
 
-TOKEN = "py-test-token"
+TOKEN = "py-test-token-0123456789"
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,8 @@ def test_start_live_change_stream_pause_and_stop(served, tmp_path):
             break
     ticks = [f["tick"] for f in frames]
     assert ticks == sorted(ticks) and ticks[-1] > ticks[0]
-    assert len(frames[0]["agents"]) == 40 and frames[0]["trial"] == tid
+    # 40 agents, two of them robots 1 and 2: the frame's agents are the 38 virtual ones
+    assert len(frames[0]["agents"]) == 38 and frames[0]["trial"] == tid
     # a live Kp change is acknowledged with the tick it took effect in, and frames show it
     ack = st.set_params(kp=12.5)
     assert ack["tick"] >= ticks[-1]

@@ -1,5 +1,6 @@
 """run_trial, read_recording and sweep against the CLI on the same scenario and seed."""
 
+import csv
 import json
 
 import numpy as np
@@ -105,9 +106,11 @@ def test_sweep_as_a_data_frame(cli, scenario, tmp_path):
     assert df.attrs["path"] == str(tmp_path / "py")
     run_cli(cli, "sweep", str(scenario), "--vary", "control.kp=10,20.5", "--seeds", "2", "--jobs", "2",
             "--out", str(tmp_path / "cli"), "--quiet", *set_args(short))
-    ref = pd.read_csv(tmp_path / "cli" / "sweep.csv", float_precision="round_trip")
-    assert list(ref["final_ebar_pct"]) == list(df["final_ebar_pct"])
-    assert list(ref["final_kl"]) == list(df["final_kl"])
+    # the CLI's table parsed by Python's float(), which rounds correctly: equal bit for bit
+    with open(tmp_path / "cli" / "sweep.csv", newline="") as f:
+        ref = list(csv.DictReader(f))
+    assert [float(r["final_ebar_pct"]) for r in ref] == list(df["final_ebar_pct"])
+    assert [float(r["final_kl"]) for r in ref] == list(df["final_kl"])
     # every trial's recording is readable
     rec = swarmlab.read_recording(df["dir"][3])
     assert rec.summary["kp"] == 20.5
