@@ -1,8 +1,8 @@
 """Controller(**snapshot) against `swarmlab control --snapshot` on the same snapshot."""
 
 import json
+import sys
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -130,33 +130,27 @@ def test_bad_snapshots_name_the_key():
 
 
 def test_the_gil_is_released_while_computing():
-    # a call long enough (>= 0.2 s) that scheduling noise is small against it
-    n = 20000
-    while True:
-        snap = snapshot(n=n, mesh=256)
-        c = swarmlab.Controller(threads=1, **snap)
-        pos = np.array(snap["positions"])
-        c.velocities(pos)
-        t0 = time.perf_counter()
-        c.velocities(pos)
-        one = time.perf_counter() - t0
-        if one >= 0.2 or n >= 2_560_000:
-            break
-        n *= 2
-    done = threading.Event()
+    # With a switch interval far longer than the test, the interpreter never takes the GIL from
+    # a running thread: the main thread runs again only when the worker gives the GIL up. The
+    # worker holds it from its start to its call; had the call held it too, the main thread
+    # would run again only once the worker had finished.
+    snap = snapshot(n=20000, mesh=128)
+    c = swarmlab.Controller(threads=1, **snap)
+    pos = np.array(snap["positions"])
+    in_call, done = threading.Event(), threading.Event()
 
     def work():
-        c.velocities(pos)
+        in_call.set()
         c.velocities(pos)
         done.set()
 
-    t = threading.Thread(target=work)
-    stamps = [time.perf_counter()]
-    t.start()
-    while not done.is_set():
-        stamps.append(time.perf_counter())
-    t.join()
-    stamps.append(time.perf_counter())
-    # the main thread ran all along: had the calls held the GIL, it would have stood still for
-    # a whole call
-    assert np.diff(stamps).max() < 0.5 * one, (np.diff(stamps).max(), one, n)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1000.0)
+    try:
+        t = threading.Thread(target=work)
+        t.start()
+        ran_during_the_call = in_call.is_set() and not done.is_set()
+        t.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert ran_during_the_call
