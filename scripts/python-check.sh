@@ -32,7 +32,7 @@ VPY="$WORK/venv/bin/python"
 
 log "cargo build --bin swarmlab (the reference CLI; built already by cargo test)"
 cargo build --quiet --bin swarmlab
-export SWARMLAB_BIN="$REPO/target/debug/swarmlab"
+export SWARMLAB_BIN="${CARGO_TARGET_DIR:-$REPO/target}/debug/swarmlab"
 
 T0=$(date +%s)
 "$VPY" -m pip install --quiet "./python[test]"
