@@ -64,7 +64,16 @@ impl LiveChange {
         }
     }
 
-    /// The range table's verdict on `merged` (the running configuration with this change).
+    /// The range table's verdict on this change applied to `cfg` (the running configuration;
+    /// with no trial running, the station's base configuration, so a bad body is a 422 whether
+    /// or not a trial runs).
+    pub(crate) fn check_ranges_on(&self, cfg: &Config) -> Result<(), StationError> {
+        let mut merged = cfg.clone();
+        self.apply_to(&mut merged);
+        self.check_ranges(&merged)
+    }
+
+    /// The range table's verdict on `merged` (a configuration with this change applied).
     fn check_ranges(&self, merged: &Config) -> Result<(), StationError> {
         match self {
             LiveChange::Params(p) if *p == ParamsPatch::default() => {

@@ -112,7 +112,14 @@ impl ActorStation {
     /// boundary; one change at a time.
     async fn live_change(&self, change: live_check::LiveChange) -> Result<Applied, StationError> {
         let _one = self.live_lock.lock().await;
-        let scratch = self.ask::<GetScratch>(GetScratch).await??;
+        let scratch = match self.ask::<GetScratch>(GetScratch).await? {
+            Ok(s) => s,
+            Err(no_trial) => {
+                // out of range is 422 whether or not a trial runs; a valid change is 409
+                change.check_ranges_on(&self.base)?;
+                return Err(no_trial);
+            }
+        };
         let checked = change.clone();
         tokio::task::spawn_blocking(move || live_check::check(&scratch, &checked))
             .await
