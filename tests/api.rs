@@ -232,23 +232,12 @@ async fn bad_input_is_422_with_the_field() {
     assert_eq!(code, 422, "{p}");
     let (code, p) = s.json(Method::POST, "/trials", json!({ "bogus": 1 })).await;
     assert_eq!(code, 422, "{p}");
-    // live changes with no trial running: out of range is 422, a valid one 409
-    let (code, p) = s
-        .json(
-            Method::PATCH,
-            "/trials/current/params",
-            json!({ "kp": -2.0 }),
-        )
-        .await;
-    assert_eq!((code, p["field"].as_str()), (422, Some("kp")), "{p}");
-    let (code, p) = s
-        .json(
-            Method::PATCH,
-            "/trials/current/params",
-            json!({ "kp": 20.0 }),
-        )
-        .await;
-    assert_eq!(code, 409, "{p}");
+    // live changes with no trial running: out of range is 422 naming kp, a valid one 409
+    for (kp, want) in [(-2.0, (422, Some("kp"))), (20.0, (409, None))] {
+        let body = json!({ "kp": kp });
+        let (code, p) = s.json(Method::PATCH, "/trials/current/params", body).await;
+        assert_eq!((code, p["field"].as_str()), want, "kp {kp}: {p}");
+    }
 
     let _id = s.start_small(&[]).await;
     for (body, field) in [
