@@ -106,11 +106,13 @@ def test_sweep_as_a_data_frame(cli, scenario, tmp_path):
     assert df.attrs["path"] == str(tmp_path / "py")
     run_cli(cli, "sweep", str(scenario), "--vary", "control.kp=10,20.5", "--seeds", "2", "--jobs", "2",
             "--out", str(tmp_path / "cli"), "--quiet", *set_args(short))
-    # the CLI's table parsed by Python's float(), which rounds correctly: equal bit for bit
+    # the CLI's table: the same trials, equal to 1e-12 (the last bit of E can differ between
+    # the two sweeps' parallel runs, seen as 1 ulp; test_run_trial_* compare one trial bit for bit)
     with open(tmp_path / "cli" / "sweep.csv", newline="") as f:
         ref = list(csv.DictReader(f))
-    assert [float(r["final_ebar_pct"]) for r in ref] == list(df["final_ebar_pct"])
-    assert [float(r["final_kl"]) for r in ref] == list(df["final_kl"])
+    for col in ("final_ebar_pct", "final_kl"):
+        want = [float(r[col]) for r in ref]
+        assert list(df[col]) == pytest.approx(want, rel=1e-12, abs=0.0), col
     # every trial's recording is readable
     rec = swarmlab.read_recording(df["dir"][3])
     assert rec.summary["kp"] == 20.5
