@@ -14,28 +14,11 @@ use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 use common::eventually as wait_for;
-use common::link::{key, Flood};
+use common::link::{conn_of, key, serial, Flood};
 use proxy::LinkProxy;
 use swarmlab::station::metrics::GetMetrics;
-use swarmlab::station::trial::GetStatus;
 use swarmlab::station::StationHandle;
 use swarmlab_protocol::RejectReason;
-
-/// One flood at a time: each needs both cores.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn conn_of(st: &StationHandle, id: u16) -> Option<u64> {
-    st.call(GetStatus)
-        .unwrap()
-        .robots
-        .iter()
-        .find(|r| r.robot_id == id)
-        .and_then(|r| r.conn_id)
-}
 
 /// Tries of the restart tests: `SWARMLAB_FLOOD_TRIES`, default 20 (the check).
 fn tries() -> usize {

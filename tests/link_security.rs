@@ -13,7 +13,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::eventually as wait_for;
-use common::link::{key, open_fds, Handshake, RawRobot};
+use common::link::{conn_of, key, open_fds, serial, Handshake, RawRobot};
 use swarmlab::station::metrics::GetMetrics;
 use swarmlab::station::time::Clock;
 use swarmlab::station::trial::{BeginTrial, GetStatus, Lifecycle};
@@ -21,23 +21,6 @@ use swarmlab::station::StationHandle;
 use swarmlab_protocol::{
     Pong, RejectReason, RobotState, RobotToStation, StationToRobot, Telemetry,
 };
-
-/// The tests of this file run one at a time: the fd test counts the whole process's open
-/// files, and the budget and timing tests must not share the cores with each other.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn conn_of(st: &StationHandle, id: u16) -> Option<u64> {
-    st.call(GetStatus)
-        .unwrap()
-        .robots
-        .iter()
-        .find(|r| r.robot_id == id)
-        .and_then(|r| r.conn_id)
-}
 
 fn telemetry(ack: u32) -> RobotToStation {
     RobotToStation::Telemetry(Telemetry {

@@ -137,6 +137,23 @@ pub fn read(r: &mut BufReader<TcpStream>) -> String {
     l
 }
 
+/// The connection robot `id` is on, if it is connected.
+pub fn conn_of(st: &swarmlab::station::StationHandle, id: u16) -> Option<u64> {
+    st.call(swarmlab::station::trial::GetStatus)
+        .unwrap()
+        .robots
+        .iter()
+        .find(|r| r.robot_id == id)
+        .and_then(|r| r.conn_id)
+}
+
+/// A lock the tests of one binary take to run one at a time (a test that counts the
+/// process's open files, or one that needs the cores to itself).
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The key robot `id` of the station proves (derived from its master secret unless configured).
 pub fn key(st: &swarmlab::station::StationHandle, id: u16) -> String {
     st.cfg
