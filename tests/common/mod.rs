@@ -117,26 +117,31 @@ pub fn http_get_json(addr: &str, path: &str) -> Option<serde_json::Value> {
 }
 
 /// Polls `f` every 10 ms until it gives a value; panics naming `what` after `secs`.
-pub fn wait_for<T>(what: &str, secs: u64, mut f: impl FnMut() -> Option<T>) -> T {
+pub fn wait_for<T>(what: &str, secs: u64, f: impl FnMut() -> Option<T>) -> T {
+    poll(
+        what,
+        Duration::from_secs(secs),
+        Duration::from_millis(10),
+        f,
+    )
+}
+
+/// Polls `cond` every 5 ms until it holds; panics naming `what` after `timeout` (real time).
+pub fn eventually(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    poll(what, timeout, Duration::from_millis(5), || {
+        cond().then_some(())
+    })
+}
+
+/// Calls `f` every `every` until it gives a value; panics naming `what` after `timeout`.
+fn poll<T>(what: &str, timeout: Duration, every: Duration, mut f: impl FnMut() -> Option<T>) -> T {
     let t0 = std::time::Instant::now();
     loop {
         if let Some(v) = f() {
             return v;
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(secs),
-            "timed out: {what}"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-/// Polls `cond` every 5 ms until it holds; panics naming `what` after `timeout` (real time).
-pub fn eventually(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
-    let t0 = std::time::Instant::now();
-    while !cond() {
         assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(5));
+        std::thread::sleep(every);
     }
 }
 
