@@ -249,16 +249,9 @@ async fn stream_frames(
     let mut sent = (first.trial.clone(), first.tick);
     let mut waiting: Option<Arc<Frame>> = None;
     let mut full_since: Option<tokio::time::Instant> = None;
-    if !send(
-        socket,
-        encode_for(options, &first, &mut last_seq),
-        &mut window,
-    )
-    .await
-    {
+    if !send_frame(s, socket, options, &first, &mut last_seq, &mut window).await {
         return "send failed or timed out";
     }
-    s.metrics.ws_frames_sent.inc();
     loop {
         // a frame that waited for the window goes out as soon as it opens
         if window.open() {
@@ -267,16 +260,9 @@ async fn stream_frames(
                 s.metrics
                     .ws_frames_dropped
                     .add(skipped(Some((&sent.0, sent.1)), &frame));
-                if !send(
-                    socket,
-                    encode_for(options, &frame, &mut last_seq),
-                    &mut window,
-                )
-                .await
-                {
+                if !send_frame(s, socket, options, &frame, &mut last_seq, &mut window).await {
                     return "send failed or timed out";
                 }
-                s.metrics.ws_frames_sent.inc();
                 sent = (frame.trial.clone(), frame.tick);
             }
         } else if full_since
@@ -306,6 +292,23 @@ async fn stream_frames(
             _ = tokio::time::sleep(Duration::from_secs(1)), if !window.open() => {}
         }
     }
+}
+
+/// Encodes `frame` for this client, sends it and counts it; false when the send failed or
+/// timed out.
+async fn send_frame(
+    s: &AppState,
+    socket: &mut WebSocket,
+    options: &StreamOptions,
+    frame: &Frame,
+    last_seq: &mut u64,
+    window: &mut Window,
+) -> bool {
+    let ok = send(socket, encode_for(options, frame, last_seq), window).await;
+    if ok {
+        s.metrics.ws_frames_sent.inc();
+    }
+    ok
 }
 
 /// Sends one frame and the ping that acknowledges it.
