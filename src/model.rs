@@ -289,6 +289,23 @@ pub struct ParamHistory {
     pub changes: Vec<ParamChange>,
 }
 
+/// A robot's figures in the current (or last) trial: since when it has stayed at one spot, and
+/// over the trial's last two time units its median tracking error and the share of its commands
+/// the safety layer changed (`null`: never driven in the trial).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RobotFigures {
+    /// Trial time (time units) since which it stayed within 0.05 m of one spot (the trial's
+    /// end or close to it: it did not settle).
+    pub settled_t: Option<f64>,
+    /// Median distance from its point B to its reference over its driven ticks of the last
+    /// two time units, metres.
+    pub recent_tracking_error_m: Option<f64>,
+    /// Percentage of its commands the safety layer changed over the last two time units.
+    pub recent_clamped_pct: Option<f64>,
+    /// Percentage of its commands the safety layer changed over the whole trial.
+    pub clamped_pct: Option<f64>,
+}
+
 /// A robot as the station sees it.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct RobotInfo {
@@ -306,6 +323,9 @@ pub struct RobotInfo {
     /// Stopped by an operator or the e-stop and kept stopped (`POST /robots/{id}/resume`).
     #[serde(default)]
     pub held: bool,
+    /// Its settling, tracking and clamp figures in the trial.
+    #[serde(default)]
+    pub figures: RobotFigures,
 }
 
 /// Acknowledgement of `POST /robots/{id}/stop`.

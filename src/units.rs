@@ -45,12 +45,6 @@ impl ArenaMap {
         ]
     }
 
-    /// A core velocity (core units per time unit) in m/s, for a time unit of `time_unit_s`.
-    pub(crate) fn vel_to_m_s(&self, u: [f64; 2], time_unit_s: f64) -> [f64; 2] {
-        let m = self.to_m(u);
-        [m[0] / time_unit_s, m[1] / time_unit_s]
-    }
-
     /// True if a point in metres lies inside the arena shrunk by `margin`.
     pub fn contains(&self, p: [f64; 2], margin: f64) -> bool {
         p[0].abs() <= self.width_m / 2.0 - margin && p[1].abs() <= self.height_m / 2.0 - margin

@@ -236,7 +236,8 @@ fn stepper_ticks_do_not_allocate() {
     let arena = ArenaMap::new(&cfg.arena);
     let rc = swarmlab::config::robot_control::controller_config(&cfg).unwrap();
     let ctl = RobotController::new(rc, 4).unwrap();
-    let mut stepper = Stepper::new(ctl);
+    let shape = swarmlab::config::robot_control::reference_shape(&cfg);
+    let mut stepper = Stepper::new(ctl, shape);
     let starts = [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)];
     let robots: Vec<RobotIn> = starts
         .iter()
@@ -246,6 +247,8 @@ fn stepper_ticks_do_not_allocate() {
             ref_index: 10 + i,
             pose: Pose::new(x, y, 0.3 * i as f64),
             active: true,
+            // its reference moved 1 mm along x since the previous tick
+            previous_reference_m: Some([x + 0.049, y + 0.02]),
         })
         .collect();
     // 10 virtual agents, then one reference per robot a little ahead of it
@@ -253,10 +256,9 @@ fn stepper_ticks_do_not_allocate() {
     for &(x, y) in &starts {
         positions.extend_from_slice(&arena.to_core([x + 0.05, y + 0.02]));
     }
-    let control = vec![0.02; positions.len()];
     let mut drives = 0;
     for seq in 0..3 {
-        stepper.step(&arena, 5.0, seq, &robots, &positions, &control);
+        stepper.step(&arena, seq, &robots, &positions);
     }
     // the robot controller alone, for comparison
     let rc = swarmlab::config::robot_control::controller_config(&cfg).unwrap();
@@ -280,7 +282,7 @@ fn stepper_ticks_do_not_allocate() {
     });
     let (n, ()) = allocations_in(|| {
         for seq in 3..13 {
-            let out = stepper.step(&arena, 5.0, seq, &robots, &positions, &control);
+            let out = stepper.step(&arena, seq, &robots, &positions);
             drives += out
                 .robots
                 .iter()

@@ -81,6 +81,7 @@ use super::{camera, replay, stream, sweeps};
         TrialPaused,
         EstopReport,
         RobotInfo,
+        crate::model::RobotFigures,
         RobotStopped,
         RobotResumed,
         super::jobs::Job,

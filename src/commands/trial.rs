@@ -85,6 +85,18 @@ fn station_trial(cfg: Config, out: Option<PathBuf>) -> anyhow::Result<()> {
         metres(st.min_robot_distance_m), st.robot_ticks_outside_arena, st.safety_clamps,
         st.rx_errors, st.tick_latency_p99_us
     );
+    let opt = |v: Option<f64>, d: usize| v.map_or("n/a".to_string(), |v| format!("{v:.d$}"));
+    for r in &st.robots {
+        let f = r.figures;
+        println!(
+            "robot {}: settled from t {}, tracking error {} m (median of the last 2 time units), clamped {} % of the last 2 time units ({} % of the trial)",
+            r.robot_id,
+            opt(f.settled_t, 2),
+            opt(f.recent_tracking_error_m, 3),
+            opt(f.recent_clamped_pct, 1),
+            opt(f.clamped_pct, 1)
+        );
+    }
     if let Some(d) = &st.out_dir {
         println!("recording: {}", d.display());
     }

@@ -6,7 +6,8 @@ use serde::{Deserialize, Serialize};
 
 use super::ConfigError;
 use crate::robotics::{
-    Arena, ControllerConfig, DriveGeometry, SafetyConfig, TrackingConfig, TrackingGains,
+    Arena, ControllerConfig, DriveGeometry, ReferenceShape, SafetyConfig, TrackingConfig,
+    TrackingGains,
 };
 
 /// `[tracking]`: feedback linearisation of the robots onto their references.
@@ -19,6 +20,11 @@ pub struct RobotTrackingConfig {
     pub gain: f64,
     /// A reference further than this from its robot is pulled back towards it, metres.
     pub(crate) leash_m: f64,
+    /// Fastest a robot's reference moves, m/s (at most `safety.max_speed_m_s`).
+    pub(crate) reference_speed_m_s: f64,
+    /// Room between the references beyond the safety filter's distance, and inside its arena
+    /// margin, metres.
+    pub(crate) reference_margin_m: f64,
 }
 
 /// `[safety]`: what the CBF safety QP keeps (see `robotics::safety`).
@@ -36,6 +42,28 @@ pub struct RobotSafetyConfig {
     /// Active-set iteration cap per QP solve (raised to 3 times the constraint count when
     /// lower, so that an exact solve is never cut short).
     pub(crate) max_iterations: u32,
+}
+
+/// How the robots' references are shaped after each swarm step (`robotics::references`): kept
+/// `safety.min_distance_m + 2 tracking.b_m + tracking.reference_margin_m` apart (the safety
+/// filter's point-B distance plus the margin), at most `tracking.reference_speed_m_s` fast,
+/// within `tracking.leash_m` of their robots and in the arena shrunk by
+/// `safety.arena_margin_m + tracking.b_m + tracking.reference_margin_m`.
+pub fn reference_shape(c: &super::Config) -> ReferenceShape {
+    let (hw, hh) = (c.arena.width_m / 2.0, c.arena.height_m / 2.0);
+    let (b, margin) = (c.tracking.b_m, c.tracking.reference_margin_m);
+    let inset = c.safety.arena_margin_m + b + margin;
+    ReferenceShape {
+        spacing: c.safety.min_distance_m + 2.0 * b + margin,
+        max_speed: c.tracking.reference_speed_m_s,
+        leash: c.tracking.leash_m,
+        arena: Arena {
+            x_min: -hw + inset,
+            x_max: hw - inset,
+            y_min: -hh + inset,
+            y_max: hh - inset,
+        },
+    }
 }
 
 /// The robot control chain's configuration (`robotics::ControllerConfig`) from the `[tracking]`,

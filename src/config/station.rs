@@ -442,6 +442,22 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
     positive("tracking.b_m", c.tracking.b_m)?;
     positive("tracking.gain", c.tracking.gain)?;
     positive("tracking.leash_m", c.tracking.leash_m)?;
+    positive("tracking.reference_speed_m_s", c.tracking.reference_speed_m_s)?;
+    if c.tracking.reference_speed_m_s > c.safety.max_speed_m_s {
+        return Err(ConfigError::invalid(
+            "tracking.reference_speed_m_s",
+            format!(
+                "must be at most safety.max_speed_m_s ({}): a robot could not keep up with its reference",
+                c.safety.max_speed_m_s
+            ),
+        ));
+    }
+    if !(c.tracking.reference_margin_m.is_finite() && c.tracking.reference_margin_m >= 0.0) {
+        return Err(ConfigError::invalid(
+            "tracking.reference_margin_m",
+            "must be >= 0",
+        ));
+    }
     positive("safety.min_distance_m", c.safety.min_distance_m)?;
     if !(c.safety.arena_margin_m.is_finite() && c.safety.arena_margin_m >= 0.0)
         || 2.0 * c.safety.arena_margin_m >= c.arena.width_m.min(c.arena.height_m)

@@ -8,6 +8,7 @@ pub mod cbf_qp;
 pub mod error;
 pub mod motor_fit;
 pub mod qp_active_set;
+pub mod references;
 pub mod safety;
 pub mod tracking;
 pub mod unicycle;
@@ -18,6 +19,7 @@ use nalgebra::Vector2;
 pub use arena::Arena;
 pub use cbf_qp::QpFailure;
 pub use error::{RobotConfigError, SetupError, TickError};
+pub use references::{ReferenceShape, ShapedRobot};
 pub use safety::{FilterOutcome, SafetyConfig, SafetyFilter, SafetyResult, StopReason};
 pub use tracking::{
     leash, point_b, track, tracking_error, TrackingConfig, TrackingErrorStats, TrackingGains,

@@ -9,11 +9,21 @@ use crate::config::{ArenaConfig, Config};
 use crate::continuum::{Desired, DesiredSpec, Grid, KernelParams};
 use crate::units::SCALE;
 
-/// Kernel parameters in core units (lengths scaled by [`SCALE`]).
+/// Kernel parameters in core units: the scenario's interaction scaled by [`SCALE`] like every
+/// other length, so that the arena runs the scenario geometrically shrunk and its velocities
+/// shrink with it. The kernel's lengths scale by `SCALE`; `strength` is a velocity
+/// (`f = strength exp(-r / L)`) and scales by `SCALE`; Morse `Cr` and `Ca` are a velocity
+/// times a length (`f = Cr / lr exp(-r / lr) - ...`) and scale by `SCALE` once more. Without the
+/// velocity scaling the interaction would be twice as strong against the control law in the
+/// arena as in the scenario (the station's fully virtual E 5.7 % against 2.8 % headless in
+/// monomodal regulation).
 pub(crate) fn core_kernel(k: &KernelParams) -> KernelParams {
     KernelParams {
         length: k.length * SCALE,
+        strength: k.strength * SCALE,
+        repulsion: k.repulsion * SCALE,
         repulsion_length: k.repulsion_length * SCALE,
+        attraction: k.attraction * SCALE,
         attraction_length: k.attraction_length * SCALE,
         ..*k
     }
@@ -117,6 +127,30 @@ impl ArenaDesired {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::continuum::{Kernel, KernelKind};
+
+    /// The interaction of agents at scaled positions in core units is the scenario's
+    /// interaction scaled by SCALE (a velocity), for both kernel kinds.
+    #[test]
+    fn the_core_kernel_is_the_scenario_kernel_shrunk_by_scale() {
+        for kind in [KernelKind::Repulsive, KernelKind::Morse] {
+            let k = KernelParams {
+                kind,
+                images: 0,
+                ..KernelParams::default()
+            };
+            let scenario = Kernel::new(k, 2);
+            let core = Kernel::new(core_kernel(&k), 2);
+            for r in [0.1, 0.4, 1.0, 1.7] {
+                let x = [r, 0.3 * r, 0.0];
+                let f = scenario.base(x);
+                let g = core.base([x[0] * SCALE, x[1] * SCALE, 0.0]);
+                for a in 0..2 {
+                    assert!((g[a] - SCALE * f[a]).abs() < 1e-12, "{kind:?} r {r}: {g:?} vs {f:?}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn tapered_density_is_small_outside_and_normalised() {

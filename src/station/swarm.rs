@@ -1,11 +1,17 @@
 //! VirtualSwarm actor: owns every agent of the extended domain (virtual agents first, then one
 //! reference point per robot) and integrates them with the controller's inputs: a single
-//! integrator as in the paper, or optionally a damped double integrator.
+//! integrator as in the paper, or optionally a damped double integrator. After each step the
+//! driven robots' references are shaped so that their robots can reach them
+//! (`robotics::references`: speed, leash, spacing, arena); the virtual agents are not touched.
 
 use actix::prelude::*;
 
+use nalgebra::Vector2;
+
 use crate::continuum::grid::wrap;
 use crate::continuum::{Grid, Interaction, InteractionMethod, Kernel, KernelParams};
+use crate::robotics::references::{shape, ReferenceShape, ShapedRobot};
+use crate::units::ArenaMap;
 
 /// Agent dynamics.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -16,8 +22,7 @@ pub enum Dynamics {
     DampedDoubleIntegrator { tau: f64 },
 }
 
-/// Integrate one tick. `leash` pulls agent `index` to within `radius` of `centre` (core units)
-/// after the step (robots' references are kept near their robots).
+/// Integrate one tick, then shape the robots' references in `references`.
 #[derive(Debug, Clone, Message)]
 #[rtype(result = "Vec<f64>")]
 pub struct Integrate {
@@ -26,15 +31,28 @@ pub struct Integrate {
     pub periods: u64,
     /// Inputs, flat with stride 2, one per agent.
     pub control: Vec<f64>,
-    pub leash: Vec<Leash>,
+    /// Every robot with a usable pose.
+    pub references: Vec<ReferenceRobot>,
 }
 
-/// See [`Integrate`].
+/// One robot in the references' shaping (see [`Integrate`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Leash {
+pub struct ReferenceRobot {
+    /// Index of its reference among the agents.
     pub index: usize,
-    pub centre: [f64; 2],
-    pub radius: f64,
+    /// Its measured point B (m).
+    pub point_b_m: [f64; 2],
+    /// Driven this tick: its reference is shaped; a stopped robot is an obstacle.
+    pub driven: bool,
+}
+
+/// How the swarm shapes the robots' references: the shape (metres), the arena's map between
+/// metres and core units, and the seconds one step of `dt` lasts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct References {
+    pub shape: ReferenceShape,
+    pub map: ArenaMap,
+    pub step_s: f64,
 }
 
 /// The current positions (flat, stride 2, core units).
@@ -59,6 +77,9 @@ pub struct VirtualSwarm {
     interaction: Interaction,
     dynamics: Dynamics,
     dt: f64,
+    references: Option<References>,
+    /// The shaping's per-tick scratch, one per robot.
+    shaped: Vec<ShapedRobot>,
 }
 
 impl VirtualSwarm {
@@ -78,7 +99,15 @@ impl VirtualSwarm {
             positions,
             dynamics,
             dt,
+            references: None,
+            shaped: Vec::new(),
         }
+    }
+
+    /// Shapes the robots' references after each step (without: they move as virtual agents).
+    pub fn with_references(mut self, references: References) -> Self {
+        self.references = Some(references);
+        self
     }
 }
 
@@ -96,6 +125,45 @@ impl VirtualSwarm {
                 self.dt,
                 self.dynamics,
             );
+        }
+    }
+
+    /// Steps like [`advance`](Self::advance), then shapes the robots' references (when
+    /// configured): each from where it was before the steps to where they took it.
+    pub fn step_references(&mut self, control: &[f64], periods: u64, robots: &[ReferenceRobot]) {
+        let Some(cfg) = self.references else {
+            return self.advance(control, periods);
+        };
+        let n = self.positions.len() / 2;
+        let at = |p: &[f64], i: usize| {
+            let m = cfg.map.to_m([p[2 * i], p[2 * i + 1]]);
+            Vector2::new(m[0], m[1])
+        };
+        self.shaped.clear();
+        for r in robots.iter().filter(|r| r.index < n) {
+            let previous = at(&self.positions, r.index);
+            self.shaped.push(ShapedRobot {
+                previous,
+                reference: previous,
+                point_b: Vector2::new(r.point_b_m[0], r.point_b_m[1]),
+                driven: r.driven,
+            });
+        }
+        self.advance(control, periods);
+        for (s, r) in self.shaped.iter_mut().zip(robots.iter().filter(|r| r.index < n)) {
+            // unwrapped: a reference near the domain's seam moves by its short way round
+            let moved = at(&self.positions, r.index) - s.previous;
+            let span = cfg.map.to_m([std::f64::consts::TAU, std::f64::consts::TAU]);
+            let unwrap = |d: f64, l: f64| d - l * (d / l).round();
+            s.reference = s.previous + Vector2::new(unwrap(moved.x, span[0]), unwrap(moved.y, span[1]));
+        }
+        shape(&cfg.shape, cfg.step_s * periods.max(1) as f64, &mut self.shaped);
+        for (s, r) in self.shaped.iter().zip(robots.iter().filter(|r| r.index < n)) {
+            if s.driven {
+                let q = cfg.map.to_core([s.reference.x, s.reference.y]);
+                self.positions[2 * r.index] = wrap(q[0]);
+                self.positions[2 * r.index + 1] = wrap(q[1]);
+            }
         }
     }
 
@@ -125,21 +193,7 @@ impl Actor for VirtualSwarm {
 impl Handler<Integrate> for VirtualSwarm {
     type Result = MessageResult<Integrate>;
     fn handle(&mut self, msg: Integrate, _: &mut Context<Self>) -> Self::Result {
-        self.advance(&msg.control, msg.periods);
-        for l in msg.leash {
-            let i = 2 * l.index;
-            if i + 1 >= self.positions.len() {
-                continue;
-            }
-            let dx = wrap(self.positions[i] - l.centre[0]);
-            let dy = wrap(self.positions[i + 1] - l.centre[1]);
-            let d = (dx * dx + dy * dy).sqrt();
-            if d > l.radius {
-                let k = l.radius / d;
-                self.positions[i] = wrap(l.centre[0] + dx * k);
-                self.positions[i + 1] = wrap(l.centre[1] + dy * k);
-            }
-        }
+        self.step_references(&msg.control, msg.periods, &msg.references);
         MessageResult(self.positions.clone())
     }
 }

@@ -88,6 +88,7 @@ pub(super) fn robot_infos(s: &ApiSnapshot) -> Vec<RobotInfo> {
             tracking_error: r.tracking_error_m.filter(|_| r.pose.is_some()),
             found: r.track.is_some_and(|t| t != TrackStatus::Lost),
             observed: r.observed,
+            figures: r.figures,
         })
         .collect()
 }

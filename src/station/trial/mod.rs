@@ -31,6 +31,7 @@ pub mod api;
 mod camera;
 #[cfg(feature = "fault-injection")]
 mod fault_injection;
+pub mod figures;
 mod observed;
 mod robots;
 pub(in crate::station) mod run;
@@ -228,7 +229,10 @@ impl Supervisor {
                 links: BTreeMap::new(),
                 slots,
                 robot_inputs: Vec::with_capacity(k),
-                stepper: stepper::Stepper::new(robot_ctl),
+                stepper: stepper::Stepper::new(
+                    robot_ctl,
+                    crate::config::robot_control::reference_shape(&cfg),
+                ),
                 latches: safety::Latches::default(),
                 frames: None,
                 battery: BTreeMap::new(),

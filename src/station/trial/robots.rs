@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use actix::prelude::*;
 use swarmlab_protocol::{Hello, RejectReason};
 
+use super::figures::FigureTally;
 use super::{Lifecycle, Supervisor};
 use crate::recording::Event;
 use crate::robotics::Pose;
@@ -44,6 +45,11 @@ pub(in crate::station) struct RobotSlot {
     pub(in crate::station) losses: u32,
     /// Last pose the estimator reported (the configured initial pose before that).
     pub(in crate::station) last_pose: Pose,
+    /// Its reference (m) at its last tick when it was driven that tick (the stepper's
+    /// reference velocity); `None` otherwise.
+    pub(in crate::station) reference_m: Option<[f64; 2]>,
+    /// Its settling, tracking and clamp figures in this trial.
+    pub(in crate::station) figures: FigureTally,
 }
 
 impl RobotSlot {
@@ -58,6 +64,8 @@ impl RobotSlot {
             connects: 0,
             losses: 0,
             last_pose: initial,
+            reference_m: None,
+            figures: FigureTally::new(1.0),
         }
     }
 }

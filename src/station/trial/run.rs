@@ -21,7 +21,7 @@ use crate::model::StationError;
 use crate::station::arena::core_kernel;
 use crate::station::controller::{Compute, ControlOutput, ControllerHandle};
 use crate::station::recorder::Recorder;
-use crate::station::swarm::{Dynamics, VirtualSwarm};
+use crate::station::swarm::{Dynamics, References, VirtualSwarm};
 use crate::units::ArenaMap;
 
 /// Robots waiting for the acknowledgement of command `seq`, and who to tell when all did.
@@ -157,6 +157,8 @@ impl Run {
             slot.ref_index = n_virtual + i;
             slot.tracking_error_m = None;
             slot.active = false;
+            slot.reference_m = None;
+            slot.figures = super::figures::FigureTally::new(cfg.sim.dt);
         }
         let swarm = VirtualSwarm::new(
             positions.clone(),
@@ -166,6 +168,11 @@ impl Run {
             cfg.sim.dt,
             Dynamics::SingleIntegrator,
         )
+        .with_references(References {
+            shape: crate::config::robot_control::reference_shape(cfg),
+            map: *arena,
+            step_s: 1.0 / cfg.station.tick_hz,
+        })
         .start();
         let max_ticks = cfg.ticks() as u64;
         // one entry a tick: reserved here so the tick does not reallocate (capped)

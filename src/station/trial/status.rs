@@ -27,6 +27,8 @@ pub struct RobotStatus {
     pub connects: u32,
     /// Times the robot left the swarm (disconnected or lost; its reference went virtual).
     pub losses: u32,
+    /// Settling, recent tracking error and clamped commands in this trial.
+    pub figures: super::figures::RobotFigures,
 }
 
 /// Status of the trial (also its summary when it finished).
@@ -109,6 +111,7 @@ impl Supervisor {
                         last_ack: l.map(|l| l.last_ack).unwrap_or(0),
                         connects: s.connects,
                         losses: s.losses,
+                        figures: s.figures.figures(),
                     }
                 })
                 .collect(),

@@ -1,16 +1,23 @@
-//! The pure tick stepper: from the tick's robot states, the swarm's reference points and the
-//! controller's output, the robots' references, the safety-filtered commands (tracking, CBF
-//! QP, wheel saturation, leash) and the rows to record. No actors, no clock, no I/O: the
-//! trial feeds it and sends what it yields; tests drive it directly.
+//! The pure tick stepper: from the tick's robot states and the swarm's reference points, the
+//! robots' references, the safety-filtered commands (tracking, CBF QP, wheel saturation,
+//! leash), what the swarm's step needs to shape the references (`robotics::references`) and
+//! the rows to record. No actors, no clock, no I/O: the trial feeds it and sends what it
+//! yields; tests drive it directly.
+//!
+//! A reference's velocity (the tracking law's feed-forward) is how far it moved since the
+//! robot's previous driven tick over one period, capped at the references' speed: a reference
+//! held at rest by the shaping gives a robot at rest, where the field's velocity at it would
+//! keep pushing the robot into its neighbour's barrier.
 
 use nalgebra::Vector2;
 use swarmlab_protocol::Drive;
 
-use super::super::swarm::Leash;
+use super::super::swarm::ReferenceRobot;
 use crate::recording::events::{SafetyStop, StopWhy, StoppedRobot};
 use crate::recording::schema::CommandRow;
 use crate::robotics::{
-    FilterOutcome, Pose, RobotCommand, RobotController, RobotReference, StopReason,
+    point_b, FilterOutcome, Pose, ReferenceShape, RobotCommand, RobotController, RobotReference,
+    StopReason,
 };
 use crate::units::ArenaMap;
 
@@ -30,6 +37,8 @@ pub struct RobotIn {
     /// In the swarm: tracked, connected and not held by the operator; the others are stopped
     /// and stay obstacles at `pose`.
     pub active: bool,
+    /// Its reference (m) at its previous tick, when it was driven then.
+    pub previous_reference_m: Option<[f64; 2]>,
 }
 
 /// What to do with one robot this tick.
@@ -63,8 +72,12 @@ pub struct StepOut {
     pub tracking_error_m: Vec<Option<f64>>,
     /// Rows for `commands.csv`, one per driven robot.
     pub rows: Vec<CommandRow>,
-    /// Reference points to keep near their robots after the swarm's step.
-    pub leash: Vec<Leash>,
+    /// Every robot with a usable pose, for the shaping of the references after the swarm's
+    /// step (the stopped ones are obstacles).
+    pub references: Vec<ReferenceRobot>,
+    /// Each robot's reference this tick (m) when it is driven (its next tick's
+    /// `previous_reference_m`).
+    pub reference_m: Vec<Option<[f64; 2]>>,
     /// Detail of the `safety_stop` event when the safety layer fell back.
     pub safety_event: Option<SafetyStop>,
     pub stats: StepStats,
@@ -92,6 +105,7 @@ fn stop_why(s: &StopReason) -> StopWhy {
 #[derive(Debug)]
 pub struct Stepper {
     ctl: RobotController,
+    shape: ReferenceShape,
     poses: Vec<Pose>,
     refs: Vec<RobotReference>,
     active: Vec<bool>,
@@ -100,10 +114,11 @@ pub struct Stepper {
 }
 
 impl Stepper {
-    pub fn new(ctl: RobotController) -> Self {
+    pub fn new(ctl: RobotController, shape: ReferenceShape) -> Self {
         let n = ctl.robot_count();
         Self {
             ctl,
+            shape,
             poses: Vec::with_capacity(n),
             refs: Vec::with_capacity(n),
             active: Vec::with_capacity(n),
@@ -112,11 +127,17 @@ impl Stepper {
                 robots: Vec::with_capacity(n),
                 tracking_error_m: Vec::with_capacity(n),
                 rows: Vec::with_capacity(n),
-                leash: Vec::with_capacity(n),
+                references: Vec::with_capacity(n),
+                reference_m: Vec::with_capacity(n),
                 safety_event: None,
                 stats: StepStats::default(),
             },
         }
+    }
+
+    /// How the references are shaped.
+    pub fn shape(&self) -> &ReferenceShape {
+        &self.shape
     }
 
     /// The robot controller's configuration.
@@ -124,57 +145,55 @@ impl Stepper {
         self.ctl.config()
     }
 
-    /// One tick `seq`: `positions` are the swarm's agents (core units), `control` the
-    /// controller's inputs at them (core units per time unit), `time_unit_s` seconds per time
-    /// unit. Every robot in `robots` gets a command or a stop.
+    /// One tick `seq`: `positions` are the swarm's agents (core units). Every robot in
+    /// `robots` gets a command or a stop.
     pub fn step(
         &mut self,
         arena: &ArenaMap,
-        time_unit_s: f64,
         seq: u64,
         robots: &[RobotIn],
         positions: &[f64],
-        control: &[f64],
     ) -> &StepOut {
-        self.load(arena, time_unit_s, robots, positions, control);
+        self.load(arena, robots, positions);
         self.filter(robots);
         self.swarm_figures(arena);
-        self.emit(arena, seq, robots);
+        self.emit(seq, robots);
         &self.out
     }
 
-    /// The robots' poses, whether each is in the swarm, and their references (position and
-    /// velocity in metres) from the swarm's reference points and the controller's inputs.
-    fn load(
-        &mut self,
-        arena: &ArenaMap,
-        time_unit_s: f64,
-        robots: &[RobotIn],
-        positions: &[f64],
-        control: &[f64],
-    ) {
+    /// The robots' poses, whether each is in the swarm, and their references: the position
+    /// from the swarm's reference point, the velocity from its motion since the previous tick.
+    fn load(&mut self, arena: &ArenaMap, robots: &[RobotIn], positions: &[f64]) {
         self.poses.clear();
         self.refs.clear();
         self.active.clear();
-        let finite = |a: [f64; 2]| a.iter().all(|x| x.is_finite());
+        self.out.reference_m.clear();
+        let period_s = self.ctl.config().safety.dt;
         for r in robots {
+            let active = r.active && r.pose.is_finite();
             self.poses.push(r.pose);
-            self.active.push(r.active && r.pose.is_finite());
+            self.active.push(active);
             let i = r.ref_index;
             let at = |k: usize| positions.get(k).copied().unwrap_or(0.0);
             let p = arena.to_m([at(2 * i), at(2 * i + 1)]);
-            let u = [
-                control.get(2 * i).copied().unwrap_or(0.0),
-                control.get(2 * i + 1).copied().unwrap_or(0.0),
-            ];
-            let v = arena.vel_to_m_s(u, time_unit_s);
+            let p = Vector2::new(p[0], p[1]);
+            let velocity = match r.previous_reference_m {
+                Some(q) if active => {
+                    let v = (p - Vector2::new(q[0], q[1])) / period_s;
+                    let (n, cap) = (v.norm(), self.shape.max_speed);
+                    if !n.is_finite() {
+                        Vector2::zeros()
+                    } else if n > cap {
+                        v * (cap / n)
+                    } else {
+                        v
+                    }
+                }
+                _ => Vector2::zeros(),
+            };
             self.refs.push(RobotReference {
-                position: Vector2::new(p[0], p[1]),
-                velocity: if finite(v) {
-                    Vector2::new(v[0], v[1])
-                } else {
-                    Vector2::zeros()
-                },
+                position: p,
+                velocity,
             });
         }
     }
@@ -187,7 +206,7 @@ impl Stepper {
         out.robots.clear();
         out.tracking_error_m.clear();
         out.rows.clear();
-        out.leash.clear();
+        out.references.clear();
         out.safety_event = None;
         out.stats = StepStats {
             min_dist: f64::INFINITY,
@@ -250,12 +269,24 @@ impl Stepper {
         }
     }
 
-    /// Each robot's drive command (or stop), its leash and its `commands.csv` row.
-    fn emit(&mut self, arena: &ArenaMap, seq: u64, robots: &[RobotIn]) {
+    /// Each robot's drive command (or stop), its part in the references' shaping and its
+    /// `commands.csv` row.
+    fn emit(&mut self, seq: u64, robots: &[RobotIn]) {
         let out = &mut self.out;
-        let tc = self.ctl.config().tracking;
-        let core_per_m = std::f64::consts::FRAC_PI_2 / (arena.width_m / 2.0);
+        let b = self.ctl.config().tracking.b;
         let dseq = (seq + 1) as u32;
+        out.reference_m.resize(self.commands.len(), None);
+        out.reference_m.iter_mut().for_each(|r| *r = None);
+        for (i, pose) in self.poses.iter().enumerate() {
+            if pose.is_finite() {
+                let p_b = point_b(pose, b);
+                out.references.push(ReferenceRobot {
+                    index: robots[i].ref_index,
+                    point_b_m: [p_b.x, p_b.y],
+                    driven: self.active[i],
+                });
+            }
+        }
         for (i, c) in self.commands.iter().enumerate() {
             if !self.active[i] {
                 out.robots.push(RobotOut::Stop);
@@ -270,13 +301,7 @@ impl Stepper {
             let clamped = stopped || (c.safe_u_b - c.nominal_u_b).norm() > CLAMP_REPORT_M_S;
             out.stats.safety_stops += u64::from(stopped);
             out.stats.safety_clamps += u64::from(clamped);
-            let pose = self.poses[i];
-            let p_b = pose.position() + tc.b * pose.heading();
-            out.leash.push(Leash {
-                index: r.ref_index,
-                centre: arena.to_core([p_b.x, p_b.y]),
-                radius: tc.leash_distance * core_per_m,
-            });
+            out.reference_m[i] = Some([self.refs[i].position.x, self.refs[i].position.y]);
             let wheels = [c.wheels.left, c.wheels.right];
             out.robots.push(RobotOut::Drive(Drive {
                 epoch: 0, // the link sets the epoch
@@ -309,41 +334,35 @@ mod tests {
         let cfg = crate::config::Config::from_layers(None, &[]).unwrap();
         let rc = crate::config::robot_control::controller_config(&cfg).unwrap();
         let ctl = RobotController::new(rc, n).unwrap();
-        (Stepper::new(ctl), ArenaMap::new(&cfg.arena))
+        let shape = crate::config::robot_control::reference_shape(&cfg);
+        (Stepper::new(ctl, shape), ArenaMap::new(&cfg.arena))
     }
 
     /// Two robots side by side facing +x, references 1 cm ahead of their point B (`b` ahead
-    /// of the axle) moving at +x.
-    fn inputs(arena: &ArenaMap, b: f64) -> (Vec<RobotIn>, Vec<f64>, Vec<f64>) {
-        let robots = vec![
-            RobotIn {
-                id: 3,
-                ref_index: 1,
-                pose: Pose::new(-0.5, 0.3, 0.0),
-                active: true,
-            },
-            RobotIn {
-                id: 7,
-                ref_index: 2,
-                pose: Pose::new(-0.5, -0.3, 0.0),
-                active: true,
-            },
-        ];
+    /// of the axle), each having moved 2.5 mm along +x since the previous tick (0.05 m/s at
+    /// 20 Hz).
+    fn inputs(arena: &ArenaMap, b: f64) -> (Vec<RobotIn>, Vec<f64>) {
+        let refs = [[-0.5 + b + 0.01, 0.3], [-0.5 + b + 0.01, -0.3]];
+        let robot = |id, ref_index, y, r: [f64; 2]| RobotIn {
+            id,
+            ref_index,
+            pose: Pose::new(-0.5, y, 0.0),
+            active: true,
+            previous_reference_m: Some([r[0] - 0.0025, r[1]]),
+        };
+        let robots = vec![robot(3, 1, 0.3, refs[0]), robot(7, 2, -0.3, refs[1])];
         let mut positions = vec![0.0, 0.0];
-        for p in [[-0.5 + b + 0.01, 0.3], [-0.5 + b + 0.01, -0.3]] {
+        for p in refs {
             positions.extend_from_slice(&arena.to_core(p));
         }
-        // +0.05 m/s along x at every agent
-        let u = arena.to_core([0.05, 0.0])[0] * 1.0;
-        let control = vec![u, 0.0, u, 0.0, u, 0.0];
-        (robots, positions, control)
+        (robots, positions)
     }
 
     #[test]
     fn robots_following_references_ahead_drive_forward_unclamped() {
         let (mut s, arena) = stepper(2);
-        let (robots, positions, control) = inputs(&arena, s.config().tracking.b);
-        let out = s.step(&arena, 1.0, 41, &robots, &positions, &control);
+        let (robots, positions) = inputs(&arena, s.config().tracking.b);
+        let out = s.step(&arena, 41, &robots, &positions);
         assert_eq!(out.robots.len(), 2);
         for (o, row) in out.robots.iter().zip(&out.rows) {
             let RobotOut::Drive(d) = o else {
@@ -362,19 +381,58 @@ mod tests {
         assert!((out.stats.min_dist - 0.6).abs() < 1e-9);
         assert_eq!(out.stats.outside, 0);
         assert_eq!(out.stats.track_err_n, 2);
-        // the references are leashed to the robots' point B
+        // both references go to the shaping, driven, with their robots' point B
         assert_eq!(
-            out.leash.iter().map(|l| l.index).collect::<Vec<_>>(),
-            [1, 2]
+            out.references
+                .iter()
+                .map(|r| (r.index, r.driven))
+                .collect::<Vec<_>>(),
+            [(1, true), (2, true)]
         );
+        let b = s.config().tracking.b;
+        assert!((out.references[0].point_b_m[0] - (-0.5 + b)).abs() < 1e-12);
+        let want = arena.to_m([positions[2], positions[3]]);
+        assert_eq!(out.reference_m[0], Some(want));
+    }
+
+    #[test]
+    fn a_reference_at_rest_gives_a_robot_at_rest_and_a_jump_is_capped() {
+        let (mut s, arena) = stepper(2);
+        let (mut robots, positions) = inputs(&arena, s.config().tracking.b);
+        // references exactly at the robots' point B, not moving: nothing to do
+        let b = s.config().tracking.b;
+        let mut at_b = vec![0.0, 0.0];
+        for r in &mut robots {
+            let p = [r.pose.x + b, r.pose.y];
+            r.previous_reference_m = Some(p);
+            at_b.extend_from_slice(&arena.to_core(p));
+        }
+        let out = s.step(&arena, 1, &robots, &at_b);
+        for o in &out.robots {
+            let RobotOut::Drive(d) = o else {
+                panic!("{o:?}")
+            };
+            assert!(d.v_m_s.abs() < 1e-9 && d.omega_rad_s.abs() < 1e-9, "{d:?}");
+        }
+        // a reference that jumped 1 m since the previous tick feeds forward at most the
+        // references' speed: the command stays below it plus the feedback on 1 cm
+        robots[0].previous_reference_m = Some([-1.5, 0.3]);
+        let out = s.step(&arena, 2, &robots, &positions);
+        let cap = s.shape().max_speed + s.config().tracking.gains.k1 * 0.01 + 1e-9;
+        assert!(out.rows[0].v_m_s <= cap, "{:?}", out.rows[0]);
+        // no previous reference (the robot's first driven tick): feedback only
+        robots[0].previous_reference_m = None;
+        let out = s.step(&arena, 3, &robots, &positions);
+        let want = s.config().tracking.gains.k1 * 0.01;
+        assert!((out.rows[0].v_m_s - want).abs() < 1e-9, "{:?}", out.rows[0]);
     }
 
     #[test]
     fn an_inactive_robot_is_stopped_and_robots_too_close_are_clamped() {
         let (mut s, arena) = stepper(2);
-        let (mut robots, positions, control) = inputs(&arena, s.config().tracking.b);
+        let (mut robots, positions) = inputs(&arena, s.config().tracking.b);
         robots[1].active = false;
-        let out = s.step(&arena, 1.0, 0, &robots, &positions, &control);
+        let out = s.step(&arena, 0, &robots, &positions);
         assert!(matches!(out.robots[0], RobotOut::Drive(_)));
         assert_eq!(out.robots[1], RobotOut::Stop);
         assert_eq!(out.tracking_error_m[1], None);
@@ -388,7 +446,9 @@ mod tests {
         let mut positions = vec![0.0, 0.0];
         positions.extend_from_slice(&arena.to_core([0.2, 0.0]));
         positions.extend_from_slice(&arena.to_core([-0.2, 0.0]));
-        let out = s.step(&arena, 1.0, 5, &robots, &positions, &control);
+        robots[0].previous_reference_m = Some([0.1, 0.0]);
+        robots[1].previous_reference_m = Some([-0.1, 0.0]);
+        let out = s.step(&arena, 5, &robots, &positions);
         assert!(out.stats.safety_clamps >= 1, "{:?}", out.stats);
         assert!(out.rows.iter().any(|r| r.clamped == 1), "{:?}", out.rows);
     }
@@ -396,9 +456,9 @@ mod tests {
     #[test]
     fn a_non_finite_pose_stops_every_robot_this_tick() {
         let (mut s, arena) = stepper(2);
-        let (mut robots, positions, control) = inputs(&arena, s.config().tracking.b);
+        let (mut robots, positions) = inputs(&arena, s.config().tracking.b);
         robots[0].pose.x = f64::NAN;
-        let out = s.step(&arena, 1.0, 3, &robots, &positions, &control);
+        let out = s.step(&arena, 3, &robots, &positions);
         assert_eq!(out.robots, [RobotOut::Stop, RobotOut::Stop]);
         assert!(out.rows.is_empty());
         let ev = out.safety_event.clone().unwrap();

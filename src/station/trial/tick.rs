@@ -82,24 +82,20 @@ impl Supervisor {
                     && self.links.contains_key(&s.id)
                     && !self.latches.held(s.id)
                     && !paused,
+                previous_reference_m: s.reference_m,
             });
         }
     }
 
     /// Part of drive: robot commands from the pure stepper (every configured robot; the inactive
     /// ones are stopped and stay obstacles at their last pose) handed to the links with a
-    /// write receipt each, then the swarm step's message with the active robots' references
-    /// leashed to them.
+    /// write receipt each, then the swarm step's message with the robots for the shaping of
+    /// the references.
     fn drive_robots(&mut self, seq: u64, periods: u64) -> (Integrate, Vec<CommandRow>) {
         self.load_robot_inputs();
-        let step = self.stepper.step(
-            &self.arena,
-            self.time_unit_s,
-            seq,
-            &self.robot_inputs,
-            &self.run.positions,
-            &self.run.last.control,
-        );
+        let step = self
+            .stepper
+            .step(&self.arena, seq, &self.robot_inputs, &self.run.positions);
         let driven = step
             .robots
             .iter()
@@ -127,9 +123,19 @@ impl Supervisor {
             if let Some(e) = step.tracking_error_m[i] {
                 s.tracking_error_m = Some(e);
             }
+            s.reference_m = step.reference_m[i];
+        }
+        for row in &step.rows {
+            let r = self.robot_inputs.iter().find(|r| r.id == row.robot);
+            let s = self.slots.iter_mut().find(|s| s.id == row.robot);
+            if let (Some(r), Some(s)) = (r, s) {
+                let p = [r.pose.x, r.pose.y];
+                s.figures
+                    .record(self.run.t, p, row.tracking_error_m, row.clamped == 1);
+            }
         }
         let (st, safety_event) = (step.stats, step.safety_event.clone());
-        let (leash, rows) = (step.leash.clone(), step.rows.clone());
+        let (references, rows) = (step.references.clone(), step.rows.clone());
         let c = &mut self.run.counters;
         c.safety_clamps += st.safety_clamps;
         c.safety_stops += st.safety_stops;
@@ -152,7 +158,7 @@ impl Supervisor {
                 seq,
                 periods,
                 control: self.run.last.control.clone(),
-                leash,
+                references,
             },
             rows,
         )
