@@ -80,7 +80,8 @@ pub enum TrialAction {
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,
-        /// Run through the station in lockstep with K simulated robots (loopback TCP).
+        /// Run through the station with K simulated robots (loopback TCP): lockstep, unless
+        /// --set station.mode="realtime".
         #[arg(long)]
         robots: Option<usize>,
     },

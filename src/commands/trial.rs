@@ -22,14 +22,19 @@ pub fn run(action: TrialAction, log: &LogOptions) -> anyhow::Result<()> {
             robots,
         } => match robots {
             Some(k) => {
-                let mut set = set;
-                set.push("station.mode=\"lockstep\"".into());
-                set.push("station.listen=\"127.0.0.1:0\"".into());
-                set.push(format!(
-                    "robots.ids=[{}]",
-                    (1..=k).map(|i| i.to_string()).collect::<Vec<_>>().join(",")
-                ));
-                set.push("robots.initial=[]".into());
+                // lockstep on a free port with robots 1..=K on a circle, unless --set says
+                // otherwise (e.g. station.mode="realtime")
+                let mut all = vec![
+                    "station.mode=\"lockstep\"".to_string(),
+                    "station.listen=\"127.0.0.1:0\"".to_string(),
+                    format!(
+                        "robots.ids=[{}]",
+                        (1..=k).map(|i| i.to_string()).collect::<Vec<_>>().join(",")
+                    ),
+                    "robots.initial=[]".to_string(),
+                ];
+                all.extend(set);
+                let set = all;
                 let cfg = Config::load(Some(&scenario), &set)?;
                 super::logging::init(log, &cfg.log)?;
                 station_trial(cfg, Some(out))

@@ -454,6 +454,13 @@ mod tests {
         assert!(err("", &["safety.gamma=100"]).starts_with("safety.gamma:"));
         assert!(err("", &["safety.max_speed_m_s=0"]).starts_with("safety.max_speed_m_s:"));
         assert!(err("", &["safety.arena_margin_m=0.98"]).starts_with("safety.arena_margin_m:"));
+        // the references' shaping: no faster than the robots may drive
+        let e = err("", &["tracking.reference_speed_m_s=0.3"]);
+        assert!(e.starts_with("tracking.reference_speed_m_s: must be at most safety.max_speed_m_s"));
+        assert!(err("", &["tracking.reference_speed_m_s=0"])
+            .starts_with("tracking.reference_speed_m_s:"));
+        assert!(err("", &["tracking.reference_margin_m=-0.1"])
+            .starts_with("tracking.reference_margin_m:"));
         assert!(err("", &["sim.dt=0"]).starts_with("sim.dt:"));
         assert!(err("", &["sim.dt=inf"]).starts_with("sim.dt:"));
         assert!(err("", &["grid.dim=3"]).starts_with("desired.modes[0].mean"));

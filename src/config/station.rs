@@ -442,7 +442,20 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
     positive("tracking.b_m", c.tracking.b_m)?;
     positive("tracking.gain", c.tracking.gain)?;
     positive("tracking.leash_m", c.tracking.leash_m)?;
-    positive("tracking.reference_speed_m_s", c.tracking.reference_speed_m_s)?;
+    positive("safety.min_distance_m", c.safety.min_distance_m)?;
+    if !(c.safety.arena_margin_m.is_finite() && c.safety.arena_margin_m >= 0.0)
+        || 2.0 * c.safety.arena_margin_m >= c.arena.width_m.min(c.arena.height_m)
+    {
+        return Err(ConfigError::invalid(
+            "safety.arena_margin_m",
+            "must be >= 0 and leave room inside the arena",
+        ));
+    }
+    controller_config(c)?;
+    positive(
+        "tracking.reference_speed_m_s",
+        c.tracking.reference_speed_m_s,
+    )?;
     if c.tracking.reference_speed_m_s > c.safety.max_speed_m_s {
         return Err(ConfigError::invalid(
             "tracking.reference_speed_m_s",
@@ -458,16 +471,6 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
             "must be >= 0",
         ));
     }
-    positive("safety.min_distance_m", c.safety.min_distance_m)?;
-    if !(c.safety.arena_margin_m.is_finite() && c.safety.arena_margin_m >= 0.0)
-        || 2.0 * c.safety.arena_margin_m >= c.arena.width_m.min(c.arena.height_m)
-    {
-        return Err(ConfigError::invalid(
-            "safety.arena_margin_m",
-            "must be >= 0 and leave room inside the arena",
-        ));
-    }
-    controller_config(c)?;
     if c.recording.positions_every == 0 {
         return Err(ConfigError::invalid(
             "recording.positions_every",
