@@ -50,13 +50,15 @@
       const driving = r.observed ? '<span class="badge b-running">driving</span>' : '<span class="badge b-unobserved" title="connected, but the camera does not see it: not steered">unobserved</span>';
       const state = r.held ? '<span class="badge b-held">held</span>' : (r.connected ? (live ? driving : '<span class="badge">ready</span>') : '<span class="badge b-unknown">offline</span>');
       const f = r.figures || {};
-      const settled = f.settled_t === null || f.settled_t === undefined ? '-' : 't ' + fmt(f.settled_t, 2);
+      const settled = f.settled_t === null || f.settled_t === undefined ? '-' : fmt(f.settled_t, 1);
+      const recent = f.recent_tracking_error_m === null || f.recent_tracking_error_m === undefined ? '' : `; median of the last 2 time units ${fmt(f.recent_tracking_error_m, 3)} m`;
+      const whole = f.clamped_pct === null || f.clamped_pct === undefined ? '' : `; whole trial ${fmt(f.clamped_pct, 1)} %`;
       tr.innerHTML = `<td>${esc(r.id)}</td><td>${fmt(r.rtt_ms, 1)}</td><td>${fmt(r.battery, 2)}</td>` +
-        `<td>${fmt(r.tracking_error, 3)}</td><td title="median tracking error over the last 2 time units, m">${fmt(f.recent_tracking_error_m, 3)}</td>` +
+        `<td title="tracking error at its last driven tick${recent}">${fmt(r.tracking_error, 3)}</td>` +
         `<td title="trial time since which it stayed within 0.05 m of one spot">${settled}</td>` +
-        `<td title="commands changed by the safety layer: last 2 time units (whole trial)">${fmt(f.recent_clamped_pct, 0)}${f.clamped_pct === null || f.clamped_pct === undefined ? '' : ' (' + fmt(f.clamped_pct, 0) + ')'}</td>` +
-        `<td>${r.found ? 'seen' : 'lost'}</td><td>${state}</td>` +
-        `<td class="nowrap">${r.held ? '<button class="small resume">resume</button>' : '<button class="small stop">stop</button>'} <button class="small calib" title="motor calibration (no trial may run)">calibrate</button></td>`;
+        `<td title="commands changed by the safety layer over the last 2 time units${whole}">${fmt(f.recent_clamped_pct, 0)}</td>` +
+        `<td class="nowrap">${state}${r.found ? '' : ' <span class="badge b-unknown" title="the camera lost it">lost</span>'}</td>` +
+        `<td class="nowrap">${r.held ? '<button class="small resume">resume</button>' : '<button class="small stop">stop</button>'} <button class="small calib" title="motor calibration (no trial may run)">calib</button></td>`;
       const b = tr.querySelector('.stop, .resume');
       b.onclick = async () => {
         const verb = r.held ? 'resume' : 'stop';
