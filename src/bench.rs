@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use crate::config::{validate_grid, ConfigError};
+use crate::config::{validate_grid, ConfigError, MAX_AGENTS};
 use crate::continuum::{
     ClosedLoop, ControlParams, DesiredSpec, InteractionMethod, KernelParams, LoopSetup, Mode,
     Sampling,
@@ -51,7 +51,7 @@ pub struct BenchReport {
     /// The pacing period (ms) when ticks were paced, and the warm-up before each deadline (us).
     pub period_ms: Option<f64>,
     pub warm_us: u64,
-    /// How U was sampled (`control.sampling`).
+    /// How U was sampled (`control.sampling`, `auto` resolved: `linear` or `cubic`).
     pub sampling: Sampling,
     /// Whole tick: desired density, estimate, field, sampling, interaction, Euler step.
     pub tick_us: Percentiles,
@@ -81,10 +81,10 @@ pub fn validate(a: &BenchArgs) -> Result<(), ConfigError> {
         },
         o => o,
     })?;
-    if a.agents == 0 || a.agents > 10_000_000 {
+    if a.agents == 0 || a.agents > MAX_AGENTS {
         return Err(ConfigError::invalid(
             "--agents",
-            format!("must be in 1..=10000000, got {}", a.agents),
+            format!("must be in 1..={MAX_AGENTS}, got {}", a.agents),
         ));
     }
     if a.ticks == 0 || a.ticks > 1_000_000 {
@@ -144,7 +144,8 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         dim: a.dim,
         mesh: a.mesh,
         bandwidth: a.bandwidth,
-        kernel: KernelParams::default(),
+        // the default kernel as a trial of this many agents runs it (mean-field strength)
+        kernel: KernelParams::default().effective(a.agents, a.interaction),
         control: ControlParams {
             sampling: a.sampling,
             ..ControlParams::default()
@@ -195,6 +196,7 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
     }
     let [mut d, mut e, mut f, mut s, mut i] = st;
     let mesh_pm = lp.interaction_method() == InteractionMethod::Mesh;
+    let sampling = lp.controller().sampling();
     let tick_us = Percentiles::of(&mut tick);
     let ns_per_agent = tick_us.p50 * 1e3 / a.agents as f64;
     BenchReport {
@@ -206,7 +208,7 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         interaction: format!("{:?}", lp.interaction_method()).to_lowercase(),
         period_ms: a.period_ms,
         warm_us: a.warm_us,
-        sampling: a.sampling,
+        sampling,
         tick_us,
         ns_per_agent,
         core_ns_per_agent: ns_per_agent * a.threads as f64,
@@ -225,7 +227,7 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         // controller's grid shares the density's forward transform.
         transforms_per_tick: 3
             + 2 * a.dim
-            + usize::from(a.sampling == Sampling::Cubic)
+            + usize::from(sampling == Sampling::Cubic)
             + if mesh_pm { a.dim } else { 0 },
         target_cpu: if cfg!(target_feature = "avx2") {
             "avx2"

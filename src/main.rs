@@ -20,7 +20,10 @@ fn main() -> ExitCode {
             let bad_sweep = e
                 .downcast_ref::<swarmlab::sweep::SweepError>()
                 .is_some_and(|s| s.is_bad_input());
-            if e.downcast_ref::<ConfigError>().is_some() || bad_sweep {
+            let refused = e
+                .downcast_ref::<swarmlab::headless::TrialError>()
+                .is_some_and(|t| t.is_bad_input());
+            if e.downcast_ref::<ConfigError>().is_some() || bad_sweep || refused {
                 ExitCode::from(2)
             } else {
                 ExitCode::FAILURE

@@ -7,10 +7,13 @@ use crate::config::{
     validate_bandwidth, validate_control, validate_grid, validate_kernel, ConfigError,
 };
 use crate::continuum::{
-    ControlParams, Controller, Desired, DesiredSpec, Grid, Kernel, KernelParams, Law,
+    ControlParams, Controller, Desired, DesiredSpec, Grid, InteractionMethod, Kernel, KernelParams,
+    Law, Sampling,
 };
 
-/// The snapshot input document.
+/// The snapshot input document: the grid, the bandwidth, the kernel, every key of `[control]`
+/// at the top level (`kp` required, the others default as in the configuration), the desired
+/// density and the positions.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SnapshotInput {
@@ -19,6 +22,15 @@ pub struct SnapshotInput {
     pub kp: f64,
     #[serde(default)]
     pub law: Law,
+    /// `control.rho_floor` (unset: the configuration's default).
+    #[serde(default)]
+    pub rho_floor: Option<f64>,
+    /// `control.speed_limit` (unset: none).
+    #[serde(default)]
+    pub speed_limit: Option<f64>,
+    /// `control.sampling` (unset: the configuration's default, `auto`).
+    #[serde(default)]
+    pub sampling: Option<Sampling>,
     pub bandwidth: f64,
     #[serde(default)]
     pub kernel: KernelParams,
@@ -46,12 +58,7 @@ pub fn parse(text: &str) -> Result<SnapshotInput, ConfigError> {
     validate_grid("snapshot", input.dim, input.mesh).map_err(|e| rename(e, "snapshot.", ""))?;
     validate_bandwidth("bandwidth", input.bandwidth)?;
     validate_kernel("kernel", &input.kernel)?;
-    let params = ControlParams {
-        law: input.law,
-        kp: input.kp,
-        ..ControlParams::default()
-    };
-    validate_control("control", &params).map_err(|e| rename(e, "control.", ""))?;
+    validate_control("control", &input.control()).map_err(|e| rename(e, "control.", ""))?;
     if input.positions.is_empty() {
         return Err(ConfigError::invalid(
             "positions",
@@ -85,6 +92,20 @@ pub fn parse(text: &str) -> Result<SnapshotInput, ConfigError> {
     Ok(input)
 }
 
+impl SnapshotInput {
+    /// The control parameters: the snapshot's keys over the configuration's defaults.
+    pub fn control(&self) -> ControlParams {
+        let d = ControlParams::default();
+        ControlParams {
+            law: self.law,
+            kp: self.kp,
+            rho_floor: self.rho_floor.unwrap_or(d.rho_floor),
+            speed_limit: self.speed_limit,
+            sampling: self.sampling.unwrap_or(d.sampling),
+        }
+    }
+}
+
 fn rename(e: ConfigError, from: &str, to: &str) -> ConfigError {
     match e {
         ConfigError::Invalid { key, reason } => ConfigError::Invalid {
@@ -115,13 +136,19 @@ impl SnapshotController {
     pub fn new(input: &SnapshotInput, agents: usize) -> Self {
         let d = input.dim;
         let grid = Grid::new(d, input.mesh);
-        let kernel = Kernel::new(input.kernel, d);
-        let params = ControlParams {
-            law: input.law,
-            kp: input.kp,
-            ..ControlParams::default()
-        };
-        let mut controller = Controller::new(grid, &kernel, input.bandwidth, params, agents as f64);
+        // the kernel as it acts on a swarm of this size (mean-field strength); the snapshot
+        // reports the direct interaction sums, so its agents interact pairwise
+        let kernel = Kernel::new(
+            input.kernel.effective(agents, InteractionMethod::Pairwise),
+            d,
+        );
+        let mut controller = Controller::new(
+            grid,
+            &kernel,
+            input.bandwidth,
+            input.control(),
+            agents as f64,
+        );
         // a validated spec cannot fail here; fall back to an empty field rather than panic
         if let Ok(mut desired) = Desired::new(&input.desired, d, agents as f64) {
             let (rd, rdt) = controller.desired_buffers();
@@ -232,6 +259,67 @@ mod tests {
         assert!(u.iter().zip(want).all(|(a, b)| (a - b).abs() <= 1e-12));
     }
 
+    /// OK with `extra` merged into its top level.
+    fn with(extra: serde_json::Value) -> String {
+        let mut doc: serde_json::Value = serde_json::from_str(OK).unwrap();
+        for (k, v) in extra.as_object().unwrap() {
+            doc[k] = v.clone();
+        }
+        doc.to_string()
+    }
+
+    #[test]
+    fn every_control_key_is_accepted() {
+        // every key `[control]` has, each off its default, comes back as the snapshot's control
+        let want = ControlParams {
+            law: Law::Paper,
+            kp: 7.0,
+            rho_floor: 0.02,
+            speed_limit: Some(0.05),
+            sampling: Sampling::Cubic,
+        };
+        let keys = serde_json::to_value(want).unwrap();
+        assert_eq!(keys.as_object().unwrap().len(), 5, "{keys}");
+        let input = parse(&with(keys)).unwrap();
+        assert_eq!(input.control(), want);
+        // unset keys are the configuration's defaults
+        let bare = parse(OK).unwrap().control();
+        let d = crate::config::Config::defaults().unwrap().control;
+        assert_eq!(
+            (bare.rho_floor, bare.speed_limit, bare.sampling),
+            (d.rho_floor, d.speed_limit, d.sampling)
+        );
+    }
+
+    #[test]
+    fn control_keys_act_on_the_velocities() {
+        let speeds = |extra: serde_json::Value| {
+            let out = evaluate(&parse(&with(extra)).unwrap());
+            out.velocities
+                .iter()
+                .map(|u| u.iter().map(|x| x * x).sum::<f64>().sqrt())
+                .collect::<Vec<_>>()
+        };
+        let free = speeds(serde_json::json!({}));
+        assert!(free.iter().any(|s| *s > 0.05), "{free:?}");
+        let capped = speeds(serde_json::json!({"speed_limit": 0.05}));
+        assert!(capped.iter().all(|s| *s <= 0.05 + 1e-12), "{capped:?}");
+        // M = 32, sigma = 0.3: auto resolves to cubic (linear is off by more than 1 %)
+        let grid = Grid::new(2, 32);
+        assert_eq!(Sampling::Auto.resolve(&grid, 0.3), Sampling::Cubic);
+        assert_eq!(
+            speeds(serde_json::json!({})),
+            speeds(serde_json::json!({"sampling": "cubic"}))
+        );
+        assert_ne!(free, speeds(serde_json::json!({"sampling": "linear"})));
+        // a floor above the estimate everywhere scales every velocity down
+        let floored = speeds(serde_json::json!({"rho_floor": 1.0}));
+        assert!(
+            floored.iter().zip(&free).all(|(a, b)| a <= b),
+            "{floored:?} {free:?}"
+        );
+    }
+
     #[test]
     fn bad_snapshots_name_the_field() {
         let e = |s: &str| parse(s).unwrap_err().to_string();
@@ -245,6 +333,16 @@ mod tests {
         assert!(e(&OK.replace("\"mesh\": 32", "\"mesh\": 2000")).starts_with("mesh:"));
         assert!(e(&OK.replace("0.3", "0.0")).starts_with("bandwidth:"));
         assert!(e(&OK.replace("\"kp\"", "\"kpp\"")).contains("unknown field `kpp`"));
+        for (extra, key) in [
+            (serde_json::json!({"rho_floor": 0.0}), "rho_floor:"),
+            (serde_json::json!({"rho_floor": 2.0}), "rho_floor:"),
+            (serde_json::json!({"speed_limit": -1.0}), "speed_limit:"),
+            (serde_json::json!({"sampling": "quadratic"}), "sampling:"),
+            (serde_json::json!({"law": "pid"}), "law:"),
+        ] {
+            let msg = e(&with(extra));
+            assert!(msg.starts_with(key), "{key} {msg}");
+        }
         assert!(e("{").starts_with("snapshot:") || e("{").contains("EOF"));
     }
 }

@@ -4,21 +4,30 @@ mod common;
 
 use common::*;
 
-fn short_run(name: &str, extra: &[&str]) -> (tempfile::TempDir, serde_json::Value) {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("run");
-    let sc = scenario(name);
+/// `trial run SCENARIO --out OUT --quiet EXTRA...` through the binary.
+fn trial_run(
+    scenario: &std::path::Path,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Output {
     let mut args = vec![
         "trial",
         "run",
-        sc.to_str().unwrap(),
+        scenario.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
         "--quiet",
     ];
-    args.extend_from_slice(&["--set", "grid.mesh=64", "--set", "sim.duration=1.5"]);
     args.extend_from_slice(extra);
-    let o = run(&args);
+    run(&args)
+}
+
+fn short_run(name: &str, extra: &[&str]) -> (tempfile::TempDir, serde_json::Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let mut args = vec!["--set", "grid.mesh=64", "--set", "sim.duration=1.5"];
+    args.extend_from_slice(extra);
+    let o = trial_run(&scenario(name), &out, &args);
     assert!(o.status.success(), "{name}: {}", stderr(&o));
     let summary = read_json(&out.join("summary.json"));
     (dir, summary)
@@ -73,6 +82,50 @@ fn short_scenarios_reduce_the_error_and_write_every_file() {
 }
 
 #[test]
+fn the_stability_guard_refuses_or_watches_an_unstable_trial() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let sc = scenario("monomodal-regulation");
+    let args = |extra: &[&'static str]| {
+        let mut a = vec![
+            "--set",
+            "grid.mesh=64",
+            "--set",
+            "sim.duration=2",
+            // the interaction of 10^4 agents without the mean-field normalisation
+            "--set",
+            "kernel.strength=100",
+        ];
+        a.extend_from_slice(extra);
+        trial_run(&sc, &out, &a)
+    };
+    // refused at the start: exit status 2, the keys named, nothing written
+    let o = args(&[]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("kernel.reference_agents"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists());
+    // run anyway and watched: it ends early as unstable, not with a high E
+    let o = args(&["--set", "sim.stability=\"watch\""]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = read_json(&out.join("summary.json"));
+    assert_eq!(s["reason"], "unstable", "{s}");
+    assert_eq!(s["instability"]["cause"], "step", "{s}");
+    assert!(s["ticks"].as_u64().unwrap() < 200, "{s}");
+    assert!(s["max_step"].as_f64().unwrap() > s["step_limit"].as_f64().unwrap());
+    // a stable trial says so
+    let (_, s) = short_run("monomodal-regulation", &[]);
+    assert_eq!(s["reason"], "completed");
+    assert!(
+        s["instability"].is_null() && s["step_limit"].as_f64() == Some(0.4),
+        "{s}"
+    );
+}
+
+#[test]
 fn runs_are_deterministic() {
     let (a, _) = short_run("monomodal-tracking", &["--set", "agents.init=random"]);
     let (b, _) = short_run("monomodal-tracking", &["--set", "agents.init=random"]);
@@ -94,16 +147,7 @@ fn one_and_three_dimensional_trials_run() {
         .replace("kappa = [0.0, 0.0, 0.0]", "kappa = [1.0, 1.0, 1.0]");
         let file = dir.path().join(format!("d{dim}.toml"));
         std::fs::write(&file, toml).unwrap();
-        let o = run(&[
-            "trial",
-            "run",
-            file.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--quiet",
-            "--set",
-            "sim.duration=1",
-        ]);
+        let o = trial_run(&file, &out, &["--set", "sim.duration=1"]);
         assert!(o.status.success(), "dim {dim}: {}", stderr(&o));
         let s = read_json(&out.join("summary.json"));
         assert!(
@@ -165,8 +209,10 @@ fn bad_input_is_a_one_line_error_with_status_2_and_writes_nothing() {
 #[test]
 fn snapshot_evaluates_and_rejects_bad_documents() {
     let dir = tempfile::tempdir().unwrap();
+    // the kernel's strength for these 4 agents themselves (reference_agents = N)
     let good = r#"{"dim": 2, "mesh": 64, "kp": 10.0, "law": "tracking", "bandwidth": 0.3,
-        "kernel": {"kind": "repulsive", "length": 1.0, "strength": 1.0, "images": 2},
+        "kernel": {"kind": "repulsive", "length": 1.0, "strength": 1.0, "images": 2,
+                   "reference_agents": 4},
         "desired": {"modes": [{"mean": [0.0, 0.0], "kappa": [1.5, 1.5], "weight": 1.0}]},
         "positions": [[1.0, 1.0], [-1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]]}"#;
     let f = dir.path().join("snap.json");
@@ -198,12 +244,70 @@ fn snapshot_evaluates_and_rejects_bad_documents() {
             good.replace("\"bandwidth\": 0.3", "\"bandwidth\": -0.3"),
             "bandwidth",
         ),
+        (
+            good.replace("\"kp\": 10.0", "\"kp\": 10.0, \"rho_floor\": 0"),
+            "rho_floor",
+        ),
+        (
+            good.replace("\"kp\": 10.0", "\"kp\": 10.0, \"speed_limit\": 0"),
+            "speed_limit",
+        ),
+        (
+            good.replace("\"kp\": 10.0", "\"kp\": 10.0, \"sampling\": \"nearest\""),
+            "sampling",
+        ),
     ] {
         std::fs::write(&f, bad).unwrap();
         let o = run(&["control", "--snapshot", f.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(2), "{key}");
         assert!(stderr(&o).contains(key), "{key}: {}", stderr(&o));
     }
+}
+
+#[test]
+fn snapshot_takes_every_control_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let doc = r#"{"dim": 3, "mesh": 16, "kp": 10.0, "law": "tracking", "bandwidth": 0.5,
+        "rho_floor": 0.01, "speed_limit": LIMIT, "sampling": "SAMPLING",
+        "kernel": {"kind": "repulsive", "length": 1.0, "strength": 1.0, "images": 1,
+                   "reference_agents": 100},
+        "desired": {"modes": [{"mean": [0.0, 0.0, 0.0], "kappa": [1.5, 1.5, 1.5], "weight": 1.0}]},
+        "positions": [[1.0, 1.0, 0.5], [-1.0, 1.0, 0.0], [1.0, -1.0, -0.5], [-1.0, -1.0, 0.2]]}"#;
+    let f = dir.path().join("snap.json");
+    let speeds = |sampling: &str, limit: f64| {
+        let text = doc
+            .replace("SAMPLING", sampling)
+            .replace("LIMIT", &limit.to_string());
+        std::fs::write(&f, text).unwrap();
+        let o = run(&["control", "--snapshot", f.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        v["velocities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|u| {
+                let u: Vec<f64> = u
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
+                u.iter().map(|x| x * x).sum::<f64>().sqrt()
+            })
+            .collect::<Vec<f64>>()
+    };
+    let cubic = speeds("cubic", 1e3);
+    let slowest = cubic.iter().cloned().fold(f64::INFINITY, f64::min);
+    let limit = 0.5 * slowest;
+    let capped = speeds("cubic", limit);
+    assert!(
+        capped.iter().all(|s| (s - limit).abs() < 1e-9),
+        "speed limit {limit}: {capped:?}"
+    );
+    // d = 3 on a coarse grid: auto samples cubically
+    assert_eq!(speeds("auto", 1e3), cubic);
+    assert_ne!(speeds("linear", 1e3), cubic);
 }
 
 #[test]

@@ -40,7 +40,13 @@ pub fn run_trial(
         return py
             .detach(|| run_headless(&cfg, &out, HeadlessOptions { progress: false }))
             .map(|_| ())
-            .map_err(trial_error);
+            .map_err(|e| {
+                if e.is_bad_input() {
+                    config_error(e)
+                } else {
+                    trial_error(e)
+                }
+            });
     }
     py.detach(|| {
         let station = swarmlab::station::StationHandle::start(cfg).map_err(|e| match e {

@@ -160,6 +160,7 @@ pub enum BoardArg {
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum SamplingArg {
+    Auto,
     Cubic,
     Linear,
 }
@@ -167,6 +168,7 @@ pub enum SamplingArg {
 impl From<SamplingArg> for swarmlab::continuum::Sampling {
     fn from(a: SamplingArg) -> Self {
         match a {
+            SamplingArg::Auto => Self::Auto,
             SamplingArg::Cubic => Self::Cubic,
             SamplingArg::Linear => Self::Linear,
         }
@@ -264,8 +266,9 @@ pub struct BenchCmd {
     /// Milliseconds of fixed work per period for `--host-jitter`.
     #[arg(long, default_value_t = 2.0, value_parser = positive_seconds)]
     pub work_ms: f64,
-    /// How U is sampled at the agents (`control.sampling`).
-    #[arg(long, value_enum, default_value_t = SamplingArg::Linear)]
+    /// How U is sampled at the agents (`control.sampling`; `auto`, the default, picks linear or
+    /// cubic for the grid and bandwidth, and the report names the one it picked).
+    #[arg(long, value_enum, default_value_t = SamplingArg::Auto)]
     pub sampling: SamplingArg,
     /// Run `--host-jitter` under SCHED_FIFO at this priority (1..=99) with memory locked,
     /// as `[station.realtime]` runs the station (best effort: refusals are reported).

@@ -12,6 +12,7 @@ pub mod params;
 pub mod presets;
 mod ranges;
 pub mod robot_control;
+mod stability;
 pub mod station;
 
 use std::path::Path;
@@ -26,6 +27,7 @@ use ranges::in_range;
 pub use ranges::positive;
 pub(crate) use ranges::{validate_bandwidth, validate_control, validate_grid, validate_kernel};
 pub use robot_control::{RobotSafetyConfig, RobotTrackingConfig};
+pub use stability::{StepEstimate, MAX_KP_DT};
 pub use station::{
     next_port, pose_listen, ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig,
     RobotsConfig, StallPolicy, StationConfig,
@@ -78,6 +80,9 @@ type SectionCheck = fn(&Config) -> Result<(), ConfigError>;
 /// Largest grid, in nodes, the controller will plan.
 pub(crate) const MAX_NODES: usize = 1 << 24;
 
+/// Largest swarm a configuration describes (`agents.count`, `kernel.reference_agents`).
+pub(crate) const MAX_AGENTS: usize = 10_000_000;
+
 /// A configuration problem, always naming the key at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -129,6 +134,18 @@ pub struct SimConfig {
     pub dt: f64,
     pub duration: f64,
     pub interaction: InteractionMethod,
+    /// What the stability guard does with a configuration whose step it estimates too long.
+    pub stability: StabilityPolicy,
+}
+
+/// `sim.stability`: the stability guard's policy ([`Config::stability_problems`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StabilityPolicy {
+    /// `config check` and every trial start refuse it, naming the keys to change.
+    Refuse,
+    /// It runs; the trial is still watched and ends as `unstable` if its steps stay too long.
+    Watch,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -206,18 +223,22 @@ impl Config {
         Self::check_tree(&path.display().to_string(), tree)
     }
 
-    /// Every problem of a merged tree, as one [`ConfigError::Problems`].
+    /// Every problem of a merged tree, as one [`ConfigError::Problems`]: the keys' own, then
+    /// (for a tree without any) the stability guard's.
     pub fn check_tree(name: &str, tree: toml::Value) -> Result<Self, ConfigError> {
         let defaults = parse("config/default.toml", DEFAULT_TOML)?;
-        let problems = check::check_tree(tree.clone(), &defaults);
+        let mut problems = check::check_tree(tree.clone(), &defaults);
         if problems.is_empty() {
-            Self::from_tree(tree)
-        } else {
-            Err(ConfigError::Problems {
-                path: name.to_string(),
-                problems,
-            })
+            let cfg = Self::from_tree(tree)?;
+            problems = cfg.stability_problems();
+            if problems.is_empty() {
+                return Ok(cfg);
+            }
         }
+        Err(ConfigError::Problems {
+            path: name.to_string(),
+            problems,
+        })
     }
 
     /// Defaults, an optional file and environment overrides, merged (not yet checked).
@@ -302,10 +323,10 @@ impl Config {
         if self.sim.duration / self.sim.dt > 1e8 {
             return Err(ConfigError::invalid("sim.duration", "more than 1e8 ticks"));
         }
-        if self.agents.count == 0 || self.agents.count > 10_000_000 {
+        if self.agents.count == 0 || self.agents.count > MAX_AGENTS {
             return Err(ConfigError::invalid(
                 "agents.count",
-                format!("must be in 1..=10000000, got {}", self.agents.count),
+                format!("must be in 1..={MAX_AGENTS}, got {}", self.agents.count),
             ));
         }
         if self.output.positions_every == 0 {
@@ -315,6 +336,16 @@ impl Config {
             ));
         }
         Ok(())
+    }
+
+    /// The kernel as it acts on this configuration's swarm of `agents.count` agents (the
+    /// robots' reference agents included): `kernel.strength * kernel.reference_agents / N`,
+    /// 0 with `sim.interaction = "none"` ([`KernelParams::effective`]). Every path that runs a
+    /// configuration's swarm (headless trials, the station's controller and virtual swarm)
+    /// takes its kernel from here.
+    pub fn effective_kernel(&self) -> KernelParams {
+        self.kernel
+            .effective(self.agents.count, self.sim.interaction)
     }
 
     /// Number of ticks of the trial.

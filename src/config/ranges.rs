@@ -2,7 +2,7 @@
 //! configuration's sections use them, and so do the other inputs that carry the same values
 //! (a controller snapshot, `bench` arguments, live parameter patches).
 
-use super::{ConfigError, MAX_NODES};
+use super::{ConfigError, MAX_AGENTS, MAX_NODES};
 use crate::continuum::grid::MESH_RANGE;
 use crate::continuum::{ControlParams, KernelParams};
 
@@ -60,6 +60,12 @@ pub(crate) fn validate_kernel(key: &str, k: &KernelParams) -> Result<(), ConfigE
         return Err(ConfigError::invalid(
             format!("{key}.strength"),
             "must be finite",
+        ));
+    }
+    if k.reference_agents == 0 || k.reference_agents > MAX_AGENTS {
+        return Err(ConfigError::invalid(
+            format!("{key}.reference_agents"),
+            format!("must be in 1..={MAX_AGENTS}, got {}", k.reference_agents),
         ));
     }
     if k.images > 8 {

@@ -394,7 +394,11 @@ fn node_velocity_sampling_matches_sampling_w_over_rho() {
         let grid = Grid::new(dim, mesh);
         let kernel = Kernel::new(KernelParams::default(), dim);
         let total = grid.len() as f64;
-        let mut c = Controller::new(grid, &kernel, 0.4, ControlParams::default(), total);
+        let params = ControlParams {
+            sampling: Sampling::Linear,
+            ..ControlParams::default()
+        };
+        let mut c = Controller::new(grid, &kernel, 0.4, params, total);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
         let pos: Vec<f64> = (0..dim * 500).map(|_| rng.gen_range(-1.0..2.5)).collect();
         c.estimate(&pos);

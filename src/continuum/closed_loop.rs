@@ -37,6 +37,9 @@ pub struct TickReport {
     pub metrics: Metrics,
     pub stages: StageTimes,
     pub interaction_us: f64,
+    /// The largest displacement of an agent in the tick's Euler step, max_i |dt (v_i + u_i)|
+    /// (domain units).
+    pub max_step: f64,
 }
 
 /// A steppable closed loop; it reads no clock for its dynamics (wall time is only measured).
@@ -276,7 +279,13 @@ impl ClosedLoop {
             ebar_pct: self.tracker.update(l2),
             kl,
         };
-        euler_step(&mut self.positions, &self.drift, &self.control, self.dt);
+        let max_step = euler_step(
+            &mut self.positions,
+            &self.drift,
+            &self.control,
+            self.dt,
+            self.grid.dim(),
+        );
         let us = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e6;
         stages.desired_us = us(t0, t1);
         stages.density_us = us(t1, t2);
@@ -290,6 +299,7 @@ impl ClosedLoop {
             metrics,
             stages,
             interaction_us: if fused { us(t3, t4) } else { us(t4, t5) },
+            max_step,
         };
         self.tick += 1;
         report

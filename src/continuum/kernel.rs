@@ -5,6 +5,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::grid::{wrap, Grid, PERIOD};
+use super::swarm::InteractionMethod;
 
 /// Agents above this count split the pairwise sum across threads.
 const PAIRWISE_PARALLEL_MIN: usize = 512;
@@ -28,8 +29,11 @@ pub struct KernelParams {
     pub kind: KernelKind,
     /// L of the repulsive kernel.
     pub length: f64,
-    /// Multiplies f.
+    /// Multiplies f for a swarm of `reference_agents` agents (see [`KernelParams::effective`]).
     pub strength: f64,
+    /// The swarm size `strength` is given for: a swarm of N agents interacts with strength
+    /// `strength * reference_agents / N`, a mean field whose velocity does not grow with N.
+    pub reference_agents: usize,
     /// Periodic images per axis on each side: 2 sums offsets -2..=2 in every axis.
     pub images: usize,
     /// Morse Cr.
@@ -48,11 +52,39 @@ impl Default for KernelParams {
             kind: KernelKind::Repulsive,
             length: 1.0,
             strength: 1.0,
+            reference_agents: 100,
             images: 2,
             repulsion: 1.0,
             repulsion_length: 0.5,
             attraction: 0.5,
             attraction_length: 2.0,
+        }
+    }
+}
+
+impl KernelParams {
+    /// The kernel as it acts on a swarm of `agents` agents that interact by `interaction`:
+    /// the strength normalised as a mean field, `strength * reference_agents / agents`, and 0
+    /// when the agents do not interact (`none`), so that the controller, which compensates
+    /// the interaction it models, models the one the agents feel.
+    ///
+    /// With the normalisation the sum over all agents has the velocity of `reference_agents`
+    /// agents spread the same way, whatever the swarm size, so one configuration controls
+    /// 10^2 to 10^6 agents with the same time step. The result is normalised to this swarm
+    /// (its `reference_agents` is `agents`), so applying it again changes nothing, and a swarm
+    /// of exactly `reference_agents` keeps `strength` bit for bit.
+    pub fn effective(&self, agents: usize, interaction: InteractionMethod) -> KernelParams {
+        let agents = agents.max(1);
+        let strength = if interaction == InteractionMethod::None {
+            0.0
+        } else {
+            // the ratio first: it is exactly 1 when the sizes agree
+            self.strength * (self.reference_agents as f64 / agents as f64)
+        };
+        KernelParams {
+            strength,
+            reference_agents: agents,
+            ..*self
         }
     }
 }
@@ -216,6 +248,37 @@ mod tests {
             // the truncated image sum leaves exp(-(2 images + 1) pi) at the half period
             assert!(edge[0].abs() < 1e-6, "dim {dim}: {edge:?}");
         }
+    }
+
+    #[test]
+    fn a_swarm_interacts_with_the_mean_field_strength() {
+        let p = KernelParams {
+            strength: 0.3,
+            ..KernelParams::default()
+        };
+        let pairwise = InteractionMethod::Pairwise;
+        // the reference swarm keeps its strength bit for bit
+        assert_eq!(p.effective(100, pairwise), p);
+        let big = p.effective(10_000, InteractionMethod::Auto);
+        assert_eq!(big.strength, 0.3 * 0.01);
+        assert_eq!(big.reference_agents, 10_000);
+        // idempotent: an effective kernel is its own effective kernel
+        assert_eq!(big.effective(10_000, pairwise), big);
+        assert_eq!(p.effective(7, pairwise).strength, 0.3 * (100.0 / 7.0));
+        // agents that do not interact: the controller models no interaction either
+        assert_eq!(p.effective(100, InteractionMethod::None).strength, 0.0);
+        // the mean field: n agents split between two places push a probe at the origin as
+        // much whether n is 100 or 1000 (up to the probe's own share of N = n + 1)
+        let probe = |n: usize| {
+            let mut pos = vec![0.5; n / 2];
+            pos.extend(std::iter::repeat(-1.0).take(n / 2));
+            pos.push(0.0);
+            let mut out = vec![0.0; pos.len()];
+            Kernel::new(p.effective(n + 1, pairwise), 1).pairwise(&pos, &mut out);
+            out[n] * (n + 1) as f64 / n as f64
+        };
+        let (a, b) = (probe(100), probe(1000));
+        assert!(a.abs() > 0.1 && (a - b).abs() < 1e-12 * a.abs(), "{a} {b}");
     }
 
     #[test]

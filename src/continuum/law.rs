@@ -114,8 +114,11 @@ pub struct Controller {
     prefilter: Vec<f64>,
     /// Cubic B-spline coefficients of rho (cubic sampling only).
     rho_coef: Vec<f64>,
-    /// The sampling the last [`Self::compute`] prepared `w` (and `rho_coef`) for.
+    /// The sampling the last [`Self::compute`] prepared `w` (and `rho_coef`) for: `linear`
+    /// or `cubic` (`auto` resolved for the grid and bandwidth).
     prepared: Sampling,
+    /// KDE bandwidth, for resolving `auto` sampling.
+    sigma: f64,
     spec: Vec<Complex64>,
     spec2: Vec<Complex64>,
     v: Vec<Vec<f64>>,
@@ -195,7 +198,8 @@ impl Controller {
             source: field(),
             prefilter: bspline_prefilter(&spectral),
             rho_coef: field(),
-            prepared: params.sampling,
+            prepared: params.sampling.resolve(&grid, sigma),
+            sigma,
             spec: spectral.make_spectrum(),
             spec2: spectral.make_spectrum(),
             v: fields(),
@@ -223,6 +227,12 @@ impl Controller {
         &self.params
     }
 
+    /// The concrete sampling the next [`Self::compute`] prepares for (`control.sampling`,
+    /// `auto` resolved for this grid and bandwidth).
+    pub fn sampling(&self) -> Sampling {
+        self.params.sampling.resolve(&self.grid, self.sigma)
+    }
+
     /// Replaces the live parameters (validated by the caller); takes effect on the next field.
     pub fn set_params(&mut self, params: ControlParams) {
         self.params = params;
@@ -233,6 +243,7 @@ impl Controller {
         let full = self.full_counts;
         self.estimator = DensityEstimator::new(&self.spectral, sigma);
         self.estimator.set_full_counts(full);
+        self.sigma = sigma;
     }
 
     /// Whether [`Self::counts_hat`] must hold every mode of the counts' spectrum (particle-mesh
@@ -277,8 +288,9 @@ impl Controller {
     /// Flux w = rho U = -grad phi at the nodes, one grid field per axis (a diagnostic: it
     /// allocates).
     pub fn flux(&self) -> Vec<Vec<f64>> {
+        // `prepared` is resolved: `auto` never occurs
         match self.prepared {
-            Sampling::Linear => self.w.clone(),
+            Sampling::Linear | Sampling::Auto => self.w.clone(),
             Sampling::Cubic => self
                 .w
                 .iter()
@@ -358,7 +370,7 @@ impl Controller {
             self.target_entropy = target_entropy_sum(&self.rho_d, self.kl_floor());
         }
         let kp = self.params.kp;
-        self.prepared = self.params.sampling;
+        self.prepared = self.sampling();
         // the part of q that does not depend on rho is band-unlimited; with the target held
         // still its flux is solved once and the rest is band-limited
         let band2 = self.rho_band.saturating_mul(2);
@@ -533,17 +545,18 @@ impl Controller {
         let d = self.grid.dim();
         let floor = self.floor();
         let pairs = positions.chunks_exact(d).zip(out.chunks_exact_mut(d));
-        // the choice of sampler is made once per call, not per agent
+        // the choice of sampler is made once per call, not per agent; `prepared` is resolved
+        // (linear or cubic), so the last arms are the linear sampler's
         match self.prepared {
             Sampling::Cubic => pairs
                 .for_each(|(p, o)| sample_cubic(&self.grid, &self.w, &self.rho_coef, floor, p, o)),
-            Sampling::Linear if d == 2 && !self.u_nodes.is_empty() => {
+            _ if d == 2 && !self.u_nodes.is_empty() => {
                 sample_linear_nodes_2d(&self.grid, &self.u_nodes, positions, out)
             }
-            Sampling::Linear if !self.u_nodes.is_empty() => {
+            _ if !self.u_nodes.is_empty() => {
                 pairs.for_each(|(p, o)| sample_linear_nodes(&self.grid, &self.u_nodes, p, o))
             }
-            Sampling::Linear => {
+            _ => {
                 pairs.for_each(|(p, o)| sample_linear(&self.grid, &self.w, &self.rho, floor, p, o))
             }
         }

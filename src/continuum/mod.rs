@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod order;
 pub mod pairwise;
 pub mod sampling;
+pub mod stability;
 pub mod swarm;
 
 pub use closed_loop::{ClosedLoop, LoopSetup, TickReport};

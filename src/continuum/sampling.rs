@@ -13,13 +13,45 @@ use super::grid::Grid;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Sampling {
+    /// `linear` where it is within 1 % of exact interpolation for the grid and bandwidth at
+    /// hand, else `cubic` ([`Sampling::resolve`]).
+    #[default]
+    Auto,
     /// Cubic B-splines of w and rho, then w / max(rho, floor): fourth-order accurate; one more
     /// inverse transform per tick and 4^d nodes per agent. Use it in 3-D or on coarse meshes.
     Cubic,
     /// Multilinear interpolation of U at the 2^d surrounding nodes: second-order accurate, and
-    /// at the default d = 2, M = 200 already within about 0.3 % of exact (docs/controller.md).
-    #[default]
+    /// at d = 2, M = 200 already within about 0.3 % of exact (docs/controller.md).
     Linear,
+}
+
+/// The largest [`linear_error_index`] at which `auto` samples linearly, for d = 1, 2, 3.
+/// Measured on 99 clustered snapshots (fixed seeds, d = 1, 2, 3, M = 8 to 200, sigma = 0.2 to
+/// 1), multilinear sampling is off exact interpolation by at most 0.11 (d = 1), 0.09 (d = 2)
+/// and 0.14 (d = 3) times the index, so these keep it within about 0.9 %, 0.9 % and 0.6 %
+/// (docs/controller.md, "Sampling accuracy"; `auto_sampling_is_within_one_percent`).
+pub const AUTO_LINEAR_MAX_INDEX: [f64; 3] = [0.08, 0.1, 0.04];
+
+/// d (h / sigma)^2: multilinear interpolation misses a field smoothed at the KDE bandwidth
+/// sigma by about (k h)^2 / 8 per axis for its modes at k ~ 1 / sigma, so the relative error of
+/// U grows with this index (h = 2 pi / M, the grid spacing).
+pub fn linear_error_index(grid: &Grid, sigma: f64) -> f64 {
+    grid.dim() as f64 * (grid.spacing() / sigma).powi(2)
+}
+
+impl Sampling {
+    /// The concrete sampling (`linear` or `cubic`) on `grid` with KDE bandwidth `sigma`: `auto`
+    /// is `linear` when [`linear_error_index`] is at most [`AUTO_LINEAR_MAX_INDEX`] for the
+    /// grid's dimension (d = 2, M = 200, sigma = 0.4: 0.012), else `cubic` (d = 3, M = 32:
+    /// 0.72).
+    pub fn resolve(self, grid: &Grid, sigma: f64) -> Sampling {
+        let max = AUTO_LINEAR_MAX_INDEX[grid.dim().clamp(1, 3) - 1];
+        match self {
+            Sampling::Auto if linear_error_index(grid, sigma) <= max => Sampling::Linear,
+            Sampling::Auto => Sampling::Cubic,
+            other => other,
+        }
+    }
 }
 
 /// The cubic B-spline sampled at the integer nodes, in Fourier space: 2/3 + cos(k h) / 3 per
@@ -306,8 +338,15 @@ mod tests {
             .collect()
     }
 
-    /// A controller on a clustered random snapshot: three Gaussian clusters of spread 0.35.
-    fn snapshot(dim: usize, mesh: usize, n: usize, sampling: Sampling) -> (Controller, Vec<f64>) {
+    /// A controller with KDE bandwidth `sigma` on a clustered random snapshot: three Gaussian
+    /// clusters of spread 0.35.
+    fn snapshot(
+        dim: usize,
+        mesh: usize,
+        sigma: f64,
+        n: usize,
+        sampling: Sampling,
+    ) -> (Controller, Vec<f64>) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2024 + dim as u64);
         let centres: Vec<f64> = (0..3 * dim).map(|_| rng.gen_range(-2.5..2.5)).collect();
         let g = Normal::new(0.0, 0.35).unwrap();
@@ -325,7 +364,7 @@ mod tests {
             sampling,
             ..ControlParams::default()
         };
-        let mut c = Controller::new(grid, &kernel, 0.4, params, n as f64);
+        let mut c = Controller::new(grid, &kernel, sigma, params, n as f64);
         let spec = DesiredSpec {
             modes: vec![Mode {
                 mean: vec![0.3; dim],
@@ -345,9 +384,9 @@ mod tests {
     }
 
     /// Relative L2 difference of the sampled velocities from w / rho interpolated exactly.
-    fn error_against_trig(dim: usize, mesh: usize, sampling: Sampling) -> f64 {
+    fn error_against_trig(dim: usize, mesh: usize, sigma: f64, sampling: Sampling) -> f64 {
         let n = 150;
-        let (c, pos) = snapshot(dim, mesh, n, sampling);
+        let (c, pos) = snapshot(dim, mesh, sigma, n, sampling);
         let grid = c.grid();
         let rho = trig_interpolate(&grid, c.rho(), &pos);
         let w: Vec<Vec<f64>> = c
@@ -372,8 +411,8 @@ mod tests {
     #[test]
     fn cubic_sampling_matches_exact_trigonometric_interpolation() {
         for (dim, mesh, target) in [(1, 64, 0.01), (2, 64, 0.01), (3, 32, 0.01)] {
-            let cubic = error_against_trig(dim, mesh, Sampling::Cubic);
-            let linear = error_against_trig(dim, mesh, Sampling::Linear);
+            let cubic = error_against_trig(dim, mesh, 0.4, Sampling::Cubic);
+            let linear = error_against_trig(dim, mesh, 0.4, Sampling::Linear);
             assert!(
                 cubic < target,
                 "d = {dim}, M = {mesh}: cubic relative L2 {cubic}"
@@ -384,6 +423,37 @@ mod tests {
             );
             eprintln!("d = {dim}, M = {mesh}: relative L2 cubic {cubic:.2e}, linear {linear:.2e}");
         }
+    }
+
+    #[test]
+    fn auto_sampling_is_within_one_percent() {
+        // (d, M, sigma, what auto picks); the d = 3, M = 32 case is the d = 3 accuracy test
+        // going through the default sampling
+        use Sampling::{Cubic, Linear};
+        for (dim, mesh, sigma, picked) in [
+            (1, 24, 0.4, Cubic),
+            (1, 128, 0.4, Linear),
+            (2, 64, 0.4, Cubic),
+            (2, 96, 0.4, Linear),
+            (2, 200, 0.4, Linear),
+            (2, 200, 0.2, Linear),
+            (3, 32, 0.4, Cubic),
+        ] {
+            let grid = Grid::new(dim, mesh);
+            assert_eq!(Sampling::default(), Sampling::Auto);
+            assert_eq!(
+                Sampling::default().resolve(&grid, sigma),
+                picked,
+                "d = {dim}, M = {mesh}"
+            );
+            let err = error_against_trig(dim, mesh, sigma, Sampling::default());
+            assert!(
+                err < 0.01,
+                "d = {dim}, M = {mesh}, sigma = {sigma}: auto {err}"
+            );
+        }
+        // linear where auto picks cubic in 3-D is off by more than 1 %
+        assert!(error_against_trig(3, 32, 0.4, Linear) > 0.05);
     }
 
     #[test]

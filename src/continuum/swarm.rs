@@ -198,23 +198,47 @@ impl MeshInteraction {
     }
 }
 
-/// Forward Euler step x <- wrap(x + dt (v + u)).
-pub fn euler_step(positions: &mut [f64], interaction: &[f64], control: &[f64], dt: f64) {
+/// Forward Euler step x <- wrap(x + dt (v + u)) of agents in `dim` dimensions. Returns the
+/// largest displacement of the step, max_i |dt (v_i + u_i)| (Euclidean), which the stability
+/// watch compares with the bandwidth and the grid spacing.
+pub fn euler_step(
+    positions: &mut [f64],
+    interaction: &[f64],
+    control: &[f64],
+    dt: f64,
+    dim: usize,
+) -> f64 {
     let run = |x: &mut [f64], v: &[f64], u: &[f64]| {
-        for ((x, v), u) in x.iter_mut().zip(v).zip(u) {
-            *x = wrap(*x + dt * (v + u));
+        let mut largest = 0.0f64;
+        for ((x, v), u) in x
+            .chunks_exact_mut(dim)
+            .zip(v.chunks_exact(dim))
+            .zip(u.chunks_exact(dim))
+        {
+            let mut sq = 0.0;
+            for ((x, v), u) in x.iter_mut().zip(v).zip(u) {
+                let s = dt * (v + u);
+                sq += s * s;
+                *x = wrap(*x + s);
+            }
+            largest = largest.max(sq);
         }
+        largest
     };
-    if parallel_agents(positions.len()) {
-        const CHUNK: usize = 4 * AGENT_CHUNK;
+    // split by coordinates, as cheap per element as the gathers are per agent
+    let largest_sq = if parallel_agents(positions.len()) {
+        // whole agents per chunk
+        let chunk = 4 * AGENT_CHUNK * dim;
         positions
-            .par_chunks_mut(CHUNK)
-            .zip(interaction.par_chunks(CHUNK))
-            .zip(control.par_chunks(CHUNK))
-            .for_each(|((x, v), u)| run(x, v, u));
+            .par_chunks_mut(chunk)
+            .zip(interaction.par_chunks(chunk))
+            .zip(control.par_chunks(chunk))
+            .map(|((x, v), u)| run(x, v, u))
+            .reduce(|| 0.0, f64::max)
     } else {
-        run(positions, interaction, control);
-    }
+        run(positions, interaction, control)
+    };
+    largest_sq.sqrt()
 }
 
 /// Agents on a regular lattice filling Omega (uniform initial density): the smallest

@@ -1,5 +1,6 @@
 //! The headless trial runner behind `swarmlab trial run`: the closed loop stepped as fast as
-//! the machine allows, recorded with the recording writer (metrics, positions, timings).
+//! the machine allows, recorded with the recording writer (metrics, positions, timings), behind
+//! the stability guard and under the stability watch.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -7,8 +8,9 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 
 use crate::config::{AgentInit, Config};
+use crate::continuum::stability::{resolution, sustain_ticks, StabilityWatch};
 use crate::continuum::swarm::lattice;
-use crate::continuum::{ClosedLoop, LoopSetup};
+use crate::continuum::{ClosedLoop, LoopSetup, TickReport};
 use crate::recording::schema::{kind, MetricsRow, PositionRow, TimingRow};
 use crate::recording::{plots, Layout, Percentiles, RecordingWriter, Summary, WriteError};
 
@@ -25,6 +27,16 @@ pub enum TrialError {
     Write(#[from] WriteError),
     #[error("{0}")]
     Desired(#[from] crate::continuum::desired::DesiredError),
+    /// The stability guard refused the configuration before the trial started.
+    #[error("{0}")]
+    Refused(crate::config::ConfigError),
+}
+
+impl TrialError {
+    /// Whether the trial was refused for its input (a configuration error) rather than failed.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(self, TrialError::Refused(_))
+    }
 }
 
 /// Options of a headless run that are not part of the trial's configuration.
@@ -53,7 +65,7 @@ pub fn setup_from_config(cfg: &Config) -> LoopSetup {
         dim: cfg.grid.dim,
         mesh: cfg.grid.mesh,
         bandwidth: cfg.density.bandwidth,
-        kernel: cfg.kernel,
+        kernel: cfg.effective_kernel(),
         control: cfg.control,
         dt: cfg.sim.dt,
         interaction: cfg.sim.interaction,
@@ -108,12 +120,138 @@ impl PositionRows {
     }
 }
 
-/// Runs the trial to its end, writing the recording into `out`.
+/// The figures of a running trial: time series for the plots, extremes, tick times and the
+/// stability watch.
+struct Trace {
+    t: Vec<f64>,
+    ebar: Vec<f64>,
+    kl: Vec<f64>,
+    tick_us: Vec<f64>,
+    extremes: crate::recording::Extremes,
+    watch: StabilityWatch,
+    last: Option<TickReport>,
+}
+
+impl Trace {
+    fn new(cfg: &Config, ticks: usize) -> Self {
+        let spacing = 2.0 * std::f64::consts::PI / cfg.grid.mesh as f64;
+        Self {
+            t: Vec::with_capacity(ticks),
+            ebar: Vec::with_capacity(ticks),
+            kl: Vec::with_capacity(ticks),
+            tick_us: Vec::with_capacity(ticks),
+            extremes: Default::default(),
+            watch: StabilityWatch::new(
+                resolution(cfg.density.bandwidth, spacing),
+                sustain_ticks(cfg.control.kp, cfg.sim.dt),
+            ),
+            last: None,
+        }
+    }
+
+    /// Takes one tick; true once the trial is unstable.
+    fn push(&mut self, r: TickReport, us: f64) -> bool {
+        let m = r.metrics;
+        self.tick_us.push(us);
+        self.extremes.update(m.ebar_pct, m.kl);
+        self.t.push(r.t);
+        self.ebar.push(m.ebar_pct);
+        self.kl.push(m.kl);
+        self.last = Some(r);
+        self.watch.observe(r.tick, r.max_step, m.ebar_pct).is_some()
+    }
+
+    fn summary(&mut self, cfg: &Config, lp: &ClosedLoop, wall: f64) -> Summary {
+        let m = self.last.map(|r| r.metrics).unwrap_or_default();
+        let instability = self.watch.verdict().cloned();
+        Summary {
+            name: cfg.name.clone(),
+            id: None,
+            reason: if instability.is_some() {
+                "unstable"
+            } else {
+                "completed"
+            }
+            .into(),
+            final_ebar_pct: m.ebar_pct,
+            min_ebar_pct: self.extremes.min_ebar(),
+            final_l2_error_sq: m.l2_error_sq,
+            final_kl: m.kl,
+            max_kl: self.extremes.max_kl,
+            ticks: lp.tick(),
+            sim_time: lp.time(),
+            wall_time_s: wall,
+            tick_compute_us: Percentiles::of(&mut self.tick_us),
+            agents: cfg.agents.count,
+            interaction: format!("{:?}", lp.interaction_method()).to_lowercase(),
+            law: cfg.control.law.to_string(),
+            kp: cfg.control.kp,
+            bandwidth: cfg.density.bandwidth,
+            speed_limit: cfg.control.speed_limit,
+            max_step: Some(self.watch.max_step()),
+            step_limit: Some(self.watch.limit()),
+            instability,
+        }
+    }
+}
+
+fn progress_bar(cfg: &Config, ticks: u64, opts: HeadlessOptions) -> Option<indicatif::ProgressBar> {
+    opts.progress.then(|| {
+        let b = indicatif::ProgressBar::new(ticks);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{msg:>24} [{bar:40}] {pos}/{len} ticks, eta {eta}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b.set_message(cfg.name.clone());
+        b
+    })
+}
+
+/// Writes one tick's metrics, timing and (every `every` ticks) positions rows.
+fn record_tick(
+    rec: &mut RecordingWriter,
+    rows: &PositionRows,
+    every: u64,
+    r: &TickReport,
+    us: f64,
+    before: &[f64],
+) -> Result<(), WriteError> {
+    let m = r.metrics;
+    rec.metrics(MetricsRow {
+        tick: r.tick,
+        t: r.t,
+        l2_error_sq: m.l2_error_sq,
+        ebar_pct: m.ebar_pct,
+        kl: m.kl,
+        min_robot_distance_m: None,
+    })?;
+    rec.timing(TimingRow {
+        tick: r.tick,
+        compute_us: us,
+        latency_us: None,
+        interval_us: None,
+        skipped_periods: None,
+    })?;
+    if r.tick % every == 0 {
+        rows.write(rec, r.tick, r.t, before)?;
+    }
+    if r.tick % FLUSH_EVERY == 0 {
+        rec.flush()?;
+    }
+    Ok(())
+}
+
+/// Runs the trial to its end, writing the recording into `out`. A configuration the stability
+/// guard refuses is not started ([`TrialError::Refused`]); a trial the stability watch finds
+/// unstable ends there, with the reason `unstable`.
 pub fn run_headless(
     cfg: &Config,
     out: &Path,
     opts: HeadlessOptions,
 ) -> Result<Summary, TrialError> {
+    cfg.check_stability().map_err(TrialError::Refused)?;
     let io = |source| TrialError::Io {
         path: out.to_path_buf(),
         source,
@@ -124,58 +262,21 @@ pub fn run_headless(
     let rows = PositionRows::new(cfg);
     let every = cfg.output.positions_every.max(1) as u64;
     let ticks = cfg.ticks() as u64;
-    let bar = opts.progress.then(|| {
-        let b = indicatif::ProgressBar::new(ticks);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{msg:>24} [{bar:40}] {pos}/{len} ticks, eta {eta}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b.set_message(cfg.name.clone());
-        b
-    });
+    let bar = progress_bar(cfg, ticks, opts);
     let start = Instant::now();
-    let mut tick_us = Vec::with_capacity(ticks as usize);
-    let (mut t_series, mut e_series, mut kl_series) = (Vec::new(), Vec::new(), Vec::new());
-    let mut extremes = crate::recording::Extremes::default();
-    let mut last = None;
+    let mut trace = Trace::new(cfg, ticks as usize);
     let mut before = lp.positions().to_vec();
     for _ in 0..ticks {
         before.copy_from_slice(lp.positions());
         let t0 = Instant::now();
         let r = lp.step();
         let us = t0.elapsed().as_secs_f64() * 1e6;
-        tick_us.push(us);
-        let m = r.metrics;
-        rec.metrics(MetricsRow {
-            tick: r.tick,
-            t: r.t,
-            l2_error_sq: m.l2_error_sq,
-            ebar_pct: m.ebar_pct,
-            kl: m.kl,
-            min_robot_distance_m: None,
-        })?;
-        rec.timing(TimingRow {
-            tick: r.tick,
-            compute_us: us,
-            latency_us: None,
-            interval_us: None,
-            skipped_periods: None,
-        })?;
-        if r.tick % every == 0 {
-            rows.write(&mut rec, r.tick, r.t, &before)?;
-        }
-        if r.tick % FLUSH_EVERY == 0 {
-            rec.flush()?;
-        }
-        extremes.update(m.ebar_pct, m.kl);
-        t_series.push(r.t);
-        e_series.push(m.ebar_pct);
-        kl_series.push(m.kl);
-        last = Some(r);
+        record_tick(&mut rec, &rows, every, &r, us, &before)?;
         if let Some(b) = &bar {
             b.inc(1);
+        }
+        if trace.push(r, us) {
+            break;
         }
     }
     if let Some(b) = bar {
@@ -183,52 +284,28 @@ pub fn run_headless(
     }
     rows.write(&mut rec, lp.tick(), lp.time(), lp.positions())?;
     rec.flush()?;
-    let wall = start.elapsed().as_secs_f64();
-    let m = last.map(|r| r.metrics).unwrap_or_default();
-    let summary = Summary {
-        name: cfg.name.clone(),
-        id: None,
-        reason: "completed".into(),
-        final_ebar_pct: m.ebar_pct,
-        min_ebar_pct: extremes.min_ebar(),
-        final_l2_error_sq: m.l2_error_sq,
-        final_kl: m.kl,
-        max_kl: extremes.max_kl,
-        ticks,
-        sim_time: lp.time(),
-        wall_time_s: wall,
-        tick_compute_us: Percentiles::of(&mut tick_us),
-        agents: cfg.agents.count,
-        interaction: format!("{:?}", lp.interaction_method()).to_lowercase(),
-        law: cfg.control.law.to_string(),
-        kp: cfg.control.kp,
-        bandwidth: cfg.density.bandwidth,
-        speed_limit: cfg.control.speed_limit,
-    };
+    let summary = trace.summary(cfg, &lp, start.elapsed().as_secs_f64());
     RecordingWriter::write_summary(out, &summary.to_json(None))?;
     if cfg.output.plots {
-        let _ = plots::series(
-            &out.join("ebar.png"),
-            "percentage error E(t)",
-            "E (%)",
-            &t_series,
-            &e_series,
-        );
-        let _ = plots::series(
-            &out.join("kl.png"),
-            "KL divergence",
-            "D_KL",
-            &t_series,
-            &kl_series,
-        );
-        if cfg.grid.dim == 2 {
-            let _ = plots::positions_over_density(
-                &out.join("positions.png"),
-                &lp.grid(),
-                lp.controller().rho_d(),
-                lp.positions(),
-            );
-        }
+        draw_plots(cfg, out, &trace, &lp);
     }
     Ok(summary)
+}
+
+/// The trial's PNG plots (best effort: a plot that fails to draw is left out).
+fn draw_plots(cfg: &Config, out: &Path, trace: &Trace, lp: &ClosedLoop) {
+    for (file, title, axis, series) in [
+        ("ebar.png", "percentage error E(t)", "E (%)", &trace.ebar),
+        ("kl.png", "KL divergence", "D_KL", &trace.kl),
+    ] {
+        let _ = plots::series(&out.join(file), title, axis, &trace.t, series);
+    }
+    if cfg.grid.dim == 2 {
+        let _ = plots::positions_over_density(
+            &out.join("positions.png"),
+            &lp.grid(),
+            lp.controller().rho_d(),
+            lp.positions(),
+        );
+    }
 }

@@ -5,6 +5,8 @@
 
 use serde::Serialize;
 
+use crate::continuum::stability::Instability;
+
 /// p50 and p99 of a sample (nearest rank).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Percentiles {
@@ -35,7 +37,8 @@ pub struct Summary {
     pub name: String,
     /// The operator API's trial id (`serve`), else `null`.
     pub id: Option<String>,
-    /// How it ended: `completed`, `stopped`, `estopped`, `failed` or `interrupted`.
+    /// How it ended: `completed`, `stopped`, `estopped`, `failed`, `interrupted` or (a
+    /// headless trial the stability watch stopped) `unstable`.
     pub reason: String,
     pub final_ebar_pct: f64,
     pub min_ebar_pct: f64,
@@ -56,6 +59,14 @@ pub struct Summary {
     pub bandwidth: f64,
     /// Speed limit at the end of the trial, if any (scenario units per unit time).
     pub speed_limit: Option<f64>,
+    /// The longest step of an agent in one tick, control and interaction (domain units;
+    /// `null` where the trial is not watched: the station's).
+    pub max_step: Option<f64>,
+    /// The stability watch's limit on sustained steps, max(sigma, 2 pi / M) (`null` where the
+    /// trial is not watched).
+    pub step_limit: Option<f64>,
+    /// Why the trial is `unstable` (its `reason`), else `null`.
+    pub instability: Option<Instability>,
 }
 
 /// The station's own fields (its trial status), in the order it writes them.
@@ -170,6 +181,9 @@ mod tests {
             kp: 1.0,
             bandwidth: 0.4,
             speed_limit: None,
+            max_step: Some(0.44),
+            step_limit: Some(0.4),
+            instability: None,
         };
         let headless = s.to_json(None);
         let station = s.to_json(Some(serde_json::json!({"state": "stopped", "name": "y"})));

@@ -9,13 +9,15 @@ use crate::config::{ArenaConfig, Config};
 use crate::continuum::{Desired, DesiredSpec, Grid, KernelParams};
 use crate::units::SCALE;
 
-/// Kernel parameters in core units (lengths scaled by [`SCALE`]).
-pub(crate) fn core_kernel(k: &KernelParams) -> KernelParams {
+/// The configuration's effective kernel ([`Config::effective_kernel`]: normalised to the
+/// whole swarm, robots' reference agents included) in core units (lengths scaled by [`SCALE`]).
+pub(crate) fn core_kernel(cfg: &Config) -> KernelParams {
+    let k = cfg.effective_kernel();
     KernelParams {
         length: k.length * SCALE,
         repulsion_length: k.repulsion_length * SCALE,
         attraction_length: k.attraction_length * SCALE,
-        ..*k
+        ..k
     }
 }
 

@@ -129,7 +129,7 @@ pub fn check(s: &Scratch, change: &LiveChange) -> Result<(), StationError> {
     };
     let grid = Grid::new(2, cfg.grid.mesh);
     let total = cfg.agents.count as f64;
-    let kernel = Kernel::new(core_kernel(&cfg.kernel), 2);
+    let kernel = Kernel::new(core_kernel(&cfg), 2);
     let mut ctl = Controller::new(grid, &kernel, core_bandwidth(&cfg), cfg.control, total);
     let mut desired = ArenaDesired::new(&cfg.desired, grid, total, &cfg.arena)
         .map_err(|e| StationError::invalid(field, e))?;

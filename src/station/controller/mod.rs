@@ -171,7 +171,7 @@ impl ControllerHandle {
     pub fn start(cfg: &Config, agents: usize) -> Result<Self, ControllerError> {
         let grid = Grid::new(2, cfg.grid.mesh);
         let total = cfg.agents.count as f64;
-        let kernel = Kernel::new(core_kernel(&cfg.kernel), 2);
+        let kernel = Kernel::new(core_kernel(cfg), 2);
         let controller = Controller::new(grid, &kernel, core_bandwidth(cfg), cfg.control, total);
         let desired = ArenaDesired::new(&cfg.desired, grid, total, &cfg.arena)
             .map_err(ControllerError::Desired)?;

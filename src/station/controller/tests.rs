@@ -35,7 +35,7 @@ fn block<T>(f: impl std::future::Future<Output = T>) -> T {
 fn direct(cfg: &Config, ticks: &[Compute]) -> Vec<(Vec<f64>, f64)> {
     let grid = Grid::new(2, cfg.grid.mesh);
     let total = cfg.agents.count as f64;
-    let kernel = Kernel::new(core_kernel(&cfg.kernel), 2);
+    let kernel = Kernel::new(core_kernel(cfg), 2);
     let mut c = Controller::new(grid, &kernel, core_bandwidth(cfg), cfg.control, total);
     let mut d = ArenaDesired::new(&cfg.desired, grid, total, &cfg.arena).unwrap();
     let mask = ArenaDesired::inner_mask(&grid);

@@ -135,6 +135,15 @@ impl Run {
         id: Option<String>,
     ) -> Result<Self, StationError> {
         let k = slots.len();
+        // the stability guard, as at every trial start (the virtual swarm is not watched)
+        if let Err(e) = cfg.check_stability() {
+            return Err(match e {
+                crate::config::ConfigError::Invalid { key, reason } => {
+                    StationError::invalid(key, reason)
+                }
+                other => StationError::invalid("config", other.to_string()),
+            });
+        }
         if cfg.agents.count <= k {
             return Err(StationError::invalid(
                 "agents.count",
@@ -160,7 +169,7 @@ impl Run {
         }
         let swarm = VirtualSwarm::new(
             positions.clone(),
-            core_kernel(&cfg.kernel),
+            core_kernel(cfg),
             cfg.sim.interaction,
             Grid::new(2, cfg.grid.mesh),
             cfg.sim.dt,

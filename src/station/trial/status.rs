@@ -167,6 +167,10 @@ impl Supervisor {
             kp: c.control.kp,
             bandwidth: c.density.bandwidth,
             speed_limit: c.control.speed_limit,
+            // the station's virtual swarm is not watched (the guard checked its start)
+            max_step: None,
+            step_limit: None,
+            instability: None,
         };
         let mut v = summary.to_json(serde_json::to_value(self.status()).ok());
         if let Some(o) = v.as_object_mut() {
