@@ -9,15 +9,22 @@ use crate::config::{ArenaConfig, Config};
 use crate::continuum::{Desired, DesiredSpec, Grid, KernelParams};
 use crate::units::SCALE;
 
-/// Kernel parameters in core units: the scenario's interaction scaled by [`SCALE`] like every
-/// other length, so that the arena runs the scenario geometrically shrunk and its velocities
-/// shrink with it. The kernel's lengths scale by `SCALE`; `strength` is a velocity
-/// (`f = strength exp(-r / L)`) and scales by `SCALE`; Morse `Cr` and `Ca` are a velocity
-/// times a length (`f = Cr / lr exp(-r / lr) - ...`) and scale by `SCALE` once more. Without the
-/// velocity scaling the interaction would be twice as strong against the control law in the
-/// arena as in the scenario (the station's fully virtual E 5.7 % against 2.8 % headless in
-/// monomodal regulation).
-pub(crate) fn core_kernel(k: &KernelParams) -> KernelParams {
+/// The configuration's effective kernel ([`Config::effective_kernel`]: normalised to the
+/// whole swarm, robots' reference agents included) in core units: the scenario's interaction
+/// scaled by [`SCALE`] like every other length, so that the arena runs the scenario
+/// geometrically shrunk and its velocities shrink with it. The kernel's lengths scale by
+/// `SCALE`; `strength` is a velocity (`f = strength exp(-r / L)`) and scales by `SCALE`; Morse
+/// `Cr` and `Ca` are a velocity times a length (`f = Cr / lr exp(-r / lr) - ...`) and scale by
+/// `SCALE` once more. Without the velocity scaling the interaction would be twice as strong
+/// against the control law in the arena as in the scenario (the station's fully virtual E
+/// 5.7 % against 2.8 % headless in monomodal regulation).
+pub(crate) fn core_kernel(cfg: &Config) -> KernelParams {
+    let k = cfg.effective_kernel();
+    scaled_kernel(&k)
+}
+
+/// `k` in core units (see [`core_kernel`]).
+fn scaled_kernel(k: &KernelParams) -> KernelParams {
     KernelParams {
         length: k.length * SCALE,
         strength: k.strength * SCALE,
@@ -140,7 +147,7 @@ mod tests {
                 ..KernelParams::default()
             };
             let scenario = Kernel::new(k, 2);
-            let core = Kernel::new(core_kernel(&k), 2);
+            let core = Kernel::new(scaled_kernel(&k), 2);
             for r in [0.1, 0.4, 1.0, 1.7] {
                 let x = [r, 0.3 * r, 0.0];
                 let f = scenario.base(x);
