@@ -361,7 +361,8 @@ mod tests {
     #[test]
     fn robots_following_references_ahead_drive_forward_unclamped() {
         let (mut s, arena) = stepper(2);
-        let (robots, positions) = inputs(&arena, s.config().tracking.b);
+        let b = s.config().tracking.b;
+        let (robots, positions) = inputs(&arena, b);
         let out = s.step(&arena, 41, &robots, &positions);
         assert_eq!(out.robots.len(), 2);
         for (o, row) in out.robots.iter().zip(&out.rows) {
@@ -389,7 +390,6 @@ mod tests {
                 .collect::<Vec<_>>(),
             [(1, true), (2, true)]
         );
-        let b = s.config().tracking.b;
         assert!((out.references[0].point_b_m[0] - (-0.5 + b)).abs() < 1e-12);
         let want = arena.to_m([positions[2], positions[3]]);
         assert_eq!(out.reference_m[0], Some(want));
@@ -417,13 +417,14 @@ mod tests {
         // a reference that jumped 1 m since the previous tick feeds forward at most the
         // references' speed: the command stays below it plus the feedback on 1 cm
         robots[0].previous_reference_m = Some([-1.5, 0.3]);
+        let feedback = s.config().tracking.gains.k1 * 0.01;
+        let cap = s.shape().max_speed + feedback + 1e-9;
         let out = s.step(&arena, 2, &robots, &positions);
-        let cap = s.shape().max_speed + s.config().tracking.gains.k1 * 0.01 + 1e-9;
         assert!(out.rows[0].v_m_s <= cap, "{:?}", out.rows[0]);
         // no previous reference (the robot's first driven tick): feedback only
         robots[0].previous_reference_m = None;
         let out = s.step(&arena, 3, &robots, &positions);
-        let want = s.config().tracking.gains.k1 * 0.01;
+        let want = feedback;
         assert!((out.rows[0].v_m_s - want).abs() < 1e-9, "{:?}", out.rows[0]);
     }
 
