@@ -146,7 +146,10 @@ mod tests {
                 let f = scenario.base(x);
                 let g = core.base([x[0] * SCALE, x[1] * SCALE, 0.0]);
                 for a in 0..2 {
-                    assert!((g[a] - SCALE * f[a]).abs() < 1e-12, "{kind:?} r {r}: {g:?} vs {f:?}");
+                    assert!(
+                        (g[a] - SCALE * f[a]).abs() < 1e-12,
+                        "{kind:?} r {r}: {g:?} vs {f:?}"
+                    );
                 }
             }
         }

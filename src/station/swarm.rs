@@ -150,15 +150,28 @@ impl VirtualSwarm {
             });
         }
         self.advance(control, periods);
-        for (s, r) in self.shaped.iter_mut().zip(robots.iter().filter(|r| r.index < n)) {
+        for (s, r) in self
+            .shaped
+            .iter_mut()
+            .zip(robots.iter().filter(|r| r.index < n))
+        {
             // unwrapped: a reference near the domain's seam moves by its short way round
             let moved = at(&self.positions, r.index) - s.previous;
             let span = cfg.map.to_m([std::f64::consts::TAU, std::f64::consts::TAU]);
             let unwrap = |d: f64, l: f64| d - l * (d / l).round();
-            s.reference = s.previous + Vector2::new(unwrap(moved.x, span[0]), unwrap(moved.y, span[1]));
+            s.reference =
+                s.previous + Vector2::new(unwrap(moved.x, span[0]), unwrap(moved.y, span[1]));
         }
-        shape(&cfg.shape, cfg.step_s * periods.max(1) as f64, &mut self.shaped);
-        for (s, r) in self.shaped.iter().zip(robots.iter().filter(|r| r.index < n)) {
+        shape(
+            &cfg.shape,
+            cfg.step_s * periods.max(1) as f64,
+            &mut self.shaped,
+        );
+        for (s, r) in self
+            .shaped
+            .iter()
+            .zip(robots.iter().filter(|r| r.index < n))
+        {
             if s.driven {
                 let q = cfg.map.to_core([s.reference.x, s.reference.y]);
                 self.positions[2 * r.index] = wrap(q[0]);
