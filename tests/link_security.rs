@@ -370,7 +370,7 @@ fn implausible_hello_is_rejected_and_implausible_telemetry_not_taken_as_fact() {
         .unwrap();
     let shown = snap.battery.get(&1).copied();
     assert!(
-        shown.map_or(true, |v| !v.is_finite()),
+        shown.is_none_or(|v| !v.is_finite()),
         "implausible battery shown as {shown:?}"
     );
     st.shutdown();

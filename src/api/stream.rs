@@ -118,7 +118,7 @@ impl StreamOptions {
                 .as_ref()
                 .is_some_and(|d| d.seq != last_density)
         } else {
-            frame.tick % self.every == 0
+            frame.tick.is_multiple_of(self.every)
         }
     }
 }

@@ -45,7 +45,7 @@ fn bind_addr(
             reason: format!("{e}"),
         })?,
     };
-    if !addr.ip().is_loopback() && http.token.as_deref().map_or(true, str::is_empty) {
+    if !addr.ip().is_loopback() && http.token.as_deref().is_none_or(str::is_empty) {
         return Err(ConfigError::Invalid {
             key: "http.token".into(),
             reason: format!(

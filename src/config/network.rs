@@ -117,7 +117,7 @@ pub fn validate(c: &Config) -> Vec<ConfigError> {
             "http.listen",
             format!("not a socket address: {:?}", c.http.listen),
         )),
-        Some(false) if c.http.token.as_deref().map_or(true, str::is_empty) => {
+        Some(false) if c.http.token.as_deref().is_none_or(str::is_empty) => {
             out.push(ConfigError::invalid(
                 "http.token",
                 format!(

@@ -270,7 +270,7 @@ mod tests {
         let mut sp = Spectral::new(*grid);
         let mut hat = sp.make_spectrum();
         sp.forward(f, &mut hat);
-        let nyq = |k: f64| m % 2 == 0 && k.abs() * 2.0 == m as f64;
+        let nyq = |k: f64| m.is_multiple_of(2) && k.abs() * 2.0 == m as f64;
         p.chunks_exact(d)
             .map(|x| {
                 // per axis and index: the basis function at x (node 0 sits at -pi)

@@ -131,7 +131,7 @@ impl ActiveSetQp {
             (row.idx, row.val, row.b)
         } else {
             let v = (c - m) / 2;
-            if (c - m) % 2 == 0 {
+            if (c - m).is_multiple_of(2) {
                 ([v; 4], [-1.0, 0.0, 0.0, 0.0], -self.lo[v])
             } else {
                 ([v; 4], [1.0, 0.0, 0.0, 0.0], self.hi[v])

@@ -119,7 +119,7 @@ impl Spectral {
     #[inline]
     pub fn is_nyquist(&self, i: usize) -> bool {
         let m = self.grid.mesh();
-        m % 2 == 0 && i == m / 2
+        m.is_multiple_of(2) && i == m / 2
     }
 
     /// Per-axis indices of a flat spectral index.
@@ -240,7 +240,7 @@ impl Spectral {
         } else if band < m / 2 {
             spec[band + 1..].fill(Complex64::default());
         }
-        let nyq = m % 2 == 0;
+        let nyq = m.is_multiple_of(2);
         let c2r = &self.c2r;
         let norm = 1.0 / self.grid.len() as f64;
         let groups = self.groups();
@@ -272,7 +272,7 @@ impl Spectral {
     /// an M-point complex FFT costs less than two M-point real FFTs here (measured: 100
     /// complex 200-point FFTs plus the split take about 2/3 of 200 real ones).
     fn paired(&self) -> bool {
-        self.grid.dim() > 1 && (self.grid.len() / self.grid.mesh()) % 2 == 0
+        self.grid.dim() > 1 && (self.grid.len() / self.grid.mesh()).is_multiple_of(2)
     }
 
     /// Forward real FFT of every row, two rows per complex transform: with z = a + i b,

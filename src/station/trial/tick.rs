@@ -171,7 +171,7 @@ impl Supervisor {
             return;
         };
         let mut positions = Vec::new();
-        if seq % self.cfg.recording.positions_every as u64 == 0 {
+        if seq.is_multiple_of(self.cfg.recording.positions_every as u64) {
             positions.reserve(self.run.positions.len() / 2 + self.slots.len());
             let row = |kind, index, p: [f64; 2], theta_rad| PositionRow {
                 tick: seq,

@@ -18,7 +18,7 @@ impl Supervisor {
     /// density grid every [`DENSITY_EVERY`] ticks without waiting for it.
     pub(in crate::station) fn api_publish(&mut self, seq: u64, t: f64, ctx: &mut Context<Self>) {
         self.api_rate_and_series(t);
-        if seq % DENSITY_EVERY == 0 && !self.run.api.density_busy {
+        if seq.is_multiple_of(DENSITY_EVERY) && !self.run.api.density_busy {
             self.api_refresh_density(seq, ctx);
         }
         self.api_send_frame(seq, t);
