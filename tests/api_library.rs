@@ -238,3 +238,89 @@ async fn recordings_are_annotated_zipped_compared_and_deleted() {
         .unwrap();
     assert_eq!(r.status().as_u16(), 409);
 }
+
+/// A Parquet recording through the API: the file list and single files, the zip, the replay
+/// and the comparison, from the same files the station wrote.
+#[tokio::test]
+async fn parquet_recordings_are_downloaded_zipped_replayed_and_compared() {
+    let options = swarmlab::api::ApiOptions::default();
+    let s = Server::start_with(0, options, &["recording.format=\"parquet\""]).await;
+    let id = s.start_small(&[]).await;
+    s.wait_tick(15).await;
+    let (code, _) = s
+        .json(Method::POST, &format!("/trials/{id}/stop"), json!({}))
+        .await;
+    assert_eq!(code, 200);
+    let dir = s.data.path().join(&id);
+    // the recorder finishes its tables (the final footers) once the trial has ended
+    let local = tempfile::tempdir().unwrap();
+    let t0 = std::time::Instant::now();
+    let table = loop {
+        let r = s.get(&format!("/trials/{id}/files/metrics.parquet")).await;
+        assert_eq!(r.status().as_u16(), 200);
+        assert_eq!(
+            r.headers()["content-type"],
+            "application/vnd.apache.parquet"
+        );
+        let bytes = r.bytes().await.unwrap();
+        assert!(bytes.starts_with(b"PAR1") && bytes.ends_with(b"PAR1"));
+        std::fs::write(local.path().join("metrics.parquet"), &bytes).unwrap();
+        let t = swarmlab::recording::read_table(local.path(), "metrics")
+            .unwrap()
+            .unwrap();
+        if t.rows >= 15 || t0.elapsed() > std::time::Duration::from_secs(20) {
+            break t;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    };
+    let on_disk = swarmlab::recording::read_table(&dir, "metrics")
+        .unwrap()
+        .unwrap();
+    assert_eq!(format!("{table:?}"), format!("{on_disk:?}"));
+    assert!(table.rows >= 15, "{} rows", table.rows);
+    let detail: Value = s.get(&format!("/trials/{id}")).await.json().await.unwrap();
+    let files = detail.to_string();
+    for f in [
+        "metrics.parquet",
+        "positions.parquet",
+        "commands.parquet",
+        "timings.parquet",
+    ] {
+        assert!(files.contains(f), "{f} not listed: {detail}");
+    }
+    assert!(!dir.join("metrics.csv").exists());
+    let r = s.get(&format!("/trials/{id}/files/metrics.csv")).await;
+    assert_eq!(r.status().as_u16(), 404);
+
+    let r = s.get(&format!("/trials/{id}/archive.zip")).await;
+    assert_eq!(r.status().as_u16(), 200);
+    let bytes = r.bytes().await.unwrap();
+    let mut z = zip::ZipArchive::new(std::io::Cursor::new(bytes.to_vec())).unwrap();
+    let mut zipped = Vec::new();
+    std::io::Read::read_to_end(
+        &mut z.by_name(&format!("{id}/positions.parquet")).unwrap(),
+        &mut zipped,
+    )
+    .unwrap();
+    assert_eq!(
+        zipped,
+        std::fs::read(dir.join("positions.parquet")).unwrap()
+    );
+
+    let replay: Value = s
+        .get(&format!("/trials/{id}/replay?max_frames=5"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert!(!replay["frames"].as_array().unwrap().is_empty(), "{replay}");
+    assert_eq!(replay["partial"], false, "{replay}");
+    assert_eq!(replay["series"]["t"].as_array().unwrap().len(), table.rows);
+    let c: Value = s
+        .get(&format!("/compare?ids={id}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(c["trials"][0]["summary"]["ticks"], table.rows, "{c}");
+}

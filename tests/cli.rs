@@ -258,3 +258,70 @@ fn bench_paces_ticks_like_the_station() {
         assert!(stderr(&o).contains(key), "{args:?}: {}", stderr(&o));
     }
 }
+
+#[test]
+fn parquet_recordings_hold_the_csv_rows_and_pass_trial_check() {
+    let set = ["--set", "agents.init=random"];
+    let (csv, _) = short_run("monomodal-tracking", &set);
+    let parquet_set = [&set[..], &["--set", "recording.format=\"parquet\""]].concat();
+    let (pq, summary) = short_run("monomodal-tracking", &parquet_set);
+    let (again, _) = short_run("monomodal-tracking", &parquet_set);
+    let (csv, pq, again) = (
+        csv.path().join("run"),
+        pq.path().join("run"),
+        again.path().join("run"),
+    );
+    for t in ["metrics", "positions", "timings"] {
+        assert!(pq.join(format!("{t}.parquet")).is_file(), "{t}.parquet");
+        assert!(!pq.join(format!("{t}.csv")).exists(), "{t}.csv");
+    }
+    // the same values (timings are wall-clock figures)
+    for t in ["metrics", "positions"] {
+        let read = |d: &std::path::Path| swarmlab::recording::read_table(d, t).unwrap().unwrap();
+        let (a, b) = (read(&csv), read(&pq));
+        assert_eq!(a.rows, b.rows, "{t}");
+        assert_eq!(format!("{a:?}"), format!("{b:?}"), "{t}");
+    }
+    // deterministic files, byte for byte
+    for f in ["metrics.parquet", "positions.parquet"] {
+        let read = |d: &std::path::Path| std::fs::read(d.join(f)).unwrap();
+        assert!(read(&pq) == read(&again), "{f} differs between two runs");
+    }
+    let o = run(&["trial", "check", pq.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(c["metrics"]["ticks"], summary["ticks"], "{c}");
+    assert_eq!(c["timings"]["ticks"], summary["ticks"], "{c}");
+    assert_eq!(c["torn"], serde_json::json!([]), "{c}");
+    // a corrupt table is an error naming its file
+    std::fs::write(pq.join("metrics.parquet"), b"PAR1 not a footer").unwrap();
+    let o = run(&["trial", "check", pq.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("metrics.parquet: not a readable Parquet file"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn an_unknown_recording_format_is_an_error_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let sc = scenario("monomodal-regulation");
+    let o = run(&[
+        "trial",
+        "run",
+        sc.to_str().unwrap(),
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "recording.format=\"xml\"",
+    ]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("recording.format") && e.contains("parquet"),
+        "{e}"
+    );
+}

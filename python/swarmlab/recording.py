@@ -2,8 +2,9 @@
 
 A recording is the directory one trial writes (``swarmlab trial run``, ``run_trial``,
 ``swarmlab serve``): ``metrics``, ``positions``, ``timings`` and, from the station,
-``commands`` and ``telemetry`` tables, ``events.jsonl``, ``config.toml`` and, once the trial
-ended, ``summary.json``. Column units are those of the recording schema (docs/python.md):
+``commands`` and ``telemetry`` tables (CSV or Parquet files, as ``recording.format`` said; both
+read to the same frames), ``events.jsonl``, ``config.toml`` and, once the trial ended,
+``summary.json``. Column units are those of the recording schema (docs/python.md):
 ``t`` virtual time, positions ``x_m``/``y_m``/``z_m`` in metres, ``theta_rad`` in radians,
 ``ebar_pct`` percent, timings in microseconds; an empty field reads as NaN.
 """
@@ -54,7 +55,8 @@ class Recording:
     - ``commands``, ``telemetry`` -- DataFrames of a station recording, None headless.
     - ``events`` -- list of dicts (``tick``, ``event``, ``detail``) of ``events.jsonl``.
     - ``config`` -- the resolved configuration as TOML text; ``config_dict`` parsed.
-    - ``torn`` -- the tables read so far whose last line was torn (a killed process).
+    - ``torn`` -- the tables read so far whose end was torn (a killed process: a CSV file's
+      partial last line, a Parquet file's rows after its last checkpoint).
     """
 
     def __init__(self, path: PathLike) -> None:

@@ -57,6 +57,51 @@ def test_recordings_as_data_frames(cli, scenario, tmp_path):
     assert rec.torn == []
 
 
+def test_csv_and_parquet_recordings_of_one_trial_read_to_the_same_frames(cli, scenario, tmp_path):
+    seeded = {**SHORT, "agents.init": "random", "seed": 7}
+    for fmt in ("csv", "parquet"):
+        run_cli(cli, "trial", "run", str(scenario), "--out", str(tmp_path / fmt), "--quiet",
+                *set_args({**seeded, "recording.format": fmt}))
+    csv_rec, pq_rec = (swarmlab.read_recording(tmp_path / f) for f in ("csv", "parquet"))
+    assert (tmp_path / "parquet" / "positions.parquet").is_file()
+    assert not (tmp_path / "parquet" / "positions.csv").exists()
+    for table in ("metrics", "positions"):
+        a, b = csv_rec.table(table), pq_rec.table(table)
+        assert len(a) > 0
+        pd.testing.assert_frame_equal(a, b, check_exact=True)
+    t_csv, t_pq = csv_rec.timings, pq_rec.timings  # wall-clock values: the same shape and types
+    assert list(t_csv.columns) == list(t_pq.columns) and list(t_csv.dtypes) == list(t_pq.dtypes)
+    assert len(t_csv) == len(t_pq) == 30
+    assert pq_rec.commands is None and pq_rec.torn == []
+    check = pq_rec.check()
+    assert check["metrics"]["ticks"] == 30 and check["torn"] == []
+    # pandas reads the same file (pyarrow is in the test extra)
+    pytest.importorskip("pyarrow")
+    direct = pd.read_parquet(tmp_path / "parquet" / "metrics.parquet")
+    np.testing.assert_array_equal(direct["ebar_pct"].to_numpy(), csv_rec.metrics["ebar_pct"].to_numpy())
+
+
+def test_csv_and_parquet_station_recordings_read_to_the_same_frames(scenario, tmp_path):
+    lockstep = {**SHORT, "sim.duration": 0.5}
+    recs = [swarmlab.run_trial(scenario, set={**lockstep, "recording.format": fmt}, robots=2,
+                               out=tmp_path / fmt) for fmt in ("csv", "parquet")]
+    assert (tmp_path / "parquet" / "commands.parquet").is_file()
+    for table in ("metrics", "positions", "commands"):
+        a, b = (r.table(table) for r in recs)
+        assert len(a) > 0, table
+        pd.testing.assert_frame_equal(a, b, check_exact=True)
+    assert list(recs[1].telemetry.columns) == list(recs[0].telemetry.columns)
+
+
+def test_a_corrupt_parquet_table_raises_naming_the_file(cli, scenario, tmp_path):
+    d = tmp_path / "pq"
+    run_cli(cli, "trial", "run", str(scenario), "--out", str(d), "--quiet",
+            *set_args({**SHORT, "recording.format": "parquet"}))
+    (d / "metrics.parquet").write_bytes(b"PAR1 cut short")
+    with pytest.raises(swarmlab.RecordingError, match="metrics.parquet: not a readable Parquet file"):
+        swarmlab.read_recording(d).metrics
+
+
 def test_a_torn_recording_is_read_up_to_its_last_complete_line(cli, scenario, tmp_path):
     d = tmp_path / "cli"
     run_cli(cli, "trial", "run", str(scenario), "--out", str(d), "--quiet", *set_args(SHORT))

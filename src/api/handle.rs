@@ -190,22 +190,16 @@ pub(crate) fn safe_name(s: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'_' || b == b'-')
 }
 
-/// The files of a trial that may be downloaded.
+/// The files of a trial that may be downloaded: its tables (CSV or Parquet), logs,
+/// configuration, summary, annotation and plots.
 pub(crate) fn downloadable(name: &str) -> bool {
     safe_name(name)
-        && (matches!(
-            name,
-            "metrics.csv"
-                | "positions.csv"
-                | "commands.csv"
-                | "telemetry.csv"
-                | "timings.csv"
-                | "summary.json"
-                | "events.jsonl"
-                | "links.jsonl"
-                | "annotation.json"
-                | "config.toml"
-        ) || name.ends_with(".png"))
+        && (crate::recording::schema::TableSpec::of_file(name).is_some()
+            || matches!(
+                name,
+                "summary.json" | "events.jsonl" | "links.jsonl" | "annotation.json" | "config.toml"
+            )
+            || name.ends_with(".png"))
 }
 
 /// The names of the files in `dir` that `keep` accepts, sorted (`None`: `dir` cannot be read).

@@ -1,11 +1,11 @@
 //! Recordings as an operator handles them: delete one (`DELETE /trials/{id}`), annotate it
 //! (`PUT /trials/{id}/annotation`, kept as `annotation.json` beside the recording), download
 //! all of it as one zip (`GET /trials/{id}/archive.zip`), and compare trials side by side
-//! (`GET /compare?ids=a,b`: the E and KL series from each `metrics.csv`, downsampled, and a
-//! table of summary figures computed from the same series).
+//! (`GET /compare?ids=a,b`: the E and KL series from each recording's metrics table, CSV or
+//! Parquet, downsampled, and a table of summary figures computed from the same series).
 
 pub use super::types::{Annotation, CompareEntry, CompareSummary, Comparison, Series};
-use std::io::Write;
+use std::io::{BufRead, Write};
 use std::path::Path;
 
 use axum::body::Bytes;
@@ -17,6 +17,8 @@ use axum::Json;
 use super::error::{ApiError, Problem};
 use super::handle::{downloadable, StationError};
 use super::state::{parse_object, AppState};
+use crate::recording::schema::{self, MetricsRow};
+use crate::recording::Rows;
 
 /// Longest note.
 pub(crate) const MAX_NOTE: usize = 4096;
@@ -64,34 +66,25 @@ impl Annotation {
     }
 }
 
-/// Reads `t`, `ebar_pct` and `kl` of a metrics.csv, and the summary figures over all rows;
-/// a torn last line is skipped.
-pub fn series(text: &str) -> Result<(Series, CompareSummary), String> {
-    let mut lines = text.lines();
-    let head: Vec<&str> = lines
-        .next()
-        .ok_or("metrics.csv is empty")?
-        .split(',')
-        .collect();
-    let col = |n: &str| {
-        head.iter()
-            .position(|h| h.trim() == n)
-            .ok_or_else(|| format!("metrics.csv has no {n} column"))
-    };
-    let (ct, ce, ck) = (col("t")?, col("ebar_pct")?, col("kl")?);
+/// The comparison's series and figures of the metrics table of the recording in `dir`.
+pub fn series_in(dir: &Path) -> Result<(Series, CompareSummary), String> {
+    let (path, _) = schema::METRICS
+        .find(dir)
+        .ok_or("the recording has no metrics table")?;
+    let rows = Rows::open(&path, &["t", "ebar_pct", "kl"]).map_err(|e| e.to_string())?;
+    series(rows)
+}
+
+/// Reads `t`, `ebar_pct` and `kl` of a metrics table, and the summary figures over all rows;
+/// a torn end is dropped.
+pub fn series<R: BufRead>(
+    mut rows: Rows<MetricsRow, R>,
+) -> Result<(Series, CompareSummary), String> {
     let mut all = Series::default();
-    for line in lines {
-        let f: Vec<&str> = line.split(',').collect();
-        let get = |i: usize| f.get(i).and_then(|v| v.trim().parse::<f64>().ok());
-        let (Some(t), Some(e), Some(k)) = (get(ct), get(ce), get(ck)) else {
-            continue;
-        };
-        if f.len() != head.len() {
-            continue;
-        }
-        all.t.push(t);
-        all.ebar_pct.push(e);
-        all.kl.push(k);
+    while let Some(r) = rows.next_row().map_err(|e| e.to_string())? {
+        all.t.push(r.t);
+        all.ebar_pct.push(r.ebar_pct);
+        all.kl.push(r.kl);
     }
     let n = all.t.len();
     let summary = CompareSummary {
@@ -255,7 +248,10 @@ mod tests {
             csv.push_str(&format!("{i},{},0.1,{e},{}\n", i as f64 * 0.01, e / 10.0));
         }
         csv.push_str("2500,25.0,0.1"); // torn
-        let (s, sum) = series(&csv).unwrap();
+        fn rows(text: &str) -> Result<Rows<MetricsRow, &[u8]>, crate::recording::ReadError> {
+            Rows::new(text.as_bytes(), "metrics.csv", &["t", "ebar_pct", "kl"])
+        }
+        let (s, sum) = series(rows(&csv).unwrap()).unwrap();
         assert!(s.t.len() <= MAX_POINTS + 1, "{}", s.t.len());
         assert_eq!(s.t.len(), s.kl.len());
         assert_eq!(*s.t.last().unwrap(), 2499.0 * 0.01);
@@ -263,7 +259,7 @@ mod tests {
         assert_eq!(sum.final_ebar_pct, 100.0 / 2500.0);
         assert_eq!(sum.min_ebar_pct, 100.0 / 2500.0);
         assert_eq!(sum.max_kl, 10.0);
-        assert!(series("tick,t\n1,2\n").is_err());
+        assert!(rows("tick,t\n1,2\n").is_err());
     }
 
     #[test]

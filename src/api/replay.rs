@@ -5,8 +5,6 @@
 //! positions, a corrupt row); a recording cut by a killed process replays up to its last
 //! complete frame with `partial: true`.
 
-use std::fs::File;
-use std::io::BufReader;
 use std::path::PathBuf;
 
 use axum::extract::{Path, RawQuery, State};
@@ -19,6 +17,8 @@ use super::error::ApiError;
 use super::handle::StationError;
 use super::state::AppState;
 use crate::recording::replay::{self, Replay, ReplayError, MAX_FRAMES};
+use crate::recording::schema::{self, TableSpec};
+use crate::recording::RecordingFormat;
 
 /// The desired density in force from a tick on.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
@@ -101,31 +101,27 @@ async fn recorded(s: &AppState, id: &str, name: &str) -> Result<PathBuf, ApiErro
     }
 }
 
+/// A recorded table of the trial, its Parquet or its CSV file; a table the recording lacks is
+/// a 422 naming the CSV file.
+async fn recorded_table(s: &AppState, id: &str, table: &TableSpec) -> Result<PathBuf, ApiError> {
+    match recorded(s, id, table.file(RecordingFormat::Parquet)).await {
+        Err(ApiError::Invalid { .. }) => recorded(s, id, table.file(RecordingFormat::Csv)).await,
+        found => found,
+    }
+}
+
 fn load(
     positions: PathBuf,
     metrics: PathBuf,
     config: PathBuf,
     max_frames: usize,
 ) -> Result<Replay, ReplayError> {
-    let open = |p: &PathBuf, file: &'static str| {
-        File::open(p)
-            .map(BufReader::new)
-            .map_err(|e| ReplayError::Unreadable {
-                file,
-                reason: e.kind().to_string(),
-            })
-    };
     let text = std::fs::read_to_string(&config).map_err(|e| ReplayError::Unreadable {
         file: "config.toml",
         reason: e.kind().to_string(),
     })?;
     let setup = replay::setup_of(&text)?;
-    replay::build(
-        open(&positions, "positions.csv")?,
-        open(&metrics, "metrics.csv")?,
-        &setup,
-        max_frames,
-    )
+    replay::load(&positions, &metrics, &setup, max_frames)
 }
 
 #[utoipa::path(get, path = "/api/v1/trials/{id}/replay",
@@ -139,8 +135,8 @@ pub(crate) async fn trial_replay(
 ) -> Result<Json<TrialReplay>, ApiError> {
     let n = max_frames(query.as_deref())?;
     let detail = s.station.trial(&id).await?;
-    let positions = recorded(&s, &id, "positions.csv").await?;
-    let metrics = recorded(&s, &id, "metrics.csv").await?;
+    let positions = recorded_table(&s, &id, &schema::POSITIONS).await?;
+    let metrics = recorded_table(&s, &id, &schema::METRICS).await?;
     let config = recorded(&s, &id, "config.toml").await?;
     let dir = config.parent().map(std::path::Path::to_path_buf);
     let trial = detail.info.id.clone();

@@ -131,7 +131,7 @@ pub async fn trial(State(s): State<AppState>, Path(id): Path<String>) -> ApiResu
 }
 
 #[utoipa::path(get, path = "/api/v1/trials/{id}/files/{name}",
-    params(("id" = String, Path), ("name" = String, Path, description = "metrics.csv, positions.csv, summary.json, events.jsonl, config.toml or a .png")),
+    params(("id" = String, Path), ("name" = String, Path, description = "a table (metrics, positions, commands, timings, telemetry) as .csv or .parquet, summary.json, events.jsonl, links.jsonl, config.toml, annotation.json or a .png")),
     responses((status = 200, description = "the file"), (status = 404, body = Problem)))]
 pub(crate) async fn trial_file(
     State(s): State<AppState>,
@@ -275,6 +275,7 @@ pub(crate) async fn estop_reset(State(s): State<AppState>) -> ApiResult<EstopSta
 pub(crate) fn file_type(name: &str) -> Option<&'static str> {
     match name.rsplit('.').next()? {
         "csv" => Some("text/csv; charset=utf-8"),
+        "parquet" => Some("application/vnd.apache.parquet"),
         "json" => Some("application/json"),
         "jsonl" => Some("application/x-ndjson"),
         "toml" => Some("text/plain; charset=utf-8"),

@@ -28,7 +28,7 @@ pub(crate) use ranges::{validate_bandwidth, validate_control, validate_grid, val
 pub use robot_control::{RobotSafetyConfig, RobotTrackingConfig};
 pub use station::{
     next_port, pose_listen, ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig,
-    RobotsConfig, StallPolicy, StationConfig,
+    RecordingFormat, RobotsConfig, StallPolicy, StationConfig,
 };
 
 /// The defaults every configuration is layered on: the one place default values live. The

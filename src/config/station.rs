@@ -266,13 +266,27 @@ pub enum StallPolicy {
     ContinueVirtual,
 }
 
-/// `[recording]`: what the station writes.
+/// How a recording's tables are stored (`recording.format`, the station's recordings and
+/// headless trials' alike).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordingFormat {
+    /// One CSV file per table, appended and flushed as the trial runs.
+    Csv,
+    /// One Parquet file per table (zstd), written in row groups (`crate::recording`).
+    Parquet,
+}
+
+/// `[recording]`: what the station writes, and how every recording stores its tables.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RecordingConfig {
     pub enabled: bool,
-    /// Write positions every k-th tick.
+    /// Write positions every k-th tick (the station's; headless trials use
+    /// `output.positions_every`).
     pub(crate) positions_every: usize,
+    /// The tables as CSV or Parquet files: the station's recordings and headless trials'.
+    pub format: RecordingFormat,
 }
 
 fn unit(key: &str, x: f64, lo_open: bool) -> Result<(), ConfigError> {
@@ -442,7 +456,10 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
     positive("tracking.b_m", c.tracking.b_m)?;
     positive("tracking.gain", c.tracking.gain)?;
     positive("tracking.leash_m", c.tracking.leash_m)?;
-    positive("tracking.reference_speed_m_s", c.tracking.reference_speed_m_s)?;
+    positive(
+        "tracking.reference_speed_m_s",
+        c.tracking.reference_speed_m_s,
+    )?;
     if c.tracking.reference_speed_m_s > c.safety.max_speed_m_s {
         return Err(ConfigError::invalid(
             "tracking.reference_speed_m_s",
@@ -491,7 +508,7 @@ impl super::Config {
                 "the station needs dim = 2",
             ));
         }
-        if self.grid.mesh % 4 != 0 {
+        if !self.grid.mesh.is_multiple_of(4) {
             return Err(ConfigError::invalid(
                 "grid.mesh",
                 "the station needs a mesh divisible by 4",

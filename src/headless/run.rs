@@ -1,5 +1,6 @@
 //! The headless trial runner behind `swarmlab trial run`: the closed loop stepped as fast as
-//! the machine allows, recorded with the recording writer (metrics, positions, timings).
+//! the machine allows, recorded with the recording writer (metrics, positions, timings; CSV or
+//! Parquet as `recording.format` says, positions every `output.positions_every` ticks).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -120,7 +121,8 @@ pub fn run_headless(
     };
     let mut lp = ClosedLoop::new(setup_from_config(cfg))?;
     std::fs::create_dir_all(out).map_err(io)?;
-    let mut rec = RecordingWriter::create(out, &cfg.to_toml(), Layout::Headless)?;
+    let mut rec =
+        RecordingWriter::create(out, &cfg.to_toml(), Layout::Headless, cfg.recording.format)?;
     let rows = PositionRows::new(cfg);
     let every = cfg.output.positions_every.max(1) as u64;
     let ticks = cfg.ticks() as u64;
@@ -182,7 +184,7 @@ pub fn run_headless(
         b.finish_and_clear();
     }
     rows.write(&mut rec, lp.tick(), lp.time(), lp.positions())?;
-    rec.flush()?;
+    rec.finish()?;
     let wall = start.elapsed().as_secs_f64();
     let m = last.map(|r| r.metrics).unwrap_or_default();
     let summary = Summary {

@@ -1,14 +1,17 @@
 //! `swarmlab trial check DIR`: reads a recording back with [`super::reader`] and checks it —
-//! every file parses (a torn last line is dropped and reported), the metrics and timings ticks
-//! are contiguous from 0, tick latency, compute and missed-period figures, event counts.
+//! every file parses (CSV or Parquet tables; a torn end is dropped and reported), the metrics
+//! and timings ticks are contiguous from 0, tick latency, compute and missed-period figures,
+//! event counts.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::reader::{read_csv, read_events, read_rows, Csv, ReadError};
-use super::schema::{self, TimingRow};
+use super::reader::{read_events, At, ReadError, Rows};
+use super::schema::{
+    self, CommandRow, MetricsRow, PositionRow, TableSpec, TelemetryRow, TimingRow,
+};
 use super::summary::Percentiles;
 
 /// p50, p99 (nearest rank, as [`Percentiles`]) and the largest value of a timing column.
@@ -38,27 +41,42 @@ pub struct TickRun {
     pub(crate) gap_at_row: Option<usize>,
 }
 
-fn tick_run(csv: &Csv, path: &Path) -> Result<TickRun, ReadError> {
-    let col = csv.column("tick").ok_or_else(|| ReadError::Row {
-        path: path.into(),
-        line: 1,
-        reason: "no tick column".into(),
-    })?;
-    let mut gap = None;
-    for (i, r) in csv.rows.iter().enumerate() {
-        let tick: u64 = r[col].parse().map_err(|e| ReadError::Row {
-            path: path.into(),
-            line: i as u64 + 2,
-            reason: format!("tick {:?}: {e}", r[col]),
-        })?;
-        if gap.is_none() && tick != i as u64 {
-            gap = Some(i);
+impl TickRun {
+    fn of(ticks: impl IntoIterator<Item = u64>) -> Self {
+        let mut run = TickRun::default();
+        for (i, tick) in ticks.into_iter().enumerate() {
+            if run.gap_at_row.is_none() && tick != i as u64 {
+                run.gap_at_row = Some(i);
+            }
+            run.ticks += 1;
         }
+        run
     }
-    Ok(TickRun {
-        ticks: csv.rows.len() as u64,
-        gap_at_row: gap,
-    })
+}
+
+/// The file of `table` in `dir` (either format); a missing file is an error naming the CSV
+/// file, the default.
+fn table_file(dir: &Path, table: &TableSpec) -> Result<PathBuf, ReadError> {
+    table
+        .find(dir)
+        .map(|(p, _)| p)
+        .ok_or_else(|| ReadError::Io {
+            path: dir.join(table.file(schema::RecordingFormat::Csv)),
+            reason: "no such file".into(),
+        })
+}
+
+/// Every row of the table file at `path` parsed as `T` and passed to `each`; whether its end
+/// was torn.
+fn scan<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    mut each: impl FnMut(T),
+) -> Result<bool, ReadError> {
+    let mut rows: Rows<T> = Rows::open(path, &["tick"])?;
+    while let Some(r) = rows.next_row()? {
+        each(r);
+    }
+    Ok(rows.torn())
 }
 
 /// What `check` found.
@@ -104,28 +122,31 @@ pub fn check(dir: &Path) -> Result<RecordingCheck, ReadError> {
     })?;
     toml::from_str::<toml::Value>(&cfg_text).map_err(|e| ReadError::Row {
         path: cfg_path,
-        line: 0,
+        at: At::Line(0),
         reason: e.to_string(),
     })?;
-    for name in [schema::POSITIONS, schema::COMMANDS, schema::TELEMETRY] {
-        let p = dir.join(name);
-        if (name == schema::POSITIONS || p.exists()) && read_csv(&p)?.torn {
-            out.torn.push(name.into());
+    let mut torn = |path: &Path, t: bool| {
+        if t {
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+            out.torn.push(name.unwrap_or_default());
         }
+    };
+    let p = table_file(dir, &schema::POSITIONS)?;
+    torn(&p, scan(&p, |_: PositionRow| {})?);
+    if let Some((p, _)) = schema::COMMANDS.find(dir) {
+        torn(&p, scan(&p, |_: CommandRow| {})?);
     }
-    let p = dir.join(schema::METRICS);
-    let metrics = read_csv(&p)?;
-    out.metrics = tick_run(&metrics, &p)?;
-    if metrics.torn {
-        out.torn.push(schema::METRICS.into());
+    if let Some((p, _)) = schema::TELEMETRY.find(dir) {
+        torn(&p, scan(&p, |_: TelemetryRow| {})?);
     }
-    let p = dir.join(schema::TIMINGS);
-    let timings = read_csv(&p)?;
-    out.timings = tick_run(&timings, &p)?;
-    if timings.torn {
-        out.torn.push(schema::TIMINGS.into());
-    }
-    let (rows, _) = read_rows::<TimingRow>(&p, &["tick", "compute_us"])?;
+    let p = table_file(dir, &schema::METRICS)?;
+    let mut ticks = Vec::new();
+    torn(&p, scan(&p, |r: MetricsRow| ticks.push(r.tick))?);
+    out.metrics = TickRun::of(ticks);
+    let p = table_file(dir, &schema::TIMINGS)?;
+    let mut rows = Vec::new();
+    torn(&p, scan(&p, |r: TimingRow| rows.push(r))?);
+    out.timings = TickRun::of(rows.iter().map(|r| r.tick));
     out.latency_us = TimingSpread::of(rows.iter().filter_map(|r| r.latency_us).collect());
     out.compute_us = TimingSpread::of(rows.iter().map(|r| r.compute_us).collect());
     out.missed_ticks = rows.iter().filter_map(|r| r.skipped_periods).sum();
@@ -150,7 +171,7 @@ pub fn check(dir: &Path) -> Result<RecordingCheck, ReadError> {
         })?;
         out.summary = Some(serde_json::from_str(&text).map_err(|e| ReadError::Row {
             path: s,
-            line: 0,
+            at: At::Line(0),
             reason: e.to_string(),
         })?);
     }
@@ -166,7 +187,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
         std::fs::write(d.join("config.toml"), "[station]\nmode = \"realtime\"\n").unwrap();
-        std::fs::write(d.join("metrics.csv"), "tick,t\n0,0\n1,0.01\n3,0.03\n").unwrap();
+        std::fs::write(
+            d.join("metrics.csv"),
+            "tick,t,l2_error_sq,ebar_pct,kl,min_robot_distance_m\n0,0,1,100,1,\n1,0.01,1,90,1,\n3,0.03,1,80,1,\n",
+        )
+        .unwrap();
         // one tick after 1 skipped period, one after 2
         std::fs::write(
             d.join("timings.csv"),

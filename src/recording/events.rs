@@ -252,7 +252,7 @@ impl<'de> Deserialize<'de> for EventLine {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::recording::{read_events, Layout, RecordingWriter};
+    use crate::recording::{read_events, Layout, RecordingFormat, RecordingWriter};
 
     /// One event of every kind.
     fn every_kind() -> Vec<Event> {
@@ -418,7 +418,8 @@ mod tests {
     fn every_kind_is_written_to_its_log_and_read_back() {
         let dir = tempfile::tempdir().unwrap();
         let events = every_kind();
-        let mut w = RecordingWriter::create(dir.path(), "", Layout::Station).unwrap();
+        let mut w =
+            RecordingWriter::create(dir.path(), "", Layout::Station, RecordingFormat::Csv).unwrap();
         let lines: Vec<EventLine> = events
             .into_iter()
             .enumerate()

@@ -6,6 +6,7 @@
 
 pub mod check;
 pub mod events;
+pub(crate) mod parquet;
 pub mod plots;
 pub mod reader;
 pub mod replay;
@@ -16,7 +17,8 @@ pub(crate) mod writer;
 
 pub use check::{check, RecordingCheck, TickRun, TimingSpread};
 pub use events::{Event, EventLine};
-pub use reader::{read_csv, read_events, read_jsonl, read_rows, Csv, ReadError, Rows};
+pub use reader::{read_csv, read_events, read_jsonl, read_rows, At, Csv, ReadError, Rows};
+pub use schema::{Field, RecordingFormat};
 pub use summary::{Extremes, Percentiles, Summary};
 pub use table::{read_table, Column, Table};
 pub use writer::{Layout, RecordingWriter, WriteError};

@@ -1,24 +1,44 @@
-//! The one reader of trial recordings: CSV through the `csv` crate and JSON lines, with one
-//! rule for a torn last line (a process killed mid-write leaves a line without its newline):
-//! it is dropped and reported, never parsed. Anything else that does not parse is an error
-//! naming the file, the line and the column.
+//! The one reader of trial recordings: tables as [`Rows`], from a CSV file (the `csv` crate)
+//! or a Parquet file ([`super::parquet`]) alike, and JSON lines, with one rule for a torn end
+//! (a process killed mid-write leaves a CSV line without its newline, a Parquet file without
+//! its footer): the torn part is dropped and reported, never parsed. Anything else that does
+//! not parse is an error naming the file, the line (CSV) or row (Parquet) and the column.
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 
-use serde::de::DeserializeOwned;
+use serde::de::{DeserializeOwned, IntoDeserializer, Visitor};
 
 use super::events::EventLine;
+use super::parquet::ParquetRows;
+use super::schema::{Field, RecordingFormat};
+
+/// Where a row is in its table: a CSV file's line (the header is line 1) or a Parquet file's
+/// row (from 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum At {
+    Line(u64),
+    Row(u64),
+}
+
+impl std::fmt::Display for At {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            At::Line(n) => write!(f, "line {n}"),
+            At::Row(n) => write!(f, "row {n}"),
+        }
+    }
+}
 
 /// A recording file that cannot be read.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReadError {
     #[error("{}: {reason}", path.display())]
     Io { path: PathBuf, reason: String },
-    #[error("{}: line {line}: {reason}", path.display())]
+    #[error("{}: {at}: {reason}", path.display())]
     Row {
         path: PathBuf,
-        line: u64,
+        at: At,
         reason: String,
     },
 }
@@ -79,14 +99,83 @@ impl<R: BufRead> Read for CompleteLines<R> {
     }
 }
 
-/// A CSV file read row by row into `T` (columns by header name).
+/// A table read row by row into `T` (columns by name), from a CSV or a Parquet file.
 #[derive(Debug)]
-pub struct Rows<T, R: BufRead> {
-    reader: csv::Reader<CompleteLines<R>>,
-    header: csv::StringRecord,
-    record: csv::StringRecord,
+pub struct Rows<T, R: BufRead = BufReader<std::fs::File>> {
+    source: Source<R>,
+    header: Vec<String>,
     path: PathBuf,
     _row: std::marker::PhantomData<T>,
+}
+
+#[derive(Debug)]
+enum Source<R: BufRead> {
+    Csv {
+        reader: csv::Reader<CompleteLines<R>>,
+        header: csv::StringRecord,
+        record: csv::StringRecord,
+    },
+    Parquet(Box<ParquetRows>),
+}
+
+/// The row read last, as fields.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Record<'a> {
+    Csv(&'a csv::StringRecord),
+    Parquet(&'a ParquetRows),
+}
+
+impl Record<'_> {
+    /// Field `i` (CSV: its text; an empty CSV field is [`Field::Empty`]).
+    pub fn get(&self, i: usize) -> Field<'_> {
+        match self {
+            Record::Csv(r) => match r.get(i).unwrap_or("") {
+                "" => Field::Empty,
+                s => Field::Text(s),
+            },
+            Record::Parquet(p) => p.field(i),
+        }
+    }
+}
+
+/// A field of a Parquet row as serde input, its errors prefixed with the column's name.
+struct FieldDe<'a> {
+    column: &'a str,
+    field: Field<'a>,
+}
+
+impl<'de> serde::Deserializer<'de> for FieldDe<'_> {
+    type Error = serde::de::value::Error;
+
+    fn deserialize_any<V: Visitor<'de>>(self, v: V) -> Result<V::Value, Self::Error> {
+        let r = match self.field {
+            Field::Empty => v.visit_none(),
+            Field::Whole(x) => v.visit_i64(x),
+            Field::Float(x) => v.visit_f64(x),
+            Field::Text(s) => v.visit_str(s),
+        };
+        r.map_err(|e: Self::Error| serde::de::Error::custom(format_args!("{}: {e}", self.column)))
+    }
+
+    fn deserialize_option<V: Visitor<'de>>(self, v: V) -> Result<V::Value, Self::Error> {
+        match self.field {
+            Field::Empty => v.visit_none(),
+            _ => v.visit_some(self),
+        }
+    }
+
+    serde::forward_to_deserialize_any! {
+        bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string bytes byte_buf
+        unit unit_struct newtype_struct seq tuple tuple_struct map struct enum identifier
+        ignored_any
+    }
+}
+
+impl<'de, 'a> IntoDeserializer<'de, serde::de::value::Error> for FieldDe<'a> {
+    type Deserializer = Self;
+    fn into_deserializer(self) -> Self {
+        self
+    }
 }
 
 fn row_error(path: &Path, header: &csv::StringRecord, e: csv::Error) -> ReadError {
@@ -114,13 +203,59 @@ fn row_error(path: &Path, header: &csv::StringRecord, e: csv::Error) -> ReadErro
     };
     ReadError::Row {
         path: path.into(),
-        line,
+        at: At::Line(line),
         reason,
     }
 }
 
+/// Reads the next CSV record into `record`; `false` at the end.
+fn next_csv<R: BufRead>(
+    reader: &mut csv::Reader<CompleteLines<R>>,
+    record: &mut csv::StringRecord,
+    header: &csv::StringRecord,
+    path: &Path,
+) -> Result<bool, ReadError> {
+    reader
+        .read_record(record)
+        .map_err(|e| row_error(path, header, e))
+}
+
+/// The header's columns must include every one of `required`.
+fn require(path: &Path, header: &[String], required: &[&str]) -> Result<(), ReadError> {
+    match required.iter().find(|c| !header.iter().any(|h| h == **c)) {
+        None => Ok(()),
+        Some(missing) => Err(ReadError::Row {
+            path: path.into(),
+            at: At::Line(1),
+            reason: format!(
+                "the header has no column {missing:?} (header: {})",
+                header.join(",")
+            ),
+        }),
+    }
+}
+
+impl<T: DeserializeOwned> Rows<T> {
+    /// Opens the table file at `path`, a Parquet file if its name ends in `.parquet`, else a
+    /// CSV file; its columns must include every one of `required`.
+    pub fn open(path: &Path, required: &[&str]) -> Result<Self, ReadError> {
+        if RecordingFormat::of_path(path) == RecordingFormat::Csv {
+            return Self::new(open(path)?, path, required);
+        }
+        let p = ParquetRows::open(path)?;
+        let header = p.header().to_vec();
+        require(path, &header, required)?;
+        Ok(Self {
+            source: Source::Parquet(Box::new(p)),
+            header,
+            path: path.into(),
+            _row: std::marker::PhantomData,
+        })
+    }
+}
+
 impl<T: DeserializeOwned, R: BufRead> Rows<T, R> {
-    /// Reads the header of `r` (named `path` in errors); it must hold every column in
+    /// Reads the CSV header of `r` (named `path` in errors); it must hold every column in
     /// `required`.
     pub fn new(r: R, path: impl Into<PathBuf>, required: &[&str]) -> Result<Self, ReadError> {
         let path = path.into();
@@ -137,68 +272,100 @@ impl<T: DeserializeOwned, R: BufRead> Rows<T, R> {
                 reason: "no header line".into(),
             });
         }
-        if let Some(missing) = required.iter().find(|c| !header.iter().any(|h| h == **c)) {
-            return Err(ReadError::Row {
-                path,
-                line: 1,
-                reason: format!(
-                    "the header has no column {missing:?} (header: {})",
-                    header.iter().collect::<Vec<_>>().join(",")
-                ),
-            });
-        }
+        let names: Vec<String> = header.iter().map(str::to_owned).collect();
+        require(&path, &names, required)?;
         Ok(Self {
-            reader,
-            header,
-            record: csv::StringRecord::new(),
+            source: Source::Csv {
+                reader,
+                header,
+                record: csv::StringRecord::new(),
+            },
+            header: names,
             path,
             _row: std::marker::PhantomData,
         })
     }
 
-    /// The header's column names.
-    pub fn header(&self) -> &csv::StringRecord {
+    /// The column names.
+    pub fn header(&self) -> &[String] {
         &self.header
     }
 
-    /// Line number of the row returned last.
-    pub fn line(&self) -> u64 {
-        self.record.position().map(|p| p.line()).unwrap_or(0)
+    /// The format of the file.
+    pub fn format(&self) -> RecordingFormat {
+        match self.source {
+            Source::Csv { .. } => RecordingFormat::Csv,
+            Source::Parquet(_) => RecordingFormat::Parquet,
+        }
     }
 
-    /// The input ended in a torn line (dropped); known once every row was read.
+    /// Where the row returned last is.
+    pub fn at(&self) -> At {
+        match &self.source {
+            Source::Csv { record, .. } => At::Line(record.position().map_or(0, |p| p.line())),
+            Source::Parquet(p) => p.at(),
+        }
+    }
+
+    /// The input ended torn (a partial CSV line, a Parquet file cut after its last
+    /// checkpoint), which was dropped; known once every row was read.
     pub fn torn(&self) -> bool {
-        self.reader.get_ref().torn()
+        match &self.source {
+            Source::Csv { reader, .. } => reader.get_ref().torn(),
+            Source::Parquet(p) => p.torn(),
+        }
     }
 
     /// An error about the row returned last.
     pub fn error(&self, reason: impl Into<String>) -> ReadError {
         ReadError::Row {
             path: self.path.clone(),
-            line: self.line(),
+            at: self.at(),
             reason: reason.into(),
         }
     }
 
-    /// The next row as text fields, `None` at the end.
-    pub(crate) fn next_record(&mut self) -> Result<Option<&csv::StringRecord>, ReadError> {
-        match self.reader.read_record(&mut self.record) {
-            Ok(false) => Ok(None),
-            Ok(true) => Ok(Some(&self.record)),
-            Err(e) => Err(row_error(&self.path, &self.header, e)),
+    /// The next row as fields, `None` at the end.
+    pub(crate) fn next_record(&mut self) -> Result<Option<Record<'_>>, ReadError> {
+        match &mut self.source {
+            Source::Csv {
+                reader,
+                header,
+                record,
+            } => Ok(next_csv(reader, record, header, &self.path)?.then_some(Record::Csv(record))),
+            Source::Parquet(p) => Ok(p.advance()?.then_some(Record::Parquet(p))),
         }
     }
 
     /// The next row, `None` at the end.
     pub(crate) fn next_row(&mut self) -> Result<Option<T>, ReadError> {
-        match self.reader.read_record(&mut self.record) {
-            Ok(false) => Ok(None),
-            Ok(true) => self
-                .record
-                .deserialize(Some(&self.header))
-                .map(Some)
-                .map_err(|e| row_error(&self.path, &self.header, e)),
-            Err(e) => Err(row_error(&self.path, &self.header, e)),
+        match &mut self.source {
+            Source::Csv {
+                reader,
+                header,
+                record,
+            } => {
+                if !next_csv(reader, record, header, &self.path)? {
+                    return Ok(None);
+                }
+                let row = record.deserialize(Some(header));
+                row.map(Some).map_err(|e| row_error(&self.path, header, e))
+            }
+            Source::Parquet(p) => {
+                if !p.advance()? {
+                    return Ok(None);
+                }
+                let fields = self.header.iter().enumerate().map(|(i, column)| {
+                    let field = p.field(i);
+                    (column.as_str(), FieldDe { column, field })
+                });
+                let map = serde::de::value::MapDeserializer::new(fields);
+                T::deserialize(map).map(Some).map_err(|e| ReadError::Row {
+                    path: self.path.clone(),
+                    at: p.at(),
+                    reason: e.to_string(),
+                })
+            }
         }
     }
 }
@@ -212,12 +379,13 @@ fn open(path: &Path) -> Result<BufReader<std::fs::File>, ReadError> {
         })
 }
 
-/// Every complete row of the CSV file at `path`, and whether a torn last line was dropped.
+/// Every complete row of the table file at `path` (CSV or Parquet), and whether a torn end
+/// was dropped.
 pub fn read_rows<T: DeserializeOwned>(
     path: &Path,
     required: &[&str],
 ) -> Result<(Vec<T>, bool), ReadError> {
-    let mut rows = Rows::new(open(path)?, path, required)?;
+    let mut rows = Rows::open(path, required)?;
     let mut out = Vec::new();
     while let Some(r) = rows.next_row()? {
         out.push(r);
@@ -244,7 +412,7 @@ impl Csv {
 /// Reads any recording CSV as text (every row as long as the header).
 pub fn read_csv(path: &Path) -> Result<Csv, ReadError> {
     let mut rows: Rows<Vec<String>, _> = Rows::new(open(path)?, path, &[])?;
-    let header = rows.header().iter().map(str::to_owned).collect();
+    let header = rows.header().to_vec();
     let mut out = Vec::new();
     while let Some(r) = rows.next_row()? {
         out.push(r);
@@ -271,7 +439,7 @@ pub fn read_jsonl<T: DeserializeOwned>(path: &Path) -> Result<(Vec<T>, bool), Re
         }
         out.push(serde_json::from_str(l).map_err(|e| ReadError::Row {
             path: path.into(),
-            line: i as u64 + 1,
+            at: At::Line(i as u64 + 1),
             reason: e.to_string(),
         })?);
     }
@@ -325,7 +493,7 @@ mod tests {
         .unwrap();
         let e = read_rows::<MetricsRow>(&p, &["tick"]).unwrap_err();
         assert!(
-            matches!(&e, ReadError::Row { line: 3, reason, .. } if reason.starts_with("l2_error_sq:")),
+            matches!(&e, ReadError::Row { at: At::Line(3), reason, .. } if reason.starts_with("l2_error_sq:")),
             "{e}"
         );
         std::fs::write(

@@ -1,19 +1,20 @@
-//! Replay of a recorded trial: reads `positions.csv` and `metrics.csv` with the recording
-//! reader ([`super::reader`]) into compact frames in scenario units
+//! Replay of a recorded trial: reads the positions and metrics tables (CSV or Parquet) with
+//! the recording reader ([`super::reader`]) into compact frames in scenario units
 //! (the arena is [-pi, pi)^2, as in the live stream), downsampled to a bounded size.
 //!
-//! Pure: readers in, frames out. A recording cut by a killed process replays up to its last
-//! complete row and frame (a last line without its newline, or a last tick with fewer rows
-//! than the first, is dropped and reported as `partial`); anything else that does not parse
-//! is an error naming the file and line.
+//! Pure: rows in, frames out. A recording cut by a killed process replays up to its last
+//! complete row and frame (a torn end, or a last tick with fewer rows than the first, is
+//! dropped and reported as `partial`); anything else that does not parse is an error naming
+//! the file and the line (CSV) or row (Parquet).
 
 use std::io::BufRead;
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::reader::{ReadError, Rows};
-use super::schema::{self, kind, MetricsRow, PositionRow};
+use super::reader::{At, ReadError, Rows};
+use super::schema::{self, kind, MetricsRow, PositionRow, TableSpec};
 
 use crate::config::{ArenaConfig, StationConfig};
 use crate::model::{FrameMetrics, Reference, RobotPose};
@@ -31,13 +32,13 @@ pub(crate) const MAX_VALUES: usize = 1_000_000;
 pub enum ReplayError {
     #[error("{file}: {reason}")]
     Unreadable { file: &'static str, reason: String },
-    #[error("{file} line {line}: {reason}")]
+    #[error("{file} {at}: {reason}")]
     Corrupt {
         file: &'static str,
-        line: usize,
+        at: At,
         reason: String,
     },
-    #[error("positions.csv holds no complete frame yet")]
+    #[error("the positions hold no complete frame yet")]
     Empty,
 }
 
@@ -102,7 +103,7 @@ impl<T> Thinner<T> {
     }
 
     fn push(&mut self, x: T) {
-        if self.seen % self.every == 0 {
+        if self.seen.is_multiple_of(self.every) {
             self.kept.push(x);
             self.last = None;
             if self.kept.len() > self.cap {
@@ -133,11 +134,7 @@ fn round4(v: f64) -> f64 {
 fn replay_error(file: &'static str, e: ReadError) -> ReplayError {
     match e {
         ReadError::Io { reason, .. } => ReplayError::Unreadable { file, reason },
-        ReadError::Row { line, reason, .. } => ReplayError::Corrupt {
-            file,
-            line: line as usize,
-            reason,
-        },
+        ReadError::Row { at, reason, .. } => ReplayError::Corrupt { file, at, reason },
     }
 }
 
@@ -184,17 +181,19 @@ impl ReplayFrame {
     }
 }
 
-/// Parses positions.csv into at most `max_frames` (+1) frames.
+/// The columns the replay needs of the positions table.
+pub(crate) const POSITION_COLUMNS: [&str; 6] = ["tick", "t", "kind", "index", "x_m", "y_m"];
+/// The columns the replay needs of the metrics table.
+pub(crate) const METRIC_COLUMNS: [&str; 5] = ["tick", "t", "l2_error_sq", "ebar_pct", "kl"];
+
+/// Parses the positions into at most `max_frames` (+1) frames.
 pub(crate) fn parse_positions<R: BufRead>(
-    r: R,
+    mut rows: Rows<PositionRow, R>,
     arena: &ArenaConfig,
     max_frames: usize,
 ) -> Result<(Vec<ReplayFrame>, usize, usize, bool), ReplayError> {
     let arena = ArenaMap::new(arena);
-    let file = schema::POSITIONS;
-    let mut rows: Rows<PositionRow, R> =
-        Rows::new(r, file, &["tick", "t", "kind", "index", "x_m", "y_m"])
-            .map_err(|e| replay_error(file, e))?;
+    let file = schema::POSITIONS.file(rows.format());
     let mut cur: Option<ReplayFrame> = None;
     let mut first: Option<(usize, usize)> = None; // agents, references of a complete frame
     let mut thin: Option<Thinner<ReplayFrame>> = None;
@@ -253,16 +252,13 @@ pub(crate) fn parse_positions<R: BufRead>(
     Ok((frames, recorded, stride, partial))
 }
 
-/// Parses metrics.csv: the downsampled series, and each frame's metrics by tick. Returns
-/// whether a cut-off last line was dropped.
+/// Parses the metrics: the downsampled series, and each frame's metrics by tick. Returns
+/// whether a torn end was dropped.
 pub(crate) fn parse_metrics<R: BufRead>(
-    r: R,
+    mut rows: Rows<MetricsRow, R>,
     frames: &mut [ReplayFrame],
 ) -> Result<(ReplaySeries, bool), ReplayError> {
-    let file = schema::METRICS;
-    let mut rows: Rows<MetricsRow, R> =
-        Rows::new(r, file, &["tick", "t", "l2_error_sq", "ebar_pct", "kl"])
-            .map_err(|e| replay_error(file, e))?;
+    let file = schema::METRICS.file(rows.format());
     let mut thin = Thinner::new(MAX_SERIES);
     let mut k = 0usize;
     while let Some(row) = rows.next_row().map_err(|e| replay_error(file, e))? {
@@ -326,10 +322,36 @@ pub(crate) fn setup_of(config_toml: &str) -> Result<RecordedSetup, ReplayError> 
     Ok(RecordedSetup { arena, tick_hz })
 }
 
-/// The whole replay from the three files' contents.
+/// Opens table file `path` of `table` with the columns the replay needs.
+fn open<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    table: &TableSpec,
+    required: &[&str],
+) -> Result<Rows<T>, ReplayError> {
+    let file = table.file(schema::RecordingFormat::of_path(path));
+    Rows::open(path, required).map_err(|e| replay_error(file, e))
+}
+
+/// The replay of the positions and metrics table files at `positions` and `metrics` (each a
+/// CSV or a Parquet file).
+pub fn load(
+    positions: &Path,
+    metrics: &Path,
+    setup: &RecordedSetup,
+    max_frames: usize,
+) -> Result<Replay, ReplayError> {
+    build(
+        open(positions, &schema::POSITIONS, &POSITION_COLUMNS)?,
+        open(metrics, &schema::METRICS, &METRIC_COLUMNS)?,
+        setup,
+        max_frames,
+    )
+}
+
+/// The whole replay from the two tables.
 pub fn build<P: BufRead, M: BufRead>(
-    positions: P,
-    metrics: M,
+    positions: Rows<PositionRow, P>,
+    metrics: Rows<MetricsRow, M>,
     setup: &RecordedSetup,
     max_frames: usize,
 ) -> Result<Replay, ReplayError> {
@@ -352,6 +374,19 @@ mod tests {
 
     const POS_HEADER: &str = "tick,t,kind,index,x_m,y_m,theta_rad\n";
     const MET_HEADER: &str = "tick,t,l2_error_sq,ebar_pct,kl,min_robot_distance_m\n";
+
+    /// The replay of CSV text.
+    fn build_csv(
+        p: &[u8],
+        m: &[u8],
+        setup: &RecordedSetup,
+        max_frames: usize,
+    ) -> Result<Replay, ReplayError> {
+        let (pf, mf) = ("positions.csv", "metrics.csv");
+        let p = Rows::new(p, pf, &POSITION_COLUMNS).map_err(|e| replay_error(pf, e))?;
+        let m = Rows::new(m, mf, &METRIC_COLUMNS).map_err(|e| replay_error(mf, e))?;
+        build(p, m, setup, max_frames)
+    }
 
     fn arena() -> RecordedSetup {
         RecordedSetup {
@@ -389,7 +424,7 @@ mod tests {
 
     #[test]
     fn frames_are_in_scenario_units_with_metrics() {
-        let r = build(
+        let r = build_csv(
             positions(5).as_bytes(),
             metrics(5).as_bytes(),
             &arena(),
@@ -414,7 +449,7 @@ mod tests {
 
     #[test]
     fn long_recordings_are_thinned_evenly_keeping_the_last_frame() {
-        let r = build(
+        let r = build_csv(
             positions(1001).as_bytes(),
             metrics(1001).as_bytes(),
             &arena(),
@@ -443,14 +478,14 @@ mod tests {
         let cut_at = full.rfind("ref,7").unwrap() + 3;
         let m = metrics(4);
         let m_cut = &m[..m.len() - 5];
-        let r = build(&full.as_bytes()[..cut_at], m_cut.as_bytes(), &arena(), 600).unwrap();
+        let r = build_csv(&full.as_bytes()[..cut_at], m_cut.as_bytes(), &arena(), 600).unwrap();
         assert!(r.partial);
         assert_eq!(r.frames.len(), 3);
         assert_eq!(r.frames.last().unwrap().tick, 2);
         assert_eq!(r.series.t.len(), 3);
         // cut exactly after a full line of an incomplete last tick
         let cut_at = full.rfind("3,0.0300,ref").unwrap();
-        let r = build(&full.as_bytes()[..cut_at], m.as_bytes(), &arena(), 600).unwrap();
+        let r = build_csv(&full.as_bytes()[..cut_at], m.as_bytes(), &arena(), 600).unwrap();
         assert!(r.partial);
         assert_eq!(r.frames.last().unwrap().tick, 2);
     }
@@ -458,12 +493,12 @@ mod tests {
     #[test]
     fn corrupt_or_empty_recordings_are_errors_naming_file_and_line() {
         let p = positions(3).replace("1,0.0100,agent,1,-1.000000", "1,0.0100,agent,1,abc");
-        let e = build(p.as_bytes(), metrics(3).as_bytes(), &arena(), 600).unwrap_err();
+        let e = build_csv(p.as_bytes(), metrics(3).as_bytes(), &arena(), 600).unwrap_err();
         assert!(
-            matches!(&e, ReplayError::Corrupt { file: "positions.csv", line: 7, reason } if reason.contains("x_m")),
+            matches!(&e, ReplayError::Corrupt { file: "positions.csv", at: At::Line(7), reason } if reason.contains("x_m")),
             "{e}"
         );
-        let e = build(
+        let e = build_csv(
             "tick,t,agent,x0,x1\n0,0,1,2,3\n".as_bytes(),
             "".as_bytes(),
             &arena(),
@@ -471,9 +506,9 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("header"), "{e}");
-        let e = build(POS_HEADER.as_bytes(), metrics(1).as_bytes(), &arena(), 600).unwrap_err();
+        let e = build_csv(POS_HEADER.as_bytes(), metrics(1).as_bytes(), &arena(), 600).unwrap_err();
         assert_eq!(e, ReplayError::Empty);
-        let e = build("".as_bytes(), "".as_bytes(), &arena(), 600).unwrap_err();
+        let e = build_csv("".as_bytes(), "".as_bytes(), &arena(), 600).unwrap_err();
         assert!(matches!(
             e,
             ReplayError::Unreadable {
@@ -482,16 +517,16 @@ mod tests {
             }
         ));
         let p = positions(3).replace("2,0.0200,robot", "2,0.0200,ghost");
-        let e = build(p.as_bytes(), metrics(3).as_bytes(), &arena(), 600).unwrap_err();
+        let e = build_csv(p.as_bytes(), metrics(3).as_bytes(), &arena(), 600).unwrap_err();
         assert!(e.to_string().contains("unknown kind"), "{e}");
         let m = metrics(3).replace("\n1,", "\nx,");
-        let e = build(positions(3).as_bytes(), m.as_bytes(), &arena(), 600).unwrap_err();
+        let e = build_csv(positions(3).as_bytes(), m.as_bytes(), &arena(), 600).unwrap_err();
         assert!(
             matches!(
                 e,
                 ReplayError::Corrupt {
                     file: "metrics.csv",
-                    line: 3,
+                    at: At::Line(3),
                     ..
                 }
             ),
@@ -499,7 +534,7 @@ mod tests {
         );
         // ticks going backwards
         let p = format!("{}0,0.0,agent,0,0,0,\n", positions(2));
-        let e = build(p.as_bytes(), metrics(2).as_bytes(), &arena(), 600).unwrap_err();
+        let e = build_csv(p.as_bytes(), metrics(2).as_bytes(), &arena(), 600).unwrap_err();
         assert!(e.to_string().contains("after tick"), "{e}");
     }
 
@@ -509,7 +544,7 @@ mod tests {
         let a =
             setup_of("[arena]\nwidth_m = 4.0\nheight_m = 2\n[station]\ntick_hz = 10.0\n").unwrap();
         assert_eq!(a.tick_hz, 10.0);
-        let r = build(p.as_bytes(), MET_HEADER.as_bytes(), &a, 600).unwrap();
+        let r = build_csv(p.as_bytes(), MET_HEADER.as_bytes(), &a, 600).unwrap();
         assert_eq!(r.frames.len(), 1);
         assert_eq!(
             r.frames[0].agents[0],

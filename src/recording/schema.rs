@@ -1,23 +1,214 @@
-//! The recording schema: one row type per CSV file, shared by the station's recorder, headless
-//! trials, `trial check` and the replay API. docs/recordings.md documents every column; the
-//! header of each file is the field list of its row type (checked by the tests below).
+//! The recording schema: one row type per table, shared by the station's recorder, headless
+//! trials, `trial check` and the replay API, and each table's columns ([`TableSpec`]: names,
+//! types, which may be empty), stored as a CSV or a Parquet file ([`RecordingFormat`]).
+//! docs/recordings.md documents every column; the columns of each table are the field list of
+//! its row type (checked by the tests below).
 //!
 //! Numbers are rounded before they are written (times to 0.1 ms of virtual time, positions to
 //! a micrometre, errors to 9 significant digits) so that files stay compact and lockstep runs
 //! are byte-identical.
 
+use std::path::{Path, PathBuf};
+
 use serde::{Deserialize, Serialize};
 
-/// `metrics.csv`, one row per tick.
-pub(crate) const METRICS: &str = "metrics.csv";
-/// `positions.csv`, one row per agent, robot and reference every `positions_every` ticks.
-pub(crate) const POSITIONS: &str = "positions.csv";
-/// `commands.csv` (station only), one row per driven robot and tick.
-pub(crate) const COMMANDS: &str = "commands.csv";
-/// `timings.csv`, one row per tick (wall-clock figures, not deterministic).
-pub(crate) const TIMINGS: &str = "timings.csv";
-/// `telemetry.csv` (station only), one row per telemetry line received.
-pub(crate) const TELEMETRY: &str = "telemetry.csv";
+pub use crate::config::RecordingFormat;
+
+impl RecordingFormat {
+    /// The format of a table file: Parquet if its name ends in `.parquet`, else CSV.
+    pub fn of_path(path: &Path) -> Self {
+        match path.extension() {
+            Some(e) if e == "parquet" => RecordingFormat::Parquet,
+            _ => RecordingFormat::Csv,
+        }
+    }
+}
+
+/// What a column holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum ColumnType {
+    /// Whole numbers (Parquet INT64).
+    Whole,
+    /// Floats (Parquet DOUBLE).
+    Float,
+    /// Text (Parquet UTF-8 byte arrays).
+    Text,
+}
+
+/// One column of a table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct ColumnSpec {
+    pub name: &'static str,
+    pub ty: ColumnType,
+    /// May be empty (an `Option` field of the row type).
+    pub optional: bool,
+    /// Holds the same value over runs of rows (a tick's rows share `tick` and `t`; kinds
+    /// repeat): dictionary encoded in Parquet.
+    pub repeats: bool,
+}
+
+const fn whole(name: &'static str) -> ColumnSpec {
+    ColumnSpec {
+        name,
+        ty: ColumnType::Whole,
+        optional: false,
+        repeats: false,
+    }
+}
+
+const fn float(name: &'static str) -> ColumnSpec {
+    ColumnSpec {
+        name,
+        ty: ColumnType::Float,
+        optional: false,
+        repeats: false,
+    }
+}
+
+/// The same column, holding runs of one value.
+const fn repeated(c: ColumnSpec) -> ColumnSpec {
+    ColumnSpec { repeats: true, ..c }
+}
+
+/// The same column, allowed to be empty.
+const fn optional(c: ColumnSpec) -> ColumnSpec {
+    ColumnSpec {
+        optional: true,
+        ..c
+    }
+}
+
+/// One table of a recording: its name, its file in each format and its columns (the field
+/// list of its row type, checked by the tests below).
+#[derive(Debug, PartialEq, Eq)]
+pub(crate) struct TableSpec {
+    /// `metrics`, `positions`, ...
+    pub name: &'static str,
+    csv: &'static str,
+    parquet: &'static str,
+    pub columns: &'static [ColumnSpec],
+}
+
+impl TableSpec {
+    /// The table's file name in `format`.
+    pub fn file(&self, format: RecordingFormat) -> &'static str {
+        match format {
+            RecordingFormat::Csv => self.csv,
+            RecordingFormat::Parquet => self.parquet,
+        }
+    }
+
+    /// The column names in order (the CSV header).
+    pub fn header(&self) -> Vec<&'static str> {
+        self.columns.iter().map(|c| c.name).collect()
+    }
+
+    /// The table's file in `dir` and its format: the Parquet file if there is one, else the
+    /// CSV file; `None` when neither exists.
+    pub fn find(&self, dir: &Path) -> Option<(PathBuf, RecordingFormat)> {
+        [RecordingFormat::Parquet, RecordingFormat::Csv]
+            .into_iter()
+            .map(|f| (dir.join(self.file(f)), f))
+            .find(|(p, _)| p.is_file())
+    }
+
+    /// The table whose file (in either format) is called `file`.
+    pub fn of_file(file: &str) -> Option<(&'static TableSpec, RecordingFormat)> {
+        TABLES.into_iter().find_map(|t| {
+            [RecordingFormat::Csv, RecordingFormat::Parquet]
+                .into_iter()
+                .find(|f| t.file(*f) == file)
+                .map(|f| (t, f))
+        })
+    }
+}
+
+/// Every table, in the order they are listed.
+pub(crate) const TABLES: [&TableSpec; 5] = [&METRICS, &POSITIONS, &COMMANDS, &TIMINGS, &TELEMETRY];
+
+/// `metrics`, one row per tick ([`MetricsRow`]).
+pub(crate) const METRICS: TableSpec = TableSpec {
+    name: "metrics",
+    csv: "metrics.csv",
+    parquet: "metrics.parquet",
+    columns: &[
+        whole("tick"),
+        float("t"),
+        float("l2_error_sq"),
+        float("ebar_pct"),
+        float("kl"),
+        optional(float("min_robot_distance_m")),
+    ],
+};
+/// `positions`, one row per agent, robot and reference every `positions_every` ticks
+/// ([`PositionRow`]).
+pub(crate) const POSITIONS: TableSpec = TableSpec {
+    name: "positions",
+    csv: "positions.csv",
+    parquet: "positions.parquet",
+    columns: &[
+        repeated(whole("tick")),
+        repeated(float("t")),
+        ColumnSpec {
+            name: "kind",
+            ty: ColumnType::Text,
+            optional: false,
+            repeats: true,
+        },
+        whole("index"),
+        float("x_m"),
+        optional(float("y_m")),
+        optional(float("z_m")),
+        optional(float("theta_rad")),
+    ],
+};
+/// `commands` (station only), one row per driven robot and tick ([`CommandRow`]).
+pub(crate) const COMMANDS: TableSpec = TableSpec {
+    name: "commands",
+    csv: "commands.csv",
+    parquet: "commands.parquet",
+    columns: &[
+        repeated(whole("tick")),
+        repeated(whole("robot")),
+        float("v_m_s"),
+        float("omega_rad_s"),
+        float("wheel_l"),
+        float("wheel_r"),
+        float("tracking_error_m"),
+        repeated(whole("clamped")),
+    ],
+};
+/// `timings`, one row per tick (wall-clock figures, not deterministic; [`TimingRow`]).
+pub(crate) const TIMINGS: TableSpec = TableSpec {
+    name: "timings",
+    csv: "timings.csv",
+    parquet: "timings.parquet",
+    columns: &[
+        whole("tick"),
+        float("compute_us"),
+        optional(float("latency_us")),
+        optional(float("interval_us")),
+        optional(whole("skipped_periods")),
+    ],
+};
+/// `telemetry` (station only), one row per telemetry line received ([`TelemetryRow`]).
+pub(crate) const TELEMETRY: TableSpec = TableSpec {
+    name: "telemetry",
+    csv: "telemetry.csv",
+    parquet: "telemetry.parquet",
+    columns: &[
+        repeated(whole("tick")),
+        repeated(whole("robot")),
+        whole("ack_seq"),
+        whole("t_ms"),
+        float("wheel_l"),
+        float("wheel_r"),
+        float("battery_v"),
+        repeated(whole("link_quality")),
+        whole("rx_errors"),
+        optional(float("rtt_us")),
+    ],
+};
 /// `events.jsonl`: deterministic events (start, stop, live changes, safety stops, ...).
 pub(crate) const EVENTS: &str = "events.jsonl";
 /// `links.jsonl` (station only): connection events, wall-clock dependent.
@@ -27,58 +218,28 @@ pub(crate) const CONFIG: &str = "config.toml";
 /// `summary.json`: written when the trial ends.
 pub(crate) const SUMMARY: &str = "summary.json";
 
-/// Header of [`MetricsRow`].
-pub(crate) const METRICS_HEADER: [&str; 6] = [
-    "tick",
-    "t",
-    "l2_error_sq",
-    "ebar_pct",
-    "kl",
-    "min_robot_distance_m",
-];
-/// Header of [`PositionRow`].
-pub(crate) const POSITIONS_HEADER: [&str; 8] = [
-    "tick",
-    "t",
-    "kind",
-    "index",
-    "x_m",
-    "y_m",
-    "z_m",
-    "theta_rad",
-];
-/// Header of [`CommandRow`].
-pub(crate) const COMMANDS_HEADER: [&str; 8] = [
-    "tick",
-    "robot",
-    "v_m_s",
-    "omega_rad_s",
-    "wheel_l",
-    "wheel_r",
-    "tracking_error_m",
-    "clamped",
-];
-/// Header of [`TimingRow`].
-pub(crate) const TIMINGS_HEADER: [&str; 5] = [
-    "tick",
-    "compute_us",
-    "latency_us",
-    "interval_us",
-    "skipped_periods",
-];
-/// Header of [`TelemetryRow`].
-pub(crate) const TELEMETRY_HEADER: [&str; 10] = [
-    "tick",
-    "robot",
-    "ack_seq",
-    "t_ms",
-    "wheel_l",
-    "wheel_r",
-    "battery_v",
-    "link_quality",
-    "rx_errors",
-    "rtt_us",
-];
+/// One value of a row, as both formats hold it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Field<'a> {
+    /// An empty field (an `Option` that is `None`).
+    Empty,
+    Whole(i64),
+    Float(f64),
+    Text(&'a str),
+}
+
+impl<'a> Field<'a> {
+    fn of_option(x: Option<f64>) -> Self {
+        x.map_or(Field::Empty, Field::Float)
+    }
+}
+
+/// A row type's fields in the order of its table's columns: what the Parquet writer stores
+/// (the CSV writer serialises the same row with serde).
+pub(crate) trait Record {
+    /// The value of column `i` (of [`TableSpec::columns`]).
+    fn field(&self, i: usize) -> Field<'_>;
+}
 
 /// One tick's density-control metrics.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -244,6 +405,80 @@ impl TelemetryRow {
     }
 }
 
+impl Record for MetricsRow {
+    fn field(&self, i: usize) -> Field<'_> {
+        match i {
+            0 => Field::Whole(self.tick as i64),
+            1 => Field::Float(self.t),
+            2 => Field::Float(self.l2_error_sq),
+            3 => Field::Float(self.ebar_pct),
+            4 => Field::Float(self.kl),
+            _ => Field::of_option(self.min_robot_distance_m),
+        }
+    }
+}
+
+impl<K: AsRef<str>> Record for PositionRow<K> {
+    fn field(&self, i: usize) -> Field<'_> {
+        match i {
+            0 => Field::Whole(self.tick as i64),
+            1 => Field::Float(self.t),
+            2 => Field::Text(self.kind.as_ref()),
+            3 => Field::Whole(i64::from(self.index)),
+            4 => Field::Float(self.x_m),
+            5 => Field::of_option(self.y_m),
+            6 => Field::of_option(self.z_m),
+            _ => Field::of_option(self.theta_rad),
+        }
+    }
+}
+
+impl Record for CommandRow {
+    fn field(&self, i: usize) -> Field<'_> {
+        match i {
+            0 => Field::Whole(self.tick as i64),
+            1 => Field::Whole(i64::from(self.robot)),
+            2 => Field::Float(self.v_m_s),
+            3 => Field::Float(self.omega_rad_s),
+            4 => Field::Float(self.wheel_l),
+            5 => Field::Float(self.wheel_r),
+            6 => Field::Float(self.tracking_error_m),
+            _ => Field::Whole(i64::from(self.clamped)),
+        }
+    }
+}
+
+impl Record for TimingRow {
+    fn field(&self, i: usize) -> Field<'_> {
+        match i {
+            0 => Field::Whole(self.tick as i64),
+            1 => Field::Float(self.compute_us),
+            2 => Field::of_option(self.latency_us),
+            3 => Field::of_option(self.interval_us),
+            _ => self
+                .skipped_periods
+                .map_or(Field::Empty, |n| Field::Whole(n as i64)),
+        }
+    }
+}
+
+impl Record for TelemetryRow {
+    fn field(&self, i: usize) -> Field<'_> {
+        match i {
+            0 => Field::Whole(self.tick as i64),
+            1 => Field::Whole(i64::from(self.robot)),
+            2 => Field::Whole(i64::from(self.ack_seq)),
+            3 => Field::Whole(self.t_ms as i64),
+            4 => Field::Float(self.wheel_l),
+            5 => Field::Float(self.wheel_r),
+            6 => Field::Float(self.battery_v),
+            7 => Field::Whole(i64::from(self.link_quality)),
+            8 => Field::Whole(i64::from(self.rx_errors)),
+            _ => Field::of_option(self.rtt_us),
+        }
+    }
+}
+
 /// `x` rounded to `n` decimals (the nearest f64, which prints with at most `n` decimals).
 pub(crate) fn decimals(x: f64, n: i32) -> f64 {
     if !x.is_finite() {
@@ -288,7 +523,7 @@ mod tests {
             kl: 0.0,
             min_robot_distance_m: None,
         };
-        assert_eq!(derived(&m), METRICS_HEADER.join(","));
+        assert_eq!(derived(&m), METRICS.header().join(","));
         let p = PositionRow {
             tick: 0,
             t: 0.0,
@@ -299,7 +534,7 @@ mod tests {
             z_m: None,
             theta_rad: None,
         };
-        assert_eq!(derived(&p), POSITIONS_HEADER.join(","));
+        assert_eq!(derived(&p), POSITIONS.header().join(","));
         let c = CommandRow {
             tick: 0,
             robot: 0,
@@ -310,7 +545,7 @@ mod tests {
             tracking_error_m: 0.0,
             clamped: 0,
         };
-        assert_eq!(derived(&c), COMMANDS_HEADER.join(","));
+        assert_eq!(derived(&c), COMMANDS.header().join(","));
         let t = TimingRow {
             tick: 0,
             compute_us: 0.0,
@@ -318,7 +553,7 @@ mod tests {
             interval_us: None,
             skipped_periods: None,
         };
-        assert_eq!(derived(&t), TIMINGS_HEADER.join(","));
+        assert_eq!(derived(&t), TIMINGS.header().join(","));
         let tl = TelemetryRow {
             tick: 0,
             robot: 0,
@@ -331,7 +566,7 @@ mod tests {
             rx_errors: 0,
             rtt_us: None,
         };
-        assert_eq!(derived(&tl), TELEMETRY_HEADER.join(","));
+        assert_eq!(derived(&tl), TELEMETRY.header().join(","));
     }
 
     #[test]

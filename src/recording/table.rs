@@ -1,36 +1,26 @@
 //! A recording's tables as typed columns (whole integers, floats, text), read row by row
-//! through the one reader ([`super::reader`], so a torn last line is dropped and reported the
-//! same way): what the Python binding turns into data frames without a copy per value.
+//! through the one reader ([`super::reader`]: CSV or Parquet, a torn end dropped and reported
+//! the same way): what the Python binding turns into data frames without a copy per value.
 //!
 //! A column's type comes from the schema where the schema knows it (`tick`, `index`, `robot`,
 //! ... are whole numbers, `kind` is text, the rest are floats); an empty field makes a float
 //! NaN (a whole-number column with an empty field is read as floats). A column the schema does
 //! not know is read as floats if every field is a number or empty, else as text.
 
-use std::io::BufReader;
 use std::path::Path;
 
 use super::reader::{ReadError, Rows};
-use super::schema;
+use super::schema::{self, ColumnType, Field};
 
-/// The tables of a recording, by name (the file is `NAME.csv`), in the order they are listed.
-pub const TABLES: [&str; 5] = ["metrics", "positions", "commands", "timings", "telemetry"];
-
-/// Columns of whole numbers (when no field is empty).
-const WHOLE: [&str; 9] = [
-    "tick",
-    "index",
-    "robot",
-    "ack_seq",
-    "t_ms",
-    "link_quality",
-    "rx_errors",
-    "clamped",
-    "skipped_periods",
+/// The tables of a recording, by name (the file is `NAME.csv` or `NAME.parquet`), in the
+/// order they are listed.
+pub const TABLES: [&str; 5] = [
+    schema::METRICS.name,
+    schema::POSITIONS.name,
+    schema::COMMANDS.name,
+    schema::TIMINGS.name,
+    schema::TELEMETRY.name,
 ];
-
-/// Columns of text.
-const TEXT: [&str; 1] = ["kind"];
 
 /// One column's values.
 #[derive(Debug, Clone, PartialEq)]
@@ -84,29 +74,18 @@ enum Kind {
     Unknown,
 }
 
+/// The type the schema gives column `name` (in the first table that has it).
 fn kind_of(name: &str) -> Kind {
-    if WHOLE.contains(&name) {
-        Kind::Whole
-    } else if TEXT.contains(&name) {
-        Kind::Text
-    } else if known_float(name) {
-        Kind::Float
-    } else {
-        Kind::Unknown
+    let spec = schema::TABLES
+        .iter()
+        .flat_map(|t| t.columns)
+        .find(|c| c.name == name);
+    match spec.map(|c| c.ty) {
+        Some(ColumnType::Whole) => Kind::Whole,
+        Some(ColumnType::Float) => Kind::Float,
+        Some(ColumnType::Text) => Kind::Text,
+        None => Kind::Unknown,
     }
-}
-
-/// A column of a schema header that is neither whole nor text.
-fn known_float(name: &str) -> bool {
-    [
-        &schema::METRICS_HEADER[..],
-        &schema::POSITIONS_HEADER[..],
-        &schema::COMMANDS_HEADER[..],
-        &schema::TIMINGS_HEADER[..],
-        &schema::TELEMETRY_HEADER[..],
-    ]
-    .iter()
-    .any(|h| h.contains(&name))
 }
 
 /// A column being filled row by row.
@@ -127,33 +106,51 @@ impl Builder {
     }
 
     /// Appends one field; the reason when it is not of the column's type.
-    fn push(&mut self, field: &str) -> Result<(), String> {
-        match &mut self.column {
-            Column::Text(v) => v.push(field.to_string()),
-            Column::Whole(v) => match field.parse::<i64>() {
+    fn push(&mut self, field: Field<'_>) -> Result<(), String> {
+        match (&mut self.column, field) {
+            (Column::Text(v), f) => v.push(field_text(f)),
+            (Column::Whole(v), f) => {
+                let whole = match f {
+                    Field::Whole(x) => Some(x),
+                    Field::Text(t) => t.parse::<i64>().ok(),
+                    Field::Empty | Field::Float(_) => None,
+                };
+                if let Some(x) = whole {
+                    v.push(x);
+                    return Ok(());
+                }
+                if let Field::Text(t) = f {
+                    t.parse::<f64>().map_err(|e| format!("{t:?}: {e}"))?;
+                }
+                // an empty (or fractional) field: the column holds floats
+                let floats = v.iter().map(|x| *x as f64).collect();
+                self.column = Column::Float(floats);
+                return self.push(f);
+            }
+            (Column::Float(v), Field::Empty) => v.push(f64::NAN),
+            (Column::Float(v), Field::Float(x)) => v.push(x),
+            (Column::Float(v), Field::Whole(x)) => v.push(x as f64),
+            (Column::Float(v), Field::Text(t)) => match t.parse::<f64>() {
                 Ok(x) => v.push(x),
-                Err(_) if field.is_empty() || field.parse::<f64>().is_ok() => {
-                    // an empty (or fractional) field: the column holds floats
-                    let floats = v.iter().map(|x| *x as f64).collect();
-                    self.column = Column::Float(floats);
+                Err(_) if self.kind == Kind::Unknown => {
+                    let text = v.iter().map(|x| float_text(*x)).collect();
+                    self.column = Column::Text(text);
                     return self.push(field);
                 }
-                Err(e) => return Err(format!("{field:?}: {e}")),
-            },
-            Column::Float(v) => match field {
-                "" => v.push(f64::NAN),
-                f => match f.parse::<f64>() {
-                    Ok(x) => v.push(x),
-                    Err(_) if self.kind == Kind::Unknown => {
-                        let text = v.iter().map(|x| float_text(*x)).collect();
-                        self.column = Column::Text(text);
-                        return self.push(field);
-                    }
-                    Err(e) => return Err(format!("{f:?}: {e}")),
-                },
+                Err(e) => return Err(format!("{t:?}: {e}")),
             },
         }
         Ok(())
+    }
+}
+
+/// A field of a text column as text (empty for an empty field).
+fn field_text(f: Field<'_>) -> String {
+    match f {
+        Field::Empty => String::new(),
+        Field::Whole(x) => x.to_string(),
+        Field::Float(x) => x.to_string(),
+        Field::Text(t) => t.to_string(),
     }
 }
 
@@ -166,27 +163,22 @@ fn float_text(x: f64) -> String {
     }
 }
 
-/// Reads table `name` (see [`TABLES`]) of the recording in `dir`; `None` when the recording has
-/// no such file (a headless recording has no commands).
+/// Reads table `name` (see [`TABLES`]) of the recording in `dir`, from its Parquet or CSV
+/// file; `None` when the recording has no such table (a headless recording has no commands).
 pub fn read_table(dir: &Path, name: &str) -> Result<Option<Table>, ReadError> {
-    let path = dir.join(format!("{name}.csv"));
-    let file = match std::fs::File::open(&path) {
-        Ok(f) => f,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => {
-            return Err(ReadError::Io {
-                path,
-                reason: e.to_string(),
-            })
-        }
+    let Some(spec) = schema::TABLES.into_iter().find(|t| t.name == name) else {
+        return Ok(None);
     };
-    let mut rows: Rows<(), _> = Rows::new(BufReader::new(file), &path, &[])?;
-    let names: Vec<String> = rows.header().iter().map(str::to_owned).collect();
+    let Some((path, _)) = spec.find(dir) else {
+        return Ok(None);
+    };
+    let mut rows: Rows<()> = Rows::open(&path, &[])?;
+    let names: Vec<String> = rows.header().to_vec();
     let mut builders: Vec<Builder> = names.iter().map(|n| Builder::new(kind_of(n))).collect();
     let mut count = 0;
     while let Some(record) = rows.next_record()? {
         let bad = builders.iter_mut().enumerate().find_map(|(i, b)| {
-            b.push(record.get(i).unwrap_or(""))
+            b.push(record.get(i))
                 .err()
                 .map(|reason| format!("{}: {reason}", names[i]))
         });

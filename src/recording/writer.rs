@@ -1,6 +1,9 @@
-//! The one writer of trial recordings: CSV files through the `csv` crate (headers from
-//! [`super::schema`]), JSON-lines event logs, the resolved `config.toml` and `summary.json`.
-//! The station's recorder flushes after every tick; headless trials every few ticks.
+//! The one writer of trial recordings: the tables (columns from [`super::schema`]) as CSV files
+//! through the `csv` crate or as Parquet files ([`super::parquet`]), as the recording's
+//! [`RecordingFormat`] says; JSON-lines event logs, the resolved `config.toml` and `summary.json`.
+//! The station's recorder flushes after every tick; headless trials every few ticks. A CSV
+//! table is on disk at every flush, a Parquet table at its row groups' checkpoints and once
+//! [`RecordingWriter::finish`] (or dropping the writer) finished it.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -9,13 +12,17 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::events::EventLine;
-use super::schema::{self, CommandRow, MetricsRow, PositionRow, TelemetryRow, TimingRow};
+use super::parquet::ParquetTable;
+use super::schema::{
+    self, CommandRow, MetricsRow, PositionRow, Record, RecordingFormat, TableSpec, TelemetryRow,
+    TimingRow,
+};
 
 /// A write that failed, with the file it failed on.
 #[derive(Debug, thiserror::Error)]
 #[error("cannot write {}: {source}", path.display())]
 pub struct WriteError {
-    /// File name inside the recording (`metrics.csv`, ...).
+    /// File name inside the recording (`metrics.csv`, `metrics.parquet`, ...).
     pub file: &'static str,
     pub path: PathBuf,
     #[source]
@@ -31,27 +38,67 @@ pub enum Layout {
     Station,
 }
 
+/// One table's file.
 #[derive(Debug)]
-struct CsvFile {
-    name: &'static str,
-    w: csv::Writer<File>,
+enum TableFile {
+    Csv(Box<csv::Writer<File>>),
+    Parquet(Box<ParquetTable>),
 }
 
-impl CsvFile {
-    fn create(dir: &Path, name: &'static str, header: &[&str]) -> Result<Self, WriteError> {
+/// One table of the recording: its file and the file's name.
+#[derive(Debug)]
+struct Table {
+    name: &'static str,
+    file: TableFile,
+}
+
+impl Table {
+    fn create(
+        dir: &Path,
+        table: &'static TableSpec,
+        format: RecordingFormat,
+    ) -> Result<Self, WriteError> {
+        let name = table.file(format);
         let path = dir.join(name);
         let err = |source| WriteError {
             file: name,
             path: path.clone(),
             source,
         };
-        let file = File::create(&path).map_err(err)?;
-        let mut w = csv::WriterBuilder::new()
-            .has_headers(false)
-            .from_writer(file);
-        // buffered: the header reaches the disk with the first flush
-        w.write_record(header).map_err(|e| err(e.into()))?;
-        Ok(Self { name, w })
+        let file = match format {
+            RecordingFormat::Csv => {
+                let f = File::create(&path).map_err(err)?;
+                let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(f);
+                // buffered: the header reaches the disk with the first flush
+                w.write_record(table.header()).map_err(|e| err(e.into()))?;
+                TableFile::Csv(Box::new(w))
+            }
+            RecordingFormat::Parquet => {
+                TableFile::Parquet(Box::new(ParquetTable::create(&path, table).map_err(err)?))
+            }
+        };
+        Ok(Self { name, file })
+    }
+
+    fn row<T: Serialize + Record>(&mut self, row: &T) -> std::io::Result<()> {
+        match &mut self.file {
+            TableFile::Csv(w) => w.serialize(row).map_err(Into::into),
+            TableFile::Parquet(p) => p.push(row),
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        match &mut self.file {
+            TableFile::Csv(w) => w.flush(),
+            TableFile::Parquet(p) => p.flush(),
+        }
+    }
+
+    fn finish(&mut self) -> std::io::Result<()> {
+        match &mut self.file {
+            TableFile::Csv(w) => w.flush(),
+            TableFile::Parquet(p) => p.finish(),
+        }
     }
 }
 
@@ -65,18 +112,24 @@ struct JsonLines {
 #[derive(Debug)]
 pub struct RecordingWriter {
     dir: PathBuf,
-    metrics: CsvFile,
-    positions: CsvFile,
-    timings: CsvFile,
-    commands: Option<CsvFile>,
-    telemetry: Option<CsvFile>,
+    metrics: Table,
+    positions: Table,
+    timings: Table,
+    commands: Option<Table>,
+    telemetry: Option<Table>,
     events: JsonLines,
     links: Option<JsonLines>,
 }
 
 impl RecordingWriter {
-    /// Creates `dir` and the files of `layout` (with their headers) and writes `config.toml`.
-    pub fn create(dir: &Path, config_toml: &str, layout: Layout) -> Result<Self, WriteError> {
+    /// Creates `dir` and the files of `layout` (tables in `format`, with their headers) and
+    /// writes `config.toml`.
+    pub fn create(
+        dir: &Path,
+        config_toml: &str,
+        layout: Layout,
+        format: RecordingFormat,
+    ) -> Result<Self, WriteError> {
         let io = |file: &'static str| {
             let path = dir.join(file);
             move |source| WriteError { file, path, source }
@@ -92,14 +145,14 @@ impl RecordingWriter {
             })
         };
         Ok(Self {
-            metrics: CsvFile::create(dir, schema::METRICS, &schema::METRICS_HEADER)?,
-            positions: CsvFile::create(dir, schema::POSITIONS, &schema::POSITIONS_HEADER)?,
-            timings: CsvFile::create(dir, schema::TIMINGS, &schema::TIMINGS_HEADER)?,
+            metrics: Table::create(dir, &schema::METRICS, format)?,
+            positions: Table::create(dir, &schema::POSITIONS, format)?,
+            timings: Table::create(dir, &schema::TIMINGS, format)?,
             commands: station
-                .then(|| CsvFile::create(dir, schema::COMMANDS, &schema::COMMANDS_HEADER))
+                .then(|| Table::create(dir, &schema::COMMANDS, format))
                 .transpose()?,
             telemetry: station
-                .then(|| CsvFile::create(dir, schema::TELEMETRY, &schema::TELEMETRY_HEADER))
+                .then(|| Table::create(dir, &schema::TELEMETRY, format))
                 .transpose()?,
             events: lines(schema::EVENTS)?,
             links: station.then(|| lines(schema::LINKS)).transpose()?,
@@ -120,11 +173,11 @@ impl RecordingWriter {
         }
     }
 
-    fn row<T: Serialize>(dir: &Path, f: &mut CsvFile, row: &T) -> Result<(), WriteError> {
-        f.w.serialize(row).map_err(|e| WriteError {
+    fn row<T: Serialize + Record>(dir: &Path, f: &mut Table, row: &T) -> Result<(), WriteError> {
+        f.row(row).map_err(|source| WriteError {
             file: f.name,
             path: dir.join(f.name),
-            source: e.into(),
+            source,
         })
     }
 
@@ -132,7 +185,10 @@ impl RecordingWriter {
         Self::row(&self.dir, &mut self.metrics, &r.rounded())
     }
 
-    pub fn position<K: Serialize>(&mut self, r: PositionRow<K>) -> Result<(), WriteError> {
+    pub fn position<K: Serialize + AsRef<str>>(
+        &mut self,
+        r: PositionRow<K>,
+    ) -> Result<(), WriteError> {
         Self::row(&self.dir, &mut self.positions, &r.rounded())
     }
 
@@ -173,16 +229,30 @@ impl RecordingWriter {
 
     /// Flushes every file (the end of a tick).
     pub(crate) fn flush(&mut self) -> Result<(), WriteError> {
+        self.each_table(Table::flush)?;
         let dir = self.dir.clone();
-        let csv_err = |name: &'static str| {
-            let path = dir.join(name);
-            move |source| WriteError {
-                file: name,
-                path,
+        for f in [Some(&mut self.events), self.links.as_mut()]
+            .into_iter()
+            .flatten()
+        {
+            f.w.flush().map_err(|source| WriteError {
+                file: f.name,
+                path: dir.join(f.name),
                 source,
-            }
-        };
-        for f in [
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Flushes every file and finishes the tables (a Parquet table's last rows and its final
+    /// footer): the end of the recording.
+    pub(crate) fn finish(&mut self) -> Result<(), WriteError> {
+        self.flush()?;
+        self.each_table(Table::finish)
+    }
+
+    fn each_table(&mut self, f: fn(&mut Table) -> std::io::Result<()>) -> Result<(), WriteError> {
+        for t in [
             Some(&mut self.metrics),
             Some(&mut self.positions),
             self.commands.as_mut(),
@@ -192,13 +262,11 @@ impl RecordingWriter {
         .into_iter()
         .flatten()
         {
-            f.w.flush().map_err(csv_err(f.name))?;
-        }
-        for f in [Some(&mut self.events), self.links.as_mut()]
-            .into_iter()
-            .flatten()
-        {
-            f.w.flush().map_err(csv_err(f.name))?;
+            f(t).map_err(|source| WriteError {
+                file: t.name,
+                path: self.dir.join(t.name),
+                source,
+            })?;
         }
         Ok(())
     }

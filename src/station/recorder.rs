@@ -1,5 +1,6 @@
 //! Recorder actor: writes a trial directory with the recording writer as the trial runs,
-//! appended and flushed every tick (the schema: `crate::recording::schema`).
+//! appended and flushed every tick (the schema: `crate::recording::schema`; the tables as CSV
+//! or Parquet, `recording.format`), and finished when the trial ends.
 //!
 //! Deterministic in lockstep (compared byte for byte by the tests): `config.toml`,
 //! `metrics.csv`, `positions.csv` (agents, robots, references; metres; robots with their
@@ -18,7 +19,7 @@ use actix::prelude::*;
 use crate::recording::schema::{
     CommandRow, MetricsRow, PositionRow, TelemetryRow, TimingRow, EVENTS,
 };
-use crate::recording::{Event, EventLine, Layout, RecordingWriter, WriteError};
+use crate::recording::{Event, EventLine, Layout, RecordingFormat, RecordingWriter, WriteError};
 
 /// Everything recorded about one tick.
 #[derive(Debug, Clone, Message)]
@@ -73,13 +74,14 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Creates the directory and its files; writes `config.toml`.
+    /// Creates the directory and its files (tables in `format`); writes `config.toml`.
     pub fn create(
         dir: PathBuf,
         config_toml: &str,
         positions_every: usize,
+        format: RecordingFormat,
     ) -> Result<Self, WriteError> {
-        let files = RecordingWriter::create(&dir, config_toml, Layout::Station)?;
+        let files = RecordingWriter::create(&dir, config_toml, Layout::Station, format)?;
         Ok(Self {
             dir,
             files: Some(files),
@@ -129,7 +131,7 @@ impl Recorder {
             return Ok(());
         };
         f.metrics(r.metrics)?;
-        if r.metrics.tick % every == 0 {
+        if r.metrics.tick.is_multiple_of(every) {
             for p in &r.positions {
                 f.position(p.clone())?;
             }
@@ -192,7 +194,9 @@ impl Handler<CloseRecording> for Recorder {
     type Result = ();
     fn handle(&mut self, _: CloseRecording, ctx: &mut Context<Self>) {
         if let Some(mut f) = self.files.take() {
-            let _ = f.flush();
+            if let Err(e) = f.finish() {
+                tracing::error!(error = %e, dir = %self.dir.display(), "recorder: the recording could not be finished");
+            }
         }
         ctx.stop();
     }
@@ -240,7 +244,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         // metrics.csv on a device that always answers ENOSPC
         std::os::unix::fs::symlink("/dev/full", dir.path().join("metrics.csv")).unwrap();
-        let mut rec = Recorder::create(dir.path().into(), "name = \"x\"\n", 1).unwrap();
+        let mut rec =
+            Recorder::create(dir.path().into(), "name = \"x\"\n", 1, RecordingFormat::Csv).unwrap();
         for seq in 0..5 {
             if let Err(e) = rec.write_tick(&tick(seq)) {
                 rec.fail(e);
@@ -269,7 +274,7 @@ mod tests {
     #[test]
     fn every_tick_is_flushed_with_its_interval() {
         let dir = tempfile::tempdir().unwrap();
-        let mut rec = Recorder::create(dir.path().into(), "", 1).unwrap();
+        let mut rec = Recorder::create(dir.path().into(), "", 1, RecordingFormat::Csv).unwrap();
         for seq in 0..3 {
             rec.write_tick(&tick(seq)).unwrap();
         }

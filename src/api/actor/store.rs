@@ -134,8 +134,7 @@ impl ActorStation {
         tokio::task::spawn_blocking(move || {
             let mut trials = Vec::new();
             for (id, dir) in dirs {
-                let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap_or_default();
-                let (series, mut summary) = recordings::series(&text)
+                let (series, mut summary) = recordings::series_in(&dir)
                     .map_err(|m| StationError::invalid("ids", format!("trial {id}: {m}")))?;
                 let info = ActorStation::info(&dir, None);
                 let js: serde_json::Value = std::fs::read_to_string(dir.join("summary.json"))

@@ -379,6 +379,7 @@ impl Handler<BeginTrial> for Supervisor {
                 dir.clone(),
                 &self.cfg.to_toml(),
                 self.cfg.recording.positions_every,
+                self.cfg.recording.format,
             )
             .map_err(|e| LifecycleError::Io {
                 path: dir.clone(),
