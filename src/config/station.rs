@@ -460,6 +460,8 @@ pub fn validate(c: &super::Config) -> Result<(), ConfigError> {
         "tracking.reference_speed_m_s",
         c.tracking.reference_speed_m_s,
     )?;
+    // the references' speed is compared with a valid robot speed limit only
+    positive("safety.max_speed_m_s", c.safety.max_speed_m_s)?;
     if c.tracking.reference_speed_m_s > c.safety.max_speed_m_s {
         return Err(ConfigError::invalid(
             "tracking.reference_speed_m_s",
