@@ -220,19 +220,13 @@ fn next_csv<R: BufRead>(
         .map_err(|e| row_error(path, header, e))
 }
 
-/// The header's columns must include every one of `required`.
-fn require(path: &Path, header: &[String], required: &[&str]) -> Result<(), ReadError> {
-    match required.iter().find(|c| !header.iter().any(|h| h == **c)) {
-        None => Ok(()),
-        Some(missing) => Err(ReadError::Row {
-            path: path.into(),
-            at: At::Line(1),
-            reason: format!(
-                "the header has no column {missing:?} (header: {})",
-                header.join(",")
-            ),
-        }),
-    }
+/// Why `header` lacks a column of `required`, if it does.
+fn missing(header: &[String], required: &[&str]) -> Option<String> {
+    let missing = required.iter().find(|c| !header.iter().any(|h| h == **c))?;
+    Some(format!(
+        "the header has no column {missing:?} (header: {})",
+        header.join(",")
+    ))
 }
 
 impl<T: DeserializeOwned> Rows<T> {
@@ -244,7 +238,12 @@ impl<T: DeserializeOwned> Rows<T> {
         }
         let p = ParquetRows::open(path)?;
         let header = p.header().to_vec();
-        require(path, &header, required)?;
+        if let Some(reason) = missing(&header, required) {
+            return Err(ReadError::Io {
+                path: path.into(),
+                reason,
+            });
+        }
         Ok(Self {
             source: Source::Parquet(Box::new(p)),
             header,
@@ -273,7 +272,13 @@ impl<T: DeserializeOwned, R: BufRead> Rows<T, R> {
             });
         }
         let names: Vec<String> = header.iter().map(str::to_owned).collect();
-        require(&path, &names, required)?;
+        if let Some(reason) = missing(&names, required) {
+            return Err(ReadError::Row {
+                path,
+                at: At::Line(1),
+                reason,
+            });
+        }
         Ok(Self {
             source: Source::Csv {
                 reader,
