@@ -223,7 +223,7 @@ impl ParquetTable {
         self.buffered += 1;
         if self.buffered >= self.group_rows {
             self.write_group()?;
-            self.checkpoint()?;
+            return self.checkpoint();
         }
         Ok(())
     }
@@ -234,11 +234,11 @@ impl ParquetTable {
             return Ok(());
         }
         self.waited += 1;
-        if self.waited >= self.group_flushes {
-            self.write_group()?;
-            self.checkpoint()?;
+        if self.waited < self.group_flushes {
+            return Ok(());
         }
-        Ok(())
+        self.write_group()?;
+        self.checkpoint()
     }
 
     /// Writes the buffered rows and the final footer; the table takes no more rows.
