@@ -30,7 +30,7 @@ pub use robot_control::{RobotSafetyConfig, RobotTrackingConfig};
 pub use stability::{StepEstimate, MAX_KP_DT};
 pub use station::{
     next_port, pose_listen, ArenaConfig, CameraConfig, CameraSource, ClockMode, RecordingConfig,
-    RobotsConfig, StallPolicy, StationConfig,
+    RecordingFormat, RobotsConfig, StallPolicy, StationConfig,
 };
 
 /// The defaults every configuration is layered on: the one place default values live. The

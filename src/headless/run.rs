@@ -1,5 +1,6 @@
 //! The headless trial runner behind `swarmlab trial run`: the closed loop stepped as fast as
-//! the machine allows, recorded with the recording writer (metrics, positions, timings), behind
+//! the machine allows, recorded with the recording writer (metrics, positions, timings; CSV or
+//! Parquet as `recording.format` says, positions every `output.positions_every` ticks), behind
 //! the stability guard and under the stability watch.
 
 use std::path::{Path, PathBuf};
@@ -258,7 +259,8 @@ pub fn run_headless(
     };
     let mut lp = ClosedLoop::new(setup_from_config(cfg))?;
     std::fs::create_dir_all(out).map_err(io)?;
-    let mut rec = RecordingWriter::create(out, &cfg.to_toml(), Layout::Headless)?;
+    let mut rec =
+        RecordingWriter::create(out, &cfg.to_toml(), Layout::Headless, cfg.recording.format)?;
     let rows = PositionRows::new(cfg);
     let every = cfg.output.positions_every.max(1) as u64;
     let ticks = cfg.ticks() as u64;
@@ -283,7 +285,7 @@ pub fn run_headless(
         b.finish_and_clear();
     }
     rows.write(&mut rec, lp.tick(), lp.time(), lp.positions())?;
-    rec.flush()?;
+    rec.finish()?;
     let summary = trace.summary(cfg, &lp, start.elapsed().as_secs_f64());
     RecordingWriter::write_summary(out, &summary.to_json(None))?;
     if cfg.output.plots {
