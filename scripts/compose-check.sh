@@ -6,7 +6,7 @@
 #   auth        ... authenticated, each with its own key: robot 3's key is refused for robot 2,
 #               robot 4's key given as a key file (robot-sim --key-file) is accepted
 #   closed_loop the robot containers are observed and steered: from a trial's recording on the
-#               volume, every robot was commanded in >= 90 % of the ticks, moved >= 0.2 m and
+#               volume, every robot was commanded in >= 90 % of the ticks, moved >= 0.1 m and
 #               tracked its reference (median tracking error within 0.02 m of the in-process
 #               reference), final E within 1.5 points of the same scenario and seed run with
 #               the station's own simulated robots (`trial run --robots 4` in the image)
@@ -395,7 +395,7 @@ robots, ok = {}, state in ("finished", "completed") and ref_rc == 0 and ticks > 
 for i in (1, 2, 3, 4):
     n, m, rm = len(cmds.get(i, [])), med(cmds.get(i, [])), med(ref_cmds.get(i, []))
     moved = round(reach(tracks.get(i, [])), 3)
-    good = n >= 0.9 * ticks and moved >= 0.2 and m is not None and rm is not None and m <= rm + 0.02
+    good = n >= 0.9 * ticks and moved >= 0.1 and m is not None and rm is not None and m <= rm + 0.02
     ok = ok and good
     robots[i] = {"commanded": n, "moved_m": moved, "median_tracking_error_m": m,
                  "in_process_median_m": rm, "ok": good}

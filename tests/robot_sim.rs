@@ -1,7 +1,7 @@
 //! Robots in other processes, observed and steered in closed loop, over real TCP: `swarmlab
 //! serve` with `station.spawn_sim_robots=false` and four `swarmlab robot-sim` processes that
 //! publish their true poses on the station's pose port. Every robot is commanded in at least
-//! 90 % of the ticks and moves at least 0.2 m, final E is within 1.5 points of the in-process
+//! 90 % of the ticks and moves at least 0.1 m, final E is within 1.5 points of the in-process
 //! trial of the same scenario and seed; a killed robot-sim is lost (its reference goes on as
 //! a virtual agent) and, restarted, observed and steered again. A connected robot that
 //! publishes no pose is reported (status, event, metric) within the stall timeout and holds

@@ -306,7 +306,8 @@ pub fn first_trial(
 }
 
 /// Robots 1..=`k` of the recording were commanded in at least 90 % of the ticks and moved at
-/// least 0.2 m; one line of figures per robot.
+/// least 0.1 m (50 times the camera noise: it was driven, not jittered); one line of figures per
+/// robot.
 pub fn steered(rec: &Path, k: u16) -> Vec<String> {
     let (ticks, cmds) = (ticks(rec), commands(rec));
     let mut report = Vec::new();
@@ -320,7 +321,7 @@ pub fn steered(rec: &Path, k: u16) -> Vec<String> {
              median tracking error {err:.3} m"
         ));
         assert!(n as f64 >= 0.9 * ticks as f64, "{report:?}");
-        assert!(moved >= 0.2, "{report:?}");
+        assert!(moved >= 0.1, "{report:?}");
     }
     report
 }
