@@ -11,6 +11,7 @@ use super::kernel::{Kernel, KernelParams};
 use super::law::{ControlParams, Controller, StageTimes};
 use super::metrics::{ErrorTracker, Metrics};
 use super::order::{CellOrder, SORT_EVERY, SORT_MIN_AGENTS};
+use super::stability::resolution;
 use super::swarm::{euler_step, Interaction, InteractionMethod};
 
 /// Everything a closed loop needs, independent of where it came from.
@@ -40,6 +41,8 @@ pub struct TickReport {
     /// The largest displacement of an agent in the tick's Euler step, max_i |dt (v_i + u_i)|
     /// (domain units).
     pub max_step: f64,
+    /// The share of the agents displaced further than [`ClosedLoop::step_limit`] in the step.
+    pub long_step_share: f64,
 }
 
 /// A steppable closed loop; it reads no clock for its dynamics (wall time is only measured).
@@ -60,6 +63,8 @@ pub struct ClosedLoop {
     order: Option<CellOrder>,
     /// `positions` in agent-id order, built on demand when the slots are sorted.
     by_id: IdView,
+    /// The longest step per tick the controller resolves, max(sigma, h).
+    step_limit: f64,
 }
 
 /// A lazily built copy of the positions in agent-id order, reusing one buffer.
@@ -116,6 +121,7 @@ impl ClosedLoop {
             tick: 0,
             order,
             by_id,
+            step_limit: resolution(setup.bandwidth, grid.spacing()),
         })
     }
 
@@ -194,6 +200,13 @@ impl ClosedLoop {
     /// Replaces the density bandwidth from the next tick on.
     pub fn set_bandwidth(&mut self, sigma: f64) {
         self.controller.set_bandwidth(sigma);
+        self.step_limit = resolution(sigma, self.grid.spacing());
+    }
+
+    /// The longest step per tick the controller resolves, max(sigma, 2 pi / M): the length
+    /// [`TickReport::long_step_share`] counts the agents beyond.
+    pub fn step_limit(&self) -> f64 {
+        self.step_limit
     }
 
     /// Replaces the desired density from the next tick on (trajectories restart at `now`).
@@ -279,12 +292,13 @@ impl ClosedLoop {
             ebar_pct: self.tracker.update(l2),
             kl,
         };
-        let max_step = euler_step(
+        let steps = euler_step(
             &mut self.positions,
             &self.drift,
             &self.control,
             self.dt,
             self.grid.dim(),
+            self.step_limit,
         );
         let us = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e6;
         stages.desired_us = us(t0, t1);
@@ -299,7 +313,8 @@ impl ClosedLoop {
             metrics,
             stages,
             interaction_us: if fused { us(t3, t4) } else { us(t4, t5) },
-            max_step,
+            max_step: steps.max,
+            long_step_share: steps.beyond as f64 / (self.positions.len() / self.grid.dim()) as f64,
         };
         self.tick += 1;
         report

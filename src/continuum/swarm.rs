@@ -198,35 +198,57 @@ impl MeshInteraction {
     }
 }
 
+/// What one Euler step did: its longest displacement of an agent and how many agents moved
+/// further than a given length.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepStats {
+    /// max_i |dt (v_i + u_i)| (Euclidean, domain units).
+    pub max: f64,
+    /// Agents whose displacement exceeded the length given to [`euler_step`].
+    pub beyond: usize,
+}
+
+impl StepStats {
+    fn merge(self, o: StepStats) -> StepStats {
+        StepStats {
+            max: self.max.max(o.max),
+            beyond: self.beyond + o.beyond,
+        }
+    }
+}
+
 /// Forward Euler step x <- wrap(x + dt (v + u)) of agents in `dim` dimensions. Returns the
-/// largest displacement of the step, max_i |dt (v_i + u_i)| (Euclidean), which the stability
-/// watch compares with the bandwidth and the grid spacing.
+/// step's longest displacement and the number of agents displaced further than `limit`, which
+/// the stability watch compares with the controller's resolution.
 pub fn euler_step(
     positions: &mut [f64],
     interaction: &[f64],
     control: &[f64],
     dt: f64,
     dim: usize,
-) -> f64 {
+    limit: f64,
+) -> StepStats {
+    let limit_sq = limit * limit;
     let run = |x: &mut [f64], v: &[f64], u: &[f64]| {
-        let mut largest = 0.0f64;
-        for ((x, v), u) in x
+        let mut stats = StepStats::default();
+        let agents = x
             .chunks_exact_mut(dim)
             .zip(v.chunks_exact(dim))
-            .zip(u.chunks_exact(dim))
-        {
+            .zip(u.chunks_exact(dim));
+        for ((x, v), u) in agents {
             let mut sq = 0.0;
             for ((x, v), u) in x.iter_mut().zip(v).zip(u) {
                 let s = dt * (v + u);
                 sq += s * s;
                 *x = wrap(*x + s);
             }
-            largest = largest.max(sq);
+            stats.max = stats.max.max(sq);
+            stats.beyond += usize::from(sq > limit_sq);
         }
-        largest
+        stats
     };
     // split by coordinates, as cheap per element as the gathers are per agent
-    let largest_sq = if parallel_agents(positions.len()) {
+    let mut stats = if parallel_agents(positions.len()) {
         // whole agents per chunk
         let chunk = 4 * AGENT_CHUNK * dim;
         positions
@@ -234,11 +256,12 @@ pub fn euler_step(
             .zip(interaction.par_chunks(chunk))
             .zip(control.par_chunks(chunk))
             .map(|((x, v), u)| run(x, v, u))
-            .reduce(|| 0.0, f64::max)
+            .reduce(StepStats::default, StepStats::merge)
     } else {
         run(positions, interaction, control)
     };
-    largest_sq.sqrt()
+    stats.max = stats.max.sqrt();
+    stats
 }
 
 /// Agents on a regular lattice filling Omega (uniform initial density): the smallest

@@ -8,7 +8,7 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 
 use crate::config::{AgentInit, Config};
-use crate::continuum::stability::{resolution, sustain_ticks, StabilityWatch};
+use crate::continuum::stability::{sustain_ticks, StabilityWatch, TickSteps};
 use crate::continuum::swarm::lattice;
 use crate::continuum::{ClosedLoop, LoopSetup, TickReport};
 use crate::recording::schema::{kind, MetricsRow, PositionRow, TimingRow};
@@ -133,18 +133,14 @@ struct Trace {
 }
 
 impl Trace {
-    fn new(cfg: &Config, ticks: usize) -> Self {
-        let spacing = 2.0 * std::f64::consts::PI / cfg.grid.mesh as f64;
+    fn new(cfg: &Config, lp: &ClosedLoop, ticks: usize) -> Self {
         Self {
             t: Vec::with_capacity(ticks),
             ebar: Vec::with_capacity(ticks),
             kl: Vec::with_capacity(ticks),
             tick_us: Vec::with_capacity(ticks),
             extremes: Default::default(),
-            watch: StabilityWatch::new(
-                resolution(cfg.density.bandwidth, spacing),
-                sustain_ticks(cfg.control.kp, cfg.sim.dt),
-            ),
+            watch: StabilityWatch::new(lp.step_limit(), sustain_ticks(cfg.control.kp, cfg.sim.dt)),
             last: None,
         }
     }
@@ -158,7 +154,11 @@ impl Trace {
         self.ebar.push(m.ebar_pct);
         self.kl.push(m.kl);
         self.last = Some(r);
-        self.watch.observe(r.tick, r.max_step, m.ebar_pct).is_some()
+        let steps = TickSteps {
+            max: r.max_step,
+            share: r.long_step_share,
+        };
+        self.watch.observe(r.tick, steps, m.ebar_pct).is_some()
     }
 
     fn summary(&mut self, cfg: &Config, lp: &ClosedLoop, wall: f64) -> Summary {
@@ -264,7 +264,7 @@ pub fn run_headless(
     let ticks = cfg.ticks() as u64;
     let bar = progress_bar(cfg, ticks, opts);
     let start = Instant::now();
-    let mut trace = Trace::new(cfg, ticks as usize);
+    let mut trace = Trace::new(cfg, &lp, ticks as usize);
     let mut before = lp.positions().to_vec();
     for _ in 0..ticks {
         before.copy_from_slice(lp.positions());
