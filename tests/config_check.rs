@@ -103,7 +103,7 @@ fn the_stability_guard_refuses_a_step_too_long_and_names_the_keys() {
     );
     assert_eq!(code, 0, "{err}");
     // the gain against the step
-    let (code, _, err) = check(&f, &[("SWARMLAB__CONTROL__KP", "150")]);
+    let (code, _, err) = check(&f, &[("SWARMLAB__CONTROL__KP", "300")]);
     assert_eq!(code, 2, "{err}");
-    assert!(err.contains("control.kp, sim.dt: Kp * dt = 1.500"), "{err}");
+    assert!(err.contains("control.kp, sim.dt: Kp * dt = 3.000"), "{err}");
 }

@@ -300,8 +300,13 @@ fn nan_position_stops_the_robots_and_fails_the_trial() {
 
 #[test]
 fn non_finite_controller_output_fails_the_trial_before_any_command() {
-    // a gain the configuration accepts (finite, positive) but the field overflows with
-    let st = StationHandle::start(common::lockstep(100, &["control.kp=1.7e308"])).unwrap();
+    // a gain the ranges accept (finite, positive) but the field overflows with; the stability
+    // guard, which would refuse it at the start (Kp dt far beyond 2), only watches here
+    let st = StationHandle::start(common::lockstep(
+        100,
+        &["control.kp=1.7e308", "sim.stability=\"watch\""],
+    ))
+    .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let s = st.run_trial(Some(dir.path().join("kp"))).unwrap();
     st.shutdown();

@@ -19,8 +19,9 @@
 //! more (kernel.reference_agents = 5000 and up) are unstable, every tick then moving agents
 //! further than sigma and E wandering between 55 and 92 %.
 //!
-//! **The gain.** The error obeys e_{n+1} = (1 - Kp dt) e_n under forward Euler: with
-//! Kp dt > 1 it overshoots every tick (and with Kp dt >= 2 grows).
+//! **The gain.** The error obeys e_{n+1} = (1 - Kp dt) e_n under forward Euler, which grows
+//! beyond Kp dt = 2. Measured (monomodal regulation, N = 100): Kp dt = 1.5, 1.9, 2.0 settle
+//! (final E 0.25, 0.19, 0.19 %), 2.5 is unstable.
 
 use serde::Serialize;
 
@@ -38,8 +39,8 @@ const ESTIMATE_TIMES: usize = 8;
 /// Times in the trial at which the target's speed is sampled.
 const SPEED_TIMES: usize = 256;
 
-/// The largest Kp dt the guard accepts.
-pub const MAX_KP_DT: f64 = 1.0;
+/// The largest Kp dt the guard accepts: forward Euler's stability limit for the error.
+pub const MAX_KP_DT: f64 = 2.0;
 
 /// The guard's figures for one configuration (domain units per tick).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -89,7 +90,7 @@ impl Config {
             out.push(ConfigError::invalid(
                 "control.kp, sim.dt",
                 format!(
-                    "Kp * dt = {:.3} exceeds {MAX_KP_DT}: the error would overshoot every tick (forward Euler gives e_next = (1 - Kp dt) e); lower control.kp or sim.dt",
+                    "Kp * dt = {:.3} exceeds {MAX_KP_DT}: the error would grow (forward Euler gives e_next = (1 - Kp dt) e); lower control.kp or sim.dt",
                     e.kp_dt
                 ),
             ));
@@ -224,10 +225,11 @@ mod tests {
         ]);
         assert!(watch.stability_problems().is_empty());
         // the gain
-        let p = cfg(&["control.kp=200"]).stability_problems();
+        assert!(cfg(&["control.kp=200"]).stability_problems().is_empty());
+        let p = cfg(&["control.kp=250"]).stability_problems();
         assert!(
             p[0].to_string()
-                .starts_with("control.kp, sim.dt: Kp * dt = 2.000"),
+                .starts_with("control.kp, sim.dt: Kp * dt = 2.500"),
             "{p:?}"
         );
     }
