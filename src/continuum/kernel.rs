@@ -271,7 +271,7 @@ mod tests {
         // much whether n is 100 or 1000 (up to the probe's own share of N = n + 1)
         let probe = |n: usize| {
             let mut pos = vec![0.5; n / 2];
-            pos.extend(std::iter::repeat(-1.0).take(n / 2));
+            pos.extend(std::iter::repeat_n(-1.0, n / 2));
             pos.push(0.0);
             let mut out = vec![0.0; pos.len()];
             Kernel::new(p.effective(n + 1, pairwise), 1).pairwise(&pos, &mut out);

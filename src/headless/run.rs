@@ -235,10 +235,10 @@ fn record_tick(
         interval_us: None,
         skipped_periods: None,
     })?;
-    if r.tick % every == 0 {
+    if r.tick.is_multiple_of(every) {
         rows.write(rec, r.tick, r.t, before)?;
     }
-    if r.tick % FLUSH_EVERY == 0 {
+    if r.tick.is_multiple_of(FLUSH_EVERY) {
         rec.flush()?;
     }
     Ok(())

@@ -48,7 +48,7 @@ impl FigureTally {
         self.driven += 1;
         self.clamped += u64::from(clamped);
         let away = |a: [f64; 2]| (a[0] - position[0]).hypot(a[1] - position[1]) > SETTLED_M;
-        if self.spot.map_or(true, |(_, a)| away(a)) {
+        if self.spot.is_none_or(|(_, a)| away(a)) {
             self.spot = Some((t, position));
         }
     }
