@@ -5,6 +5,7 @@ use nalgebra::Vector2;
 use swarmlab::continuum::fft::Spectral;
 use swarmlab::continuum::{
     ClosedLoop, ControlParams, DesiredSpec, Grid, InteractionMethod, KernelParams, LoopSetup, Mode,
+    Sampling,
 };
 use swarmlab::robotics::{SafetyConfig, SafetyFilter};
 
@@ -15,7 +16,11 @@ fn setup(dim: usize, mesh: usize, agents: usize, interaction: InteractionMethod)
         mesh,
         bandwidth: 0.3,
         kernel: KernelParams::default(),
-        control: ControlParams::default(),
+        // linear, what these benchmarks have always timed (`auto` takes cubic at d = 3, M = 64)
+        control: ControlParams {
+            sampling: Sampling::Linear,
+            ..ControlParams::default()
+        },
         dt: 0.01,
         interaction,
         desired: DesiredSpec {
