@@ -124,7 +124,7 @@ impl Config {
     }
 }
 
-/// max |f * rho_d| over the grid and the trial's duration, agents per time unit.
+/// max |f_eff * rho_d| over the grid and the trial's duration, domain units per time unit.
 fn target_interaction_speed(cfg: &Config) -> f64 {
     let kernel_params = cfg.effective_kernel();
     if kernel_params.strength == 0.0 {
