@@ -223,7 +223,7 @@ impl Pipeline {
             annotated_jpeg: None,
         };
         let every = self.cfg.annotate_every as u64;
-        if every > 0 && index % every == 0 {
+        if every > 0 && index.is_multiple_of(every) {
             out.annotated_jpeg = Some(self.annotate(frame, &out)?);
             out.timings.annotate_us = t2.elapsed().as_micros() as u64;
         }
