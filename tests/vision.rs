@@ -126,8 +126,8 @@ fn accuracy_with_noise_blur_and_lighting() {
         seed: 100 + i,
         noise_sigma: 8.0,
         blur_sigma: 1.5,
-        gain: if i % 2 == 0 { 0.75 } else { 1.15 },
-        offset: if i % 2 == 0 { 20.0 } else { -15.0 },
+        gain: if i.is_multiple_of(2) { 0.75 } else { 1.15 },
+        offset: if i.is_multiple_of(2) { 20.0 } else { -15.0 },
     };
     let acc = run_accuracy(20, opts, 12);
     assert!(acc.rate >= 0.95, "detection rate {}", acc.rate);
