@@ -187,14 +187,12 @@ mod tests {
             .iter()
             .map(|p| robot(*p, *p, *p))
             .collect();
-        let mut last = vec![Vector2::zeros(); 4];
         for _ in 0..400 {
             for r in &mut robots {
                 r.previous = r.reference;
                 r.point_b = r.reference; // robots track perfectly
                 r.reference *= 0.5; // the field's step towards the peak
             }
-            last = robots.iter().map(|r| r.reference).collect();
             shape(&c, 0.05, &mut robots);
         }
         for i in 0..4 {
@@ -215,7 +213,6 @@ mod tests {
         for (b, r) in before.iter().zip(&robots) {
             assert!((b - r.reference).norm() < 1e-3, "{b:?} {:?}", r.reference);
         }
-        assert_eq!(last.len(), 4);
     }
 
     #[test]

@@ -83,8 +83,9 @@ mod tests {
 
     #[test]
     fn figures_cover_the_last_two_time_units_and_settling_restarts_on_a_departure() {
-        let mut f = FigureTally::new(0.5); // a window of 4 ticks
-                                           // driving, then within 5 cm of (0.30, 0) from t = 1, a step away at t = 2.5, at rest
+        // a window of 4 ticks; driving, then within 5 cm of (0.30, 0) from t = 1, a step
+        // away at t = 2.5, at rest
+        let mut f = FigureTally::new(0.5);
         let ticks = [
             (0.0, 0.0, 0.3, true),
             (0.5, 0.2, 0.1, true),
