@@ -2,7 +2,7 @@
 """The Python binding's controller against `swarmlab bench`'s control time, same setup.
 
     python scripts/bench-python.py [--cli target/release/swarmlab] [--agents 100] [--dim 2]
-                                   [--mesh 200] [--ticks 2000] [--threads 1]
+                                   [--mesh 200] [--ticks 2000] [--threads 1] [--rounds 5]
 
 `swarmlab bench --json` times closed-loop ticks and reports `control_us` (desired density,
 density estimate, field, sampling; the interaction sum excluded). This script builds the same
@@ -10,8 +10,10 @@ controller through `swarmlab.Controller` (the bench's defaults: bandwidth 0.4, t
 repulsive kernel, one von Mises mode at the origin with kappa 1.5, uniform random positions,
 tracking law, Kp 20) and times `Controller.velocities(positions, out=u)` per call from Python,
 stepping the positions x += dt u (dt = 0.01) between calls as the bench's loop moves them, after
-the same 20 warm-up calls. It prints one JSON object: both p50 and p99 in microseconds and
-their ratio. Take figures on an idle machine with the release CLI (`cargo build --release`)
+the same 20 warm-up calls. The two alternate, `--rounds` times each, so that a change in the
+host's speed during the run reaches both (a virtual machine's speed drifts by tens of percent
+over seconds). It prints one JSON object: every round's p50 and p99 in microseconds and its
+ratio, and the median of the rounds' ratios. Take figures on an idle machine with the release CLI (`cargo build --release`)
 and the extension installed in release (`pip install ./python`); the issue's target is a
 binding within 5 % of the bench at N = 100.
 """
@@ -72,16 +74,21 @@ def main():
     ap.add_argument("--mesh", type=int, default=200)
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--rounds", type=int, default=5)
     a = ap.parse_args()
-    cli = bench_cli(a)
-    binding = bench_binding(a)
     with open("/proc/loadavg") as f:
         load = [float(x) for x in f.read().split()[:3]]
+    rounds = []
+    for _ in range(max(a.rounds, 1)):
+        cli = bench_cli(a)["control_us"]
+        binding = bench_binding(a)
+        rounds.append({"bench_control_us": cli, "binding_velocities_us": binding,
+                       "ratio_p50": binding["p50"] / cli["p50"]})
     print(json.dumps({
         "agents": a.agents, "dim": a.dim, "mesh": a.mesh, "ticks": a.ticks, "threads": a.threads,
-        "bench_control_us": cli["control_us"], "binding_velocities_us": binding,
-        "ratio_p50": binding["p50"] / cli["control_us"]["p50"],
-        "cli": str(a.cli), "load_average": load,
+        "rounds": rounds,
+        "median_ratio_p50": float(np.median([r["ratio_p50"] for r in rounds])),
+        "cli": str(a.cli), "load_average_at_start": load,
     }))
 
 

@@ -83,5 +83,5 @@ test -s "$WORK/gradient/gradient-law.png"
 test -s "$WORK/lloyd/lloyd-coverage.png"
 
 log "scripts/bench-python.py (smoke run with the debug CLI; figures need an idle machine and the release CLI)"
-"$VPY" scripts/bench-python.py --cli "$SWARMLAB_BIN" --ticks 20 >/dev/null
+"$VPY" scripts/bench-python.py --cli "$SWARMLAB_BIN" --ticks 20 --rounds 2 >/dev/null
 log "all passed"

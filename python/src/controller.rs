@@ -24,8 +24,9 @@ use crate::errors::{config_error, ConfigError};
 /// ``desired`` (dict with ``modes``: ``mean``, ``kappa``, ``weight``), and every other control key
 /// the snapshot accepts; ``positions`` is optional here (the positions ``velocities()`` uses when
 /// called without any). Units are the controller's: the domain is [-pi, pi)^dim, time is
-/// nondimensional, velocities are domain units per unit time. ``threads`` (keyword) runs the
-/// evaluations on a pool of that many threads (default: the global pool, one per core).
+/// nondimensional, velocities are domain units per unit time. ``threads`` (keyword): how many threads
+/// an evaluation uses; 1 evaluates on the calling thread alone, more on a pool of the
+/// controller's own (default: the global pool, one thread per core).
 ///
 /// A bad key or value raises ``swarmlab.ConfigError`` naming the key.
 #[pyclass(module = "swarmlab._swarmlab", name = "Controller")]
@@ -33,8 +34,29 @@ pub struct Controller {
     input: SnapshotInput,
     /// Planned for the swarm size of the last evaluation.
     planned: Option<SnapshotController>,
-    pool: Option<rayon::ThreadPool>,
+    threads: Threads,
     has_positions: bool,
+}
+
+/// Where a controller plans and evaluates.
+enum Threads {
+    /// On the caller's thread, splitting work across rayon's global pool (one thread per core).
+    Global,
+    /// On the caller's thread alone: no pool and no hand-off per call.
+    Serial,
+    /// On a pool of its own of more than one thread.
+    Pool(rayon::ThreadPool),
+}
+
+impl Threads {
+    /// Runs `f` where this controller plans and evaluates.
+    fn run<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        match self {
+            Threads::Global => f(),
+            Threads::Serial => swarmlab::continuum::threads::serial(f),
+            Threads::Pool(p) => p.install(f),
+        }
+    }
 }
 
 impl std::fmt::Debug for Controller {
@@ -124,12 +146,15 @@ impl Controller {
             } else {
                 &copied
             };
-            let pool = &self.pool;
-            let c = planned_for(&mut self.planned, &self.input, n);
+            let (planned, input) = (&mut self.planned, &self.input);
             py.detach(|| {
-                Self::run(pool, || match desired {
-                    Some((rd, rdt)) => c.evaluate_desired(flat, rd, rdt, u),
-                    None => c.evaluate(flat, u),
+                self.threads.run(|| {
+                    // planned where it runs: the plans are sized for those threads
+                    let c = planned_for(planned, input, n);
+                    match desired {
+                        Some((rd, rdt)) => c.evaluate_desired(flat, rd, rdt, u),
+                        None => c.evaluate(flat, u),
+                    }
                 })
             });
         }
@@ -150,20 +175,14 @@ impl Controller {
             &copied
         };
         let mut v = vec![0.0; n * d];
-        let pool = &self.pool;
-        let c = planned_for(&mut self.planned, &self.input, n);
-        py.detach(|| Self::run(pool, || c.interaction(flat, &mut v)));
+        let (planned, input) = (&mut self.planned, &self.input);
+        py.detach(|| {
+            self.threads
+                .run(|| planned_for(planned, input, n).interaction(flat, &mut v))
+        });
         let a = Array2::from_shape_vec((n, d), v)
             .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
         Ok(a.into_pyarray(py).into_any())
-    }
-
-    /// Runs `f` on the controller's pool, or on the caller's thread (the global pool).
-    fn run<R: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
-        match pool {
-            Some(p) => p.install(f),
-            None => f(),
-        }
     }
 
     /// The snapshot's own positions as an array, for calls without positions.
@@ -235,7 +254,7 @@ impl Controller {
         Ok(Self {
             input,
             planned: None,
-            pool: None,
+            threads: Threads::Global,
             has_positions: false,
         })
     }
@@ -287,20 +306,21 @@ impl Controller {
             );
         }
         let input = snapshot::parse(&doc.to_string()).map_err(config_error)?;
-        let pool = match threads {
+        let threads = match threads {
             Some(0) => return Err(ConfigError::new_err("threads: must be at least 1")),
-            Some(t) => Some(
+            Some(1) => Threads::Serial,
+            Some(t) => Threads::Pool(
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(t)
                     .build()
                     .map_err(|e| ConfigError::new_err(format!("threads: {e}")))?,
             ),
-            None => None,
+            None => Threads::Global,
         };
         Ok(Self {
             input,
             planned: None,
-            pool,
+            threads,
             has_positions,
         })
     }

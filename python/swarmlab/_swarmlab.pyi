@@ -23,7 +23,7 @@ class Controller:
     """The controller of one snapshot (the keys of ``swarmlab control --snapshot``: ``dim``,
     ``mesh``, ``kp`` (1/time), ``law``, ``bandwidth`` (domain units), ``kernel``, ``desired``,
     optional ``positions``, and every other control key the snapshot accepts). Domain
-    [-pi, pi)^dim, nondimensional time. ``threads``: evaluate on a pool of that many threads."""
+    [-pi, pi)^dim, nondimensional time. ``threads``: how many threads an evaluation uses (1: the calling thread alone)."""
 
     def __init__(self, *, threads: Optional[int] = None, **snapshot: Any) -> None: ...
     @staticmethod

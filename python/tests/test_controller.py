@@ -1,6 +1,7 @@
 """Controller(**snapshot) against `swarmlab control --snapshot` on the same snapshot."""
 
 import json
+import os
 import sys
 import threading
 
@@ -88,6 +89,24 @@ def test_out_non_contiguous_input_and_a_thread_pool(cli, tmp_path):
         c.velocities(pos, out=np.asfortranarray(out))
     # positions outside the domain are wrapped, as the CLI wraps them
     np.testing.assert_allclose(c.velocities(pos + 2 * np.pi), ref, rtol=0, atol=1e-9)
+
+
+def test_every_thread_choice_gives_the_same_velocities(cli, tmp_path):
+    # a swarm large enough that the per-agent loops split across a pool's
+    # threads; one thread evaluates on the caller's thread alone, with no pool of its own
+    kernel = {"kind": "repulsive", "length": 1.0, "strength": 1.0, "images": 0}
+    snap = snapshot(n=9000, mesh=64, kernel=kernel)
+    pos = np.array(snap["positions"])
+    ref = np.array(cli_eval(cli, tmp_path, snap)["velocities"])
+    tasks = lambda: len(os.listdir("/proc/self/task"))  # noqa: E731
+    before = tasks()
+    serial = swarmlab.Controller(threads=1, **snap)
+    got = serial.velocities(pos)
+    assert tasks() == before, "threads=1 started threads"
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+    for threads in (2, None):
+        c = swarmlab.Controller(threads=threads, **snap)
+        np.testing.assert_allclose(c.velocities(pos), ref, rtol=0, atol=1e-12)
 
 
 def test_fields_of_the_last_evaluation():

@@ -24,7 +24,7 @@ pub struct AxisPlans {
 impl AxisPlans {
     /// Plans for `components` components on `grid`, sized for the calling rayon pool.
     pub fn new(grid: Grid, components: usize) -> Self {
-        let parallel = rayon::current_num_threads() > 1 && grid.len() >= PARALLEL_AXES_MIN_NODES;
+        let parallel = super::threads::available() > 1 && grid.len() >= PARALLEL_AXES_MIN_NODES;
         let extra = if parallel {
             (1..components)
                 .map(|_| {

@@ -104,7 +104,7 @@ pub struct Depositor {
 impl Depositor {
     /// One partial grid per rayon thread beyond the first (none on one thread).
     pub fn new(grid: &Grid) -> Self {
-        let extra = rayon::current_num_threads().saturating_sub(1);
+        let extra = super::threads::available().saturating_sub(1);
         Self {
             partials: (0..extra).map(|_| vec![0.0; grid.len()]).collect(),
         }

@@ -192,7 +192,7 @@ impl Kernel {
             }
             r
         };
-        if n >= PAIRWISE_PARALLEL_MIN && rayon::current_num_threads() > 1 {
+        if n >= PAIRWISE_PARALLEL_MIN && super::threads::available() > 1 {
             out.par_chunks_mut(d).enumerate().for_each(|(i, oi)| {
                 oi.iter_mut().for_each(|v| *v = 0.0);
                 for k in 0..n {

@@ -20,6 +20,7 @@ pub mod pairwise;
 pub mod sampling;
 pub mod stability;
 pub mod swarm;
+pub mod threads;
 
 pub use closed_loop::{ClosedLoop, LoopSetup, TickReport};
 pub use desired::{Desired, DesiredSpec, Mode, Segment};

@@ -184,7 +184,7 @@ impl PairwiseSum {
                 *dst = p[a];
             }
         }
-        if n >= PARALLEL_MIN && rayon::current_num_threads() > 1 {
+        if n >= PARALLEL_MIN && super::threads::available() > 1 {
             let this = &*self;
             // blocks of rows per task: few, coarse jobs keep rayon's queues from growing
             const ROWS: usize = 32;

@@ -24,7 +24,7 @@ pub const PARALLEL_AGENTS_MIN: usize = 8192;
 /// Whether a per-agent loop over `n` agents should split across threads.
 #[inline]
 pub fn parallel_agents(n: usize) -> bool {
-    n >= PARALLEL_AGENTS_MIN && rayon::current_num_threads() > 1
+    n >= PARALLEL_AGENTS_MIN && super::threads::available() > 1
 }
 
 /// How the interaction sum is computed.

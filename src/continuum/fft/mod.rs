@@ -64,7 +64,7 @@ impl Spectral {
         let inv = cp.plan_fft_inverse(m);
         let half = m / 2 + 1;
         let spectral_len = grid.len() / m * half;
-        let threads = rayon::current_num_threads().max(1);
+        let threads = crate::continuum::threads::available().max(1);
         let per = r2c
             .get_scratch_len()
             .max(c2r.get_scratch_len())
