@@ -154,6 +154,10 @@ pub(super) mod tests {
             );
         }
         assert!(problems("").is_empty());
+        let p = problems("[station.realtime]\nlead_us = 6000\nwarm_us = 30000\n");
+        for key in ["station.realtime.lead_us:", "station.realtime.warm_us:"] {
+            assert!(p.iter().any(|l| l.starts_with(key)), "{key} in {p:#?}");
+        }
         // type errors and unknown fields in several sections
         let p = problems("[grid]\ndim = \"two\"\n[kernel]\nkind = \"sticky\"\n[nosuch]\nx = 1\n");
         assert_eq!(p.len(), 3, "{p:#?}");

@@ -73,6 +73,11 @@ pub struct RealtimeConfig {
     /// recompute the last tick until the deadline, so that the tick runs on warm caches at
     /// full speed (costs this much of a core per period; 0: off).
     pub warm_us: u64,
+    /// Wake the clock this many microseconds before each real-time deadline and spin the
+    /// rest on its thread, so that the tick fires at the deadline however late the host wakes
+    /// a sleeping thread (costs up to this much of a core per period; 0: off, the tick fires
+    /// when the wake-up comes).
+    pub lead_us: u64,
 }
 
 impl RealtimeConfig {
@@ -85,6 +90,12 @@ impl RealtimeConfig {
                     reason: format!("{p} is not a SCHED_FIFO priority (1..=99)"),
                 });
             }
+        }
+        if self.lead_us > 5_000 {
+            return Err(ConfigError::Invalid {
+                key: "station.realtime.lead_us".into(),
+                reason: format!("{} us is more than 5 ms", self.lead_us),
+            });
         }
         if self.warm_us > 20_000 {
             return Err(ConfigError::Invalid {

@@ -287,7 +287,10 @@ impl Clock {
         self.timer += 1;
         let timer = self.timer;
         if let Some(d) = &self.deadlines {
-            d.arm(self.schedule.deadline(), timer);
+            // early by the lead: the handler spins the rest (see `Handler<DeadlinePassed>`)
+            let at = self.schedule.deadline();
+            let lead = Duration::from_micros(self.realtime.lead_us);
+            d.arm(at.checked_sub(lead).unwrap_or(at), timer);
             return;
         }
         // a manual clock, or no deadline thread could be started: the clock's own sleep
@@ -355,8 +358,15 @@ impl Actor for Clock {
 
 impl Handler<DeadlinePassed> for Clock {
     type Result = ();
+    /// The deadline thread wakes the clock `lead_us` before the deadline; the rest is spun
+    /// here, on the actor's own thread, which is awake now: a sleeping thread would be woken
+    /// late again. Only the deadline thread's clock (the system's) gets here.
     fn handle(&mut self, m: DeadlinePassed, ctx: &mut Context<Self>) {
         if m.0 == self.timer {
+            let at = self.schedule.deadline();
+            while self.time.now() < at {
+                std::hint::spin_loop();
+            }
             self.on_deadline(ctx);
         }
     }
@@ -527,5 +537,44 @@ mod tests {
             Due::Fire { period: 2, .. }
         ));
         assert_eq!(s.due(t0 + 3 * P, false).0, Due::Finished);
+    }
+
+    struct TickProbe(tokio::sync::mpsc::UnboundedSender<Tick>);
+    impl Actor for TickProbe {
+        type Context = Context<Self>;
+    }
+    impl Handler<Tick> for TickProbe {
+        type Result = ();
+        fn handle(&mut self, t: Tick, _: &mut Context<Self>) {
+            let _ = self.0.send(t);
+        }
+    }
+
+    /// Woken `lead_us` early by the deadline thread, the clock still fires each tick at its
+    /// deadline, never before it.
+    #[actix_rt::test]
+    async fn a_lead_wakes_the_clock_early_but_fires_at_the_deadline() {
+        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+        let probe = TickProbe(tx).start();
+        let rt = RealtimeConfig {
+            lead_us: 3000,
+            ..RealtimeConfig::default()
+        };
+        let clock = Clock::new(ClockMode::Realtime, 100.0, 0.01, probe.recipient())
+            .with_realtime(rt)
+            .start();
+        clock.do_send(StartClock { max_ticks: Some(6) });
+        for seq in 0..6 {
+            let t = tokio::time::timeout(Duration::from_secs(5), rx.recv())
+                .await
+                .expect("a tick")
+                .expect("the clock runs");
+            assert_eq!(t.seq, seq);
+            assert!(
+                t.fired_at >= t.deadline,
+                "tick {seq} fired before its deadline"
+            );
+            clock.do_send(TickDone { seq });
+        }
     }
 }

@@ -58,6 +58,8 @@ pub(in crate::station) struct Run {
     /// The signal that interrupted this trial, if one did.
     pub(in crate::station) interrupted: Option<String>,
     pub(in crate::station) latencies: Vec<f64>,
+    /// Where the tick in flight is on its critical path.
+    pub(in crate::station) stages: StageMarks,
     /// When the previous tick fired (missed-tick count, timings.csv interval).
     pub(in crate::station) last_fired: Option<Instant>,
     pub(in crate::station) figures: RunFigures,
@@ -68,6 +70,17 @@ pub(in crate::station) struct Run {
     /// A fault a test injected, applied to the next tick.
     #[cfg(feature = "fault-injection")]
     pub(in crate::station) fault: Option<crate::station::faults::Fault>,
+}
+
+/// When the tick in flight passed each stage of its critical path, from the clock's firing
+/// to its commands handed to the links: traced per tick as offsets from the deadline
+/// (`swarmlab::latency` at trace level), to tell where a tick's latency goes.
+#[derive(Debug, Default, Clone, Copy)]
+pub(in crate::station) struct StageMarks {
+    pub(in crate::station) fired: Option<Instant>,
+    pub(in crate::station) observed: Option<Instant>,
+    pub(in crate::station) computed: Option<Instant>,
+    pub(in crate::station) queued: Option<Instant>,
 }
 
 /// What a trial's summary needs beyond its status: wall time, E and KL extremes, compute.
@@ -209,6 +222,7 @@ impl Run {
             recording_error: None,
             interrupted: None,
             latencies: Vec::with_capacity(cap),
+            stages: StageMarks::default(),
             last_fired: None,
             figures: RunFigures::default(),
             api,

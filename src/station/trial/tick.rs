@@ -280,6 +280,10 @@ impl Supervisor {
             return None;
         }
         self.run.in_flight = Some(tick.seq);
+        self.run.stages = super::run::StageMarks {
+            fired: Some(tick.fired_at),
+            ..Default::default()
+        };
         self.run.counters.missed_ticks += tick.skipped();
         let interval_us = match self.run.last_fired.replace(tick.fired_at) {
             Some(prev) => tick.fired_at.saturating_duration_since(prev).as_secs_f64() * 1e6,
@@ -326,6 +330,7 @@ impl Supervisor {
         c: TickCtx,
         seen: Result<Vec<Detection>, TickError>,
     ) -> impl Future<Output = Result<(), TickError>> {
+        self.run.stages.observed = Some(Instant::now());
         let submitted = seen.and_then(|items| {
             let est = self.estimator.update(c.t, &items);
             self.plan_compute(c.seq, c.t, est);
@@ -349,6 +354,7 @@ impl Supervisor {
         c: TickCtx,
         computed: Result<(), TickError>,
     ) -> impl Future<Output = Result<Driven, TickError>> {
+        self.run.stages.computed = Some(Instant::now());
         // numeric guard: a non-finite input fails the trial before any command is sent
         let planned = computed.and_then(|()| {
             // stopped, failed or interrupted while the controller computed: the robots have
@@ -358,7 +364,9 @@ impl Supervisor {
             }
             self.run.controller.take_control(&mut self.run.last);
             faults::check_output(&self.run.last)?;
-            Ok(self.drive_robots(c.seq, c.periods))
+            let driven = self.drive_robots(c.seq, c.periods);
+            self.run.stages.queued = Some(Instant::now());
+            Ok(driven)
         });
         let written = self.writes.clone().settled(c.seq);
         let wait = c.write_wait;
@@ -381,6 +389,7 @@ impl Supervisor {
             let end = last_write.unwrap_or_else(Instant::now);
             let latency = end.saturating_duration_since(c.deadline).as_secs_f64() * 1e6;
             self.run.latencies.push(latency);
+            self.trace_stages(c, latency);
             (integrate, rows, latency)
         });
         let swarm = self.run.swarm.clone();
@@ -443,6 +452,30 @@ impl Supervisor {
             self.finish(Lifecycle::Completed, ctx);
         }
         self.clock.do_send(TickDone { seq: c.seq });
+    }
+}
+
+impl Supervisor {
+    /// The tick's stages as offsets from its deadline, us (`swarmlab::latency`, trace level).
+    fn trace_stages(&self, c: TickCtx, latency_us: f64) {
+        if !tracing::enabled!(target: "swarmlab::latency", tracing::Level::TRACE) {
+            return;
+        }
+        let us = |at: Option<Instant>| {
+            at.map(|a| a.saturating_duration_since(c.deadline).as_secs_f64() * 1e6)
+        };
+        let s = self.run.stages;
+        tracing::trace!(
+            target: "swarmlab::latency",
+            tick = c.seq,
+            fired_us = us(s.fired),
+            observed_us = us(s.observed),
+            computed_us = us(s.computed),
+            queued_us = us(s.queued),
+            written_us = latency_us,
+            compute_us = self.run.last.compute_us,
+            "tick stages"
+        );
     }
 }
 
