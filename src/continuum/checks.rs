@@ -310,8 +310,10 @@ fn pruned_transforms_give_the_unpruned_field() {
     use rand::{Rng, SeedableRng};
     // the estimate's spectrum is zero outside its band, so the controller transforms only the
     // band; a density set from outside is transformed in full: both must give the same field.
-    // At d = 3 the bandwidth 1.0 keeps |k| <= 9 of the 12 a 24^3 grid resolves.
-    let cases = [(2, 96, 0.4), (3, 24, 1.0)];
+    // At d = 3 the bandwidth 1.0 keeps |k| <= 9 of the 12 a 24^3 grid resolves. At d = 2 a
+    // held target's flux is solved in the product's band (35 of 48 at sigma = 0.4 on M = 96,
+    // 69 of 100 at the station's sigma = 0.2 on M = 200).
+    let cases = [(2, 96, 0.4), (2, 200, 0.2), (3, 24, 1.0)];
     for ((dim, mesh, sigma), sampling) in cases
         .into_iter()
         .flat_map(|c| [(c, Sampling::Linear), (c, Sampling::Cubic)])
@@ -347,7 +349,7 @@ fn pruned_transforms_give_the_unpruned_field() {
                     .map(|(p, q)| (p - q).abs())
                     .fold(0.0, f64::max);
                 assert!(
-                    worst < 1e-12 * scale,
+                    worst < 1e-14 * scale,
                     "d = {dim} {sampling:?} {what}: {worst:e} of {scale:e}"
                 );
             }
@@ -360,7 +362,7 @@ fn pruned_transforms_give_the_unpruned_field() {
         full.sample(&pos, &mut uf);
         compare(&[up.clone()], &[uf.clone()], "u");
         // a held target: its flux is solved once (first call) and reused (second), the
-        // rest of q is solved in twice the band
+        // rest of q is solved in the product's band
         for round in 0..2 {
             pruned.desired_unchanged();
             pruned.compute();

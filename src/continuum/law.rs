@@ -378,7 +378,7 @@ impl Controller {
         self.prepared = self.sampling();
         // the part of q that does not depend on rho is band-unlimited; with the target held
         // still its flux is solved once and the rest is band-limited
-        let band2 = self.rho_band.saturating_mul(2);
+        let band2 = product_band(self.rho_band);
         let split = self.params.law == Law::Tracking
             && !self.target_changed
             && self.spectral.band_len(band2) < self.spectral.spectral_len();
@@ -405,7 +405,8 @@ impl Controller {
                 }
                 if split {
                     // q - q_target = -Kp rho + div(rho V): rho and V lie in the band, so their
-                    // product lies in twice the band (the central difference keeps it there)
+                    // product lies in the product's band (the central difference keeps it
+                    // there)
                     for (s, r) in self.source.iter_mut().zip(&self.rho) {
                         *s = -kp * r;
                     }
@@ -623,6 +624,19 @@ impl Controller {
         let floor = 1e-12 * self.total / self.grid.volume();
         kl_divergence_where(&self.grid, &self.rho_d, &self.rho, self.total, floor, keep)
     }
+}
+
+/// The band that holds the product of two fields of the estimate's band `band`: rho and
+/// V = f * rho both fall as rho's Gaussian factor exp(-sigma^2 |k|^2 / 2), so their product
+/// falls as exp(-sigma^2 |k|^2 / 4), a Gaussian sqrt(2) times wider, and passes the same
+/// tolerance at sqrt(2) times the band, not at twice it (the spectrum of rho V beyond 1.3
+/// times the band is at the transforms' rounding floor, 1e-16 of its peak, at sigma = 0.2 and
+/// 0.4 on M = 200). The exact sqrt(2) is rounded up and given one more mode.
+fn product_band(band: usize) -> usize {
+    if band >= usize::MAX / 2 {
+        return usize::MAX;
+    }
+    (band as f64 * std::f64::consts::SQRT_2).ceil() as usize + 1
 }
 
 /// Adds the second-order central-difference divergence of the periodic field `s f` (a scalar
