@@ -51,9 +51,8 @@ pub struct SnapshotOutput {
 pub fn parse(text: &str) -> Result<SnapshotInput, ConfigError> {
     let de = &mut serde_json::Deserializer::from_str(text);
     let input: SnapshotInput = serde_path_to_error::deserialize(de).map_err(|e| {
-        let path = e.path().to_string();
-        let msg = e.into_inner().to_string();
-        ConfigError::invalid(if path == "." { "snapshot".into() } else { path }, msg)
+        let key = crate::config::path_key(e.path(), "snapshot");
+        ConfigError::invalid(key, e.into_inner().to_string())
     })?;
     validate_grid("snapshot", input.dim, input.mesh).map_err(|e| rename(e, "snapshot.", ""))?;
     validate_bandwidth("bandwidth", input.bandwidth)?;
@@ -404,5 +403,8 @@ mod tests {
             assert!(msg.starts_with(key), "{key} {msg}");
         }
         assert!(e("{").starts_with("snapshot:") || e("{").contains("EOF"));
+        // an empty key is the snapshot's unknown field
+        assert!(e("{\"\"").starts_with("snapshot:"), "{}", e("{\"\""));
+        assert!(e("{\"\": 1}").starts_with("snapshot:"));
     }
 }

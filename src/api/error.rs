@@ -158,11 +158,11 @@ impl ApiError {
 
     /// Maps a JSON body error: syntax is 400, a wrong value is 422 naming its path.
     pub(crate) fn from_json(e: serde_path_to_error::Error<serde_json::Error>) -> Self {
-        let path = e.path().to_string();
+        let field = crate::config::path_key(e.path(), "body");
         let inner = e.into_inner();
         match inner.classify() {
             serde_json::error::Category::Data => Self::Invalid {
-                field: if path == "." { "body".into() } else { path },
+                field,
                 message: inner.to_string(),
             },
             _ => Self::BadRequest(format!("the request body is not valid JSON: {inner}")),
@@ -210,5 +210,21 @@ mod tests {
         assert!(d.len() < 200, "{d}");
         assert!(d.contains("4936 more characters"), "{d}");
         assert_eq!(shown("abc"), "\"abc\"");
+    }
+
+    #[test]
+    fn an_empty_key_is_named_as_the_body() {
+        #[derive(Debug, serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        #[allow(dead_code)]
+        struct Body {
+            kp: f64,
+        }
+        for body in [&b"{\"\": 1}"[..], b"{\"kp\": 1, \"\": 2}"] {
+            match crate::api::state::parse_json::<Body>(body) {
+                Err(ApiError::Invalid { field, .. }) => assert_eq!(field, "body"),
+                other => panic!("{other:?}"),
+            }
+        }
     }
 }

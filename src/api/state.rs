@@ -31,9 +31,8 @@ pub fn parse_json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
         // serde_json calls a wrong type for an enum (`{"law": 5}`) a syntax error; in a body
         // that is valid JSON it is a wrong value, named by its path
         if serde_json::from_slice::<serde::de::IgnoredAny>(body).is_ok() {
-            let path = e.path().to_string();
             ApiError::Invalid {
-                field: if path == "." { "body".into() } else { path },
+                field: crate::config::path_key(e.path(), "body"),
                 message: e.into_inner().to_string(),
             }
         } else {

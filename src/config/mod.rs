@@ -360,12 +360,22 @@ impl Config {
     }
 }
 
+/// The key a deserialisation error's `path` names, or `whole` where it names the document
+/// itself: the root (".") or an empty key (`"" = 1`, `{"": 1}`, whose path is "").
+pub(crate) fn path_key(path: &serde_path_to_error::Path, whole: &str) -> String {
+    let path = path.to_string();
+    match path.trim_end_matches('.') {
+        "" => whole.to_string(),
+        key => key.to_string(),
+    }
+}
+
 /// A deserialisation error as the key at fault and serde's first line.
 pub(crate) fn de_error(e: serde_path_to_error::Error<toml::de::Error>) -> ConfigError {
-    let path = e.path().to_string();
+    let key = path_key(e.path(), "config");
     let inner = e.into_inner().to_string();
     let inner = inner.lines().next().unwrap_or_default().to_string();
-    ConfigError::invalid(if path == "." { "config".into() } else { path }, inner)
+    ConfigError::invalid(key, inner)
 }
 
 fn parse(name: &str, text: &str) -> Result<toml::Value, ConfigError> {
@@ -475,6 +485,9 @@ mod tests {
     #[test]
     fn errors_name_the_key() {
         assert!(err("[control]\nkpp = 1", &[]).starts_with("control.kpp: unknown field `kpp`"));
+        // an empty key names its table, or the document at the top
+        assert!(err("\"\" = 1", &[]).starts_with("config: unknown field ``"));
+        assert!(err("[control]\n\"\" = 1", &[]).starts_with("control: unknown field ``"));
         assert!(err("", &["control.kp=-1"]).starts_with("control.kp: must be a finite number > 0"));
         assert!(err("", &["control.kp=nan"]).starts_with("control.kp:"));
         assert!(err("", &["density.bandwidth=0"]).starts_with("density.bandwidth:"));
