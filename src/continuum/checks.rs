@@ -311,8 +311,8 @@ fn pruned_transforms_give_the_unpruned_field() {
     // the estimate's spectrum is zero outside its band, so the controller transforms only the
     // band; a density set from outside is transformed in full: both must give the same field.
     // At d = 3 the bandwidth 1.0 keeps |k| <= 9 of the 12 a 24^3 grid resolves. At d = 2 a
-    // held target's flux is solved in the product's band (35 of 48 at sigma = 0.4 on M = 96,
-    // 69 of 100 at the station's sigma = 0.2 on M = 200).
+    // held target's flux is solved in the product's band (34 of 48 for the band 23 at sigma =
+    // 0.4 on M = 96, 68 of 100 for the band 47 at the station's sigma = 0.2 on M = 200).
     let cases = [(2, 96, 0.4), (2, 200, 0.2), (3, 24, 1.0)];
     for ((dim, mesh, sigma), sampling) in cases
         .into_iter()
