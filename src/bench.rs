@@ -67,8 +67,12 @@ pub struct BenchReport {
     pub core_ns_per_agent: f64,
     /// /proc/loadavg (1, 5, 15 minutes) when the run ended, where available.
     pub load_average: Option<[f64; 3]>,
-    /// Real FFTs of M^d fields per control tick (tracking law).
+    /// Real FFTs of M^d fields per control tick (tracking law, the target held).
     pub transforms_per_tick: usize,
+    /// The mesh of the coarse grid div(rho V) is computed on, when one serves (docs/controller.md).
+    pub product_mesh: Option<usize>,
+    /// Real FFTs per control tick on that coarse grid.
+    pub product_transforms_per_tick: usize,
     pub target_cpu: &'static str,
 }
 
@@ -197,6 +201,7 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
     let [mut d, mut e, mut f, mut s, mut i] = st;
     let mesh_pm = lp.interaction_method() == InteractionMethod::Mesh;
     let sampling = lp.controller().sampling();
+    let product_mesh = lp.controller().product_mesh();
     let tick_us = Percentiles::of(&mut tick);
     let ns_per_agent = tick_us.p50 * 1e3 / a.agents as f64;
     BenchReport {
@@ -224,11 +229,18 @@ fn run_in_pool(a: &BenchArgs) -> BenchReport {
         // estimate: 1 forward + 1 inverse; field: d inverse (V), 1 forward (q), d inverse (w);
         // particle-mesh interaction: 1 forward + d inverse on its own grid.
         // cubic sampling: 1 inverse for the spline coefficients of rho; particle-mesh on the
-        // controller's grid shares the density's forward transform.
-        transforms_per_tick: 3
-            + 2 * a.dim
+        // controller's grid shares the density's forward transform. With the coarse product
+        // grid, V and q's forward leave the fine grid: rho and V back, the products forward.
+        transforms_per_tick: if product_mesh.is_some() { 2 } else { 3 + a.dim }
+            + a.dim
             + usize::from(sampling == Sampling::Cubic)
             + if mesh_pm { a.dim } else { 0 },
+        product_mesh,
+        product_transforms_per_tick: if product_mesh.is_some() {
+            2 * a.dim + 1
+        } else {
+            0
+        },
         target_cpu: if cfg!(target_feature = "avx2") {
             "avx2"
         } else {

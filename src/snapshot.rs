@@ -177,7 +177,7 @@ impl SnapshotController {
             self.controller.desired_unchanged();
         }
         self.controller.estimate(&self.wrapped);
-        self.controller.compute();
+        self.controller.compute_for(&self.wrapped);
         self.controller.sample(&self.wrapped, out);
         self.evaluated = true;
     }
@@ -209,7 +209,7 @@ impl SnapshotController {
             self.controller.desired_unchanged();
         }
         self.controller.estimate(&self.wrapped);
-        self.controller.compute();
+        self.controller.compute_for(&self.wrapped);
         self.controller.sample(&self.wrapped, out);
         self.evaluated = true;
     }
@@ -226,6 +226,12 @@ impl SnapshotController {
     /// The controller with the fields of the last evaluation (rho, rho_d, metrics).
     pub fn controller(&self) -> &Controller {
         &self.controller
+    }
+
+    /// The controller, for diagnostics that transform what the last evaluation left out
+    /// ([`Controller::velocity_field`]).
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        &mut self.controller
     }
 }
 

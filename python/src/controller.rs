@@ -441,8 +441,8 @@ impl Controller {
 
     /// velocity_field() -> ndarray: U = w / max(rho, floor) at the grid nodes of the last
     /// evaluation, shape (dim,) + (mesh,) * dim (domain units per unit time).
-    fn velocity_field<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let Some(c) = &self.planned else {
+    fn velocity_field<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let Some(c) = self.planned.as_mut() else {
             return Err(pyo3::exceptions::PyRuntimeError::new_err(
                 "no evaluation yet: call velocities() first",
             ));
@@ -450,7 +450,7 @@ impl Controller {
         let mut shape = vec![self.input.dim];
         shape.extend(std::iter::repeat_n(self.input.mesh, self.input.dim));
         let flat: Vec<f64> = c
-            .controller()
+            .controller_mut()
             .velocity_field()
             .into_iter()
             .flatten()

@@ -313,7 +313,7 @@ fn pruned_transforms_give_the_unpruned_field() {
     // At d = 3 the bandwidth 1.0 keeps |k| <= 9 of the 12 a 24^3 grid resolves. At d = 2 a
     // held target's flux is solved in the product's band (34 of 48 for the band 23 at sigma =
     // 0.4 on M = 96, 68 of 100 for the band 47 at the station's sigma = 0.2 on M = 200).
-    let cases = [(2, 96, 0.4), (2, 200, 0.2), (3, 24, 1.0)];
+    let cases = [(2, 96, 0.4), (2, 200, 0.2), (2, 200, 0.4), (3, 24, 1.0)];
     for ((dim, mesh, sigma), sampling) in cases
         .into_iter()
         .flat_map(|c| [(c, Sampling::Linear), (c, Sampling::Cubic)])
@@ -328,6 +328,13 @@ fn pruned_transforms_give_the_unpruned_field() {
         };
         let mut pruned = Controller::new(grid, &kernel, sigma, params, 300.0);
         let mut full = Controller::new(grid, &kernel, sigma, params, 300.0);
+        // M = 200 at sigma = 0.4 computes div(rho V) on a 96-node grid
+        let coarse = (mesh, sigma) == (200, 0.4);
+        assert_eq!(
+            pruned.product_mesh(),
+            coarse.then_some(96),
+            "{mesh}, {sigma}"
+        );
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let pos: Vec<f64> = (0..600).map(|_| rng.gen_range(-1.5..2.0)).collect();
         pruned.estimate(&pos);
@@ -409,7 +416,7 @@ fn node_velocity_sampling_matches_sampling_w_over_rho() {
         c.sample(&pos, &mut got);
         for (p, g) in pos.chunks(dim).zip(got.chunks(dim)) {
             let mut want = [0.0; 3];
-            sample_linear(&grid, &c.w, &c.rho, c.floor(), p, &mut want[..dim]);
+            sample_linear(&grid, &c.w[..], &c.rho, c.floor(), p, &mut want[..dim]);
             for a in 0..dim {
                 assert!(
                     (g[a] - want[a]).abs() < 1e-12 * want[a].abs().max(1.0),

@@ -251,7 +251,7 @@ impl ClosedLoop {
     /// station's controller thread does shortly before a deadline.
     pub fn warm_up(&mut self) {
         self.controller.estimate(&self.positions);
-        self.controller.compute();
+        self.controller.compute_for(&self.positions);
     }
 
     /// Runs one tick and advances time by dt.
@@ -337,7 +337,7 @@ impl ClosedLoop {
         }
         self.controller.estimate(&self.positions);
         let t2 = Instant::now();
-        self.controller.compute();
+        self.controller.compute_for(&self.positions);
         let t3 = Instant::now();
         let (t4, t5) = if self
             .interaction

@@ -347,6 +347,8 @@ pub struct DensityEstimator {
     counts_hat: Vec<Complex64>,
     depositor: Depositor,
     work: Vec<Complex64>,
+    /// The grid rows (index along axis 0, d = 2) the last deposit touched.
+    rows: Vec<bool>,
 }
 
 impl DensityEstimator {
@@ -391,6 +393,11 @@ impl DensityEstimator {
             band,
             full_counts: false,
             counts: vec![0.0; grid.len()],
+            rows: if d == 2 {
+                vec![false; grid.mesh()]
+            } else {
+                Vec::new()
+            },
             counts_hat: spectral.make_spectrum(),
             depositor: Depositor::new(&grid),
             work: spectral.make_spectrum(),
@@ -429,7 +436,21 @@ impl DensityEstimator {
         } else {
             self.band
         };
-        spectral.forward_band(&self.counts, &mut self.counts_hat, counts_band);
+        // a small swarm, or one in part of the domain, leaves rows empty: their transforms
+        // are skipped (a few agents per row fill every row)
+        let m = self.grid.mesh();
+        if !self.rows.is_empty() && positions.len() / 2 <= 4 * m {
+            self.rows.fill(false);
+            for p in positions.chunks_exact(2) {
+                tsc(node_units(p[0], m), m)
+                    .0
+                    .iter()
+                    .for_each(|&i| self.rows[i] = true);
+            }
+            spectral.forward_band_rows(&self.counts, &mut self.counts_hat, counts_band, &self.rows);
+        } else {
+            spectral.forward_band(&self.counts, &mut self.counts_hat, counts_band);
+        }
         rho_hat
             .iter_mut()
             .zip(&self.counts_hat)

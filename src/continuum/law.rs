@@ -20,9 +20,10 @@ use super::kernel::Kernel;
 use super::metrics::{
     kl_divergence, kl_divergence_where, l2_and_kl, l2_error_sq, target_entropy_sum,
 };
+use super::product::ProductGrid;
 use super::sampling::{
-    bspline_prefilter, sample_cubic, sample_linear, sample_linear_nodes, sample_linear_nodes_2d,
-    spline_node_values, Sampling,
+    bspline_prefilter, for_each_row, mark_rows, sample_cubic, sample_linear, sample_linear_nodes,
+    sample_linear_nodes_2d, spline_node_values, Sampling, SumOf,
 };
 
 /// Which macroscopic control law to apply.
@@ -123,7 +124,8 @@ pub struct Controller {
     spec2: Vec<Complex64>,
     v: Vec<Vec<f64>>,
     v2: Vec<Vec<f64>>,
-    /// Flux w per axis: node values (linear sampling) or cubic B-spline coefficients.
+    /// Flux w per axis: node values (linear sampling) or cubic B-spline coefficients; with a
+    /// held target (`target_added`) only the part that is not the target's.
     pub(crate) w: Vec<Vec<f64>>,
     /// U = w / max(rho, floor) at every node, per axis: kept for swarms large enough that
     /// dividing once per node is cheaper than 2^d times per agent (linear sampling only;
@@ -137,6 +139,23 @@ pub struct Controller {
     target_w: Vec<Vec<f64>>,
     /// (Kp bits, sampling) `target_w` was solved for.
     target_key: Option<(u64, Sampling)>,
+    /// The tracking law's div(rho V) on a coarser grid without aliasing (d = 2, when one
+    /// smaller than the grid exists for the estimate's band).
+    product: Option<ProductGrid>,
+    /// Whether `v` is behind the last [`Self::compute`] (the coarse grid computed the
+    /// product instead); [`Self::interaction_field`] brings it up to date.
+    v_stale: bool,
+    /// The grid rows (index along axis 0, d = 2) that sampling at the positions given to
+    /// [`Self::compute_for`] reads.
+    sample_rows: Vec<bool>,
+    /// Whether `w` was solved only on `sample_rows` ([`Self::compute_for`]); the diagnostics
+    /// solve the other rows when they need them.
+    rows_limited: bool,
+    /// The band of q `w` was solved from (`spec2` keeps q's spectrum until the next field).
+    flux_band: usize,
+    /// Whether the flux is `w + target_w` (a held target: the sum is taken where it is read,
+    /// at the sampled nodes, not over the grid) rather than `w` alone.
+    target_added: bool,
 }
 
 /// Whether a swarm of `total` agents samples U from its node values: when the agents' 2^d
@@ -151,6 +170,7 @@ impl Controller {
         let d = grid.dim();
         let mut spectral = Spectral::new(grid);
         let estimator = DensityEstimator::new(&spectral, sigma);
+        let product = ProductGrid::new(grid, estimator.band(), product_band(estimator.band()));
         let h_d = grid.cell_volume();
         let kernel_hat = kernel
             .sample_at_lags(&grid)
@@ -214,6 +234,16 @@ impl Controller {
             target_entropy: 0.0,
             target_w: fields(),
             target_key: None,
+            target_added: false,
+            sample_rows: if d == 2 {
+                vec![false; grid.mesh()]
+            } else {
+                Vec::new()
+            },
+            rows_limited: false,
+            flux_band: usize::MAX,
+            product,
+            v_stale: false,
             axes: AxisPlans::new(grid, d),
             spectral,
         }
@@ -221,6 +251,12 @@ impl Controller {
 
     pub fn grid(&self) -> Grid {
         self.grid
+    }
+
+    /// The mesh of the coarse grid the tracking law's div(rho V) is computed on, if one serves
+    /// this grid and bandwidth ([`ProductGrid`]).
+    pub fn product_mesh(&self) -> Option<usize> {
+        self.product.as_ref().map(|p| p.mesh())
     }
 
     pub fn params(&self) -> &ControlParams {
@@ -244,6 +280,10 @@ impl Controller {
         self.estimator = DensityEstimator::new(&self.spectral, sigma);
         self.estimator.set_full_counts(full);
         self.sigma = sigma;
+        let band = self.estimator.band();
+        if self.product.as_ref().map(|p| p.band()) != Some(band) {
+            self.product = ProductGrid::new(self.grid, band, product_band(band));
+        }
     }
 
     /// Whether [`Self::counts_hat`] must hold every mode of the counts' spectrum (particle-mesh
@@ -272,7 +312,7 @@ impl Controller {
     /// Controlled velocity field U = w / max(rho, floor) on the whole grid, one field per axis.
     /// A diagnostic: it allocates. The tick itself evaluates U only at the nodes around the
     /// sample positions ([`Self::sample`]).
-    pub fn velocity_field(&self) -> Vec<Vec<f64>> {
+    pub fn velocity_field(&mut self) -> Vec<Vec<f64>> {
         let floor = self.floor();
         self.flux()
             .iter()
@@ -292,20 +332,36 @@ impl Controller {
 
     /// Flux w = rho U = -grad phi at the nodes, one grid field per axis (a diagnostic: it
     /// allocates).
-    pub fn flux(&self) -> Vec<Vec<f64>> {
+    pub fn flux(&mut self) -> Vec<Vec<f64>> {
+        if self.rows_limited {
+            // the rows the last samples did not read
+            self.flux_from_spectrum(self.flux_band, false);
+            self.rows_limited = false;
+        }
+        let mut w = self.w.clone();
+        if self.target_added {
+            for (w, t) in w.iter_mut().zip(&self.target_w) {
+                w.iter_mut().zip(t).for_each(|(w, t)| *w += t);
+            }
+        }
         // `prepared` is resolved: `auto` never occurs
         match self.prepared {
-            Sampling::Linear | Sampling::Auto => self.w.clone(),
-            Sampling::Cubic => self
-                .w
+            Sampling::Linear | Sampling::Auto => w,
+            Sampling::Cubic => w
                 .iter()
                 .map(|c| spline_node_values(&self.grid, c))
                 .collect(),
         }
     }
 
-    /// Interaction field V = f * rho on the grid (valid after [`Self::compute`]).
-    pub fn interaction_field(&self) -> &[Vec<f64>] {
+    /// Interaction field V = f * rho on the grid for the density of the last
+    /// [`Self::compute`] (a diagnostic: when the coarse product grid served the tick, V is
+    /// transformed here).
+    pub fn interaction_field(&mut self) -> &[Vec<f64>] {
+        if self.v_stale {
+            self.interaction_from_rho();
+            self.v_stale = false;
+        }
         &self.v
     }
 
@@ -346,6 +402,19 @@ impl Controller {
         self.target_changed = false;
     }
 
+    /// V = f * rho on the grid, into `v`.
+    fn interaction_from_rho(&mut self) {
+        Self::convolve(
+            &mut self.spectral,
+            &mut self.axes,
+            &self.kernel_hat,
+            &self.rho_hat,
+            self.rho_band,
+            &mut self.spec,
+            &mut self.v,
+        );
+    }
+
     /// V_a = f_a * (spectrum in `src`, zero outside per-axis |k| <= `band`), into `out`.
     fn convolve(
         spectral: &mut Spectral,
@@ -371,10 +440,30 @@ impl Controller {
     /// Computes q and w from the current rho and the desired buffers (U = w / rho is
     /// evaluated where it is sampled).
     pub fn compute(&mut self) {
+        self.rows_limited = false;
+        self.compute_field();
+    }
+
+    /// [`Self::compute`] for sampling at `positions` (flat, stride d) only: at d = 2 the flux
+    /// is transformed back only on the grid rows those samples read (2 per agent, 4 with cubic
+    /// sampling), which a small swarm in part of the domain leaves mostly unread.
+    /// [`Self::sample`] must then be given the same positions (debug builds check it);
+    /// [`Self::flux`] and [`Self::velocity_field`] solve the remaining rows when asked.
+    pub fn compute_for(&mut self, positions: &[f64]) {
+        self.rows_limited = !self.sample_rows.is_empty() && self.u_nodes.is_empty();
+        if self.rows_limited {
+            self.sample_rows.fill(false);
+            let sampling = self.sampling();
+            mark_rows(&self.grid, sampling, positions, &mut self.sample_rows);
+        }
+        self.compute_field();
+    }
+
+    /// The field of [`Self::compute`] and [`Self::compute_for`].
+    fn compute_field(&mut self) {
         if self.target_changed {
             self.target_entropy = target_entropy_sum(&self.rho_d, self.kl_floor());
         }
-        let kp = self.params.kp;
         self.prepared = self.sampling();
         // the part of q that does not depend on rho is band-unlimited; with the target held
         // still its flux is solved once and the rest is band-limited
@@ -382,91 +471,26 @@ impl Controller {
         let split = self.params.law == Law::Tracking
             && !self.target_changed
             && self.spectral.band_len(band2) < self.spectral.spectral_len();
-        let mut flux_band = usize::MAX;
-        match self.params.law {
-            Law::Tracking => {
-                Self::convolve(
-                    &mut self.spectral,
-                    &mut self.axes,
-                    &self.kernel_hat,
-                    &self.rho_hat,
-                    self.rho_band,
-                    &mut self.spec,
-                    &mut self.v,
-                );
-                if split && self.target_key != Some((kp.to_bits(), self.prepared)) {
-                    for ((s, rd), rdt) in self.source.iter_mut().zip(&self.rho_d).zip(&self.rho_d_t)
-                    {
-                        *s = kp * rd + rdt;
-                    }
-                    self.solve_flux_band(usize::MAX);
-                    std::mem::swap(&mut self.w, &mut self.target_w);
-                    self.target_key = Some((kp.to_bits(), self.prepared));
-                }
-                if split {
-                    // q - q_target = -Kp rho + div(rho V): rho and V lie in the band, so their
-                    // product lies in the product's band (the central difference keeps it
-                    // there)
-                    for (s, r) in self.source.iter_mut().zip(&self.rho) {
-                        *s = -kp * r;
-                    }
-                    flux_band = band2;
-                } else {
-                    self.target_key = None;
-                    // q = Kp e + d/dt rho_d + div(rho V), the divergence of the product taken
-                    // without storing it
-                    for ((s, (rd, rdt)), r) in self
-                        .source
-                        .iter_mut()
-                        .zip(self.rho_d.iter().zip(&self.rho_d_t))
-                        .zip(&self.rho)
-                    {
-                        *s = kp * (rd - r) + rdt;
-                    }
-                }
-                add_divergence_of_product(&self.grid, &self.rho, &self.v, &mut self.source);
-            }
-            Law::Paper => {
-                // V_d = f * rho_d, V_e = f * e
-                self.spectral.forward(&self.rho_d, &mut self.spec2);
-                Self::convolve(
-                    &mut self.spectral,
-                    &mut self.axes,
-                    &self.kernel_hat,
-                    &self.spec2,
-                    usize::MAX,
-                    &mut self.spec,
-                    &mut self.v2,
-                );
-                self.spec2
-                    .iter_mut()
-                    .zip(&self.rho_hat)
-                    .for_each(|(e, r)| *e -= r);
-                Self::convolve(
-                    &mut self.spectral,
-                    &mut self.axes,
-                    &self.kernel_hat,
-                    &self.spec2,
-                    usize::MAX,
-                    &mut self.spec,
-                    &mut self.v,
-                );
-                // div(e V_d + rho V_e) = div(rho_d V_d) + div(rho (V_e - V_d))
-                for (vd, ve) in self.v2.iter().zip(self.v.iter_mut()) {
-                    ve.iter_mut().zip(vd).for_each(|(e, d)| *e -= d);
-                }
-                self.source.iter_mut().for_each(|s| *s = 0.0);
-                add_divergence_of_product(&self.grid, &self.rho_d, &self.v2, &mut self.source);
-                add_divergence_of_product(&self.grid, &self.rho, &self.v, &mut self.source);
-                for ((s, rd), r) in self.source.iter_mut().zip(&self.rho_d).zip(&self.rho) {
-                    *s = kp * (rd - r) - *s;
-                }
-                // keep V = V_e in the interaction field
-                for (vd, ve) in self.v2.iter().zip(self.v.iter_mut()) {
-                    ve.iter_mut().zip(vd).for_each(|(e, d)| *e += d);
-                }
-            }
+        if split && self.target_key != Some((self.params.kp.to_bits(), self.prepared)) {
+            self.solve_target_flux(self.params.kp);
         }
+        if !split {
+            self.target_key = None;
+        }
+        let coarse = self
+            .product
+            .as_ref()
+            .is_some_and(|p| p.band() == self.rho_band);
+        self.v_stale = false;
+        // the band of q, and whether its spectrum is in `spec2` already
+        let (flux_band, q_ready) = match self.params.law {
+            Law::Tracking if coarse => (self.tracking_coarse(split, band2), true),
+            Law::Tracking => (self.tracking_fine(split, band2), false),
+            Law::Paper => {
+                self.paper_source();
+                (usize::MAX, false)
+            }
+        };
         if self.prepared == Sampling::Cubic {
             let used = self.spectral.band_len(self.rho_band);
             self.spec[..used]
@@ -477,15 +501,127 @@ impl Controller {
             self.spectral
                 .inverse_band(&mut self.spec, &mut self.rho_coef, self.rho_band);
         }
-        self.solve_flux_band(flux_band);
-        if split {
-            for (w, t) in self.w.iter_mut().zip(&self.target_w) {
-                w.iter_mut().zip(t).for_each(|(w, t)| *w += t);
-            }
+        let limited = self.rows_limited;
+        if q_ready {
+            self.flux_from_spectrum(flux_band, limited);
+        } else {
+            self.solve_flux_band(flux_band, limited);
         }
+        self.target_added = split;
         if self.prepared == Sampling::Linear && !self.u_nodes.is_empty() {
-            let floor = self.floor();
-            for (u, w) in self.u_nodes.iter_mut().zip(&self.w) {
+            self.velocity_nodes(split);
+        }
+    }
+
+    /// `source` = Kp (rho_d - rho) + d/dt rho_d: q without div(rho V).
+    fn error_source(&mut self) {
+        let kp = self.params.kp;
+        let desired = self.rho_d.iter().zip(&self.rho_d_t);
+        for ((s, (rd, rdt)), r) in self.source.iter_mut().zip(desired).zip(&self.rho) {
+            *s = kp * (rd - r) + rdt;
+        }
+    }
+
+    /// The tracking law with div(rho V) from the coarse product grid: q's spectrum into
+    /// `spec2`, without the held target's part when `split` (then in the product's band
+    /// `band2`, which it returns; else every mode).
+    fn tracking_coarse(&mut self, split: bool, band2: usize) -> usize {
+        let band = if split {
+            // q - q_target = -Kp rho + div(rho V), all in the product's band
+            let used = self.spectral.band_len(band2);
+            let kp = self.params.kp;
+            self.spec2[..used]
+                .iter_mut()
+                .zip(&self.rho_hat)
+                .for_each(|(q, r)| *q = r * -kp);
+            band2
+        } else {
+            self.error_source();
+            self.spectral.forward(&self.source, &mut self.spec2);
+            usize::MAX
+        };
+        if let Some(p) = self.product.as_mut() {
+            p.add_divergence(&self.rho_hat, &self.kernel_hat, &mut self.spec2);
+        }
+        self.v_stale = true;
+        band
+    }
+
+    /// The tracking law on the fine grid: q into `source`, without the held target's part
+    /// when `split`; returns the band q lies in.
+    fn tracking_fine(&mut self, split: bool, band2: usize) -> usize {
+        self.interaction_from_rho();
+        let band = if split {
+            // q - q_target = -Kp rho + div(rho V): rho and V lie in the band, so their
+            // product lies in the product's band (the central difference keeps it there)
+            let kp = self.params.kp;
+            for (s, r) in self.source.iter_mut().zip(&self.rho) {
+                *s = -kp * r;
+            }
+            band2
+        } else {
+            // q = Kp e + d/dt rho_d + div(rho V), the divergence of the product taken
+            // without storing it
+            self.error_source();
+            usize::MAX
+        };
+        add_divergence_of_product(&self.grid, &self.rho, &self.v, &mut self.source);
+        band
+    }
+
+    /// The paper's law, q = Kp e - div(e V_d) - div(rho V_e), into `source`.
+    fn paper_source(&mut self) {
+        let kp = self.params.kp;
+        // V_d = f * rho_d, V_e = f * e
+        self.spectral.forward(&self.rho_d, &mut self.spec2);
+        Self::convolve(
+            &mut self.spectral,
+            &mut self.axes,
+            &self.kernel_hat,
+            &self.spec2,
+            usize::MAX,
+            &mut self.spec,
+            &mut self.v2,
+        );
+        self.spec2
+            .iter_mut()
+            .zip(&self.rho_hat)
+            .for_each(|(e, r)| *e -= r);
+        Self::convolve(
+            &mut self.spectral,
+            &mut self.axes,
+            &self.kernel_hat,
+            &self.spec2,
+            usize::MAX,
+            &mut self.spec,
+            &mut self.v,
+        );
+        // div(e V_d + rho V_e) = div(rho_d V_d) + div(rho (V_e - V_d))
+        for (vd, ve) in self.v2.iter().zip(self.v.iter_mut()) {
+            ve.iter_mut().zip(vd).for_each(|(e, d)| *e -= d);
+        }
+        self.source.iter_mut().for_each(|s| *s = 0.0);
+        add_divergence_of_product(&self.grid, &self.rho_d, &self.v2, &mut self.source);
+        add_divergence_of_product(&self.grid, &self.rho, &self.v, &mut self.source);
+        for ((s, rd), r) in self.source.iter_mut().zip(&self.rho_d).zip(&self.rho) {
+            *s = kp * (rd - r) - *s;
+        }
+        // keep V = V_e in the interaction field
+        for (vd, ve) in self.v2.iter().zip(self.v.iter_mut()) {
+            ve.iter_mut().zip(vd).for_each(|(e, d)| *e += d);
+        }
+    }
+
+    /// U = w / max(rho, floor) at every node (with the held target's flux when `split`).
+    fn velocity_nodes(&mut self, split: bool) {
+        let floor = self.floor();
+        let parts = self.u_nodes.iter_mut().zip(&self.w).zip(&self.target_w);
+        for ((u, w), t) in parts {
+            if split {
+                for (((u, w), t), r) in u.iter_mut().zip(w).zip(t).zip(&self.rho) {
+                    *u = (w + t) / r.max(floor);
+                }
+            } else {
                 for ((u, w), r) in u.iter_mut().zip(w).zip(&self.rho) {
                     *u = w / r.max(floor);
                 }
@@ -497,11 +633,30 @@ impl Controller {
     /// values, or as cubic B-spline coefficients when prepared for cubic sampling).
     /// Only the modes with per-axis |k| <= `band` of q are kept (the caller knows the rest
     /// vanish).
-    fn solve_flux_band(&mut self, band: usize) {
+    fn solve_flux_band(&mut self, band: usize, limited: bool) {
         self.spectral
             .forward_band(&self.source, &mut self.spec2, band);
+        self.flux_from_spectrum(band, limited);
+    }
+
+    /// Solves the flux of the target's part of q, Kp rho_d + d/dt rho_d, into `target_w`, for
+    /// the gain `kp` and the prepared sampling.
+    fn solve_target_flux(&mut self, kp: f64) {
+        for ((s, rd), rdt) in self.source.iter_mut().zip(&self.rho_d).zip(&self.rho_d_t) {
+            *s = kp * rd + rdt;
+        }
+        self.solve_flux_band(usize::MAX, false);
+        std::mem::swap(&mut self.w, &mut self.target_w);
+        self.target_key = Some((kp.to_bits(), self.prepared));
+    }
+
+    /// w from the spectrum of q in `spec2` (modes with per-axis |k| <= `band`; the mean is
+    /// dropped), on the rows of `sample_rows` only when `limited`.
+    fn flux_from_spectrum(&mut self, band: usize, limited: bool) {
+        self.flux_band = band;
         let used = self.spectral.band_len(band);
         let (q_hat, k_over_k2, prefilter) = (&self.spec2, &self.k_over_k2, &self.prefilter);
+        let rows = &self.sample_rows[..];
         let cubic = self.prepared == Sampling::Cubic;
         let job = |a: usize, sp: &mut Spectral, work: &mut [Complex64], o: &mut [f64]| {
             // phi_hat = -q_hat / |k|^2, w_hat_a = -i k_a phi_hat = i k_a q_hat / |k|^2
@@ -516,7 +671,11 @@ impl Controller {
                     *w = Complex64::new(-s * q.im, s * q.re);
                 }
             }
-            sp.inverse_band(work, o, band);
+            if limited {
+                sp.inverse_band_rows(work, o, band, rows);
+            } else {
+                sp.inverse_band(work, o, band);
+            }
         };
         self.axes
             .run(&mut self.spectral, &mut self.spec, &mut self.w, &job);
@@ -526,7 +685,9 @@ impl Controller {
     /// nodes.
     pub fn flux_for_source(&mut self, q: &[f64]) -> Vec<Vec<f64>> {
         self.source.copy_from_slice(q);
-        self.solve_flux_band(usize::MAX);
+        self.solve_flux_band(usize::MAX, false);
+        self.rows_limited = false;
+        self.target_added = false;
         self.flux()
     }
 
@@ -535,6 +696,10 @@ impl Controller {
     pub fn sample(&self, positions: &[f64], out: &mut [f64]) {
         use rayon::prelude::*;
         let d = self.grid.dim();
+        debug_assert!(
+            !self.rows_limited || self.rows_cover(positions),
+            "sampled at positions whose grid rows compute_for did not solve"
+        );
         if super::swarm::parallel_agents(positions.len() / d) {
             let chunk = super::swarm::AGENT_CHUNK * d;
             positions
@@ -546,6 +711,15 @@ impl Controller {
         }
     }
 
+    /// Whether every row that sampling at `positions` reads was solved.
+    fn rows_cover(&self, positions: &[f64]) -> bool {
+        let mut covered = true;
+        for_each_row(&self.grid, self.prepared, positions, |i| {
+            covered &= self.sample_rows[i]
+        });
+        covered
+    }
+
     /// [`Self::sample`] on the calling thread.
     pub fn sample_serial(&self, positions: &[f64], out: &mut [f64]) {
         let d = self.grid.dim();
@@ -554,16 +728,27 @@ impl Controller {
         // the choice of sampler is made once per call, not per agent; `prepared` is resolved
         // (linear or cubic), so the last arms are the linear sampler's
         match self.prepared {
-            Sampling::Cubic => pairs
-                .for_each(|(p, o)| sample_cubic(&self.grid, &self.w, &self.rho_coef, floor, p, o)),
+            Sampling::Cubic if self.target_added => {
+                let w = SumOf(&self.w, &self.target_w);
+                pairs.for_each(|(p, o)| sample_cubic(&self.grid, &w, &self.rho_coef, floor, p, o))
+            }
+            Sampling::Cubic => {
+                let w = &self.w[..];
+                pairs.for_each(|(p, o)| sample_cubic(&self.grid, w, &self.rho_coef, floor, p, o))
+            }
             _ if d == 2 && !self.u_nodes.is_empty() => {
                 sample_linear_nodes_2d(&self.grid, &self.u_nodes, positions, out)
             }
             _ if !self.u_nodes.is_empty() => {
                 pairs.for_each(|(p, o)| sample_linear_nodes(&self.grid, &self.u_nodes, p, o))
             }
+            _ if self.target_added => {
+                let w = SumOf(&self.w, &self.target_w);
+                pairs.for_each(|(p, o)| sample_linear(&self.grid, &w, &self.rho, floor, p, o))
+            }
             _ => {
-                pairs.for_each(|(p, o)| sample_linear(&self.grid, &self.w, &self.rho, floor, p, o))
+                let w = &self.w[..];
+                pairs.for_each(|(p, o)| sample_linear(&self.grid, w, &self.rho, floor, p, o))
             }
         }
         if let Some(limit) = self.params.speed_limit {

@@ -17,6 +17,7 @@ pub mod law;
 pub mod metrics;
 pub mod order;
 pub mod pairwise;
+pub mod product;
 pub mod sampling;
 pub mod stability;
 pub mod swarm;

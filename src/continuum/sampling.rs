@@ -95,6 +95,31 @@ fn cubic_axis(u: f64, m: usize) -> ([usize; 4], [f64; 4]) {
     (idx, w)
 }
 
+/// Marks in `rows` (one flag per index along axis 0) the rows of the grid that sampling at
+/// `positions` (flat, stride d) reads with `sampling` (resolved: `linear` or `cubic`); leaves
+/// the other flags as they are.
+pub(crate) fn mark_rows(grid: &Grid, sampling: Sampling, positions: &[f64], rows: &mut [bool]) {
+    for_each_row(grid, sampling, positions, |i| rows[i] = true);
+}
+
+/// Calls `f(row)` for every grid row (index along axis 0) that sampling at `positions` reads.
+pub(crate) fn for_each_row(
+    grid: &Grid,
+    sampling: Sampling,
+    positions: &[f64],
+    mut f: impl FnMut(usize),
+) {
+    let (m, d) = (grid.mesh(), grid.dim());
+    for p in positions.chunks_exact(d) {
+        let u = node_units(p[0], m);
+        if sampling == Sampling::Cubic {
+            cubic_axis(u, m).0.iter().for_each(|&i| f(i));
+        } else {
+            linear_axis(u, m).0.iter().for_each(|&i| f(i));
+        }
+    }
+}
+
 /// Node indices and linear weights along one axis.
 #[inline(always)]
 fn linear_axis(u: f64, m: usize) -> ([usize; 2], [f64; 2]) {
@@ -105,11 +130,43 @@ fn linear_axis(u: f64, m: usize) -> ([usize; 2], [f64; 2]) {
     ([base, next], [1.0 - t, t])
 }
 
+/// The flux w at the grid nodes, one value per axis and node: one field per axis, or the sum
+/// of two ([`SumOf`]: a held target's flux and the rest, added only at the nodes sampled).
+pub trait FluxNodes {
+    /// w_a at node `n`.
+    fn at(&self, a: usize, n: usize) -> f64;
+}
+
+impl FluxNodes for [Vec<f64>] {
+    #[inline(always)]
+    fn at(&self, a: usize, n: usize) -> f64 {
+        self[a][n]
+    }
+}
+
+impl FluxNodes for Vec<Vec<f64>> {
+    #[inline(always)]
+    fn at(&self, a: usize, n: usize) -> f64 {
+        self[a][n]
+    }
+}
+
+/// The node-by-node sum of two flux fields (each one field per axis).
+#[derive(Debug, Clone, Copy)]
+pub struct SumOf<'a>(pub &'a [Vec<f64>], pub &'a [Vec<f64>]);
+
+impl FluxNodes for SumOf<'_> {
+    #[inline(always)]
+    fn at(&self, a: usize, n: usize) -> f64 {
+        self.0[a][n] + self.1[a][n]
+    }
+}
+
 /// Cubic B-spline sample of U at `p`: w and rho from their coefficients, then the division.
 #[inline]
-pub fn sample_cubic(
+pub fn sample_cubic<W: FluxNodes + ?Sized>(
     grid: &Grid,
-    w: &[Vec<f64>],
+    w: &W,
     rho: &[f64],
     floor: f64,
     p: &[f64],
@@ -122,21 +179,20 @@ pub fn sample_cubic(
             let (i, wx) = cubic_axis(node_units(p[0], m), m);
             for a in 0..4 {
                 acc[0] += wx[a] * rho[i[a]];
-                acc[1] += wx[a] * w[0][i[a]];
+                acc[1] += wx[a] * w.at(0, i[a]);
             }
         }
         2 => {
             let (ix, wx) = cubic_axis(node_units(p[0], m), m);
             let (iy, wy) = cubic_axis(node_units(p[1], m), m);
-            let (w0, w1) = (&w[0], &w[1]);
             for a in 0..4 {
                 let row = ix[a] * m;
                 let mut r = [0.0; 3];
                 for b in 0..4 {
                     let n = row + iy[b];
                     r[0] += wy[b] * rho[n];
-                    r[1] += wy[b] * w0[n];
-                    r[2] += wy[b] * w1[n];
+                    r[1] += wy[b] * w.at(0, n);
+                    r[2] += wy[b] * w.at(1, n);
                 }
                 for (c, v) in r.iter().enumerate() {
                     acc[c] += wx[a] * v;
@@ -155,9 +211,9 @@ pub fn sample_cubic(
                     for c in 0..4 {
                         let n = row + iz[c];
                         r[0] += wz[c] * rho[n];
-                        r[1] += wz[c] * w[0][n];
-                        r[2] += wz[c] * w[1][n];
-                        r[3] += wz[c] * w[2][n];
+                        r[1] += wz[c] * w.at(0, n);
+                        r[2] += wz[c] * w.at(1, n);
+                        r[3] += wz[c] * w.at(2, n);
                     }
                     for (k, v) in r.iter().enumerate() {
                         acc[k] += wab * v;
@@ -207,9 +263,9 @@ fn linear_stencil(grid: &Grid, p: &[f64], mut add: impl FnMut(usize, f64)) {
 
 /// Multilinear sample at `p` of U's node values w / max(rho, floor).
 #[inline]
-pub fn sample_linear(
+pub fn sample_linear<W: FluxNodes + ?Sized>(
     grid: &Grid,
-    w: &[Vec<f64>],
+    w: &W,
     rho: &[f64],
     floor: f64,
     p: &[f64],
@@ -220,7 +276,7 @@ pub fn sample_linear(
     linear_stencil(grid, p, |n, wt| {
         let s = wt / rho[n].max(floor);
         for a in 0..d {
-            acc[a] += s * w[a][n];
+            acc[a] += s * w.at(a, n);
         }
     });
     // element by element: a copy of run-time length would call memmove per agent
@@ -386,7 +442,7 @@ mod tests {
     /// Relative L2 difference of the sampled velocities from w / rho interpolated exactly.
     fn error_against_trig(dim: usize, mesh: usize, sigma: f64, sampling: Sampling) -> f64 {
         let n = 150;
-        let (c, pos) = snapshot(dim, mesh, sigma, n, sampling);
+        let (mut c, pos) = snapshot(dim, mesh, sigma, n, sampling);
         let grid = c.grid();
         let rho = trig_interpolate(&grid, c.rho(), &pos);
         let w: Vec<Vec<f64>> = c

@@ -21,6 +21,11 @@ mod three;
 /// the tick slower (the transposes between axes dominate), so only very large grids split.
 const PARALLEL_MIN_NODES: usize = 1 << 22;
 
+/// Pairs of real rows a d = 2 row pass packs, transforms and unpacks at a time: 8 pairs of
+/// 200-point rows are 25 KB of complex lines, which stay in the first-level cache between the
+/// three steps instead of streaming the whole grid through memory three times.
+const ROW_BLOCK: usize = 8;
+
 /// Planned forward and inverse transforms of real M^d fields.
 ///
 /// For d = 1 and 3 the spectrum has shape `[M; d-1] x (M/2 + 1)` in row-major order. For d = 2
@@ -37,6 +42,8 @@ pub struct Spectral {
     inv: Arc<dyn Fft<f64>>,
     real_work: Vec<f64>,
     lines: Vec<Complex64>,
+    /// The row pairs a d = 2 row pass transforms (scratch of [`Self::list_pairs`]).
+    pair_list: Vec<usize>,
     /// One row's half spectrum (d = 2 with odd M: the unpaired last row).
     row_spec: Vec<Complex64>,
     scratch: Vec<Vec<Complex64>>,
@@ -79,6 +86,7 @@ impl Spectral {
             inv,
             real_work: vec![0.0; grid.len()],
             lines: vec![Complex64::default(); if grid.dim() > 1 { spectral_len } else { 0 }],
+            pair_list: Vec::with_capacity(m / 2),
             row_spec: vec![Complex64::default(); half],
             scratch: vec![vec![Complex64::default(); per]; threads],
             parallel_min: PARALLEL_MIN_NODES,
@@ -173,10 +181,29 @@ impl Spectral {
     /// as in [`Self::forward`], so they agree bit for bit.
     pub fn forward_band(&mut self, input: &[f64], out: &mut [Complex64], band: usize) {
         if self.grid.dim() == 2 {
-            self.forward_2d(input, out, self.band_columns(band));
+            self.forward_2d(input, out, self.band_columns(band), None);
             return;
         }
         self.forward_rows(input, out, band);
+    }
+
+    /// [`Self::forward_band`] of a field whose rows (index along axis 0) outside `rows` are
+    /// zero: the rows are transformed in pairs (2p, 2p + 1), and a pair with neither row in
+    /// `rows` is not read and not transformed (zeros into zeros). The result equals
+    /// [`Self::forward_band`] of the field bit for bit up to the sign of zeros. d = 2 only
+    /// (other dimensions transform every row).
+    pub fn forward_band_rows(
+        &mut self,
+        input: &[f64],
+        out: &mut [Complex64],
+        band: usize,
+        rows: &[bool],
+    ) {
+        if self.grid.dim() == 2 && rows.len() == self.grid.mesh() {
+            self.forward_2d(input, out, self.band_columns(band), Some(rows));
+            return;
+        }
+        self.forward_band(input, out, band);
     }
 
     /// Forward transform (d = 1 and 3) limited to per-axis |k| <= `band`.
@@ -230,7 +257,7 @@ impl Spectral {
     /// the sign of zeros.
     pub fn inverse_band(&mut self, spec: &mut [Complex64], out: &mut [f64], band: usize) {
         if self.grid.dim() == 2 {
-            self.inverse_2d(spec, out, self.band_columns(band));
+            self.inverse_2d(spec, out, self.band_columns(band), None);
             return;
         }
         let m = self.grid.mesh();
@@ -265,6 +292,37 @@ impl Spectral {
                 .zip(self.scratch.par_iter_mut())
                 .with_max_len(1)
                 .for_each(|((specs, rows), scratch)| run(specs, rows, scratch));
+        }
+    }
+
+    /// [`Self::inverse_band`] written only on the rows (index along axis 0) in `rows` and
+    /// their partners (rows are transformed in pairs 2p, 2p + 1): the others keep what `out`
+    /// held, and their row transforms are skipped. The rows written equal
+    /// [`Self::inverse_band`]'s bit for bit. d = 2 only (other dimensions write every row).
+    pub fn inverse_band_rows(
+        &mut self,
+        spec: &mut [Complex64],
+        out: &mut [f64],
+        band: usize,
+        rows: &[bool],
+    ) {
+        if self.grid.dim() == 2 && rows.len() == self.grid.mesh() {
+            self.inverse_2d(spec, out, self.band_columns(band), Some(rows));
+            return;
+        }
+        self.inverse_band(spec, out, band);
+    }
+
+    /// Fills `pair_list` with the row pairs (2p, 2p + 1) that hold a row of `rows` (every pair
+    /// without a set).
+    fn list_pairs(&mut self, rows: Option<&[bool]>) {
+        let pairs = self.grid.mesh() / 2;
+        self.pair_list.clear();
+        match rows {
+            None => self.pair_list.extend(0..pairs),
+            Some(r) => self
+                .pair_list
+                .extend((0..pairs).filter(|&p| r[2 * p] || r[2 * p + 1])),
         }
     }
 
@@ -339,26 +397,35 @@ impl Spectral {
     /// d = 2 forward: rows two at a time as complex FFTs, split straight into the transposed
     /// layout (column `r` of the `half x M` spectrum is row `r`'s half spectrum), then the
     /// column FFTs in place on contiguous lines.
-    fn forward_2d(&mut self, input: &[f64], out: &mut [Complex64], cols: usize) {
+    fn forward_2d(
+        &mut self,
+        input: &[f64],
+        out: &mut [Complex64],
+        cols: usize,
+        rows: Option<&[bool]>,
+    ) {
         let (m, half) = (self.grid.mesh(), self.half);
-        let pairs = m / 2;
-        let z = &mut self.lines[..pairs * m];
-        for (zr, rows) in z.chunks_exact_mut(m).zip(input.chunks_exact(2 * m)) {
-            let (a, b) = rows.split_at(m);
-            for ((c, x), y) in zr.iter_mut().zip(a).zip(b) {
-                *c = Complex64::new(*x, *y);
-            }
+        self.list_pairs(rows);
+        let list = std::mem::take(&mut self.pair_list);
+        if list.len() < m / 2 {
+            // the skipped pairs' coefficients are zero
+            out[..cols * m].fill(Complex64::default());
         }
-        self.fwd.process_with_scratch(z, &mut self.scratch[0]);
-        // split: A_k = (Z_k + conj Z_{-k}) / 2, B_k = (Z_k - conj Z_{-k}) / 2i, written to
-        // out[k * m + 2r] and out[k * m + 2r + 1]; blocks of pair rows keep the writes local
-        const BLOCK: usize = 8;
-        for p0 in (0..pairs).step_by(BLOCK) {
-            let p1 = (p0 + BLOCK).min(pairs);
+        // blocks of pair rows: packed, transformed and split while they are in cache
+        for block in list.chunks(ROW_BLOCK) {
+            let z = &mut self.lines[..block.len() * m];
+            for (zr, &p) in z.chunks_exact_mut(m).zip(block) {
+                let (a, b) = input[2 * p * m..(2 * p + 2) * m].split_at(m);
+                for ((c, x), y) in zr.iter_mut().zip(a).zip(b) {
+                    *c = Complex64::new(*x, *y);
+                }
+            }
+            self.fwd.process_with_scratch(z, &mut self.scratch[0]);
+            // split: A_k = (Z_k + conj Z_{-k}) / 2, B_k = (Z_k - conj Z_{-k}) / 2i, written to
+            // out[k * m + 2p] and out[k * m + 2p + 1]
             for (k, col) in out.chunks_exact_mut(m).take(cols).enumerate() {
                 let nk = (m - k) % m;
-                for p in p0..p1 {
-                    let zr = &z[p * m..(p + 1) * m];
+                for (zr, &p) in z.chunks_exact(m).zip(block) {
                     let (zp, zq) = (zr[k], zr[nk].conj());
                     let d = (zp - zq) * 0.5;
                     col[2 * p] = (zp + zq) * 0.5;
@@ -366,7 +433,8 @@ impl Spectral {
                 }
             }
         }
-        if m % 2 == 1 {
+        self.pair_list = list;
+        if m % 2 == 1 && rows.is_none_or(|r| r[m - 1]) {
             // the unpaired last row
             self.real_work[..m].copy_from_slice(&input[(m - 1) * m..]);
             let _ = self.r2c.process_with_scratch(
@@ -393,7 +461,13 @@ impl Spectral {
     /// d = 2 inverse: column FFTs in place, then rows two at a time: Z_k = A_k + i B_k over
     /// the full row (negative frequencies from Hermitian symmetry), one complex inverse FFT,
     /// a = Re z, b = Im z. DC and Nyquist imaginary parts are dropped, as a real inverse does.
-    fn inverse_2d(&mut self, spec: &mut [Complex64], out: &mut [f64], cols: usize) {
+    fn inverse_2d(
+        &mut self,
+        spec: &mut [Complex64],
+        out: &mut [f64],
+        cols: usize,
+        rows: Option<&[bool]>,
+    ) {
         let (m, half) = (self.grid.mesh(), self.half);
         let nyq = m % 2 == 0;
         if cols < half {
@@ -411,21 +485,21 @@ impl Spectral {
                 spec[(half - 1) * m + r].im = 0.0;
             }
         }
-        let pairs = m / 2;
-        let z = &mut self.lines[..pairs * m];
-        if cols < half {
-            // modes between the band and its mirror are zero
-            for zr in z.chunks_exact_mut(m) {
-                zr[cols..m + 1 - cols].fill(Complex64::default());
+        let norm = 1.0 / self.grid.len() as f64;
+        // blocks of pair rows: packed, transformed and unpacked while they are in cache
+        self.list_pairs(rows);
+        let list = std::mem::take(&mut self.pair_list);
+        for block in list.chunks(ROW_BLOCK) {
+            let z = &mut self.lines[..block.len() * m];
+            if cols < half {
+                // modes between the band and its mirror are zero
+                for zr in z.chunks_exact_mut(m) {
+                    zr[cols..m + 1 - cols].fill(Complex64::default());
+                }
             }
-        }
-        const BLOCK: usize = 8;
-        for p0 in (0..pairs).step_by(BLOCK) {
-            let p1 = (p0 + BLOCK).min(pairs);
             for (k, col) in spec.chunks_exact(m).take(cols).enumerate() {
-                for p in p0..p1 {
+                for (zr, &p) in z.chunks_exact_mut(m).zip(block) {
                     let (a, b) = (col[2 * p], col[2 * p + 1]);
-                    let zr = &mut z[p * m..(p + 1) * m];
                     // Z_k = A_k + i B_k; Z_{-k} = conj(A_k) + i conj(B_k)
                     zr[k] = Complex64::new(a.re - b.im, a.im + b.re);
                     if k != 0 && (k != m - k) {
@@ -433,17 +507,17 @@ impl Spectral {
                     }
                 }
             }
-        }
-        self.inv.process_with_scratch(z, &mut self.scratch[0]);
-        let norm = 1.0 / self.grid.len() as f64;
-        for (zr, rows) in z.chunks_exact(m).zip(out.chunks_exact_mut(2 * m)) {
-            let (a, b) = rows.split_at_mut(m);
-            for ((c, x), y) in zr.iter().zip(a).zip(b) {
-                *x = c.re * norm;
-                *y = c.im * norm;
+            self.inv.process_with_scratch(z, &mut self.scratch[0]);
+            for (zr, &p) in z.chunks_exact(m).zip(block) {
+                let (a, b) = out[2 * p * m..(2 * p + 2) * m].split_at_mut(m);
+                for ((c, x), y) in zr.iter().zip(a).zip(b) {
+                    *x = c.re * norm;
+                    *y = c.im * norm;
+                }
             }
         }
-        if m % 2 == 1 {
+        self.pair_list = list;
+        if m % 2 == 1 && rows.is_none_or(|r| r[m - 1]) {
             for k in 0..half {
                 self.row_spec[k] = if k < cols {
                     spec[k * m + m - 1]

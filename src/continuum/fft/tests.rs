@@ -186,3 +186,67 @@ fn a_single_mode_lands_on_its_wavenumber() {
         assert!((c.norm() - expect).abs() < 1e-9, "k {k:?}: {c}");
     }
 }
+
+/// Row-limited transforms at d = 2 (even and odd M, full and pruned bands): the forward of a
+/// field with rows outside the set taken as zero equals the forward of the field with those
+/// rows zeroed; the inverse writes the set's rows equal to the full inverse's, and any other
+/// row it writes (the partner of a paired row) too.
+#[test]
+fn row_limited_transforms_match_the_full_ones_on_their_rows() {
+    for (mesh, band) in [(200, 31), (64, usize::MAX), (45, 7), (9, usize::MAX)] {
+        let g = Grid::new(2, mesh);
+        let mut sp = Spectral::new(g);
+        let f = band_limited(g, band.min(mesh / 2 - 1) as i64);
+        // rows 1, 2, 5 and the last (an unpaired row when M is odd), and a run of three
+        let rows: Vec<bool> = (0..mesh)
+            .map(|r| [1, 2, 5, mesh - 1].contains(&r) || (mesh / 2..mesh / 2 + 3).contains(&r))
+            .collect();
+        let mut zeroed = f.clone();
+        for (r, row) in zeroed.chunks_exact_mut(mesh).enumerate() {
+            if !rows[r] {
+                row.fill(0.0);
+            }
+        }
+        let mut want = sp.make_spectrum();
+        sp.forward_band(&zeroed, &mut want, band);
+        // the rows of pairs with no row in the set are not read
+        let mut poisoned = zeroed.clone();
+        for (r, row) in poisoned.chunks_exact_mut(mesh).enumerate() {
+            let pair = r / 2 * 2;
+            let read = rows[r] || (pair + 1 < mesh && (rows[pair] || rows[pair + 1]));
+            if !read && (mesh % 2 == 0 || r + 1 < mesh) {
+                row.fill(f64::NAN);
+            }
+        }
+        let mut got = sp.make_spectrum();
+        got.fill(Complex64::new(3.0, 3.0));
+        sp.forward_band_rows(&poisoned, &mut got, band, &rows);
+        for (flat, (a, b)) in want.iter().zip(&got).enumerate() {
+            // equal, zeros of either sign alike
+            assert!(
+                a == b,
+                "M {mesh}: mode {:?}: {a} vs {b}",
+                sp.unflatten(flat)
+            );
+        }
+        let mut spec = want.clone();
+        let mut reference = vec![0.0; g.len()];
+        sp.inverse_band(&mut spec, &mut reference, band);
+        let mut spec = want.clone();
+        let mut back = vec![-5.0; g.len()];
+        sp.inverse_band_rows(&mut spec, &mut back, band, &rows);
+        for (r, (a, b)) in back
+            .chunks_exact(mesh)
+            .zip(reference.chunks_exact(mesh))
+            .enumerate()
+        {
+            let partner = if r % 2 == 0 { r + 1 } else { r - 1 };
+            let paired = mesh % 2 == 0 || r + 1 < mesh;
+            if rows[r] || (paired && partner < mesh && rows[partner]) {
+                assert_eq!(a, b, "M {mesh}: row {r}");
+            } else {
+                assert!(a.iter().all(|v| *v == -5.0), "M {mesh}: row {r} written");
+            }
+        }
+    }
+}

@@ -31,7 +31,7 @@ impl Workspace {
             self.controller.desired_unchanged();
         }
         self.controller.estimate(&self.input.density_positions);
-        self.controller.compute();
+        self.controller.compute_for(&self.input.sample_positions);
         let n = self.input.sample_positions.len();
         self.control.clear();
         self.control.resize(n, 0.0);
@@ -48,7 +48,7 @@ impl Workspace {
     /// Recomputes the last tick's fields from the same inputs: the same result, warm caches.
     fn warm_up(&mut self) {
         self.controller.estimate(&self.input.density_positions);
-        self.controller.compute();
+        self.controller.compute_for(&self.input.sample_positions);
     }
 
     /// ||e||^2, E and KL over the arena's nodes.
