@@ -22,8 +22,8 @@ use super::metrics::{
 };
 use super::product::ProductGrid;
 use super::sampling::{
-    bspline_prefilter, for_each_row, mark_rows, sample_cubic, sample_linear, sample_linear_nodes,
-    sample_linear_nodes_2d, spline_node_values, Sampling, SumOf,
+    bspline_prefilter, for_each_row, sample_cubic, sample_linear, sample_linear_nodes,
+    sample_linear_nodes_2d, spline_node_values, FluxNodes, Sampling, SumOf,
 };
 
 /// Which macroscopic control law to apply.
@@ -454,7 +454,8 @@ impl Controller {
         if self.rows_limited {
             self.sample_rows.fill(false);
             let sampling = self.sampling();
-            mark_rows(&self.grid, sampling, positions, &mut self.sample_rows);
+            let rows = &mut self.sample_rows;
+            for_each_row(&self.grid, sampling, positions, |i| rows[i] = true);
         }
         self.compute_field();
     }
@@ -711,6 +712,19 @@ impl Controller {
         }
     }
 
+    /// U = w / max(rho, floor) at `positions` from the flux node values (or spline
+    /// coefficients) `w`, with the prepared sampler.
+    fn sample_flux<W: FluxNodes + ?Sized>(&self, w: &W, positions: &[f64], out: &mut [f64]) {
+        let d = self.grid.dim();
+        let floor = self.floor();
+        let pairs = positions.chunks_exact(d).zip(out.chunks_exact_mut(d));
+        if self.prepared == Sampling::Cubic {
+            pairs.for_each(|(p, o)| sample_cubic(&self.grid, w, &self.rho_coef, floor, p, o));
+        } else {
+            pairs.for_each(|(p, o)| sample_linear(&self.grid, w, &self.rho, floor, p, o));
+        }
+    }
+
     /// Whether every row that sampling at `positions` reads was solved.
     fn rows_cover(&self, positions: &[f64]) -> bool {
         let mut covered = true;
@@ -723,33 +737,20 @@ impl Controller {
     /// [`Self::sample`] on the calling thread.
     pub fn sample_serial(&self, positions: &[f64], out: &mut [f64]) {
         let d = self.grid.dim();
-        let floor = self.floor();
         let pairs = positions.chunks_exact(d).zip(out.chunks_exact_mut(d));
         // the choice of sampler is made once per call, not per agent; `prepared` is resolved
-        // (linear or cubic), so the last arms are the linear sampler's
+        // (linear or cubic); large swarms sample U's node values, the others w and rho
         match self.prepared {
-            Sampling::Cubic if self.target_added => {
-                let w = SumOf(&self.w, &self.target_w);
-                pairs.for_each(|(p, o)| sample_cubic(&self.grid, &w, &self.rho_coef, floor, p, o))
-            }
-            Sampling::Cubic => {
-                let w = &self.w[..];
-                pairs.for_each(|(p, o)| sample_cubic(&self.grid, w, &self.rho_coef, floor, p, o))
-            }
-            _ if d == 2 && !self.u_nodes.is_empty() => {
+            Sampling::Linear if d == 2 && !self.u_nodes.is_empty() => {
                 sample_linear_nodes_2d(&self.grid, &self.u_nodes, positions, out)
             }
-            _ if !self.u_nodes.is_empty() => {
+            Sampling::Linear if !self.u_nodes.is_empty() => {
                 pairs.for_each(|(p, o)| sample_linear_nodes(&self.grid, &self.u_nodes, p, o))
             }
             _ if self.target_added => {
-                let w = SumOf(&self.w, &self.target_w);
-                pairs.for_each(|(p, o)| sample_linear(&self.grid, &w, &self.rho, floor, p, o))
+                self.sample_flux(&SumOf(&self.w, &self.target_w), positions, out)
             }
-            _ => {
-                let w = &self.w[..];
-                pairs.for_each(|(p, o)| sample_linear(&self.grid, w, &self.rho, floor, p, o))
-            }
+            _ => self.sample_flux(&self.w[..], positions, out),
         }
         if let Some(limit) = self.params.speed_limit {
             for o in out.chunks_exact_mut(d) {

@@ -95,14 +95,8 @@ fn cubic_axis(u: f64, m: usize) -> ([usize; 4], [f64; 4]) {
     (idx, w)
 }
 
-/// Marks in `rows` (one flag per index along axis 0) the rows of the grid that sampling at
-/// `positions` (flat, stride d) reads with `sampling` (resolved: `linear` or `cubic`); leaves
-/// the other flags as they are.
-pub(crate) fn mark_rows(grid: &Grid, sampling: Sampling, positions: &[f64], rows: &mut [bool]) {
-    for_each_row(grid, sampling, positions, |i| rows[i] = true);
-}
-
-/// Calls `f(row)` for every grid row (index along axis 0) that sampling at `positions` reads.
+/// Calls `f(row)` for every grid row (index along axis 0) that sampling at `positions` (flat,
+/// stride d) reads with `sampling` (resolved: `linear` or `cubic`).
 pub(crate) fn for_each_row(
     grid: &Grid,
     sampling: Sampling,
@@ -138,13 +132,6 @@ pub trait FluxNodes {
 }
 
 impl FluxNodes for [Vec<f64>] {
-    #[inline(always)]
-    fn at(&self, a: usize, n: usize) -> f64 {
-        self[a][n]
-    }
-}
-
-impl FluxNodes for Vec<Vec<f64>> {
     #[inline(always)]
     fn at(&self, a: usize, n: usize) -> f64 {
         self[a][n]
@@ -532,10 +519,10 @@ mod tests {
         }
         // the cubic sample at a node is the node value (w = f, rho = 1 everywhere)
         let one = vec![1.0; grid.len()];
-        let w = vec![coef.clone(), coef];
+        let w = [coef.clone(), coef];
         let mut out = [0.0; 2];
         let p = [grid.node(3), grid.node(7)];
-        sample_cubic(&grid, &w, &one, 1e-9, &p, &mut out);
+        sample_cubic(&grid, &w[..], &one, 1e-9, &p, &mut out);
         assert!((out[0] - f[3 * 12 + 7]).abs() < 1e-10, "{out:?}");
     }
 }
